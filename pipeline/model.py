@@ -1,0 +1,313 @@
+"""Artifacts passed between the stages: load -> cleanup -> transfer -> cluster -> bake -> export.
+
+Every artifact is a plain dataclass over numpy arrays. Conventions used everywhere:
+
+* World frame: right-handed, **Y up**, **metres** (loaders normalise glTF/USD/OBJ into this).
+* Faces are triangles, counter-clockwise seen from the front; the geometric normal of face f is
+  normalize(cross(p1 - p0, p2 - p0)).
+* UVs are per corner (``uvs[f, k]`` is the UV of corner k of face f), V up (OpenGL convention:
+  v=0 is the bottom row of the image).
+* Colours: textures are straight-alpha (unassociated), colour channels sRGB-encoded, as stored
+  in the source file. ``base_color`` factors are linear.
+* SH: real spherical harmonics, index ``i = l*l + l + m`` for band l (0-based) and -l <= m <= l;
+  "bands B" means l = 0..B-1, i.e. B*B coefficients (B=2 -> the paper's 4 coefficients).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+AlphaMode = Literal["OPAQUE", "MASK", "BLEND"]
+Role = Literal["leaf", "bark"]
+
+# Documented defaults (PROSPECT-like green leaf, NOTES.md): reflectance and transmittance per
+# linear RGB channel. Only the ratio transmittance/reflectance and the bounce albedo use them;
+# the visible colour comes from the base-colour texture.
+DEFAULT_LEAF_REFLECTANCE = (0.05, 0.13, 0.03)
+DEFAULT_LEAF_TRANSMITTANCE = (0.04, 0.14, 0.02)
+DEFAULT_BARK_ALBEDO = (0.20, 0.15, 0.10)
+
+
+@dataclass
+class Material:
+    """One surface material of a plant.
+
+    texture: (H, W, 4) uint8 RGBA, straight alpha, sRGB colour, row 0 = top of the image
+             (as read from the file), or None.
+    base_color: (4,) float32 linear RGBA factor multiplied with the texture.
+    reflectance / transmittance: (3,) float32 linear RGB (transmittance 0 for bark).
+    """
+
+    name: str
+    base_color: np.ndarray = field(default_factory=lambda: np.ones(4, np.float32))
+    texture: np.ndarray | None = None
+    texture_path: str | None = None
+    alpha_mode: AlphaMode = "OPAQUE"
+    alpha_cutoff: float = 0.5
+    double_sided: bool = False
+    role: Role = "bark"
+    reflectance: np.ndarray = field(default_factory=lambda: np.array(DEFAULT_BARK_ALBEDO, np.float32))
+    transmittance: np.ndarray = field(default_factory=lambda: np.zeros(3, np.float32))
+
+    @property
+    def alpha_tested(self) -> bool:
+        """True when rays and rasterisation must test the texture alpha against the cutoff."""
+        return self.texture is not None and self.alpha_mode in ("MASK", "BLEND")
+
+    @property
+    def translucent(self) -> bool:
+        return bool(np.any(np.asarray(self.transmittance) > 0.0))
+
+
+@dataclass
+class Plant:
+    """A triangle mesh with materials, in the normalised world frame (Y up, metres).
+
+    positions: (V, 3) float64 metres.
+    faces: (F, 3) int32 vertex indices.
+    uvs: (F, 3, 2) float32 per-corner texture coordinates (zeros when the source has none).
+    face_material: (F,) int32 index into ``materials``.
+    double_sided: (F,) bool; a face flagged double-sided is seen (and transfers light) from both
+        sides. Cleanup merges a card and its reversed twin into one face flagged so.
+    leaf_id: (F,) int32 id of the leaf card (connected leaf component) a face belongs to, -1 for
+        bark; clustering never splits a leaf id across billboards. Filled by cleanup.
+    """
+
+    name: str
+    positions: np.ndarray
+    faces: np.ndarray
+    uvs: np.ndarray
+    face_material: np.ndarray
+    materials: list[Material]
+    double_sided: np.ndarray | None = None
+    leaf_id: np.ndarray | None = None
+    source: Path | None = None
+    source_sha256: str | None = None
+    source_up_axis: str = "Y"
+    source_meters_per_unit: float = 1.0
+    cleanup_report: dict[str, Any] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        f = len(self.faces)
+        if self.double_sided is None:
+            self.double_sided = np.array(
+                [self.materials[m].double_sided for m in self.face_material], bool
+            ).reshape(f)
+        if self.leaf_id is None:
+            self.leaf_id = np.full(f, -1, np.int32)
+
+    @property
+    def n_faces(self) -> int:
+        return int(len(self.faces))
+
+    @property
+    def n_vertices(self) -> int:
+        return int(len(self.positions))
+
+    def face_normals(self) -> np.ndarray:
+        """(F, 3) float64 unit geometric normals (zero rows for degenerate faces)."""
+        p = self.positions[self.faces]
+        n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+        ln = np.linalg.norm(n, axis=1, keepdims=True)
+        return np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
+
+    def face_areas(self) -> np.ndarray:
+        """(F,) float64 triangle areas in m^2."""
+        p = self.positions[self.faces]
+        return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+
+    def bounds(self) -> np.ndarray:
+        """(2, 3) min and max corner."""
+        return np.stack([self.positions.min(0), self.positions.max(0)])
+
+    def bounding_sphere_diameter(self) -> float:
+        lo, hi = self.bounds()
+        return float(np.linalg.norm(hi - lo))
+
+    def is_leaf_face(self) -> np.ndarray:
+        """(F,) bool: face uses a material whose role is leaf."""
+        roles = np.array([m.role == "leaf" for m in self.materials], bool)
+        return roles[self.face_material]
+
+
+@dataclass
+class EffectPlan:
+    """What a bake simulates, each decision with its reason (see pipeline/plan.py)."""
+
+    shadowing: bool = True
+    translucency: bool = True
+    interreflection: bool = False
+    bounces: int = 0
+    two_sided: bool = True
+    bands: int = 3
+    samples: int = 1024
+    per_texel: bool = False
+    sun: Literal["shadow_map", "none"] = "shadow_map"
+    reasons: dict[str, str] = field(default_factory=dict)
+    forced: list[str] = field(default_factory=list)
+
+    def effects(self) -> list[str]:
+        out = []
+        if self.shadowing:
+            out.append("shadowing")
+        if self.translucency:
+            out.append("translucency")
+        if self.interreflection and self.bounces > 0:
+            out.append("interreflection")
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+
+@dataclass
+class Transfer:
+    """SH transfer of the original plant, per vertex of the cleaned mesh.
+
+    coeffs: (V, S, K, C) float32. S = 2 sides (0 = front, +n side; 1 = back, -n side) or 1 when
+        one-sided; K = 3 linear RGB channels (or 1 when every effect is colour-neutral);
+        C = bands**2 SH coefficients.
+    Relit exitant radiance of side s, channel k, for a sky with SH coefficients L[k, c] is
+        base_color_linear[k] * max(0, sum_c L[k, c] * coeffs[v, s, k, c])
+    i.e. the transfer already contains the 1/pi of the diffuse BRDF, the cosine, visibility,
+    translucency (scaled by transmittance/reflectance) and interreflection, but not the albedo
+    shown by the colour texture.
+    stats: rays cast, seconds per phase, rays/s, device, standard error estimate, ...
+    """
+
+    coeffs: np.ndarray
+    bands: int
+    effects: list[str]
+    samples: int
+    seed: int = 0
+    backend: str = "opencl"
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def sides(self) -> int:
+        return int(self.coeffs.shape[1])
+
+    @property
+    def channels(self) -> int:
+        return int(self.coeffs.shape[2])
+
+
+@dataclass
+class Billboard:
+    """One textured plane of the cloud.
+
+    normal: (3,) unit plane normal (front side); plane is dot(normal, x) = offset.
+    origin: (3,) world position of the rectangle's corner (u=0, v=0), on the plane.
+    axis_u, axis_v: (3,) orthonormal in-plane axes; cross(axis_u, axis_v) = normal.
+    size: (2,) rectangle extent along axis_u and axis_v in metres.
+    faces: (n,) int32 plant faces carried (projected onto this plane).
+    max_error: largest distance (m) of a carried face's vertex to the plane.
+    coverage: fraction of the rectangle area covered by the projected faces (0..1).
+    """
+
+    normal: np.ndarray
+    offset: float
+    origin: np.ndarray
+    axis_u: np.ndarray
+    axis_v: np.ndarray
+    size: np.ndarray
+    faces: np.ndarray
+    max_error: float
+    coverage: float = 0.0
+
+    def corners(self) -> np.ndarray:
+        """(4, 3) corners in order (0,0), (1,0), (1,1), (0,1) of the (u, v) rectangle."""
+        u = self.axis_u * self.size[0]
+        v = self.axis_v * self.size[1]
+        o = self.origin
+        return np.stack([o, o + u, o + u + v, o + v])
+
+
+@dataclass
+class BarkMesh:
+    """Simplified bark kept as a mesh. Same conventions as Plant; transfer per vertex.
+
+    positions (V,3), faces (F,3), uvs (F,3,2), face_material (F,), coeffs (V,S,K,C) or None.
+    """
+
+    positions: np.ndarray
+    faces: np.ndarray
+    uvs: np.ndarray
+    face_material: np.ndarray
+    coeffs: np.ndarray | None = None
+
+
+@dataclass
+class BillboardCloud:
+    """The clustered plant.
+
+    billboards: the planes; bark_faces: (n,) int32 plant faces kept as a mesh (not billboarded);
+    bark_mesh: their simplified version (filled by the cluster stage when bark is 'mesh').
+    Every plant face is in exactly one billboard's faces or in bark_faces.
+    stats: billboards, triangles_in, triangles_out, max_error, mean_error, texture_area_m2, ...
+    """
+
+    billboards: list[Billboard]
+    bark_faces: np.ndarray
+    bark_mesh: BarkMesh | None
+    epsilon: float
+    stats: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class AtlasPlacement:
+    """Where billboard i lives: atlas index and the texel rectangle at level 0 (x, y, w, h),
+    x to the right, y down from the top row of the image; the billboard's (u, v) = (0, 0) corner
+    maps to texel corner (x, y + h) (bottom-left), u to the right, v up."""
+
+    atlas: int
+    x: int
+    y: int
+    w: int
+    h: int
+
+
+@dataclass
+class Atlas:
+    """One texture atlas with its explicit mip chains (level 0 first, each half the size).
+
+    color: list of (H_l, W_l, 4) float32, straight alpha, sRGB-encoded colour in [0, 1]; alpha is
+        the coverage-preserving alpha of that level.
+    sh: per side a list of levels, each (H_l, W_l, K*C) float32 linear SH transfer (channel
+        order k-major: channel index k*C + c), dilated under empty texels.
+    coverage_threshold: the alpha-test cutoff the alpha mips were built for.
+    """
+
+    color: list[np.ndarray]
+    sh: list[list[np.ndarray]]
+    coverage_threshold: float = 0.5
+    color_back: list[np.ndarray] | None = None  # only when the back's colour differs
+
+    @property
+    def size(self) -> tuple[int, int]:
+        h, w = self.color[0].shape[:2]
+        return (w, h)
+
+    @property
+    def levels(self) -> int:
+        return len(self.color)
+
+
+@dataclass
+class BakedTextures:
+    """Output of the bake stage. placements[i] belongs to cloud.billboards[i]."""
+
+    atlases: list[Atlas]
+    placements: list[AtlasPlacement]
+    texels_per_meter: float
+    bands: int
+    sides: int
+    channels: int
+    gutter: int
+    stats: dict[str, Any] = field(default_factory=dict)

@@ -1,0 +1,16 @@
+"""Shared fixtures. Tests that need ../shared/plants use ``shared_plants`` and skip when absent."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_PLANTS = REPO.parent / "shared" / "plants"
+
+
+@pytest.fixture(scope="session")
+def shared_plants() -> Path:
+    if not SHARED_PLANTS.is_dir():
+        pytest.skip("../shared/plants is absent")
+    return SHARED_PLANTS
