@@ -1,0 +1,220 @@
+"""The effect plan: what a bake simulates for a plant and a target scene, each choice with a reason.
+
+"Simulate only the effects a scene calls for": the plan is derived from the plant's materials, a
+scene profile (the lighting and viewing distances the asset will see) and a quality preset. Flags
+can force any entry; a forced entry says so. The transfer kernels are then compiled with only the
+planned effects (OpenCL build options), and the renderer skips passes the scene does not need.
+
+Scene profile (TOML)::
+
+    [lighting]
+    times = ["06:00", "20:00"]         # time-of-day range the asset is seen in
+    weather = ["clear", "hazy", "overcast"]
+    sun = true                         # false: the scene never has direct sun
+    [viewing]
+    min_distance = 5.0                 # metres, closest the camera gets to a plant
+    max_distance = 500.0
+"""
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.errors import InputError, SettingsError
+from pipeline.model import EffectPlan, Plant
+
+WEATHERS = ("clear", "hazy", "overcast")
+
+# Quality presets. Chosen from the accuracy/time Pareto front (docs/accuracy/, README "What
+# accuracy costs"); values are the defaults a plan starts from before plant and scene rules.
+QUALITY_PRESETS: dict[str, dict[str, Any]] = {
+    "draft": {"samples": 256, "bands": 2, "bounces": 0, "per_texel": False},
+    "default": {"samples": 1024, "bands": 3, "bounces": 1, "per_texel": False},
+    "high": {"samples": 4096, "bands": 4, "bounces": 2, "per_texel": True},
+}
+
+FORCEABLE = ("shadowing", "translucency", "interreflection", "bounces", "two_sided", "bands",
+             "samples", "per_texel", "sun")
+
+
+@dataclass
+class SceneProfile:
+    """Lighting and viewing the baked assets will see. Times are 'HH:MM' local solar time."""
+
+    name: str = "default"
+    times: tuple[str, str] = ("06:00", "20:00")
+    weather: tuple[str, ...] = WEATHERS
+    sun: bool = True
+    min_distance: float = 5.0
+    max_distance: float = 500.0
+    source: str | None = None
+
+    @property
+    def has_sun(self) -> bool:
+        """Direct sun is possible: the profile allows it and not every weather is overcast."""
+        return self.sun and any(w != "overcast" for w in self.weather)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "times": list(self.times), "weather": list(self.weather),
+                "sun": self.sun, "min_distance": self.min_distance,
+                "max_distance": self.max_distance, "source": self.source}
+
+
+DEFAULT_PROFILE = SceneProfile()
+
+
+def load_scene_profile(path: str | Path) -> SceneProfile:
+    """Read a scene profile TOML file (format in the module docstring)."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError("scene profile not found", path) from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"not a valid TOML scene profile ({exc})", path) from None
+    lighting = data.get("lighting", {})
+    viewing = data.get("viewing", {})
+    weather = tuple(lighting.get("weather", WEATHERS))
+    bad = [w for w in weather if w not in WEATHERS]
+    if bad or not weather:
+        raise InputError(f"unknown weather {bad or '[]'} (use {', '.join(WEATHERS)})", path)
+    times = tuple(lighting.get("times", DEFAULT_PROFILE.times))
+    if len(times) != 2 or not all(_valid_time(t) for t in times):
+        raise InputError(f"lighting.times must be two 'HH:MM' strings, got {list(times)}", path)
+    try:
+        min_d = float(viewing.get("min_distance", DEFAULT_PROFILE.min_distance))
+        max_d = float(viewing.get("max_distance", DEFAULT_PROFILE.max_distance))
+    except (TypeError, ValueError):
+        raise InputError("viewing distances must be numbers", path) from None
+    if not (np.isfinite(min_d) and np.isfinite(max_d) and 0 < min_d <= max_d):
+        raise InputError(f"viewing distances must satisfy 0 < min <= max, got {min_d}, {max_d}",
+                         path)
+    return SceneProfile(name=str(data.get("name", path.stem)), times=times, weather=weather,
+                        sun=bool(lighting.get("sun", True)), min_distance=min_d,
+                        max_distance=max_d, source=str(path))
+
+
+def _valid_time(t: Any) -> bool:
+    try:
+        hh, mm = str(t).split(":")
+        return 0 <= int(hh) <= 24 and 0 <= int(mm) < 60
+    except ValueError:
+        return False
+
+
+def make_plan(plant: Plant, profile: SceneProfile | None = None, quality: str = "default",
+              force: dict[str, Any] | None = None) -> EffectPlan:
+    """Derive the effect plan of a bake. ``force`` maps FORCEABLE names to values that override
+    the rules (e.g. {"translucency": False, "bands": 4}); each override is recorded."""
+    if quality not in QUALITY_PRESETS:
+        raise SettingsError(f"unknown quality '{quality}' (use {', '.join(QUALITY_PRESETS)})")
+    profile = profile or DEFAULT_PROFILE
+    preset = QUALITY_PRESETS[quality]
+    reasons: dict[str, str] = {}
+    plan = EffectPlan(samples=preset["samples"])
+    reasons["samples"] = f"{preset['samples']} samples per point: quality '{quality}'"
+
+    plan.shadowing = True
+    reasons["shadowing"] = "shadowing on: the plant shadows itself under any sky"
+
+    leaf_mats = [m for m in plant.materials if m.role == "leaf"]
+    translucent = [m.name for m in plant.materials if m.translucent]
+    used = set(np.unique(plant.face_material).tolist()) if plant.n_faces else set()
+    translucent_used = [m.name for i, m in enumerate(plant.materials) if m.translucent and i in used]
+    plan.translucency = bool(translucent_used)
+    reasons["translucency"] = (
+        f"translucency on: {', '.join(translucent_used)} "
+        f"transmit{'s' if len(translucent_used) == 1 else ''} light" if plan.translucency
+        else "translucency off: no material transmits light")
+
+    two_sided = bool(np.any(plant.double_sided)) or any(m.double_sided for m in leaf_mats)
+    plan.two_sided = two_sided or plan.translucency
+    reasons["two_sided"] = (
+        "two-sided transfer: leaves are seen and lit from both sides" if plan.two_sided
+        else "one-sided transfer: no double-sided or translucent faces")
+
+    bands = int(preset["bands"])
+    if plan.translucency and bands < 3:
+        bands = 3
+        reasons["bands"] = ("3 bands: translucent leaves need band 2 (a leaf that transmits "
+                            "about as much as it reflects has no odd bands)")
+    else:
+        reasons["bands"] = f"{bands} bands: quality '{quality}'"
+    plan.bands = bands
+
+    bounces = int(preset["bounces"])
+    plan.bounces = bounces
+    plan.interreflection = bounces > 0
+    reasons["interreflection"] = (
+        f"interreflection on, {bounces} bounce(s): leaf single-scattering albedo ~0.25-0.3 "
+        f"in green (quality '{quality}')" if bounces
+        else f"interreflection off: quality '{quality}'")
+
+    size = plant.bounding_sphere_diameter() if plant.n_faces else 1.0
+    close = profile.min_distance < 2.0 * size
+    plan.per_texel = bool(preset["per_texel"]) or (close and quality != "draft")
+    if preset["per_texel"]:
+        reasons["per_texel"] = f"per-texel transfer: quality '{quality}'"
+    elif plan.per_texel:
+        reasons["per_texel"] = (f"per-texel transfer: scene views plants from "
+                                f"{profile.min_distance:g} m, closer than 2x their size "
+                                f"({size:.2f} m)")
+    else:
+        reasons["per_texel"] = "per-vertex transfer interpolated over faces (the paper's way)"
+
+    plan.sun = "shadow_map" if profile.has_sun else "none"
+    reasons["sun"] = (
+        "sun term with shadow map: the scene has direct sun" if profile.has_sun
+        else ("no sun term: scene profile is overcast only" if profile.sun
+              else "no sun term: scene profile has no sun"))
+
+    for key, value in (force or {}).items():
+        _apply_force(plan, reasons, key, value)
+    plan.reasons = reasons
+    return plan
+
+
+def _apply_force(plan: EffectPlan, reasons: dict[str, str], key: str, value: Any) -> None:
+    if key not in FORCEABLE:
+        raise SettingsError(f"cannot force '{key}' (forceable: {', '.join(FORCEABLE)})")
+    if key in ("bands", "samples", "bounces"):
+        try:
+            value = int(value)
+        except (TypeError, ValueError):
+            raise SettingsError(f"{key} must be an integer, got {value!r}") from None
+        limits = {"bands": (1, 8), "samples": (1, 1 << 20), "bounces": (0, 8)}[key]
+        if not limits[0] <= value <= limits[1]:
+            raise SettingsError(f"{key} must be in {limits[0]}..{limits[1]}, got {value}")
+    elif key == "sun":
+        if value not in ("shadow_map", "none", True, False):
+            raise SettingsError(f"sun must be shadow_map or none, got {value!r}")
+        value = "shadow_map" if value in ("shadow_map", True) else "none"
+    else:
+        value = bool(value)
+    setattr(plan, key, value)
+    if key == "interreflection":
+        plan.bounces = max(plan.bounces, 1) if value else 0
+    if key == "bounces":
+        plan.interreflection = value > 0
+    if key == "translucency" and value:
+        plan.two_sided = True
+    # bounces are reported under interreflection: one line per decision
+    shown = "interreflection" if key == "bounces" else key
+    reasons[shown] = f"{key} = {value}: forced by flag (overrides the plan)"
+    plan.forced.append(shown)
+
+
+def format_plan(plan: EffectPlan) -> str:
+    """Human-readable plan, one line per decision."""
+    lines = [f"effects: {', '.join(plan.effects()) or 'none'}"]
+    order = ("shadowing", "translucency", "interreflection", "two_sided", "bands", "samples",
+             "per_texel", "sun")
+    for key in order:
+        if key in plan.reasons:
+            mark = " (forced)" if key in plan.forced else ""
+            lines.append(f"  {key:16s} {plan.reasons[key]}{mark}")
+    return "\n".join(lines)
