@@ -1,0 +1,352 @@
+"""Forest scenes: many baked plant assets instanced over a ground, lit by sun and sky (UsdLux).
+
+Layout (the renderer reads exactly this; see the cross-team contracts)::
+
+    /Forest                          Xform, defaultPrim, kind=assembly
+    /Forest/Ground                   Mesh, a W x D rectangle at y = 0 (+ margin), bound material
+    /Forest/Materials/Ground         UsdPreviewSurface
+    /Forest/Plants                   UsdGeomPointInstancer (protoIndices, positions,
+                                     orientations (about +Y), scales)
+    /Forest/Plants/Prototypes/<name> Xform referencing one asset file (its defaultPrim)
+    /Forest/Lights/Sun               UsdLuxDistantLight: intensity, angle 0.53 deg, -Z axis
+                                     along the sunlight (from the sun), plantbake:date/time/
+                                     latitude/weather
+    /Forest/Lights/Sky               UsdLuxDomeLight: inputs:texture:file (HDR lat-long) when an
+                                     environment is given, else the same plantbake:* daylight
+                                     attributes and plantbake:sky:model = "preetham"
+
+Positions are a seeded Poisson-disk sample (Bridson 2007) of the area, so plants never stand
+closer than ``min_spacing``: when it is not given it is derived from the count and the area
+(the densest spacing that still yields ``count`` points), and thinned at random to ``count``.
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import InputError, SettingsError
+
+WEATHERS = ("clear", "hazy", "overcast")
+SUN_ANGLE_DEG = 0.53
+
+
+@dataclass
+class ForestSettings:
+    """count: instances; area: (W, D) metres along X and Z, centred on the origin; seed: RNG;
+    min_spacing: metres between plants (None = derived from count and area);
+    rotation: random rotation about +Y; scale_jitter: scales uniform in [1-j, 1+j];
+    date 'YYYY-MM-DD', time 'HH:MM' (local solar), latitude degrees, weather;
+    environment: HDR lat-long file for the DomeLight (EXR/HDR), else the analytic sky;
+    sun_intensity / sky_intensity: override the weather defaults.
+    """
+
+    count: int = 100
+    area: tuple[float, float] = (50.0, 50.0)
+    seed: int = 0
+    min_spacing: float | None = None
+    rotation: bool = True
+    scale_jitter: float = 0.15
+    date: str = "2026-06-21"
+    time: str = "12:00"
+    latitude: float = 48.0
+    longitude: float | None = None
+    weather: str = "clear"
+    environment: str | None = None
+    sun_intensity: float | None = None
+    sky_intensity: float | None = None
+    ground_margin: float = 0.1
+    ground_color: tuple[float, float, float] = (0.18, 0.15, 0.10)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.count, bool) or not isinstance(self.count, (int, np.integer)) \
+                or not 0 <= self.count <= 10_000_000:
+            raise SettingsError(f"count must be an integer in 0..10000000, got {self.count!r}")
+        try:
+            w, d = (float(x) for x in self.area)
+        except (TypeError, ValueError):
+            raise SettingsError(f"area must be two numbers W,D, got {self.area!r}") from None
+        if not (math.isfinite(w) and math.isfinite(d) and 0 < w <= 1e6 and 0 < d <= 1e6):
+            raise SettingsError(f"area must be positive metres (<= 1e6), got {w:g},{d:g}")
+        self.area = (w, d)
+        if self.min_spacing is not None and not (0 < float(self.min_spacing) < max(w, d)):
+            raise SettingsError(f"min_spacing must be in (0, {max(w, d):g}), got {self.min_spacing}")
+        if not 0.0 <= float(self.scale_jitter) < 1.0:
+            raise SettingsError(f"scale_jitter must be in [0, 1), got {self.scale_jitter}")
+        if self.weather not in WEATHERS:
+            raise SettingsError(f"unknown weather '{self.weather}' (use {', '.join(WEATHERS)})")
+        if not -90.0 <= float(self.latitude) <= 90.0:
+            raise SettingsError(f"latitude must be in -90..90, got {self.latitude}")
+        _check_time(self.time)
+        _check_date(self.date)
+        for n in ("sun_intensity", "sky_intensity"):
+            v = getattr(self, n)
+            if v is not None and not (math.isfinite(float(v)) and float(v) >= 0):
+                raise SettingsError(f"{n} must be a non-negative number, got {v}")
+
+
+def _check_time(t: str) -> None:
+    try:
+        hh, mm = str(t).split(":")
+        ok = 0 <= int(hh) <= 24 and 0 <= int(mm) < 60 and not (int(hh) == 24 and int(mm))
+    except ValueError:
+        ok = False
+    if not ok:
+        raise SettingsError(f"time must be 'HH:MM' (00:00..24:00), got {t!r}")
+
+
+def _check_date(d: str) -> None:
+    import datetime
+
+    try:
+        datetime.date.fromisoformat(str(d))
+    except ValueError:
+        raise SettingsError(f"date must be 'YYYY-MM-DD', got {d!r}") from None
+
+
+# --------------------------------------------------------------------------------------------
+# positions
+
+
+def poisson_disk(width: float, depth: float, radius: float, rng: np.random.Generator,
+                 k: int = 30) -> np.ndarray:
+    """Bridson's Poisson-disk sampling of [-W/2, W/2] x [-D/2, D/2]: (N, 2) points, every pair
+    at least ``radius`` apart. The k candidates around an active point are tested as one numpy
+    batch against the points in the grid cells near it (cell = r/sqrt(2), one point per cell)."""
+    cell = radius / math.sqrt(2.0)
+    gw, gd = max(1, int(math.ceil(width / cell))), max(1, int(math.ceil(depth / cell)))
+    grid = np.full((gw + 10, gd + 10), -1, np.int64)  # 5 cells of padding on each side
+    cap = int(1.2 * width * depth / (radius * radius)) + 16
+    pts = np.zeros((cap, 2))
+    n = 0
+
+    def insert(p):
+        nonlocal n
+        grid[5 + min(int(p[0] / cell), gw - 1), 5 + min(int(p[1] / cell), gd - 1)] = n
+        pts[n] = p
+        n += 1
+
+    insert(rng.uniform((0, 0), (width, depth)))
+    active = [0]
+    r2 = radius * radius
+    while active:
+        j = int(rng.integers(len(active)))
+        base = pts[active[j]]
+        ang = rng.uniform(0, 2 * math.pi, k)
+        rad = radius * np.sqrt(rng.uniform(1.0, 4.0, k))  # uniform area in the annulus [r, 2r]
+        cand = base + np.stack([np.cos(ang) * rad, np.sin(ang) * rad], 1)
+        ok = (cand[:, 0] >= 0) & (cand[:, 0] < width) & (cand[:, 1] >= 0) & (cand[:, 1] < depth)
+        gx, gz = 5 + int(base[0] / cell), 5 + int(base[1] / cell)
+        near = grid[gx - 5:gx + 6, gz - 5:gz + 6]  # candidates lie within 2r (< 3 cells) + r
+        near = near[near >= 0]
+        if near.size:
+            d2 = np.sum((cand[:, None, :] - pts[near][None, :, :]) ** 2, axis=2)
+            ok &= np.all(d2 >= r2, axis=1)
+        hit = np.flatnonzero(ok)
+        if hit.size:
+            insert(cand[hit[0]])
+            active.append(n - 1)
+        else:
+            active[j] = active[-1]
+            active.pop()
+    return pts[:n] - np.array([width / 2.0, depth / 2.0])
+
+
+def scatter(count: int, area: tuple[float, float], seed: int = 0,
+            min_spacing: float | None = None) -> tuple[np.ndarray, float]:
+    """(count, 2) well-spaced XZ positions and the spacing used. With no spacing given, start
+    at the spacing of a maximal Poisson-disk packing for ``count`` points (Bridson reaches a density of
+    ~0.65/r^2) and shrink until there are enough points, then thin at random to ``count``."""
+    rng = np.random.default_rng(seed)
+    w, d = area
+    if count == 0:
+        return np.zeros((0, 2)), float(min_spacing or 0.0)
+    r = float(min_spacing) if min_spacing else math.sqrt(0.6 * w * d / count)
+    for _ in range(40):
+        pts = poisson_disk(w, d, r, rng)
+        if len(pts) >= count:
+            pick = rng.choice(len(pts), count, replace=False)
+            return pts[np.sort(pick)], r
+        if min_spacing:
+            raise SettingsError(f"only {len(pts)} plants fit {w:g} x {d:g} m at spacing "
+                                f"{r:g} m; asked for {count}")
+        r *= 0.85
+    raise SettingsError(f"cannot place {count} plants in {w:g} x {d:g} m")
+
+
+# --------------------------------------------------------------------------------------------
+# the scene
+
+
+def make_forest(asset_paths, out_path: str | Path, settings: ForestSettings | None = None) -> Path:
+    """Write a forest scene (layout in the module docstring) to ``out_path`` (.usda/.usdc/.usd)
+    and return it. Assets are referenced by paths relative to the scene file."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
+
+    settings = settings or ForestSettings()
+    out_path = Path(out_path)
+    if out_path.suffix not in (".usda", ".usdc", ".usd"):
+        raise SettingsError(f"forest output must end in .usda, .usdc or .usd, got '{out_path.name}'", out_path)
+    assets = [Path(p) for p in asset_paths]
+    if settings.count > 0 and not assets:
+        raise SettingsError("a forest with plants needs at least one asset")
+    protos = _prototype_names(assets)
+    env = None
+    if settings.environment:
+        env = Path(settings.environment)
+        if not env.is_file():
+            raise InputError("environment map not found", env)
+        if env.suffix.lower() not in (".exr", ".hdr"):
+            raise InputError("environment map must be an .exr or .hdr lat-long image", env)
+
+    xz, spacing = scatter(settings.count, settings.area, settings.seed, settings.min_spacing)
+    rng = np.random.default_rng([settings.seed, 1])
+    n = len(xz)
+    proto_idx = rng.integers(0, max(len(assets), 1), n).astype(np.int32)
+    theta = rng.uniform(0.0, 2 * math.pi, n) if settings.rotation else np.zeros(n)
+    j = float(settings.scale_jitter)
+    s = rng.uniform(1.0 - j, 1.0 + j, n)
+
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_path.with_name(f".{out_path.stem}.tmp{os.getpid()}{out_path.suffix}")
+    layer = Sdf.Layer.CreateNew(str(tmp))
+    stage = Usd.Stage.Open(layer)
+    try:
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+        root = UsdGeom.Xform.Define(stage, "/Forest")
+        stage.SetDefaultPrim(root.GetPrim())
+        Usd.ModelAPI(root).SetKind("assembly")
+        _custom(root.GetPrim(), "plantbake:seed", Sdf.ValueTypeNames.Int, int(settings.seed))
+        _custom(root.GetPrim(), "plantbake:minSpacing", Sdf.ValueTypeNames.Double, float(spacing))
+        _custom(root.GetPrim(), "plantbake:area", Sdf.ValueTypeNames.Double2, Gf.Vec2d(*settings.area))
+
+        # ground
+        UsdGeom.Scope.Define(stage, "/Forest/Materials")
+        gmat = UsdShade.Material.Define(stage, "/Forest/Materials/Ground")
+        surf = UsdShade.Shader.Define(stage, "/Forest/Materials/Ground/Surface")
+        surf.CreateIdAttr("UsdPreviewSurface")
+        surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*settings.ground_color))
+        surf.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+        gmat.CreateSurfaceOutput().ConnectToSource(surf.CreateOutput("surface", Sdf.ValueTypeNames.Token))
+        hw = settings.area[0] * (0.5 + settings.ground_margin)
+        hd = settings.area[1] * (0.5 + settings.ground_margin)
+        ground = UsdGeom.Mesh.Define(stage, "/Forest/Ground")
+        gp = np.array([[-hw, 0, hd], [hw, 0, hd], [hw, 0, -hd], [-hw, 0, -hd]], np.float32)
+        ground.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(gp))
+        ground.CreateFaceVertexCountsAttr([4])
+        ground.CreateFaceVertexIndicesAttr([0, 1, 2, 3])  # counter-clockwise seen from +Y
+        ground.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(np.tile([0, 1, 0], (4, 1)).astype(np.float32)))
+        ground.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+        ground.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        ground.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([gp.min(0), gp.max(0)])))
+        UsdShade.MaterialBindingAPI.Apply(ground.GetPrim()).Bind(gmat)
+
+        # plants
+        inst = UsdGeom.PointInstancer.Define(stage, "/Forest/Plants")
+        UsdGeom.Scope.Define(stage, "/Forest/Plants/Prototypes")
+        targets = []
+        for name, asset in zip(protos, assets):
+            proto = UsdGeom.Xform.Define(stage, f"/Forest/Plants/Prototypes/{name}")
+            rel = os.path.relpath(asset.resolve(), out_path.resolve().parent)
+            proto.GetPrim().GetReferences().AddReference(Path(rel).as_posix())
+            targets.append(proto.GetPath())
+        inst.CreatePrototypesRel().SetTargets(targets)
+        inst.CreateProtoIndicesAttr(Vt.IntArray.FromNumpy(proto_idx))
+        pos = np.zeros((n, 3), np.float32)
+        pos[:, 0], pos[:, 2] = xz[:, 0], xz[:, 1]
+        inst.CreatePositionsAttr(Vt.Vec3fArray.FromNumpy(pos))
+        quats = [Gf.Quath(float(math.cos(t / 2)), Gf.Vec3h(0.0, float(math.sin(t / 2)), 0.0))
+                 for t in theta]
+        inst.CreateOrientationsAttr(Vt.QuathArray(quats))
+        inst.CreateScalesAttr(Vt.Vec3fArray.FromNumpy(np.repeat(s[:, None], 3, 1).astype(np.float32)))
+
+        _lights(stage, settings, env, out_path)
+        layer.Save()
+    except BaseException:
+        if tmp.exists():
+            tmp.unlink()
+        raise
+    os.replace(tmp, out_path)
+    return out_path
+
+
+def _prototype_names(assets: list[Path]) -> list[str]:
+    from pxr import Sdf, Tf
+
+    names: list[str] = []
+    for a in assets:
+        if not a.is_file():
+            raise InputError("asset not found", a)
+        layer = Sdf.Layer.FindOrOpen(str(a))
+        if layer is None:
+            raise InputError("not a readable USD layer", a)
+        if not layer.defaultPrim:
+            raise InputError("asset has no defaultPrim to reference", a)
+        base = Tf.MakeValidIdentifier(layer.defaultPrim or a.stem)
+        name, i = base, 1
+        while name in names:
+            name = f"{base}_{i}"
+            i += 1
+        names.append(name)
+    return names
+
+
+def _custom(prim, name, type_name, value):
+    prim.CreateAttribute(name, type_name, custom=True).Set(value)
+
+
+def _lights(stage, settings: ForestSettings, env: Path | None, out_path: Path) -> None:
+    """Sun (DistantLight) and sky (DomeLight) from pipeline.daylight. Intensities are
+    photometric like the daylight model: the sun's intensity is its illuminance in klux
+    perpendicular to its rays (colour = its normalised linear RGB), the dome's a scale on the
+    model's (or the texture's) radiance."""
+    from pxr import Gf, Sdf, UsdGeom, UsdLux
+
+    from pipeline.daylight import sky_parameters
+
+    UsdGeom.Scope.Define(stage, "/Forest/Lights")
+    params = sky_parameters(date=settings.date, time=settings.time, latitude=settings.latitude,
+                            longitude=settings.longitude, weather=settings.weather)
+    d = np.asarray(params.sun_direction, np.float64)
+    rgb = np.asarray(params.sun_irradiance, np.float64)
+    lum = float(rgb @ np.array([0.2126, 0.7152, 0.0722]))
+    sun = UsdLux.DistantLight.Define(stage, "/Forest/Lights/Sun")
+    sun.CreateIntensityAttr(float(settings.sun_intensity if settings.sun_intensity is not None else lum))
+    if lum > 0:
+        sun.CreateColorAttr(Gf.Vec3f(*(rgb / lum).tolist()))
+    sun.CreateAngleAttr(SUN_ANGLE_DEG)
+    # the light shines along its local -Z: rotate +Z onto the direction to the sun
+    q = Gf.Rotation(Gf.Vec3d(0, 0, 1), Gf.Vec3d(*d.tolist())).GetQuat()
+    UsdGeom.Xformable(sun).AddOrientOp(UsdGeom.XformOp.PrecisionFloat).Set(Gf.Quatf(q))
+    _daylight_attrs(sun.GetPrim(), settings)
+    _custom(sun.GetPrim(), "plantbake:sunDirection", Sdf.ValueTypeNames.Double3, Gf.Vec3d(*d.tolist()))
+    _custom(sun.GetPrim(), "plantbake:units", Sdf.ValueTypeNames.String, "klux")
+
+    sky = UsdLux.DomeLight.Define(stage, "/Forest/Lights/Sky")
+    sky.CreateIntensityAttr(float(settings.sky_intensity if settings.sky_intensity is not None else 1.0))
+    if env is not None:
+        rel = os.path.relpath(env.resolve(), out_path.resolve().parent)
+        sky.CreateTextureFileAttr(Sdf.AssetPath(Path(rel).as_posix()))
+        sky.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
+    else:
+        _daylight_attrs(sky.GetPrim(), settings)
+        # 'preetham' for clear/hazy; the daylight model uses the CIE overcast sky for overcast
+        _custom(sky.GetPrim(), "plantbake:sky:model", Sdf.ValueTypeNames.String, params.model)
+        _custom(sky.GetPrim(), "plantbake:sky:turbidity", Sdf.ValueTypeNames.Double, float(params.turbidity))
+        _custom(sky.GetPrim(), "plantbake:sky:skyScale", Sdf.ValueTypeNames.Double, float(params.sky_scale))
+        _custom(sky.GetPrim(), "plantbake:units", Sdf.ValueTypeNames.String, "kcd/m^2")
+
+
+def _daylight_attrs(prim, settings: ForestSettings) -> None:
+    from pxr import Sdf
+
+    _custom(prim, "plantbake:date", Sdf.ValueTypeNames.String, str(settings.date))
+    _custom(prim, "plantbake:time", Sdf.ValueTypeNames.String, str(settings.time))
+    _custom(prim, "plantbake:latitude", Sdf.ValueTypeNames.Double, float(settings.latitude))
+    if settings.longitude is not None:
+        _custom(prim, "plantbake:longitude", Sdf.ValueTypeNames.Double, float(settings.longitude))
+    _custom(prim, "plantbake:weather", Sdf.ValueTypeNames.String, settings.weather)

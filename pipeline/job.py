@@ -1,0 +1,380 @@
+"""The whole bake of one plant: load -> cleanup -> plan -> transfer -> cluster -> bake -> export,
+with per-stage seconds and peak memory, published atomically as ``OUTDIR/<name>/``.
+
+Memory figures: for each stage the peak resident set size (RSS) of this process while the stage
+ran, read from ``VmHWM`` in ``/proc/self/status`` after resetting the high-water mark by writing
+"5" to ``/proc/self/clear_refs`` before the stage (Linux >= 4.0). Where the reset is not allowed,
+the figure is the process peak so far (``ru_maxrss``), which can only over-state a stage; the
+manifest says which (``memory_method``). Worker subprocesses, if a stage uses any, are counted
+through ``RUSAGE_CHILDREN``. tracemalloc is not used: it slows numpy-heavy code several-fold and
+misses memory allocated outside Python's allocator (OpenCL, Embree, OpenImageIO).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import resource
+import secrets
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from pipeline import __version__
+from pipeline.errors import InputError, PlantbakeError, SettingsError
+
+STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "export")
+
+# stage name -> (module, settings class); instantiated from the JobSettings dicts at run time
+_STAGE_SETTINGS = {
+    "load": ("pipeline.load", "LoadSettings"),
+    "cleanup": ("pipeline.cleanup", "CleanupSettings"),
+    "transfer": ("pipeline.transfer", "TransferSettings"),
+    "cluster": ("pipeline.cluster", "ClusterSettings"),
+    "bake": ("pipeline.bake", "BakeSettings"),
+    "export": ("pipeline.export", "ExportSettings"),
+}
+
+Progress = Callable[[str, str, dict], None]  # (stage, event 'start'|'done', info)
+
+
+@dataclass
+class JobSettings:
+    """Everything a bake is run with, as plain JSON (``to_dict`` / ``from_dict``).
+
+    quality: preset name (pipeline.plan.QUALITY_PRESETS); scene: scene profile path or None;
+    force: plan overrides ({"bands": 4, "translucency": False}, pipeline.plan.FORCEABLE);
+    load/cleanup/transfer/cluster/bake/export: keyword overrides of each stage's settings
+    dataclass (unknown keys are an error); name: asset name (default: the input's stem);
+    contact_sheet: also write a contact sheet image when the renderer is available.
+    """
+
+    quality: str = "default"
+    scene: str | None = None
+    force: dict[str, Any] = field(default_factory=dict)
+    load: dict[str, Any] = field(default_factory=dict)
+    cleanup: dict[str, Any] = field(default_factory=dict)
+    transfer: dict[str, Any] = field(default_factory=dict)
+    cluster: dict[str, Any] = field(default_factory=dict)
+    bake: dict[str, Any] = field(default_factory=dict)
+    export: dict[str, Any] = field(default_factory=dict)
+    name: str | None = None
+    contact_sheet: bool = False
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        from pipeline.plan import FORCEABLE, QUALITY_PRESETS
+
+        if self.quality not in QUALITY_PRESETS:
+            raise SettingsError(f"unknown quality '{self.quality}' (use {', '.join(QUALITY_PRESETS)})")
+        if self.scene is not None and not isinstance(self.scene, str):
+            raise SettingsError(f"scene must be a file path, got {self.scene!r}")
+        if self.name is not None and (not isinstance(self.name, str) or not self.name.strip()):
+            raise SettingsError(f"name must be a non-empty string, got {self.name!r}")
+        if not isinstance(self.force, dict):
+            raise SettingsError(f"force must be a mapping, got {type(self.force).__name__}")
+        bad = sorted(set(self.force) - set(FORCEABLE))
+        if bad:
+            raise SettingsError(f"cannot force {bad} (forceable: {', '.join(FORCEABLE)})")
+        _check_plain("force", self.force)
+        _check_force_values(self.force)
+        for stage in _STAGE_SETTINGS:
+            d = getattr(self, stage)
+            if not isinstance(d, dict):
+                raise SettingsError(f"{stage} settings must be a mapping, got {type(d).__name__}")
+            _check_plain(stage, d)
+
+    # ---- plain JSON
+    def to_dict(self) -> dict[str, Any]:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None) -> "JobSettings":
+        if d is None:
+            return cls()
+        if isinstance(d, JobSettings):
+            return d
+        if not isinstance(d, dict):
+            raise SettingsError(f"job settings must be a JSON object, got {type(d).__name__}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise SettingsError(f"unknown job settings {unknown} (known: {', '.join(sorted(names))})")
+        return cls(**{k: (dict(v) if isinstance(v, dict) else v) for k, v in d.items()})
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> "JobSettings":
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise InputError("settings file not found", path) from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise InputError(f"not a valid JSON settings file ({exc})", path) from None
+        try:
+            return cls.from_dict(data)
+        except SettingsError as exc:
+            raise SettingsError(exc.message, path) from None
+
+    def stage_settings(self, stage: str, **defaults: Any):
+        """The settings dataclass of a stage: ``defaults`` (derived from the plan), then this
+        job's overrides. Unknown keys and values the class rejects are SettingsErrors."""
+        import importlib
+
+        module, cls_name = _STAGE_SETTINGS[stage]
+        cls = getattr(importlib.import_module(module), cls_name)
+        overrides = getattr(self, stage)
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(overrides) - known)
+        if unknown:
+            raise SettingsError(f"unknown {stage} settings {unknown} (known: {', '.join(sorted(known))})")
+        kwargs = {k: v for k, v in defaults.items() if k in known}
+        kwargs.update(overrides)
+        try:
+            if stage == "transfer" and "plan" in defaults and hasattr(cls, "from_plan"):
+                return cls.from_plan(defaults["plan"], **overrides)
+            return cls(**kwargs)
+        except SettingsError:
+            raise
+        except (TypeError, ValueError) as exc:
+            raise SettingsError(f"bad {stage} settings: {exc}") from None
+
+
+def _check_plain(where: str, d: dict) -> None:
+    """Values must be plain JSON (str, bool, finite numbers, lists, dicts)."""
+
+    def walk(v, key):
+        if v is None or isinstance(v, (str, bool)):
+            return
+        if isinstance(v, (int, float)):
+            if not math.isfinite(v):
+                raise SettingsError(f"{where}.{key} must be finite, got {v}")
+            return
+        if isinstance(v, (list, tuple)):
+            for x in v:
+                walk(x, key)
+            return
+        if isinstance(v, dict):
+            for k, x in v.items():
+                if not isinstance(k, str):
+                    raise SettingsError(f"{where}.{key}: keys must be strings")
+                walk(x, f"{key}.{k}")
+            return
+        raise SettingsError(f"{where}.{key} is not plain JSON ({type(v).__name__})")
+
+    for k, v in d.items():
+        if not isinstance(k, str):
+            raise SettingsError(f"{where}: keys must be strings")
+        walk(v, k)
+
+
+def _check_force_values(force: dict) -> None:
+    limits = {"bands": (1, 8), "samples": (1, 1 << 20), "bounces": (0, 8)}
+    for key, (lo, hi) in limits.items():
+        if key in force:
+            v = force[key]
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise SettingsError(f"force.{key} must be an integer in {lo}..{hi}, got {v!r}")
+
+
+@dataclass
+class StageCost:
+    seconds: float
+    peak_rss_mb: float
+
+
+@dataclass
+class BakeResult:
+    """What a bake produced: the published asset and its cost."""
+
+    name: str
+    asset_dir: Path
+    usda_path: Path
+    manifest: dict[str, Any]
+    stages: dict[str, StageCost]
+    seconds: float
+    warnings: list[str]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "asset_dir": str(self.asset_dir),
+                "usda_path": str(self.usda_path), "seconds": self.seconds,
+                "stages": {k: dataclasses.asdict(v) for k, v in self.stages.items()},
+                "statistics": self.manifest.get("statistics", {}), "warnings": self.warnings}
+
+
+class _Meter:
+    """Per-stage wall seconds and peak RSS (see module docstring)."""
+
+    def __init__(self) -> None:
+        self.method = "VmHWM after clear_refs reset"
+        try:
+            with open("/proc/self/clear_refs", "w") as fh:
+                fh.write("5")
+            self._hwm()
+        except OSError:
+            self.method = "ru_maxrss (process peak so far)"
+
+    @staticmethod
+    def _hwm() -> float:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1]) / 1024.0
+        raise OSError("no VmHWM")
+
+    def reset(self) -> None:
+        if self.method.startswith("VmHWM"):
+            try:
+                with open("/proc/self/clear_refs", "w") as fh:
+                    fh.write("5")
+            except OSError:
+                self.method = "ru_maxrss (process peak so far)"
+        self._children0 = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+
+    def peak_mb(self) -> float:
+        if self.method.startswith("VmHWM"):
+            own = self._hwm()
+        else:
+            own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+        # a child's peak counts only when a new, higher child peak appeared in this stage
+        return own + (children if children > self._children0 else 0.0)
+
+
+def bake_asset(input_path: str | Path, outdir: str | Path,
+               settings: JobSettings | dict | None = None,
+               progress: Progress | None = None) -> BakeResult:
+    """Bake one plant file into ``outdir/<name>/`` (replacing an older asset of that name
+    atomically). On any error nothing is left behind: the temporary folder is removed."""
+    t_all = time.perf_counter()
+    settings = JobSettings.from_dict(settings) if not isinstance(settings, JobSettings) else settings
+    input_path = Path(input_path)
+    if not input_path.is_file():
+        raise InputError("input file not found", input_path)
+    outdir = Path(outdir)
+    if outdir.exists() and not outdir.is_dir():
+        raise InputError("output path exists and is not a folder", outdir)
+
+    from pipeline.export import ExportSettings, asset_name, export_asset, file_sha256
+    from pipeline.plan import DEFAULT_PROFILE, load_scene_profile
+
+    profile = load_scene_profile(settings.scene) if settings.scene else DEFAULT_PROFILE
+    name = settings.name or input_path.stem
+    try:
+        from pxr import Tf
+
+        name = Tf.MakeValidIdentifier(name)
+    except ImportError:
+        pass
+
+    meter = _Meter()
+    costs: dict[str, StageCost] = {}
+
+    def run(stage: str, fn, *args, **kwargs):
+        if progress:
+            progress(stage, "start", {})
+        meter.reset()
+        t0 = time.perf_counter()
+        out = fn(*args, **kwargs)
+        costs[stage] = StageCost(round(time.perf_counter() - t0, 4), round(meter.peak_mb(), 1))
+        if progress:
+            progress(stage, "done", dataclasses.asdict(costs[stage]))
+        return out
+
+    outdir.mkdir(parents=True, exist_ok=True)
+    tmp = outdir / f".tmp-{name}-{secrets.token_hex(4)}"
+    try:
+        from pipeline import bake as bake_mod
+        from pipeline import cleanup as cleanup_mod
+        from pipeline import cluster as cluster_mod
+        from pipeline import load as load_mod
+        from pipeline import transfer as transfer_mod
+        from pipeline.plan import make_plan
+
+        sha = file_sha256(input_path)
+        plant = run("load", load_mod.load_plant, input_path, settings.stage_settings("load"))
+        plant.source_sha256 = plant.source_sha256 or sha
+        plant.source = plant.source or input_path
+        plant = run("cleanup", cleanup_mod.cleanup_plant, plant, settings.stage_settings("cleanup"))
+        if plant.n_faces == 0:
+            raise InputError("no faces left after cleanup: nothing to bake", input_path)
+        plan = run("plan", make_plan, plant, profile, settings.quality, settings.force or None)
+        tsettings = settings.stage_settings("transfer", plan=plan)
+        transfer = run("transfer", transfer_mod.compute_transfer, plant, tsettings)
+        cloud = run("cluster", cluster_mod.cluster_plant, plant,
+                    settings.stage_settings("cluster", **_plan_defaults(plan)))
+        baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud,
+                    settings.stage_settings("bake", **_plan_defaults(plan)))
+        warnings = list(map(str, plant.warnings))
+        for art in (transfer, cloud, baked):
+            warnings += [str(w) for w in (getattr(art, "stats", {}) or {}).get("warnings", [])]
+        extra = {
+            "input": {"path": str(input_path.resolve()), "sha256": sha,
+                      "bytes": input_path.stat().st_size},
+            "settings": settings.to_dict(),
+            "scene_profile": profile.to_dict(),
+            "memory_method": meter.method,
+            "warnings": warnings,
+        }
+        esettings = settings.stage_settings("export", name=name, manifest_extra=extra)
+        if esettings.name is None:
+            esettings.name = name
+        esettings.manifest_extra = {**extra, **(esettings.manifest_extra or {})}
+        usda = run("export", export_asset, plant, transfer, cloud, baked, plan, esettings, tmp)
+        stages = {k: dataclasses.asdict(v) for k, v in costs.items()}
+        total = round(time.perf_counter() - t_all, 3)
+        from pipeline.export import update_manifest
+
+        manifest = update_manifest(tmp, stages=stages, seconds_total=total,
+                                   peak_rss_mb=max(c.peak_rss_mb for c in costs.values()))
+        if settings.contact_sheet:
+            _contact_sheet(tmp, usda, warnings)
+        final = outdir / name
+        _publish(tmp, final)
+    except BaseException as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, (PlantbakeError, KeyboardInterrupt, SystemExit)):
+            raise
+        if isinstance(exc, MemoryError):
+            raise PlantbakeError("out of memory during the bake", input_path, transient=True) from exc
+        raise
+    return BakeResult(name=name, asset_dir=final, usda_path=final / usda.name, manifest=manifest,
+                      stages=costs, seconds=total, warnings=manifest.get("warnings", []))
+
+
+def _plan_defaults(plan) -> dict[str, Any]:
+    """Keyword defaults the cluster/bake settings take from the plan (only matching fields
+    are used)."""
+    return {"bands": plan.bands, "sides": 2 if plan.two_sided else 1,
+            "per_texel": plan.per_texel, "plan": plan}
+
+
+def _publish(tmp: Path, final: Path) -> None:
+    """Rename the finished folder into place; an older asset is renamed away first (so a
+    reader sees either the old or the new asset, never a mixture), then removed."""
+    old = None
+    if final.exists():
+        old = final.with_name(f".old-{final.name}-{secrets.token_hex(4)}")
+        os.replace(final, old)
+    try:
+        os.replace(tmp, final)
+    except BaseException:
+        if old is not None:
+            os.replace(old, final)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _contact_sheet(asset_dir: Path, usda: Path, warnings: list[str]) -> None:
+    try:
+        from renderer.contact_sheet import contact_sheet  # written by the renderer's engineer
+    except ImportError:
+        warnings.append("contact sheet skipped: renderer.contact_sheet is not available")
+        return
+    contact_sheet(usda, asset_dir / "contact_sheet.png")
