@@ -46,7 +46,7 @@ class JobRecord:
     sent: int = 0                  # 1 once a message for the current token went to the broker
     sent_at: float = 0.0
     not_before: float = 0.0        # retry backoff: not dispatched before this time
-    lease_owner: str = ""
+    lease_owner: str = ""          # while running: the owner; once done: who did it
     lease_expires: float = 0.0
     heartbeat_at: float = 0.0
     error: str = ""
@@ -171,8 +171,7 @@ class Ledger:
         rec = self.get(job_id)
         ok = self._cas(job_id, {"state": "running", "token": token, "lease_owner": owner},
                        {"state": "done", "output_path": output_path, "result": result,
-                        "error": "", "cached": int(cached), "lease_owner": "",
-                        "lease_expires": 0.0, "finished_at": now, "updated_at": now})
+                        "error": "", "cached": int(cached), "lease_expires": 0.0, "finished_at": now, "updated_at": now})
         if ok and rec is not None:
             self._set_done_index(output_path, rec.content_hash, job_id)
         return ok

@@ -118,7 +118,9 @@ def _kind_fail(rec: JobRecord, stage: Path) -> tuple[Path, dict]:
 def _result_to_dict(result) -> dict:
     import dataclasses
 
-    if dataclasses.is_dataclass(result):
+    if hasattr(result, "to_dict"):
+        data = result.to_dict()
+    elif dataclasses.is_dataclass(result):
         data = dataclasses.asdict(result)
     elif isinstance(result, dict):
         data = dict(result)
