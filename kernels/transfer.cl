@@ -1,0 +1,149 @@
+// Monte Carlo SH transfer kernels. One work-item = one sample point; it casts all the point's
+// rays in turn (same origin, neighbouring directions: coherent, cache friendly) and keeps its SH
+// sums in private memory, so no atomics and no per-ray output.
+//
+// Per point p: frame rows (t, b, n) in frames[3p..3p+2]; origin pts[p]; flags[p] bit 0 = cast the
+// +n hemisphere, bit 1 = cast the -n hemisphere; src[p] = original id of the source triangle.
+// The shared local sample set samples[j] (cosine-weighted about +Z) maps to d = s.x t + s.y b + s.z n.
+// Outputs per point: A[p, c] = 1/N sum_j V(+d_j) Y_c(+d_j),  B[p, c] = 1/N sum_j V(-d_j) Y_c(-d_j),
+// vis[p] = (rays escaped +n, rays escaped -n).
+
+#define SCENE_ARGS                                                                              \
+    __global const float *nodes, __global const int *children, __global const float4 *tris,    \
+        __global const int2 *tri_info, __global const float2 *tri_uv,                           \
+        __global const int4 *mat_info, __global const float *mat_cutoff,                        \
+        __global const uchar *alpha
+
+#define SCENE_INIT                                                                              \
+    Scene scene;                                                                                \
+    scene.nodes = nodes; scene.children = children; scene.tris = tris;                          \
+    scene.tri_info = tri_info; scene.tri_uv = tri_uv; scene.mat_info = mat_info;                \
+    scene.mat_cutoff = mat_cutoff; scene.alpha = alpha;
+
+__kernel void transfer_direct(SCENE_ARGS, __global const float4 *pts, __global const float4 *frames,
+                              __global const int *flags, __global const int *src,
+                              __global const float4 *samples, int n_samples, int n_points,
+                              float tmax, __global float *out_a, __global float *out_b,
+                              __global int2 *out_vis) {
+    int p = get_global_id(0);
+    if (p >= n_points) return;
+    SCENE_INIT
+    float3 t = frames[3 * p].xyz, b = frames[3 * p + 1].xyz, n = frames[3 * p + 2].xyz;
+    float3 pos = pts[p].xyz;
+    int fl = flags[p];
+    int skip = src[p];
+    float3 o_front = offset_ray(pos, n);
+    float3 o_back = offset_ray(pos, -n);
+    float acc_a[PB_C], acc_b[PB_C], y[PB_C];
+    for (int c = 0; c < PB_C; ++c) acc_a[c] = acc_b[c] = 0.0f;
+    int vis_a = 0, vis_b = 0;
+    for (int j = 0; j < n_samples; ++j) {
+        float3 s = samples[j].xyz;
+        float3 d = normalize(s.x * t + s.y * b + s.z * n);
+        bool va = false, vb = false;
+        if (fl & 1) va = !occluded(&scene, o_front, d, tmax, skip);
+#ifdef PB_BACK
+        if (fl & 2) vb = !occluded(&scene, o_back, -d, tmax, skip);
+#endif
+        if (!(va || vb)) continue;
+        sh_eval(d, y);
+        if (va) {
+            ++vis_a;
+            for (int c = 0; c < PB_C; ++c) acc_a[c] += y[c];
+        }
+#ifdef PB_BACK
+        if (vb) {
+            ++vis_b;
+            // Y_lm(-d) = (-1)^l Y_lm(d)
+            for (int l = 0; l < PB_BANDS; ++l) {
+                float sg = (l & 1) ? -1.0f : 1.0f;
+                for (int m = -l; m <= l; ++m) acc_b[l * l + l + m] += sg * y[l * l + l + m];
+            }
+        }
+#endif
+    }
+    float inv_n = 1.0f / (float)max(n_samples, 1);
+    for (int c = 0; c < PB_C; ++c) {
+        out_a[p * PB_C + c] = acc_a[c] * inv_n;
+        out_b[p * PB_C + c] = acc_b[c] * inv_n;
+    }
+    out_vis[p] = (int2)(vis_a, vis_b);
+}
+
+// One interreflection bounce. For every ray that hits an opaque surface, gather the previous
+// bounce's transfer of the side it sees (barycentric over the hit face's vertices), times the
+// hit material's albedo per channel. prev: (V, 2, K, C) float; faces: (F, 3) ints (original ids);
+// two_sided_face[f] != 0 when the back of face f reflects light (double-sided or translucent).
+// Outputs per point: IA[p, k, c] (rays about +n), IB[p, k, c] (rays about -n), 1/N sums.
+__kernel void transfer_bounce(SCENE_ARGS, __global const float4 *pts, __global const float4 *frames,
+                              __global const int *flags, __global const int *src,
+                              __global const float4 *samples, int n_samples, int n_points,
+                              float tmax, __global const int *faces,
+                              __global const int *face_mat, __global const uchar *face_back,
+                              __global const float4 *albedo, __global const float *prev,
+                              __global float *out_ia, __global float *out_ib) {
+    int p = get_global_id(0);
+    if (p >= n_points) return;
+    SCENE_INIT
+    float3 t = frames[3 * p].xyz, b = frames[3 * p + 1].xyz, n = frames[3 * p + 2].xyz;
+    float3 pos = pts[p].xyz;
+    int fl = flags[p];
+    int skip = src[p];
+    const int KC = PB_CHANNELS * PB_C;
+    float acc[2 * PB_CHANNELS * PB_C];
+    for (int i = 0; i < 2 * KC; ++i) acc[i] = 0.0f;
+    for (int j = 0; j < n_samples; ++j) {
+        float3 s = samples[j].xyz;
+        float3 d0 = normalize(s.x * t + s.y * b + s.z * n);
+        for (int hemi = 0; hemi < 2; ++hemi) {
+            if (!(fl & (1 << hemi))) continue;
+            float3 d = hemi ? -d0 : d0;
+            float3 o = offset_ray(pos, hemi ? -n : n);
+            Hit h = closest_hit(&scene, o, d, tmax, skip);
+            if (h.prim < 0) continue;
+            int f = tri_info[h.prim].x;
+            float3 ng = cross(tris[3 * h.prim + 1].xyz, tris[3 * h.prim + 2].xyz);
+            int side = dot(ng, d) < 0.0f ? 0 : 1;  // ray arrives at the front when it opposes Ng
+            if (side == 1 && !face_back[f]) continue;
+            float4 alb = albedo[face_mat[f]];
+            float w0 = 1.0f - h.u - h.v;
+            int i0 = faces[3 * f], i1 = faces[3 * f + 1], i2 = faces[3 * f + 2];
+            __global const float *p0 = prev + (i0 * 2 + side) * KC;
+            __global const float *p1 = prev + (i1 * 2 + side) * KC;
+            __global const float *p2 = prev + (i2 * 2 + side) * KC;
+            float *dst = acc + hemi * KC;
+            for (int k = 0; k < PB_CHANNELS; ++k) {
+                float a = (k == 0) ? alb.x : ((k == 1) ? alb.y : alb.z);
+                for (int c = 0; c < PB_C; ++c) {
+                    int q = k * PB_C + c;
+                    dst[q] += a * (w0 * p0[q] + h.u * p1[q] + h.v * p2[q]);
+                }
+            }
+        }
+    }
+    float inv_n = 1.0f / (float)max(n_samples, 1);
+    for (int i = 0; i < KC; ++i) {
+        out_ia[p * KC + i] = acc[i] * inv_n;
+        out_ib[p * KC + i] = acc[KC + i] * inv_n;
+    }
+}
+
+// Plain visibility of explicit rays (benchmarks, backend cross-checks): hit[i] = 1 if occluded.
+__kernel void occlusion_rays(SCENE_ARGS, __global const float4 *orig, __global const float4 *dirs,
+                             int n_rays, float tmax, __global uchar *hit) {
+    int i = get_global_id(0);
+    if (i >= n_rays) return;
+    SCENE_INIT
+    hit[i] = occluded(&scene, orig[i].xyz, dirs[i].xyz, tmax, -1) ? 1 : 0;
+}
+
+// Closest hit of explicit rays: original triangle id (-1 none), t, u, v.
+__kernel void closest_rays(SCENE_ARGS, __global const float4 *orig, __global const float4 *dirs,
+                           int n_rays, float tmax, __global int *prim, __global float4 *tuv) {
+    int i = get_global_id(0);
+    if (i >= n_rays) return;
+    SCENE_INIT
+    Hit h = closest_hit(&scene, orig[i].xyz, dirs[i].xyz, tmax, -1);
+    prim[i] = h.prim >= 0 ? tri_info[h.prim].x : -1;
+    tuv[i] = (float4)(h.t, h.u, h.v, 0.0f);
+}

@@ -1,0 +1,227 @@
+"""Host BVH build (numpy-vectorised): Morton-ordered binary LBVH, collapsed to an 8-wide BVH.
+
+Build: triangles are sorted by a 63-bit Morton code of their centroids; every node covers a
+contiguous range of the sorted triangles and is split where the highest differing Morton bit
+flips (Karras 2012's split, found with one vectorised ``searchsorted`` per level). Node bounds
+come from range reductions over the sorted triangle boxes, one ``reduceat`` per level.
+
+Collapse: each wide node takes the binary children of its binary node and greedily opens the
+child of largest surface area until it has 8 children (vectorised over all nodes of a level).
+
+Layout for SIMD-over-children traversal (kernels/bvh.h): ``boxes (N, 6, 8) float32`` rows
+lo_x, hi_x, lo_y, hi_y, lo_z, hi_z over the 8 child slots (an empty slot has lo=+1e30,
+hi=-1e30, which a sign-selected slab test always misses); ``children (N, 8) int32``: >= 0 a wide
+node index, < 0 a leaf ``-(start << 3 | (count - 1)) - 1`` over ``prim_order``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+WIDTH = 8
+EMPTY_LO = np.float32(1e30)
+EMPTY_HI = np.float32(-1e30)
+MAX_LEAF = 8  # count is stored in 3 bits
+
+
+@dataclass
+class WideBVH:
+    """8-wide BVH over triangles. prim_order (M,) int32: original triangle ids in leaf order
+    (degenerate triangles are left out). depth: deepest wide level (for the traversal stack)."""
+
+    boxes: np.ndarray
+    children: np.ndarray
+    prim_order: np.ndarray
+    depth: int
+    n_binary_nodes: int
+
+    @property
+    def n_nodes(self) -> int:
+        return int(len(self.children))
+
+    def nbytes(self) -> int:
+        return int(self.boxes.nbytes + self.children.nbytes + self.prim_order.nbytes)
+
+
+def _spread_bits_21(v: np.ndarray) -> np.ndarray:
+    x = v.astype(np.uint64) & np.uint64(0x1FFFFF)
+    x = (x | (x << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    x = (x | (x << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    x = (x | (x << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    x = (x | (x << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    x = (x | (x << np.uint64(2))) & np.uint64(0x1249249249249249)
+    return x
+
+
+def morton_codes(points: np.ndarray) -> np.ndarray:
+    """(N, 3) points -> (N,) uint64 63-bit Morton codes in their bounding box."""
+    lo = points.min(0)
+    ext = np.maximum(points.max(0) - lo, 1e-30)
+    q = np.clip(((points - lo) / ext * 2097151.0), 0, 2097151).astype(np.uint64)
+    return (_spread_bits_21(q[:, 0]) << np.uint64(2)) | (_spread_bits_21(q[:, 1]) << np.uint64(1)) | _spread_bits_21(q[:, 2])
+
+
+def _range_reduce(arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, op) -> np.ndarray:
+    """op over arr[s:e] for disjoint, sorted ranges (one reduceat)."""
+    pad = np.concatenate([arr, arr[-1:]], axis=0)
+    idx = np.empty(2 * len(starts), np.int64)
+    idx[0::2] = starts
+    idx[1::2] = ends
+    return op.reduceat(pad, idx, axis=0)[0::2]
+
+
+def build_binary(tri_lo: np.ndarray, tri_hi: np.ndarray, leaf_size: int = 4):
+    """Binary LBVH. tri_lo/hi (M, 3) boxes. Returns (order, left, right, start, count, lo, hi);
+    left = -1 marks a leaf; nodes are numbered breadth-first, root 0."""
+    m = len(tri_lo)
+    cent = 0.5 * (tri_lo + tri_hi)
+    codes = morton_codes(cent.astype(np.float64))
+    order = np.argsort(codes, kind="stable")
+    codes = codes[order]
+    slo, shi = tri_lo[order], tri_hi[order]
+    starts_all, counts_all, left_all, right_all, lo_all, hi_all = [], [], [], [], [], []
+    lvl_s = np.array([0], np.int64)
+    lvl_e = np.array([m], np.int64)
+    next_id = 1
+    while len(lvl_s):
+        lo = _range_reduce(slo, lvl_s, lvl_e, np.minimum)
+        hi = _range_reduce(shi, lvl_s, lvl_e, np.maximum)
+        cnt = lvl_e - lvl_s
+        split_me = cnt > leaf_size
+        s, e = lvl_s[split_me], lvl_e[split_me]
+        a, b = codes[s], codes[e - 1]
+        x = a ^ b
+        # highest differing bit; equal codes -> median split
+        hb = np.zeros(len(x), np.uint64)
+        nz = x != 0
+        hb[nz] = np.floor(np.log2(x[nz].astype(np.float64))).astype(np.uint64)
+        # float log2 can be off by one near powers of two: fix up exactly
+        too_big = nz & ((x >> hb) == 0)
+        hb[too_big] -= np.uint64(1)
+        too_small = nz & ((x >> hb) > 1)
+        hb[too_small] += np.uint64(1)
+        target = ((a >> hb) | np.uint64(1)) << hb
+        mid = np.searchsorted(codes, target, side="left").astype(np.int64)
+        mid = np.where(nz, mid, (s + e) // 2)
+        mid = np.clip(mid, s + 1, e - 1)
+        nsplit = int(split_me.sum())
+        left = np.full(len(lvl_s), -1, np.int64)
+        right = np.full(len(lvl_s), -1, np.int64)
+        ids = next_id + 2 * np.arange(nsplit)
+        left[split_me] = ids
+        right[split_me] = ids + 1
+        next_id += 2 * nsplit
+        starts_all.append(lvl_s)
+        counts_all.append(cnt)
+        left_all.append(left)
+        right_all.append(right)
+        lo_all.append(lo)
+        hi_all.append(hi)
+        ns = np.empty(2 * nsplit, np.int64)
+        ne = np.empty(2 * nsplit, np.int64)
+        ns[0::2], ne[0::2] = s, mid
+        ns[1::2], ne[1::2] = mid, e
+        lvl_s, lvl_e = ns, ne
+    cat = np.concatenate
+    return (order.astype(np.int64), cat(left_all), cat(right_all), cat(starts_all), cat(counts_all),
+            cat(lo_all), cat(hi_all))
+
+
+def _area(lo, hi):
+    d = np.maximum(hi - lo, 0.0)
+    return d[..., 0] * d[..., 1] + d[..., 1] * d[..., 2] + d[..., 2] * d[..., 0]
+
+
+def build_wide_bvh(vertices: np.ndarray, leaf_size: int = 4) -> WideBVH:
+    """8-wide BVH over triangles ``vertices (F, 3, 3)`` (float, local frame). Triangles of zero
+    area or with non-finite vertices are left out (they can't occlude anything)."""
+    v = np.asarray(vertices, np.float64)
+    leaf_size = int(min(max(leaf_size, 1), MAX_LEAF))
+    cr = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    good = np.all(np.isfinite(v.reshape(len(v), -1)), axis=1) & (np.linalg.norm(cr, axis=1) > 0)
+    ids = np.nonzero(good)[0]
+    if len(ids) == 0:
+        boxes = np.empty((1, 6, WIDTH), np.float32)
+        boxes[:, 0::2] = EMPTY_LO
+        boxes[:, 1::2] = EMPTY_HI
+        return WideBVH(boxes, np.zeros((1, WIDTH), np.int32), np.zeros(0, np.int32), 1, 0)
+    tv = v[ids]
+    tlo, thi = tv.min(1), tv.max(1)
+    order, left, right, start, count, lo, hi = build_binary(tlo, thi, leaf_size)
+    nb = len(left)
+    is_leaf = left < 0
+    area = np.where(is_leaf, -1.0, _area(lo, hi))
+
+    # collapse: wide node w <- binary node; slots hold binary node ids
+    wide_bin = [np.array([0], np.int64)]
+    wide_slots = []
+    level = np.array([0], np.int64)
+    wide_count = 1
+    children_rows = []
+    depth = 0
+    while len(level):
+        depth += 1
+        n = len(level)
+        slots = np.full((n, WIDTH), -1, np.int64)
+        root_leaf = is_leaf[level]
+        slots[:, 0] = np.where(root_leaf, level, left[level])
+        slots[:, 1] = np.where(root_leaf, -1, right[level])
+        nfill = np.where(root_leaf, 1, 2)
+        rows = np.arange(n)
+        for _ in range(WIDTH - 2):
+            a = np.where(slots >= 0, area[np.maximum(slots, 0)], -1.0)
+            k = np.argmax(a, axis=1)
+            best = slots[rows, k]
+            can = (a[rows, k] >= 0) & (nfill < WIDTH)
+            if not can.any():
+                break
+            r = rows[can]
+            b = best[can]
+            slots[r, k[can]] = left[b]
+            slots[r, nfill[can]] = right[b]
+            nfill = nfill + can
+        wide_slots.append(slots)
+        internal = (slots >= 0) & ~is_leaf[np.maximum(slots, 0)]
+        nxt = slots[internal]
+        # child wide ids assigned in row-major order of this level
+        child_ids = np.full(slots.shape, -1, np.int64)
+        child_ids[internal] = wide_count + np.arange(len(nxt))
+        wide_count += len(nxt)
+        children_rows.append((slots, internal, child_ids))
+        level = nxt
+    total = wide_count
+    boxes = np.empty((total, 6, WIDTH), np.float32)
+    boxes[:, 0::2, :] = EMPTY_LO
+    boxes[:, 1::2, :] = EMPTY_HI
+    children = np.zeros((total, WIDTH), np.int64)
+    base = 0
+    for slots, internal, child_ids in children_rows:
+        n = len(slots)
+        rows = slice(base, base + n)
+        valid = slots >= 0
+        sidx = np.maximum(slots, 0)
+        blo = np.where(valid[..., None], lo[sidx], EMPTY_LO)
+        bhi = np.where(valid[..., None], hi[sidx], EMPTY_HI)
+        boxes[rows, 0::2, :] = np.transpose(blo, (0, 2, 1))
+        boxes[rows, 1::2, :] = np.transpose(bhi, (0, 2, 1))
+        leafcode = -((start[sidx] << 3) | (np.maximum(count[sidx], 1) - 1)) - 1
+        ch = np.where(internal, child_ids, np.where(valid, leafcode, 0))
+        children[rows] = ch
+        base += n
+    # round boxes outward so float32 never shrinks them
+    lo32 = boxes[:, 0::2, :]
+    hi32 = boxes[:, 1::2, :]
+    valid_box = lo32 <= hi32
+    boxes[:, 0::2, :] = np.where(valid_box, np.nextafter(lo32, np.float32(-np.inf)), lo32)
+    boxes[:, 1::2, :] = np.where(valid_box, np.nextafter(hi32, np.float32(np.inf)), hi32)
+    if start.max() >= (1 << 27):
+        raise ValueError("too many triangles for the leaf encoding")
+    return WideBVH(boxes, children.astype(np.int32), ids[order].astype(np.int32), depth, nb)
+
+
+def leaf_ranges(bvh: WideBVH) -> list[tuple[int, int]]:
+    """(start, count) of every leaf slot (for tests)."""
+    c = bvh.children[bvh.children < 0].astype(np.int64)
+    code = -(c + 1)
+    return list(zip((code >> 3).tolist(), ((code & 7) + 1).tolist()))

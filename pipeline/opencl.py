@@ -1,0 +1,136 @@
+"""Thin OpenCL launcher: device choice, one context/queue per process, programs cached by options.
+
+Kernel sources live in ``kernels/*.cl`` and are concatenated in a fixed order (common helpers,
+traversal, kernels), so no include paths are needed on any driver. Device choice: the env var
+``PLANTBAKE_CL_DEVICE`` ("gpu", "cpu" or a substring of the device name) or the first GPU, else
+the first CPU device (PoCL's pthread device here).
+"""
+from __future__ import annotations
+
+import os
+import threading
+from importlib import resources
+
+import numpy as np
+
+from pipeline.errors import PlantbakeError
+
+SOURCES = ("common.cl", "traverse.cl", "transfer.cl")
+
+_lock = threading.Lock()
+_state: dict = {}
+_programs: dict = {}
+
+
+def _cl():
+    import pyopencl as cl  # imported lazily: the CLI help stays fast
+
+    return cl
+
+
+def device():
+    """The chosen pyopencl Device (cached)."""
+    ctx, _ = context_queue()
+    return ctx.devices[0]
+
+
+def context_queue():
+    """(Context, CommandQueue) for the chosen device, created once per process."""
+    with _lock:
+        if "ctx" in _state:
+            return _state["ctx"], _state["queue"]
+        cl = _cl()
+        want = os.environ.get("PLANTBAKE_CL_DEVICE", "").lower()
+        try:
+            devices = [d for p in cl.get_platforms() for d in p.get_devices()]
+        except cl.Error as exc:
+            raise PlantbakeError(f"no OpenCL platform: {exc}") from exc
+        if not devices:
+            raise PlantbakeError("no OpenCL device found (install pyopencl[pocl])")
+
+        def is_gpu(d):
+            return bool(d.type & cl.device_type.GPU)
+
+        if want == "gpu":
+            pick = [d for d in devices if is_gpu(d)]
+        elif want == "cpu":
+            pick = [d for d in devices if d.type & cl.device_type.CPU]
+        elif want:
+            pick = [d for d in devices if want in d.name.lower()]
+        else:
+            pick = [d for d in devices if is_gpu(d)] or devices
+        if not pick:
+            raise PlantbakeError(f"no OpenCL device matches PLANTBAKE_CL_DEVICE={want!r}")
+        ctx = cl.Context([pick[0]])
+        queue = cl.CommandQueue(ctx)
+        _state["ctx"], _state["queue"] = ctx, queue
+        return ctx, queue
+
+
+def device_name() -> str:
+    d = device()
+    return f"{d.name.strip()} ({d.platform.name.strip()}, {d.max_compute_units} CU)"
+
+
+def kernel_source() -> str:
+    parts = []
+    for name in SOURCES:
+        parts.append(f"// ---- {name}\n" + resources.files("kernels").joinpath(name).read_text())
+    return "\n".join(parts)
+
+
+def build_options(defines: dict) -> list[str]:
+    """{'PB_BANDS': 3, 'PB_SHADOWING': True, 'PB_BACK': False} -> ['-DPB_BANDS=3', '-DPB_SHADOWING']."""
+    opts = []
+    for k in sorted(defines):
+        v = defines[k]
+        if v is True:
+            opts.append(f"-D{k}")
+        elif v is False or v is None:
+            continue
+        else:
+            opts.append(f"-D{k}={int(v)}")
+    return opts
+
+
+def program(defines: dict):
+    """Built program for these build options (cached per process)."""
+    opts = tuple(build_options(defines))
+    with _lock:
+        prg = _programs.get(opts)
+    if prg is not None:
+        return prg
+    cl = _cl()
+    ctx, _ = context_queue()
+    try:
+        prg = cl.Program(ctx, kernel_source()).build(options=list(opts))
+    except cl.RuntimeError as exc:  # build failure: a bug, show the log
+        raise RuntimeError(f"OpenCL build failed with {opts}: {exc}") from exc
+    with _lock:
+        _programs[opts] = prg
+    return prg
+
+
+def to_device(arr: np.ndarray):
+    """Read-only device buffer holding ``arr`` (an empty array becomes a 16-byte dummy)."""
+    cl = _cl()
+    ctx, _ = context_queue()
+    a = np.ascontiguousarray(arr)
+    if a.nbytes == 0:
+        a = np.zeros(16, np.uint8)
+    return cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
+
+
+def empty(nbytes: int):
+    cl = _cl()
+    ctx, _ = context_queue()
+    return cl.Buffer(ctx, cl.mem_flags.READ_WRITE, size=max(int(nbytes), 16))
+
+
+def read(buf, dtype, shape) -> np.ndarray:
+    cl = _cl()
+    _, queue = context_queue()
+    out = np.empty(shape, dtype)
+    if out.nbytes:
+        cl.enqueue_copy(queue, out, buf)
+    return out
