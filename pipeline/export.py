@@ -236,6 +236,8 @@ def _mesh(stage, path: str, positions, faces, uvs, face_material, materials_usd,
         if len(used):
             binding.SetMaterialBindSubsetsFamilyType(UsdGeom.Tokens.partition)
     _custom(mesh.GetPrim(), "plantbake:faceMaterial", Sdf.ValueTypeNames.IntArray, _ints(face_material))
+    # points are float32; the exact float64 positions travel beside them for the round trip
+    _custom(mesh.GetPrim(), "plantbake:positions", Sdf.ValueTypeNames.DoubleArray, _doubles(positions))
     return mesh
 
 
@@ -422,7 +424,7 @@ def _material_description(material, m: Material, index: int) -> None:
     inp("index", Sdf.ValueTypeNames.Int, int(index))
     inp("role", Sdf.ValueTypeNames.Token, m.role)
     inp("alphaMode", Sdf.ValueTypeNames.Token, m.alpha_mode)
-    inp("alphaCutoff", Sdf.ValueTypeNames.Float, float(m.alpha_cutoff))
+    inp("alphaCutoff", Sdf.ValueTypeNames.Double, float(m.alpha_cutoff))
     inp("doubleSided", Sdf.ValueTypeNames.Bool, bool(m.double_sided))
     inp("baseColor", Sdf.ValueTypeNames.Float4, Gf.Vec4f(*[float(x) for x in np.asarray(m.base_color).reshape(4)]))
     inp("reflectance", Sdf.ValueTypeNames.Color3f, Gf.Vec3f(*[float(x) for x in np.asarray(m.reflectance).reshape(3)]))
@@ -577,7 +579,6 @@ def _plant_attributes(prim, plant: Plant, transfer: Transfer) -> None:
 
     T = Sdf.ValueTypeNames
     _custom(prim, "plantbake:plant:name", T.String, plant.name)
-    _custom(prim, "plantbake:plant:positions", T.DoubleArray, _doubles(plant.positions))
     _custom(prim, "plantbake:plant:doubleSided", T.BoolArray,
             Vt.BoolArray(np.asarray(plant.double_sided, bool).reshape(-1).tolist()))
     _custom(prim, "plantbake:plant:leafId", T.IntArray, _ints(plant.leaf_id))
