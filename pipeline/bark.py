@@ -1,0 +1,104 @@
+"""Bark handling for billboard clouds: which bark to keep as a mesh, and its quadric decimation.
+
+Classification: billboarding flattens a branch onto a plane, which moves its surface by up to the
+branch radius, so a branch whose radius exceeds the tolerance eps cannot be billboarded within the
+bound, and one thick enough to be seen as a solid (trunk, large limbs) looks flat when it is.
+The local radius of each bark triangle is estimated from the mesh itself: across an edge shared
+with a neighbour, curvature ~ (angle between the two normals) / (distance between centroids);
+a tube of radius r with n sides gives (2 pi / n) / (2 pi r / n) = 1 / r. The face radius is 1 over
+its largest neighbour curvature (flat / isolated faces: infinite). ``auto`` keeps faces with
+radius > eps as a mesh and billboards the thin twigs.
+
+Decimation: pymeshlab quadric edge collapse, texture-aware variant when the bark has UVs (per
+corner UVs passed as wedge texcoords, so seams survive), preserving normals and boundaries.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.model import BarkMesh, Plant
+
+
+def weld(positions: np.ndarray, faces: np.ndarray):
+    """Merge vertices with identical positions: (unique positions (V',3), faces (F,3) into them)."""
+    uniq, inv = np.unique(positions, axis=0, return_inverse=True)
+    return uniq, inv.ravel()[faces]
+
+
+def face_radius(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) local radius of curvature estimate in metres (inf where flat or isolated)."""
+    f = len(faces)
+    if f == 0:
+        return np.zeros(0)
+    pos, wf = weld(positions, np.asarray(faces, np.int64))
+    tri = pos[wf]
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ln = np.linalg.norm(nrm, axis=1, keepdims=True)
+    nrm = np.divide(nrm, ln, out=np.zeros_like(nrm), where=ln > 0)
+    cen = tri.mean(1)
+    # Face adjacency through shared undirected edges.
+    e = np.sort(np.concatenate([wf[:, [0, 1]], wf[:, [1, 2]], wf[:, [2, 0]]]), axis=1)
+    fid = np.tile(np.arange(f), 3)
+    key = e[:, 0] * (len(pos) + 1) + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    ks, fs = key[order], fid[order]
+    same = np.flatnonzero(ks[1:] == ks[:-1])
+    a, b = fs[same], fs[same + 1]
+    curv = np.zeros(f)
+    if len(a):
+        cosang = np.clip(np.einsum("ij,ij->i", nrm[a], nrm[b]), -1, 1)
+        dist = np.linalg.norm(cen[a] - cen[b], axis=1)
+        k = np.arccos(cosang) / np.maximum(dist, 1e-12)
+        np.maximum.at(curv, a, k)
+        np.maximum.at(curv, b, k)
+    with np.errstate(divide="ignore"):
+        return np.where(curv > 0, 1.0 / np.maximum(curv, 1e-300), np.inf)
+
+
+def classify_bark(plant: Plant, bark: np.ndarray, eps_abs: float) -> np.ndarray:
+    """(len(bark),) bool: True where the bark face should stay a mesh (radius > eps_abs)."""
+    r = face_radius(plant.positions, plant.faces[bark])
+    return r > eps_abs
+
+
+def simplify_bark(plant: Plant, bark: np.ndarray, budget: int) -> BarkMesh:
+    """Quadric-decimate the bark faces ``bark`` (indices into plant.faces) to <= budget triangles."""
+    import pymeshlab
+
+    bark = np.asarray(bark, np.int64)
+    uvs = plant.uvs[bark].astype(np.float64)
+    mats = plant.face_material[bark]
+    # Canonical mesh (determinism whatever the input order): welded vertices sorted by position,
+    # each face rotated to start at its smallest vertex, faces sorted by their vertex triples.
+    pos, wf = weld(plant.positions[np.unique(plant.faces[bark])], np.searchsorted(
+        np.unique(plant.faces[bark]), plant.faces[bark]).astype(np.int64))
+    rot = np.argmin(wf, axis=1)
+    idx = (rot[:, None] + np.arange(3)) % 3
+    wf = np.take_along_axis(wf, idx, 1)
+    uvs = np.take_along_axis(uvs, idx[:, :, None], 1)
+    order = np.lexsort((wf[:, 2], wf[:, 1], wf[:, 0]))
+    wf, uvs, mats = wf[order], uvs[order], mats[order]
+    if len(bark) <= budget or len(bark) == 0:
+        return BarkMesh(positions=pos, faces=wf.astype(np.int32), uvs=uvs.astype(np.float32),
+                        face_material=mats.astype(np.int32))
+    has_uv = bool(np.any(uvs != 0))
+    ms = pymeshlab.MeshSet()
+    mesh = pymeshlab.Mesh(vertex_matrix=pos, face_matrix=wf.astype(np.int32),
+                          f_scalar_array=mats.astype(np.float64),
+                          w_tex_coords_matrix=uvs.reshape(-1, 2))
+    ms.add_mesh(mesh)
+    opts = dict(targetfacenum=int(budget), preservenormal=True, preserveboundary=True,
+                optimalplacement=True, planarquadric=True)
+    if has_uv:
+        ms.meshing_decimation_quadric_edge_collapse_with_texture(**opts)
+    else:
+        ms.meshing_decimation_quadric_edge_collapse(**opts)
+    ms.meshing_remove_unreferenced_vertices()
+    out = ms.current_mesh()
+    faces = out.face_matrix().astype(np.int32)
+    return BarkMesh(
+        positions=out.vertex_matrix().astype(np.float64),
+        faces=faces,
+        uvs=out.wedge_tex_coord_matrix().reshape(-1, 3, 2).astype(np.float32),
+        face_material=np.rint(out.face_scalar_array()).astype(np.int32),
+    )
