@@ -148,8 +148,14 @@ def new_batch_id() -> str:
 
 
 def plan_batch(library: str | Path, outdir: str | Path, settings: dict, kind: str = "bake",
-               max_attempts: int = 3, batch_id: str | None = None) -> tuple[str, list[JobRecord]]:
-    """Ledger rows for every plant file in ``library``; up-to-date ones already ``done``."""
+               max_attempts: int = 3, batch_id: str | None = None,
+               ledger=None) -> tuple[str, list[JobRecord]]:
+    """Ledger rows for every plant file in ``library``.
+
+    Up to date (nothing recomputed): an output folder made from the same content hash is
+    ``done``; an input that failed as bad input with the same hash (``ledger`` verdict) is
+    ``failed`` again with its earlier reason.
+    """
     library = Path(library).resolve()
     outdir = Path(outdir).resolve()
     if max_attempts < 1:
@@ -171,6 +177,12 @@ def plan_batch(library: str | Path, outdir: str | Path, settings: dict, kind: st
         if output_is_current(final, rec.content_hash):
             rec.state, rec.cached, rec.output_path = "done", 1, str(final)
             rec.finished_at = time.time()
+        elif ledger is not None:
+            verdict = ledger.verdict(str(final))
+            if verdict and verdict[0] == rec.content_hash and verdict[2] == "failed":
+                earlier = ledger.get(verdict[1])
+                rec.state, rec.cached, rec.finished_at = "failed", 1, time.time()
+                rec.error = earlier.error if earlier else "failed earlier (bad input)"
         records.append(rec)
     return batch_id, records
 
@@ -178,7 +190,8 @@ def plan_batch(library: str | Path, outdir: str | Path, settings: dict, kind: st
 def submit_batch(queue, library, outdir, settings: dict | None = None, kind: str = "bake",
                  max_attempts: int = 3) -> tuple[str, list[JobRecord]]:
     """Record a batch in the ledger and send one message per job that needs computing."""
-    batch_id, records = plan_batch(library, outdir, settings or {}, kind, max_attempts)
+    batch_id, records = plan_batch(library, outdir, settings or {}, kind, max_attempts,
+                                   ledger=queue.ledger)
     Path(outdir).mkdir(parents=True, exist_ok=True)
     queue.ledger.add_batch(batch_id, str(Path(library).resolve()),
                            str(Path(outdir).resolve()), records)

@@ -80,15 +80,18 @@ def batch_cmd(library_dir, outdir, queue_url, settings_file, sets, quality, kind
         batch_id, records = submit_batch(queue, library_dir, outdir, settings, kind,
                                          max_attempts)
         cached = sum(r.state == "done" for r in records)
+        known_bad = sum(r.state == "failed" for r in records)
+        queued = sum(r.state == "queued" for r in records)
         worker_target = queue.display_url if queue.engine == "redis" else outdir
         if as_json:
             click.echo(json.dumps({"batch_id": batch_id, "queue": queue.display_url,
                                    "jobs": len(records), "up_to_date": cached,
-                                   "queued": len(records) - cached}))
+                                   "failed_unchanged": known_bad, "queued": queued}))
         else:
             click.echo(batch_id)
-        click.echo(redactor(f"batch {batch_id}: {len(records)} plant(s), {cached} up to date, "
-                            f"{len(records) - cached} queued on {queue.display_url}\n"
+        bad_note = f", {known_bad} unchanged bad input(s)" if known_bad else ""
+        click.echo(redactor(f"batch {batch_id}: {len(records)} plant(s), {cached} up to date"
+                            f"{bad_note}, {queued} queued on {queue.display_url}\n"
                             f"run workers: plantbake worker --queue {worker_target}"),
                    err=True)
         if wait:
@@ -101,10 +104,22 @@ def batch_cmd(library_dir, outdir, queue_url, settings_file, sets, quality, kind
 
 
 def _wait_with_bar(queue, batch_id: str, total: int) -> dict:
+    """A progress bar on a terminal; on a pipe or log file, one line per change."""
     from jobs.queue import wait_for_batch
 
+    if not sys.stderr.isatty():
+        last = [None]
+
+        def line(counts):
+            ended = counts["done"] + counts["failed"]
+            if ended != last[0]:
+                last[0] = ended
+                click.echo(f"batch {batch_id}: {ended}/{total} ended ({counts['done']} done, "
+                           f"{counts['failed']} failed, {counts['running']} running)", err=True)
+
+        return wait_for_batch(queue, batch_id, on_progress=line)
     with click.progressbar(length=total, label=f"batch {batch_id}", file=sys.stderr,
-                           show_pos=True) as bar:
+                           show_pos=True, show_eta=True) as bar:
         shown = [0]
 
         def progress(counts):

@@ -23,7 +23,8 @@ import sqlite3
 import threading
 import time
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any, Iterable
+from pathlib import Path
+from typing import Any
 
 STATES = ("queued", "running", "done", "failed")
 TERMINAL = ("done", "failed")
@@ -106,11 +107,13 @@ class Ledger:
         """All batches, oldest first: dicts with batch_id, created_at, library, outdir, total."""
         raise NotImplementedError
 
-    def done_index(self, output_path: str) -> tuple[str, str] | None:
-        """(content_hash, job_id) of the last successful job that published ``output_path``."""
+    def verdict(self, output_path: str) -> tuple[str, str, str] | None:
+        """(content_hash, job_id, state) of the last job that settled ``output_path``: ``done``,
+        or ``failed`` for bad input (a deterministic failure, not worth recomputing)."""
         raise NotImplementedError
 
-    def _set_done_index(self, output_path: str, content_hash: str, job_id: str) -> None:
+    def _set_verdict(self, output_path: str, content_hash: str, job_id: str,
+                     state: str) -> None:
         raise NotImplementedError
 
     def close(self) -> None:
@@ -173,14 +176,22 @@ class Ledger:
                        {"state": "done", "output_path": output_path, "result": result,
                         "error": "", "cached": int(cached), "lease_expires": 0.0, "finished_at": now, "updated_at": now})
         if ok and rec is not None:
-            self._set_done_index(output_path, rec.content_hash, job_id)
+            self._set_verdict(output_path, rec.content_hash, job_id, "done")
         return ok
 
-    def fail(self, job_id: str, token: int, owner: str, reason: str) -> bool:
+    def fail(self, job_id: str, token: int, owner: str, reason: str,
+             bad_input: bool = False) -> bool:
+        """End the job ``failed``; ``bad_input`` remembers the verdict for this content hash
+        so an unchanged re-run reports it again instead of recomputing."""
         now = time.time()
-        return self._cas(job_id, {"state": "running", "token": token, "lease_owner": owner},
-                         {"state": "failed", "error": reason, "lease_owner": "",
-                          "lease_expires": 0.0, "finished_at": now, "updated_at": now})
+        ok = self._cas(job_id, {"state": "running", "token": token, "lease_owner": owner},
+                       {"state": "failed", "error": reason, "lease_owner": "",
+                        "lease_expires": 0.0, "finished_at": now, "updated_at": now})
+        if ok and bad_input:
+            rec = self.get(job_id)
+            self._set_verdict(str(Path(rec.outdir) / rec.name), rec.content_hash, job_id,
+                              "failed")
+        return ok
 
     def retry_later(self, job_id: str, token: int, owner: str, reason: str,
                     delay_s: float) -> bool:
@@ -276,8 +287,8 @@ class SqliteLedger(Ledger):
                          "ON plantbake_jobs (batch_id)")
             conn.execute("CREATE TABLE IF NOT EXISTS plantbake_batches (batch_id TEXT PRIMARY "
                          "KEY, created_at REAL, library TEXT, outdir TEXT, total INTEGER)")
-            conn.execute("CREATE TABLE IF NOT EXISTS plantbake_done (output_path TEXT PRIMARY "
-                         "KEY, content_hash TEXT, job_id TEXT)")
+            conn.execute("CREATE TABLE IF NOT EXISTS plantbake_verdicts (output_path TEXT "
+                         "PRIMARY KEY, content_hash TEXT, job_id TEXT, state TEXT)")
 
     def _conn(self) -> sqlite3.Connection:
         import os
@@ -320,8 +331,9 @@ class SqliteLedger(Ledger):
                                    for r in records])
             for r in records:
                 if r.state == "done" and r.output_path:
-                    conn.execute("INSERT OR REPLACE INTO plantbake_done VALUES (?, ?, ?)",
-                                 (r.output_path, r.content_hash, r.job_id))
+                    conn.execute("INSERT OR REPLACE INTO plantbake_verdicts VALUES "
+                                 "(?, ?, ?, ?)", (r.output_path, r.content_hash, r.job_id,
+                                                  "done"))
 
     def _cas(self, job_id, expect, update):
         sets = ", ".join(f"{k} = ?" for k in update)
@@ -366,14 +378,14 @@ class SqliteLedger(Ledger):
         return [dict(zip(("batch_id", "created_at", "library", "outdir", "total"), r))
                 for r in rows]
 
-    def done_index(self, output_path):
-        row = self._conn().execute("SELECT content_hash, job_id FROM plantbake_done WHERE "
-                                   "output_path = ?", (output_path,)).fetchone()
-        return (row[0], row[1]) if row else None
+    def verdict(self, output_path):
+        row = self._conn().execute("SELECT content_hash, job_id, state FROM plantbake_verdicts "
+                                   "WHERE output_path = ?", (output_path,)).fetchone()
+        return tuple(row) if row else None
 
-    def _set_done_index(self, output_path, content_hash, job_id):
-        self._conn().execute("INSERT OR REPLACE INTO plantbake_done VALUES (?, ?, ?)",
-                             (output_path, content_hash, job_id))
+    def _set_verdict(self, output_path, content_hash, job_id, state):
+        self._conn().execute("INSERT OR REPLACE INTO plantbake_verdicts VALUES (?, ?, ?, ?)",
+                             (output_path, content_hash, job_id, state))
 
     def close(self):
         conn = getattr(self._local, "conn", None)
@@ -455,7 +467,8 @@ class RedisLedger(Ledger):
             pipe.sadd(self._k("state", r.state), r.job_id)
             pipe.rpush(self._k("batch", bid, "jobs"), r.job_id)
             if r.state == "done" and r.output_path:
-                pipe.hset(self._k("done"), r.output_path, f"{r.content_hash} {r.job_id}")
+                pipe.hset(self._k("verdicts"), r.output_path,
+                          f"{r.content_hash} {r.job_id} done")
         pipe.execute()
 
     def _cas(self, job_id, expect, update):
@@ -494,15 +507,12 @@ class RedisLedger(Ledger):
                 out.append(h)
         return out
 
-    def done_index(self, output_path):
-        v = self.r.hget(self._k("done"), output_path)
-        if not v:
-            return None
-        content_hash, job_id = v.decode().split(" ", 1)
-        return content_hash, job_id
+    def verdict(self, output_path):
+        v = self.r.hget(self._k("verdicts"), output_path)
+        return tuple(v.decode().split(" ", 2)) if v else None
 
-    def _set_done_index(self, output_path, content_hash, job_id):
-        self.r.hset(self._k("done"), output_path, f"{content_hash} {job_id}")
+    def _set_verdict(self, output_path, content_hash, job_id, state):
+        self.r.hset(self._k("verdicts"), output_path, f"{content_hash} {job_id} {state}")
 
     def close(self):
         try:
@@ -511,5 +521,3 @@ class RedisLedger(Ledger):
             pass
 
 
-def iter_failed(records: Iterable[JobRecord]) -> list[JobRecord]:
-    return [r for r in records if r.state == "failed"]

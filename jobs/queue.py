@@ -157,6 +157,12 @@ class JobQueue:
     def pending_count(self) -> int:
         return int(self.huey.storage.queue_size())
 
+    def __enter__(self) -> "JobQueue":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def close(self) -> None:
         self.ledger.close()
         try:

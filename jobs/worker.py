@@ -358,7 +358,7 @@ class Worker:
         finally:
             shutil.rmtree(stage, ignore_errors=True)
         if not out.transient:
-            ledger.fail(rec.job_id, token, self.worker_id, out.reason)
+            ledger.fail(rec.job_id, token, self.worker_id, out.reason, bad_input=True)
             self.stats.failed += 1
             log.error("job %s failed (bad input, not retried): %s", rec.job_id, out.reason)
             return "failed"

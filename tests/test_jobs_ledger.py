@@ -58,7 +58,7 @@ def test_claim_is_exclusive_per_token(ledger):
     assert not ledger.complete("b1.00000", 0, "w1", "/out/p0", {})  # already done
     rec = ledger.get("b1.00000")
     assert rec.state == "done" and rec.result == {"seconds": 1.5} and rec.output_path == "/out/p0"
-    assert ledger.done_index("/out/p0") == (HASH, "b1.00000")
+    assert ledger.verdict("/out/p0") == (HASH, "b1.00000", "done")
     assert ledger.counts("b1")["done"] == 1 and ledger.counts()["queued"] == 1
 
 
@@ -109,8 +109,9 @@ def test_fail_and_batches_listing(ledger):
     ledger.add_batch("b1", "/lib", "/out", [_rec(0)])
     ledger.add_batch("b2", "/lib2", "/out", [_rec(1, job_id="b2.00000", batch_id="b2")])
     ledger.claim("b1.00000", 0, "w", 30)
-    assert ledger.fail("b1.00000", 0, "w", "p0.obj: not an OBJ file")
+    assert ledger.fail("b1.00000", 0, "w", "p0.obj: not an OBJ file", bad_input=True)
     assert ledger.get("b1.00000").error == "p0.obj: not an OBJ file"
+    assert ledger.verdict("/out/p0") == (HASH, "b1.00000", "failed")
     assert [b["batch_id"] for b in ledger.batches()] == ["b1", "b2"]
     assert ledger.batches()[1]["library"] == "/lib2" and ledger.batches()[1]["total"] == 1
     assert [r.job_id for r in ledger.jobs("b2")] == ["b2.00000"]
