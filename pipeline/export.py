@@ -437,9 +437,11 @@ def _material_description(material, m: Material, index: int) -> None:
 def _color_preview(atlas, rel: dict[str, str], texdir: Path, stem: str, outdir: Path) -> str:
     """Relative path of a level-0 colour image a generic viewer reads (PNG/EXR/JPG): the
     texture_io colour file when it already is one, else a PNG written here."""
+    if "color_png" in rel:
+        return rel["color_png"]
     for key, p in rel.items():
         if "color" in key.lower() and "back" not in key.lower() and \
-                p.lower().endswith((".png", ".exr", ".jpg", ".jpeg")):
+                p.lower().endswith((".png", ".jpg", ".jpeg")):
             return p
     fname = f"{stem}_color_preview.png"
     _write_png(atlas.color[0], texdir / fname)

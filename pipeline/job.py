@@ -26,7 +26,7 @@ from typing import Any, Callable
 from pipeline import __version__
 from pipeline.errors import InputError, PlantbakeError, SettingsError
 
-STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "export")
+STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "export", "validate")
 
 # stage name -> (module, settings class); instantiated from the JobSettings dicts at run time
 _STAGE_SETTINGS = {
@@ -38,7 +38,7 @@ _STAGE_SETTINGS = {
     "export": ("pipeline.export", "ExportSettings"),
 }
 
-Progress = Callable[[str, str, dict], None]  # (stage, event 'start'|'done', info)
+Progress = Callable[[str, str, dict], None]  # (stage, 'start' | 'progress' | 'done', info)
 
 
 @dataclass
@@ -133,11 +133,12 @@ class JobSettings:
         unknown = sorted(set(overrides) - known)
         if unknown:
             raise SettingsError(f"unknown {stage} settings {unknown} (known: {', '.join(sorted(known))})")
+        plan = defaults.pop("plan", None)
         kwargs = {k: v for k, v in defaults.items() if k in known}
         kwargs.update(overrides)
         try:
-            if stage == "transfer" and "plan" in defaults and hasattr(cls, "from_plan"):
-                return cls.from_plan(defaults["plan"], **overrides)
+            if plan is not None and hasattr(cls, "from_plan"):
+                return cls.from_plan(plan, **kwargs)
             return cls(**kwargs)
         except SettingsError:
             raise
@@ -304,12 +305,17 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         if plant.n_faces == 0:
             raise InputError("no faces left after cleanup: nothing to bake", input_path)
         plan = run("plan", make_plan, plant, profile, settings.quality, settings.force or None)
-        tsettings = settings.stage_settings("transfer", plan=plan)
+        tprogress = (lambda frac, msg: progress("transfer", "progress", {"fraction": frac, "message": msg})) \
+            if progress else None
+        tsettings = settings.stage_settings("transfer", plan=plan, progress=tprogress)
         transfer = run("transfer", transfer_mod.compute_transfer, plant, tsettings)
-        cloud = run("cluster", cluster_mod.cluster_plant, plant,
-                    settings.stage_settings("cluster", **_plan_defaults(plan)))
+        cloud = run("cluster", cluster_mod.cluster_plant, plant, settings.stage_settings("cluster"))
+        bprogress = (lambda done, total: progress("bake", "progress", {"fraction": done / max(total, 1),
+                                                                       "message": f"billboard {done}/{total}"})) \
+            if progress else None
         baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud,
-                    settings.stage_settings("bake", **_plan_defaults(plan)))
+                    settings.stage_settings("bake", plan=plan, transfer_settings=tsettings),
+                    progress=bprogress)
         warnings = list(map(str, plant.warnings))
         for art in (transfer, cloud, baked):
             warnings += [str(w) for w in (getattr(art, "stats", {}) or {}).get("warnings", [])]
@@ -326,14 +332,19 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
             esettings.name = name
         esettings.manifest_extra = {**extra, **(esettings.manifest_extra or {})}
         usda = run("export", export_asset, plant, transfer, cloud, baked, plan, esettings, tmp)
+        from pipeline.export import validate_asset
+
+        problems = run("validate", validate_asset, usda)
+        warnings += [f"validation: {p}" for p in problems]
         stages = {k: dataclasses.asdict(v) for k, v in costs.items()}
         total = round(time.perf_counter() - t_all, 3)
         from pipeline.export import update_manifest
 
-        manifest = update_manifest(tmp, stages=stages, seconds_total=total,
-                                   peak_rss_mb=max(c.peak_rss_mb for c in costs.values()))
         if settings.contact_sheet:
             _contact_sheet(tmp, usda, warnings)
+        manifest = update_manifest(tmp, stages=stages, seconds_total=total,
+                                   peak_rss_mb=max(c.peak_rss_mb for c in costs.values()),
+                                   validation=problems, warnings=warnings)
         final = outdir / name
         _publish(tmp, final)
     except BaseException as exc:
@@ -345,13 +356,6 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         raise
     return BakeResult(name=name, asset_dir=final, usda_path=final / usda.name, manifest=manifest,
                       stages=costs, seconds=total, warnings=manifest.get("warnings", []))
-
-
-def _plan_defaults(plan) -> dict[str, Any]:
-    """Keyword defaults the cluster/bake settings take from the plan (only matching fields
-    are used)."""
-    return {"bands": plan.bands, "sides": 2 if plan.two_sided else 1,
-            "per_texel": plan.per_texel, "plan": plan}
 
 
 def _publish(tmp: Path, final: Path) -> None:
