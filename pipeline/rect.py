@@ -63,7 +63,8 @@ def min_area_rect(points: np.ndarray):
     else:
         edges = np.roll(hull, -1, axis=0) - hull
     ang = np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2)  # rectangle is 90-deg symmetric
-    ang = np.unique(np.round(ang, 12))
+    ang = np.sort(ang)
+    ang = ang[np.concatenate([[True], np.diff(ang) > 1e-12])]
     c, s = np.cos(ang), np.sin(ang)
     u = np.stack([c, s], 1)
     v = np.stack([-s, c], 1)
