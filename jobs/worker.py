@@ -428,7 +428,10 @@ def run_workers(target: str, concurrency: int = 1, config: WorkerConfig | None =
     config = config or WorkerConfig()
     if concurrency < 1:
         raise ValueError("concurrency must be >= 1")
-    open_queue(target).close()  # fail here, once, on a bad URL or a missing queue
+    with open_queue(target) as queue:  # fail here, once, on a bad URL or a missing queue
+        log.info("worker on %s (%s): %d process(es), lease %g s, heartbeat %g s%s",
+                 queue.display_url, queue.engine, concurrency, config.lease_s,
+                 config.heartbeat_s, ", in-process" if config.in_process else "")
     if concurrency == 1:
         _slot_main(target, config, 0)
         return 0

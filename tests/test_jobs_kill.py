@@ -1,0 +1,77 @@
+"""SIGKILL a worker (its whole process group) in the middle of jobs: nothing is lost, nothing
+partial is published, and the killed jobs run again once their lease expires."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+from jobs_fixtures import (bake_available, dummy_library, kill_group, plant_library, plantbake,
+                           redis_server, start_worker, stop_all, wait_until)  # noqa: F401
+
+from jobs.batch import output_is_valid
+from jobs.queue import open_queue
+
+LEASE = ("--lease", "3", "--heartbeat", "1", "--retry-delay", "0.2")
+
+
+def _kill_mid_job_and_recover(queue_target: str, out: Path, batch_id: str, tmp_path: Path,
+                              min_run_s: float) -> None:
+    with open_queue(queue_target) as queue:
+        led = queue.ledger
+        a = start_worker(queue_target, "--concurrency", "2", *LEASE,
+                         log_path=tmp_path / "a.log")
+        b = None
+        try:
+            def running_a_while():
+                now = time.time()
+                recs = [r for r in led.jobs(batch_id) if r.state == "running"]
+                return recs if recs and all(now - r.started_at > min_run_s for r in recs) else None
+
+            victims = wait_until(running_a_while, 120, 0.05, "jobs running on worker A")
+            kill_group(a)                                    # SIGKILL, mid-job
+            killed_at = time.time()
+            for v in victims:
+                rec = led.get(v.job_id)
+                assert rec.state == "running" and rec.lease_owner == v.lease_owner
+                assert not (out / v.name).exists()          # nothing partial published
+            stage = out / ".plantbake" / "stage"
+            assert any(stage.glob(f"{victims[0].job_id}-t0-*"))  # the half-done work
+            b = start_worker(queue_target, "--concurrency", "2", "--burst", *LEASE,
+                             log_path=tmp_path / "b.log")
+            assert b.wait(300) == 0, (tmp_path / "b.log").read_text()
+        finally:
+            stop_all([p for p in (a, b) if p is not None])
+        jobs = led.jobs(batch_id)
+        assert [r.state for r in jobs] == ["done"] * len(jobs), [(r.name, r.error) for r in jobs]
+        victim_ids = {v.job_id for v in victims}
+        for rec in jobs:
+            assert output_is_valid(Path(rec.output_path)), rec
+            if rec.job_id in victim_ids:                   # re-ran after the lease expired
+                assert rec.attempts == 2 and rec.token == 1
+                assert rec.started_at >= killed_at + 1.5  # lease 3 s, last beat <= 1.2 s before
+            else:
+                assert rec.attempts == 1
+        published = sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
+        assert published == sorted(r.name for r in jobs)  # no temp folder published
+        assert not any((out / ".plantbake" / "stage").iterdir())
+
+
+@pytest.mark.parametrize("engine", ["sqlite", "redis"])
+def test_sigkill_worker_mid_job(engine, tmp_path, request):
+    lib, out = dummy_library(tmp_path / "lib", 6), tmp_path / "out"
+    target = str(out) if engine == "sqlite" else request.getfixturevalue("redis_server")
+    batch_id = plantbake("batch", lib, "-o", out, "--queue", target, "--kind", "sleep",
+                         "--set", "seconds=2").stdout.strip()
+    _kill_mid_job_and_recover(target, out, batch_id, tmp_path, min_run_s=0.5)
+
+
+@pytest.mark.slow
+def test_sigkill_worker_mid_bake(tmp_path):
+    reason = bake_available()
+    if reason:
+        pytest.skip(reason)
+    lib = plant_library(tmp_path / "lib", 4, corrupt=False, size=1500)
+    out = tmp_path / "out"
+    batch_id = plantbake("batch", lib, "-o", out, "--quality", "draft").stdout.strip()
+    _kill_mid_job_and_recover(str(out), out, batch_id, tmp_path, min_run_s=0.3)
