@@ -134,7 +134,10 @@ __kernel void occlusion_rays(SCENE_ARGS, __global const float4 *orig, __global c
     int i = get_global_id(0);
     if (i >= n_rays) return;
     SCENE_INIT
-    hit[i] = occluded(&scene, orig[i].xyz, dirs[i].xyz, tmax, -1) ? 1 : 0;
+    float3 o = orig[i].xyz, d = dirs[i].xyz;
+    int r = 0;
+    if (occluded(&scene, o, d, tmax, -1)) r = 1;
+    hit[i] = (uchar)r;
 }
 
 // Closest hit of explicit rays: original triangle id (-1 none), t, u, v.

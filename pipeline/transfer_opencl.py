@@ -177,8 +177,8 @@ def occlusion_rays(scene, origins, dirs, settings=None, local_size=64):
     d4 = np.zeros((n, 4), np.float32)
     d4[:, :3] = dirs
     out = opencl.empty(n)
-    knl.set_args(*scene_args(scene), opencl.to_device(o4), opencl.to_device(d4), np.int32(n),
-                 np.float32(1.0e4), out)
+    obuf, dbuf = opencl.to_device(o4), opencl.to_device(d4)  # keep references alive while queued
+    knl.set_args(*scene_args(scene), obuf, dbuf, np.int32(n), np.float32(1.0e4), out)
     gs = ((n + local_size - 1) // local_size) * local_size
     t0 = time.perf_counter()
     cl.enqueue_nd_range_kernel(queue, knl, (gs,), (local_size,))
