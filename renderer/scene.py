@@ -1,0 +1,418 @@
+"""GPU-ready scene data: prototypes (one per asset, both LoDs) and their instances.
+
+A prototype is built from the pipeline's artifacts (``prototype_from_artifacts``), i.e. from
+``pipeline.usd_read.read_asset(path) -> AssetData`` for files. A scene is either one asset
+(identity instance) or a forest USD (UsdGeomPointInstancer of referenced assets, a ground mesh,
+UsdLux lights). Everything here is numpy; render.py uploads it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.model import Atlas, BakedTextures, BillboardCloud, Plant, Transfer
+
+
+@dataclass
+class MeshPart:
+    """De-indexed triangles of one material, lit by per-vertex transfer.
+
+    positions/normals (3T, 3) float32 (normals: geometric face normal), uvs (3T, 2) float32
+    (GL convention, v up), vertex_ids (3T,) uint32 rows of the prototype's transfer block
+    ``transfer``; texture (H, W, 4) uint8 sRGB straight alpha or None; base_color (4,) linear.
+    """
+
+    positions: np.ndarray
+    normals: np.ndarray
+    uvs: np.ndarray
+    vertex_ids: np.ndarray
+    transfer: int
+    texture: np.ndarray | None
+    base_color: np.ndarray
+    alpha_test: bool
+    cutoff: float
+
+    @property
+    def triangles(self) -> int:
+        return len(self.positions) // 3
+
+
+@dataclass
+class BillboardPart:
+    """The billboards stored in one atlas: quads (4 vertices, 2 triangles each)."""
+
+    positions: np.ndarray  # (4n, 3) float32
+    normals: np.ndarray    # (4n, 3)
+    uvs: np.ndarray        # (4n, 2) GL convention
+    indices: np.ndarray    # (6n,) uint32
+    atlas: Atlas
+
+    @property
+    def triangles(self) -> int:
+        return len(self.indices) // 3
+
+
+@dataclass
+class Prototype:
+    """One asset, ready for the GPU: both levels of detail with their transfer.
+
+    transfers: list of (V, S, K, C) float32 blocks referenced by MeshPart.transfer.
+    bounds: (2, 3) local bounding box; radius: bounding-sphere radius about its centre.
+    """
+
+    name: str
+    bands: int
+    sides: int
+    channels: int
+    billboards: list[BillboardPart]
+    billboard_meshes: list[MeshPart]
+    original_meshes: list[MeshPart]
+    transfers: list[np.ndarray]
+    bounds: np.ndarray
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def centre(self) -> np.ndarray:
+        return self.bounds.mean(0)
+
+    @property
+    def radius(self) -> float:
+        return 0.5 * float(np.linalg.norm(self.bounds[1] - self.bounds[0]))
+
+    def triangles(self, lod: str) -> int:
+        if lod == "original":
+            return sum(m.triangles for m in self.original_meshes)
+        return sum(b.triangles for b in self.billboards) + sum(m.triangles for m in self.billboard_meshes)
+
+
+@dataclass
+class Scene:
+    """Prototypes, their instances (local -> world matrices), optional ground, lights, path."""
+
+    prototypes: list[Prototype]
+    instances: list[np.ndarray]  # per prototype (N, 4, 4) float64
+    ground: Prototype | None = None
+    lights: dict[str, Any] = field(default_factory=dict)
+    path: Path | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_instances(self) -> int:
+        return int(sum(len(m) for m in self.instances))
+
+    def instance_spheres(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) world centres and (N,) radii of prototype i's instances."""
+        p = self.prototypes[i]
+        m = self.instances[i]
+        c = m[:, :3, :3] @ p.centre + m[:, :3, 3]
+        s = np.linalg.norm(m[:, :3, :3], axis=1).max(1)
+        return c, s * p.radius
+
+    def plant_bounds(self) -> np.ndarray:
+        """(2, 3) box around every plant instance (spheres), without the ground."""
+        lo, hi = [], []
+        for i in range(len(self.prototypes)):
+            if len(self.instances[i]) == 0:
+                continue
+            c, r = self.instance_spheres(i)
+            if len(self.instances[i]) == 1:  # a single asset: its own box is tighter
+                m = self.instances[i][0]
+                b = self.prototypes[i].bounds
+                corners = np.array([[b[a][0], b[bb][1], b[cc][2]] for a in (0, 1) for bb in (0, 1) for cc in (0, 1)])
+                w = corners @ m[:3, :3].T + m[:3, 3]
+                lo.append(w.min(0))
+                hi.append(w.max(0))
+            else:
+                lo.append((c - r[:, None]).min(0))
+                hi.append((c + r[:, None]).max(0))
+        if not lo:
+            return np.zeros((2, 3))
+        return np.stack([np.min(lo, 0), np.max(hi, 0)])
+
+    def bounds(self) -> np.ndarray:
+        b = self.plant_bounds()
+        if self.ground is not None:
+            b = np.stack([np.minimum(b[0], self.ground.bounds[0]), np.maximum(b[1], self.ground.bounds[1])])
+        return b
+
+
+# --------------------------------------------------------------------------------------------
+# artifacts -> prototype
+# --------------------------------------------------------------------------------------------
+
+def _mesh_parts(positions, faces, uvs, face_material, materials, transfer_index, keep=None):
+    """MeshParts (one per material) of triangles ``keep`` (indices into faces)."""
+    faces = np.asarray(faces)
+    if keep is None:
+        keep = np.arange(len(faces))
+    keep = np.asarray(keep, np.int64)
+    parts = []
+    if len(keep) == 0:
+        return parts
+    p = np.asarray(positions, np.float64)
+    tri = p[faces[keep]]  # (n, 3, 3)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
+    fm = np.asarray(face_material)[keep]
+    for mi in np.unique(fm):
+        sel = np.nonzero(fm == mi)[0]
+        mat = materials[int(mi)] if materials is not None and int(mi) < len(materials) else None
+        uv = np.asarray(uvs, np.float32)[keep[sel]].reshape(-1, 2)
+        parts.append(MeshPart(
+            positions=tri[sel].reshape(-1, 3).astype(np.float32),
+            normals=np.repeat(n[sel], 3, axis=0).astype(np.float32),
+            uvs=uv,
+            vertex_ids=faces[keep[sel]].reshape(-1).astype(np.uint32),
+            transfer=transfer_index,
+            texture=None if mat is None else mat.texture,
+            base_color=np.ones(4, np.float32) if mat is None else np.asarray(mat.base_color, np.float32),
+            alpha_test=bool(mat is not None and mat.alpha_tested),
+            cutoff=0.5 if mat is None else float(mat.alpha_cutoff),
+        ))
+    return parts
+
+
+def billboard_parts(cloud: BillboardCloud, baked: BakedTextures) -> list[BillboardPart]:
+    """Quads of every billboard grouped by atlas, with atlas UVs from the placements."""
+    if len(baked.placements) != len(cloud.billboards):
+        raise InputError(f"{len(cloud.billboards)} billboards but {len(baked.placements)} atlas placements")
+    out = []
+    for ai, atlas in enumerate(baked.atlases):
+        w, h = atlas.size
+        ids = [i for i, pl in enumerate(baked.placements) if pl.atlas == ai]
+        if not ids:
+            continue
+        pos, nrm, uvs = [], [], []
+        for i in ids:
+            b, pl = cloud.billboards[i], baked.placements[i]
+            pos.append(b.corners())
+            nrm.append(np.repeat(np.asarray(b.normal, np.float64)[None], 4, 0))
+            u0, u1 = pl.x / w, (pl.x + pl.w) / w
+            vb, vt = 1.0 - (pl.y + pl.h) / h, 1.0 - pl.y / h
+            uvs.append([[u0, vb], [u1, vb], [u1, vt], [u0, vt]])
+        q = np.arange(len(ids), dtype=np.uint32)[:, None] * 4
+        idx = (q + np.array([0, 1, 2, 0, 2, 3], np.uint32)[None]).reshape(-1)
+        out.append(BillboardPart(np.concatenate(pos).astype(np.float32),
+                                 np.concatenate(nrm).astype(np.float32),
+                                 np.asarray(uvs, np.float32).reshape(-1, 2), idx, atlas))
+    return out
+
+
+def prototype_from_artifacts(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
+                             baked: BakedTextures, name: str | None = None) -> Prototype:
+    """Both LoDs of one asset. Original: the cleaned plant with per-vertex transfer. Billboards:
+    the cloud's quads with SH atlases, plus bark as a mesh (the cloud's simplified bark mesh with
+    its own transfer when present, else the plant's bark faces)."""
+    tc = np.asarray(transfer.coeffs, np.float32)
+    if tc.ndim != 4 or tc.shape[0] != plant.n_vertices:
+        raise InputError(f"transfer has shape {tc.shape}, expected ({plant.n_vertices}, S, K, C)")
+    if not np.all(np.isfinite(tc)):
+        raise InputError("transfer holds NaN or infinite coefficients")
+    _, s, k, c = tc.shape
+    transfers = [tc]
+    original = _mesh_parts(plant.positions, plant.faces, plant.uvs, plant.face_material,
+                           plant.materials, 0)
+    bb_meshes = []
+    bm = cloud.bark_mesh
+    if bm is not None and len(bm.faces) and bm.coeffs is not None:
+        transfers.append(np.asarray(bm.coeffs, np.float32))
+        bb_meshes = _mesh_parts(bm.positions, bm.faces, bm.uvs, bm.face_material, plant.materials, 1)
+    elif len(cloud.bark_faces):
+        bb_meshes = _mesh_parts(plant.positions, plant.faces, plant.uvs, plant.face_material,
+                                plant.materials, 0, keep=cloud.bark_faces)
+    bbs = billboard_parts(cloud, baked)
+    for part in bbs:
+        for side in part.atlas.sh:
+            if side[0].shape[2] != k * c:
+                raise InputError(f"SH atlas has {side[0].shape[2]} channels, transfer has K*C = {k * c}")
+    pts = [plant.positions] + [b.positions for b in bbs]
+    allp = np.concatenate([np.asarray(p, np.float64).reshape(-1, 3) for p in pts])
+    bounds = np.stack([allp.min(0), allp.max(0)])
+    return Prototype(name or plant.name, int(transfer.bands), s, k, bbs, bb_meshes, original,
+                     transfers, bounds, info={"billboards": len(cloud.billboards),
+                                              "effects": list(transfer.effects)})
+
+
+def ground_prototype(positions, faces, albedo=(0.16, 0.15, 0.11), bands: int = 3,
+                     name: str = "ground") -> Prototype:
+    """A ground mesh lit as an unoccluded diffuse surface (cosine-lobe transfer per vertex)."""
+    from renderer.sky_sh import cosine_lobe
+
+    p = np.asarray(positions, np.float64)
+    f = np.asarray(faces, np.int64)
+    vn = np.zeros_like(p)
+    fn = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])
+    for j in range(3):
+        np.add.at(vn, f[:, j], fn)
+    vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
+    coeffs = np.stack([cosine_lobe(n, bands) for n in vn])[:, None, None, :].astype(np.float32)
+    uvs = np.zeros((len(f), 3, 2), np.float32)
+    part = _mesh_parts(p, f, uvs, np.zeros(len(f), np.int32), None, 0)[0]
+    part.base_color = np.array([*albedo, 1.0], np.float32)
+    return Prototype(name, bands, 1, 1, [], [part], [part], [coeffs],
+                     np.stack([p.min(0), p.max(0)]))
+
+
+def single_asset_scene(proto: Prototype, path=None) -> Scene:
+    return Scene([proto], [np.eye(4)[None]], path=Path(path) if path else None)
+
+
+# --------------------------------------------------------------------------------------------
+# files
+# --------------------------------------------------------------------------------------------
+
+def load_asset_prototype(path) -> Prototype:
+    """Prototype of an asset USD via ``pipeline.usd_read.read_asset``."""
+    from pipeline.usd_read import read_asset
+
+    a = read_asset(path)
+    return prototype_from_artifacts(a.plant, a.transfer, a.cloud, a.baked, name=a.name)
+
+
+def load_scene(path) -> Scene:
+    """A forest (has a UsdGeomPointInstancer) or a single asset USD file."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("scene file does not exist", path)
+    from pxr import Usd, UsdGeom
+
+    try:
+        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadNone)
+    except Exception as exc:
+        raise InputError(f"cannot open USD: {str(exc).splitlines()[0][:200]}", path) from None
+    if stage is None:
+        raise InputError("cannot open USD", path)
+    inst = [p for p in stage.TraverseAll() if p.IsA(UsdGeom.PointInstancer)]
+    if inst:
+        return load_forest(path)
+    proto = load_asset_prototype(path)
+    sc = single_asset_scene(proto, path)
+    sc.lights = read_lights(path)
+    return sc
+
+
+def _xform_matrix(prim) -> np.ndarray:
+    from pxr import Usd, UsdGeom
+
+    m = UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default())
+    return np.array(m, np.float64).T
+
+
+def load_forest(path) -> Scene:
+    """Forest USD (contracts.md layout): PointInstancer prototypes -> assets (read once each),
+    instance transforms via ComputeInstanceTransformsAtTime, /Forest/Ground, UsdLux lights."""
+    from pxr import Usd, UsdGeom
+
+    path = Path(path)
+    stage = Usd.Stage.Open(str(path))
+    pis = [p for p in stage.Traverse() if p.IsA(UsdGeom.PointInstancer)]
+    if not pis:
+        raise InputError("no UsdGeomPointInstancer in the scene", path)
+    protos, instances = [], []
+    for pi_prim in pis:
+        pi = UsdGeom.PointInstancer(pi_prim)
+        targets = pi.GetPrototypesRel().GetTargets()
+        xf = pi.ComputeInstanceTransformsAtTime(Usd.TimeCode.Default(), Usd.TimeCode.Default())
+        mats = np.array([np.array(m, np.float64).T for m in xf]).reshape(-1, 4, 4)
+        parent = _xform_matrix(pi_prim)
+        mats = parent[None] @ mats if len(mats) else mats
+        idx = np.asarray(pi.GetProtoIndicesAttr().Get() or [], np.int64)
+        for ti, t in enumerate(targets):
+            asset = _referenced_asset(stage, t, path)
+            proto = load_asset_prototype(asset)
+            # the prototype prim may carry its own transform (e.g. a unit change)
+            own = _xform_matrix(stage.GetPrimAtPath(t))
+            protos.append(proto)
+            instances.append(mats[idx == ti] @ (np.linalg.inv(parent) @ own)[None]
+                             if len(mats) else np.zeros((0, 4, 4)))
+    ground = None
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Mesh) and prim.GetName() == "Ground":
+            mesh = UsdGeom.Mesh(prim)
+            pts = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
+            counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(), np.int64)
+            fidx = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), np.int64)
+            m = _xform_matrix(prim)
+            pts = pts @ m[:3, :3].T + m[:3, 3]
+            tris, o = [], 0
+            for cnt in counts:
+                for j in range(1, cnt - 1):
+                    tris.append((fidx[o], fidx[o + j], fidx[o + j + 1]))
+                o += cnt
+            albedo = (0.16, 0.15, 0.11)
+            dc = mesh.GetDisplayColorAttr().Get()
+            if dc is not None and len(dc):
+                albedo = tuple(float(v) for v in dc[0])
+            bands = max([p.bands for p in protos] or [3])
+            ground = ground_prototype(pts, np.asarray(tris), albedo, bands)
+            break
+    return Scene(protos, instances, ground, read_lights(path), path,
+                 info={"prototypes": [p.name for p in protos]})
+
+
+def _referenced_asset(stage, proto_path, scene_path: Path) -> Path:
+    """The asset file a prototype prim references (first reference/payload layer)."""
+    prim = stage.GetPrimAtPath(proto_path)
+    for spec in prim.GetPrimStack():
+        for lst in (spec.referenceList, spec.payloadList):
+            for item in list(lst.prependedItems) + list(lst.explicitItems) + list(lst.appendedItems):
+                if item.assetPath:
+                    p = Path(item.assetPath)
+                    if not p.is_absolute():
+                        p = (Path(spec.layer.realPath).parent / p).resolve()
+                    return p
+    raise InputError(f"prototype {proto_path} references no asset file", scene_path)
+
+
+def read_lights(path) -> dict[str, Any]:
+    """UsdLux lights of a stage: {'sun': {...}, 'dome': {...}} (plantbake:* daylight attributes,
+    DistantLight direction/intensity/angle, DomeLight texture file resolved to a path)."""
+    from pxr import Usd, UsdLux
+
+    stage = Usd.Stage.Open(str(path), Usd.Stage.LoadNone)
+    out: dict[str, Any] = {}
+    for prim in stage.Traverse():
+        daylight = {}
+        for a in prim.GetAttributes():
+            n = a.GetName()
+            if n.startswith("plantbake:") and a.HasAuthoredValue():
+                v = a.Get()
+                daylight[n.split(":", 1)[1]] = v if isinstance(v, (str, int, float, bool)) else str(v)
+        if prim.IsA(UsdLux.DistantLight):
+            light = UsdLux.DistantLight(prim)
+            m = _xform_matrix(prim)
+            to_sun = m[:3, :3] @ np.array([0.0, 0.0, 1.0])  # light shines along its -Z
+            to_sun /= max(np.linalg.norm(to_sun), 1e-12)
+            out["sun"] = {
+                "direction": to_sun.tolist(),
+                "intensity": float(light.GetIntensityAttr().Get() or 0.0),
+                "exposure": float(light.GetExposureAttr().Get() or 0.0),
+                "color": [float(v) for v in (light.GetColorAttr().Get() or (1, 1, 1))],
+                "angle": float(light.GetAngleAttr().Get() or 0.53),
+                "prim": str(prim.GetPath()), "daylight": daylight,
+            }
+        elif prim.IsA(UsdLux.DomeLight):
+            light = UsdLux.DomeLight(prim)
+            tex = light.GetTextureFileAttr().Get()
+            tex_path = None
+            if tex is not None and tex.path:
+                tex_path = tex.resolvedPath or str((Path(path).parent / tex.path).resolve())
+            out["dome"] = {
+                "texture": tex_path,
+                "intensity": float(light.GetIntensityAttr().Get() or 1.0),
+                "exposure": float(light.GetExposureAttr().Get() or 0.0),
+                "prim": str(prim.GetPath()), "daylight": daylight,
+                "rotation_deg": _dome_yaw(_xform_matrix(prim)),
+            }
+    return out
+
+
+def _dome_yaw(m: np.ndarray) -> float:
+    """Rotation about +Y (degrees) of a dome light's transform."""
+    r = m[:3, :3]
+    return float(np.degrees(np.arctan2(r[0, 2], r[2, 2])))

@@ -1,0 +1,26 @@
+#version 430
+#include "common.glsl"
+in vec2 v_uv;
+in vec3 v_world;
+in vec3 v_nworld;
+flat in int v_inst;
+uniform sampler2D u_color;        // SRGB8_ALPHA8: returns linear colour
+uniform sampler2D u_color_back;
+uniform bool u_has_back;
+uniform sampler2DArray u_sh;      // RGBA16F layers: side * u_nl + j
+uniform int u_sides;
+uniform float u_cutoff;
+out vec4 frag;
+void main() {
+    bool back = !gl_FrontFacing;
+    vec4 c = (u_has_back && back) ? texture(u_color_back, v_uv) : texture(u_color, v_uv);
+    if (c.a < u_cutoff) discard;
+    int side = (u_sides == 2 && back) ? 1 : 0;
+    vec3 sky = vec3(0.0), sun = vec3(0.0);
+    int base = v_inst * 6 * u_nl;
+    for (int j = 0; j < u_nl; ++j)
+        accumulate(base, texture(u_sh, vec3(v_uv, float(side * u_nl + j))), j, sky, sun);
+    vec3 n = back ? -v_nworld : v_nworld;
+    float vis = shadow_visibility(v_world, n);
+    frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);
+}

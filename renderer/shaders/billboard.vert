@@ -1,0 +1,23 @@
+#version 430
+in vec3 a_pos;
+in vec3 a_normal;
+in vec2 a_uv;
+in vec4 i_m0;
+in vec4 i_m1;
+in vec4 i_m2;
+in vec4 i_m3;
+in uint i_index;
+uniform mat4 u_viewproj;
+out vec2 v_uv;
+out vec3 v_world;
+out vec3 v_nworld;
+flat out int v_inst;
+void main() {
+    mat4 m = mat4(i_m0, i_m1, i_m2, i_m3);
+    vec4 w = m * vec4(a_pos, 1.0);
+    v_world = w.xyz;
+    v_nworld = normalize(mat3(m) * a_normal);
+    v_uv = a_uv;
+    v_inst = int(i_index);
+    gl_Position = u_viewproj * w;
+}

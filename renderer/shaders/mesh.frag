@@ -1,0 +1,24 @@
+#version 430
+#include "common.glsl"
+in vec2 v_uv;
+in vec3 v_world;
+in vec3 v_nworld;
+in vec3 v_sky0;
+in vec3 v_sun0;
+in vec3 v_sky1;
+in vec3 v_sun1;
+uniform sampler2D u_color;        // material texture (SRGB8_ALPHA8) or 1x1 white
+uniform vec4 u_base_color;        // linear factor
+uniform bool u_alpha_test;
+uniform float u_cutoff;
+out vec4 frag;
+void main() {
+    vec4 c = texture(u_color, v_uv) * u_base_color;
+    if (u_alpha_test && c.a < u_cutoff) discard;
+    bool back = !gl_FrontFacing;
+    vec3 sky = back ? v_sky1 : v_sky0;
+    vec3 sun = back ? v_sun1 : v_sun0;
+    vec3 n = back ? -v_nworld : v_nworld;
+    float vis = shadow_visibility(v_world, n);
+    frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);
+}

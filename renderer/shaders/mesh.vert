@@ -1,0 +1,40 @@
+#version 430
+// Per-vertex transfer (original LoD, bark, ground): the SH products are linear in the
+// coefficients, so they are formed per vertex and interpolated; the clamp is per fragment.
+#include "common.glsl"
+layout(std430, binding = 1) readonly buffer Transfer { vec4 tr[]; };
+in vec3 a_pos;
+in vec3 a_normal;
+in vec2 a_uv;
+in uint a_vid;
+in vec4 i_m0;
+in vec4 i_m1;
+in vec4 i_m2;
+in vec4 i_m3;
+in uint i_index;
+uniform mat4 u_viewproj;
+uniform int u_sides;
+out vec2 v_uv;
+out vec3 v_world;
+out vec3 v_nworld;
+out vec3 v_sky0;
+out vec3 v_sun0;
+out vec3 v_sky1;
+out vec3 v_sun1;
+void main() {
+    mat4 m = mat4(i_m0, i_m1, i_m2, i_m3);
+    vec4 w = m * vec4(a_pos, 1.0);
+    v_world = w.xyz;
+    v_nworld = normalize(mat3(m) * a_normal);
+    v_uv = a_uv;
+    int base = int(i_index) * 6 * u_nl;
+    int v0 = int(a_vid) * u_sides * u_nl;
+    vec3 sky0 = vec3(0.0), sun0 = vec3(0.0), sky1 = vec3(0.0), sun1 = vec3(0.0);
+    for (int j = 0; j < u_nl; ++j) {
+        accumulate(base, tr[v0 + j], j, sky0, sun0);
+        if (u_sides == 2) accumulate(base, tr[v0 + u_nl + j], j, sky1, sun1);
+    }
+    if (u_sides == 1) { sky1 = sky0; sun1 = sun0; }
+    v_sky0 = sky0; v_sun0 = sun0; v_sky1 = sky1; v_sun1 = sun1;
+    gl_Position = u_viewproj * w;
+}

@@ -1,0 +1,14 @@
+#version 430
+in vec3 a_pos;
+in vec2 a_uv;
+in vec4 i_m0;
+in vec4 i_m1;
+in vec4 i_m2;
+in vec4 i_m3;
+uniform mat4 u_lightvp;
+out vec2 v_uv;
+void main() {
+    mat4 m = mat4(i_m0, i_m1, i_m2, i_m3);
+    v_uv = a_uv;
+    gl_Position = u_lightvp * (m * vec4(a_pos, 1.0));
+}

@@ -1,0 +1,171 @@
+"""Hand-made artifacts for renderer tests and benchmarks: plants of a few leaf cards with an
+exact analytic transfer, a one-billboard-per-card cloud, and a small baked atlas.
+
+A flat card of unoccluded diffuse material has the exact transfer
+    front: rho * cos+(n) / pi + tau * cos+(-n) / pi,   back: the same with n -> -n,
+(reflectance rho and transmittance tau relative to the base colour; cos+ = clamped cosine), so
+its billboard (the card itself) and its original mesh must render identically: the baseline the
+renderer is checked against.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.model import (Atlas, AtlasPlacement, BakedTextures, Billboard, BillboardCloud,
+                            Material, Plant, Transfer)
+from renderer.context import box_mips
+from renderer.sky_sh import cosine_lobe
+
+
+def leaf_texture(size: int = 32, color=(60, 140, 40), shape: str = "ellipse") -> np.ndarray:
+    """(size, size, 4) uint8 sRGB leaf: an ellipse (alpha 255 inside, 0 out) or a full square."""
+    y, x = (np.mgrid[0:size, 0:size] + 0.5) / size * 2 - 1
+    img = np.zeros((size, size, 4), np.uint8)
+    img[..., :3] = color
+    if shape == "square":
+        img[..., 3] = 255
+    else:
+        img[..., 3] = np.where(x * x / 0.55 + y * y / 0.95 <= 1.0, 255, 0)
+        img[..., 1] = np.clip(color[1] * (0.85 + 0.15 * (1 - np.abs(x))), 0, 255).astype(np.uint8)
+    return img
+
+
+def card_frames(centres, normals, ups) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = np.asarray(normals, np.float64).reshape(-1, 3)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    up = np.asarray(ups, np.float64).reshape(-1, 3)
+    v = up - (up * n).sum(1, keepdims=True) * n
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    u = np.cross(v, n)
+    return n, u, v
+
+
+def card_plant(centres, normals, ups, sizes, texture=None, name="cards",
+               double_sided=True, alpha_mode="MASK") -> Plant:
+    """A Plant of rectangular cards: card i is centred at centres[i], faces normals[i], its
+    v axis along ups[i] (projected), sizes[i] = (width, height). 4 vertices, 2 faces each."""
+    c = np.asarray(centres, np.float64).reshape(-1, 3)
+    n, u, v = card_frames(c, normals, ups)
+    s = np.broadcast_to(np.asarray(sizes, np.float64), (len(c), 2))
+    o = c - 0.5 * s[:, :1] * u - 0.5 * s[:, 1:] * v
+    pos = np.stack([o, o + s[:, :1] * u, o + s[:, :1] * u + s[:, 1:] * v, o + s[:, 1:] * v], 1)
+    base = np.arange(len(c))[:, None] * 4
+    faces = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]], 1).reshape(-1, 3)
+    cuv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)
+    uvs = np.tile(np.stack([cuv[[0, 1, 2]], cuv[[0, 2, 3]]])[None], (len(c), 1, 1, 1)).reshape(-1, 3, 2)
+    tex = leaf_texture() if texture is None else texture
+    mat = Material("leaf", texture=tex, alpha_mode=alpha_mode, alpha_cutoff=0.5,
+                   double_sided=double_sided, role="leaf")
+    plant = Plant(name, pos.reshape(-1, 3), faces.astype(np.int32), uvs,
+                  np.zeros(len(faces), np.int32), [mat])
+    plant.leaf_id = np.repeat(np.arange(len(c), dtype=np.int32), 2)
+    return plant
+
+
+def lobe_transfer(plant: Plant, bands: int = 3, translucency: float = 0.0, visibility=1.0,
+                  channels: int = 3, sides: int = 2) -> Transfer:
+    """Exact transfer of unoccluded flat cards (module docstring), times ``visibility`` (scalar
+    or (V,) per vertex) to fake occlusion; translucency = tau / rho."""
+    fn = plant.face_normals()
+    vn = np.zeros_like(plant.positions)
+    vn[plant.faces[:, 0]] = fn
+    vn[plant.faces[:, 1]] = fn
+    vn[plant.faces[:, 2]] = fn
+    front = np.stack([cosine_lobe(n, bands) for n in vn])
+    back = np.stack([cosine_lobe(-n, bands) for n in vn])
+    s0 = front + translucency * back
+    s1 = back + translucency * front
+    co = np.stack([s0, s1], 1)[:, :sides]  # (V, S, C)
+    co = co * np.broadcast_to(np.asarray(visibility, np.float64), (len(vn),))[:, None, None]
+    co = np.repeat(co[:, :, None, :], channels, axis=2).astype(np.float32)
+    return Transfer(co, bands, ["shadowing"] if np.any(np.asarray(visibility) < 1) else [],
+                    samples=0, backend="analytic")
+
+
+def card_cloud(plant: Plant) -> BillboardCloud:
+    """One billboard per card (cards are consecutive face pairs, as card_plant makes them)."""
+    bbs = []
+    for i in range(plant.n_faces // 2):
+        q = plant.positions[plant.faces[2 * i]]
+        o, p1, p2 = q[0], q[1], q[2]
+        u = p1 - o
+        v = p2 - p1
+        su, sv = np.linalg.norm(u), np.linalg.norm(v)
+        n = np.cross(u, v)
+        n /= np.linalg.norm(n)
+        bbs.append(Billboard(n, float(n @ o), o.copy(), u / su, v / sv, np.array([su, sv]),
+                             np.array([2 * i, 2 * i + 1], np.int32), 0.0, 1.0))
+    return BillboardCloud(bbs, np.zeros(0, np.int32), None, 0.0, {"billboards": len(bbs)})
+
+
+def bake_cards(plant: Plant, transfer: Transfer, cloud: BillboardCloud, texels: int = 32,
+               gutter: int = 4, levels: int | None = None) -> BakedTextures:
+    """A square-cell atlas: colour = the leaf texture, SH = the card's transfer at each texel
+    (bilinear in the card's 4 vertex values), mips by coverage-weighted averaging."""
+    nb = len(cloud.billboards)
+    cols = int(np.ceil(np.sqrt(nb)))
+    rows = int(np.ceil(nb / cols))
+    cell = texels + 2 * gutter
+    w = 1 << int(np.ceil(np.log2(cols * cell)))
+    h = 1 << int(np.ceil(np.log2(rows * cell)))
+    _, s, k, c = transfer.coeffs.shape
+    color = np.zeros((h, w, 4), np.float32)
+    sh = np.zeros((s, h, w, k * c), np.float32)
+    tex = plant.materials[0].texture
+    from PIL import Image
+
+    leaf = np.asarray(Image.fromarray(tex).resize((texels, texels), Image.BILINEAR), np.float32) / 255
+    placements = []
+    t = (np.arange(texels) + 0.5) / texels
+    for i, b in enumerate(cloud.billboards):
+        r, q = divmod(i, cols)
+        x, y = q * cell + gutter, r * cell + gutter
+        placements.append(AtlasPlacement(0, x, y, texels, texels))
+        # colour dilated into the gutter too (bilinear filtering at the card edge reads it)
+        color[y - gutter:y + texels + gutter, x - gutter:x + texels + gutter] = np.pad(
+            leaf, ((gutter, gutter), (gutter, gutter), (0, 0)), mode="edge")
+        vid = plant.faces[b.faces[0]]
+        vid = [vid[0], vid[1], vid[2], plant.faces[b.faces[1]][2]]  # (0,0) (1,0) (1,1) (0,1)
+        tv = transfer.coeffs[vid].reshape(4, s, k * c)
+        uu, vv = np.meshgrid(t, t[::-1])  # image rows go down, v goes up
+        wts = np.stack([(1 - uu) * (1 - vv), uu * (1 - vv), uu * vv, (1 - uu) * vv], -1)
+        block = np.einsum("hwq,qsc->shwc", wts, tv)
+        # the cell and its gutter hold the same coefficients (dilation under empty texels)
+        sh[:, y - gutter:y + texels + gutter, x - gutter:x + texels + gutter] = np.pad(
+            block, ((0, 0), (gutter, gutter), (gutter, gutter), (0, 0)), mode="edge")
+    color_m = box_mips(color)
+    sh_m = [box_mips(sh[i]) for i in range(s)]
+    if levels is not None:
+        color_m = color_m[:levels]
+        sh_m = [m[:levels] for m in sh_m]
+    atlas = Atlas(color_m, sh_m, coverage_threshold=0.5)
+    return BakedTextures([atlas], placements, texels / float(np.max(cloud.billboards[0].size)),
+                         transfer.bands, s, k, gutter)
+
+
+def card_asset(centres, normals, ups, sizes, bands=3, translucency=0.0, visibility=1.0,
+               channels=3, texture=None, texels=32, name="cards"):
+    """(plant, transfer, cloud, baked) of hand-made cards."""
+    plant = card_plant(centres, normals, ups, sizes, texture=texture, name=name)
+    tr = lobe_transfer(plant, bands, translucency, visibility, channels)
+    cloud = card_cloud(plant)
+    return plant, tr, cloud, bake_cards(plant, tr, cloud, texels)
+
+
+def bush(n_cards: int = 24, seed: int = 0, radius: float = 0.5, height: float = 1.0, bands=3,
+         translucency: float = 0.8):
+    """A small bush of random leaf cards with a stem-less crown, transfer darkened toward the
+    crown centre (fake self-occlusion): a stand-in plant for forest tests and benchmarks."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n_cards, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    rr = radius * rng.uniform(0.3, 1.0, n_cards) ** (1 / 3)
+    centres = d * rr[:, None] * np.array([1.0, 0.8, 1.0]) + [0, height * 0.55, 0]
+    normals = d + rng.normal(scale=0.4, size=(n_cards, 3))
+    ups = np.tile([0, 1.0, 0], (n_cards, 1)) + rng.normal(scale=0.3, size=(n_cards, 3))
+    size = radius * 0.45
+    plant = card_plant(centres, normals, ups, (size, size * 1.3), name=f"bush{seed}")
+    vis = np.repeat(0.45 + 0.55 * (rr / radius), 4)
+    tr = lobe_transfer(plant, bands, translucency, vis, 3)
+    cloud = card_cloud(plant)
+    return plant, tr, cloud, bake_cards(plant, tr, cloud, 32)
