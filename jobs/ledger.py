@@ -298,6 +298,9 @@ class SqliteLedger(Ledger):
             conn = sqlite3.connect(self.path, timeout=30, isolation_level=None)
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute("PRAGMA busy_timeout=30000")
+            # WAL + NORMAL: every commit survives a killed process (the case leases are for);
+            # only a power cut may drop the last commits, never corrupt the file
+            conn.execute("PRAGMA synchronous=NORMAL")
             self._local.conn, self._local.pid = conn, os.getpid()
         return conn
 

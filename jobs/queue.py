@@ -199,8 +199,9 @@ def open_queue(target: str | os.PathLike, create: bool = False) -> JobQueue:
             raise SettingsError(f"no queue at {path} (run `plantbake batch` first, or pass "
                                 "--queue redis://HOST:PORT/DB)", path)
         path.parent.mkdir(parents=True, exist_ok=True)
+    # fsync=False: the broker may lose a message on power loss; the ledger resends it
     huey = SqliteHuey(HUEY_NAME, filename=str(path), results=False,
-                      serializer=JsonMessageSerializer(), timeout=30)
+                      serializer=JsonMessageSerializer(), timeout=30, fsync=False)
     return JobQueue(huey, SqliteLedger(str(path)), f"sqlite://{path.resolve()}", "sqlite")
 
 
