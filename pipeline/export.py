@@ -624,7 +624,7 @@ def _write_manifest(outdir: Path, name: str, plant: Plant, transfer: Transfer,
             "bark_triangles": bark_tris,
             "triangles_out": 2 * len(cloud.billboards) + bark_tris,
             "max_error_m": max(errors) if errors else 0.0,
-            "epsilon_m": float(cloud.epsilon),
+            "epsilon": float(cloud.epsilon),  # as the cluster stage defines it (fraction of the diameter)
             "atlases": len(baked.atlases),
             "atlas_sizes": [list(a.size) for a in baked.atlases],
             "texture_bytes": int(tex_bytes),

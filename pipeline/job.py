@@ -88,6 +88,32 @@ class JobSettings:
             if not isinstance(d, dict):
                 raise SettingsError(f"{stage} settings must be a mapping, got {type(d).__name__}")
             _check_plain(stage, d)
+            if d:
+                self._check_stage(stage, d)
+
+    def _check_stage(self, stage: str, overrides: dict) -> None:
+        """Build the stage's settings from the overrides alone and let it validate itself, so
+        absurd parameters fail before any work is done."""
+        import importlib
+
+        module, cls_name = _STAGE_SETTINGS[stage]
+        try:
+            cls = getattr(importlib.import_module(module), cls_name)
+        except (ImportError, AttributeError):  # stage not installed: checked when it runs
+            return
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(overrides) - known)
+        if unknown:
+            raise SettingsError(f"unknown {stage} settings {unknown} (known: {', '.join(sorted(known))})")
+        try:
+            obj = cls(**overrides)
+            if hasattr(obj, "validate"):
+                obj.validate()
+        except SettingsError as exc:
+            msg = exc.message
+            raise SettingsError(msg if msg.startswith(stage) else f"{stage} settings: {msg}") from None
+        except (TypeError, ValueError) as exc:
+            raise SettingsError(f"bad {stage} settings: {exc}") from None
 
     # ---- plain JSON
     def to_dict(self) -> dict[str, Any]:
@@ -138,8 +164,12 @@ class JobSettings:
         kwargs.update(overrides)
         try:
             if plan is not None and hasattr(cls, "from_plan"):
-                return cls.from_plan(plan, **kwargs)
-            return cls(**kwargs)
+                obj = cls.from_plan(plan, **kwargs)
+            else:
+                obj = cls(**kwargs)
+            if hasattr(obj, "validate"):
+                obj.validate()
+            return obj
         except SettingsError:
             raise
         except (TypeError, ValueError) as exc:
@@ -287,6 +317,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
             progress(stage, "done", dataclasses.asdict(costs[stage]))
         return out
 
+    created = not outdir.exists()
     outdir.mkdir(parents=True, exist_ok=True)
     tmp = outdir / f".tmp-{name}-{secrets.token_hex(4)}"
     try:
@@ -349,6 +380,11 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         _publish(tmp, final)
     except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        if created:  # a folder this bake made and left empty goes too
+            try:
+                outdir.rmdir()
+            except OSError:
+                pass
         if isinstance(exc, (PlantbakeError, KeyboardInterrupt, SystemExit)):
             raise
         if isinstance(exc, MemoryError):

@@ -66,7 +66,8 @@ def _parse_effects(value: str | None) -> dict:
               help="Job settings JSON (JobSettings.to_dict() format); flags override it.")
 @click.option("--name", default=None, help="Asset name (default: the input's file stem).")
 @click.option("--epsilon", type=float, default=None,
-              help="Billboard-cloud error bound in metres (Decoret's epsilon).")
+              help="Billboard-cloud error bound as a fraction of the plant's diameter "
+                   "(Decoret's epsilon; default 0.02).")
 @click.option("--billboards", type=int, default=None,
               help="Billboard count instead of an error bound.")
 @click.option("--effects", default=None, metavar="LIST",
@@ -101,7 +102,7 @@ def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, b
     d["force"] = force
     if epsilon is not None:
         if not (epsilon > 0):
-            raise SettingsError(f"--epsilon must be a positive length in metres, got {epsilon}")
+            raise SettingsError(f"--epsilon must be a positive fraction of the diameter, got {epsilon}")
         d["cluster"] = {**d.get("cluster", {}), "epsilon": epsilon, "billboards": None}
     if billboards is not None:
         if billboards < 1:
