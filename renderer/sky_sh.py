@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import daylight
+from pipeline import sh as _pipeline_sh
 from pipeline.errors import InputError, SettingsError
 
 WINDOWS = ("lanczos", "hanning", "none")
@@ -32,37 +33,9 @@ DEFAULT_WINDOW = "lanczos"
 # --------------------------------------------------------------------------------------------
 
 def sh_basis(directions: np.ndarray, bands: int) -> np.ndarray:
-    """(N, bands**2) float64 real SH evaluated at unit directions (N, 3).
-
-    Associated Legendre by the stable recurrence in float64 (accurate to high bands).
-    """
-    d = np.asarray(directions, np.float64).reshape(-1, 3)
-    x, y, z = d[:, 0], d[:, 1], d[:, 2]
-    n = len(d)
-    out = np.zeros((n, bands * bands))
-    rxy = np.sqrt(np.maximum(x * x + y * y, 0.0))
-    phi = np.arctan2(y, x)
-    st = rxy  # sin(theta) for unit vectors
-    ct = z
-    # P[l][m] without the Condon-Shortley phase
-    p = {}
-    p[(0, 0)] = np.ones(n)
-    for m in range(1, bands):
-        p[(m, m)] = p[(m - 1, m - 1)] * (2 * m - 1) * st
-    for m in range(0, bands - 1):
-        p[(m + 1, m)] = (2 * m + 1) * ct * p[(m, m)]
-    for m in range(0, bands):
-        for l in range(m + 2, bands):
-            p[(l, m)] = ((2 * l - 1) * ct * p[(l - 1, m)] - (l + m - 1) * p[(l - 2, m)]) / (l - m)
-    for l in range(bands):
-        for m in range(0, l + 1):
-            k = np.sqrt((2 * l + 1) / (4 * np.pi) * factorial(l - m) / factorial(l + m))
-            if m == 0:
-                out[:, l * l + l] = k * p[(l, 0)]
-            else:
-                out[:, l * l + l + m] = np.sqrt(2) * k * np.cos(m * phi) * p[(l, m)]
-                out[:, l * l + l - m] = np.sqrt(2) * k * np.sin(m * phi) * p[(l, m)]
-    return out
+    """(N, bands**2) float64 real SH at unit directions (N, 3): the project's one basis
+    (pipeline.sh, the same the transfer is computed in)."""
+    return _pipeline_sh.sh_basis(np.asarray(directions, np.float64).reshape(-1, 3), bands)
 
 
 def band_of(bands: int) -> np.ndarray:
@@ -255,13 +228,14 @@ def read_environment(path) -> np.ndarray:
 
 
 def write_exr(path, image: np.ndarray) -> Path:
-    """Write a float image (H, W, C) as a half-float EXR (linear)."""
+    """Write a float image (H, W, C) as a 32-bit float EXR (linear; half floats overflow at the
+    sun's radiance), atomically."""
     import OpenImageIO as oiio
 
     path = Path(path)
     img = np.ascontiguousarray(image, np.float32)
     h, w, c = img.shape
-    spec = oiio.ImageSpec(w, h, c, oiio.HALF)
+    spec = oiio.ImageSpec(w, h, c, oiio.FLOAT)
     spec.channelnames = ("R", "G", "B", "A")[:c] if c <= 4 else tuple(f"c{i}" for i in range(c))
     if c == 4:
         spec.alpha_channel = 3

@@ -1,0 +1,213 @@
+"""``plantbake render``, ``plantbake compare`` and ``plantbake view``."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+import numpy as np
+
+from pipeline.errors import SettingsError
+
+
+def _size(s: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in s.lower().split("x"))
+    except ValueError:
+        raise SettingsError(f"--size {s!r} is not WxH") from None
+    if not (8 <= w <= 16384 and 8 <= h <= 16384):
+        raise SettingsError(f"--size {s} is outside 8..16384")
+    return w, h
+
+
+def lighting_options(f):
+    """Daylight, environment and camera flags shared by render, compare and view."""
+    opts = [
+        click.option("--date", default=None, help="YYYY-MM-DD (default: the scene's, else 2026-06-21)."),
+        click.option("--time", "time_", default=None, help="HH:MM local solar time (default: the scene's, else 12:00)."),
+        click.option("--latitude", type=float, default=None, help="Degrees north (default 48)."),
+        click.option("--longitude", type=float, default=None, help="Degrees east; with --timezone, --time is clock time."),
+        click.option("--timezone", type=float, default=None, help="Hours east of UTC for clock time."),
+        click.option("--weather", type=click.Choice(["clear", "hazy", "overcast"]), default=None),
+        click.option("--environment", type=click.Path(dir_okay=False), default=None,
+                     help="HDR lat-long sky (EXR/HDR, OpenEXR orientation) instead of the analytic sky."),
+        click.option("--environment-rotation", type=float, default=0.0, help="Degrees about +Y."),
+        click.option("--environment-intensity", type=float, default=1.0, help="Scale on the environment."),
+        click.option("--sun", "sun_choice", type=click.Choice(["auto", "split", "daylight", "none"]), default="auto",
+                     help="Sun source: scene DistantLight / split off the HDR / daylight model / none."),
+        click.option("--sh-window", type=click.Choice(["lanczos", "hanning", "none"]), default="lanczos",
+                     help="SH windowing against ringing."),
+        click.option("--camera", default=None, help="orbit:AZ,EL[,DIST] or a UsdGeomCamera prim path."),
+        click.option("--fov", type=float, default=None, help="Vertical field of view, degrees (default 40)."),
+        click.option("--size", default="800x600", show_default=True, help="Image size WxH."),
+        click.option("--exposure", type=float, default=None, help="Exposure (1/(kcd/m^2)), default 0.08."),
+        click.option("--sun-mode", type=click.Choice(["transfer", "paper"]), default="transfer",
+                     help="Sun term: transfer in the sun direction x shadow map, or the paper's "
+                          "simpler rule (shadow attenuates the SH term)."),
+        click.option("--shadow-size", type=int, default=2048, show_default=True),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+def _lighting_opts(kw, **over):
+    from renderer.lights import LightingOptions
+
+    return LightingOptions(date=kw["date"], time=over.get("time", kw["time_"]), latitude=kw["latitude"],
+                           longitude=kw["longitude"], timezone=kw["timezone"], weather=kw["weather"],
+                           environment=kw["environment"], environment_rotation=kw["environment_rotation"],
+                           environment_intensity=kw["environment_intensity"], sun=kw["sun_choice"],
+                           window=kw["sh_window"])
+
+
+def _settings(kw, lod="billboards", background=True):
+    from renderer.render import DEFAULT_EXPOSURE, RenderSettings
+
+    w, h = _size(kw["size"])
+    return RenderSettings(w, h, lod=lod, exposure=kw["exposure"] or DEFAULT_EXPOSURE,
+                          shadow_size=kw["shadow_size"], sun_mode=kw["sun_mode"],
+                          background=background).validate()
+
+
+def _save_png(img: np.ndarray, path: Path, alpha: bool) -> None:
+    from PIL import Image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.png")
+    Image.fromarray(img if alpha else img[..., :3]).save(tmp)
+    tmp.replace(path)
+
+
+def _progress(msg: str, quiet: bool):
+    if not quiet:
+        click.echo(msg, err=True)
+
+
+@click.command("render")
+@click.argument("scene", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="PNG to write.")
+@click.option("--lod", type=click.Choice(["billboards", "original"]), default="billboards", show_default=True)
+@lighting_options
+@click.option("--linear", type=click.Path(dir_okay=False), default=None,
+              help="Also write linear radiance as EXR (no tone mapping, alpha = coverage).")
+@click.option("--no-background", is_flag=True, help="Transparent background (PNG alpha = coverage).")
+@click.option("--times", default=None, help="Time-lapse: 06:00..20:00 (with --frames) or a comma list.")
+@click.option("--frames", type=int, default=8, show_default=True, help="Frames of a --times range.")
+@click.option("--save-environment", type=click.Path(dir_okay=False), default=None,
+              help="Write the lat-long sky used (with the sun disk) as a float EXR.")
+@click.option("--json", "as_json", is_flag=True, help="Print stats as JSON on stdout.")
+@click.option("-q", "--quiet", is_flag=True)
+def render_cmd(scene, output, lod, linear, no_background, times, frames, save_environment, as_json, quiet, **kw):
+    """Render an asset or forest SCENE (.usda) under daylight or an HDR environment."""
+    from renderer.camera import make_camera
+    from renderer.lights import resolve_lighting
+    from renderer.render import Renderer
+    from renderer.scene import load_scene
+    from renderer.sky_sh import write_exr
+
+    st = _settings(kw, lod, not no_background)
+    _progress(f"loading {scene}", quiet)
+    sc = load_scene(scene)
+    cam = make_camera(kw["camera"], sc.plant_bounds(), st.width / st.height, kw["fov"], scene, sc.bounds())
+    r = Renderer()
+    out = Path(output)
+    if times:
+        from renderer.timelapse import parse_times, write_timelapse
+
+        tl = parse_times(times, frames)
+        imgs = []
+        for i, t in enumerate(tl):
+            _progress(f"frame {i + 1}/{len(tl)} {t}", quiet)
+            res = r.render(sc, resolve_lighting(sc.lights, _lighting_opts(kw, time=t)), cam, st)
+            imgs.append(res.image)
+        info = write_timelapse(imgs, out, tl)
+        info.update({"times": tl, "camera": cam.spec})
+    else:
+        lt = resolve_lighting(sc.lights, _lighting_opts(kw))
+        _progress(f"rendering {st.width}x{st.height} {lod}", quiet)
+        res = r.render(sc, lt, cam, st)
+        if not np.all(np.isfinite(res.linear)):
+            raise SettingsError("render produced non-finite pixels")
+        _save_png(res.image, out, alpha=no_background)
+        if linear:
+            Path(linear).parent.mkdir(parents=True, exist_ok=True)
+            write_exr(linear, res.linear)
+        if save_environment:
+            img = lt.background.copy()
+            if lt.has_sun:
+                from pipeline import daylight
+
+                d = daylight.latlong_directions(img.shape[1], img.shape[0])
+                om = daylight.latlong_solid_angles(img.shape[1], img.shape[0])
+                inside = d @ lt.sun_direction >= np.cos(np.radians(lt.sun_angle_deg / 2))
+                if not inside.any():
+                    inside = (d @ lt.sun_direction) >= (d @ lt.sun_direction).max()
+                img[inside] += (lt.sun_irradiance / om[inside].sum()).astype(np.float32)
+            write_exr(save_environment, img)
+        info = {"output": str(out), "linear": linear, "camera": cam.spec, "stats": res.stats,
+                "lighting": {k: v for k, v in lt.description.items()}}
+    if as_json:
+        click.echo(json.dumps(info, default=str, indent=2))
+    else:
+        click.echo(f"wrote {info.get('animation', info.get('output'))}")
+
+
+@click.command("compare")
+@click.argument("asset", type=click.Path(dir_okay=False))
+@click.option("--views", type=int, default=8, show_default=True, help="Orbit views around the plant.")
+@click.option("--times", default="07:00,12:00,18:30", show_default=True, help="Comma list of times.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
+              help="Side-by-side picture (original | billboards | FLIP error), default ASSET_compare.png.")
+@click.option("--json", "as_json", is_flag=True)
+@lighting_options
+@click.option("-q", "--quiet", is_flag=True)
+def compare_cmd(asset, views, times, output, as_json, quiet, **kw):
+    """Billboards against the original mesh of ASSET: FLIP and PSNR per view and overall."""
+    from renderer.compare import compare_lods
+    from renderer.lights import resolve_lighting
+    from renderer.scene import load_scene
+    from renderer.timelapse import parse_times
+
+    if not 1 <= views <= 64:
+        raise SettingsError(f"--views {views} must be 1..64")
+    if kw["size"] == "800x600":
+        kw["size"] = "256x256"
+    st = _settings(kw)
+    sc = load_scene(asset)
+    tl = parse_times(times, 2)
+    lights = {t: resolve_lighting(sc.lights, _lighting_opts(kw, time=t)) for t in tl}
+    _progress(f"comparing {len(tl)} times x {views} views", quiet)
+    res = compare_lods(sc, lights, views, kw["camera"], kw["fov"], (st.width, st.height),
+                       settings=st, stage_path=asset)
+    out = Path(output) if output else Path(asset).with_name(Path(asset).stem + "_compare.png")
+    if res.picture is not None:
+        _save_png(res.picture, out, alpha=False)
+    d = res.to_dict()
+    d["picture"] = str(out)
+    if as_json:
+        click.echo(json.dumps(d, indent=2))
+    else:
+        click.echo(f"{'time':>6} {'view':>4} {'FLIP':>7} {'FLIP(plant)':>11} {'PSNR dB':>8}")
+        for v in res.views:
+            click.echo(f"{v['time']:>6} {v['view']:>4} {v['flip_mean']:7.4f} {v['flip_mean_plant']:11.4f} {v['psnr_db']:8.2f}")
+        o = res.overall
+        click.echo(f"overall FLIP {o['flip_mean']:.4f} (plant {o['flip_mean_plant']:.4f}), PSNR {o['psnr_db']:.2f} dB; picture {out}")
+
+
+@click.command("view")
+@click.argument("scene", type=click.Path(dir_okay=False))
+@lighting_options
+def view_cmd(scene, **kw):
+    """Interactive window (needs a display): arrows orbit, +/- zoom, [ ] time of day,
+    w weather, l level of detail, s sun mode, q quit."""
+    from renderer.context import has_display
+
+    if not has_display():
+        click.echo("plantbake: error: view needs a display (DISPLAY / WAYLAND_DISPLAY unset); "
+                   "use 'plantbake render' headless", err=True)
+        sys.exit(2)
+    from renderer.viewer import run_viewer
+
+    run_viewer(scene, kw)
