@@ -1,0 +1,168 @@
+"""``plantbake bench bake``: per-stage seconds and peak memory of ``plantbake bake`` at one quality
+(default: 'default') for every plant in ../shared/plants and a generated 500k-triangle plant.
+
+Each plant is baked by a fresh ``plantbake bake`` process (``python -m pipeline.cli``), so its
+peak memory is its own: the figure is that process's ru_maxrss (os.wait4), beside the
+per-stage peaks the job records in the manifest (VmHWM with a reset per stage). Prints a table,
+writes JSON (--json-out) and the Markdown report (--doc, default docs/benchmarks-bake.md).
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import click
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_PLANTS = REPO.parent / "shared" / "plants"
+STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "export", "validate")
+PLANT_SUFFIXES = (".obj", ".glb", ".gltf", ".usd", ".usda", ".usdc", ".ply")
+
+
+def _bake(path: Path, outdir: Path, quality: str, timeout: float, extra: list[str]) -> dict:
+    cmd = [sys.executable, "-m", "pipeline.cli", "bake", str(path), "-o", str(outdir),
+           "--quality", quality, "--json", "-q", *extra]
+    t0 = time.perf_counter()
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True)
+        deadline = t0 + timeout
+        while True:
+            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+            if pid:
+                break
+            if time.perf_counter() > deadline:
+                proc.kill()
+                pid, status, usage = os.wait4(proc.pid, 0)
+                break
+            time.sleep(0.2)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        wall = time.perf_counter() - t0
+        out.seek(0)
+        err.seek(0)
+        stdout, stderr = out.read(), err.read()
+    row = {"plant": path.name, "input": str(path), "exit_code": proc.returncode,
+           "wall_s": round(wall, 2), "max_rss_mb": round(usage.ru_maxrss / 1024.0, 1)}
+    if proc.returncode != 0:
+        row["error"] = (stderr.strip().splitlines() or ["(no output)"])[-1]
+        if wall >= timeout:
+            row["error"] = f"timed out after {timeout:.0f} s"
+        return row
+    result = json.loads(stdout)
+    manifest = json.loads((Path(result["asset_dir"]) / "manifest.json").read_text())
+    row.update(stages=manifest["stages"], statistics=manifest["statistics"],
+               validation=manifest.get("validation", []), seconds_total=manifest.get("seconds_total"),
+               memory_method=manifest.get("memory_method"))
+    return row
+
+
+def _table(rows: list[dict]) -> list[str]:
+    head = ["plant", "tris in", "billboards", "tris out"] + [f"{s} s" for s in STAGES] + \
+           ["total s", "wall s", "peak MB", "valid"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        if r.get("exit_code") != 0:
+            lines.append(f"| {r['plant']} | failed: {r.get('error', '')} |" + " |" * (len(head) - 2))
+            continue
+        st, s = r["stages"], r["statistics"]
+        cells = [r["plant"], f"{s['triangles_in']:,}", str(s["billboards"]), f"{s['triangles_out']:,}"]
+        cells += [f"{st[k]['seconds']:.1f}" if k in st else "-" for k in STAGES]
+        cells += [f"{r['seconds_total']:.1f}", f"{r['wall_s']:.1f}", f"{r['max_rss_mb']:.0f}",
+                  "yes" if not r["validation"] else f"{len(r['validation'])} errors"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def _memory_table(rows: list[dict]) -> list[str]:
+    head = ["plant"] + [f"{s} MB" for s in STAGES]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        if r.get("exit_code") == 0:
+            st = r["stages"]
+            lines.append("| " + " | ".join([r["plant"]] + [f"{st[k]['peak_rss_mb']:.0f}" if k in st else "-"
+                                                           for k in STAGES]) + " |")
+    return lines
+
+
+@click.command(name="bake")
+@click.option("--plants", "plants_dir", type=click.Path(file_okay=False), default=str(SHARED_PLANTS),
+              show_default=True, help="Folder of real plants to bake.")
+@click.option("--only", multiple=True, help="Bake only plants whose file name contains this.")
+@click.option("--generated-size", type=int, default=500_000, show_default=True,
+              help="Triangles of the generated plant (0: none).")
+@click.option("--generated-kind", default="broadleaf", show_default=True)
+@click.option("--quality", type=click.Choice(["draft", "default", "high"]), default="default",
+              show_default=True)
+@click.option("--timeout", type=float, default=1800.0, show_default=True, help="Seconds per plant.")
+@click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Write JSON here.")
+@click.option("--doc", type=click.Path(dir_okay=False), default=str(REPO / "docs" / "benchmarks-bake.md"),
+              show_default=True, help="Markdown report to write ('' for none).")
+@click.option("--keep", type=click.Path(file_okay=False), default=None,
+              help="Keep the baked assets in this folder (default: a temporary folder).")
+def cmd(plants_dir, only, generated_size, generated_kind, quality, timeout, json_out, doc, keep):
+    """Per-stage seconds and peak memory of `plantbake bake` for real and generated plants."""
+    plants_dir = Path(plants_dir)
+    inputs = sorted(p for p in plants_dir.iterdir() if p.suffix.lower() in PLANT_SUFFIXES) \
+        if plants_dir.is_dir() else []
+    if only:
+        inputs = [p for p in inputs if any(o in p.name for o in only)]
+    with tempfile.TemporaryDirectory(prefix="bench-bake-") as tmp:
+        work = Path(keep) if keep else Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        if generated_size > 0:
+            from pipeline.examples import write_example
+
+            gen = work / "inputs" / f"generated_{generated_kind}_{generated_size // 1000}k.glb"
+            gen.parent.mkdir(parents=True, exist_ok=True)
+            click.echo(f"generating {gen.name} ...", err=True)
+            write_example(generated_kind, gen, seed=0, size=generated_size)
+            inputs.append(gen)
+        rows = []
+        for p in inputs:
+            click.echo(f"baking {p.name} (quality {quality}) ...", err=True)
+            row = _bake(p, work / "assets", quality, timeout, [])
+            click.echo(f"  {row['wall_s']:.1f} s, peak {row['max_rss_mb']:.0f} MB"
+                       + (f", FAILED: {row.get('error')}" if row["exit_code"] else ""), err=True)
+            rows.append(row)
+    report = {"benchmark": "bake", "quality": quality, "machine": {
+        "cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
+        "date": time.strftime("%Y-%m-%d %H:%M"), "rows": rows}
+    lines = _table(rows)
+    click.echo("\n".join(lines))
+    if json_out:
+        Path(json_out).write_text(json.dumps(report, indent=2))
+    if doc:
+        _write_doc(Path(doc), report, lines)
+
+
+def _write_doc(path: Path, report: dict, lines: list[str]) -> None:
+    rows = report["rows"]
+    ok = [r for r in rows if r.get("exit_code") == 0]
+    text = [
+        "# Bake benchmark: per-stage seconds and peak memory",
+        "",
+        f"`plantbake bench bake --quality {report['quality']}` on {report['date']}, "
+        f"{report['machine']['cpus']} CPUs, Python {report['machine']['python']}. Each plant is baked "
+        "by its own `plantbake bake` process. The CPU is shared with other work, so times are noisy.",
+        "",
+        *lines,
+        "",
+        "Peak MB is the bake process's maximum resident set (`ru_maxrss` from `wait4`). Per-stage "
+        "peaks (below) are the process's resident high-water mark while the stage ran "
+        "(`/proc/self/status` VmHWM, reset through `/proc/self/clear_refs` before each stage), so "
+        "they include the artifacts earlier stages keep in memory.",
+        "",
+        *_memory_table(rows),
+        "",
+        f"{len(ok)} of {len(rows)} plants baked; "
+        f"{sum(1 for r in ok if not r['validation'])} assets validate with zero errors under all "
+        "`pxr.UsdValidation` validators with every texture resolved.",
+        "",
+    ]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(text))
