@@ -167,12 +167,13 @@ def leaf_components(faces: np.ndarray, face_material: np.ndarray, is_leaf: np.nd
         return out
     n_mat = int(face_material.max()) + 1
     fl = np.asarray(faces, np.int64)[leaf_faces]
-    node = fl * n_mat + np.asarray(face_material, np.int64)[leaf_faces, None]  # (vertex, material)
-    uniq, inv = np.unique(node.ravel(), return_inverse=True)
+    # graph nodes: leaf faces, then one node per (vertex, material); isolated nodes are harmless
+    node = fl * n_mat + np.asarray(face_material, np.int64)[leaf_faces, None]
     nf = len(leaf_faces)
     rows = np.repeat(np.arange(nf), 3)
-    cols = nf + inv.ravel()
-    g = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(nf + len(uniq),) * 2)
+    cols = nf + node.ravel()
+    size = nf + n_vertices * n_mat
+    g = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(size, size))
     _, labels = connected_components(g, directed=False)
     lab = labels[:nf]
     # renumber in order of first appearance, deterministic
@@ -284,13 +285,17 @@ def cleanup_plant(plant: Plant, settings: CleanupSettings | None = None) -> Plan
     # leaf ids on the welded mesh (before non-manifold splitting separates anything)
     leaf = plant.is_leaf_face()[kept]
     leaf_id = leaf_components(faces_k, fm[kept], leaf, len(pos))
+    ops["remove_unreferenced_vertices"]["vertices_unreferenced_after_face_removal"] = int(
+        len(pos) - np.count_nonzero(np.bincount(faces_k.ravel(), minlength=len(pos))))
 
     # 5. non-manifold edges (numpy), 6. non-manifold vertices (pymeshlab)
     t = time.perf_counter()
-    v_before = int(len(np.unique(faces_k)))
+    used = np.zeros(len(pos), bool)
+    used[faces_k.ravel()] = True
+    remap = np.cumsum(used) - 1
+    pos_k, faces_k = pos[used], remap[faces_k]
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(_mesh(pos, faces_k, plant.uvs[kept], kept))
-    ms.meshing_remove_unreferenced_vertices()
+    ms.add_mesh(_mesh(pos_k, faces_k, plant.uvs[kept], kept))
     topo_before = _topology(ms)
     if settings.repair_non_manifold:
         m = ms.current_mesh()
@@ -323,7 +328,7 @@ def cleanup_plant(plant: Plant, settings: CleanupSettings | None = None) -> Plan
     out_ids = np.rint(m.face_scalar_array()).astype(np.int64)
     if not np.array_equal(out_ids, kept):
         raise RuntimeError("pymeshlab reordered or dropped faces during non-manifold repair")
-    if not np.array_equal(out_pos[out_faces], pos[faces_k]):
+    if not np.array_equal(out_pos[out_faces], pos_k[faces_k]):
         raise RuntimeError("pymeshlab moved vertices or rotated face corners")
     seconds["non_manifold"] = time.perf_counter() - t
 
