@@ -440,6 +440,7 @@ def _estimate(plant: Plant, scene: Scene, pts: SamplePoints, settings: TransferS
     if settings.shadowing:
         a, b, vis = backend.direct(scene, lpos, frames, flags, pts.src, local_dirs, order, settings)
         rays += int(settings.samples) * int(P + pts.back.sum())
+        stats["seconds_kernel"] = float(getattr(backend.direct, "last_kernel_seconds", 0.0))
         # Monte Carlo standard error (i.i.d. bound; stratification does better) of the DC term
         frac = vis[:, 0] / float(settings.samples)
         se = np.sqrt(np.maximum(frac * (1 - frac), 0) / float(settings.samples))

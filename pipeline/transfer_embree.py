@@ -9,6 +9,7 @@ offset to the far side) until it escapes or hits something opaque. Rays are spli
 """
 from __future__ import annotations
 
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -164,7 +165,7 @@ def direct(scene, lpos, frames, flags, src, local_dirs, order, settings):
     b = np.zeros((P, c))
     vis = np.zeros((P, 2), np.int64)
     chunk = max(1, min(int(settings.chunk_points), max(1, 2_000_000 // N)))
-    par = sh.parity(bands)
+    t_trace = 0.0
     for s0 in range(0, P, chunk):
         idx = order[s0:s0 + chunk]
         for hemi in (0, 1):
@@ -172,7 +173,9 @@ def direct(scene, lpos, frames, flags, src, local_dirs, order, settings):
             if not len(sel):
                 continue
             o, d, dirs = _chunk_rays(scene, lpos, frames, sel, local_dirs, hemi)
+            t0 = time.perf_counter()
             occ = trace(scene, o, d, np.repeat(src[sel], N), threads=settings.threads).reshape(len(sel), N)
+            t_trace += time.perf_counter() - t0
             v = (~occ).astype(np.float64)
             y = sh.sh_basis(dirs.astype(np.float64), bands)  # (n, N, C) of the cast direction
             proj = np.einsum("nj,njc->nc", v, y) / N
@@ -183,7 +186,7 @@ def direct(scene, lpos, frames, flags, src, local_dirs, order, settings):
             vis[sel, hemi] = (~occ).sum(1)
         if settings.progress:
             settings.progress(min(1.0, (s0 + len(idx)) / P), "direct")
-    del par
+    direct.last_kernel_seconds = t_trace
     return a, b, vis
 
 
