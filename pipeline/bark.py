@@ -7,7 +7,8 @@ The local radius of each bark triangle is estimated from the mesh itself: across
 with a neighbour, curvature ~ (angle between the two normals) / (distance between centroids);
 a tube of radius r with n sides gives (2 pi / n) / (2 pi r / n) = 1 / r. The face radius is 1 over
 its largest neighbour curvature (flat / isolated faces: infinite). ``auto`` keeps faces with
-radius > eps as a mesh and billboards the thin twigs.
+radius > min(eps, bark_radius * diameter) as a mesh (a billboarded trunk looks flat even when it
+fits the bound) and billboards the thin twigs.
 
 Decimation: pymeshlab quadric edge collapse, texture-aware variant when the bark has UVs (per
 corner UVs passed as wedge texcoords, so seams survive), preserving normals and boundaries.
@@ -55,10 +56,10 @@ def face_radius(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
         return np.where(curv > 0, 1.0 / np.maximum(curv, 1e-300), np.inf)
 
 
-def classify_bark(plant: Plant, bark: np.ndarray, eps_abs: float) -> np.ndarray:
-    """(len(bark),) bool: True where the bark face should stay a mesh (radius > eps_abs)."""
+def classify_bark(plant: Plant, bark: np.ndarray, radius_abs: float) -> np.ndarray:
+    """(len(bark),) bool: True where the bark face should stay a mesh (radius > radius_abs m)."""
     r = face_radius(plant.positions, plant.faces[bark])
-    return r > eps_abs
+    return r > radius_abs
 
 
 def simplify_bark(plant: Plant, bark: np.ndarray, budget: int) -> BarkMesh:
@@ -82,23 +83,56 @@ def simplify_bark(plant: Plant, bark: np.ndarray, budget: int) -> BarkMesh:
         return BarkMesh(positions=pos, faces=wf.astype(np.int32), uvs=uvs.astype(np.float32),
                         face_material=mats.astype(np.int32))
     has_uv = bool(np.any(uvs != 0))
-    ms = pymeshlab.MeshSet()
-    mesh = pymeshlab.Mesh(vertex_matrix=pos, face_matrix=wf.astype(np.int32),
-                          f_scalar_array=mats.astype(np.float64),
-                          w_tex_coords_matrix=uvs.reshape(-1, 2))
-    ms.add_mesh(mesh)
     opts = dict(targetfacenum=int(budget), preservenormal=True, preserveboundary=True,
                 optimalplacement=True, planarquadric=True)
+    ms = pymeshlab.MeshSet()
     if has_uv:
+        # The texture-aware collapse needs wedge texcoords *with a texture index*, which
+        # pymeshlab.Mesh(...) cannot set: go through a temporary OBJ with a dummy map_Kd.
+        _load_via_obj(ms, pos, wf, uvs)
         ms.meshing_decimation_quadric_edge_collapse_with_texture(**opts)
+        if ms.current_mesh().face_number() > budget:
+            # UV seams can stop the texture-aware collapse early: finish without it (the
+            # surviving wedges keep their UVs).
+            ms.meshing_decimation_quadric_edge_collapse(**{**opts, "preserveboundary": False})
     else:
+        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=pos, face_matrix=wf.astype(np.int32),
+                                   f_scalar_array=mats.astype(np.float64),
+                                   w_tex_coords_matrix=uvs.reshape(-1, 2)))
         ms.meshing_decimation_quadric_edge_collapse(**opts)
     ms.meshing_remove_unreferenced_vertices()
     out = ms.current_mesh()
     faces = out.face_matrix().astype(np.int32)
-    return BarkMesh(
-        positions=out.vertex_matrix().astype(np.float64),
-        faces=faces,
-        uvs=out.wedge_tex_coord_matrix().reshape(-1, 3, 2).astype(np.float32),
-        face_material=np.rint(out.face_scalar_array()).astype(np.int32),
-    )
+    positions = out.vertex_matrix().astype(np.float64)
+    if has_uv or len(np.unique(mats)) == 1:
+        # Material of each kept face: the one of the nearest original face (centroids).
+        from scipy.spatial import cKDTree
+
+        _, near = cKDTree(pos[wf].mean(1)).query(positions[faces].mean(1))
+        fmat = mats[near]
+    else:
+        fmat = np.rint(out.face_scalar_array()).astype(np.int32)
+    out_uv = (out.wedge_tex_coord_matrix().reshape(-1, 3, 2) if out.has_wedge_tex_coord()
+              else np.zeros((len(faces), 3, 2)))
+    return BarkMesh(positions=positions, faces=faces, uvs=out_uv.astype(np.float32),
+                    face_material=fmat.astype(np.int32))
+
+
+def _load_via_obj(ms, pos, faces, uvs) -> None:
+    import tempfile
+    from pathlib import Path
+
+    from PIL import Image
+
+    f = len(faces)
+    with tempfile.TemporaryDirectory(prefix="plantbake_bark_") as tmp:
+        tmp = Path(tmp)
+        (tmp / "m.mtl").write_text("newmtl bark\nKd 1 1 1\nmap_Kd m.png\n")
+        Image.new("RGB", (2, 2)).save(tmp / "m.png")
+        with open(tmp / "m.obj", "w") as fh:
+            fh.write("mtllib m.mtl\nusemtl bark\n")
+            np.savetxt(fh, pos, fmt="v %.9g %.9g %.9g")
+            np.savetxt(fh, uvs.reshape(-1, 2), fmt="vt %.9g %.9g")
+            idx = np.stack([faces + 1, np.arange(3 * f).reshape(f, 3) + 1], 2).reshape(f, 6)
+            np.savetxt(fh, idx, fmt="f %d/%d %d/%d %d/%d")
+        ms.load_new_mesh(str(tmp / "m.obj"))

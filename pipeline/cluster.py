@@ -4,7 +4,7 @@ Entry point ``cluster_plant(plant, settings) -> BillboardCloud``.
 
 1. Faces are split into *leaf cards* (all faces of one ``leaf_id`` >= 0: never split), *bark to
    billboard* (one element per triangle) and *bark kept as a mesh* (``settings.bark``; ``auto``
-   keeps branches thicker than eps, see ``pipeline.bark``). When the plant has no leaf ids yet
+   keeps branches thicker than min(eps, bark_radius), ``pipeline.bark``). When the plant has no leaf ids yet
    (cleanup not run) leaf-role faces are grouped into cards by shared vertex positions.
 2. Elements are clustered onto planes (``pipeline.planes``: ``greedy`` Décoret-style plane-space
    search, default, or ``kmeans`` over planes). A face is carried by a plane only if all its
@@ -30,7 +30,7 @@ from typing import Literal
 import numpy as np
 
 from pipeline import planes as pl
-from pipeline.bark import classify_bark, simplify_bark
+from pipeline.bark import face_radius, simplify_bark
 from pipeline.errors import InputError, SettingsError
 from pipeline.model import Billboard, BillboardCloud, Plant
 from pipeline.rect import min_area_rect
@@ -48,9 +48,12 @@ class ClusterSettings:
     epsilon: error bound relative to the plant's bounding-sphere diameter (bbox diagonal);
         default 0.02. Ignored when ``billboards`` is set.
     billboards: target count K instead of an error bound (the smallest error that fits follows).
-    bark: 'auto' (branches with radius > eps kept as a mesh, thin twigs billboarded),
+    bark: 'auto' (branches with radius > min(eps, bark_radius) * diameter kept as a mesh,
+        thin twigs billboarded),
         'billboard' (all bark on planes) or 'mesh' (all bark kept as a mesh).
     bark_triangles: triangle budget of the decimated bark mesh.
+    bark_radius: 'auto' keeps bark thicker than this fraction of the diameter as a mesh even when
+        it would fit eps (a billboarded trunk looks flat); default 0.005 (0.5 %).
     texels_per_meter: texel density for the texture-area statistic.
     method: 'greedy' (Décoret plane-space greedy) or 'kmeans' (Huang k-means over planes).
     directions: normal directions of the greedy's discretised plane space (hemisphere).
@@ -63,9 +66,10 @@ class ClusterSettings:
     billboards: int | None = None
     bark: BarkMode = "auto"
     bark_triangles: int = 2000
+    bark_radius: float = 0.005
     texels_per_meter: float = 128.0
     method: Method = "greedy"
-    directions: int = 400
+    directions: int = 250
     penalty: float = 1.0
     coverage_resolution: int = 128
     seed: int = 0
@@ -81,6 +85,8 @@ class ClusterSettings:
             raise SettingsError(f"method must be greedy or kmeans, got {self.method!r}")
         if int(self.bark_triangles) < 4:
             raise SettingsError(f"bark_triangles must be >= 4, got {self.bark_triangles}")
+        if not (np.isfinite(self.bark_radius) and self.bark_radius > 0):
+            raise SettingsError(f"bark_radius must be > 0, got {self.bark_radius}")
         if not (np.isfinite(self.texels_per_meter) and self.texels_per_meter > 0):
             raise SettingsError(f"texels_per_meter must be > 0, got {self.texels_per_meter}")
         if not (3 <= int(self.directions) <= 20000):
@@ -200,15 +206,22 @@ def _leaf_groups(plant: Plant) -> np.ndarray:
     return out
 
 
-def _split_bark(plant, groups, mode, eps_abs):
-    """(billboarded face indices, group keys), bark faces kept as mesh."""
+def _split_bark(plant, groups, mode, radius_abs, radius_cache=None):
+    """(billboarded face indices, group keys), bark faces kept as mesh.
+
+    radius_abs: 'auto' keeps bark faces whose local radius exceeds this (m) as a mesh.
+    radius_cache: dict reused across calls (the --billboards search) for the face radii.
+    """
     bark = np.flatnonzero(groups < 0)
     if mode == "billboard" or len(bark) == 0:
         keep_mesh = np.zeros(len(bark), bool)
     elif mode == "mesh":
         keep_mesh = np.ones(len(bark), bool)
     else:
-        keep_mesh = classify_bark(plant, bark, eps_abs)
+        cache = radius_cache if radius_cache is not None else {}
+        if "r" not in cache:
+            cache["r"] = face_radius(plant.positions, plant.faces[bark])
+        keep_mesh = cache["r"] > radius_abs
     mesh_faces = bark[keep_mesh]
     bb = np.flatnonzero(groups >= 0)
     bb = np.sort(np.concatenate([bb, bark[~keep_mesh]]))
@@ -220,9 +233,10 @@ def _split_bark(plant, groups, mode, eps_abs):
     return bb, keys, mesh_faces
 
 
-def _solve(plant, groups, settings, eps_rel, diameter, center):
+def _solve(plant, groups, settings, eps_rel, diameter, center, radius_cache=None):
     eps_abs = eps_rel * diameter
-    bb, keys, bark_faces = _split_bark(plant, groups, settings.bark, eps_abs)
+    radius_abs = min(eps_rel, settings.bark_radius) * diameter
+    bb, keys, bark_faces = _split_bark(plant, groups, settings.bark, radius_abs, radius_cache)
     if len(bb) == 0:
         return [], None, bb, bark_faces
     el = pl.build_elements(plant.positions, plant.faces[bb], keys)
@@ -239,8 +253,8 @@ def _solve_for_count(plant, groups, settings, diameter, center):
     k = int(settings.billboards)
     if settings.method == "kmeans":
         # Bark classification needs an eps: use the default bound for it.
-        eps_abs = settings.epsilon * diameter
-        bb, keys, bark_faces = _split_bark(plant, groups, settings.bark, eps_abs)
+        radius_abs = min(settings.epsilon, settings.bark_radius) * diameter
+        bb, keys, bark_faces = _split_bark(plant, groups, settings.bark, radius_abs)
         if len(bb) == 0:
             return settings.epsilon, [], None, bb, bark_faces, []
         el = pl.build_elements(plant.positions, plant.faces[bb], keys)
@@ -254,22 +268,24 @@ def _solve_for_count(plant, groups, settings, diameter, center):
     best = None
     searched = []
 
+    cache: dict = {}
+
     def run(e):
-        res = _solve(plant, groups, settings, e, diameter, center)
+        res = _solve(plant, groups, settings, e, diameter, center, cache)
         searched.append({"epsilon": e, "billboards": len(res[0])})
         return res
 
     res = run(hi_e)
     best = (hi_e, res)
     # Start the bracket at the default epsilon when it already fits (saves steps).
-    for _ in range(12):
+    for _ in range(16):
         mid = float(np.sqrt(lo_e * hi_e))
         res = run(mid)
         if len(res[0]) <= k:
             hi_e, best = mid, (mid, res)
         else:
             lo_e = mid
-        if hi_e / lo_e < 1.02:
+        if hi_e / lo_e < 1.04:
             break
     e, (planes, el, bb, bark_faces) = best[0], best[1]
     return e, planes, el, bb, bark_faces, searched

@@ -178,6 +178,14 @@ def element_extents(el: Elements, normals: np.ndarray, idx: np.ndarray | None = 
     if len(idx) == 0:
         return lo_out, hi_out
     counts = el.ptr[idx + 1] - el.ptr[idx]
+    if n_dir == 1:  # one normal: project every vertex once, then gather per element
+        proj_all = el.verts @ normals[0].astype(np.float64)
+        for c in np.unique(counts):
+            sel = np.flatnonzero(counts == c)
+            pr = proj_all[el.ptr[idx[sel]][:, None] + np.arange(c)]
+            hi_out[sel, 0] = pr.max(1)
+            lo_out[sel, 0] = pr.min(1)
+        return lo_out, hi_out
     verts = el.verts.astype(dtype, copy=False)
     for c in np.unique(counts):
         sel = np.flatnonzero(counts == c)
@@ -270,74 +278,107 @@ def projected_weight(el: Elements, floor: float = 0.05):
 
 
 def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
-                  directions: int = 400, penalty: float = 1.0, refits: int = 3):
+                  directions: int = 250, penalty: float = 1.0, refits: int = 3,
+                  grid_elements: int = 12000):
     """Décoret-style greedy in discretised plane space. Returns list of (normal, member elems).
 
     eps: absolute tolerance (m). center/radius: bounding sphere (rho range).
+    grid_elements: at most this many elements populate the density grid (an evenly spaced
+    subset in canonical order); the grid only proposes candidate planes, membership is always
+    decided exactly over all remaining elements, and the grid is rebuilt from the remaining
+    elements once most of its sample is used up. Keeps the cost O(E) for large plants.
     """
     E = el.n
     dirs = hemisphere_directions(directions)
     n_dir = len(dirs)
-    rho0 = dirs @ center - radius
+    rho0 = (dirs @ center - radius).astype(np.float32)
     d_rho = max(eps / 2.0, 2 * radius / 4096)
-    n_rho = int(np.ceil(2 * radius / d_rho)) + 1
-    diff = np.zeros(n_dir * (n_rho + 1))
+    n_rho = int(np.ceil(2 * radius / d_rho)) + 2
+    n_cell = n_dir * (n_rho + 1)
+    diff = np.zeros(n_cell)
     cosw = projected_weight(el)
+    dirs32 = dirs.astype(np.float32)
+    base = (np.arange(n_dir) * (n_rho + 1))[None, :]
+    e_d = np.float32(eps / d_rho)
+    in_grid = np.zeros(E, bool)
 
     def contribute(idx, sign):
-        """Add (+1) or remove (-1) elements idx from the density grid."""
+        """Add (+1) or remove (-1) elements idx from the density grid (difference array)."""
         step = max(1, _CHUNK // (4 * n_dir))
         for s in range(0, len(idx), step):
             sub = idx[s:s + step]
-            lo, hi = element_extents(el, dirs, sub, np.float32)
-            w = el.area[sub, None] * (0.05 + 0.95 * np.abs(el.normal[sub] @ dirs.T))
-            a = hi - eps - rho0  # valid rho interval [a, b], relative to rho0
-            b = lo + eps - rho0
-            jj = np.broadcast_to(np.arange(n_dir), a.shape)
-            bands = [(a, b, (1 + penalty) * w)]
+            lo, hi = element_extents(el, dirs32, sub, np.float32)
+            w = np.abs(el.normal[sub].astype(np.float32) @ dirs32.T)
+            w *= np.float32(0.95)
+            w += np.float32(0.05)
+            w *= el.area[sub, None].astype(np.float32)
+            x_hi = (hi - rho0) / np.float32(d_rho) - np.float32(0.5)
+            x_lo = (lo - rho0) / np.float32(d_rho) - np.float32(0.5)
+            bands = [(e_d, (1 + penalty) * sign)]
             if penalty > 0:  # Décoret's miss penalty: planes that cut an element just out of eps
-                bands.append((a - eps, b + eps, -penalty * w))
-            for lo_r, hi_r, wt in bands:
-                b0 = np.clip(np.ceil(lo_r / d_rho - 0.5), 0, n_rho).astype(np.int64)
-                b1 = np.clip(np.floor(hi_r / d_rho - 0.5), -1, n_rho - 1).astype(np.int64)
-                ok = b1 >= b0
-                base = jj[ok] * (n_rho + 1)
-                vals = sign * wt[ok]
-                diff[:] += np.bincount(base + b0[ok], vals, minlength=len(diff))
-                diff[:] -= np.bincount(base + b1[ok] + 1, vals, minlength=len(diff))
+                bands.append((2 * e_d, -penalty * sign))
+            for reach, scale in bands:
+                b0 = np.ceil(x_hi - reach)
+                np.clip(b0, 0, n_rho, out=b0)
+                b1 = np.floor(x_lo + reach)
+                np.clip(b1, -1, n_rho - 1, out=b1)
+                b1 += 1
+                wt = np.where(b1 > b0, w * np.float32(scale), np.float32(0)).ravel()
+                i0 = (b0.astype(np.int64) + base).ravel()
+                i1 = (np.maximum(b1, b0).astype(np.int64) + base).ravel()
+                diff[:] += np.bincount(i0, wt, minlength=n_cell)
+                diff[:] -= np.bincount(i1, wt, minlength=n_cell)
 
-    contribute(np.arange(E), +1.0)
+    def fill(remaining):
+        diff[:] = 0
+        in_grid[:] = False
+        take = remaining
+        if len(take) > grid_elements:
+            take = remaining[np.linspace(0, len(remaining) - 1, grid_elements).astype(np.int64)]
+        in_grid[take] = True
+        contribute(take, +1.0)
+        return len(take)
+
     remaining = np.arange(E)
+    sample_size = fill(remaining)
     planes = []
     while len(remaining):
+        left_in_grid = int(in_grid[remaining].sum())
+        if left_in_grid < 0.1 * sample_size and left_in_grid < len(remaining):
+            sample_size = fill(remaining)
         dens = np.cumsum(diff.reshape(n_dir, n_rho + 1), axis=1)[:, :n_rho]
         flat = int(np.argmax(dens))
         members = np.zeros(0, np.int64)
-        if dens.flat[flat] > 0:
+        if dens.flat[flat] > 1e-9 * float(el.area[remaining].sum()):
             j, b = divmod(flat, n_rho)
             n = dirs[j]
-            rho = rho0[j] + (b + 0.5) * d_rho
+            rho = float(rho0[j]) + (b + 0.5) * d_rho
             lo, hi = element_extents(el, n[None], remaining)
             members = np.flatnonzero(valid_mask(lo[:, 0], hi[:, 0], rho, eps))
         if len(members) == 0:
             # Nothing dense left: seed from the largest remaining element's own plane.
             seed = remaining[int(np.argmax(el.area[remaining]))]
-            n = el.normal[seed]
+            n = el.normal[seed] if np.linalg.norm(el.normal[seed]) > 0.5 else \
+                fit_plane(el.verts[el.ptr[seed]:el.ptr[seed + 1]])[0]
             lo, hi = element_extents(el, n[None], remaining)
             rho, _ = best_offset(lo[:, 0], hi[:, 0], cosw(n)[remaining], eps)
             if np.isfinite(rho):
                 members = np.flatnonzero(valid_mask(lo[:, 0], hi[:, 0], rho, eps))
             if len(members) == 0:  # the seed fits no plane within eps: its own billboard
                 members = np.flatnonzero(remaining == seed)
-                n, _ = fit_plane(el.verts[el.ptr[seed]:el.ptr[seed + 1]])
+                one = Elements(el.verts[el.ptr[seed]:el.ptr[seed + 1]], np.array([0, el.ptr[seed + 1] - el.ptr[seed]]),
+                               el.area[seed:seed + 1], el.normal[seed:seed + 1],
+                               el.centroid[seed:seed + 1], np.zeros(0, np.int64))
+                n = element_planes(one)[0][0]
                 planes.append((n, remaining[members]))
-                contribute(remaining[members], -1.0)
+                if in_grid[seed]:
+                    contribute(remaining[members], -1.0)
                 remaining = np.delete(remaining, members)
                 continue
         n, members = refine_plane(el, remaining, lambda m: cosw(m)[remaining], n, eps, members, refits)
         chosen = remaining[members]
         planes.append((n, chosen))
-        contribute(chosen, -1.0)
+        contribute(chosen[in_grid[chosen]], -1.0)
         remaining = np.delete(remaining, members)
     return planes
 
