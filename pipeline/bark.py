@@ -4,7 +4,7 @@ Classification: billboarding flattens a branch onto a plane, which moves its sur
 branch radius, so a branch whose radius exceeds the tolerance eps cannot be billboarded within the
 bound, and one thick enough to be seen as a solid (trunk, large limbs) looks flat when it is.
 The local radius of each bark triangle is estimated from the mesh itself: across an edge shared
-with a neighbour, curvature ~ (angle between the two normals) / (distance between centroids);
+with a neighbour, curvature ~ (angle between the two normals) / (distance between centroids across the edge);
 a tube of radius r with n sides gives (2 pi / n) / (2 pi r / n) = 1 / r. The face radius is 1 over
 its largest neighbour curvature (flat / isolated faces: infinite). ``auto`` keeps faces with
 radius > min(eps, bark_radius * diameter) as a mesh (a billboarded trunk looks flat even when it
@@ -45,10 +45,17 @@ def face_radius(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
     ks, fs = key[order], fid[order]
     same = np.flatnonzero(ks[1:] == ks[:-1])
     a, b = fs[same], fs[same + 1]
+    es = e[order][same]
     curv = np.zeros(f)
     if len(a):
         cosang = np.clip(np.einsum("ij,ij->i", nrm[a], nrm[b]), -1, 1)
-        dist = np.linalg.norm(cen[a] - cen[b], axis=1)
+        # Centroid distance across the shared edge (its component along the edge is not a
+        # bending arc: long thin tube triangles would otherwise look too flat).
+        edir = pos[es[:, 1]] - pos[es[:, 0]]
+        edir /= np.maximum(np.linalg.norm(edir, axis=1, keepdims=True), 1e-300)
+        dc = cen[a] - cen[b]
+        dc -= np.einsum("ij,ij->i", dc, edir)[:, None] * edir
+        dist = np.linalg.norm(dc, axis=1)
         k = np.arccos(cosang) / np.maximum(dist, 1e-12)
         np.maximum.at(curv, a, k)
         np.maximum.at(curv, b, k)
