@@ -264,9 +264,11 @@ class Renderer:
         return g
 
     def release(self):
-        for g in self._protos.values():
-            g.release()
-        self._protos.clear()
+        """Free the GPU copies (the context stays usable)."""
+        with self.ctx:
+            for g in self._protos.values():
+                g.release()
+            self._protos.clear()
 
     def _render_targets(self, w, h, samples):
         key = (w, h, samples)
@@ -393,7 +395,13 @@ class Renderer:
 
     def render(self, scene: Scene, lighting: Lighting, camera: Camera,
                settings: RenderSettings | None = None) -> RenderResult:
+        """One frame of ``scene`` under ``lighting`` seen by ``camera``."""
         st = (settings or RenderSettings()).validate()
+        # several contexts may live in one process: raw GL calls go to the current one
+        with self.ctx:
+            return self._render(scene, lighting, camera, st)
+
+    def _render(self, scene, lighting, camera, st) -> RenderResult:
         ctx = self.ctx
         import moderngl
 

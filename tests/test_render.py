@@ -286,6 +286,7 @@ def test_mip_texture_levels_readback(renderer):
     from renderer.context import MipTexture
 
     ctx = renderer.ctx
+    ctx.__enter__()  # make it current (other tests may have made their own contexts)
     levels = [np.full((3, 16 >> i, 16 >> i, 4), 0.1 * (i + 1), np.float32) for i in range(5)]
     for i, lv in enumerate(levels):
         lv[2] = 0.5 + 0.05 * i  # layer 2 differs
@@ -309,6 +310,7 @@ def test_mip_texture_levels_readback(renderer):
             got = np.frombuffer(fbo.color_attachments[0].read(), np.float32).reshape(4, 4, 4)
             assert np.allclose(got, levels[i][layer, 0, 0], atol=1e-3), (i, layer, got[0, 0])
     tex.release()
+    ctx.__exit__(None, None, None)
 
 
 def test_frustum_culling_and_instancing(renderer):
