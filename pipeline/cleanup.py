@@ -199,10 +199,17 @@ def cleanup_plant(plant: Plant, settings: CleanupSettings | None = None) -> Plan
     area_in = _areas(plant.positions, plant.faces)
     total_in = float(area_in.sum())
 
+    # faces with a repeated vertex index never reach pymeshlab (it drops them silently)
+    f_in = plant.faces
+    repeated0 = (f_in[:, 0] == f_in[:, 1]) | (f_in[:, 1] == f_in[:, 2]) | (f_in[:, 0] == f_in[:, 2])
+    valid = np.flatnonzero(~repeated0)
+    if len(valid) == 0:
+        raise InputError("empty mesh: every face is degenerate", plant.source)
+
     # 1-2. pymeshlab: unreferenced + duplicate vertices, UVs as wedge coordinates
     t = time.perf_counter()
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(_mesh(plant.positions, plant.faces, plant.uvs, np.arange(F0)))
+    ms.add_mesh(_mesh(plant.positions, f_in[valid], plant.uvs[valid], valid))
     ms.meshing_remove_unreferenced_vertices()
     v1 = ms.current_mesh().vertex_number()
     ops["remove_unreferenced_vertices"] = {"tool": "pymeshlab", "vertices_before": V0, "vertices_after": v1}
@@ -214,23 +221,25 @@ def cleanup_plant(plant: Plant, settings: CleanupSettings | None = None) -> Plan
         how = "pymeshlab meshing_remove_duplicate_vertices (exact)"
     m = ms.current_mesh()
     pos = m.vertex_matrix()
-    faces = m.face_matrix().astype(np.int64)
     ids = np.rint(m.face_scalar_array()).astype(np.int64)  # original face index of each face
+    faces = np.full((F0, 3), -1, np.int64)  # welded faces by original index (-1: dropped)
+    faces[ids] = m.face_matrix()
     ops["merge_duplicate_vertices"] = {"tool": how + ", wedge UVs", "vertices_before": v1,
                                        "vertices_after": int(m.vertex_number())}
-    if len(faces) != F0 or not np.array_equal(ids, np.arange(F0)):
-        raise RuntimeError("pymeshlab changed the faces while welding vertices")
-    if not np.allclose(pos[faces], plant.positions[plant.faces], rtol=0, atol=settings.weld_tolerance + 1e-12):
+    if not np.allclose(pos[faces[ids]], plant.positions[f_in[ids]], rtol=0, atol=settings.weld_tolerance + 1e-12):
         raise RuntimeError("pymeshlab reordered face corners while welding vertices")
     seconds["pymeshlab_weld"] = time.perf_counter() - t
 
-    # 3. zero-area faces (numpy; the threshold is reported)
+    # 3. zero-area faces (numpy; the threshold is reported). Faces pymeshlab dropped while
+    # welding had two corners merged: zero area too.
     t = time.perf_counter()
-    diag = float(np.linalg.norm(np.ptp(pos[faces.ravel()], axis=0)))
+    diag = float(np.linalg.norm(np.ptp(pos, axis=0)))
     threshold = settings.zero_area_rel * diag * diag
-    repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
-    area = _areas(pos, faces)
-    zero = repeated | (area <= threshold)
+    survived = np.zeros(F0, bool)
+    survived[ids] = True
+    fw = np.where(survived[:, None], faces, 0)
+    repeated = ~survived | (fw[:, 0] == fw[:, 1]) | (fw[:, 1] == fw[:, 2]) | (fw[:, 0] == fw[:, 2])
+    zero = repeated | (area_in <= threshold)
     ops["remove_zero_area_faces"] = {
         "tool": "numpy", "faces_before": F0, "faces_after": int(F0 - zero.sum()),
         "repeated_vertex": int(repeated.sum()), "area_threshold_m2": threshold,
@@ -302,8 +311,8 @@ def cleanup_plant(plant: Plant, settings: CleanupSettings | None = None) -> Plan
         p2, f2, n_edges, n_detached = split_non_manifold_edges(m.vertex_matrix(), m.face_matrix())
         ops["repair_non_manifold_edges"] = {
             "tool": "numpy (split vertices; no face removed)",
-            "non_manifold_edges_before": topo_before["non_manifold_edges"],
-            "faces_detached": n_detached, "vertices_before": int(m.vertex_number()),
+            "non_manifold_edges_before": topo_before["non_manifold_edges"],  # pymeshlab's count
+            "edges_split": n_edges, "faces_detached": n_detached, "vertices_before": int(m.vertex_number()),
             "vertices_after": int(len(p2)),
         }
         if n_edges:
