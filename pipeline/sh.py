@@ -157,7 +157,7 @@ def sh_rotation_from_samples(rot: np.ndarray, bands: int, n: int = 4000) -> np.n
     squares on a sample set; exact up to rounding because the SH span is rotation invariant)."""
     d = fibonacci_sphere(n)
     y = sh_basis(d, bands)
-    yr = sh_basis(d @ np.asarray(rot).T, bands)  # Y(R d)
-    # f'(R d) = f(d)  =>  Y(R d) M = Y(d)   (row vectors)  =>  M^T solves yr @ X = y ... keep simple
-    m, *_ = np.linalg.lstsq(yr, y, rcond=None)
-    return m.T
+    yr = sh_basis(d @ np.asarray(rot).T, bands)  # rows Y(R d)
+    # g = f o R^-1 has g(R d) = f(d); the solve of yr @ X = y is that M (checked in tests/test_sh.py)
+    mt, *_ = np.linalg.lstsq(yr, y, rcond=None)
+    return mt

@@ -341,7 +341,7 @@ def extra_point_layout(plant: Plant, scene: Scene, settings: TransferSettings):
     if not leaf.any():
         return np.zeros(0, np.int64), np.zeros((0, 3))
     spacing = settings.extra_spacing * max(plant.bounding_sphere_diameter(), 1e-300)
-    cap = max(int(settings.extra_max_ratio * plant.n_vertices), 0)
+    cap = max(int(settings.extra_max_ratio * plant.n_vertices), 64)
     for _ in range(20):
         g = np.where(leaf, np.ceil(np.sqrt(area) / spacing), 1).astype(np.int64)
         g = np.clip(g, 1, 4)

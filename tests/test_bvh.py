@@ -1,0 +1,83 @@
+"""Wide BVH: structure and the OpenCL traversal against brute force."""
+import numpy as np
+import pytest
+
+from pipeline import bvh, transfer, transfer_opencl
+from pipeline.model import Material, Plant
+
+
+def soup(n, seed=0, spread=0.05):
+    rng = np.random.default_rng(seed)
+    c = rng.random((n, 1, 3))
+    return c + spread * rng.normal(size=(n, 3, 3))
+
+
+def brute_occluded(tri, o, d):
+    v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    out = np.zeros(len(o), bool)
+    for i in range(len(o)):
+        pv = np.cross(d[i], e2)
+        det = np.einsum("fk,fk->f", e1, pv)
+        ok = np.abs(det) > 1e-12
+        inv = np.where(ok, 1 / np.where(ok, det, 1), 0)
+        tv = o[i] - v0
+        u = np.einsum("fk,fk->f", tv, pv) * inv
+        qv = np.cross(tv, e1)
+        v = np.einsum("k,fk->f", d[i], qv) * inv
+        t = np.einsum("fk,fk->f", e2, qv) * inv
+        out[i] = np.any(ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0))
+    return out
+
+
+@pytest.mark.parametrize("n,leaf", [(1, 4), (5, 4), (3000, 4), (3000, 1), (3000, 8)])
+def test_every_triangle_in_exactly_one_leaf(n, leaf):
+    tri = soup(n)
+    b = bvh.build_wide_bvh(tri, leaf_size=leaf)
+    cover = np.zeros(len(b.prim_order), int)
+    for s, c in bvh.leaf_ranges(b):
+        assert c <= max(leaf, 1)
+        cover[s:s + c] += 1
+    assert np.all(cover == 1)
+    assert sorted(b.prim_order.tolist()) == list(range(n))
+
+
+def test_child_boxes_contain_their_triangles():
+    tri = soup(2000, seed=2)
+    b = bvh.build_wide_bvh(tri)
+    lo_all = tri.min(1)
+    hi_all = tri.max(1)
+    for node in range(b.n_nodes):
+        for k in range(8):
+            c = b.children[node, k]
+            if c < 0:
+                code = -(int(c) + 1)
+                s, cnt = code >> 3, (code & 7) + 1
+                ids = b.prim_order[s:s + cnt]
+                assert np.all(lo_all[ids] >= b.boxes[node, 0::2, k] - 1e-6)
+                assert np.all(hi_all[ids] <= b.boxes[node, 1::2, k] + 1e-6)
+
+
+def test_degenerate_triangles_left_out_and_empty():
+    tri = soup(10)
+    tri[3] = tri[3, :1]  # zero area
+    tri[4, 1] = np.nan
+    b = bvh.build_wide_bvh(tri)
+    assert 3 not in b.prim_order and 4 not in b.prim_order and len(b.prim_order) == 8
+    e = bvh.build_wide_bvh(np.zeros((2, 3, 3)))
+    assert len(e.prim_order) == 0
+
+
+def test_opencl_occlusion_matches_brute_force():
+    tri = soup(400, seed=4, spread=0.1)
+    f = np.arange(1200).reshape(400, 3).astype(np.int32)
+    plant = Plant("s", tri.reshape(-1, 3), f, np.zeros((400, 3, 2), np.float32), np.zeros(400, np.int32),
+                  [Material("m")])
+    sc = transfer.prepare_scene(plant, transfer.TransferSettings())
+    rng = np.random.default_rng(1)
+    o = rng.random((3000, 3)) * 2 - 1
+    d = rng.normal(size=(3000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    got = transfer_opencl.occlusion_rays(sc, o.astype(np.float32), d.astype(np.float32))
+    ref = brute_occluded(sc.tri.astype(np.float64), o, d)
+    assert 0.1 < ref.mean() < 0.9
+    assert (got != ref).sum() <= 3  # only rays grazing an edge may differ
