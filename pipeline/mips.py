@@ -1,0 +1,213 @@
+"""Mip chains for alpha-tested billboard textures (all plain vectorised numpy).
+
+Three fixes for the three failure modes of filtering cut-out textures (NOTES.md, textures):
+
+* ``downsample``: coverage-weighted 2x2 averaging. Colour (linear) and SH transfer are averaged
+  with the texel coverage as weight -- SH is linear, so this is the exact downsample of the
+  covered surface; empty texels never leak into the average.
+* ``push_pull``: every empty texel of every level gets a value pulled from the nearest covered
+  texels (pull: weighted pyramid down to 1x1; push: bilinear upsampling back, blended in where the
+  finer level has no data), so bilinear filtering and mips never fetch undefined or zero values
+  next to leaves. Known texels keep their values exactly.
+* ``coverage_preserving_scale``: Castano 2010. Averaged alpha loses alpha-test coverage (thin
+  leaves vanish at distance); per level we find the alpha scale that keeps the fraction of texels
+  passing the cutoff equal to level 0's, solved exactly from the sorted alphas.
+
+Images are (H, W, C) float32, coverage/alpha (H, W) float32 in [0, 1]. Odd sizes round up (the
+last row/column is averaged with an empty partner); power-of-two sizes halve exactly.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def level_shape(h: int, w: int) -> tuple[int, int]:
+    """Shape of the next level (ceil halving, at least 1)."""
+    return max(1, (h + 1) // 2), max(1, (w + 1) // 2)
+
+
+def _sl(axis: int, ndim: int, sl: slice) -> tuple:
+    idx = [slice(None)] * ndim
+    idx[axis] = sl
+    return tuple(idx)
+
+
+def _pair_sum(a: np.ndarray, axis: int) -> np.ndarray:
+    """Sum neighbouring pairs along ``axis`` (an odd last element stays alone); length 1 stays."""
+    n = a.shape[axis]
+    if n == 1:
+        return a
+    even = a[_sl(axis, a.ndim, slice(0, n - n % 2, 2))]
+    odd = a[_sl(axis, a.ndim, slice(1, n, 2))]
+    s = even + odd
+    if n % 2:
+        s = np.concatenate([s, a[_sl(axis, a.ndim, slice(n - 1, n))]], axis)
+    return s
+
+
+def box_sum(a: np.ndarray) -> np.ndarray:
+    """2x2 sums of an (H, W, ...) array -> level_shape(H, W) + trailing."""
+    return _pair_sum(_pair_sum(a, 0), 1)
+
+
+def _child_count(h: int, w: int) -> float:
+    return float((2 if h > 1 else 1) * (2 if w > 1 else 1))
+
+
+def downsample(coverage: np.ndarray, layers: list[np.ndarray]) -> tuple[np.ndarray, list[np.ndarray]]:
+    """One mip step.
+
+    coverage: (H, W) fraction of each texel covered by opaque surface (the *unscaled* alpha).
+    layers: (H, W, C) values, meaningful where coverage > 0.
+    Returns the next level's coverage (box mean) and the coverage-weighted mean of each layer
+    (0 where the 2x2 block has no coverage; fill those with ``push_pull``).
+    """
+    h, w = coverage.shape
+    cov = coverage.astype(np.float32)
+    wsum = box_sum(cov)
+    cov_next = (wsum / _child_count(h, w)).astype(np.float32)
+    safe = np.where(wsum > 0, wsum, 1.0)[..., None]
+    out = []
+    for layer in layers:
+        s = box_sum(layer.astype(np.float32) * cov[..., None])
+        out.append(np.where(wsum[..., None] > 0, s / safe, 0.0).astype(np.float32))
+    return cov_next, out
+
+
+def _upsample_axis(a: np.ndarray, n: int, axis: int) -> np.ndarray:
+    """Bilinear 2x upsampling of ``axis`` (edge-clamped, centre-aligned), cropped to length n.
+    Returns a new C-contiguous float32 array (or ``a`` itself when the length is unchanged)."""
+    m = a.shape[axis]
+    if m == n:
+        return a
+    nd = a.ndim
+    shape = list(a.shape)
+    shape[axis] = 2 * m
+    out = np.empty(shape, np.float32)
+    even = out[_sl(axis, nd, slice(0, None, 2))]
+    odd = out[_sl(axis, nd, slice(1, None, 2))]
+    np.multiply(a, np.float32(0.75), out=even)
+    np.multiply(a, np.float32(0.75), out=odd)
+    q = np.float32(0.25)
+    even[_sl(axis, nd, slice(1, None))] += q * a[_sl(axis, nd, slice(0, m - 1))]
+    even[_sl(axis, nd, slice(0, 1))] += q * a[_sl(axis, nd, slice(0, 1))]
+    odd[_sl(axis, nd, slice(0, m - 1))] += q * a[_sl(axis, nd, slice(1, None))]
+    odd[_sl(axis, nd, slice(m - 1, m))] += q * a[_sl(axis, nd, slice(m - 1, m))]
+    if n != 2 * m:
+        out = np.ascontiguousarray(out[_sl(axis, nd, slice(0, n))])
+    return out
+
+
+def push_pull(values: np.ndarray, known: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
+    """Fill the texels where ``known`` is False from their surroundings.
+
+    values: (H, W, C); known: (H, W) bool. Known texels are returned unchanged. When nothing is
+    known (an all-empty level) every texel gets ``fallback`` (C,) (zeros if None), so the result
+    is always finite. Returns a new (H, W, C) float32 array.
+
+    Pull: each coarser level is the mean of the known texels below it (known if any is). Push:
+    from the coarsest level up, a texel not known at its level takes the bilinear upsampling of
+    the filled coarser level. (Gortler et al. 1996 with binary weights.)
+    """
+    values = np.asarray(values, np.float32)
+    known = np.asarray(known, bool)
+    h, w, c = values.shape
+    if known.all():
+        return values.copy()
+    if not known.any():
+        fb = np.zeros(c, np.float32) if fallback is None else np.asarray(fallback, np.float32).reshape(c)
+        return np.broadcast_to(fb, values.shape).copy()
+    val = np.where(known[..., None], values, np.float32(0.0))
+    pyramid = [(val, known)]
+    wsum = known.astype(np.float32)
+    while val.shape[0] > 1 or val.shape[1] > 1:
+        s = box_sum(val)  # val is 0 where unknown, so this sums the known texels
+        ws = box_sum(wsum)
+        val = s * (np.float32(1.0) / np.maximum(ws, np.float32(1.0)))[..., None]
+        # Binary weights: a coarse texel is known when any texel below it is.
+        wsum = (ws > 0).astype(np.float32)
+        pyramid.append((val, ws > 0))
+    filled = pyramid[-1][0]
+    # _upsample_axis returns fresh buffers (or the coarser level itself when a side stays 1,
+    # which is not used again), so filling in place is safe.
+    for val, kn in reversed(pyramid[:-1]):
+        up = _upsample_axis(_upsample_axis(filled, val.shape[0], 0), val.shape[1], 1)
+        np.copyto(up, val, where=kn[..., None])
+        filled = up
+    np.copyto(filled, values, where=known[..., None])
+    return filled
+
+
+def alpha_test_coverage(alpha: np.ndarray, cutoff: float) -> float:
+    """Fraction of texels whose alpha passes the cutoff (alpha >= cutoff)."""
+    a = np.asarray(alpha)
+    return float(np.count_nonzero(a >= cutoff)) / max(a.size, 1)
+
+
+def coverage_preserving_scale(alpha: np.ndarray, target: float, cutoff: float) -> float:
+    """Scale s so that ``clip(alpha * s, 0, 1)`` passes ``cutoff`` on a fraction ``target`` of texels.
+
+    Exact from the order statistics: with k = round(target * N), the k-th largest alpha is put just
+    above the cutoff. Ties may let a few more texels pass. Texels with alpha 0 never pass.
+    """
+    a = np.asarray(alpha, np.float64).ravel()
+    n = a.size
+    if n == 0:
+        return 1.0
+    k = int(round(float(target) * n))
+    amax = float(a.max())
+    if k <= 0:
+        # Nothing may pass: scale the largest alpha just below the cutoff (never scale up).
+        return 1.0 if amax < cutoff else cutoff / amax * (1.0 - 1e-6)
+    k = min(k, n)
+    ak = float(np.partition(a, n - k)[n - k])  # k-th largest
+    if ak <= 0.0:
+        positive = a[a > 0]
+        if not len(positive):
+            return 1.0
+        ak = float(positive.min())
+    return cutoff / ak * (1.0 + 1e-6)
+
+
+def scale_alpha(alpha: np.ndarray, scale: float) -> np.ndarray:
+    return np.clip(np.asarray(alpha, np.float32) * np.float32(scale), 0.0, 1.0).astype(np.float32)
+
+
+def build_mip_chain(
+    coverage0: np.ndarray,
+    layers0: list[np.ndarray],
+    levels: int | None = None,
+    cutoff: float = 0.5,
+    fallbacks: list[np.ndarray | None] | None = None,
+    target_coverage: float | None = None,
+) -> tuple[list[np.ndarray], list[np.ndarray], list[list[np.ndarray]]]:
+    """Full treatment of one image: levels 0..levels-1 (None: down to 1x1).
+
+    coverage0: (H, W) level-0 coverage (also level 0's alpha). layers0: (H, W, C_i) images.
+    Every level's layers are push-pull filled under zero coverage; every level's alpha is the
+    box-filtered coverage rescaled to keep ``target_coverage`` (default: level 0's alpha-test
+    coverage) passing ``cutoff``.
+    Returns (alpha per level, unscaled coverage per level, per layer a list of levels).
+    """
+    fallbacks = fallbacks or [None] * len(layers0)
+    cov = np.asarray(coverage0, np.float32)
+    if target_coverage is None:
+        target_coverage = alpha_test_coverage(cov, cutoff)
+    if levels is None:
+        levels = int(np.ceil(np.log2(max(cov.shape)))) + 1 if max(cov.shape) > 1 else 1
+    covs, alphas = [], []
+    chains: list[list[np.ndarray]] = [[] for _ in layers0]
+    layers = [np.asarray(x, np.float32) for x in layers0]
+    for lev in range(levels):
+        if lev > 0:
+            cov, layers = downsample(cov, layers)
+        known = cov > 0
+        layers = [push_pull(x, known, fb) for x, fb in zip(layers, fallbacks)]
+        covs.append(cov)
+        s = 1.0 if lev == 0 else coverage_preserving_scale(cov, target_coverage, cutoff)
+        alphas.append(scale_alpha(cov, s))
+        for ch, x in zip(chains, layers):
+            ch.append(x)
+        if cov.shape == (1, 1) and lev + 1 < levels:
+            raise ValueError(f"{levels} levels requested but the image is 1x1 after {lev + 1}")
+    return alphas, covs, chains

@@ -1,0 +1,301 @@
+"""Vectorised CPU rasteriser: a billboard's faces projected into its texel rectangle.
+
+Each billboard becomes a *cell* of ``cell_w x cell_h`` texels: the billboard rectangle (the
+*content*, ``w x h`` texels) plus ``pad`` texels of empty margin on every side (the atlas gutter;
+faces that stick out of the rectangle by rounding still land there). Every texel holds
+``ss x ss`` supersamples. Per sample the rasteriser keeps two surfaces, each with a depth test
+along the billboard normal (depth ``d = dot(p - origin, normal)``):
+
+* ``front``: the opaque surface nearest the plane's *front* side (largest d), what a viewer in front
+  of the billboard sees first;
+* ``back``: the opaque surface nearest the *back* side (smallest d), what a viewer behind sees.
+
+"Opaque" means the fragment passes the material's alpha test (``texture alpha * base alpha >=
+alpha_cutoff`` for MASK and BLEND materials; BLEND is treated as a cut-out at its cutoff) -- the
+same rule the transfer stage uses for its rays. Every face is rasterised whichever way it faces
+(leaf cards are seen from both sides). Samples are stored texel-major: sample ``t * ss*ss + s`` is
+sub-sample ``s = sy*ss + sx`` of texel ``t = row * cell_w + col`` (row 0 = top of the cell).
+
+Texture lookups are nearest-texel with repeat wrapping; ``sample_material`` returns linear RGB
+(sRGB-decoded texture times the linear base colour) and alpha.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.model import Billboard, Material, Plant
+
+# sRGB transfer function as lookup for 8-bit texture values.
+SRGB_TO_LINEAR_LUT = np.where(
+    np.arange(256) / 255.0 <= 0.04045,
+    np.arange(256) / 255.0 / 12.92,
+    ((np.arange(256) / 255.0 + 0.055) / 1.055) ** 2.4,
+).astype(np.float32)
+
+
+def srgb_to_linear(x: np.ndarray) -> np.ndarray:
+    """sRGB-encoded [0, 1] -> linear, float32, any shape."""
+    x = np.clip(np.asarray(x, np.float32), 0.0, 1.0)
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def linear_to_srgb(x: np.ndarray) -> np.ndarray:
+    """Linear [0, 1] -> sRGB-encoded [0, 1], float32, any shape."""
+    x = np.clip(np.asarray(x, np.float32), np.float32(0.0), np.float32(1.0))
+    out = np.power(x, np.float32(1 / 2.4)) * np.float32(1.055) - np.float32(0.055)
+    low = x <= np.float32(0.0031308)
+    out[low] = x[low] * np.float32(12.92)
+    return out
+
+
+@dataclass
+class CellGrid:
+    """Texel layout of one billboard's cell (see module docstring). All sizes in texels."""
+
+    w: int  # content (billboard rectangle) width
+    h: int
+    pad: int  # empty margin left of and above the content (at least as much right and below)
+    ss: int  # supersamples per texel per axis
+    cell_w: int = 0  # whole cell; 0 means w + 2 * pad
+    cell_h: int = 0
+
+    def __post_init__(self) -> None:
+        self.cell_w = max(int(self.cell_w), self.w + 2 * self.pad)
+        self.cell_h = max(int(self.cell_h), self.h + 2 * self.pad)
+
+    @property
+    def texels(self) -> int:
+        return self.cell_w * self.cell_h
+
+
+@dataclass
+class SampleBuffer:
+    """Visible surface per sample of one cell.
+
+    face: (T, n) int32 plant face index or -1 (no opaque surface), n = ss*ss, T texels.
+    bary: (T, n, 2) float32 barycentrics (b1, b2) of that face's corners 1 and 2 (b0 = 1-b1-b2).
+    """
+
+    face: np.ndarray
+    bary: np.ndarray
+
+
+def _texel_lookup(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Nearest-texel RGBA uint8 of an (H, W, 4) texture (row 0 = top) at (N, 2) UVs, V up, repeat."""
+    th, tw = texture.shape[:2]
+    u = uv[:, 0] - np.floor(uv[:, 0])
+    v = uv[:, 1] - np.floor(uv[:, 1])
+    col = np.minimum((u * tw).astype(np.int64), tw - 1)
+    row = np.minimum(((1.0 - v) * th).astype(np.int64), th - 1)
+    return texture[row, col]
+
+
+def material_alpha(mat: Material, uv: np.ndarray) -> np.ndarray:
+    """(N,) float32 alpha used by the alpha test (texture alpha times base alpha)."""
+    a = np.full(len(uv), float(mat.base_color[3]), np.float32)
+    if mat.texture is not None and mat.texture.shape[2] >= 4:
+        a *= _texel_lookup(mat.texture, uv)[:, 3].astype(np.float32) / 255.0
+    return a
+
+
+def sample_material(mat: Material, uv: np.ndarray) -> np.ndarray:
+    """(N, 4) float32: linear RGB (decoded texture times base colour) and alpha at (N, 2) UVs."""
+    out = np.empty((len(uv), 4), np.float32)
+    out[:] = np.asarray(mat.base_color, np.float32)
+    if mat.texture is not None:
+        texel = _texel_lookup(mat.texture, uv)
+        nc = texel.shape[1]
+        if nc >= 3:
+            out[:, :3] *= SRGB_TO_LINEAR_LUT[texel[:, :3]]
+        else:  # grey (+ alpha) textures
+            out[:, :3] *= SRGB_TO_LINEAR_LUT[texel[:, :1]]
+        if nc in (2, 4):
+            out[:, 3] *= texel[:, nc - 1].astype(np.float32) / 255.0
+    return out
+
+
+def passes_alpha_test(mat: Material, uv: np.ndarray) -> np.ndarray:
+    """(N,) bool: fragment is opaque (non-alpha-tested materials always are)."""
+    if not mat.alpha_tested:
+        return np.ones(len(uv), bool)
+    return material_alpha(mat, uv) >= float(mat.alpha_cutoff)
+
+
+def project_faces(plant: Plant, bb: Billboard, faces: np.ndarray, grid: CellGrid):
+    """Faces in cell sample coordinates.
+
+    Returns X, Y (F, 3) float64 sample-grid coordinates (X right, Y down from the cell's top edge,
+    samples centred at integer + 0.5) and D (F, 3) depth along the billboard normal in metres.
+    """
+    p = plant.positions[plant.faces[faces]] - np.asarray(bb.origin, np.float64)  # (F, 3, 3)
+    u = p @ np.asarray(bb.axis_u, np.float64)
+    v = p @ np.asarray(bb.axis_v, np.float64)
+    d = p @ np.asarray(bb.normal, np.float64)
+    su = max(float(bb.size[0]), 1e-12)
+    sv = max(float(bb.size[1]), 1e-12)
+    x = (u / su * grid.w + grid.pad) * grid.ss
+    y = ((1.0 - v / sv) * grid.h + grid.pad) * grid.ss
+    return x, y, d
+
+
+def rasterize_billboard(
+    plant: Plant,
+    bb: Billboard,
+    grid: CellGrid,
+    faces: np.ndarray | None = None,
+    max_fragments: int = 1 << 21,
+) -> tuple[np.ndarray, SampleBuffer, SampleBuffer]:
+    """Rasterise ``faces`` (default ``bb.faces``) of ``plant`` into ``grid``.
+
+    Scan conversion by spans: per (face, sample row) the x-interval where all three barycentrics
+    are >= 0 is solved in closed form, so only samples inside a triangle become fragments. Work is
+    chunked so that at most about ``max_fragments`` fragments are alive at once.
+    Returns (texels, front, back): the (Tc,) indices of the cell texels with at least one opaque
+    sample, and the front / back sample buffers of those texels only (Tc rows).
+    """
+    faces = np.asarray(bb.faces if faces is None else faces, np.int64)
+    ss = grid.ss
+    nx_s, ny_s = grid.cell_w * ss, grid.cell_h * ss
+    bufs: list[tuple] = []  # per chunk: (sample id, depth, face, bary) of opaque fragments
+    if len(faces):
+        X, Y, D = project_faces(plant, bb, faces, grid)
+        # Barycentrics as affine functions of the sample position: b_k = A_k x + B_k y + C_k.
+        e1x, e1y = X[:, 1] - X[:, 0], Y[:, 1] - Y[:, 0]
+        e2x, e2y = X[:, 2] - X[:, 0], Y[:, 2] - Y[:, 0]
+        det = e1x * e2y - e2x * e1y
+        ok = np.abs(det) > 1e-9  # faces seen edge-on cover nothing
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        A1, B1 = e2y * inv, -e2x * inv
+        A2, B2 = -e1y * inv, e1x * inv
+        C1 = -(A1 * X[:, 0] + B1 * Y[:, 0])
+        C2 = -(A2 * X[:, 0] + B2 * Y[:, 0])
+        A = np.stack([-A1 - A2, A1, A2], 1)
+        B = np.stack([-B1 - B2, B1, B2], 1)
+        C = np.stack([1.0 - C1 - C2, C1, C2], 1)
+        x0 = np.clip(np.ceil(X.min(1) - 0.5), 0, nx_s).astype(np.int64)
+        x1 = np.clip(np.floor(X.max(1) - 0.5), -1, nx_s - 1).astype(np.int64)
+        y0 = np.clip(np.ceil(Y.min(1) - 0.5), 0, ny_s).astype(np.int64)
+        y1 = np.clip(np.floor(Y.max(1) - 0.5), -1, ny_s - 1).astype(np.int64)
+        ok &= (x1 >= x0) & (y1 >= y0)
+        idx = np.nonzero(ok)[0]
+        ctx = _FaceContext(faces, X, D, A, B, C, x0, x1, plant, nx_s, ss, grid.cell_w)
+        rows = y1[idx] - y0[idx] + 1
+        width = x1[idx] - x0[idx] + 1
+        # Chunks of faces whose bounding boxes hold at most ~max_fragments samples; a face bigger
+        # than that is split into bands of rows.
+        per_row_cap = max(1, max_fragments)
+        start = 0
+        while start < len(idx):
+            est = np.cumsum(rows[start:] * width[start:])
+            stop = start + max(1, int(np.searchsorted(est, max_fragments, side="right")))
+            sel = idx[start:stop]
+            if stop - start == 1 and est[0] > per_row_cap:
+                band = max(1, per_row_cap // int(width[start]))
+                for r0 in range(int(y0[sel[0]]), int(y1[sel[0]]) + 1, band):
+                    r1 = min(int(y1[sel[0]]), r0 + band - 1)
+                    _raster_rows(ctx, sel, np.array([r0]), np.array([r1]), bufs)
+            else:
+                _raster_rows(ctx, sel, y0[sel], y1[sel], bufs)
+            start = stop
+
+    return _depth_resolve(bufs, ss * ss)
+
+
+def _depth_resolve(frags: list[tuple], n: int) -> tuple[np.ndarray, SampleBuffer, SampleBuffer]:
+    """Keep per sample the fragment of largest depth (front) and of smallest depth (back); one
+    stable sort by (sample, depth) gives both, ties resolved deterministically."""
+    if not frags:
+        return np.zeros(0, np.int64), SampleBuffer(np.zeros((0, n), np.int32), np.zeros((0, n, 2), np.float32)), \
+            SampleBuffer(np.zeros((0, n), np.int32), np.zeros((0, n, 2), np.float32))
+    sid, depth, face, bary = (np.concatenate(x) for x in zip(*frags))
+    sid = sid.astype(np.int64, copy=False)
+    order = np.lexsort((depth, sid))
+    sid_s = sid[order]
+    change = sid_s[1:] != sid_s[:-1]
+    first = order[np.r_[True, change]]  # smallest depth per sample
+    last = order[np.r_[change, True]]  # largest depth per sample
+    usid = sid[first]
+    texels, rank = np.unique(usid // n, return_inverse=True)
+    sub = usid % n
+    out = []
+    for win in (last, first):
+        f = np.full((len(texels), n), -1, np.int32)
+        b = np.zeros((len(texels), n, 2), np.float32)
+        f[rank, sub] = face[win]
+        b[rank, sub] = bary[win]
+        out.append(SampleBuffer(f, b))
+    return texels.astype(np.int64), out[0], out[1]
+
+
+@dataclass
+class _FaceContext:
+    faces: np.ndarray
+    X: np.ndarray
+    D: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    x0: np.ndarray
+    x1: np.ndarray
+    plant: Plant
+    nx_s: int
+    ss: int
+    cell_w: int
+
+
+def _raster_rows(ctx: _FaceContext, sel: np.ndarray, ry0: np.ndarray, ry1: np.ndarray, bufs) -> None:
+    """Fragments of faces ``sel`` on sample rows ry0..ry1 (per face), depth-tested into bufs."""
+    nrow = ry1 - ry0 + 1
+    pf = np.repeat(sel, nrow)  # billboard-local face of each (face, row) pair
+    py = (np.arange(int(nrow.sum())) - np.repeat(np.cumsum(nrow) - nrow, nrow) + np.repeat(ry0, nrow))
+    yc = py + 0.5
+    # Span of x where every b_k = A_k x + (B_k y + C_k) >= -eps.
+    A = ctx.A[pf]
+    R = ctx.B[pf] * yc[:, None] + ctx.C[pf]
+    eps = 1e-7
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = (-eps - R) / A
+    lo = np.where(A > 0, bound, -np.inf).max(1)
+    hi = np.where(A < 0, bound, np.inf).min(1)
+    flat_out = ((A == 0) & (R < -eps)).any(1)
+    sx0 = np.maximum(np.ceil(lo - 0.5), ctx.x0[pf])
+    sx1 = np.minimum(np.floor(hi - 0.5), ctx.x1[pf])
+    n = np.where(flat_out | ~(sx1 >= sx0), 0, sx1 - sx0 + 1).astype(np.int64)
+    total = int(n.sum())
+    if total == 0:
+        return
+    keep = n > 0
+    pf, py, R, A, sx0, n = pf[keep], py[keep], R[keep], A[keep], sx0[keep].astype(np.int64), n[keep]
+    sx = np.arange(total) - np.repeat(np.cumsum(n) - n, n) + np.repeat(sx0, n)
+    xc = sx + 0.5
+    b1 = np.repeat(A[:, 1], n) * xc + np.repeat(R[:, 1], n)
+    b2 = np.repeat(A[:, 2], n) * xc + np.repeat(R[:, 2], n)
+    fi = np.repeat(pf, n)
+    sy = np.repeat(py, n)
+    b0 = 1.0 - b1 - b2
+    # Alpha test, per material.
+    plant = ctx.plant
+    gface = ctx.faces[fi]
+    mats = plant.face_material[gface]
+    keep = np.ones(total, bool)
+    for m in np.unique(mats):
+        mat = plant.materials[int(m)]
+        if not mat.alpha_tested:
+            continue
+        r = np.nonzero(mats == m)[0]
+        uvf = plant.uvs[gface[r]]
+        uv = b0[r, None] * uvf[:, 0] + b1[r, None] * uvf[:, 1] + b2[r, None] * uvf[:, 2]
+        keep[r] = passes_alpha_test(mat, uv)
+    if not keep.all():
+        fi, sx, sy, b0, b1, b2, gface = fi[keep], sx[keep], sy[keep], b0[keep], b1[keep], b2[keep], gface[keep]
+    if not len(fi):
+        return
+    D = ctx.D[fi]
+    depth = b0 * D[:, 0] + b1 * D[:, 1] + b2 * D[:, 2]
+    ss = ctx.ss
+    sid = ((sy // ss) * ctx.cell_w + (sx // ss)) * (ss * ss) + (sy % ss) * ss + (sx % ss)
+    sid_dtype = np.int32 if ctx.nx_s * (int(sy.max()) + 1) < 2**31 else np.int64
+    bufs.append((sid.astype(sid_dtype), depth.astype(np.float32), gface.astype(np.int32),
+                 np.stack([b1, b2], 1).astype(np.float32)))

@@ -1,0 +1,225 @@
+"""Atlas texture files with their explicit mip levels (OpenImageIO), and reading them back.
+
+Files written by ``write_atlas(atlas, folder, stem)`` (keys of the returned dict):
+
+* ``color_png``  ``<stem>_color.png``: level 0 only, 8-bit sRGB RGBA, straight alpha -- for generic
+  USD viewers (first key, so a viewer-facing writer picks it as the preview).
+* ``color``      ``<stem>_color.exr``: every level, half-float RGBA holding the *sRGB-encoded*
+  colour (not linear!) with straight alpha (``oiio:UnassociatedAlpha=1``), tiled, written level by
+  level ("Create", then "AppendMIPLevel") so readers get our coverage-preserving chain, not one
+  regenerated from level 0.
+* ``color_back`` / ``color_back_png``: the same for ``Atlas.color_back`` when present.
+* ``sh_front`` / ``sh_back``: every level, half-float EXR with K*C channels named ``sh.<k>.<c>``
+  (channel k*C + c, k = colour channel, c = SH index l*l+l+m), signed linear values.
+
+EXR mip-mapped files always hold a full chain down to 1x1, so the atlas must have one
+(``BakeSettings.full_chain``, the default); half floats keep ~3 significant digits, enough for SH
+transfer and exact to well under 1/255 for colour in [0, 1]. ``read_atlas`` returns exactly the
+written (half-quantised) levels.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.model import Atlas
+
+SH_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (full chain); channels sh.<k>.<c> = "
+               "channel k*C + c, linear SH transfer (signed), dilated under empty texels")
+COLOR_ENCODING = "half-float OpenEXR RGBA, sRGB-encoded colour, straight alpha, explicit mip levels"
+TILE = 64
+
+
+def split_channels(kc: int) -> tuple[int, int]:
+    """K*C -> (K, C) with K in {3, 1} and C a square (unambiguous: 3m^2 is never a square)."""
+    for k in (3, 1):
+        if kc % k == 0:
+            c = kc // k
+            r = int(round(c ** 0.5))
+            if r * r == c:
+                return k, c
+    raise ValueError(f"{kc} SH channels is not K*C with K in (1, 3) and C a square")
+
+
+def sh_channel_names(kc: int) -> list[str]:
+    k, c = split_channels(kc)
+    return [f"sh.{i}.{j}" for i in range(k) for j in range(c)]
+
+
+def _check_chain(levels: list[np.ndarray], what: str) -> None:
+    if not levels:
+        raise ValueError(f"{what}: no levels")
+    h, w = levels[0].shape[:2]
+    for lev, img in enumerate(levels):
+        want = (max(1, h >> lev), max(1, w >> lev))
+        if img.shape[:2] != want:
+            raise ValueError(f"{what}: level {lev} is {img.shape[:2]}, expected {want}")
+        if not np.isfinite(img).all():
+            raise ValueError(f"{what}: level {lev} has non-finite values")
+    if max(levels[-1].shape[:2]) != 1:
+        raise ValueError(f"{what}: an EXR mip chain must go down to 1x1 ({len(levels)} levels given)")
+
+
+def _write_exr_chain(path: Path, levels: list[np.ndarray], names: list[str], attrs: dict) -> None:
+    import OpenImageIO as oiio
+
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
+
+    def write():  # own scope: OIIO finishes the file when the ImageOutput is destroyed
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None:
+            raise InputError(f"cannot create EXR writer: {oiio.geterror()}", path)
+        try:
+            for lev, img in enumerate(levels):
+                h, w, c = img.shape
+                spec = oiio.ImageSpec(w, h, c, "half")
+                spec.channelnames = tuple(names)
+                spec.tile_width = spec.tile_height = TILE
+                spec.attribute("textureformat", "Plain Texture")
+                spec.attribute("compression", "zip")
+                for k, v in attrs.items():
+                    spec.attribute(k, v)
+                mode = "Create" if lev == 0 else "AppendMIPLevel"
+                if not out.open(str(tmp), spec, mode):
+                    raise InputError(f"cannot write level {lev}: {out.geterror()}", path)
+                if not out.write_image(np.ascontiguousarray(img, np.float16)):
+                    raise InputError(f"cannot write level {lev}: {out.geterror()}", path)
+            if not out.close():
+                raise InputError(f"cannot finish file: {out.geterror()}", path)
+        finally:
+            del out
+
+    try:
+        write()
+        if not tmp.is_file() or tmp.stat().st_size == 0:
+            raise InputError("EXR writer produced no data", path)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _write_png(path: Path, rgba: np.ndarray) -> None:
+    import OpenImageIO as oiio
+
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
+    data = np.round(np.clip(rgba, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+    def write():
+        out = oiio.ImageOutput.create(str(tmp))
+        try:
+            h, w, c = data.shape
+            spec = oiio.ImageSpec(w, h, c, "uint8")
+            spec.attribute("oiio:UnassociatedAlpha", 1)  # else OIIO treats PNG alpha as premultiplied
+            spec.attribute("oiio:ColorSpace", "sRGB")
+            if not (out.open(str(tmp), spec) and out.write_image(data) and out.close()):
+                raise InputError(f"cannot write PNG: {out.geterror()}", path)
+        finally:
+            del out
+
+    try:
+        write()
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_atlas(atlas: Atlas, folder: str | Path, stem: str) -> dict[str, Path]:
+    """Write the atlas's files into ``folder`` (created); returns {key: path} (module docstring)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+    color_attrs = {
+        "oiio:UnassociatedAlpha": 1,
+        "oiio:ColorSpace": "sRGB",
+        "plantbake:encoding": COLOR_ENCODING,
+        "plantbake:coverageThreshold": float(atlas.coverage_threshold),
+    }
+    colors = [("color", atlas.color)]
+    if atlas.color_back is not None:
+        colors.append(("color_back", atlas.color_back))
+    for key, chain in colors:
+        _check_chain(chain, key)
+        png = folder / f"{stem}_{key}.png"
+        _write_png(png, chain[0])
+        paths[f"{key}_png"] = png
+    for key, chain in colors:
+        exr = folder / f"{stem}_{key}.exr"
+        _write_exr_chain(exr, chain, ["R", "G", "B", "A"], color_attrs)
+        paths[key] = exr
+    for side, chain in enumerate(atlas.sh):
+        key = ("sh_front", "sh_back")[side]
+        _check_chain(chain, key)
+        kc = chain[0].shape[2]
+        k, c = split_channels(kc)
+        exr = folder / f"{stem}_{key}.exr"
+        _write_exr_chain(exr, chain, sh_channel_names(kc), {
+            "plantbake:encoding": SH_ENCODING,
+            "plantbake:side": side,
+            "plantbake:channels": k,
+            "plantbake:coefficients": c,
+            "plantbake:coverageThreshold": float(atlas.coverage_threshold),
+        })
+        paths[key] = exr
+    return paths
+
+
+def read_levels(path: str | Path) -> tuple[list[np.ndarray], dict]:
+    """Every stored mip level of an image file as float32 (H, W, C) arrays, plus level-0 metadata."""
+    import OpenImageIO as oiio
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("texture file not found", path)
+    cfg = oiio.ImageSpec()
+    cfg.attribute("oiio:UnassociatedAlpha", 1)
+    inp = oiio.ImageInput.open(str(path), cfg)
+    if inp is None:
+        raise InputError(f"cannot read texture: {oiio.geterror()}", path)
+    levels, meta = [], {}
+    try:
+        lev = 0
+        while inp.seek_subimage(0, lev):
+            spec = inp.spec()
+            if lev == 0:
+                meta = {a.name: a.value for a in spec.extra_attribs}
+                meta["channelnames"] = list(spec.channelnames)
+            img = inp.read_image(0, lev, 0, spec.nchannels, "float")
+            if img is None:
+                raise InputError(f"cannot read mip level {lev}: {inp.geterror()}", path)
+            img = np.asarray(img, np.float32).reshape(spec.height, spec.width, spec.nchannels)
+            if not np.isfinite(img).all():
+                raise InputError(f"mip level {lev} has non-finite values", path)
+            levels.append(img)
+            lev += 1
+    finally:
+        inp.close()
+    if not levels:
+        raise InputError("texture file holds no image", path)
+    return levels, meta
+
+
+def read_atlas(paths: dict) -> Atlas:
+    """Read what ``write_atlas`` wrote (keys ``color``, optional ``color_back``, ``sh_front``,
+    optional ``sh_back``) back into an Atlas with exactly the stored levels."""
+    paths = {str(k): Path(v) for k, v in paths.items()}
+    if "color" not in paths:
+        raise InputError("atlas has no colour texture (key 'color')", next(iter(paths.values()), None))
+    color, meta = read_levels(paths["color"])
+    if color[0].shape[2] != 4:
+        raise InputError(f"colour texture has {color[0].shape[2]} channels, expected RGBA", paths["color"])
+    color_back = read_levels(paths["color_back"])[0] if "color_back" in paths else None
+    sh = []
+    for key in ("sh_front", "sh_back"):
+        if key not in paths:
+            break
+        chain, _ = read_levels(paths[key])
+        if len(chain) != len(color) or chain[0].shape[:2] != color[0].shape[:2]:
+            raise InputError(f"{key} levels do not match the colour texture's", paths[key])
+        sh.append(chain)
+    threshold = float(meta.get("plantbake:coverageThreshold", 0.5))
+    return Atlas(color=color, sh=sh, coverage_threshold=threshold, color_back=color_back)
