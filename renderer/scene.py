@@ -344,15 +344,29 @@ def load_forest(path) -> Scene:
                 for j in range(1, cnt - 1):
                     tris.append((fidx[o], fidx[o + j], fidx[o + j + 1]))
                 o += cnt
-            albedo = (0.16, 0.15, 0.11)
-            dc = mesh.GetDisplayColorAttr().Get()
-            if dc is not None and len(dc):
-                albedo = tuple(float(v) for v in dc[0])
+            albedo = _ground_albedo(prim)
             bands = max([p.bands for p in protos] or [3])
             ground = ground_prototype(pts, np.asarray(tris), albedo, bands)
             break
     return Scene(protos, instances, ground, read_lights(path), path,
                  info={"prototypes": [p.name for p in protos]})
+
+
+def _ground_albedo(prim) -> tuple[float, float, float]:
+    """diffuseColor of the bound UsdPreviewSurface, else displayColor, else a soil colour."""
+    from pxr import UsdGeom, UsdShade
+
+    mat = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
+    if mat:
+        for shader_prim in mat.GetPrim().GetChildren():
+            sh = UsdShade.Shader(shader_prim)
+            inp = sh.GetInput("diffuseColor") if sh else None
+            if inp and inp.Get() is not None:
+                return tuple(float(v) for v in inp.Get())
+    dc = UsdGeom.Mesh(prim).GetDisplayColorAttr().Get()
+    if dc is not None and len(dc):
+        return tuple(float(v) for v in dc[0])
+    return (0.16, 0.15, 0.11)
 
 
 def _referenced_asset(stage, proto_path, scene_path: Path) -> Path:
