@@ -43,9 +43,9 @@ def test_identical_lods_have_no_error_and_a_broken_one_has(renderer):
     assert res.overall["flip_mean_plant"] < 0.05
     assert res.overall["psnr_db"] > 33
     assert res.picture.shape == (6 * 128, 3 * 128, 3)
-    # a wrong transfer in the billboards (front and back swapped) must show
+    # a wrong transfer in the billboards (60 % of the light lost) must show
     bad = bk.atlases[0]
-    bad.sh = [bad.sh[1], bad.sh[0]]
+    bad.sh = [[lv * 0.4 for lv in side] for side in bad.sh]
     sc_bad = single_asset_scene(prototype_from_artifacts(pl, tr, cl, bk))
     res_bad = compare_lods(sc_bad, lights, views=3, size=(128, 128), renderer=renderer, settings=st)
     assert res_bad.overall["flip_mean_plant"] > 2 * res.overall["flip_mean_plant"] + 0.01
