@@ -1,0 +1,159 @@
+"""``plantbake bench transfer``: the OpenCL kernels against the Embree backend, side by side.
+
+Per plant, the same rays for both (the transfer's own sample set at a subset of the points):
+  * alpha-tested visibility rays: OpenCL any-hit with in-kernel alpha test vs Embree with the
+    re-cast loop (what the Embree backend has to do), both on 2 cores;
+  * opaque visibility rays: OpenCL any-hit vs Embree's own occlusion query (raw ratio);
+  * the whole transfer (--whole): both backends, seconds and Mrays/s.
+Then how the OpenCL time grows with triangle count (generated plants of 3 sizes) and samples.
+Timings on a shared machine are noisy: compare the ratios of one run.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import click
+import numpy as np
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "plants"
+DEFAULT_PLANTS = ["pine_medium.obj", "sapling_weeping_willow.glb"]
+
+
+def load(path):
+    from pipeline.load import load_plant
+
+    plant = load_plant(path)
+    try:
+        from pipeline.cleanup import cleanup_plant
+
+        plant = cleanup_plant(plant)
+    except ImportError:
+        pass
+    return plant
+
+
+def ray_set(plant, samples, max_points, seed=0):
+    """Scene + (origins, dirs) in the local frame: the transfer's rays at a subset of points."""
+    from pipeline import sampling, transfer, transfer_embree
+
+    st = transfer.TransferSettings(samples=samples, seed=seed)
+    sc = transfer.prepare_scene(plant, st)
+    pts = transfer.sample_points(plant, sc, st)
+    rng = np.random.default_rng(seed)
+    idx = np.sort(rng.choice(len(pts.pos), min(max_points, len(pts.pos)), replace=False))
+    ld = sampling.local_sample_set(samples, seed)
+    fr = sampling.tangent_frames(pts.normal, seed)
+    lpos = sc.to_local(pts.pos).astype(np.float32)
+    o, d, _ = transfer_embree._chunk_rays(sc, lpos, fr, idx, ld, 0)
+    return sc, o, d
+
+
+def time_rays(sc, o, d, alpha: bool, repeats: int = 2):
+    from pipeline import transfer_embree, transfer_opencl
+
+    sc.any_alpha = alpha and bool(getattr(sc, "_has_alpha", sc.any_alpha))
+    transfer_opencl.occlusion_rays(sc, o[:256], d[:256])  # compile + warm
+    cl_t = []
+    for _ in range(repeats):
+        occ_cl = transfer_opencl.occlusion_rays(sc, o, d)
+        cl_t.append(transfer_opencl.occlusion_rays.last_seconds)
+    em_t = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        occ_em = transfer_embree.trace(sc, o, d, None, threads=2)
+        em_t.append(time.perf_counter() - t0)
+    n = len(o)
+    return {"rays": n, "opencl_mrays_s": n / min(cl_t) / 1e6, "embree_mrays_s": n / min(em_t) / 1e6,
+            "ratio_opencl_over_embree": min(em_t) / min(cl_t),
+            "disagree_fraction": float(np.mean(occ_cl != occ_em)), "occluded_fraction": float(occ_em.mean())}
+
+
+def whole(plant, backend, samples, bands=3):
+    from pipeline.transfer import TransferSettings, compute_transfer
+
+    t0 = time.perf_counter()
+    tr = compute_transfer(plant, TransferSettings(backend=backend, samples=samples, bands=bands,
+                                                  shadowing=True, translucency=True))
+    s = tr.stats
+    return {"seconds": time.perf_counter() - t0, "rays": s["rays"], "points": s["points"],
+            "mrays_s": s["rays"] / max(s["seconds_direct"], 1e-9) / 1e6, "seconds_bvh": s["seconds_bvh"]}
+
+
+def peak_rss_mb():
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+@click.command(name="transfer")
+@click.option("--plants", default=",".join(DEFAULT_PLANTS), show_default=True,
+              help="Comma list of files in ../shared/plants (or paths).")
+@click.option("--samples", type=int, default=256, show_default=True, help="Rays per point for the ray tests.")
+@click.option("--points", type=int, default=2000, show_default=True, help="Points per plant for the ray tests.")
+@click.option("--whole/--no-whole", default=False, help="Also time the whole transfer with both backends.")
+@click.option("--whole-samples", type=int, default=1024, show_default=True)
+@click.option("--scaling/--no-scaling", default=True, help="Growth with triangle count and samples.")
+@click.option("--json-out", type=click.Path(dir_okay=False), default=None)
+def cmd(plants, samples, points, whole, whole_samples, scaling, json_out):
+    """OpenCL vs Embree on the same rays (alpha-tested and opaque), both using 2 cores."""
+    from pipeline import opencl
+
+    os.environ.setdefault("OMP_NUM_THREADS", "2")
+    report = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                          "device": opencl.device_name()}, "plants": {}, "scaling": {}}
+    rows = []
+    for name in [p.strip() for p in plants.split(",") if p.strip()]:
+        path = Path(name) if Path(name).exists() else SHARED / name
+        if not path.exists():
+            click.echo(f"skip {name}: not found", err=True)
+            continue
+        click.echo(f"{name}: loading", err=True)
+        plant = load(path)
+        sc, o, d = ray_set(plant, samples, points)
+        sc._has_alpha = sc.any_alpha
+        entry = {"triangles": plant.n_faces, "vertices": plant.n_vertices}
+        if sc._has_alpha:
+            entry["alpha_rays"] = time_rays(sc, o, d, alpha=True)
+        entry["opaque_rays"] = time_rays(sc, o, d, alpha=False)
+        sc.any_alpha = sc._has_alpha
+        if whole:
+            click.echo(f"{name}: whole transfer, {whole_samples} samples", err=True)
+            entry["whole_opencl"] = whole(plant, "opencl", whole_samples)
+            entry["whole_embree"] = whole(plant, "embree", whole_samples)
+            entry["whole_ratio"] = entry["whole_embree"]["seconds"] / entry["whole_opencl"]["seconds"]
+        report["plants"][name] = entry
+        for kind in ("alpha_rays", "opaque_rays"):
+            if kind in entry:
+                e = entry[kind]
+                rows.append((name, kind, e["rays"], e["opencl_mrays_s"], e["embree_mrays_s"], e["ratio_opencl_over_embree"]))
+    if scaling:
+        try:
+            from pipeline.examples import generate_plant
+        except ImportError:
+            generate_plant = None
+        if generate_plant is not None:
+            for size in (5000, 20000, 80000):
+                click.echo(f"scaling: broadleaf {size} triangles", err=True)
+                plant = generate_plant("broadleaf", seed=0, size=size)
+                r = whole(plant, "opencl", 128)
+                report["scaling"][f"triangles_{plant.n_faces}"] = r
+            plant = generate_plant("broadleaf", seed=0, size=20000)
+            for s in (64, 256, 1024):
+                click.echo(f"scaling: {s} samples", err=True)
+                report["scaling"][f"samples_{s}"] = whole(plant, "opencl", s)
+    report["peak_rss_mb"] = peak_rss_mb()
+    click.echo(f"{'plant':30s} {'rays':10s} {'n':>9s} {'OpenCL Mr/s':>12s} {'Embree Mr/s':>12s} {'CL/Embree':>10s}")
+    for r in rows:
+        click.echo(f"{r[0]:30s} {r[1]:10s} {r[2]:9d} {r[3]:12.3f} {r[4]:12.3f} {r[5]:10.2f}x")
+    for name, e in report["plants"].items():
+        if "whole_opencl" in e:
+            click.echo(f"{name}: whole transfer OpenCL {e['whole_opencl']['seconds']:.1f} s, "
+                       f"Embree {e['whole_embree']['seconds']:.1f} s ({e['whole_ratio']:.2f}x)")
+    for k, v in report["scaling"].items():
+        click.echo(f"scaling {k:20s} {v['seconds']:8.2f} s  {v['mrays_s']:.3f} Mrays/s  ({v['rays']:,} rays)")
+    if json_out:
+        Path(json_out).write_text(json.dumps(report, indent=2))
