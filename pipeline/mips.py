@@ -160,12 +160,21 @@ def coverage_preserving_scale(alpha: np.ndarray, target: float, cutoff: float) -
         # Nothing may pass: scale the largest alpha just below the cutoff (never scale up).
         return 1.0 if amax < cutoff else cutoff / amax * (1.0 - 1e-6)
     k = min(k, n)
-    ak = float(np.partition(a, n - k)[n - k])  # k-th largest
+    desc = -np.sort(-a)
+    ak = float(desc[k - 1])  # k-th largest
     if ak <= 0.0:
         positive = a[a > 0]
-        if not len(positive):
-            return 1.0
-        ak = float(positive.min())
+        return 1.0 if not len(positive) else cutoff / float(positive.min()) * (1.0 + 1e-6)
+    # A uniform scale cannot split texels of equal alpha: either all texels equal to the k-th
+    # largest pass (>= k texels) or none does (< k). Take whichever count is nearer k.
+    n_ge = int(np.searchsorted(-desc, -ak, side="right"))  # texels >= ak
+    above = desc[:k][desc[:k] > ak]
+    n_gt = len(above)
+    if n_ge - k > k - n_gt and n_gt > 0:
+        # Put the smallest alpha above ak just over the cutoff: ak stays below.
+        a_next = float(above.min())
+        mid = 0.5 * (a_next + ak)
+        return cutoff / mid
     return cutoff / ak * (1.0 + 1e-6)
 
 
