@@ -62,24 +62,48 @@ def morton_codes(points: np.ndarray) -> np.ndarray:
     return (_spread_bits_21(q[:, 0]) << np.uint64(2)) | (_spread_bits_21(q[:, 1]) << np.uint64(1)) | _spread_bits_21(q[:, 2])
 
 
-def _range_reduce(arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, op) -> np.ndarray:
-    """op over arr[s:e] for disjoint, sorted ranges (one reduceat)."""
-    pad = np.concatenate([arr, arr[-1:]], axis=0)
+def _range_reduce(arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, op, padded: bool = False) -> np.ndarray:
+    """op over arr[s:e] for disjoint, sorted ranges (one reduceat). ``padded``: arr already has
+    one extra row at the end (so e == len is a valid index)."""
+    pad = arr if padded else np.concatenate([arr, arr[-1:]], axis=0)
     idx = np.empty(2 * len(starts), np.int64)
     idx[0::2] = starts
     idx[1::2] = ends
     return op.reduceat(pad, idx, axis=0)[0::2]
 
 
-def build_binary(tri_lo: np.ndarray, tri_hi: np.ndarray, leaf_size: int = 4):
+def _sah_split(slo, shi, s, e, mid, k):
+    """Best split of each range [s, e) along the Morton order by the surface area heuristic,
+    among the Morton-bit split ``mid`` and k-1 evenly spaced positions."""
+    cnt = e - s
+    cands = [mid] + [s + np.maximum(1, np.minimum(cnt - 1, (cnt * j) // k)) for j in range(1, k)]
+    best = mid
+    best_cost = np.full(len(s), np.inf)
+    for c in cands:
+        llo = _range_reduce(slo, s, c, np.minimum, True)
+        lhi = _range_reduce(shi, s, c, np.maximum, True)
+        rlo = _range_reduce(slo, c, e, np.minimum, True)
+        rhi = _range_reduce(shi, c, e, np.maximum, True)
+        cost = _area(llo, lhi) * (c - s) + _area(rlo, rhi) * (e - c)
+        better = cost < best_cost
+        best = np.where(better, c, best)
+        best_cost = np.where(better, cost, best_cost)
+    return best
+
+
+def build_binary(tri_lo: np.ndarray, tri_hi: np.ndarray, leaf_size: int = 4, sah_candidates: int = 8):
     """Binary LBVH. tri_lo/hi (M, 3) boxes. Returns (order, left, right, start, count, lo, hi);
-    left = -1 marks a leaf; nodes are numbered breadth-first, root 0."""
+    left = -1 marks a leaf; nodes are numbered breadth-first, root 0. With sah_candidates > 0 each
+    split is the best of the Morton-bit split and that many positions along the Morton order by
+    the surface area heuristic (much better trees for scattered leaf cards at ~2x build time)."""
     m = len(tri_lo)
     cent = 0.5 * (tri_lo + tri_hi)
     codes = morton_codes(cent.astype(np.float64))
     order = np.argsort(codes, kind="stable")
     codes = codes[order]
     slo, shi = tri_lo[order], tri_hi[order]
+    slo_pad = np.concatenate([slo, slo[-1:]]).astype(np.float32)
+    shi_pad = np.concatenate([shi, shi[-1:]]).astype(np.float32)
     starts_all, counts_all, left_all, right_all, lo_all, hi_all = [], [], [], [], [], []
     lvl_s = np.array([0], np.int64)
     lvl_e = np.array([m], np.int64)
@@ -105,6 +129,8 @@ def build_binary(tri_lo: np.ndarray, tri_hi: np.ndarray, leaf_size: int = 4):
         mid = np.searchsorted(codes, target, side="left").astype(np.int64)
         mid = np.where(nz, mid, (s + e) // 2)
         mid = np.clip(mid, s + 1, e - 1)
+        if sah_candidates and len(s) and cnt.max() >= 32:  # small ranges: the Morton split is fine
+            mid = _sah_split(slo_pad, shi_pad, s, e, mid, sah_candidates)
         nsplit = int(split_me.sum())
         left = np.full(len(lvl_s), -1, np.int64)
         right = np.full(len(lvl_s), -1, np.int64)
@@ -133,7 +159,7 @@ def _area(lo, hi):
     return d[..., 0] * d[..., 1] + d[..., 1] * d[..., 2] + d[..., 2] * d[..., 0]
 
 
-def build_wide_bvh(vertices: np.ndarray, leaf_size: int = 4) -> WideBVH:
+def build_wide_bvh(vertices: np.ndarray, leaf_size: int = 4, sah_candidates: int = 8) -> WideBVH:
     """8-wide BVH over triangles ``vertices (F, 3, 3)`` (float, local frame). Triangles of zero
     area or with non-finite vertices are left out (they can't occlude anything)."""
     v = np.asarray(vertices, np.float64)
@@ -148,7 +174,7 @@ def build_wide_bvh(vertices: np.ndarray, leaf_size: int = 4) -> WideBVH:
         return WideBVH(boxes, np.zeros((1, WIDTH), np.int32), np.zeros(0, np.int32), 1, 0)
     tv = v[ids]
     tlo, thi = tv.min(1), tv.max(1)
-    order, left, right, start, count, lo, hi = build_binary(tlo, thi, leaf_size)
+    order, left, right, start, count, lo, hi = build_binary(tlo, thi, leaf_size, sah_candidates)
     nb = len(left)
     is_leaf = left < 0
     area = np.where(is_leaf, -1.0, _area(lo, hi))
