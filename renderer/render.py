@@ -256,7 +256,15 @@ class Renderer:
     # -- resources ------------------------------------------------------------------------
     def _proto(self, proto: Prototype, capacity: int) -> _ProtoGPU:
         g = self._protos.get(id(proto))
-        if g is None or g.proto is not proto or g.capacity < capacity:
+        if g is not None and g.proto is proto and g.capacity < capacity:
+            g.inst.release()  # more instances: only the instance buffer grows
+            for p in g.billboards + [m for v in g.meshes.values() for m in v]:
+                for vao in p.vaos.values():
+                    vao.release()
+                p.vaos.clear()
+            g.capacity = capacity
+            g.inst = self.ctx.buffer(reserve=capacity * _INST_DTYPE.itemsize)
+        if g is None or g.proto is not proto:
             if g is not None:
                 g.release()
             g = _ProtoGPU(self.ctx, proto, capacity)

@@ -169,3 +169,26 @@ def bush(n_cards: int = 24, seed: int = 0, radius: float = 0.5, height: float = 
     tr = lobe_transfer(plant, bands, translucency, vis, 3)
     cloud = card_cloud(plant)
     return plant, tr, cloud, bake_cards(plant, tr, cloud, 32)
+
+
+def subdivide_cards(plant: Plant, transfer: Transfer, n: int) -> tuple[Plant, Transfer]:
+    """Each card of ``card_plant`` as an n x n grid (2 n^2 triangles), transfer bilinear in its
+    corners: a heavy "original" mesh for render benchmarks (billboards stay one quad per card)."""
+    cards = plant.n_faces // 2
+    g = (np.arange(n + 1) / n)
+    uu, vv = np.meshgrid(g, g)
+    w = np.stack([(1 - uu) * (1 - vv), uu * (1 - vv), uu * vv, (1 - uu) * vv], -1).reshape(-1, 4)
+    corner = plant.positions.reshape(cards, 4, 3)
+    pos = np.einsum("gq,cqd->cgd", w, corner).reshape(-1, 3)
+    co = transfer.coeffs.reshape(cards, 4, -1)
+    coeffs = np.einsum("gq,cqk->cgk", w, co).reshape((-1,) + transfer.coeffs.shape[1:])
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, 1:], idx[1:, :-1]
+    quad = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    faces = (quad[None] + (np.arange(cards) * (n + 1) ** 2)[:, None, None]).reshape(-1, 3)
+    uvg = np.stack([uu, vv], -1).reshape(-1, 2)
+    uvs = np.tile(uvg[quad][None], (cards, 1, 1, 1)).reshape(-1, 3, 2).astype(np.float32)
+    dense = Plant(plant.name + "_dense", pos, faces.astype(np.int32), uvs,
+                  np.zeros(len(faces), np.int32), plant.materials)
+    return dense, Transfer(coeffs.astype(np.float32), transfer.bands, transfer.effects, 0,
+                           backend="analytic")
