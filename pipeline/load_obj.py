@@ -38,16 +38,23 @@ def _floats(lines: list[str], width: int, path: Path, what: str) -> np.ndarray:
     if not lines:
         return np.zeros((0, width))
     try:
-        with warnings_module.catch_warnings():
-            warnings_module.simplefilter("ignore")
-            flat = np.fromstring(" ".join(lines), dtype=np.float64, sep=" ")
+        try:
+            with warnings_module.catch_warnings():
+                warnings_module.simplefilter("ignore")
+                flat = np.fromstring(" ".join(lines), dtype=np.float64, sep=" ")
+        except ValueError:  # numpy >= 2.3 raises on unparsable text
+            flat = np.zeros(0)
         if flat.size == width * len(lines):
             return flat.reshape(-1, width)
-        rows = [ln.split() for ln in lines]
-        if any(len(r) < width for r in rows):
-            bad = next(i for i, r in enumerate(rows) if len(r) < width)
-            raise InputError(f"{what} {bad + 1} has fewer than {width} numbers (truncated file?)", path)
-        return np.array([r[:width] for r in rows], dtype=np.float64)
+        for i, ln in enumerate(lines):  # slow path: find the first bad line, or take columns
+            r = ln.split()
+            if len(r) < width:
+                raise InputError(f"{what} {i + 1} has fewer than {width} numbers (truncated file?)", path)
+            try:
+                [float(x) for x in r[:width]]
+            except ValueError:
+                raise InputError(f"{what} {i + 1}: bad number in {ln.strip()[:60]!r}", path) from None
+        return np.array([ln.split()[:width] for ln in lines], dtype=np.float64)
     except ValueError as exc:
         raise InputError(f"bad number in {what} data ({exc})", path) from None
 
@@ -148,9 +155,12 @@ def _corner_indices(f_lines: list[str], n_corners: int, path: Path):
     fields = first.count("/") + 1
     fast = joined.replace("//", "/0/") if "//" in first else joined
     if fields <= 3 and fast.count("/") == (fields - 1) * n_corners:
-        with warnings_module.catch_warnings():
-            warnings_module.simplefilter("ignore")
-            nums = np.fromstring(fast.replace("/", " "), dtype=np.int64, sep=" ")
+        try:
+            with warnings_module.catch_warnings():
+                warnings_module.simplefilter("ignore")
+                nums = np.fromstring(fast.replace("/", " "), dtype=np.int64, sep=" ")
+        except ValueError:
+            nums = np.zeros(0, np.int64)
         if nums.size == fields * n_corners:
             nums = nums.reshape(n_corners, fields)
             vt = nums[:, 1] if fields > 1 else np.zeros(n_corners, np.int64)
@@ -196,7 +206,7 @@ def read_obj(path: Path, data: bytes) -> RawMesh:
     if not f_lines:
         if not v_lines:
             raise InputError("no OBJ geometry found (not a mesh file?)", path)
-        raise InputError("empty mesh: no faces", path)
+        raise InputError("empty mesh: no faces (empty or truncated file?)", path)
 
     if any("#" in ln for ln in v_lines):
         v_lines = [ln.split("#")[0] for ln in v_lines]

@@ -24,9 +24,8 @@ def read_usd(path: Path, data: bytes) -> RawMesh:
         raise InputError("not a USDC file (bad magic)", path)
     try:
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
-    except Tf.ErrorException as exc:
-        first = str(exc).strip().splitlines()
-        raise InputError(f"cannot open USD stage ({first[-1].strip()[:200] if first else 'error'})", path) from None
+    except Tf.ErrorException:
+        raise InputError("cannot open as a USD stage (corrupt, truncated or not USD)", path) from None
     if stage is None:
         raise InputError("cannot open USD stage", path)
 

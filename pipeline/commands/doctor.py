@@ -50,6 +50,27 @@ def egl_renderer() -> tuple[dict | None, str | None]:
         return None, f"no headless EGL context: {msg[0] if msg else type(exc).__name__}"
 
 
+def probe(func_name: str, timeout: float = 120.0):
+    """Run ``opencl_devices`` or ``egl_renderer`` in a child process: a broken driver may crash
+    the process (segfault) instead of raising, and the doctor must still report."""
+    import json
+    import subprocess
+    import sys
+
+    code = (f"import json; from pipeline.commands.doctor import {func_name} as f; "
+            f"print('@@' + json.dumps(f()))")
+    try:
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return None, f"{func_name} probe timed out after {timeout:.0f} s"
+    line = next((ln for ln in r.stdout.splitlines() if ln.startswith("@@")), None)
+    if r.returncode != 0 or line is None:
+        how = f"signal {-r.returncode}" if r.returncode < 0 else f"exit {r.returncode}"
+        return None, f"{func_name.replace('_', ' ')} probe crashed ({how})"
+    value, error = json.loads(line[2:])
+    return value, error
+
+
 def package_versions() -> dict[str, str | None]:
     from importlib import metadata
 
@@ -72,8 +93,9 @@ def doctor(as_json):
     import platform
     import sys
 
-    devices, cl_error = opencl_devices()
-    egl, egl_error = egl_renderer()
+    devices, cl_error = probe("opencl_devices")
+    devices = devices or []
+    egl, egl_error = probe("egl_renderer")
     report = {
         "python": sys.version.split()[0], "platform": platform.platform(),
         "opencl": {"devices": devices, "error": cl_error},

@@ -23,10 +23,14 @@ def example(kind, output, seed, size, as_json):
     import json
     import time
 
+    from pipeline.errors import SettingsError
     from pipeline.examples import generate_plant, write_plant
 
     t = time.perf_counter()
-    plant = generate_plant(kind, seed, size)
+    try:
+        plant = generate_plant(kind, seed, size)
+    except SettingsError as exc:  # name the file that was not written
+        raise SettingsError(exc.message, exc.path or output) from None
     path = write_plant(plant, output)
     info = {
         "path": str(path), "kind": kind, "seed": seed, "triangles": plant.n_faces,
