@@ -366,8 +366,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             "cov": [np.zeros(d, np.float32) for d in dims],
             "alpha": [np.zeros(d, np.float32) for d in dims],
             "inside": [np.zeros(d, bool) for d in dims],
-            "sum": np.zeros((L, n_ch), np.float64),
-            "count": np.zeros(L, np.int64),
+            "sum": np.zeros(n_ch, np.float64),
+            "count": 0,
         })
     t0 = timer.add("allocate", t0)
 
@@ -432,8 +432,10 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             dst["inside"][lev][sl] = True
             for g, gsl in groups.items():
                 dst["img"][g][lev][sl] = chains[0][lev][..., gsl]
-            dst["sum"][lev] += chains[0][lev].sum((0, 1), dtype=np.float64)
-            dst["count"][lev] += hh * ww
+        # For the atlas texels outside every cell: the mean of the cells (their smallest level).
+        small = chains[0][L - 1]
+        dst["sum"] += small.sum((0, 1), dtype=np.float64)
+        dst["count"] += small.shape[0] * small.shape[1]
         if need_back and not back_differs and cov0.any():
             m = cov0.reshape(ch_, cw_) > 0
             lvl0 = chains[0][0][m]
@@ -450,7 +452,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         for lev in range(L):
             inside = lv["inside"][lev]
             if not inside.all():
-                mean = (lv["sum"][lev] / max(int(lv["count"][lev]), 1)).astype(np.float32)
+                mean = (lv["sum"] / max(int(lv["count"]), 1)).astype(np.float32)
                 for g, gsl in groups.items():
                     np.copyto(lv["img"][g][lev], mean[gsl], where=~inside[..., None])
         del lv["inside"]

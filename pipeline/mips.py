@@ -98,25 +98,26 @@ def _upsample_axis(a: np.ndarray, n: int, axis: int) -> np.ndarray:
     return out
 
 
-def push_pull(values: np.ndarray, known: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
-    """Fill the texels where ``known`` is False from their surroundings.
-
-    values: (H, W, C); known: (H, W) bool. Known texels are returned unchanged. When nothing is
-    known (an all-empty level) every texel gets ``fallback`` (C,) (zeros if None), so the result
-    is always finite. Returns a new (H, W, C) float32 array.
+def push_pull_levels(values: np.ndarray, known: np.ndarray, fallback: np.ndarray | None = None,
+                     levels: int = 1) -> list[np.ndarray]:
+    """Push-pull fill of ``values`` (H, W, C) where ``known`` (H, W) is False, returned for the
+    first ``levels`` levels of its pyramid (level 0 = the input's size, then ceil halving).
 
     Pull: each coarser level is the mean of the known texels below it (known if any is). Push:
     from the coarsest level up, a texel not known at its level takes the bilinear upsampling of
-    the filled coarser level. (Gortler et al. 1996 with binary weights.)
+    the filled coarser level. (Gortler et al. 1996 with binary weights.) Known level-0 texels keep
+    their values exactly; at coarser levels known texels hold the pull means. When nothing is known
+    (an all-empty image) every texel gets ``fallback`` (C,) (zeros if None). Always finite.
     """
     values = np.asarray(values, np.float32)
     known = np.asarray(known, bool)
     h, w, c = values.shape
-    if known.all():
-        return values.copy()
+    shapes = [(h, w)]
+    while shapes[-1] != (1, 1):
+        shapes.append(level_shape(*shapes[-1]))
     if not known.any():
         fb = np.zeros(c, np.float32) if fallback is None else np.asarray(fallback, np.float32).reshape(c)
-        return np.broadcast_to(fb, values.shape).copy()
+        return [np.broadcast_to(fb, sh + (c,)).copy() for sh in shapes[:levels]]
     val = np.where(known[..., None], values, np.float32(0.0))
     pyramid = [(val, known)]
     wsum = known.astype(np.float32)
@@ -128,14 +129,28 @@ def push_pull(values: np.ndarray, known: np.ndarray, fallback: np.ndarray | None
         wsum = (ws > 0).astype(np.float32)
         pyramid.append((val, ws > 0))
     filled = pyramid[-1][0]
-    # _upsample_axis returns fresh buffers (or the coarser level itself when a side stays 1,
-    # which is not used again), so filling in place is safe.
+    out = [filled]
+    # _upsample_axis returns a fresh buffer whenever a side changes (always the case between two
+    # pyramid levels), so filling ``up`` in place never touches a coarser level kept in ``out``.
     for val, kn in reversed(pyramid[:-1]):
         up = _upsample_axis(_upsample_axis(filled, val.shape[0], 0), val.shape[1], 1)
         np.copyto(up, val, where=kn[..., None])
         filled = up
-    np.copyto(filled, values, where=known[..., None])
-    return filled
+        out.append(filled)
+    out.reverse()
+    np.copyto(out[0], values, where=known[..., None])
+    return out[:levels]
+
+
+def push_pull(values: np.ndarray, known: np.ndarray, fallback: np.ndarray | None = None) -> np.ndarray:
+    """Fill the texels where ``known`` is False from their surroundings (see push_pull_levels).
+
+    values: (H, W, C); known: (H, W) bool. Known texels are returned unchanged; an all-empty
+    image gets ``fallback`` (zeros if None). Returns a new (H, W, C) float32 array.
+    """
+    if np.all(known):
+        return np.array(values, np.float32, copy=True)
+    return push_pull_levels(values, known, fallback, 1)[0]
 
 
 def alpha_test_coverage(alpha: np.ndarray, cutoff: float) -> float:
@@ -206,17 +221,25 @@ def build_mip_chain(
         levels = int(np.ceil(np.log2(max(cov.shape)))) + 1 if max(cov.shape) > 1 else 1
     covs, alphas = [], []
     chains: list[list[np.ndarray]] = [[] for _ in layers0]
-    layers = [np.asarray(x, np.float32) for x in layers0]
+    known0 = cov > 0
+    # Values under empty texels are never used (and may be undefined): zero them once so the
+    # coverage-weighted sums below stay finite.
+    layers = [np.where(known0[..., None], np.asarray(x, np.float32), np.float32(0.0)) for x in layers0]
+    # One push-pull pyramid of level 0 fills the empty texels of every level.
+    available, shape = 1, cov.shape
+    while shape != (1, 1):
+        shape, available = level_shape(*shape), available + 1
+    if levels > available:
+        raise ValueError(f"{levels} levels requested but a {cov.shape} image has {available}")
+    fills = [push_pull_levels(x, known0, fb, levels) for x, fb in zip(layers, fallbacks)]
     for lev in range(levels):
         if lev > 0:
             cov, layers = downsample(cov, layers)
         known = cov > 0
-        layers = [push_pull(x, known, fb) for x, fb in zip(layers, fallbacks)]
         covs.append(cov)
         s = 1.0 if lev == 0 else coverage_preserving_scale(cov, target_coverage, cutoff)
         alphas.append(scale_alpha(cov, s))
-        for ch, x in zip(chains, layers):
-            ch.append(x)
-        if cov.shape == (1, 1) and lev + 1 < levels:
-            raise ValueError(f"{levels} levels requested but the image is 1x1 after {lev + 1}")
+        for ch, x, fill in zip(chains, layers, fills):
+            np.copyto(fill[lev], x, where=known[..., None])
+            ch.append(fill[lev])
     return alphas, covs, chains

@@ -398,3 +398,19 @@ def test_real_plant_bake(shared_plants):
     leaf_mats = [m for m in plant.materials if m.role == "leaf" and m.texture is not None]
     assert leaf_mats
     print("real plant bake stats:", baked.stats["seconds"], baked.stats["seconds_total"])
+
+
+def test_per_texel_transfer_agrees_with_vertex_interpolation():
+    transfer_mod = pytest.importorskip("pipeline.transfer")
+    plant, _, cloud = leafy(20, seed=3)
+    ts = transfer_mod.TransferSettings(samples=64, backend="embree", bands=2)
+    transfer = transfer_mod.compute_transfer(plant, ts)
+    vertex = bake_textures(plant, transfer, cloud, BakeSettings(target_texels=1 << 14))
+    texel = bake_textures(plant, transfer, cloud, BakeSettings(target_texels=1 << 14, per_texel=True,
+                                                              transfer_settings=ts))
+    assert "per_texel_transfer" in texel.stats["seconds"]
+    check_invariants(texel)
+    m = vertex.atlases[0].color[0][..., 3] > 0
+    for s in range(2):
+        x, y = vertex.atlases[0].sh[s][0][m], texel.atlases[0].sh[s][0][m]
+        assert np.abs(x - y).mean() < 0.1 * np.abs(x).mean()
