@@ -233,7 +233,7 @@ def _split_bark(plant, groups, mode, radius_abs, radius_cache=None):
     return bb, keys, mesh_faces
 
 
-def _solve(plant, groups, settings, eps_rel, diameter, center, radius_cache=None):
+def _solve(plant, groups, settings, eps_rel, diameter, center, radius_cache=None, max_planes=None):
     eps_abs = eps_rel * diameter
     radius_abs = min(eps_rel, settings.bark_radius) * diameter
     bb, keys, bark_faces = _split_bark(plant, groups, settings.bark, radius_abs, radius_cache)
@@ -242,7 +242,8 @@ def _solve(plant, groups, settings, eps_rel, diameter, center, radius_cache=None
     el = pl.build_elements(plant.positions, plant.faces[bb], keys)
     if settings.method == "greedy":
         planes = pl.greedy_planes(el, eps_abs, center, 0.5 * diameter,
-                                  directions=int(settings.directions), penalty=float(settings.penalty))
+                                  directions=int(settings.directions), penalty=float(settings.penalty),
+                                  max_planes=max_planes)
     else:
         planes = pl.kmeans_planes(el, eps_abs, seed=int(settings.seed))
     return planes, el, bb, bark_faces
@@ -264,29 +265,46 @@ def _solve_for_count(plant, groups, settings, diameter, center):
             _, e = pl.centred_plane(el, m, n)
             err = max(err, e)
         return err / diameter, planes, el, bb, bark_faces, [{"k": k, "epsilon": err / diameter}]
-    lo_e, hi_e = 1e-4, 0.5
-    best = None
     searched = []
-
     cache: dict = {}
 
-    def run(e):
-        res = _solve(plant, groups, settings, e, diameter, center, cache)
-        searched.append({"epsilon": e, "billboards": len(res[0])})
-        return res
+    def count(e):
+        """Billboards at eps e, stopping early once over K (then the cloud is incomplete)."""
+        res = _solve(plant, groups, settings, e, diameter, center, cache, max_planes=k)
+        n = len(res[0])
+        searched.append({"epsilon": e, "billboards": n if n <= k else f">{k}"})
+        return n <= k, res
 
-    res = run(hi_e)
-    best = (hi_e, res)
-    # Start the bracket at the default epsilon when it already fits (saves steps).
-    for _ in range(16):
+    # Bracket around the default epsilon by doubling / halving, then bisect in log scale.
+    e = float(settings.epsilon)
+    fits, res = count(e)
+    if fits:
+        hi_e, best = e, (e, res)
+        lo_e = e
+        while fits and lo_e > 1e-4:
+            lo_e = max(lo_e / 2, 1e-4)
+            fits, res = count(lo_e)
+            if fits:
+                hi_e, best = lo_e, (lo_e, res)
+        if fits:  # even the smallest tolerance fits
+            lo_e = hi_e
+    else:
+        lo_e, hi_e = e, e
+        while not fits:
+            hi_e = min(hi_e * 2, 0.5)
+            fits, res = count(hi_e)
+            if not fits:
+                lo_e = hi_e
+            if hi_e >= 0.5 and not fits:
+                raise SettingsError(f"no cloud of {k} billboards found up to epsilon 0.5")
+        best = (hi_e, res)
+    while hi_e / lo_e > 1.04:
         mid = float(np.sqrt(lo_e * hi_e))
-        res = run(mid)
-        if len(res[0]) <= k:
+        fits, res = count(mid)
+        if fits:
             hi_e, best = mid, (mid, res)
         else:
             lo_e = mid
-        if hi_e / lo_e < 1.04:
-            break
     e, (planes, el, bb, bark_faces) = best[0], best[1]
     return e, planes, el, bb, bark_faces, searched
 
@@ -346,16 +364,45 @@ def _plane_basis(n):
 
 def _coverage(tri_uv: np.ndarray, size: np.ndarray, resolution: int) -> float:
     """Fraction of the rectangle covered by (n,3,2) triangles in rectangle coordinates (metres),
-    estimated on a mask whose longer side has ``resolution`` pixels."""
-    from PIL import Image, ImageDraw
-
+    estimated on a mask whose longer side has ``resolution`` pixels: a pixel is covered when its
+    centre is inside a triangle, and every triangle marks at least the pixel of its centroid (so
+    sub-pixel leaves are not lost). Small triangles are tested vectorised, large ones drawn."""
     scale = resolution / max(float(size.max()), 1e-300)
     w = max(1, int(np.ceil(size[0] * scale)))
     h = max(1, int(np.ceil(size[1] * scale)))
-    img = Image.new("1", (w, h), 0)
-    draw = ImageDraw.Draw(img)
-    px = tri_uv * scale
-    px[..., 1] = h - px[..., 1]
-    for t in px.tolist():
-        draw.polygon([tuple(p) for p in t], fill=1)
-    return float(np.asarray(img, bool).mean())
+    mask = np.zeros((h, w), bool)
+    px = tri_uv * scale  # x to the right, y up (row = y)
+    cen = px.mean(1)
+    mask[np.clip(cen[:, 1].astype(np.int64), 0, h - 1), np.clip(cen[:, 0].astype(np.int64), 0, w - 1)] = True
+    x0 = np.floor(px[..., 0].min(1) - 0.5).astype(np.int64) + 1
+    y0 = np.floor(px[..., 1].min(1) - 0.5).astype(np.int64) + 1
+    x1 = np.floor(px[..., 0].max(1) - 0.5).astype(np.int64)
+    y1 = np.floor(px[..., 1].max(1) - 0.5).astype(np.int64)
+    nx, ny = x1 - x0 + 1, y1 - y0 + 1
+    box = 8
+    small = (nx <= box) & (ny <= box)
+    if small.any():
+        t = px[small]
+        gx = x0[small, None] + np.tile(np.arange(box), box)[None]
+        gy = y0[small, None] + np.repeat(np.arange(box), box)[None]
+        inside = (gx <= x1[small, None]) & (gy <= y1[small, None])
+        cx, cy = gx + 0.5, gy + 0.5
+        edge = []
+        for i in range(3):
+            a, b = t[:, i], t[:, (i + 1) % 3]
+            edge.append((b[:, 0, None] - a[:, 0, None]) * (cy - a[:, 1, None])
+                        - (b[:, 1, None] - a[:, 1, None]) * (cx - a[:, 0, None]))
+        e = np.stack(edge)
+        inside &= np.all(e >= 0, axis=0) | np.all(e <= 0, axis=0)
+        inside &= (gx >= 0) & (gx < w) & (gy >= 0) & (gy < h)
+        mask[gy[inside], gx[inside]] = True
+    big = np.flatnonzero(~small)
+    if len(big):
+        from PIL import Image, ImageDraw
+
+        img = Image.new("1", (w, h), 0)
+        draw = ImageDraw.Draw(img)
+        for tri in px[big].tolist():
+            draw.polygon([(x - 0.5, y - 0.5) for x, y in tri], fill=1)
+        mask |= np.asarray(img, bool)
+    return float(mask.mean())

@@ -279,7 +279,7 @@ def projected_weight(el: Elements, floor: float = 0.05):
 
 def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
                   directions: int = 250, penalty: float = 1.0, refits: int = 3,
-                  grid_elements: int = 12000):
+                  grid_elements: int = 12000, max_planes: int | None = None):
     """Décoret-style greedy in discretised plane space. Returns list of (normal, member elems).
 
     eps: absolute tolerance (m). center/radius: bounding sphere (rho range).
@@ -287,6 +287,8 @@ def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
     subset in canonical order); the grid only proposes candidate planes, membership is always
     decided exactly over all remaining elements, and the grid is rebuilt from the remaining
     elements once most of its sample is used up. Keeps the cost O(E) for large plants.
+    max_planes: stop as soon as more planes than this are needed (the count search only needs
+    to know that); the partial list is returned.
     """
     E = el.n
     dirs = hemisphere_directions(directions)
@@ -343,6 +345,8 @@ def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
     sample_size = fill(remaining)
     planes = []
     while len(remaining):
+        if max_planes is not None and len(planes) > max_planes:
+            break
         left_in_grid = int(in_grid[remaining].sum())
         if left_in_grid < 0.1 * sample_size and left_in_grid < len(remaining):
             sample_size = fill(remaining)
@@ -414,15 +418,18 @@ def kmeans_planes(el: Elements, eps: float | None, k_init: int = 1, k_fixed: int
         return np.maximum(hi - offs, offs - lo)
 
     def refit(assign, normals, offs):
+        # Weighted PCA plane per cluster, then the minimax (centred) offset along it.
+        va = assign[vel]
+        order = np.argsort(va, kind="stable")
+        bounds = np.searchsorted(va[order], np.arange(len(normals) + 1))
         for k in range(len(normals)):
-            m = np.flatnonzero(assign == k)
-            if len(m) == 0:
+            rows = order[bounds[k]:bounds[k + 1]]
+            if len(rows) == 0:
                 continue
-            sel = np.isin(vel, m)
-            n, _ = fit_plane(el.verts[sel], wrows[sel])
-            lo, hi = element_extents(el, n[None], m)
+            n, _ = fit_plane(el.verts[rows], wrows[rows])
+            proj = el.verts[rows] @ n
             normals[k] = n
-            offs[k] = 0.5 * (hi.max() + lo.min())
+            offs[k] = 0.5 * (proj.max() + proj.min())
         return normals, offs
 
     for _ in range(max_rounds):
