@@ -329,3 +329,15 @@ def test_real_plant(shared_plants):
     cloud = cluster_plant(plant, ClusterSettings(epsilon=0.04))
     check_cloud(plant, cloud, 0.04)
     assert len(cloud.billboards) <= 50  # Fuhrmann et al.: 15-50 polygons a tree
+
+
+def test_bark_mesh_independent_of_face_order():
+    trunk = make_plant(*tube([0, 0, 0], [0, 3, 0], 0.25, sections=24, rings=30), leaf_id=np.full(1440, -1))
+    plant = merge(card_plant(50, seed=1, spread=3.0), trunk)
+    rng = np.random.default_rng(5)
+    fperm = rng.permutation(plant.n_faces)
+    shuffled = make_plant(plant.positions, plant.faces[fperm], plant.leaf_id[fperm], plant.face_material[fperm])
+    s = ClusterSettings(epsilon=0.02, bark="mesh", bark_triangles=200)
+    a, b = cluster_plant(plant, s).bark_mesh, cluster_plant(shuffled, s).bark_mesh
+    assert len(a.faces) <= 200
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.faces, b.faces)
