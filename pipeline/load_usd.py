@@ -22,6 +22,7 @@ def read_usd(path: Path, data: bytes) -> RawMesh:
         raise InputError("not a USDA file (no '#usda' header)", path)
     if path.suffix.lower() == ".usdc" and not data.startswith(b"PXR-USDC"):
         raise InputError("not a USDC file (bad magic)", path)
+    _check_layer_tree(path)
     try:
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
     except Tf.ErrorException:
@@ -116,6 +117,33 @@ def read_usd(path: Path, data: bytes) -> RawMesh:
         face_material=np.concatenate(face_mat), materials=materials, side_known=side_known,
         up_axis=str(up), meters_per_unit=mpu, warnings=warnings,
     )
+
+
+def _check_layer_tree(path: Path) -> None:
+    """Open the root layer alone and walk its sublayers / references / payloads: every layer it
+    composes must lie inside the input file's folder tree (checked before the stage opens them)."""
+    from pxr import Sdf, Tf
+
+    root = path.parent
+    seen: set[Path] = set()
+    todo = [path.resolve()]
+    while todo:
+        layer_path = todo.pop()
+        if layer_path in seen:
+            continue
+        seen.add(layer_path)
+        try:
+            layer = Sdf.Layer.FindOrOpen(str(layer_path))
+        except Tf.ErrorException:
+            raise InputError("cannot open as a USD stage (corrupt, truncated or not USD)"
+                             if layer_path == path.resolve() else f"cannot read USD layer {layer_path.name!r}",
+                             path) from None
+        if layer is None:
+            raise InputError("cannot open as a USD stage (corrupt, truncated or not USD)", path)
+        for dep in layer.GetCompositionAssetDependencies():
+            if not dep:
+                continue
+            todo.append(safe_path(dep, layer_path.parent, root, path, what="USD layer"))
 
 
 def _st(prim, n_points, n_polys, n_corners, tri_corner, f, tri_poly, warnings) -> np.ndarray:

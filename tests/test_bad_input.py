@@ -131,6 +131,13 @@ def build_cases(root: Path) -> dict[str, list[str]]:
     (d / "u.gltf").write_text(json.dumps(doc))
     cases["gltf_uri_outside"] = d / "u.gltf"
 
+    d = folder("usd_reference_outside")
+    (root / "other.usda").write_text('#usda 1.0\n(\n    defaultPrim = "M"\n)\ndef Mesh "M"\n{\n'
+                                     '    point3f[] points = [(0,0,0), (1,0,0), (0,1,0)]\n'
+                                     '    int[] faceVertexCounts = [3]\n    int[] faceVertexIndices = [0, 1, 2]\n}\n')
+    (d / "r.usda").write_text('#usda 1.0\ndef "R" ( references = @../other.usda@ ) {}\n')
+    cases["usd_reference_outside"] = d / "r.usda"
+
     d = folder("unsupported_format")
     (d / "tree.fbx").write_bytes(b"Kaydara FBX Binary  \x00")
     cases["unsupported_format"] = d / "tree.fbx"
@@ -168,7 +175,7 @@ CASES = ["truncated_glb", "truncated_obj_vertices", "truncated_obj_face", "corru
          "corrupt_obj_binary", "corrupt_obj_numbers", "corrupt_usda", "corrupt_ply", "png_as_obj", "text_as_obj",
          "gltf_without_meshes", "point_cloud_ply", "empty_file", "empty_mesh", "nan_coordinates",
          "inf_coordinates", "missing_texture", "texture_outside", "texture_absolute", "gltf_uri_outside",
-         "unsupported_format", "missing_input", "example_size", "example_suffix", "example_seed"]
+         "usd_reference_outside", "unsupported_format", "missing_input", "example_size", "example_suffix", "example_seed"]
 
 EXPECT = {  # a word the message must contain (what the problem is)
     "truncated_glb": "truncated", "corrupt_glb": "GLB", "corrupt_glb_json": "JSON",
@@ -176,7 +183,7 @@ EXPECT = {  # a word the message must contain (what the problem is)
     "gltf_without_meshes": "no meshes", "point_cloud_ply": "point cloud", "empty_file": "empty",
     "empty_mesh": "empty mesh", "nan_coordinates": "NaN", "inf_coordinates": "infinite",
     "missing_texture": "no_such_leaf.png", "texture_outside": "outside", "texture_absolute": "outside",
-    "gltf_uri_outside": "outside", "unsupported_format": "unsupported", "missing_input": "no such file",
+    "gltf_uri_outside": "outside", "usd_reference_outside": "outside", "unsupported_format": "unsupported", "missing_input": "no such file",
     "example_size": "--size", "example_suffix": ".fbx", "example_seed": "--seed",
 }
 
