@@ -63,14 +63,15 @@ def downsample(coverage: np.ndarray, layers: list[np.ndarray]) -> tuple[np.ndarr
     (0 where the 2x2 block has no coverage; fill those with ``push_pull``).
     """
     h, w = coverage.shape
-    cov = coverage.astype(np.float32)
+    cov = np.asarray(coverage, np.float32)
     wsum = box_sum(cov)
-    cov_next = (wsum / _child_count(h, w)).astype(np.float32)
-    safe = np.where(wsum > 0, wsum, 1.0)[..., None]
+    cov_next = wsum * np.float32(1.0 / _child_count(h, w))
+    inv = (np.float32(1.0) / np.maximum(wsum, np.float32(1e-30)))[..., None]
     out = []
     for layer in layers:
-        s = box_sum(layer.astype(np.float32) * cov[..., None])
-        out.append(np.where(wsum[..., None] > 0, s / safe, 0.0).astype(np.float32))
+        s = box_sum(np.asarray(layer, np.float32) * cov[..., None])  # 0 where the block is empty
+        s *= inv
+        out.append(s)
     return cov_next, out
 
 
