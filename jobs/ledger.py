@@ -202,6 +202,19 @@ class Ledger:
                           "not_before": now + delay_s, "error": reason, "lease_owner": "",
                           "lease_expires": 0.0, "updated_at": now})
 
+    def release(self, job_id: str, token: int, owner: str) -> bool:
+        """Give a running job back (worker shutting down): queued again at once, and the
+        attempt is not charged."""
+        rec = self.get(job_id)
+        if rec is None:
+            return False
+        now = time.time()
+        return self._cas(job_id, {"state": "running", "token": token, "lease_owner": owner,
+                                  "attempts": rec.attempts},
+                         {"state": "queued", "token": token + 1, "sent": 0, "sent_at": 0.0,
+                          "not_before": now, "attempts": max(0, rec.attempts - 1),
+                          "lease_owner": "", "lease_expires": 0.0, "updated_at": now})
+
     # ---- maintenance (run by every worker now and then) ---------------------------------
     def reap(self, now: float | None = None) -> list[tuple[str, str]]:
         """Expired leases: back to queued, or failed after max attempts.

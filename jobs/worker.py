@@ -201,8 +201,13 @@ def _stage_dir(rec: JobRecord) -> Path:
 
 # ---- running one job --------------------------------------------------------------------
 
-def _run_forked(rec: JobRecord, stage: Path, renew, config: WorkerConfig) -> _Outcome | None:
-    """Run the job in a forked child while renewing the lease; None if the lease was lost."""
+_RELEASED = _Outcome(False, reason="released: worker shutting down")
+
+
+def _run_forked(rec: JobRecord, stage: Path, renew, config: WorkerConfig,
+                stopping=lambda: False) -> _Outcome | None:
+    """Run the job in a forked child while renewing the lease; None if the lease was lost,
+    ``_RELEASED`` if the worker was asked to stop (the child is killed)."""
     r, w = os.pipe()
     pid = os.fork()
     if pid == 0:  # child: run, report one JSON line, leave without running parent cleanup
@@ -210,7 +215,7 @@ def _run_forked(rec: JobRecord, stage: Path, renew, config: WorkerConfig) -> _Ou
         try:
             os.close(r)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
-            signal.signal(signal.SIGINT, signal.SIG_DFL)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C: the slot decides
             out = run_kind(rec, stage)
             data = json.dumps({"ok": out.ok, "staged": out.staged, "result": out.result,
                                "reason": out.reason, "transient": out.transient}).encode()
@@ -234,6 +239,10 @@ def _run_forked(rec: JobRecord, stage: Path, renew, config: WorkerConfig) -> _Ou
                 eof = not chunk
                 chunks.append(chunk)
             now = time.monotonic()
+            if stopping():
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                return _RELEASED
             if now >= next_beat:
                 next_beat = now + config.heartbeat_s
                 if not renew():
@@ -261,7 +270,8 @@ def _run_forked(rec: JobRecord, stage: Path, renew, config: WorkerConfig) -> _Ou
                     data["transient"])
 
 
-def _run_in_process(rec: JobRecord, stage: Path, renew, config: WorkerConfig) -> _Outcome | None:
+def _run_in_process(rec: JobRecord, stage: Path, renew, config: WorkerConfig,
+                    stopping=lambda: False) -> _Outcome | None:
     stop = threading.Event()
     lost = threading.Event()
 
@@ -299,10 +309,16 @@ class Worker:
     def _preload(self, kind: str) -> None:
         """Import a kind's modules in the slot once, so each forked job starts warm."""
         if kind == "bake" and kind not in self._preloaded:
-            try:
-                import pipeline.job  # noqa: F401
-            except ImportError:
-                pass
+            import importlib
+
+            # imports only: no OpenCL context or thread may exist in the slot before a fork
+            for module in ("pipeline.job", "pipeline.load", "pipeline.cleanup", "pipeline.plan",
+                           "pipeline.transfer", "pipeline.cluster", "pipeline.bake",
+                           "pipeline.export"):
+                try:
+                    importlib.import_module(module)
+                except ImportError:
+                    pass
         self._preloaded.add(kind)
 
     def process(self, payload: dict) -> str:
@@ -337,7 +353,11 @@ class Worker:
         stage = _stage_dir(rec)
         try:
             runner = _run_in_process if cfg.in_process else _run_forked
-            out = runner(rec, stage, renew, cfg)
+            out = runner(rec, stage, renew, cfg, lambda: self._stop)
+            if out is _RELEASED:
+                ledger.release(rec.job_id, token, self.worker_id)
+                log.info("job %s: released (worker stopping), queued again", rec.job_id)
+                return "released"
             if out is None:
                 self.stats.lost_lease += 1
                 log.warning("job %s: lease lost to another worker; result dropped", rec.job_id)
@@ -380,16 +400,24 @@ class Worker:
         cfg = self.config
         next_maintenance = 0.0
         idle_sleep = 0.01
+        outage = 0.5
         while not self._stop:
             now = time.monotonic()
-            if now >= next_maintenance:
-                self.queue.maintain(lost_after_s=max(2.0, cfg.heartbeat_s))
-                next_maintenance = now + min(cfg.heartbeat_s, 2.0)
             try:
+                if now >= next_maintenance:
+                    self.queue.maintain(lost_after_s=max(2.0, cfg.heartbeat_s))
+                    next_maintenance = now + min(cfg.heartbeat_s, 2.0)
                 payload = self.queue.receive()
+                outage = 0.5
             except PayloadError as exc:
                 self.stats.rejected += 1
                 log.error("rejected a broker message (not run): %s", exc)
+                continue
+            except Exception as exc:  # noqa: BLE001 - broker/ledger outage: wait, retry
+                log.error("queue unavailable (%s: %s); retrying in %.1f s",
+                          type(exc).__name__, exc, outage)
+                time.sleep(outage)
+                outage = min(30.0, outage * 2)
                 continue
             if payload is None:
                 if cfg.exit_when_idle and self.queue.ledger.active_count() == 0:

@@ -155,6 +155,18 @@ def bake_available() -> str | None:
     return None
 
 
+#: a real but small bake (draft, few samples, small atlas) to keep the tests quick
+TINY_BAKE = {"quality": "draft", "force": {"samples": 64},
+             "bake": {"target_texels": 1 << 14, "max_atlas_size": 256, "supersample": 1,
+                      "mip_levels": 2}}
+
+
+def tiny_settings(folder: Path) -> Path:
+    path = folder / "tiny-bake.json"
+    path.write_text(json.dumps(TINY_BAKE))
+    return path
+
+
 def plant_library(root: Path, n_good: int, corrupt: bool = True, size: int = 1200) -> Path:
     """``n_good`` generated plants (OBJ and GLB, nested folders) and 3 corrupt files."""
     from pipeline.examples import write_example

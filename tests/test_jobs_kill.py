@@ -6,8 +6,9 @@ import time
 from pathlib import Path
 
 import pytest
-from jobs_fixtures import (bake_available, dummy_library, kill_group, plant_library, plantbake,
-                           redis_server, start_worker, stop_all, wait_until)  # noqa: F401
+from jobs_fixtures import (bake_available, dummy_library, kill_group, plant_library,  # noqa: F401
+                           plantbake, redis_server, start_worker, stop_all, tiny_settings,
+                           wait_until)
 
 from jobs.batch import output_is_valid
 from jobs.queue import open_queue
@@ -73,5 +74,32 @@ def test_sigkill_worker_mid_bake(tmp_path):
         pytest.skip(reason)
     lib = plant_library(tmp_path / "lib", 4, corrupt=False, size=1500)
     out = tmp_path / "out"
-    batch_id = plantbake("batch", lib, "-o", out, "--quality", "draft").stdout.strip()
+    batch_id = plantbake("batch", lib, "-o", out, "--settings",
+                         tiny_settings(tmp_path)).stdout.strip()
     _kill_mid_job_and_recover(str(out), out, batch_id, tmp_path, min_run_s=0.3)
+
+
+def test_sigterm_releases_the_running_job_at_once(tmp_path):
+    """A polite stop (SIGTERM, or Ctrl-C on the supervisor) gives the job back uncharged."""
+    import os
+    import signal
+
+    lib, out = dummy_library(tmp_path / "lib", 2, nested=False), tmp_path / "out"
+    batch_id = plantbake("batch", lib, "-o", out, "--kind", "sleep",
+                         "--set", "seconds=30").stdout.strip()
+    with open_queue(out) as queue:
+        led = queue.ledger
+        w = start_worker(out, *LEASE, log_path=tmp_path / "w.log")
+        try:
+            (running,) = wait_until(lambda: [r for r in led.jobs(batch_id)
+                                             if r.state == "running"], 60, 0.05, "a job")
+            t0 = time.monotonic()
+            os.kill(w.pid, signal.SIGTERM)
+            assert w.wait(10) == 0
+            assert time.monotonic() - t0 < 5                 # did not sit out the 30 s job
+        finally:
+            stop_all([w])
+        rec = led.get(running.job_id)
+        assert (rec.state, rec.attempts, rec.token) == ("queued", 0, 1)
+        assert not (out / rec.name).exists()
+        assert not any((out / ".plantbake" / "stage").iterdir())

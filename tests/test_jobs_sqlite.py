@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 from jobs_fixtures import (bake_available, dummy_library, plant_library, plantbake,
-                           start_worker, status_json, stop_all, wait_until)
+                           start_worker, status_json, stop_all, tiny_settings, wait_until)
 
 from jobs.batch import output_is_valid
 from jobs.queue import open_queue
@@ -190,7 +190,8 @@ def test_twenty_plants_three_corrupt(tmp_path):
         pytest.skip(reason)
     lib = plant_library(tmp_path / "lib", 17, corrupt=True)
     out = tmp_path / "out"
-    first = json.loads(plantbake("batch", lib, "-o", out, "--quality", "draft",
+    settings = tiny_settings(tmp_path)
+    first = json.loads(plantbake("batch", lib, "-o", out, "--settings", settings,
                                  "--json").stdout)
     assert first["jobs"] == 20 and first["queued"] == 20
     plantbake("worker", "--queue", out, "--concurrency", "2", "--burst", *FAST, timeout=600)
@@ -207,6 +208,6 @@ def test_twenty_plants_three_corrupt(tmp_path):
             assert j["attempts"] == 1
             assert list(Path(j["output"]).glob("*.usd*")), j
     _assert_outputs_clean(out, jobs)
-    again = json.loads(plantbake("batch", lib, "-o", out, "--quality", "draft",
+    again = json.loads(plantbake("batch", lib, "-o", out, "--settings", settings,
                                  "--json").stdout)
     assert (again["up_to_date"], again["failed_unchanged"], again["queued"]) == (17, 3, 0)
