@@ -318,14 +318,13 @@ def cleanup_plant(plant: Plant, settings: CleanupSettings | None = None) -> Plan
         if n_edges:
             ms = pymeshlab.MeshSet()
             ms.add_mesh(_mesh(p2, f2, plant.uvs[kept], kept))
-        mid = _topology(ms) if n_edges else topo_before
-        ops["repair_non_manifold_edges"]["non_manifold_edges_after"] = mid["non_manifold_edges"]
         vb = ms.current_mesh().vertex_number()
         ms.meshing_repair_non_manifold_vertices(vertdispratio=0.0)
         topo_after = _topology(ms)
+        ops["repair_non_manifold_edges"]["non_manifold_edges_after"] = topo_after["non_manifold_edges"]
         ops["repair_non_manifold_vertices"] = {
             "tool": "pymeshlab meshing_repair_non_manifold_vertices (no displacement)",
-            "non_manifold_vertices_before": mid["non_manifold_vertices"],
+            "non_manifold_vertices_before": topo_before["non_manifold_vertices"],
             "non_manifold_vertices_after": topo_after["non_manifold_vertices"],
             "vertices_before": int(vb), "vertices_after": int(ms.current_mesh().vertex_number()),
         }

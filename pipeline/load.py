@@ -246,7 +246,7 @@ def _finish(raw: RawMesh, path: Path, settings: LoadSettings) -> Plant:
     if mpu != 1.0:
         positions = positions * mpu
 
-    # drop unreferenced vertices here already? No: cleanup reports them. Compact materials only.
+    # unreferenced vertices stay (cleanup removes and reports them); unused materials go
     materials = [_decide_material(m, known, settings) for m, known in zip(raw.materials, raw.side_known)]
     used_mat = np.unique(face_material)
     remap = np.full(len(materials), -1, np.int64)

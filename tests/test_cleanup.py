@@ -177,8 +177,6 @@ def test_area_invariant_random_soups(seed, n, dup_frac, twin_frac):
     dups = f[rng.integers(0, n, k_dup)]
     twins = f[rng.integers(0, n, k_twin)][:, ::-1]
     faces = np.concatenate([f, np.roll(dups, 1, axis=1), twins])
-    uvs = rng.random((n, 3, 2)).astype(np.float32)
-    uvs = np.concatenate([uvs, uvs[:0].reshape(0, 3, 2)])
     uv_all = rng.random((len(faces), 3, 2)).astype(np.float32)
     src = make(grid, faces, uv_all, [leaf_material()])
     if (src.face_areas() <= 0).all():
