@@ -125,14 +125,19 @@ def content_hash(path: Path, settings: dict, kind: str) -> str:
 
 
 def output_is_valid(folder: Path) -> bool:
-    """A published output: a folder with its sidecar and a parseable manifest.json."""
+    """A published output: a folder with its sidecar, a parseable manifest.json and, for a
+    bake, the USD layer(s) next to them."""
     folder = Path(folder)
     try:
         side = json.loads((folder / SIDECAR).read_text(encoding="utf-8"))
         manifest = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return False
-    return isinstance(side, dict) and isinstance(manifest, dict) and bool(side.get("hash"))
+    if not (isinstance(side, dict) and isinstance(manifest, dict) and side.get("hash")):
+        return False
+    if side.get("kind") == "bake":
+        return any(p.suffix in (".usda", ".usdc", ".usd") for p in folder.iterdir())
+    return True
 
 
 def output_is_current(folder: Path, content_hash_: str) -> bool:

@@ -28,17 +28,19 @@ def find_plants(library: str | Path) -> list[Path]:
     return sorted(found, key=lambda p: p.relative_to(root).as_posix())
 
 
-_UNSAFE = re.compile(r"[^A-Za-z0-9_.+-]+")
+_UNSAFE = re.compile(r"[^A-Za-z0-9_]+")
 
 
 def _slug(text: str) -> str:
-    return _UNSAFE.sub("_", text).strip("_.") or "plant"
+    """A piece of a valid USD identifier (the name is also the asset's prim name)."""
+    return _UNSAFE.sub("_", text).strip("_") or "plant"
 
 
 def output_names(library: str | Path, paths: list[Path]) -> dict[Path, str]:
     """One folder name per input, from its path relative to the library.
 
-    ``trees/oak.obj`` -> ``trees__oak``; when two inputs share a relative stem (``oak.obj`` and
+    ``trees/oak.obj`` -> ``trees__oak`` (a valid USD identifier: the bake names the asset's
+    root prim after it too); when two inputs share a relative stem (``oak.obj`` and
     ``oak.glb`` side by side) both get their extension appended (``trees__oak_obj``). Names are
     deterministic for a given library, so a re-run maps each input to the same output.
     """
@@ -55,6 +57,8 @@ def output_names(library: str | Path, paths: list[Path]) -> dict[Path, str]:
     for p, s in stems.items():
         if counts[s.lower()] > 1:
             s = f"{s}_{p.suffix.lower().lstrip('.')}"
+        if s[0].isdigit():
+            s = "_" + s
         names[p] = s[:200]
     if len({n.lower() for n in names.values()}) != len(names):  # pathological slugs
         raise InputError("two inputs map to the same output name after sanitising", root)

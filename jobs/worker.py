@@ -132,7 +132,8 @@ def _result_to_dict(result) -> dict:
 def _kind_bake(rec: JobRecord, stage: Path) -> tuple[Path, dict]:
     from pipeline.job import bake_asset
 
-    result = bake_asset(rec.input_path, stage, rec.settings)
+    # the asset (root prim, file stem) is named like its output folder: unique per input
+    result = bake_asset(rec.input_path, stage, {**rec.settings, "name": rec.name})
     published = [p for p in stage.iterdir() if p.is_dir() and not p.name.startswith(".")]
     if len(published) != 1:
         raise RuntimeError(f"bake_asset published {len(published)} folders, expected one")

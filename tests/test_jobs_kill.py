@@ -24,10 +24,14 @@ def _kill_mid_job_and_recover(queue_target: str, out: Path, batch_id: str, tmp_p
                          log_path=tmp_path / "a.log")
         b = None
         try:
-            def running_a_while():
+            stage = out / ".plantbake" / "stage"
+
+            def running_a_while():  # every running job has been writing for min_run_s
                 now = time.time()
                 recs = [r for r in led.jobs(batch_id) if r.state == "running"]
-                return recs if recs and all(now - r.started_at > min_run_s for r in recs) else None
+                busy = [r for r in recs if now - r.started_at > min_run_s
+                        and any(stage.glob(f"{r.job_id}-t0-*/*"))]
+                return recs if recs and len(busy) == len(recs) else None
 
             victims = wait_until(running_a_while, 120, 0.05, "jobs running on worker A")
             kill_group(a)                                    # SIGKILL, mid-job
@@ -36,8 +40,7 @@ def _kill_mid_job_and_recover(queue_target: str, out: Path, batch_id: str, tmp_p
                 rec = led.get(v.job_id)
                 assert rec.state == "running" and rec.lease_owner == v.lease_owner
                 assert not (out / v.name).exists()          # nothing partial published
-            stage = out / ".plantbake" / "stage"
-            assert any(stage.glob(f"{victims[0].job_id}-t0-*"))  # the half-done work
+            assert any(stage.glob(f"{victims[0].job_id}-t0-*/*"))  # the half-done work
             b = start_worker(queue_target, "--concurrency", "2", "--burst", *LEASE,
                              log_path=tmp_path / "b.log")
             assert b.wait(300) == 0, (tmp_path / "b.log").read_text()
