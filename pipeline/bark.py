@@ -60,7 +60,9 @@ def face_radius(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
         np.maximum.at(curv, a, k)
         np.maximum.at(curv, b, k)
     with np.errstate(divide="ignore"):
-        return np.where(curv > 0, 1.0 / np.maximum(curv, 1e-300), np.inf)
+        # x1.5: centroids sit a third of the way across each triangle, so the measured arc is
+        # about 2/3 of the true one (checked on tubes of 6-24 sides).
+        return np.where(curv > 0, 1.5 / np.maximum(curv, 1e-300), np.inf)
 
 
 def classify_bark(plant: Plant, bark: np.ndarray, radius_abs: float) -> np.ndarray:

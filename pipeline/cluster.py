@@ -53,7 +53,8 @@ class ClusterSettings:
         'billboard' (all bark on planes) or 'mesh' (all bark kept as a mesh).
     bark_triangles: triangle budget of the decimated bark mesh.
     bark_radius: 'auto' keeps bark thicker than this fraction of the diameter as a mesh even when
-        it would fit eps (a billboarded trunk looks flat); default 0.005 (0.5 %).
+        it would fit eps (a billboarded trunk looks flat); default 0.003 (0.3 %: on the ez-tree oak
+        and the Sapling willow that keeps the thickest ~20 % of the bark area).
     texels_per_meter: texel density for the texture-area statistic.
     method: 'greedy' (Décoret plane-space greedy) or 'kmeans' (Huang k-means over planes).
     directions: normal directions of the greedy's discretised plane space (hemisphere).
@@ -66,7 +67,7 @@ class ClusterSettings:
     billboards: int | None = None
     bark: BarkMode = "auto"
     bark_triangles: int = 2000
-    bark_radius: float = 0.005
+    bark_radius: float = 0.003
     texels_per_meter: float = 128.0
     method: Method = "greedy"
     directions: int = 250
