@@ -86,9 +86,11 @@ def run_bench(asset=None, counts=(1000, 10000), size=(640, 480), frames=3, compa
     say("compare error of the asset")
     cmp = compare_lods(single_asset_scene(proto), {"10:00": lt}, views=compare_views, size=(256, 256),
                        renderer=r, picture=False)
+    with r.ctx:
+        device = r.ctx.info.get("GL_RENDERER", "?")
     r.release()
     target = next((row for row in rows if row["instances"] == 10000), rows[-1])
-    return {"asset": label, "device": r.ctx.info.get("GL_RENDERER", "?"), "size": list(size),
+    return {"asset": label, "device": device, "size": list(size),
             "frames": frames, "rows": rows, "compare": cmp.overall,
             "target": {"instances": target["instances"], "speedup": target["speedup"],
                        "goal": 10.0, "met": bool(target["speedup"] >= 10.0)},

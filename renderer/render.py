@@ -162,7 +162,21 @@ _MESH_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2), ("vi
 _BB_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2)])
 
 
-def _material_levels(texture: np.ndarray | None) -> list[np.ndarray]:
+def _srgb_decode(c):
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def _srgb_encode(c):
+    c = np.clip(c, 0.0, 1.0)
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+
+
+def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
+                     cutoff: float = 0.5) -> list[np.ndarray]:
+    """Mip chain of a source material texture (original LoD), made on the CPU like the bake's:
+    for cut-out textures colour averaged in linear space weighted by coverage, empty texels
+    push-pull filled (no bleeding of the colour under transparent texels) and coverage-preserving
+    alpha (pipeline.mips); plain box filtering otherwise or for non-power-of-two sizes."""
     if texture is None:
         return [np.full((1, 1, 4), 255, np.uint8)]
     t = np.asarray(texture)
@@ -170,7 +184,15 @@ def _material_levels(texture: np.ndarray | None) -> list[np.ndarray]:
         t = np.repeat(t[:, :, None], 3, 2)
     if t.shape[2] == 3:
         t = np.concatenate([t, np.full(t.shape[:2] + (1,), 255, t.dtype)], 2)
-    return srgb_uint8(box_mips(t.astype(np.float32) / 255.0))
+    f = t.astype(np.float32) / 255.0
+    h, w = f.shape[:2]
+    pot = (h & (h - 1)) == 0 and (w & (w - 1)) == 0
+    if alpha_test and pot:
+        from pipeline.mips import build_mip_chain
+
+        alphas, _, (rgb,) = build_mip_chain(f[..., 3], [_srgb_decode(f[..., :3])], cutoff=cutoff)
+        return srgb_uint8([np.concatenate([_srgb_encode(c), a[..., None]], 2) for c, a in zip(rgb, alphas)])
+    return srgb_uint8(box_mips(f))
 
 
 class _PartGPU:
@@ -202,7 +224,8 @@ class _ProtoGPU:
             for mp in parts:
                 v = np.zeros(len(mp.positions), _MESH_DTYPE)
                 v["p"], v["n"], v["uv"], v["vid"] = mp.positions, mp.normals, mp.uvs, mp.vertex_ids
-                tex = {"color": MipTexture(_material_levels(mp.texture), array=False, srgb=True)}
+                tex = {"color": MipTexture(_material_levels(mp.texture, mp.alpha_test, mp.cutoff),
+                                           array=False, srgb=True)}
                 lst.append(_PartGPU(ctx.buffer(v.tobytes()), None, tex, mp.triangles, mp))
             self.meshes[key] = lst
         self.capacity = max(1, capacity)
