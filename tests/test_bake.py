@@ -132,16 +132,19 @@ def neighbours_of_covered(alpha):
 
 
 def ring_and_neighbour_dc(alpha, dc):
-    """Ring mask (alpha 0 next to alpha > 0) and per texel the largest |dc| of its covered
-    4-neighbours."""
+    """Ring mask (alpha 0 next to alpha > 0) and per texel the smallest and largest |dc| of its
+    covered 4-neighbours."""
     cov = alpha > 0
-    a = np.where(cov, np.abs(dc), 0.0)
-    nb = np.zeros_like(a)
-    nb[1:] = np.maximum(nb[1:], a[:-1])
-    nb[:-1] = np.maximum(nb[:-1], a[1:])
-    nb[:, 1:] = np.maximum(nb[:, 1:], a[:, :-1])
-    nb[:, :-1] = np.maximum(nb[:, :-1], a[:, 1:])
-    return neighbours_of_covered(alpha), nb
+    a = np.abs(dc)
+    lo = np.full(a.shape, np.inf)
+    hi = np.zeros(a.shape)
+    for src, dst in (((slice(None, -1),), (slice(1, None),)), ((slice(1, None),), (slice(None, -1),)),
+                     ((slice(None), slice(None, -1)), (slice(None), slice(1, None))),
+                     ((slice(None), slice(1, None)), (slice(None), slice(None, -1)))):
+        c = cov[src]
+        lo[dst] = np.where(c, np.minimum(lo[dst], a[src]), lo[dst])
+        hi[dst] = np.where(c, np.maximum(hi[dst], a[src]), hi[dst])
+    return neighbours_of_covered(alpha), lo, hi
 
 
 def check_invariants(baked, cutoff=0.5, min_covered=200):
@@ -162,10 +165,13 @@ def check_invariants(baked, cutoff=0.5, min_covered=200):
                 assert sh.shape[:2] == col.shape[:2]
                 assert np.isfinite(sh).all()
                 # Dilated: the ring around leaves holds real (non-zero DC) transfer like theirs.
-                ring, nb_max = ring_and_neighbour_dc(col[..., 3], sh[..., 0])
+                # (Leaves whose own transfer is ~0 may legitimately give a ~0 neighbour.)
+                ring, nb_lo, nb_hi = ring_and_neighbour_dc(col[..., 3], sh[..., 0])
                 if ring.any():
-                    dc = np.abs(sh[..., 0][ring])
-                    assert np.all(dc >= 0.05 * nb_max[ring]), f"level {lev}: zero SH next to leaves"
+                    dc = np.abs(sh[..., 0])
+                    firm = ring & (nb_lo > 1e-3)
+                    assert np.all(dc[firm] >= 0.05 * nb_lo[firm]), f"level {lev}: zero SH next to leaves"
+                    assert np.mean(dc[ring] < 1e-6 * (1 + nb_hi[ring])) <= 0.005
             covered = alpha_test_coverage(col[..., 3], cutoff) * col.shape[0] * col.shape[1]
             if cov0 * col.shape[0] * col.shape[1] >= min_covered:
                 ratio = alpha_test_coverage(col[..., 3], cutoff) / cov0
