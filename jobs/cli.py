@@ -158,10 +158,12 @@ def _print_summary(queue, batch_id, redactor):
               help="kill a job running longer than this (counts as a transient failure)")
 @click.option("--in-process", is_flag=True,
               help="run jobs inside the worker process instead of a forked child per job")
+@click.option("--jobs-per-child", default=25, show_default=True, type=click.IntRange(1),
+              help="jobs one forked job process runs before it is replaced (1: fresh per job)")
 @click.option("--log-level", default="INFO", show_default=True,
               type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"], case_sensitive=False))
 def worker_cmd(queue_url, concurrency, exit_when_idle, max_jobs, lease_s, heartbeat_s,
-               retry_base_s, job_timeout_s, in_process, log_level):
+               retry_base_s, job_timeout_s, in_process, jobs_per_child, log_level):
     """Run jobs from a queue: each job is claimed under a lease, renewed by heartbeats, and
     its output published atomically; a killed worker's job runs again once its lease expires."""
     from jobs.worker import WorkerConfig, run_workers
@@ -171,7 +173,7 @@ def worker_cmd(queue_url, concurrency, exit_when_idle, max_jobs, lease_s, heartb
         config = WorkerConfig(lease_s=lease_s, heartbeat_s=heartbeat_s,
                               retry_base_s=retry_base_s, exit_when_idle=exit_when_idle,
                               max_jobs=max_jobs, in_process=in_process,
-                              job_timeout_s=job_timeout_s)
+                              job_timeout_s=job_timeout_s, jobs_per_child=jobs_per_child)
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--lease/--heartbeat") from None
     code = run_workers(queue_url, concurrency, config)

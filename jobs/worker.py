@@ -45,6 +45,7 @@ class WorkerConfig:
     exit_when_idle: bool = False   # leave when no job anywhere is queued or running
     max_jobs: int | None = None    # leave after this many claimed jobs
     in_process: bool = False       # run jobs in the slot itself (heartbeat thread), no fork
+    jobs_per_child: int = 25       # jobs one forked job process runs before a fresh one
     job_timeout_s: float | None = None
 
     def __post_init__(self):
@@ -150,7 +151,8 @@ def run_kind(rec: JobRecord, stage: Path) -> _Outcome:
         folder, result = KIND_FUNCTIONS[rec.kind](rec, stage)
         (folder / SIDECAR).write_text(json.dumps(
             {"hash": rec.content_hash, "job_id": rec.job_id, "input": rec.input_path,
-             "kind": rec.kind, "plantbake": __version__, "finished_at": time.time()},
+             "kind": rec.kind, "plantbake": __version__, "finished_at": time.time(),
+             "pid": os.getpid()},
             indent=1, sort_keys=True))
         return _Outcome(True, str(folder), result)
     except PlantbakeError as exc:
@@ -205,70 +207,129 @@ def _stage_dir(rec: JobRecord) -> Path:
 _RELEASED = _Outcome(False, reason="released: worker shutting down")
 
 
-def _run_forked(rec: JobRecord, stage: Path, renew, config: WorkerConfig,
-                stopping=lambda: False) -> _Outcome | None:
-    """Run the job in a forked child while renewing the lease; None if the lease was lost,
-    ``_RELEASED`` if the worker was asked to stop (the child is killed)."""
-    r, w = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # child: run, report one JSON line, leave without running parent cleanup
-        code = 0
+class JobProcess:
+    """A forked child that runs jobs one at a time, sent as JSON lines over a pipe.
+
+    It stays alive for up to ``jobs_per_child`` jobs, so what a bake warms up (OpenCL
+    programs, imported libraries, caches) is paid once, not per plant, while a crash still
+    takes down only the child: the slot sees the pipe close, records the crash against the
+    job and forks a fresh child for the next one. The child never forks, and the slot never
+    initialises OpenCL or threads, so forking is safe.
+    """
+
+    def __init__(self, jobs_per_child: int = 25):
+        self.jobs_per_child = max(1, jobs_per_child)
+        self.pid = 0
+        self.used = 0
+        self._to_child = self._from_child = -1
+        self._buf = b""
+
+    def _start(self) -> None:
+        r_job, w_job = os.pipe()
+        r_res, w_res = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # child
+            code = 0
+            try:
+                os.close(w_job)
+                os.close(r_res)
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)
+                signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C: the slot decides
+                _child_loop(r_job, w_res)
+            except BaseException:  # noqa: BLE001
+                code = 70
+            finally:
+                os._exit(code)  # never run the slot's cleanup (its DB handles) in the child
+        os.close(r_job)
+        os.close(w_res)
+        self.pid, self.used, self._buf = pid, 0, b""
+        self._to_child, self._from_child = w_job, r_res
+
+    def _kill(self) -> None:
+        if self.pid:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            self._reap()
+
+    def _reap(self) -> int:
+        """Wait for the child; its wait status. Closes the pipes."""
+        _, status = os.waitpid(self.pid, 0)
+        for fd in (self._to_child, self._from_child):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self.pid = 0
+        return status
+
+    def close(self) -> None:
+        if self.pid:
+            os.close(self._to_child)  # EOF: the child leaves its loop
+            self._to_child = -1
+            self._reap()
+
+    def run(self, rec: JobRecord, stage: Path, renew, config: WorkerConfig,
+            stopping=lambda: False) -> _Outcome | None:
+        """Run one job while renewing the lease; None if the lease was lost, ``_RELEASED`` if
+        the worker was asked to stop (the child is killed either way)."""
+        if not self.pid:
+            self._start()
+        line = json.dumps({"rec": rec.to_dict(), "stage": str(stage)}).encode() + b"\n"
         try:
-            os.close(r)
-            signal.signal(signal.SIGTERM, signal.SIG_DFL)
-            signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C: the slot decides
-            out = run_kind(rec, stage)
-            data = json.dumps({"ok": out.ok, "staged": out.staged, "result": out.result,
-                               "reason": out.reason, "transient": out.transient}).encode()
-            view = memoryview(data)
+            view = memoryview(line)
             while view:
-                view = view[os.write(w, view):]
-        except BaseException:  # noqa: BLE001
-            code = 70
-        finally:
-            os._exit(code)
-    os.close(w)
-    chunks = []
-    started = time.monotonic()
-    next_beat = started + config.heartbeat_s
-    eof = False
-    try:
-        while not eof:
-            ready, _, _ = select.select([r], [], [], 0.2)
+                view = view[os.write(self._to_child, view):]
+        except BrokenPipeError:
+            pass  # the child is gone: reported below as a crash
+        self.used += 1
+        started = time.monotonic()
+        next_beat = started + config.heartbeat_s
+        while b"\n" not in self._buf:
+            ready, _, _ = select.select([self._from_child], [], [], 0.2)
             if ready:
-                chunk = os.read(r, 1 << 16)
-                eof = not chunk
-                chunks.append(chunk)
+                chunk = os.read(self._from_child, 1 << 16)
+                if not chunk:  # the child died mid-job
+                    status = self._reap()
+                    if os.WIFSIGNALED(status):
+                        sig = signal.Signals(os.WTERMSIG(status)).name
+                        return _Outcome(False, reason=f"job process crashed ({sig})")
+                    return _Outcome(False, reason="job process exited with code "
+                                    f"{os.WEXITSTATUS(status)} and no result")
+                self._buf += chunk
+                continue
             now = time.monotonic()
             if stopping():
-                os.kill(pid, signal.SIGKILL)
-                os.waitpid(pid, 0)
+                self._kill()
                 return _RELEASED
             if now >= next_beat:
                 next_beat = now + config.heartbeat_s
                 if not renew():
-                    os.kill(pid, signal.SIGKILL)
-                    os.waitpid(pid, 0)
+                    self._kill()
                     return None
             if config.job_timeout_s and now - started > config.job_timeout_s:
-                os.kill(pid, signal.SIGKILL)
-                os.waitpid(pid, 0)
+                self._kill()
                 return _Outcome(False, reason=f"timed out after {config.job_timeout_s:g} s")
-    finally:
-        os.close(r)
-    _, status = os.waitpid(pid, 0)
-    if os.WIFSIGNALED(status):
-        sig = signal.Signals(os.WTERMSIG(status)).name
-        return _Outcome(False, reason=f"job process crashed ({sig})", transient=True)
-    try:
-        data = json.loads(b"".join(chunks) or b"null")
-    except ValueError:
-        data = None
-    if not isinstance(data, dict):
-        return _Outcome(False, reason=f"job process exited with code "
-                        f"{os.WEXITSTATUS(status)} and no result", transient=True)
-    return _Outcome(data["ok"], data["staged"], data["result"], data["reason"],
-                    data["transient"])
+        line, _, self._buf = self._buf.partition(b"\n")
+        data = json.loads(line)
+        if self.used >= self.jobs_per_child:
+            self.close()  # bounded reuse: memory a bake leaks never accumulates for long
+        return _Outcome(data["ok"], data["staged"], data["result"], data["reason"],
+                        data["transient"])
+
+
+def _child_loop(r_job: int, w_res: int) -> None:
+    """In the job process: read job lines, run each, answer with one JSON line each."""
+    reader = os.fdopen(r_job, "rb")
+    for line in reader:
+        msg = json.loads(line)
+        out = run_kind(JobRecord(**msg["rec"]), Path(msg["stage"]))
+        data = json.dumps({"ok": out.ok, "staged": out.staged, "result": out.result,
+                           "reason": out.reason, "transient": out.transient}).encode() + b"\n"
+        view = memoryview(data)
+        while view:
+            view = view[os.write(w_res, view):]
 
 
 def _run_in_process(rec: JobRecord, stage: Path, renew, config: WorkerConfig,
@@ -303,6 +364,7 @@ class Worker:
         self.stats = WorkerStats()
         self._stop = False
         self._preloaded: set[str] = set()
+        self.job_process = JobProcess(self.config.jobs_per_child)
 
     def stop(self, *_):
         self._stop = True
@@ -353,7 +415,7 @@ class Worker:
         t0 = time.monotonic()
         stage = _stage_dir(rec)
         try:
-            runner = _run_in_process if cfg.in_process else _run_forked
+            runner = _run_in_process if cfg.in_process else self.job_process.run
             out = runner(rec, stage, renew, cfg, lambda: self._stop)
             if out is _RELEASED:
                 ledger.release(rec.job_id, token, self.worker_id)
@@ -402,38 +464,41 @@ class Worker:
         next_maintenance = 0.0
         idle_sleep = 0.01
         outage = 0.5
-        while not self._stop:
-            now = time.monotonic()
-            try:
-                if now >= next_maintenance:
-                    self.queue.maintain(lost_after_s=max(2.0, cfg.heartbeat_s))
-                    next_maintenance = now + min(cfg.heartbeat_s, 2.0)
-                payload = self.queue.receive()
-                outage = 0.5
-            except PayloadError as exc:
-                self.stats.rejected += 1
-                log.error("rejected a broker message (not run): %s", exc)
-                continue
-            except Exception as exc:  # noqa: BLE001 - broker/ledger outage: wait, retry
-                log.error("queue unavailable (%s: %s); retrying in %.1f s",
-                          type(exc).__name__, exc, outage)
-                time.sleep(outage)
-                outage = min(30.0, outage * 2)
-                continue
-            if payload is None:
-                if cfg.exit_when_idle and self.queue.ledger.active_count() == 0:
+        try:
+            while not self._stop:
+                now = time.monotonic()
+                try:
+                    if now >= next_maintenance:
+                        self.queue.maintain(lost_after_s=max(2.0, cfg.heartbeat_s))
+                        next_maintenance = now + min(cfg.heartbeat_s, 2.0)
+                    payload = self.queue.receive()
+                    outage = 0.5
+                except PayloadError as exc:
+                    self.stats.rejected += 1
+                    log.error("rejected a broker message (not run): %s", exc)
+                    continue
+                except Exception as exc:  # noqa: BLE001 - broker/ledger outage: wait, retry
+                    log.error("queue unavailable (%s: %s); retrying in %.1f s",
+                              type(exc).__name__, exc, outage)
+                    time.sleep(outage)
+                    outage = min(30.0, outage * 2)
+                    continue
+                if payload is None:
+                    if cfg.exit_when_idle and self.queue.ledger.active_count() == 0:
+                        break
+                    time.sleep(idle_sleep)
+                    idle_sleep = min(cfg.idle_poll_s, idle_sleep * 2)
+                    continue
+                idle_sleep = 0.01
+                try:
+                    self.process(payload)
+                except Exception:  # noqa: BLE001 - keep serving; the lease brings the job back
+                    log.exception("job %s: worker error; it runs again after its lease expires",
+                                  payload.get("job_id"))
+                if cfg.max_jobs is not None and self.stats.claimed >= cfg.max_jobs:
                     break
-                time.sleep(idle_sleep)
-                idle_sleep = min(cfg.idle_poll_s, idle_sleep * 2)
-                continue
-            idle_sleep = 0.01
-            try:
-                self.process(payload)
-            except Exception:  # noqa: BLE001 - keep serving; the lease brings the job back
-                log.exception("job %s: worker error; it runs again after its lease expires",
-                              payload.get("job_id"))
-            if cfg.max_jobs is not None and self.stats.claimed >= cfg.max_jobs:
-                break
+        finally:
+            self.job_process.close()
         return self.stats
 
 

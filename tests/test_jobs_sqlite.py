@@ -169,6 +169,17 @@ def test_batch_wait_shows_progress_and_status_text(tmp_path):
         stop_all([p for p in (waiter, worker) if p is not None])
 
 
+@pytest.mark.parametrize("per_child", [1, 25])
+def test_job_process_reuse(tmp_path, per_child):
+    """Jobs run in a forked job process that is reused (warm caches) up to --jobs-per-child."""
+    lib, out = dummy_library(tmp_path / "lib", 4), tmp_path / "out"
+    plantbake("batch", lib, "-o", out, "--kind", "noop")
+    plantbake("worker", "--queue", out, "--burst", "--jobs-per-child", per_child, *FAST)
+    pids = {json.loads((p / "plantbake-job.json").read_text())["pid"]
+            for p in out.iterdir() if not p.name.startswith(".")}
+    assert len(pids) == (4 if per_child == 1 else 1)
+
+
 def test_cli_errors_are_one_line(tmp_path):
     proc = plantbake("status", "--queue", tmp_path / "nothing", check=False)
     assert proc.returncode == 2 and "no queue" in proc.stderr and "Traceback" not in proc.stderr
@@ -206,7 +217,7 @@ def test_twenty_plants_three_corrupt(tmp_path):
             assert j["attempts"] == 1 and Path(j["input"]).name in j["error"], j
         else:
             assert j["attempts"] == 1
-            assert list(Path(j["output"]).glob("*.usd*")), j
+            assert (Path(j["output"]) / f"{j['name']}.usda").is_file(), j  # named per input
     _assert_outputs_clean(out, jobs)
     again = json.loads(plantbake("batch", lib, "-o", out, "--settings", settings,
                                  "--json").stdout)
