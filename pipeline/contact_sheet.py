@@ -71,22 +71,24 @@ def contact_sheet_image(atlas: Atlas, channels: int, bands: int, thumb: int = 19
     sheet_w = len(titles) * (tw + gap) + gap + 40
     sheet_h = label_h + levels * (th + gap) + gap
     sheet = np.full((sheet_h, sheet_w, 3), 24, np.uint8)
+    checker = _checker(th, tw, cell=6)
     for lev in range(levels):
-        col = atlas.color[lev]
+        # Resize first, then composite over a checkerboard of fixed on-sheet size.
+        col = _nearest_resize(atlas.color[lev], th, tw)
         a = col[..., 3:4]
-        tiles = [col[..., :3] * a + _checker(*col.shape[:2], cell=max(1, 8 >> lev)) * (1 - a)]
+        tiles = [col[..., :3] * a + checker * (1 - a)]
         passing = (col[..., 3] >= atlas.coverage_threshold)[..., None]
         tiles.append(np.where(passing, np.concatenate([a * 0.6, a, a * 0.6], -1), np.repeat(a, 3, -1)))
         if atlas.color_back is not None:
-            cb = atlas.color_back[lev]
-            tiles.append(cb[..., :3] * cb[..., 3:4] + _checker(*cb.shape[:2], cell=max(1, 8 >> lev)) * (1 - cb[..., 3:4]))
+            cb = _nearest_resize(atlas.color_back[lev], th, tw)
+            tiles.append(cb[..., :3] * cb[..., 3:4] + checker * (1 - cb[..., 3:4]))
         for s, side in enumerate(atlas.sh):
             for b in range(bands):
-                tiles.append(_sh_band_rgb(side[lev], b, channels, coeffs, scales[s][b]))
+                tiles.append(_sh_band_rgb(_nearest_resize(side[lev], th, tw), b, channels, coeffs, scales[s][b]))
         y = label_h + gap + lev * (th + gap)
         for j, t in enumerate(tiles):
             x = 40 + gap + j * (tw + gap)
-            sheet[y:y + th, x:x + tw] = np.round(np.clip(_nearest_resize(t, th, tw), 0, 1) * 255).astype(np.uint8)
+            sheet[y:y + th, x:x + tw] = np.round(np.clip(t, 0, 1) * 255).astype(np.uint8)
     img = Image.fromarray(sheet)
     draw = ImageDraw.Draw(img)
     for j, t in enumerate(titles):
