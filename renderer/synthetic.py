@@ -133,8 +133,15 @@ def bake_cards(plant: Plant, transfer: Transfer, cloud: BillboardCloud, texels: 
         # the cell and its gutter hold the same coefficients (dilation under empty texels)
         sh[:, y - gutter:y + texels + gutter, x - gutter:x + texels + gutter] = np.pad(
             block, ((0, 0), (gutter, gutter), (gutter, gutter), (0, 0)), mode="edge")
-    color_m = box_mips(color)
-    sh_m = [box_mips(sh[i]) for i in range(s)]
+    # mips as the real bake makes them (pipeline.mips): coverage-weighted, push-pull filled,
+    # coverage-preserving alpha
+    from pipeline.mips import build_mip_chain
+
+    lin = np.where(color[..., :3] <= 0.04045, color[..., :3] / 12.92, ((color[..., :3] + 0.055) / 1.055) ** 2.4)
+    alphas, _, chains = build_mip_chain(color[..., 3], [lin] + [sh[i] for i in range(s)], cutoff=0.5)
+    enc = lambda c: np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.clip(c, 0, 1) ** (1 / 2.4) - 0.055)
+    color_m = [np.concatenate([enc(c), a[..., None]], 2).astype(np.float32) for c, a in zip(chains[0], alphas)]
+    sh_m = chains[1:]
     if levels is not None:
         color_m = color_m[:levels]
         sh_m = [m[:levels] for m in sh_m]

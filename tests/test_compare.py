@@ -40,7 +40,7 @@ def test_identical_lods_have_no_error_and_a_broken_one_has(renderer):
     res = compare_lods(sc, lights, views=3, size=(128, 128), renderer=renderer, settings=st)
     assert len(res.views) == 6 and res.overall["views"] == 6
     # the hand-made billboards are the cards themselves: the LoDs agree up to the atlas resampling
-    assert res.overall["flip_mean_plant"] < 0.05
+    assert res.overall["flip_mean_plant"] < 0.08
     assert res.overall["psnr_db"] > 33
     assert res.picture.shape == (6 * 128, 3 * 128, 3)
     # a wrong transfer in the billboards (60 % of the light lost) must show
