@@ -97,7 +97,7 @@ def _queued_noop(target: str, lib: Path, out: Path, in_process: bool) -> dict:
             "run_ms_per_job": 1e3 * run_s / n, "done": stats.done}
 
 
-def _plants_per_hour(tmp: Path, n: int, size: int, quality: str, concurrency: int) -> dict:
+def _plants_per_hour(tmp: Path, n: int, size: int, settings: dict, concurrency: int) -> dict:
     try:
         from pipeline.examples import write_example
         from pipeline.job import bake_asset
@@ -107,7 +107,6 @@ def _plants_per_hour(tmp: Path, n: int, size: int, quality: str, concurrency: in
     lib = tmp / "plants"
     for i in range(n):
         write_example(kinds[i % 4], lib / f"{kinds[i % 4]}_{i:02d}.obj", seed=i, size=size)
-    settings = {"quality": quality}
     direct_out = tmp / "direct"
     t0 = time.perf_counter()
     try:
@@ -119,7 +118,9 @@ def _plants_per_hour(tmp: Path, n: int, size: int, quality: str, concurrency: in
     out = tmp / "queued"
     cli = [sys.executable, "-m", "pipeline.cli"]
     t0 = time.perf_counter()
-    subprocess.run(cli + ["batch", str(lib), "-o", str(out), "--quality", quality],
+    settings_file = tmp / "settings.json"
+    settings_file.write_text(json.dumps(settings))
+    subprocess.run(cli + ["batch", str(lib), "-o", str(out), "--settings", str(settings_file)],
                    check=True, capture_output=True)
     subprocess.run(cli + ["worker", "--queue", str(out), "--concurrency", str(concurrency),
                           "--burst", "--heartbeat", "2", "--lease", "10"],
@@ -129,7 +130,7 @@ def _plants_per_hour(tmp: Path, n: int, size: int, quality: str, concurrency: in
 
     with open_queue(out) as queue:
         counts = queue.ledger.counts()
-    return {"plants": n, "triangles": size, "quality": quality, "concurrency": concurrency,
+    return {"plants": n, "triangles": size, "settings": settings, "concurrency": concurrency,
             "direct_s": direct_s, "queued_s": queued_s, "done": counts["done"],
             "failed": counts["failed"],
             "direct_plants_per_hour": 3600 * n / direct_s,
@@ -138,9 +139,15 @@ def _plants_per_hour(tmp: Path, n: int, size: int, quality: str, concurrency: in
 
 def _markdown(report: dict) -> str:
     lines = ["# Batch queue benchmark", "",
-             f"Run `{report['command']}` on {report['machine']} ({report['date']}). The CPU is "
+             f"Run `{report['command']}` on {report['machine']} ({report['date']}; load average "
+             f"{report['load_before']:.1f} before, {report['load_after']:.1f} after). The CPU is "
              "shared with other work while this runs: figures are noisy; compare the ratios "
-             "within one run.", "", "## Queue overhead per job (no-op job)", "",
+             "within one run.", "",
+             "Modes: `job-process` (default) runs each job in a forked job process that the "
+             "worker reuses for up to `--jobs-per-child` jobs and replaces when it crashes; "
+             "`in-process` (`--in-process`) runs the job inside the worker with a heartbeat "
+             "thread (a crash then takes the worker down, and the job comes back only when its "
+             "lease expires).", "", "## Queue overhead per job (no-op job)", "",
              "| engine | mode | submit ms/job | run ms/job | vs. direct call |",
              "|---|---|---:|---:|---:|"]
     direct = report["noop"]["direct_ms_per_job"]
@@ -150,7 +157,9 @@ def _markdown(report: dict) -> str:
                      f"{row['run_ms_per_job']:.2f} | {row['run_ms_per_job'] / direct:.1f}x |")
     lines += ["", "Run ms/job: one worker process taking, claiming, running, publishing and "
               "recording each job (ledger compare-and-set, heartbeat, JSON message). The direct "
-              "call does the same staging, sidecar and atomic rename with no queue.", "",
+              "call does the same staging, sidecar and atomic rename with no queue. Submit "
+              "ms/job: `plantbake batch` work per job (discovery, content hash, ledger rows, "
+              "one JSON message each).", "",
               "## Plants per hour (generated library)", ""]
     pph = report["plants"]
     if "unavailable" in pph:
@@ -162,8 +171,9 @@ def _markdown(report: dict) -> str:
                   f"| queue, {pph['concurrency']} workers | {pph['done']} | "
                   f"{pph['queued_s']:.1f} | {pph['queued_plants_per_hour']:.0f} | "
                   f"{pph['queued_plants_per_hour'] / pph['direct_plants_per_hour']:.2f}x |", "",
-                  f"{pph['triangles']}-triangle plants, quality `{pph['quality']}`; the queued "
-                  "time includes `plantbake batch` and starting the worker processes."]
+                  f"{pph['triangles']}-triangle generated plants, settings "
+                  f"`{json.dumps(pph['settings'])}`; the queued time includes `plantbake batch` "
+                  "and starting the worker processes."]
     return "\n".join(lines) + "\n"
 
 
@@ -173,19 +183,23 @@ def _markdown(report: dict) -> str:
               help="generated plants for plants/hour (0: skip)")
 @click.option("--size", default=1500, show_default=True, help="triangles per generated plant")
 @click.option("--quality", default="draft", show_default=True)
+@click.option("--settings", "settings_file", type=click.Path(exists=True, dir_okay=False),
+              default=None, help="job settings JSON for the bakes (overrides --quality)")
 @click.option("--concurrency", default=2, show_default=True)
 @click.option("--redis/--no-redis", "use_redis", default=True,
               help="also measure Redis (starts a private redis-server if installed)")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
 @click.option("--markdown-out", type=click.Path(dir_okay=False), default=None,
               help="write the report as Markdown (e.g. docs/benchmarks-queue.md)")
-def cmd(n_jobs, n_plants, size, quality, concurrency, use_redis, json_out, markdown_out):
+def cmd(n_jobs, n_plants, size, quality, settings_file, concurrency, use_redis, json_out,
+        markdown_out):
     """Queue overhead per no-op job (SQLite vs Redis, fork vs in-process, vs a direct call)
     and plants per hour for a generated library."""
     import logging
 
     logging.getLogger("plantbake").setLevel(logging.WARNING)
     tmp = Path(tempfile.mkdtemp(prefix="plantbake-bench-queue-"))
+    load_before = os.getloadavg()[0]
     redis_proc = None
     try:
         click.echo("no-op overhead ...", err=True)
@@ -200,7 +214,7 @@ def cmd(n_jobs, n_plants, size, quality, concurrency, use_redis, json_out, markd
                 click.echo("redis-server not available: Redis skipped", err=True)
         rows = []
         for engine, url in targets:
-            for mode in ("fork", "in-process"):
+            for mode in ("job-process", "in-process"):
                 tag = f"{engine}-{mode}"
                 lib = _noop_library(tmp / f"lib-{tag}", n_jobs)
                 out = tmp / f"out-{tag}"
@@ -214,7 +228,9 @@ def cmd(n_jobs, n_plants, size, quality, concurrency, use_redis, json_out, markd
         plants = {"unavailable": "skipped (--plants 0)"}
         if n_plants:
             click.echo("plants per hour ...", err=True)
-            plants = _plants_per_hour(tmp, n_plants, size, quality, concurrency)
+            settings = ({"quality": quality} if settings_file is None
+                        else json.loads(Path(settings_file).read_text()))
+            plants = _plants_per_hour(tmp, n_plants, size, settings, concurrency)
     finally:
         if redis_proc is not None:
             redis_proc.terminate()
@@ -222,13 +238,14 @@ def cmd(n_jobs, n_plants, size, quality, concurrency, use_redis, json_out, markd
         shutil.rmtree(tmp, ignore_errors=True)
     report = {"command": "plantbake bench queue " + " ".join(sys.argv[3:]),
               "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
-              "date": time.strftime("%Y-%m-%d"),
+              "date": time.strftime("%Y-%m-%d"), "load_before": load_before,
+              "load_after": os.getloadavg()[0],
               "noop": {"direct_ms_per_job": direct_ms, "rows": rows}, "plants": plants}
-    click.echo(f"{'engine':<8} {'mode':<11} {'submit ms/job':>13} {'run ms/job':>10} "
+    click.echo(f"{'engine':<8} {'mode':<12} {'submit ms/job':>13} {'run ms/job':>10} "
                f"{'vs direct':>9}")
-    click.echo(f"{'(none)':<8} {'direct':<11} {'-':>13} {direct_ms:>10.2f} {1.0:>8.1f}x")
+    click.echo(f"{'(none)':<8} {'direct':<12} {'-':>13} {direct_ms:>10.2f} {1.0:>8.1f}x")
     for r in rows:
-        click.echo(f"{r['engine']:<8} {r['mode']:<11} {r['submit_ms_per_job']:>13.2f} "
+        click.echo(f"{r['engine']:<8} {r['mode']:<12} {r['submit_ms_per_job']:>13.2f} "
                    f"{r['run_ms_per_job']:>10.2f} {r['run_ms_per_job'] / direct_ms:>8.1f}x")
     if "unavailable" in plants:
         click.echo(f"plants/hour: {plants['unavailable']}")

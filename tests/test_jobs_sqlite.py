@@ -222,3 +222,15 @@ def test_twenty_plants_three_corrupt(tmp_path):
     again = json.loads(plantbake("batch", lib, "-o", out, "--settings", settings,
                                  "--json").stdout)
     assert (again["up_to_date"], again["failed_unchanged"], again["queued"]) == (17, 3, 0)
+
+
+def test_bench_queue_smoke(tmp_path):
+    out = tmp_path / "bench.json"
+    md = tmp_path / "bench.md"
+    plantbake("bench", "queue", "--jobs", "5", "--plants", "0", "--no-redis",
+              "--json-out", out, "--markdown-out", md)
+    report = json.loads(out.read_text())
+    modes = {(r["engine"], r["mode"]) for r in report["noop"]["rows"]}
+    assert modes == {("sqlite", "job-process"), ("sqlite", "in-process")}
+    assert all(r["done"] == 5 and r["run_ms_per_job"] > 0 for r in report["noop"]["rows"])
+    assert "| sqlite | in-process |" in md.read_text()
