@@ -4,25 +4,32 @@
 //
 // Per point p: frame rows (t, b, n) in frames[3p..3p+2]; origin pts[p]; flags[p] bit 0 = cast the
 // +n hemisphere, bit 1 = cast the -n hemisphere; src[p] = original id of the source triangle.
-// The shared local sample set samples[j] (cosine-weighted about +Z) maps to d = s.x t + s.y b + s.z n.
-// Outputs per point: A[p, c] = 1/N sum_j V(+d_j) Y_c(+d_j),  B[p, c] = 1/N sum_j V(-d_j) Y_c(-d_j),
-// vis[p] = (rays escaped +n, rays escaped -n).
+// Ray budget: a point casting one hemisphere uses the full local sample set samples[0..n_full);
+// a point casting both uses the half set samples[n_full..n_full+n_half) about +n and its
+// negation about -n, so every point casts about n_full rays in all. The sets are cosine-weighted
+// about +Z and map to d = s.x t + s.y b + s.z n.
+// Outputs per point: A[p, c] = 1/N_p sum_j V(+d_j) Y_c(+d_j),  B[p, c] = 1/N_p sum_j V(-d_j) Y_c(-d_j)
+// (N_p the point's count per hemisphere), vis[p] = (rays escaped +n, rays escaped -n).
 
 #define SCENE_ARGS                                                                              \
-    __global const float *nodes, __global const int *children, __global const float4 *tris,    \
-        __global const int2 *tri_info, __global const float2 *tri_uv,                           \
-        __global const int4 *mat_info, __global const float *mat_cutoff,                        \
-        __global const uchar *alpha
+    __global const float *nodes, __global const float4 *packets, __global const float2 *tri_uv, \
+        __global const int *face_mat, __global const int4 *mat_info,                            \
+        __global const float *mat_cutoff, __global const uchar *alpha
 
 #define SCENE_INIT                                                                              \
     Scene scene;                                                                                \
-    scene.nodes = nodes; scene.children = children; scene.tris = tris;                          \
-    scene.tri_info = tri_info; scene.tri_uv = tri_uv; scene.mat_info = mat_info;                \
-    scene.mat_cutoff = mat_cutoff; scene.alpha = alpha;
+    scene.nodes = nodes; scene.packets = packets; scene.tri_uv = tri_uv;                        \
+    scene.face_mat = face_mat; scene.mat_info = mat_info; scene.mat_cutoff = mat_cutoff;        \
+    scene.alpha = alpha;
+
+// The point's sample range: (first, count) in samples[].
+inline int2 sample_range(int fl, int n_full, int n_half) {
+    return ((fl & 3) == 3) ? (int2)(n_full, n_half) : (int2)(0, n_full);
+}
 
 __kernel void transfer_direct(SCENE_ARGS, __global const float4 *pts, __global const float4 *frames,
                               __global const int *flags, __global const int *src,
-                              __global const float4 *samples, int n_samples, int n_points,
+                              __global const float4 *samples, int n_full, int n_half, int n_points,
                               float tmax, __global float *out_a, __global float *out_b,
                               __global int2 *out_vis) {
     int p = get_global_id(0);
@@ -32,12 +39,13 @@ __kernel void transfer_direct(SCENE_ARGS, __global const float4 *pts, __global c
     float3 pos = pts[p].xyz;
     int fl = flags[p];
     int skip = src[p];
+    int2 range = sample_range(fl, n_full, n_half);
     float3 o_front = offset_ray(pos, n);
     float3 o_back = offset_ray(pos, -n);
     float acc_a[PB_C], acc_b[PB_C], y[PB_C];
     for (int c = 0; c < PB_C; ++c) acc_a[c] = acc_b[c] = 0.0f;
     int vis_a = 0, vis_b = 0;
-    for (int j = 0; j < n_samples; ++j) {
+    for (int j = range.x; j < range.x + range.y; ++j) {
         float3 s = samples[j].xyz;
         float3 d = normalize(s.x * t + s.y * b + s.z * n);
         bool va = false, vb = false;
@@ -62,7 +70,7 @@ __kernel void transfer_direct(SCENE_ARGS, __global const float4 *pts, __global c
         }
 #endif
     }
-    float inv_n = 1.0f / (float)max(n_samples, 1);
+    float inv_n = 1.0f / (float)max(range.y, 1);
     for (int c = 0; c < PB_C; ++c) {
         out_a[p * PB_C + c] = acc_a[c] * inv_n;
         out_b[p * PB_C + c] = acc_b[c] * inv_n;
@@ -73,15 +81,16 @@ __kernel void transfer_direct(SCENE_ARGS, __global const float4 *pts, __global c
 // One interreflection bounce. For every ray that hits an opaque surface, gather the previous
 // bounce's transfer of the side it sees (barycentric over the hit face's vertices), times the
 // hit material's albedo per channel. prev: (V, 2, K, C) float; faces: (F, 3) ints (original ids);
-// two_sided_face[f] != 0 when the back of face f reflects light (double-sided or translucent).
-// Outputs per point: IA[p, k, c] (rays about +n), IB[p, k, c] (rays about -n), 1/N sums.
+// face_ng[f] the geometric normal; two_sided_face[f] != 0 when the back of face f reflects light
+// (double-sided leaf or translucent). Outputs per point: IA[p, k, c] (rays about +n), IB[p, k, c]
+// (rays about -n), 1/N_p sums.
 __kernel void transfer_bounce(SCENE_ARGS, __global const float4 *pts, __global const float4 *frames,
                               __global const int *flags, __global const int *src,
-                              __global const float4 *samples, int n_samples, int n_points,
-                              float tmax, __global const int *faces,
-                              __global const int *face_mat, __global const uchar *face_back,
-                              __global const float4 *albedo, __global const float *prev,
-                              __global float *out_ia, __global float *out_ib) {
+                              __global const float4 *samples, int n_full, int n_half, int n_points,
+                              float tmax, __global const int *faces, __global const float4 *face_ng,
+                              __global const uchar *face_back, __global const float4 *albedo,
+                              __global const float *prev, __global float *out_ia,
+                              __global float *out_ib) {
     int p = get_global_id(0);
     if (p >= n_points) return;
     SCENE_INIT
@@ -89,10 +98,11 @@ __kernel void transfer_bounce(SCENE_ARGS, __global const float4 *pts, __global c
     float3 pos = pts[p].xyz;
     int fl = flags[p];
     int skip = src[p];
+    int2 range = sample_range(fl, n_full, n_half);
     const int KC = PB_CHANNELS * PB_C;
     float acc[2 * PB_CHANNELS * PB_C];
     for (int i = 0; i < 2 * KC; ++i) acc[i] = 0.0f;
-    for (int j = 0; j < n_samples; ++j) {
+    for (int j = range.x; j < range.x + range.y; ++j) {
         float3 s = samples[j].xyz;
         float3 d0 = normalize(s.x * t + s.y * b + s.z * n);
         for (int hemi = 0; hemi < 2; ++hemi) {
@@ -101,9 +111,8 @@ __kernel void transfer_bounce(SCENE_ARGS, __global const float4 *pts, __global c
             float3 o = offset_ray(pos, hemi ? -n : n);
             Hit h = closest_hit(&scene, o, d, tmax, skip);
             if (h.prim < 0) continue;
-            int f = tri_info[h.prim].x;
-            float3 ng = cross(tris[3 * h.prim + 1].xyz, tris[3 * h.prim + 2].xyz);
-            int side = dot(ng, d) < 0.0f ? 0 : 1;  // ray arrives at the front when it opposes Ng
+            int f = h.prim;
+            int side = dot(face_ng[f].xyz, d) < 0.0f ? 0 : 1;  // front when the ray opposes Ng
             if (side == 1 && !face_back[f]) continue;
             float4 alb = albedo[face_mat[f]];
             float w0 = 1.0f - h.u - h.v;
@@ -121,7 +130,7 @@ __kernel void transfer_bounce(SCENE_ARGS, __global const float4 *pts, __global c
             }
         }
     }
-    float inv_n = 1.0f / (float)max(n_samples, 1);
+    float inv_n = 1.0f / (float)max(range.y, 1);
     for (int i = 0; i < KC; ++i) {
         out_ia[p * KC + i] = acc[i] * inv_n;
         out_ib[p * KC + i] = acc[KC + i] * inv_n;
@@ -147,6 +156,6 @@ __kernel void closest_rays(SCENE_ARGS, __global const float4 *orig, __global con
     if (i >= n_rays) return;
     SCENE_INIT
     Hit h = closest_hit(&scene, orig[i].xyz, dirs[i].xyz, tmax, -1);
-    prim[i] = h.prim >= 0 ? tri_info[h.prim].x : -1;
+    prim[i] = h.prim;
     tuv[i] = (float4)(h.t, h.u, h.v, 0.0f);
 }

@@ -1,16 +1,18 @@
-// 8-wide BVH traversal, SIMD over the 8 children of a node (float8 slab tests), layout from
-// pipeline/bvh.py: node n has 48 floats  lo_x[8] hi_x[8] lo_y[8] hi_y[8] lo_z[8] hi_z[8]  and
-// 8 ints of children (>= 0 inner node, < 0 leaf -(start<<3 | count-1) - 1).
-// Triangles in leaf order: 3 float4 (v0, e1 = v1 - v0, e2 = v2 - v0); tri_info[i] = (original
-// triangle id, material id). Alpha test: per-corner UVs tri_uv[3 i + k], material table
-// mat_info = (alpha byte offset, width, height, alpha tested?), mat_cutoff.
+// 8-wide BVH traversal, SIMD over the 8 children of a node (float8 slab tests) and over the 4
+// triangles of a leaf packet (float4 Moller-Trumbore). Layout from pipeline/bvh.py kernel_layout:
+// node n is one 256-byte record of 64 floats  lo_x[8] hi_x[8] lo_y[8] hi_y[8] lo_z[8] hi_z[8]
+// children[8] (int bits: >= 0 inner node, < 0 leaf -(first_packet << 1 | (packets - 1)) - 1) pad[8].
+// A packet is 10 float4: v0 x/y/z, e1 x/y/z, e2 x/y/z (e = v - v0) of 4 triangles, then the lane
+// ids as int bits (original triangle id << 1 | alpha tested; padding lanes never hit).
+// Alpha test only for candidate hits on alpha-tested triangles: per-corner UVs tri_uv[3 f + k]
+// (f = original id), face_mat[f], material table mat_info = (alpha byte offset, width, height,
+// tested), mat_cutoff.
 
 typedef struct {
     __global const float* nodes;
-    __global const int* children;
-    __global const float4* tris;
-    __global const int2* tri_info;
+    __global const float4* packets;
     __global const float2* tri_uv;
+    __global const int* face_mat;
     __global const int4* mat_info;
     __global const float* mat_cutoff;
     __global const uchar* alpha;
@@ -18,37 +20,18 @@ typedef struct {
 
 typedef struct {
     float t, u, v;
-    int prim;  // leaf-order triangle index, -1 when nothing hit
+    int prim;  // original triangle id, -1 when nothing hit
 } Hit;
 
-// Möller-Trumbore; returns t in (0, tmax) or -1.
-inline float intersect_tri(__global const float4* tris, int i, float3 o, float3 d, float tmax,
-                           float* uo, float* vo) {
-    float3 v0 = tris[3 * i].xyz, e1 = tris[3 * i + 1].xyz, e2 = tris[3 * i + 2].xyz;
-    float3 pv = cross(d, e2);
-    float det = dot(e1, pv);
-    if (fabs(det) < 1e-30f) return -1.0f;
-    float inv = 1.0f / det;
-    float3 tv = o - v0;
-    float u = dot(tv, pv) * inv;
-    if (u < 0.0f || u > 1.0f) return -1.0f;
-    float3 qv = cross(tv, e1);
-    float v = dot(d, qv) * inv;
-    if (v < 0.0f || u + v > 1.0f) return -1.0f;
-    float t = dot(e2, qv) * inv;
-    if (t <= 0.0f || t >= tmax) return -1.0f;
-    *uo = u;
-    *vo = v;
-    return t;
-}
+#define NODE_FLOATS 64
 
 #ifdef PB_ALPHA_TEST
 // True when the hit lies on a cut-out texel (alpha below the cutoff): the ray passes.
-inline bool alpha_passes(const Scene* s, int i, float u, float v) {
-    int mat = s->tri_info[i].y;
+inline bool alpha_passes(const Scene* s, int f, float u, float v) {
+    int mat = s->face_mat[f];
     int4 mi = s->mat_info[mat];
     if (mi.w == 0) return false;
-    float2 uv = (1.0f - u - v) * s->tri_uv[3 * i] + u * s->tri_uv[3 * i + 1] + v * s->tri_uv[3 * i + 2];
+    float2 uv = (1.0f - u - v) * s->tri_uv[3 * f] + u * s->tri_uv[3 * f + 1] + v * s->tri_uv[3 * f + 2];
     float fu = uv.x - floor(uv.x), fv = uv.y - floor(uv.y);
     int col = clamp((int)(fu * (float)mi.y), 0, mi.y - 1);
     int row = clamp((int)((1.0f - fv) * (float)mi.z), 0, mi.z - 1);
@@ -59,10 +42,40 @@ inline bool alpha_passes(const Scene* s, int i, float u, float v) {
 
 inline int lowest_bit(int m) { return 31 - clz(m & -m); }
 
-// Slab test of the 8 children of node n; bit k set when child k is hit within (0, tmax).
-inline int node_hits(const Scene* s, int n, float3 o, float3 inv_d, int3 near_off, float tmax,
+inline int mask4(int4 h) {
+    int4 b = h & (int4)(1, 2, 4, 8);
+    return b.x | b.y | b.z | b.w;
+}
+
+// Moller-Trumbore on the 4 triangles of packet pk: bit k set when lane k is hit in (0, tmax).
+inline int packet_hits(__global const float4* pk, float3 o, float3 d, float tmax, float4* tu,
+                       float4* tv, float4* tt) {
+    float4 e1x = pk[3], e1y = pk[4], e1z = pk[5];
+    float4 e2x = pk[6], e2y = pk[7], e2z = pk[8];
+    float4 pvx = d.y * e2z - d.z * e2y;
+    float4 pvy = d.z * e2x - d.x * e2z;
+    float4 pvz = d.x * e2y - d.y * e2x;
+    float4 det = e1x * pvx + e1y * pvy + e1z * pvz;
+    float4 inv = 1.0f / det;
+    float4 sx = o.x - pk[0], sy = o.y - pk[1], sz = o.z - pk[2];
+    float4 u = (sx * pvx + sy * pvy + sz * pvz) * inv;
+    float4 qx = sy * e1z - sz * e1y;
+    float4 qy = sz * e1x - sx * e1z;
+    float4 qz = sx * e1y - sy * e1x;
+    float4 v = (d.x * qx + d.y * qy + d.z * qz) * inv;
+    float4 t = (e2x * qx + e2y * qy + e2z * qz) * inv;
+    int4 ok = (fabs(det) >= (float4)(1e-30f)) & (u >= (float4)(0.0f)) & (u <= (float4)(1.0f)) &
+              (v >= (float4)(0.0f)) & (u + v <= (float4)(1.0f)) & (t > (float4)(0.0f)) &
+              (t < (float4)(tmax));
+    *tu = u;
+    *tv = v;
+    *tt = t;
+    return mask4(ok);
+}
+
+// Slab test of the 8 children of node record b; bit k set when child k is hit within (0, tmax).
+inline int node_hits(__global const float* b, float3 o, float3 inv_d, int3 near_off, float tmax,
                      float8* tnear_out) {
-    __global const float* b = s->nodes + n * 48;
     float8 tx0 = (vload8(0, b + near_off.x) - o.x) * inv_d.x;
     float8 tx1 = (vload8(0, b + (8 - near_off.x)) - o.x) * inv_d.x;
     float8 ty0 = (vload8(0, b + 16 + near_off.y) - o.y) * inv_d.y;
@@ -86,38 +99,96 @@ inline void ray_setup(float3 d, float3* inv_d, int3* near_off) {
     *near_off = (int3)(dd.x < 0.0f ? 8 : 0, dd.y < 0.0f ? 8 : 0, dd.z < 0.0f ? 8 : 0);
 }
 
-// Any hit: true when something opaque lies on the ray within (0, tmax). `skip` = original
-// triangle id to ignore (the source triangle), or -1.
+// Any opaque hit among the packets of a leaf (child code c < 0); `skip` = original id of the
+// triangle to ignore (the source triangle), or -1.
+inline bool leaf_occludes(const Scene* s, int c, float3 o, float3 d, float tmax, int skip) {
+    int code = -(c + 1);
+    int first = code >> 1, last = first + (code & 1);
+    for (int q = first; q <= last; ++q) {
+        __global const float4* pk = s->packets + q * 10;
+        float4 u, v, t;
+        int m = packet_hits(pk, o, d, tmax, &u, &v, &t);
+        if (!m) continue;
+        int4 ids = as_int4(pk[9]);
+        int4 keep = (ids >> 1) != (int4)(skip);
+#ifdef PB_ALPHA_TEST
+        int tested = mask4((ids & (int4)(1)) != (int4)(0)) & m & mask4(keep);
+        m &= mask4(keep) & ~tested;
+        if (m) return true;
+        if (tested) {
+            float ua[4], va[4];
+            int ia[4];
+            vstore4(u, 0, ua);
+            vstore4(v, 0, va);
+            vstore4(ids, 0, ia);
+            while (tested) {
+                int k = lowest_bit(tested);
+                tested &= tested - 1;
+                if (!alpha_passes(s, ia[k] >> 1, ua[k], va[k])) return true;
+            }
+        }
+#else
+        if (m & mask4(keep)) return true;
+#endif
+    }
+    return false;
+}
+
+// Push the inner children of one node onto the stack sorted far -> near (nearest popped first).
+#define PUSH_SORTED(c, tnk)                                                                   \
+    if (sp < PB_STACK) {                                                                      \
+        int j_ = sp++;                                                                        \
+        while (j_ > base && stack_t[j_ - 1] < (tnk)) {                                        \
+            stack[j_] = stack[j_ - 1];                                                        \
+            stack_t[j_] = stack_t[j_ - 1];                                                    \
+            --j_;                                                                             \
+        }                                                                                     \
+        stack[j_] = (c);                                                                      \
+        stack_t[j_] = (tnk);                                                                  \
+    }
+
+// Any hit: true when something opaque lies on the ray within (0, tmax). Leaves are tested as
+// soon as their node is reached; inner children are visited nearest first, so an occluded ray
+// (the common case next to a plant's surface) stops early.
 inline bool occluded(const Scene* s, float3 o, float3 d, float tmax, int skip) {
     float3 inv_d;
     int3 near_off;
     ray_setup(d, &inv_d, &near_off);
     int stack[PB_STACK];
+    float stack_t[PB_STACK];
     int sp = 0;
     int node = 0;
     for (;;) {
-        float8 tn;
-        int mask = node_hits(s, node, o, inv_d, near_off, tmax, &tn);
-        __global const int* ch = s->children + node * 8;
-        while (mask) {
-            int k = lowest_bit(mask);
-            mask &= mask - 1;
-            int c = ch[k];
-            if (c >= 0) {
-                if (sp < PB_STACK) stack[sp++] = c;
-            } else {
-                int code = -(c + 1);
-                int start = code >> 3, cnt = (code & 7) + 1;
-                for (int i = start; i < start + cnt; ++i) {
-                    float u, v;
-                    float t = intersect_tri(s->tris, i, o, d, tmax, &u, &v);
-                    if (t < 0.0f) continue;
-                    if (s->tri_info[i].x == skip) continue;
-#ifdef PB_ALPHA_TEST
-                    if (alpha_passes(s, i, u, v)) continue;
-#endif
-                    return true;
-                }
+        __global const float* nb = s->nodes + node * NODE_FLOATS;
+        float8 tn8;
+        int mask = node_hits(nb, o, inv_d, near_off, tmax, &tn8);
+        int8 ch8 = as_int8(vload8(0, nb + 48));
+        int leaf_bits = mask4(ch8.lo < (int4)(0)) | (mask4(ch8.hi < (int4)(0)) << 4);
+        int leaves = mask & leaf_bits;
+        int inner = mask & ~leaves;
+        if (leaves) {
+            int cs[8];
+            vstore8(ch8, 0, cs);
+            while (leaves) {
+                int k = lowest_bit(leaves);
+                leaves &= leaves - 1;
+                if (leaf_occludes(s, cs[k], o, d, tmax, skip)) return true;
+            }
+        }
+        if (inner) {
+            int cs[8];
+            vstore8(ch8, 0, cs);
+            if ((inner & (inner - 1)) == 0) {  // one inner child: no stack traffic
+                node = cs[lowest_bit(inner)];
+                continue;
+            }
+            float tn[8];
+            vstore8(tn8, 0, tn);
+            int base = sp;
+            while (inner) {
+                int k = lowest_bit(inner);
+                inner &= inner - 1;
+                PUSH_SORTED(cs[k], tn[k])
             }
         }
         if (sp == 0) return false;
@@ -139,43 +210,47 @@ inline Hit closest_hit(const Scene* s, float3 o, float3 d, float tmax, int skip)
     hit.u = hit.v = 0.0f;
     hit.prim = -1;
     for (;;) {
+        __global const float* nb = s->nodes + node * NODE_FLOATS;
         float8 tn8;
-        int mask = node_hits(s, node, o, inv_d, near_off, hit.t, &tn8);
+        int mask = node_hits(nb, o, inv_d, near_off, hit.t, &tn8);
         float tn[8];
         vstore8(tn8, 0, tn);
-        __global const int* ch = s->children + node * 8;
+        int cs[8];
+        vstore8(as_int8(vload8(0, nb + 48)), 0, cs);
         int base = sp;
         while (mask) {
             int k = lowest_bit(mask);
             mask &= mask - 1;
-            int c = ch[k];
+            int c = cs[k];
             if (c >= 0) {
-                // insert keeping the pushed run sorted far -> near (nearest popped first)
-                if (sp < PB_STACK) {
-                    int j = sp++;
-                    while (j > base && stack_t[j - 1] < tn[k]) {
-                        stack[j] = stack[j - 1];
-                        stack_t[j] = stack_t[j - 1];
-                        --j;
-                    }
-                    stack[j] = c;
-                    stack_t[j] = tn[k];
-                }
+                PUSH_SORTED(c, tn[k])
             } else {
                 int code = -(c + 1);
-                int start = code >> 3, cnt = (code & 7) + 1;
-                for (int i = start; i < start + cnt; ++i) {
-                    float u, v;
-                    float t = intersect_tri(s->tris, i, o, d, hit.t, &u, &v);
-                    if (t < 0.0f) continue;
-                    if (s->tri_info[i].x == skip) continue;
+                int first = code >> 1, last = first + (code & 1);
+                for (int q = first; q <= last; ++q) {
+                    __global const float4* pk = s->packets + q * 10;
+                    float4 u4, v4, t4;
+                    int m = packet_hits(pk, o, d, hit.t, &u4, &v4, &t4);
+                    if (!m) continue;
+                    float ua[4], va[4], ta[4];
+                    int ia[4];
+                    vstore4(u4, 0, ua);
+                    vstore4(v4, 0, va);
+                    vstore4(t4, 0, ta);
+                    vstore4(as_int4(pk[9]), 0, ia);
+                    while (m) {
+                        int k2 = lowest_bit(m);
+                        m &= m - 1;
+                        int f = ia[k2] >> 1;
+                        if (f == skip || ta[k2] >= hit.t) continue;
 #ifdef PB_ALPHA_TEST
-                    if (alpha_passes(s, i, u, v)) continue;
+                        if ((ia[k2] & 1) && alpha_passes(s, f, ua[k2], va[k2])) continue;
 #endif
-                    hit.t = t;
-                    hit.u = u;
-                    hit.v = v;
-                    hit.prim = i;
+                        hit.t = ta[k2];
+                        hit.u = ua[k2];
+                        hit.v = va[k2];
+                        hit.prim = f;
+                    }
                 }
             }
         }

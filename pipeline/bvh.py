@@ -154,14 +154,116 @@ def build_binary(tri_lo: np.ndarray, tri_hi: np.ndarray, leaf_size: int = 4, sah
             cat(lo_all), cat(hi_all))
 
 
+def _segment_index(s: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """Concatenation of the index ranges [s_i, e_i) (vectorised)."""
+    cnt = e - s
+    total = int(cnt.sum())
+    if total == 0:
+        return np.zeros(0, np.int64)
+    first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+    return np.arange(total, dtype=np.int64) + np.repeat(s - first, cnt)
+
+
+def build_binary_sah(tri_lo: np.ndarray, tri_hi: np.ndarray, leaf_size: int = 4, bins: int = 16):
+    """Binary BVH by top-down binned SAH (Wald 2007), all nodes of a level at once.
+
+    Per level: every node to split bins its triangles' centroids along the longest axis of its
+    centroid bounds (``bins`` bins); one stable argsort of (node, bin) keys both gathers the bins
+    and partitions the triangles, so a split is a prefix of bins; bin boxes come from one
+    ``reduceat`` per coordinate and the SAH cost of all bins-1 planes from prefix/suffix
+    accumulates. Degenerate nodes (all centroids in one bin) split at the median.
+    Returns (order, left, right, start, count, lo, hi) like ``build_binary``."""
+    m = len(tri_lo)
+    lo_p = np.asarray(tri_lo, np.float64).copy()
+    hi_p = np.asarray(tri_hi, np.float64).copy()
+    cen = 0.5 * (lo_p + hi_p)
+    perm = np.arange(m, dtype=np.int64)
+    starts_all, counts_all, left_all, right_all, lo_all, hi_all = [], [], [], [], [], []
+    lvl_s = np.array([0], np.int64)
+    lvl_e = np.array([m], np.int64)
+    next_id = 1
+    while len(lvl_s):
+        lo = _range_reduce(lo_p, lvl_s, lvl_e, np.minimum)
+        hi = _range_reduce(hi_p, lvl_s, lvl_e, np.maximum)
+        cnt = lvl_e - lvl_s
+        split_me = cnt > leaf_size
+        s, e = lvl_s[split_me], lvl_e[split_me]
+        n = len(s)
+        mid = np.zeros(0, np.int64)
+        if n:
+            c_lo = _range_reduce(cen, s, e, np.minimum)
+            c_hi = _range_reduce(cen, s, e, np.maximum)
+            ext = c_hi - c_lo
+            axis = np.argmax(ext, axis=1)
+            rows = np.arange(n)
+            a_lo, a_ext = c_lo[rows, axis], ext[rows, axis]
+            idx = _segment_index(s, e)
+            node_of = np.repeat(rows, e - s)
+            cv = cen[idx, axis[node_of]]
+            scale = np.where(a_ext > 0, bins / np.where(a_ext > 0, a_ext, 1.0), 0.0)
+            b = np.clip(((cv - a_lo[node_of]) * scale[node_of]).astype(np.int64), 0, bins - 1)
+            key = node_of * bins + b
+            o = np.argsort(key, kind="stable")
+            src = idx[o]
+            perm[idx] = perm[src]
+            lo_p[idx] = lo_p[src]
+            hi_p[idx] = hi_p[src]
+            cen[idx] = cen[src]
+            counts = np.bincount(key, minlength=n * bins).reshape(n, bins)
+            flat = counts.ravel()
+            bstart = np.concatenate([[0], np.cumsum(flat)[:-1]])
+            loc_lo = np.concatenate([lo_p[idx], lo_p[idx[-1:]]])
+            loc_hi = np.concatenate([hi_p[idx], hi_p[idx[-1:]]])
+            blo = np.minimum.reduceat(loc_lo, bstart, axis=0)
+            bhi = np.maximum.reduceat(loc_hi, bstart, axis=0)
+            empty = (flat == 0)[:, None]
+            blo = np.where(empty, np.inf, blo).reshape(n, bins, 3)
+            bhi = np.where(empty, -np.inf, bhi).reshape(n, bins, 3)
+            l_lo = np.minimum.accumulate(blo, axis=1)[:, :-1]
+            l_hi = np.maximum.accumulate(bhi, axis=1)[:, :-1]
+            r_lo = np.minimum.accumulate(blo[:, ::-1], axis=1)[:, ::-1][:, 1:]
+            r_hi = np.maximum.accumulate(bhi[:, ::-1], axis=1)[:, ::-1][:, 1:]
+            n_l = np.cumsum(counts, axis=1)[:, :-1]
+            n_r = (e - s)[:, None] - n_l
+            with np.errstate(invalid="ignore"):
+                cost = _area(l_lo, l_hi) * n_l + _area(r_lo, r_hi) * n_r
+            cost = np.where((n_l > 0) & (n_r > 0), cost, np.inf)
+            best = np.argmin(cost, axis=1)
+            ok = np.isfinite(cost[rows, best])
+            mid = np.where(ok, s + n_l[rows, best], (s + e) // 2)
+        nsplit = int(split_me.sum())
+        left = np.full(len(lvl_s), -1, np.int64)
+        right = np.full(len(lvl_s), -1, np.int64)
+        ids = next_id + 2 * np.arange(nsplit)
+        left[split_me] = ids
+        right[split_me] = ids + 1
+        next_id += 2 * nsplit
+        starts_all.append(lvl_s)
+        counts_all.append(cnt)
+        left_all.append(left)
+        right_all.append(right)
+        lo_all.append(lo)
+        hi_all.append(hi)
+        ns = np.empty(2 * nsplit, np.int64)
+        ne = np.empty(2 * nsplit, np.int64)
+        ns[0::2], ne[0::2] = s, mid
+        ns[1::2], ne[1::2] = mid, e
+        lvl_s, lvl_e = ns, ne
+    cat = np.concatenate
+    return perm, cat(left_all), cat(right_all), cat(starts_all), cat(counts_all), cat(lo_all), cat(hi_all)
+
+
 def _area(lo, hi):
     d = np.maximum(hi - lo, 0.0)
     return d[..., 0] * d[..., 1] + d[..., 1] * d[..., 2] + d[..., 2] * d[..., 0]
 
 
-def build_wide_bvh(vertices: np.ndarray, leaf_size: int = 4, sah_candidates: int = 8) -> WideBVH:
+def build_wide_bvh(vertices: np.ndarray, leaf_size: int = 4, sah_candidates: int = 8,
+                   method: str = "binned") -> WideBVH:
     """8-wide BVH over triangles ``vertices (F, 3, 3)`` (float, local frame). Triangles of zero
-    area or with non-finite vertices are left out (they can't occlude anything)."""
+    area or with non-finite vertices are left out (they can't occlude anything).
+    method: "binned" (top-down binned SAH, ``build_binary_sah``) or "morton" (LBVH with
+    SAH-chosen splits along the Morton order, ``build_binary``)."""
     v = np.asarray(vertices, np.float64)
     leaf_size = int(min(max(leaf_size, 1), MAX_LEAF))
     cr = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
@@ -174,7 +276,12 @@ def build_wide_bvh(vertices: np.ndarray, leaf_size: int = 4, sah_candidates: int
         return WideBVH(boxes, np.zeros((1, WIDTH), np.int32), np.zeros(0, np.int32), 1, 0)
     tv = v[ids]
     tlo, thi = tv.min(1), tv.max(1)
-    order, left, right, start, count, lo, hi = build_binary(tlo, thi, leaf_size, sah_candidates)
+    if method == "binned":
+        order, left, right, start, count, lo, hi = build_binary_sah(tlo, thi, leaf_size)
+    elif method == "morton":
+        order, left, right, start, count, lo, hi = build_binary(tlo, thi, leaf_size, sah_candidates)
+    else:
+        raise ValueError(f"unknown BVH build method {method!r}")
     nb = len(left)
     is_leaf = left < 0
     area = np.where(is_leaf, -1.0, _area(lo, hi))
@@ -251,3 +358,56 @@ def leaf_ranges(bvh: WideBVH) -> list[tuple[int, int]]:
     c = bvh.children[bvh.children < 0].astype(np.int64)
     code = -(c + 1)
     return list(zip((code >> 3).tolist(), ((code & 7) + 1).tolist()))
+
+
+# ----------------------------------------------------------------------------------------------
+# Kernel layout (kernels/traverse.cl)
+
+NODE_FLOATS = 64  # 6 x 8 box floats, 8 child ints, 8 pad: one 256-byte record per node
+PACKET = 4  # triangles per leaf packet (SoA float4)
+PACKET_FLOAT4 = 10  # v0 x/y/z, e1 x/y/z, e2 x/y/z, ids
+
+
+def kernel_layout(bvh: WideBVH, tri: np.ndarray, alpha_tested: np.ndarray | None = None):
+    """The BVH in the layout of kernels/traverse.cl.
+
+    nodes (N, 64) float32: rows lo_x[8] hi_x[8] lo_y[8] hi_y[8] lo_z[8] hi_z[8], then the 8
+    children as int32 bits (>= 0 inner node; < 0 leaf -(first_packet << 1 | (packets - 1)) - 1).
+    packets (Q, 10, 4) float32: 4 triangles SoA (v0, e1 = v1 - v0, e2 = v2 - v0 per axis) and
+    the int32 lane ids (original triangle id << 1 | alpha tested; padding lanes have e1 = e2 = 0,
+    which never hit, and id -2). tri (F, 3, 3) local vertices; alpha_tested (F,) bool."""
+    n = bvh.n_nodes
+    nodes = np.zeros((n, NODE_FLOATS), np.float32)
+    nodes[:, :48] = bvh.boxes.reshape(n, 48)
+    ch = bvh.children.astype(np.int64).copy()
+    leaf = ch < 0
+    code = -(ch[leaf] + 1)
+    start, count = code >> 3, (code & 7) + 1
+    npk = (count + PACKET - 1) // PACKET
+    if np.any(npk > 2):
+        raise ValueError("leaves hold at most 8 triangles")
+    first = np.concatenate([[0], np.cumsum(npk)[:-1]]).astype(np.int64)
+    ch[leaf] = -((first << 1) | (npk - 1)) - 1
+    nodes[:, 48:56] = ch.astype(np.int32).view(np.float32)
+    q = int(npk.sum())
+    packets = np.zeros((q, PACKET_FLOAT4, PACKET), np.float32)
+    ids = np.full((q, PACKET), -2, np.int32)
+    # every (leaf, packet, lane) -> position in prim_order
+    pk_leaf = np.repeat(np.arange(len(first)), npk)
+    pk_local = np.arange(q) - first[pk_leaf]
+    lane = np.arange(PACKET)
+    pos = start[pk_leaf, None] + PACKET * pk_local[:, None] + lane[None, :]
+    valid = (PACKET * pk_local[:, None] + lane[None, :]) < count[pk_leaf, None]
+    face = np.where(valid, bvh.prim_order[np.minimum(pos, max(len(bvh.prim_order) - 1, 0))], 0)
+    tv = np.asarray(tri, np.float32)[face]  # (Q, 4, 3, 3)
+    v0 = tv[:, :, 0]
+    e1 = tv[:, :, 1] - v0
+    e2 = tv[:, :, 2] - v0
+    for a in range(3):
+        packets[:, a] = np.where(valid, v0[..., a], 0)
+        packets[:, 3 + a] = np.where(valid, e1[..., a], 0)
+        packets[:, 6 + a] = np.where(valid, e2[..., a], 0)
+    tested = np.zeros(len(tri), bool) if alpha_tested is None else np.asarray(alpha_tested, bool)
+    ids[valid] = (face[valid].astype(np.int32) << 1) | tested[face[valid]].astype(np.int32)
+    packets[:, 9] = ids.view(np.float32)
+    return nodes, packets

@@ -93,9 +93,9 @@ def build_options(defines: dict) -> list[str]:
     return opts
 
 
-def program(defines: dict):
-    """Built program for these build options (cached per process)."""
-    opts = tuple(build_options(defines))
+def program(defines: dict, flags: tuple[str, ...] = ()):
+    """Built program for these -D defines and compiler ``flags`` (cached per process)."""
+    opts = tuple(build_options(defines)) + tuple(flags)
     with _lock:
         prg = _programs.get(opts)
     if prg is not None:

@@ -51,9 +51,12 @@ class TransferSettings:
     """How the transfer is computed.
 
     backend: "opencl" (kernels/, PoCL on this machine) or "embree" (embreex reference).
-    samples: rays per hemisphere per point. bands: SH bands (1..10; C = bands**2).
+    samples: rays per sample point in all: a point that needs both hemispheres (a two-sided or
+    translucent leaf) casts samples // 2 about +n and as many about -n, every other point casts
+    ``samples`` about +n. bands: SH bands (1..10; C = bands**2).
     shadowing / translucency / interreflection with ``bounces``: the effects (each compiled in or
-    out of the kernels). two_sided: back-side transfer for double-sided faces.
+    out of the kernels). two_sided: back-side transfer for double-sided leaf faces (bark is
+    one-sided even where its material says doubleSided: its back is inside the branch).
     seed: sample set and per-point rotations. extra_points / extra_spacing: the leaf-card interior
     points (spacing as a fraction of the bounding diameter). chunk_points: points per launch.
     threads: Embree threads (OpenCL uses every compute unit of its device).
@@ -164,6 +167,15 @@ class Scene:
         return (np.asarray(p, np.float64) - self.centre) / self.scale
 
 
+def two_sided_faces(plant: Plant, two_sided: bool = True) -> np.ndarray:
+    """(F,) bool: faces with a back-side transfer: double-sided *leaf* faces. Bark is opaque
+    and its back is inside the branch, so it is one-sided even when flagged double-sided (the
+    willow's glTF marks every material doubleSided)."""
+    if not two_sided:
+        return np.zeros(plant.n_faces, bool)
+    return np.asarray(plant.double_sided, bool) & plant.is_leaf_face()
+
+
 def validate_plant(plant: Plant) -> None:
     path = plant.source
     pos = np.asarray(plant.positions)
@@ -222,7 +234,7 @@ def prepare_scene(plant: Plant, settings: TransferSettings, build_bvh: bool = Tr
     albedo = np.clip(np.nan_to_num(albedo), 0.0, 1.0)
     alpha = np.concatenate(chunks) if chunks else np.zeros(16, np.uint8)
     fmat = np.asarray(plant.face_material, np.int64)
-    face_back = np.asarray(plant.double_sided, bool) | np.any(ratio[fmat] > 0, axis=1)
+    face_back = two_sided_faces(plant, settings.two_sided) | np.any(ratio[fmat] > 0, axis=1)
     sc = Scene(plant, centre, scale, tri, fn, area, uv, mat_info, cutoff, alpha, albedo, ratio,
                face_back, bool(chunks))
     if build_bvh and settings.backend == "opencl":
@@ -255,6 +267,14 @@ class SamplePoints:
     used: np.ndarray  # (V,) bool vertex belongs to some face
 
 
+def _scatter_add(faces: np.ndarray, per_face: np.ndarray, v: int) -> np.ndarray:
+    """(V, ...) sums of per-face values (F, ...) over each vertex's faces (np.bincount)."""
+    idx = faces.ravel()
+    flat = np.repeat(per_face.reshape(len(faces), -1), 3, axis=0)
+    out = np.stack([np.bincount(idx, flat[:, j], v) for j in range(flat.shape[1])], axis=1)
+    return out.reshape((v,) + per_face.shape[1:])
+
+
 def vertex_normals(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
     """(V, 3) unit normals (area-weighted face normals; leaf cards share the card normal) and
     (V,) the largest adjacent face (-1 for unused vertices)."""
@@ -268,15 +288,12 @@ def vertex_normals(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
     on_card = leaf >= 0
     if on_card.any():
         nid = int(leaf.max()) + 1
-        card_n = np.zeros((nid, 3))
-        np.add.at(card_n, leaf[on_card], wn[on_card])
+        card_n = np.stack([np.bincount(leaf[on_card], wn[on_card, k], nid) for k in range(3)], axis=1)
         ln = np.linalg.norm(card_n, axis=1, keepdims=True)
         card_n = np.divide(card_n, ln, out=np.zeros_like(card_n), where=ln > 0)
         wn = wn.copy()
         wn[on_card] = card_n[leaf[on_card]] * area[on_card, None]
-    acc = np.zeros((v, 3))
-    for k in range(3):
-        np.add.at(acc, faces[:, k], wn)
+    acc = _scatter_add(faces, wn, v)
     ln = np.linalg.norm(acc, axis=1, keepdims=True)
     # largest adjacent face per vertex
     corner_v = faces.ravel()
@@ -298,17 +315,11 @@ def sample_points(plant: Plant, scene: Scene, settings: TransferSettings) -> Sam
     vn, best = vertex_normals(plant)
     used = best >= 0
     face_ratio = scene.ratio[fmat]  # (F, 3)
-    ds = np.asarray(plant.double_sided, bool)
-    two = settings.two_sided and bool(ds.any())
+    face_back = two_sided_faces(plant, settings.two_sided) | np.any(face_ratio > 0, axis=1)
     # per-vertex ratio: area-weighted over adjacent faces
     w = scene.face_area
-    rat = np.zeros((v, 3))
-    wsum = np.zeros(v)
-    back_v = np.zeros(v, bool)
-    for k in range(3):
-        np.add.at(rat, faces[:, k], face_ratio * w[:, None])
-        np.add.at(wsum, faces[:, k], w)
-        np.logical_or.at(back_v, faces[:, k], (ds & two) | np.any(face_ratio > 0, axis=1))
+    sums = _scatter_add(faces, np.concatenate([face_ratio * w[:, None], w[:, None], face_back[:, None]], axis=1), v)
+    rat, wsum, back_v = sums[:, :3], sums[:, 3], sums[:, 4] > 0
     rat = np.divide(rat, wsum[:, None], out=np.zeros_like(rat), where=wsum[:, None] > 0)
     pos = [plant.positions]
     nrm = [vn]
@@ -329,7 +340,7 @@ def sample_points(plant: Plant, scene: Scene, settings: TransferSettings) -> Sam
             nrm.append(cn)
             src.append(ef)
             ratio.append(face_ratio[ef])
-            back.append((ds[ef] & two) | np.any(face_ratio[ef] > 0, axis=1))
+            back.append(face_back[ef])
     return SamplePoints(np.concatenate(pos), np.concatenate(nrm), np.concatenate(src).astype(np.int64),
                         np.concatenate(ratio), np.concatenate(back), v, ef, eb, used)
 
@@ -422,28 +433,57 @@ def _morton_order(p: np.ndarray) -> np.ndarray:
     return np.argsort(morton_codes(p), kind="stable")
 
 
+@dataclass
+class RaySets:
+    """The local sample sets (cosine-weighted about +Z): ``full`` (N, 3) for points casting one
+    hemisphere, ``half`` (N // 2, 3) for points casting both (+n and, negated, -n)."""
+
+    full: np.ndarray
+    half: np.ndarray
+
+    def per_hemisphere(self, flags: np.ndarray) -> np.ndarray:
+        """(P,) rays per cast hemisphere for the points' flags (bit 0 +n, bit 1 -n)."""
+        return np.where((flags & 3) == 3, len(self.half), len(self.full))
+
+    def rays(self, flags: np.ndarray) -> int:
+        both = (flags & 3) == 3
+        return int(both.sum()) * 2 * len(self.half) + int((~both).sum()) * len(self.full)
+
+
+def ray_sets(settings: TransferSettings) -> RaySets:
+    n = int(settings.samples)
+    return RaySets(sampling.local_sample_set(n, settings.seed, settings.sampling),
+                   sampling.local_sample_set(max(n // 2, 1), settings.seed, settings.sampling))
+
+
+def point_flags(back: np.ndarray) -> np.ndarray:
+    """(P,) int32 kernel flags: bit 0 cast +n (always), bit 1 cast -n."""
+    return (1 | (np.asarray(back, np.int32) << 1)).astype(np.int32)
+
+
 def _estimate(plant: Plant, scene: Scene, pts: SamplePoints, settings: TransferSettings,
               stats: dict) -> tuple[np.ndarray, int]:
     """(P, 2, K, C) float64 transfer (both sides) at the sample points, and K."""
     bands = int(settings.bands)
     c = bands * bands
     P = len(pts.pos)
-    local_dirs = sampling.local_sample_set(int(settings.samples), settings.seed, settings.sampling)
+    local_dirs = ray_sets(settings)
     frames = sampling.tangent_frames(pts.normal, settings.seed)
     order = _morton_order(scene.to_local(pts.pos))
     lpos = scene.to_local(pts.pos).astype(np.float32)
-    flags = (1 | (pts.back.astype(np.int32) << 1)).astype(np.int32)
+    flags = point_flags(pts.back)
     K = _channels(settings, scene, pts)
     backend = _backend(settings)
     t0 = time.perf_counter()
     rays = 0
     if settings.shadowing:
         a, b, vis = backend.direct(scene, lpos, frames, flags, pts.src, local_dirs, order, settings)
-        rays += int(settings.samples) * int(P + pts.back.sum())
+        rays += local_dirs.rays(flags)
         stats["seconds_kernel"] = float(getattr(backend.direct, "last_kernel_seconds", 0.0))
         # Monte Carlo standard error (i.i.d. bound; stratification does better) of the DC term
-        frac = vis[:, 0] / float(settings.samples)
-        se = np.sqrt(np.maximum(frac * (1 - frac), 0) / float(settings.samples))
+        per = local_dirs.per_hemisphere(flags).astype(np.float64)
+        frac = vis[:, 0] / per
+        se = np.sqrt(np.maximum(frac * (1 - frac), 0) / per)
         mean_vis = float(frac.mean()) if P else 0.0
         stats["visible_fraction"] = mean_vis
         stats["standard_error_dc"] = float(np.sqrt(np.mean(se ** 2)) * sh.sh_basis(np.array([0, 0, 1.0]), 1)[0]) if P else 0.0
@@ -470,7 +510,7 @@ def _estimate(plant: Plant, scene: Scene, pts: SamplePoints, settings: TransferS
             prev_v = fit_vertices(total, pts, faces).astype(np.float32)
             ia, ib = backend.bounce(scene, lpos, frames, flags, pts.src, local_dirs, order,
                                     settings, prev_v, K)
-            rays += int(settings.samples) * int(P + pts.back.sum())
+            rays += local_dirs.rays(flags)
             total = direct.copy()
             total[:, 0] += ia + r[:, :, None] * ib
             total[:, 1] += ib + r[:, :, None] * ia
@@ -493,7 +533,7 @@ def _backend(settings: TransferSettings):
 
 
 def _sides(plant: Plant, settings: TransferSettings) -> int:
-    return 2 if (settings.two_sided and bool(np.asarray(plant.double_sided, bool).any())) else 1
+    return 2 if bool(two_sided_faces(plant, settings.two_sided).any()) else 1
 
 
 def _finite32(x: np.ndarray) -> np.ndarray:
@@ -562,11 +602,9 @@ def transfer_at_points(plant: Plant, points: np.ndarray, normals: np.ndarray,
     else:
         near = np.asarray(faces, np.int64).reshape(-1)
         src = near
-    ds = np.asarray(plant.double_sided, bool)
-    two = settings.two_sided and bool(ds.any())
+    ds = two_sided_faces(plant, settings.two_sided)
     ratio = scene.ratio[fmat[near]] if len(near) else np.zeros((0, 3))
-    back = (ds[near] & two) | np.any(ratio > 0, axis=1) if len(near) else np.zeros(0, bool)
-    vn, best = vertex_normals(plant)
+    back = ds[near] | np.any(ratio > 0, axis=1) if len(near) else np.zeros(0, bool)
     full = sample_points(plant, scene, replace(settings, extra_points=False))
     pts = SamplePoints(pts_in, nrm_in, src, ratio, back, 0, np.zeros(0, np.int64), np.zeros((0, 3)),
                        np.zeros(0, bool))
@@ -587,10 +625,10 @@ def transfer_at_points(plant: Plant, points: np.ndarray, normals: np.ndarray,
             pc = np.concatenate([pc, np.zeros_like(pc)], axis=1)
         if prev.bands != settings.bands:
             raise SettingsError("vertex_transfer bands differ from settings")
-        local_dirs = sampling.local_sample_set(int(settings.samples), settings.seed, settings.sampling)
+        local_dirs = ray_sets(settings)
         frames = sampling.tangent_frames(pts.normal, settings.seed)
         order = _morton_order(scene.to_local(pts.pos))
-        flags = (1 | (pts.back.astype(np.int32) << 1)).astype(np.int32)
+        flags = point_flags(pts.back)
         ia, ib = _backend(settings).bounce(scene, scene.to_local(pts.pos).astype(np.float32), frames, flags,
                                            pts.src, local_dirs, order, settings, pc, 3)
         r = pts.ratio

@@ -155,23 +155,31 @@ def _chunk_rays(scene, lpos, frames, idx, local_dirs, hemi):
     return o, dirs.reshape(-1, 3), dirs
 
 
-def direct(scene, lpos, frames, flags, src, local_dirs, order, settings):
+def _groups(idx, flags, sets):
+    """(hemisphere, points, local set) of a chunk: one-sided points use the full set, points
+    casting both hemispheres the half set (kernels/transfer.cl sample_range)."""
+    both = (flags[idx] & 3) == 3
+    for hemi in (0, 1):
+        on = (flags[idx] & (1 << hemi)) != 0
+        for sel, dirs in ((idx[on & ~both], sets.full), (idx[on & both], sets.half)):
+            if len(sel):
+                yield hemi, sel, dirs
+
+
+def direct(scene, lpos, frames, flags, src, sets, order, settings):
     """A (P, C), B (P, C), vis (P, 2): the same estimator as the OpenCL kernel."""
     bands = int(settings.bands)
     c = bands * bands
     P = len(lpos)
-    N = len(local_dirs)
     a = np.zeros((P, c))
     b = np.zeros((P, c))
     vis = np.zeros((P, 2), np.int64)
-    chunk = max(1, min(int(settings.chunk_points), max(1, 2_000_000 // N)))
+    chunk = max(1, min(int(settings.chunk_points), max(1, 2_000_000 // len(sets.full))))
     t_trace = 0.0
     for s0 in range(0, P, chunk):
         idx = order[s0:s0 + chunk]
-        for hemi in (0, 1):
-            sel = idx[(flags[idx] & (1 << hemi)) != 0]
-            if not len(sel):
-                continue
+        for hemi, sel, local_dirs in _groups(idx, flags, sets):
+            N = len(local_dirs)
             o, d, dirs = _chunk_rays(scene, lpos, frames, sel, local_dirs, hemi)
             t0 = time.perf_counter()
             occ = trace(scene, o, d, np.repeat(src[sel], N), threads=settings.threads).reshape(len(sel), N)
@@ -190,7 +198,7 @@ def direct(scene, lpos, frames, flags, src, local_dirs, order, settings):
     return a, b, vis
 
 
-def bounce(scene, lpos, frames, flags, src, local_dirs, order, settings, prev, channels):
+def bounce(scene, lpos, frames, flags, src, sets, order, settings, prev, channels):
     """IA, IB (P, K, C): one interreflection gather from ``prev`` (V, 2, K, C)."""
     K = int(channels)
     c = int(settings.bands) ** 2
@@ -203,16 +211,13 @@ def bounce(scene, lpos, frames, flags, src, local_dirs, order, settings, prev, c
     fmat = np.asarray(scene.plant.face_material, np.int64)
     alb = scene.albedo if K == 3 else scene.albedo.mean(1, keepdims=True)
     P = len(lpos)
-    N = len(local_dirs)
     ia = np.zeros((P, K, c))
     ib = np.zeros((P, K, c))
-    chunk = max(1, min(int(settings.chunk_points), max(1, 1_000_000 // N)))
+    chunk = max(1, min(int(settings.chunk_points), max(1, 1_000_000 // len(sets.full))))
     for s0 in range(0, P, chunk):
         idx = order[s0:s0 + chunk]
-        for hemi in (0, 1):
-            sel = idx[(flags[idx] & (1 << hemi)) != 0]
-            if not len(sel):
-                continue
+        for hemi, sel, local_dirs in _groups(idx, flags, sets):
+            N = len(local_dirs)
             o, d, _ = _chunk_rays(scene, lpos, frames, sel, local_dirs, hemi)
             f, u, v = trace(scene, o, d, np.repeat(src[sel], N), closest=True, threads=settings.threads)
             hit = f >= 0
