@@ -137,6 +137,9 @@ def _plants_per_hour(tmp: Path, n: int, size: int, settings: dict, concurrency: 
             "queued_plants_per_hour": 3600 * counts["done"] / queued_s}
 
 
+_PPH_NOTE = ("A bake already uses every core (PoCL OpenCL, Embree threads), so on a 2-core machine more worker processes mostly compete with each other; a ratio below 1 is the queue's cost (per-job process, JSON messages, ledger writes, starting workers) plus that contention. Throughput grows with machines: each runs `plantbake worker --queue redis://...` against the same library and OUTDIR.")
+
+
 def _markdown(report: dict) -> str:
     lines = ["# Batch queue benchmark", "",
              f"Run `{report['command']}` on {report['machine']} ({report['date']}; load average "
@@ -173,7 +176,7 @@ def _markdown(report: dict) -> str:
                   f"{pph['queued_plants_per_hour'] / pph['direct_plants_per_hour']:.2f}x |", "",
                   f"{pph['triangles']}-triangle generated plants, settings "
                   f"`{json.dumps(pph['settings'])}`; the queued time includes `plantbake batch` "
-                  "and starting the worker processes."]
+                  "and starting the worker processes.", "", _PPH_NOTE]
     return "\n".join(lines) + "\n"
 
 
