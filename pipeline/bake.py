@@ -192,8 +192,8 @@ def resolve_color(plant: Plant, buf: SampleBuffer, chunk: int = 1 << 20) -> np.n
     for s in range(0, len(idx), chunk):
         ids = idx[s:s + chunk]
         f = face[ids]
-        b = buf.bary.reshape(-1, 2)[ids].astype(np.float64)
-        uvf = plant.uvs[f].astype(np.float64)
+        b = buf.bary.reshape(-1, 2)[ids]
+        uvf = plant.uvs[f]
         uv = (1.0 - b[:, :1] - b[:, 1:]) * uvf[:, 0] + b[:, :1] * uvf[:, 1] + b[:, 1:] * uvf[:, 2]
         rgb = np.zeros((len(ids), 3), np.float32)
         mats = plant.face_material[f]

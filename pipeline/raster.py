@@ -21,7 +21,7 @@ Texture lookups are nearest-texel with repeat wrapping; ``sample_material`` retu
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -243,6 +243,7 @@ class _FaceContext:
     nx_s: int
     ss: int
     cell_w: int
+    opaque_masks: dict = field(default_factory=dict)
 
 
 def _raster_rows(ctx: _FaceContext, sel: np.ndarray, ry0: np.ndarray, ry1: np.ndarray, bufs) -> None:
@@ -267,35 +268,58 @@ def _raster_rows(ctx: _FaceContext, sel: np.ndarray, ry0: np.ndarray, ry1: np.nd
     if total == 0:
         return
     keep = n > 0
-    pf, py, R, A, sx0, n = pf[keep], py[keep], R[keep], A[keep], sx0[keep].astype(np.int64), n[keep]
-    sx = np.arange(total) - np.repeat(np.cumsum(n) - n, n) + np.repeat(sx0, n)
-    xc = sx + 0.5
-    b1 = np.repeat(A[:, 1], n) * xc + np.repeat(R[:, 1], n)
-    b2 = np.repeat(A[:, 2], n) * xc + np.repeat(R[:, 2], n)
-    fi = np.repeat(pf, n)
-    sy = np.repeat(py, n)
-    b0 = 1.0 - b1 - b2
-    # Alpha test, per material.
+    pf, py, R, A, n = pf[keep], py[keep], R[keep], A[keep], n[keep]
+    sx0 = sx0[keep].astype(np.int64)
+    # Everything a fragment needs is affine along its span: value(x0 + k) = base + k * slope,
+    # with per-(face, row) base (float64, then float32) and per-face slope.
+    bary0 = A * (sx0 + 0.5)[:, None] + R  # (P, 3) barycentrics at each span's first sample
     plant = ctx.plant
-    gface = ctx.faces[fi]
-    mats = plant.face_material[gface]
+    gf = ctx.faces[pf]
+    off = (np.arange(total) - np.repeat(np.cumsum(n) - n, n)).astype(np.float32)
+    pair = np.repeat(np.arange(len(n)), n)
+    mats_p = plant.face_material[gf]
     keep = np.ones(total, bool)
-    for m in np.unique(mats):
-        mat = plant.materials[int(m)]
-        if not mat.alpha_tested:
-            continue
-        r = np.nonzero(mats == m)[0]
-        uvf = plant.uvs[gface[r]]
-        uv = b0[r, None] * uvf[:, 0] + b1[r, None] * uvf[:, 1] + b2[r, None] * uvf[:, 2]
-        keep[r] = passes_alpha_test(mat, uv)
-    if not keep.all():
-        fi, sx, sy, b0, b1, b2, gface = fi[keep], sx[keep], sy[keep], b0[keep], b1[keep], b2[keep], gface[keep]
-    if not len(fi):
+    used = np.unique(mats_p)
+    tested = [int(m) for m in used if plant.materials[int(m)].alpha_tested]
+    if tested:
+        uvk = plant.uvs[gf].astype(np.float64)  # (P, 3, 2)
+        base = np.einsum("pk,pkc->pc", bary0, uvk).astype(np.float32)
+        slope = np.einsum("pk,pkc->pc", A, uvk).astype(np.float32)
+    for m in tested:
+        rows = np.nonzero((mats_p == m)[pair])[0] if len(used) > 1 else slice(None)
+        pp = pair[rows]
+        u = base[pp, 0] + slope[pp, 0] * off[rows]
+        v = base[pp, 1] + slope[pp, 1] * off[rows]
+        keep[rows] = _opaque_lookup(ctx, int(m), u, v)
+    frag = np.nonzero(keep)[0] if not keep.all() else np.arange(total)
+    if not len(frag):
         return
-    D = ctx.D[fi]
-    depth = b0 * D[:, 0] + b1 * D[:, 1] + b2 * D[:, 2]
+    pp, of = pair[frag], off[frag]
+    b1 = bary0[pp, 1].astype(np.float32) + A[pp, 1].astype(np.float32) * of
+    b2 = bary0[pp, 2].astype(np.float32) + A[pp, 2].astype(np.float32) * of
+    Dp = ctx.D[pf]
+    d_base = np.einsum("pk,pk->p", bary0, Dp)
+    d_slope = np.einsum("pk,pk->p", A, Dp)
+    depth = (d_base[pp] + d_slope[pp] * of).astype(np.float32)
+    sx = sx0[pp] + of.astype(np.int64)
+    sy = py[pp]
+    gface = gf[pp]
     ss = ctx.ss
     sid = ((sy // ss) * ctx.cell_w + (sx // ss)) * (ss * ss) + (sy % ss) * ss + (sx % ss)
     sid_dtype = np.int32 if ctx.nx_s * (int(sy.max()) + 1) < 2**31 else np.int64
-    bufs.append((sid.astype(sid_dtype), depth.astype(np.float32), gface.astype(np.int32),
-                 np.stack([b1, b2], 1).astype(np.float32)))
+    bufs.append((sid.astype(sid_dtype), depth, gface.astype(np.int32), np.stack([b1, b2], 1)))
+
+
+def _opaque_lookup(ctx: "_FaceContext", m: int, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Alpha test of material m at UVs: nearest texel of a cached boolean opacity mask."""
+    mask = ctx.opaque_masks.get(m)
+    if mask is None:
+        mat = ctx.plant.materials[m]
+        tex = mat.texture
+        alpha = tex[..., -1] if tex.shape[2] in (2, 4) else np.full(tex.shape[:2], 255, np.uint8)
+        mask = (alpha.astype(np.float32) / 255.0 * float(mat.base_color[3]) >= float(mat.alpha_cutoff)).ravel()
+        ctx.opaque_masks[m] = mask = (mask, tex.shape[0], tex.shape[1])
+    flat, th, tw = mask
+    col = np.minimum(((u - np.floor(u)) * tw).astype(np.int64), tw - 1)
+    row = np.minimum(((1.0 - (v - np.floor(v))) * th).astype(np.int64), th - 1)
+    return flat[row * tw + col]
