@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import shlex
 import subprocess
 import sys
 import tempfile
@@ -102,9 +103,10 @@ def _memory_table(rows: list[dict]) -> list[str]:
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Write JSON here.")
 @click.option("--doc", type=click.Path(dir_okay=False), default=str(REPO / "docs" / "benchmarks-bake.md"),
               show_default=True, help="Markdown report to write ('' for none).")
+@click.option("--bake-args", default="", help="Extra `plantbake bake` flags, e.g. '--per-vertex'.")
 @click.option("--keep", type=click.Path(file_okay=False), default=None,
               help="Keep the baked assets in this folder (default: a temporary folder).")
-def cmd(plants_dir, only, generated_size, generated_kind, quality, timeout, json_out, doc, keep):
+def cmd(plants_dir, only, generated_size, generated_kind, quality, timeout, json_out, doc, bake_args, keep):
     """Per-stage seconds and peak memory of `plantbake bake` for real and generated plants."""
     plants_dir = Path(plants_dir)
     inputs = sorted(p for p in plants_dir.iterdir() if p.suffix.lower() in PLANT_SUFFIXES) \
@@ -125,11 +127,11 @@ def cmd(plants_dir, only, generated_size, generated_kind, quality, timeout, json
         rows = []
         for p in inputs:
             click.echo(f"baking {p.name} (quality {quality}) ...", err=True)
-            row = _bake(p, work / "assets", quality, timeout, [])
+            row = _bake(p, work / "assets", quality, timeout, shlex.split(bake_args))
             click.echo(f"  {row['wall_s']:.1f} s, peak {row['max_rss_mb']:.0f} MB"
                        + (f", FAILED: {row.get('error')}" if row["exit_code"] else ""), err=True)
             rows.append(row)
-    report = {"benchmark": "bake", "quality": quality, "machine": {
+    report = {"benchmark": "bake", "quality": quality, "bake_args": bake_args, "machine": {
         "cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform()},
         "date": time.strftime("%Y-%m-%d %H:%M"), "rows": rows}
     lines = _table(rows)
@@ -146,7 +148,9 @@ def _write_doc(path: Path, report: dict, lines: list[str]) -> None:
     text = [
         "# Bake benchmark: per-stage seconds and peak memory",
         "",
-        f"`plantbake bench bake --quality {report['quality']}` on {report['date']}, "
+        f"`plantbake bench bake --quality {report['quality']}"
+        + (f" --bake-args '{report['bake_args']}'" if report.get("bake_args") else "")
+        + f"` on {report['date']}, "
         f"{report['machine']['cpus']} CPUs, Python {report['machine']['python']}. Each plant is baked "
         "by its own `plantbake bake` process. The CPU is shared with other work, so times are noisy.",
         "",

@@ -319,7 +319,8 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
 
     created = not outdir.exists()
     outdir.mkdir(parents=True, exist_ok=True)
-    tmp = outdir / f".tmp-{name}-{secrets.token_hex(4)}"
+    _sweep_stale(outdir, name)
+    tmp = outdir / f".tmp-{name}-{os.getpid()}-{secrets.token_hex(4)}"
     try:
         from pipeline import bake as bake_mod
         from pipeline import cleanup as cleanup_mod
@@ -344,8 +345,12 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         bprogress = (lambda done, total: progress("bake", "progress", {"fraction": done / max(total, 1),
                                                                        "message": f"billboard {done}/{total}"})) \
             if progress else None
+        # per-texel transfer inside the bake reports as part of the bake stage
+        btransfer = dataclasses.replace(tsettings, progress=(
+            lambda frac, msg: progress("bake", "progress", {"fraction": frac, "message": f"per-texel transfer: {msg}"}))
+            if progress else None) if dataclasses.is_dataclass(tsettings) else tsettings
         baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud,
-                    settings.stage_settings("bake", plan=plan, transfer_settings=tsettings),
+                    settings.stage_settings("bake", plan=plan, transfer_settings=btransfer),
                     progress=bprogress)
         warnings = list(map(str, plant.warnings))
         for art in (transfer, cloud, baked):
@@ -392,6 +397,19 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         raise
     return BakeResult(name=name, asset_dir=final, usda_path=final / usda.name, manifest=manifest,
                       stages=costs, seconds=total, warnings=manifest.get("warnings", []))
+
+
+def _sweep_stale(outdir: Path, name: str) -> None:
+    """Remove temporary folders of this asset left by bakes that were killed (their process
+    id, part of the folder name, no longer runs)."""
+    for p in outdir.glob(f".tmp-{name}-*-*"):
+        try:
+            pid = int(p.name[len(f".tmp-{name}-"):].split("-")[0])
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            shutil.rmtree(p, ignore_errors=True)
+        except (ValueError, PermissionError):
+            pass
 
 
 def _publish(tmp: Path, final: Path) -> None:

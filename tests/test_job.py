@@ -139,3 +139,38 @@ def test_missing_input(tmp_path):
     with pytest.raises(InputError, match="not found"):
         bake_asset(tmp_path / "none.obj", tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+SHARED = ["aspen_small.obj", "bush_1.obj", "flower_bushes.glb", "oak_medium.obj",
+          "pine_medium.obj", "sapling_weeping_willow.glb"]
+
+
+@pytest.mark.slow
+@pytest.mark.shared_plants
+@pytest.mark.parametrize("plant", SHARED)
+def test_shared_plant_bakes_to_a_valid_asset(shared_plants, plant, tmp_path):
+    """Every real plant: a clean asset (all validators, each lod, every texture resolved) that
+    reads back into artifacts. Draft quality and a small atlas keep it short; the figures at
+    the default quality come from `plantbake bench bake`."""
+    from pipeline.export import validate_asset
+    from pipeline.usd_read import read_asset
+
+    result = bake_asset(shared_plants / plant, tmp_path, FAST)
+    assert validate_asset(result.usda_path) == []
+    data = read_asset(result.usda_path)
+    assert data.plant.n_faces == result.manifest["statistics"]["triangles_in"] > 0
+    assert len(data.baked.atlases) == result.manifest["statistics"]["atlases"]
+    faces = np.concatenate([b.faces for b in data.cloud.billboards] + [data.cloud.bark_faces])
+    assert np.array_equal(np.sort(faces), np.arange(data.plant.n_faces))
+
+
+def test_stale_temp_folder_of_a_killed_bake_is_swept(example_obj, tmp_path):
+    import subprocess
+    import sys
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f".tmp-tree-{dead.pid}-abcd1234"
+    (stale / "textures").mkdir(parents=True)
+    bake_asset(example_obj, tmp_path, FAST)
+    assert not stale.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["tree"]
