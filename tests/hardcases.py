@@ -557,10 +557,12 @@ class StageOutputs:
 
 
 def run_stages(path: Path, outdir: Path, transfer: dict | None = None, bake: dict | None = None,
-               cluster: dict | None = None, until: str = "export") -> StageOutputs:
+               cluster: dict | None = None, until: str = "export",
+               out: StageOutputs | None = None, name: str | None = None) -> StageOutputs:
     """load -> cleanup -> plan -> transfer -> cluster -> bake -> export -> validate -> read back,
     stopping after ``until`` (one of those names). Settings: FAST_* updated by the arguments;
-    the plan is the draft preset, so what a draft job would run."""
+    the plan is the draft preset, so what a draft job would run. ``out`` is filled stage by
+    stage, so after an exception it holds what the earlier stages made."""
     from pipeline.bake import BakeSettings, bake_textures
     from pipeline.cleanup import cleanup_plant
     from pipeline.cluster import ClusterSettings, cluster_plant
@@ -570,7 +572,8 @@ def run_stages(path: Path, outdir: Path, transfer: dict | None = None, bake: dic
     from pipeline.transfer import TransferSettings, compute_transfer
     from pipeline.usd_read import read_asset
 
-    out = StageOutputs(Path(path))
+    out = out if out is not None else StageOutputs(Path(path))
+    out.path = Path(path)
     out.raw = load_plant(path)
     if until == "load":
         return out
@@ -590,7 +593,7 @@ def run_stages(path: Path, outdir: Path, transfer: dict | None = None, bake: dic
     if until == "bake":
         return out
     out.usda = export_asset(out.plant, out.transfer, out.cloud, out.baked, out.plan,
-                            ExportSettings(name=Path(path).stem), Path(outdir) / Path(path).stem)
+                            ExportSettings(name=name or Path(path).stem), Path(outdir) / (name or Path(path).stem))
     out.validation = validate_asset(out.usda)
     out.asset = read_asset(out.usda)
     return out

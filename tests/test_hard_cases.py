@@ -56,33 +56,8 @@ def staged(case: H.HardCase, folder) -> H.StageOutputs:
 
 
 def _run(case, folder, out):
-    # run_stages fills the object stage by stage, so a failure leaves the earlier outputs
-    path = case.write(folder / "in")
-    holder = out
-    holder.path = path
-    import pipeline.bake as bake_mod
-
-    from pipeline.cleanup import cleanup_plant
-    from pipeline.cluster import ClusterSettings, cluster_plant
-    from pipeline.export import ExportSettings, export_asset, validate_asset
-    from pipeline.load import load_plant
-    from pipeline.plan import make_plan
-    from pipeline.transfer import TransferSettings, compute_transfer
-    from pipeline.usd_read import read_asset
-
-    holder.raw = load_plant(path)
-    holder.plant = cleanup_plant(holder.raw)
-    holder.plan = make_plan(holder.plant, quality="draft")
-    ts = TransferSettings.from_plan(holder.plan, **{**H.FAST_TRANSFER, **case.transfer})
-    holder.transfer = compute_transfer(holder.plant, ts)
-    holder.cloud = cluster_plant(holder.plant, ClusterSettings())
-    bs = bake_mod.BakeSettings.from_plan(holder.plan, transfer_settings=ts, **H.FAST_BAKE)
-    holder.baked = bake_mod.bake_textures(holder.plant, holder.transfer, holder.cloud, bs)
-    holder.usda = export_asset(holder.plant, holder.transfer, holder.cloud, holder.baked, holder.plan,
-                               ExportSettings(name=case.name), folder / "out" / case.name)
-    holder.validation = validate_asset(holder.usda)
-    holder.asset = read_asset(holder.usda)
-    return holder
+    return H.run_stages(case.write(folder / "in"), folder / "out", transfer=case.transfer,
+                        out=out, name=case.name)
 
 
 def stage_output(case, folder, stage: str):
