@@ -142,6 +142,13 @@ def _validate_inputs(plant: Plant, transfer: Transfer, cloud: BillboardCloud) ->
         raise InputError(f"transfer has {c.shape[3]} coefficients for {transfer.bands} bands", src)
     if not np.isfinite(c).all():
         raise InputError("transfer has non-finite coefficients", src)
+    if not np.isfinite(plant.positions).all():
+        raise InputError("plant has non-finite vertex positions", src)
+    if not np.isfinite(plant.uvs).all():
+        raise InputError("plant has non-finite texture coordinates", src)
+    for m in plant.materials:
+        if not np.isfinite(np.asarray(m.base_color, np.float64)).all():
+            raise InputError(f"material '{m.name}' has a non-finite base colour", src)
     for i, bb in enumerate(cloud.billboards):
         f = np.asarray(bb.faces)
         if len(f) and (f.min() < 0 or f.max() >= plant.n_faces):

@@ -348,6 +348,12 @@ def test_bad_settings_and_inputs_raise_clear_errors():
     bad.coeffs[0, 0, 0, 0] = np.nan
     with pytest.raises(InputError, match="non-finite"):
         bake_textures(plant, bad, cloud)
+    for attr in ("positions", "uvs"):
+        broken = make_plant([quad((0, 0, 0), (0.5, 0, 0), (0, 0.5, 0))], [leaf_material(leaf_texture())])
+        getattr(broken, attr)[0, 0] = np.inf
+        with pytest.raises(InputError, match="non-finite"):
+            bake_textures(broken, make_transfer(broken), BillboardCloud(
+                [billboard_for(plant, [0, 1], (0, 0, 1))], np.zeros(0, np.int32), None, 0.01))
     short = Transfer(transfer.coeffs[:-1].copy(), transfer.bands, [], 16)
     with pytest.raises(InputError, match="vertices"):
         bake_textures(plant, short, cloud)
