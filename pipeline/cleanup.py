@@ -196,6 +196,11 @@ def cleanup_plant(plant: Plant, settings: CleanupSettings | None = None) -> Plan
     F0, V0 = plant.n_faces, plant.n_vertices
     if F0 == 0:
         raise InputError("empty mesh: nothing to clean up", plant.source)
+    # a Plant built in code never went through the loader's checks
+    if not np.all(np.isfinite(plant.positions)):
+        raise InputError("NaN or infinite vertex coordinates", plant.source)
+    if not np.all(np.isfinite(plant.uvs)):
+        raise InputError("NaN or infinite texture coordinates", plant.source)
     area_in = _areas(plant.positions, plant.faces)
     total_in = float(area_in.sum())
 

@@ -86,6 +86,9 @@ def read_gltf(path: Path, data: bytes) -> RawMesh:
         if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
             continue
         v = np.asarray(geom.vertices, np.float64)
+        normals = geom._cache.cache.get("vertex_normals")  # as read from NORMAL, if present
+        if normals is not None and not np.all(np.isfinite(normals)):
+            raise InputError("NaN or infinite vertex normals (NORMAL accessor)", path)
         v = v @ transform[:3, :3].T + transform[:3, 3]
         f = np.asarray(geom.faces, np.int64)
         if np.linalg.det(transform[:3, :3]) < 0:

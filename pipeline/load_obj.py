@@ -131,6 +131,7 @@ def parse_mtl(mtl_path: Path, root: Path, source: Path) -> dict[str, Material]:
 
 _RE_V = re.compile(r"^v[ \t]+([^\n]*)", re.M)
 _RE_VT = re.compile(r"^vt[ \t]+([^\n]*)", re.M)
+_RE_VN = re.compile(r"^vn[ \t]+([^\n]*)", re.M)
 _RE_F = re.compile(r"^f[ \t]+([^\n]*)", re.M)
 _RE_USEMTL = re.compile(r"^usemtl[ \t]*([^\n]*)$", re.M)
 _RE_MTLLIB = re.compile(r"^mtllib[ \t]+([^\n]*)", re.M)
@@ -212,6 +213,11 @@ def read_obj(path: Path, data: bytes) -> RawMesh:
         v_lines = [ln.split("#")[0] for ln in v_lines]
     verts = _floats(v_lines, 3, path, "vertex")
     texcoords = _floats(vt_lines, 2, path, "texture coordinate") if vt_lines else np.zeros((0, 2))
+    # Normals are not used (stages orient by winding), but a file with NaN/Inf normals is corrupt:
+    # refuse it rather than read it without a word.
+    vn_lines = _RE_VN.findall(text)
+    if vn_lines and not np.all(np.isfinite(_floats(vn_lines, 3, path, "normal"))):
+        raise InputError("NaN or infinite vertex normals", path)
 
     counts = _token_counts("\n".join(f_lines), len(f_lines))
     if counts.min() < 3:

@@ -140,8 +140,11 @@ def fit_plane(points: np.ndarray, weights: np.ndarray | None = None) -> tuple[np
     wsum = weights.sum()
     c = (weights[:, None] * pts).sum(0) / wsum
     d = pts - c
-    cov = (weights[:, None] * d).T @ d
-    if not np.all(np.isfinite(cov)) or np.allclose(cov, 0):
+    # Normalise before the covariance: it scales with size**4, so an absolute "is it zero" test
+    # would call every plant smaller than ~10 cm degenerate.
+    scale = float(np.abs(d).max()) if len(d) else 0.0
+    cov = (weights[:, None] * (d / scale)).T @ (d / scale) if scale > 0 else np.zeros((3, 3))
+    if not np.all(np.isfinite(cov)) or not np.any(cov):
         n = np.array([0.0, 1.0, 0.0])
     else:
         w, v = np.linalg.eigh(cov)

@@ -171,7 +171,7 @@ class Lighting:
         return self.sky_sh[:, : bands * bands] * window_weights(bands, self.window)[None, :]
 
 
-SKY_BANDS = 6  # projected once at this many bands; truncated and windowed per asset
+SKY_BANDS = 10  # transfer supports up to 10 bands; projected once at this many bands; truncated and windowed per asset
 
 
 def daylight_lighting(date="2026-06-21", time="12:00", latitude=48.0, longitude=None,
