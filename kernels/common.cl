@@ -37,12 +37,28 @@ inline float3 offset_ray(float3 p, float3 n) {
         fabs(p.z) < origin ? p.z + float_scale * n.z : p_i.z);
 }
 
-// Real SH basis at unit direction d (pipeline/sh.py conventions, same recurrence), into y[PB_C].
-inline void sh_eval(float3 d, float* y) {
+// Normalisation of the real SH basis: kn[l*l+l+m] (m >= 0) = K_lm, times sqrt(2) (-1)^m for
+// m > 0 (pipeline/sh.py conventions). Computed once per work-item: sqrt is an out-of-line call
+// on PoCL's CPU device.
+inline void sh_norm(float* kn) {
+    float ratio_mm = 1.0f;  // (l-m)!/(l+m)! at l = m, updated incrementally
+    for (int m = 0; m < PB_BANDS; ++m) {
+        if (m > 0) ratio_mm /= (float)((2 * m - 1) * (2 * m));
+        float ratio = ratio_mm;
+        for (int l = m; l < PB_BANDS; ++l) {
+            if (l > m) ratio *= (float)(l - m) / (float)(l + m);
+            float k = sqrt((float)(2 * l + 1) * 0.0795774715459476678f * ratio);  // 1/(4 pi)
+            kn[l * l + l + m] = (m == 0) ? k : 1.41421356237f * k * ((m & 1) ? -1.0f : 1.0f);
+        }
+    }
+}
+
+// Real SH basis at unit direction d into y[PB_C], with kn from sh_norm (float32 associated
+// Legendre recurrence, same as pipeline/sh.py).
+inline void sh_eval_k(float3 d, float* y, const float* kn) {
     const float x = d.x, yy = d.y, z = d.z;
     float cm = 1.0f, sm = 0.0f;
     float pmm = 1.0f;
-    float ratio_mm = 1.0f;  // (l-m)!/(l+m)! at l = m, updated incrementally
     #pragma unroll
     for (int m = 0; m < PB_BANDS; ++m) {
         if (m > 0) {
@@ -50,17 +66,14 @@ inline void sh_eval(float3 d, float* y) {
             sm = cm * yy + sm * x;
             cm = c2;
             pmm *= -(float)(2 * m - 1);
-            ratio_mm /= (float)((2 * m - 1) * (2 * m));
         }
         float q2 = 0.0f, q1 = pmm;
-        float ratio = ratio_mm;  // (l-m)!/(l+m)!
         #pragma unroll
         for (int l = m; l < PB_BANDS; ++l) {
             float q;
             if (l == m) {
                 q = pmm;
             } else {
-                ratio *= (float)(l - m) / (float)(l + m);
                 if (l == m + 1) {
                     q = z * (float)(2 * m + 1) * q1;
                 } else {
@@ -69,16 +82,21 @@ inline void sh_eval(float3 d, float* y) {
                 q2 = q1;
                 q1 = q;
             }
-            float k = sqrt((float)(2 * l + 1) * 0.0795774715459476678f * ratio);  // 1/(4 pi)
+            float f = kn[l * l + l + m] * q;
             if (m == 0) {
-                y[l * l + l] = k * q;
+                y[l * l + l] = f;
             } else {
-                float f = 1.41421356237f * k * ((m & 1) ? -q : q);
                 y[l * l + l + m] = f * cm;
                 y[l * l + l - m] = f * sm;
             }
         }
     }
+}
+
+inline void sh_eval(float3 d, float* y) {
+    float kn[PB_C];
+    sh_norm(kn);
+    sh_eval_k(d, y, kn);
 }
 
 __kernel void sh_basis_kernel(__global const float4* dirs, __global float* out, int n) {

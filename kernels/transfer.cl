@@ -42,19 +42,21 @@ __kernel void transfer_direct(SCENE_ARGS, __global const float4 *pts, __global c
     int2 range = sample_range(fl, n_full, n_half);
     float3 o_front = offset_ray(pos, n);
     float3 o_back = offset_ray(pos, -n);
-    float acc_a[PB_C], acc_b[PB_C], y[PB_C];
+    float acc_a[PB_C], acc_b[PB_C], y[PB_C], kn[PB_C];
+    sh_norm(kn);
     for (int c = 0; c < PB_C; ++c) acc_a[c] = acc_b[c] = 0.0f;
     int vis_a = 0, vis_b = 0;
     for (int j = range.x; j < range.x + range.y; ++j) {
         float3 s = samples[j].xyz;
-        float3 d = normalize(s.x * t + s.y * b + s.z * n);
+        float3 d = s.x * t + s.y * b + s.z * n;
+        d *= rsqrt(d.x * d.x + d.y * d.y + d.z * d.z);
         bool va = false, vb = false;
         if (fl & 1) va = !occluded(&scene, o_front, d, tmax, skip);
 #ifdef PB_BACK
         if (fl & 2) vb = !occluded(&scene, o_back, -d, tmax, skip);
 #endif
         if (!(va || vb)) continue;
-        sh_eval(d, y);
+        sh_eval_k(d, y, kn);
         if (va) {
             ++vis_a;
             for (int c = 0; c < PB_C; ++c) acc_a[c] += y[c];

@@ -25,6 +25,28 @@ typedef struct {
 
 #define NODE_FLOATS 64
 
+// PoCL 3.0's CPU device calls most built-ins (vload8, fmin, fmax, fabs, clz, vstore8, floor) as
+// out-of-line functions; in the traversal loop that costs more than the work itself. The hot
+// path therefore uses only operators: aligned vector pointer loads, ?: selects, as_type bit
+// tricks, and clang's __builtin_ctz where the compiler is clang (de Bruijn table otherwise).
+#define PB_VMIN(a, b) ((a) < (b) ? (a) : (b))
+#define PB_VMAX(a, b) ((a) > (b) ? (a) : (b))
+#define PB_ABS4(x) as_float4(as_int4(x) & (int4)(0x7fffffff))
+
+#if defined(__clang__)
+inline int lowest_bit(int m) { return __builtin_ctz((uint)m); }
+#else
+__constant int PB_DEBRUIJN[32] = {0,  1,  28, 2,  29, 14, 24, 3,  30, 22, 20, 15, 25, 17, 4,  8,
+                                  31, 27, 13, 23, 21, 19, 16, 7,  26, 12, 18, 6,  11, 5,  10, 9};
+inline int lowest_bit(int m) { return PB_DEBRUIJN[((uint)(m & -m) * 0x077CB531u) >> 27]; }
+#endif
+
+// floor(x) for |x| < 2^31 without the built-in.
+inline float pb_floor(float x) {
+    float t = (float)(int)x;
+    return t > x ? t - 1.0f : t;
+}
+
 #ifdef PB_ALPHA_TEST
 // True when the hit lies on a cut-out texel (alpha below the cutoff): the ray passes.
 inline bool alpha_passes(const Scene* s, int f, float u, float v) {
@@ -32,15 +54,14 @@ inline bool alpha_passes(const Scene* s, int f, float u, float v) {
     int4 mi = s->mat_info[mat];
     if (mi.w == 0) return false;
     float2 uv = (1.0f - u - v) * s->tri_uv[3 * f] + u * s->tri_uv[3 * f + 1] + v * s->tri_uv[3 * f + 2];
-    float fu = uv.x - floor(uv.x), fv = uv.y - floor(uv.y);
-    int col = clamp((int)(fu * (float)mi.y), 0, mi.y - 1);
-    int row = clamp((int)((1.0f - fv) * (float)mi.z), 0, mi.z - 1);
+    float fu = uv.x - pb_floor(uv.x), fv = uv.y - pb_floor(uv.y);
+    int col = (int)(fu * (float)mi.y), row = (int)((1.0f - fv) * (float)mi.z);
+    col = col < 0 ? 0 : (col > mi.y - 1 ? mi.y - 1 : col);
+    row = row < 0 ? 0 : (row > mi.z - 1 ? mi.z - 1 : row);
     float a = (float)s->alpha[mi.x + row * mi.y + col] * (1.0f / 255.0f);
     return a < s->mat_cutoff[mat];
 }
 #endif
-
-inline int lowest_bit(int m) { return 31 - clz(m & -m); }
 
 inline int mask4(int4 h) {
     int4 b = h & (int4)(1, 2, 4, 8);
@@ -64,7 +85,7 @@ inline int packet_hits(__global const float4* pk, float3 o, float3 d, float tmax
     float4 qz = sx * e1y - sy * e1x;
     float4 v = (d.x * qx + d.y * qy + d.z * qz) * inv;
     float4 t = (e2x * qx + e2y * qy + e2z * qz) * inv;
-    int4 ok = (fabs(det) >= (float4)(1e-30f)) & (u >= (float4)(0.0f)) & (u <= (float4)(1.0f)) &
+    int4 ok = (PB_ABS4(det) >= (float4)(1e-30f)) & (u >= (float4)(0.0f)) & (u <= (float4)(1.0f)) &
               (v >= (float4)(0.0f)) & (u + v <= (float4)(1.0f)) & (t > (float4)(0.0f)) &
               (t < (float4)(tmax));
     *tu = u;
@@ -76,14 +97,15 @@ inline int packet_hits(__global const float4* pk, float3 o, float3 d, float tmax
 // Slab test of the 8 children of node record b; bit k set when child k is hit within (0, tmax).
 inline int node_hits(__global const float* b, float3 o, float3 inv_d, int3 near_off, float tmax,
                      float8* tnear_out) {
-    float8 tx0 = (vload8(0, b + near_off.x) - o.x) * inv_d.x;
-    float8 tx1 = (vload8(0, b + (8 - near_off.x)) - o.x) * inv_d.x;
-    float8 ty0 = (vload8(0, b + 16 + near_off.y) - o.y) * inv_d.y;
-    float8 ty1 = (vload8(0, b + 16 + (8 - near_off.y)) - o.y) * inv_d.y;
-    float8 tz0 = (vload8(0, b + 32 + near_off.z) - o.z) * inv_d.z;
-    float8 tz1 = (vload8(0, b + 32 + (8 - near_off.z)) - o.z) * inv_d.z;
-    float8 tn = fmax(fmax(tx0, ty0), fmax(tz0, (float8)(0.0f)));
-    float8 tf = fmin(fmin(tx1, ty1), fmin(tz1, (float8)(tmax)));
+    __global const float8* b8 = (__global const float8*)b;  // node records are 256-byte aligned
+    float8 tx0 = (b8[near_off.x] - o.x) * inv_d.x;
+    float8 tx1 = (b8[1 - near_off.x] - o.x) * inv_d.x;
+    float8 ty0 = (b8[2 + near_off.y] - o.y) * inv_d.y;
+    float8 ty1 = (b8[3 - near_off.y] - o.y) * inv_d.y;
+    float8 tz0 = (b8[4 + near_off.z] - o.z) * inv_d.z;
+    float8 tz1 = (b8[5 - near_off.z] - o.z) * inv_d.z;
+    float8 tn = PB_VMAX(PB_VMAX(tx0, ty0), PB_VMAX(tz0, (float8)(0.0f)));
+    float8 tf = PB_VMIN(PB_VMIN(tx1, ty1), PB_VMIN(tz1, (float8)(tmax)));
     int8 h = (tn <= tf) & (int8)(1, 2, 4, 8, 16, 32, 64, 128);
     *tnear_out = tn;
     int4 h4 = h.lo | h.hi;
@@ -91,12 +113,13 @@ inline int node_hits(__global const float* b, float3 o, float3 inv_d, int3 near_
     return h2.x | h2.y;
 }
 
+// near_off: 1 where the direction is negative (the slab's near plane is then its hi row).
 inline void ray_setup(float3 d, float3* inv_d, int3* near_off) {
-    float3 dd = (float3)(fabs(d.x) < 1e-20f ? copysign(1e-20f, d.x) : d.x,
-                         fabs(d.y) < 1e-20f ? copysign(1e-20f, d.y) : d.y,
-                         fabs(d.z) < 1e-20f ? copysign(1e-20f, d.z) : d.z);
+    float3 dd = (float3)((d.x < 1e-20f && d.x > -1e-20f) ? (d.x < 0.0f ? -1e-20f : 1e-20f) : d.x,
+                         (d.y < 1e-20f && d.y > -1e-20f) ? (d.y < 0.0f ? -1e-20f : 1e-20f) : d.y,
+                         (d.z < 1e-20f && d.z > -1e-20f) ? (d.z < 0.0f ? -1e-20f : 1e-20f) : d.z);
     *inv_d = 1.0f / dd;
-    *near_off = (int3)(dd.x < 0.0f ? 8 : 0, dd.y < 0.0f ? 8 : 0, dd.z < 0.0f ? 8 : 0);
+    *near_off = (int3)(dd.x < 0.0f ? 1 : 0, dd.y < 0.0f ? 1 : 0, dd.z < 0.0f ? 1 : 0);
 }
 
 // Any opaque hit among the packets of a leaf (child code c < 0); `skip` = original id of the
@@ -116,11 +139,9 @@ inline bool leaf_occludes(const Scene* s, int c, float3 o, float3 d, float tmax,
         m &= mask4(keep) & ~tested;
         if (m) return true;
         if (tested) {
-            float ua[4], va[4];
-            int ia[4];
-            vstore4(u, 0, ua);
-            vstore4(v, 0, va);
-            vstore4(ids, 0, ia);
+            const float* ua = (const float*)&u;
+            const float* va = (const float*)&v;
+            const int* ia = (const int*)&ids;
             while (tested) {
                 int k = lowest_bit(tested);
                 tested &= tested - 1;
@@ -162,13 +183,12 @@ inline bool occluded(const Scene* s, float3 o, float3 d, float tmax, int skip) {
         __global const float* nb = s->nodes + node * NODE_FLOATS;
         float8 tn8;
         int mask = node_hits(nb, o, inv_d, near_off, tmax, &tn8);
-        int8 ch8 = as_int8(vload8(0, nb + 48));
+        int8 ch8 = *(__global const int8*)(nb + 48);
         int leaf_bits = mask4(ch8.lo < (int4)(0)) | (mask4(ch8.hi < (int4)(0)) << 4);
         int leaves = mask & leaf_bits;
         int inner = mask & ~leaves;
+        const int* cs = (const int*)&ch8;
         if (leaves) {
-            int cs[8];
-            vstore8(ch8, 0, cs);
             while (leaves) {
                 int k = lowest_bit(leaves);
                 leaves &= leaves - 1;
@@ -176,14 +196,11 @@ inline bool occluded(const Scene* s, float3 o, float3 d, float tmax, int skip) {
             }
         }
         if (inner) {
-            int cs[8];
-            vstore8(ch8, 0, cs);
             if ((inner & (inner - 1)) == 0) {  // one inner child: no stack traffic
                 node = cs[lowest_bit(inner)];
                 continue;
             }
-            float tn[8];
-            vstore8(tn8, 0, tn);
+            const float* tn = (const float*)&tn8;
             int base = sp;
             while (inner) {
                 int k = lowest_bit(inner);
@@ -213,10 +230,9 @@ inline Hit closest_hit(const Scene* s, float3 o, float3 d, float tmax, int skip)
         __global const float* nb = s->nodes + node * NODE_FLOATS;
         float8 tn8;
         int mask = node_hits(nb, o, inv_d, near_off, hit.t, &tn8);
-        float tn[8];
-        vstore8(tn8, 0, tn);
-        int cs[8];
-        vstore8(as_int8(vload8(0, nb + 48)), 0, cs);
+        const float* tn = (const float*)&tn8;
+        int8 ch8 = *(__global const int8*)(nb + 48);
+        const int* cs = (const int*)&ch8;
         int base = sp;
         while (mask) {
             int k = lowest_bit(mask);
@@ -232,12 +248,11 @@ inline Hit closest_hit(const Scene* s, float3 o, float3 d, float tmax, int skip)
                     float4 u4, v4, t4;
                     int m = packet_hits(pk, o, d, hit.t, &u4, &v4, &t4);
                     if (!m) continue;
-                    float ua[4], va[4], ta[4];
-                    int ia[4];
-                    vstore4(u4, 0, ua);
-                    vstore4(v4, 0, va);
-                    vstore4(t4, 0, ta);
-                    vstore4(as_int4(pk[9]), 0, ia);
+                    int4 ids4 = as_int4(pk[9]);
+                    const float* ua = (const float*)&u4;
+                    const float* va = (const float*)&v4;
+                    const float* ta = (const float*)&t4;
+                    const int* ia = (const int*)&ids4;
                     while (m) {
                         int k2 = lowest_bit(m);
                         m &= m - 1;

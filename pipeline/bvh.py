@@ -168,86 +168,110 @@ def build_binary_sah(tri_lo: np.ndarray, tri_hi: np.ndarray, leaf_size: int = 4,
     """Binary BVH by top-down binned SAH (Wald 2007), all nodes of a level at once.
 
     Per level: every node to split bins its triangles' centroids along the longest axis of its
-    centroid bounds (``bins`` bins); one stable argsort of (node, bin) keys both gathers the bins
-    and partitions the triangles, so a split is a prefix of bins; bin boxes come from one
-    ``reduceat`` per coordinate and the SAH cost of all bins-1 planes from prefix/suffix
-    accumulates. Degenerate nodes (all centroids in one bin) split at the median.
+    centroid bounds (``bins`` bins); ``np.minimum.at`` / ``np.maximum.at`` give every bin's box
+    and centroid bounds, prefix/suffix accumulates over the bins the SAH cost of all bins-1
+    planes *and* the boxes and centroid bounds of both children (no level reduces over its
+    triangles twice); a stable partition by cumulative sums (no sort) moves the triangles of each
+    node left or right of its plane. Degenerate nodes (all centroids in one bin) split at the
+    median. Per-triangle data is one (12, M) float32 array (lo, centroid, hi, centroid rows).
     Returns (order, left, right, start, count, lo, hi) like ``build_binary``."""
     m = len(tri_lo)
-    lo_p = np.asarray(tri_lo, np.float64).copy()
-    hi_p = np.asarray(tri_hi, np.float64).copy()
-    cen = 0.5 * (lo_p + hi_p)
+    lo32 = np.asarray(tri_lo, np.float32)
+    hi32 = np.asarray(tri_hi, np.float32)
+    cen = 0.5 * (lo32 + hi32)
+    data = np.ascontiguousarray(np.concatenate([lo32, cen, hi32, cen], axis=1).T)  # (12, M)
     perm = np.arange(m, dtype=np.int64)
     starts_all, counts_all, left_all, right_all, lo_all, hi_all = [], [], [], [], [], []
     lvl_s = np.array([0], np.int64)
     lvl_e = np.array([m], np.int64)
+    # node bounds: min rows (box lo, centroid lo) and max rows (box hi, centroid hi), (n, 6)
+    nmin = np.concatenate([lo32.min(0), cen.min(0)])[None].astype(np.float64)
+    nmax = np.concatenate([hi32.max(0), cen.max(0)])[None].astype(np.float64)
     next_id = 1
     while len(lvl_s):
-        lo = _range_reduce(lo_p, lvl_s, lvl_e, np.minimum)
-        hi = _range_reduce(hi_p, lvl_s, lvl_e, np.maximum)
         cnt = lvl_e - lvl_s
         split_me = cnt > leaf_size
         s, e = lvl_s[split_me], lvl_e[split_me]
         n = len(s)
-        mid = np.zeros(0, np.int64)
-        if n:
-            c_lo = _range_reduce(cen, s, e, np.minimum)
-            c_hi = _range_reduce(cen, s, e, np.maximum)
-            ext = c_hi - c_lo
-            axis = np.argmax(ext, axis=1)
-            rows = np.arange(n)
-            a_lo, a_ext = c_lo[rows, axis], ext[rows, axis]
-            idx = _segment_index(s, e)
-            node_of = np.repeat(rows, e - s)
-            cv = cen[idx, axis[node_of]]
-            scale = np.where(a_ext > 0, bins / np.where(a_ext > 0, a_ext, 1.0), 0.0)
-            b = np.clip(((cv - a_lo[node_of]) * scale[node_of]).astype(np.int64), 0, bins - 1)
-            key = node_of * bins + b
-            o = np.argsort(key, kind="stable")
-            src = idx[o]
-            perm[idx] = perm[src]
-            lo_p[idx] = lo_p[src]
-            hi_p[idx] = hi_p[src]
-            cen[idx] = cen[src]
-            counts = np.bincount(key, minlength=n * bins).reshape(n, bins)
-            flat = counts.ravel()
-            bstart = np.concatenate([[0], np.cumsum(flat)[:-1]])
-            loc_lo = np.concatenate([lo_p[idx], lo_p[idx[-1:]]])
-            loc_hi = np.concatenate([hi_p[idx], hi_p[idx[-1:]]])
-            blo = np.minimum.reduceat(loc_lo, bstart, axis=0)
-            bhi = np.maximum.reduceat(loc_hi, bstart, axis=0)
-            empty = (flat == 0)[:, None]
-            blo = np.where(empty, np.inf, blo).reshape(n, bins, 3)
-            bhi = np.where(empty, -np.inf, bhi).reshape(n, bins, 3)
-            l_lo = np.minimum.accumulate(blo, axis=1)[:, :-1]
-            l_hi = np.maximum.accumulate(bhi, axis=1)[:, :-1]
-            r_lo = np.minimum.accumulate(blo[:, ::-1], axis=1)[:, ::-1][:, 1:]
-            r_hi = np.maximum.accumulate(bhi[:, ::-1], axis=1)[:, ::-1][:, 1:]
-            n_l = np.cumsum(counts, axis=1)[:, :-1]
-            n_r = (e - s)[:, None] - n_l
-            with np.errstate(invalid="ignore"):
-                cost = _area(l_lo, l_hi) * n_l + _area(r_lo, r_hi) * n_r
-            cost = np.where((n_l > 0) & (n_r > 0), cost, np.inf)
-            best = np.argmin(cost, axis=1)
-            ok = np.isfinite(cost[rows, best])
-            mid = np.where(ok, s + n_l[rows, best], (s + e) // 2)
-        nsplit = int(split_me.sum())
         left = np.full(len(lvl_s), -1, np.int64)
         right = np.full(len(lvl_s), -1, np.int64)
-        ids = next_id + 2 * np.arange(nsplit)
+        ids = next_id + 2 * np.arange(n)
         left[split_me] = ids
         right[split_me] = ids + 1
-        next_id += 2 * nsplit
+        next_id += 2 * n
         starts_all.append(lvl_s)
         counts_all.append(cnt)
         left_all.append(left)
         right_all.append(right)
-        lo_all.append(lo)
-        hi_all.append(hi)
-        ns = np.empty(2 * nsplit, np.int64)
-        ne = np.empty(2 * nsplit, np.int64)
+        lo_all.append(nmin[:, :3])
+        hi_all.append(nmax[:, :3])
+        if not n:
+            break
+        # fewer bins once the level's nodes are small (the bin arrays are n * bins long)
+        nb = int(min(bins, max(4, 1 << int(np.ceil(np.log2(max(float(np.median(e - s)), 1.0)))))))
+        ext = (nmax[:, 3:] - nmin[:, 3:])[split_me]
+        clo = nmin[split_me, 3:]
+        axis = np.argmax(ext, axis=1)
+        rows = np.arange(n)
+        a_lo, a_ext = clo[rows, axis], ext[rows, axis]
+        idx = _segment_index(s, e)
+        node_of = np.repeat(rows, e - s)
+        cols = data[:, idx]  # (12, A) the active triangles
+        cv = cols[3 + axis[node_of], np.arange(len(idx))]
+        scale = np.where(a_ext > 0, nb / np.where(a_ext > 0, a_ext, 1.0), 0.0).astype(np.float32)
+        b = ((cv - a_lo[node_of].astype(np.float32)) * scale[node_of]).astype(np.int64)
+        np.clip(b, 0, nb - 1, out=b)
+        key = node_of * nb + b
+        counts = np.bincount(key, minlength=n * nb).reshape(n, nb)
+        bmin = np.full((6, n * nb), np.inf, np.float32)
+        bmax = np.full((6, n * nb), -np.inf, np.float32)
+        for k in range(6):
+            np.minimum.at(bmin[k], key, cols[k])
+            np.maximum.at(bmax[k], key, cols[6 + k])
+        bmin = bmin.T.reshape(n, nb, 6).astype(np.float64)
+        bmax = bmax.T.reshape(n, nb, 6).astype(np.float64)
+        l_min = np.minimum.accumulate(bmin, axis=1)[:, :-1]
+        l_max = np.maximum.accumulate(bmax, axis=1)[:, :-1]
+        r_min = np.minimum.accumulate(bmin[:, ::-1], axis=1)[:, ::-1][:, 1:]
+        r_max = np.maximum.accumulate(bmax[:, ::-1], axis=1)[:, ::-1][:, 1:]
+        n_l = np.cumsum(counts, axis=1)[:, :-1]
+        n_r = (e - s)[:, None] - n_l
+        with np.errstate(invalid="ignore"):
+            cost = _area(l_min[..., :3], l_max[..., :3]) * n_l + _area(r_min[..., :3], r_max[..., :3]) * n_r
+        cost = np.where((n_l > 0) & (n_r > 0), cost, np.inf)
+        best = np.argmin(cost, axis=1)
+        ok = np.isfinite(cost[rows, best])
+        # side of every active triangle; degenerate nodes: first half of the current order left
+        pos_in = np.arange(len(idx)) - np.repeat(np.cumsum(e - s) - (e - s), e - s)
+        go_left = np.where(ok[node_of], b <= best[node_of], pos_in < ((e - s) // 2)[node_of])
+        n_left = np.bincount(node_of, go_left, n).astype(np.int64)
+        mid = s + n_left
+        # stable partition by cumulative sums
+        rank_l = np.cumsum(go_left) - 1
+        rank_r = np.cumsum(~go_left) - 1
+        seg_first = np.cumsum(e - s) - (e - s)
+        before_l = np.concatenate([[0], np.cumsum(n_left)[:-1]])
+        before_r = seg_first - before_l
+        dest = np.where(go_left, s[node_of] + rank_l - before_l[node_of],
+                        mid[node_of] + rank_r - before_r[node_of])
+        data[:, dest] = cols
+        perm[dest] = perm[idx]
+        lb_min, lb_max = l_min[rows, best], l_max[rows, best]
+        rb_min, rb_max = r_min[rows, best], r_max[rows, best]
+        if not ok.all():  # median splits: bounds of both halves by reduction
+            bad = np.nonzero(~ok)[0]
+            for lo_r, hi_r, (a0, a1) in ((lb_min, lb_max, (s[bad], mid[bad])), (rb_min, rb_max, (mid[bad], e[bad]))):
+                for j, (x0, x1) in enumerate(zip(a0, a1)):
+                    lo_r[bad[j]] = data[0:6, x0:x1].min(1)
+                    hi_r[bad[j]] = data[6:12, x0:x1].max(1)
+        ns = np.empty(2 * n, np.int64)
+        ne = np.empty(2 * n, np.int64)
         ns[0::2], ne[0::2] = s, mid
         ns[1::2], ne[1::2] = mid, e
+        nmin = np.empty((2 * n, 6))
+        nmax = np.empty((2 * n, 6))
+        nmin[0::2], nmin[1::2] = lb_min, rb_min
+        nmax[0::2], nmax[1::2] = lb_max, rb_max
         lvl_s, lvl_e = ns, ne
     cat = np.concatenate
     return perm, cat(left_all), cat(right_all), cat(starts_all), cat(counts_all), cat(lo_all), cat(hi_all)

@@ -85,7 +85,8 @@ def _samples_buffer(sets):
     return opencl.to_device(s4), np.int32(len(sets.full)), np.int32(len(sets.half))
 
 
-def _round_up(n: int, k: int = LOCAL_SIZE) -> int:
+def _round_up(n: int, k: int | None = None) -> int:
+    k = LOCAL_SIZE if k is None else k
     return ((n + k - 1) // k) * k
 
 

@@ -118,3 +118,24 @@ def test_alpha_cut_texels_let_rays_through():
         solid = compute_transfer(scene(255), s).coeffs[:4, 0, 0, 0]
         at_cutoff = compute_transfer(scene(128), s).coeffs[:4, 0, 0, 0]  # 128/255 >= 0.5: opaque
         assert np.all(clear > 0.27) and np.all(solid < 0.1) and np.all(at_cutoff < 0.1)
+
+
+def test_ray_budget_is_split_between_the_sides_of_two_sided_leaves():
+    plant = cards_plant(8, seed=9)  # double-sided leaf cards and a one-sided bark box
+    s = TransferSettings(samples=64)
+    tr = compute_transfer(plant, s)
+    sc = prepare_scene(plant, s)
+    pts = sample_points(plant, sc, s)
+    assert pts.back.any() and not pts.back.all()
+    assert tr.stats["rays"] == 64 * tr.stats["points"]  # 32 + 32 on two-sided points, 64 on bark
+
+
+def test_bark_is_one_sided_even_when_marked_double_sided():
+    bark = Material("bark", double_sided=True, role="bark")
+    plant = quad_plant(material=bark, double_sided=True)
+    assert plant.double_sided.all()
+    tr = compute_transfer(plant, TransferSettings(samples=32))
+    assert tr.coeffs.shape[1] == 1
+    assert tr.stats["rays"] == 32 * 4
+    sc = prepare_scene(plant, TransferSettings())
+    assert not sc.face_back.any()
