@@ -6,7 +6,10 @@ Per plant, the same rays for both (the transfer's own sample set at a subset of 
   * opaque visibility rays: OpenCL any-hit vs Embree's own occlusion query (raw ratio);
   * the whole transfer (--whole): both backends, seconds and Mrays/s.
 Then how the OpenCL time grows with triangle count (generated plants of 3 sizes) and samples.
-Timings on a shared machine are noisy: compare the ratios of one run.
+Timings on a shared machine are noisy: compare the ratios of one run. Besides wall time every
+entry has process CPU seconds (both backends run their threads in this process), which depend
+much less on other processes' load; ``*_cpu`` ratios compare those. The 1-minute load average is
+recorded beside each measurement.
 """
 from __future__ import annotations
 
@@ -52,23 +55,30 @@ def ray_set(plant, samples, max_points, seed=0):
     return sc, o, d
 
 
-def time_rays(sc, o, d, alpha: bool, repeats: int = 2):
+def time_rays(sc, o, d, alpha: bool, repeats: int = 3):
+    """Same rays through both backends, interleaved ``repeats`` times; best of each."""
     from pipeline import transfer_embree, transfer_opencl
 
-    sc.any_alpha = alpha and bool(getattr(sc, "_has_alpha", sc.any_alpha))
+    had = bool(getattr(sc, "_has_alpha", sc.any_alpha))
+    sc.any_alpha = alpha and had
+    sc._cl_buffers = None  # the packets carry the alpha-tested flag
     transfer_opencl.occlusion_rays(sc, o[:256], d[:256])  # compile + warm
-    cl_t = []
+    cl_t, cl_c, em_t, em_c = [], [], [], []
     for _ in range(repeats):
+        c0, t0 = time.process_time(), time.perf_counter()
         occ_cl = transfer_opencl.occlusion_rays(sc, o, d)
-        cl_t.append(transfer_opencl.occlusion_rays.last_seconds)
-    em_t = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+        cl_t.append(time.perf_counter() - t0)
+        cl_c.append(time.process_time() - c0)
+        c0, t0 = time.process_time(), time.perf_counter()
         occ_em = transfer_embree.trace(sc, o, d, None, threads=2)
         em_t.append(time.perf_counter() - t0)
+        em_c.append(time.process_time() - c0)
+    sc._cl_buffers = None
     n = len(o)
     return {"rays": n, "opencl_mrays_s": n / min(cl_t) / 1e6, "embree_mrays_s": n / min(em_t) / 1e6,
             "ratio_opencl_over_embree": min(em_t) / min(cl_t),
+            "opencl_mrays_per_cpu_s": n / min(cl_c) / 1e6, "embree_mrays_per_cpu_s": n / min(em_c) / 1e6,
+            "ratio_cpu": min(em_c) / min(cl_c), "load_1min": os.getloadavg()[0],
             "disagree_fraction": float(np.mean(occ_cl != occ_em)), "occluded_fraction": float(occ_em.mean())}
 
 
@@ -76,11 +86,13 @@ def whole(plant, backend, samples, bands=3):
     from pipeline.transfer import TransferSettings, compute_transfer
 
     t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
     tr = compute_transfer(plant, TransferSettings(backend=backend, samples=samples, bands=bands,
                                                   shadowing=True, translucency=True))
     s = tr.stats
-    return {"seconds": time.perf_counter() - t0, "rays": s["rays"], "points": s["points"],
-            "mrays_s": s["rays"] / max(s["seconds_direct"], 1e-9) / 1e6, "seconds_bvh": s["seconds_bvh"]}
+    return {"seconds": time.perf_counter() - t0, "seconds_cpu": s["seconds_cpu"], "rays": s["rays"],
+            "points": s["points"], "mrays_s": s["rays"] / max(s["seconds_direct"], 1e-9) / 1e6,
+            "seconds_bvh": s["seconds_bvh"], "load_1min": 0.5 * (load0 + os.getloadavg()[0])}
 
 
 def peak_rss_mb():
@@ -104,7 +116,8 @@ def cmd(plants, samples, points, whole, whole_samples, scaling, json_out):
 
     os.environ.setdefault("OMP_NUM_THREADS", "2")
     report = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                          "device": opencl.device_name()}, "plants": {}, "scaling": {}}
+                          "device": opencl.device_name(), "load_1min_start": os.getloadavg()[0]},
+              "plants": {}, "scaling": {}}
     rows = []
     for name in [p.strip() for p in plants.split(",") if p.strip()]:
         path = Path(name) if Path(name).exists() else SHARED / name
@@ -129,7 +142,8 @@ def cmd(plants, samples, points, whole, whole_samples, scaling, json_out):
         for kind in ("alpha_rays", "opaque_rays"):
             if kind in entry:
                 e = entry[kind]
-                rows.append((name, kind, e["rays"], e["opencl_mrays_s"], e["embree_mrays_s"], e["ratio_opencl_over_embree"]))
+                rows.append((name, kind, e["rays"], e["opencl_mrays_s"], e["embree_mrays_s"], e["ratio_opencl_over_embree"],
+                             e["ratio_cpu"], e["load_1min"]))
     if scaling:
         try:
             from pipeline.examples import generate_plant
@@ -146,14 +160,17 @@ def cmd(plants, samples, points, whole, whole_samples, scaling, json_out):
                 click.echo(f"scaling: {s} samples", err=True)
                 report["scaling"][f"samples_{s}"] = whole(plant, "opencl", s)
     report["peak_rss_mb"] = peak_rss_mb()
-    click.echo(f"{'plant':30s} {'rays':10s} {'n':>9s} {'OpenCL Mr/s':>12s} {'Embree Mr/s':>12s} {'CL/Embree':>10s}")
+    click.echo(f"{'plant':30s} {'rays':10s} {'n':>9s} {'OpenCL Mr/s':>12s} {'Embree Mr/s':>12s} {'CL/Embree':>10s}"
+               f" {'(CPU s)':>8s} {'load':>5s}")
     for r in rows:
-        click.echo(f"{r[0]:30s} {r[1]:10s} {r[2]:9d} {r[3]:12.3f} {r[4]:12.3f} {r[5]:10.2f}x")
+        click.echo(f"{r[0]:30s} {r[1]:10s} {r[2]:9d} {r[3]:12.3f} {r[4]:12.3f} {r[5]:10.2f}x {r[6]:7.2f}x {r[7]:5.1f}")
     for name, e in report["plants"].items():
         if "whole_opencl" in e:
-            click.echo(f"{name}: whole transfer OpenCL {e['whole_opencl']['seconds']:.1f} s, "
-                       f"Embree {e['whole_embree']['seconds']:.1f} s ({e['whole_ratio']:.2f}x)")
+            click.echo(f"{name}: whole transfer OpenCL {e['whole_opencl']['seconds']:.1f} s "
+                       f"({e['whole_opencl']['seconds_cpu']:.1f} CPU s), Embree {e['whole_embree']['seconds']:.1f} s "
+                       f"({e['whole_embree']['seconds_cpu']:.1f} CPU s), ratio {e['whole_ratio']:.2f}x")
     for k, v in report["scaling"].items():
-        click.echo(f"scaling {k:20s} {v['seconds']:8.2f} s  {v['mrays_s']:.3f} Mrays/s  ({v['rays']:,} rays)")
+        click.echo(f"scaling {k:20s} {v['seconds']:8.2f} s ({v['seconds_cpu']:.1f} CPU s) {v['mrays_s']:.3f} Mrays/s"
+                   f"  ({v['rays']:,} rays, load {v['load_1min']:.1f})")
     if json_out:
         Path(json_out).write_text(json.dumps(report, indent=2))

@@ -136,6 +136,9 @@ def srgb_to_linear(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
+_SRGB_LUT = srgb_to_linear(np.arange(256) / 255.0)  # uint8 sRGB -> linear
+
+
 @dataclass
 class Scene:
     """The plant in its local frame, with everything the kernels need.
@@ -218,7 +221,7 @@ def prepare_scene(plant: Plant, settings: TransferSettings, build_bvh: bool = Tr
         if tex is not None and tex.ndim == 3 and tex.shape[0] > 0 and tex.shape[1] > 0:
             h, w = tex.shape[:2]
             a = tex[..., 3] if tex.shape[2] >= 4 else np.full((h, w), 255, np.uint8)
-            rgb = srgb_to_linear(tex[..., :3].reshape(-1, 3) / 255.0)
+            rgb = _SRGB_LUT[np.asarray(tex[..., :3], np.uint8).reshape(-1, 3)]
             keep = (a.ravel() / 255.0 >= cutoff[i]) if m.alpha_tested else np.ones(h * w, bool)
             mean = rgb[keep].mean(0) if keep.any() else rgb.mean(0)
             albedo[i] = mean * base
@@ -241,7 +244,7 @@ def prepare_scene(plant: Plant, settings: TransferSettings, build_bvh: bool = Tr
         from pipeline.bvh import build_wide_bvh
 
         t0 = time.perf_counter()
-        sc.bvh = build_wide_bvh(tri)
+        sc.bvh = build_wide_bvh(tri, leaf_size=8)  # 8 (two packets) measured ~10 % faster than 4
         sc.bvh_seconds = time.perf_counter() - t0
     return sc
 
@@ -544,6 +547,7 @@ def compute_transfer(plant: Plant, settings: TransferSettings | None = None) -> 
     """Per-vertex SH transfer of ``plant``. Returns Transfer with coeffs (V, S, K, C) float32."""
     settings = (settings or TransferSettings()).validate()
     t0 = time.perf_counter()
+    c0 = time.process_time()
     stats: dict[str, Any] = {}
     scene = prepare_scene(plant, settings)
     pts = sample_points(plant, scene, settings)
@@ -554,6 +558,9 @@ def compute_transfer(plant: Plant, settings: TransferSettings | None = None) -> 
     coeffs = _finite32(coeffs[:, :S])
     total = time.perf_counter() - t0
     stats.update(_common_stats(scene, settings, total, len(pts.pos), len(pts.extra_face)))
+    # CPU seconds of this process (all kernel threads): on a shared machine the wall time
+    # depends on the load, this much less (idle 2-core estimate ~ seconds_cpu / 2)
+    stats["seconds_cpu"] = time.process_time() - c0
     return Transfer(coeffs=coeffs, bands=int(settings.bands), effects=settings.effects(),
                     samples=int(settings.samples), seed=int(settings.seed), backend=settings.backend,
                     stats=stats)
