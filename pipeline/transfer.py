@@ -16,6 +16,13 @@ translucency off). Interreflection (K bounces, per RGB channel): every ray that 
 gathers albedo_k * T_prev of the side it sees, interpolated barycentrically over the hit face
 (the classic PRT interreflection pass); front += IA + r IB, back += IB + r IA.
 
+Ray budget: ``samples`` = N rays per sample point in all. A point that needs the back
+hemisphere (a double-sided *leaf* face, or a translucent leaf) casts N/2 cosine-weighted rays
+about +n and the same set negated about -n (its own stratified set of N/2); every other point
+casts N about +n. Bark is one-sided even when its material says doubleSided (the willow's glTF
+marks all materials so): it is opaque and its back is inside the branch, so it gets no back
+hemisphere, no back-side transfer and no back-face bounce light.
+
 Robustness: the plant is moved into a local frame (bounds centre at the origin, half diagonal 1)
 before anything is cast, so translated or scaled plants give the same transfer; ray origins get a
 Wächter-Binder offset along the normal of the side they leave and the source triangle is skipped;
@@ -25,7 +32,10 @@ degenerate faces are left out of the BVH; zero normals fall back to the largest 
 Sample points: every vertex (normal = area-weighted geometric normal of its faces; for vertices on
 a leaf card the card's area-weighted normal), plus, on leaf triangles larger than
 ``(extra_spacing * diameter)^2``, the points of a g-fold barycentric subdivision
-(g = ceil(sqrt(area) / spacing), at most 4) excluding the corners. Vertex values then solve the
+(g = ceil(sqrt(area) / spacing), at most 4) excluding the corners, at most
+``extra_max_ratio`` x V of them (the spacing grows until they fit). Only large cards get any:
+the cleaned willow (179,618 vertices, cards ~1 % of the diameter) and the generated 500k
+broadleaf (794,939 vertices) get none, so their points are exactly their vertices. Vertex values then solve the
 least squares problem  min sum_v |x_v - t_v|^2 + sum_e |sum_i w_ei x_i - t_e|^2  (w = barycentric
 weights of extra point e), so interpolated vertex values match the card's interior samples.
 """

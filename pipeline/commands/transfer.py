@@ -35,7 +35,7 @@ def _progress(frac: float, what: str) -> None:
 @click.option("-o", "--output", "output", required=True, type=click.Path(dir_okay=False),
               help="Output .npz (coeffs (V,S,K,C) float32, bands, effects, stats).")
 @click.option("--backend", type=click.Choice(["opencl", "embree"]), default="opencl", show_default=True)
-@click.option("--samples", type=int, default=1024, show_default=True, help="Rays per hemisphere per point.")
+@click.option("--samples", type=int, default=1024, show_default=True, help="Rays per sample point in all (two-sided leaves: half about +n, half about -n).")
 @click.option("--bands", type=int, default=3, show_default=True, help="SH bands (2 = 4 coefficients).")
 @click.option("--effects", default="shadowing,translucency", show_default=True,
               help="Comma list of shadowing, translucency, interreflection.")
