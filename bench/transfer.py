@@ -82,7 +82,7 @@ def time_rays(sc, o, d, alpha: bool, repeats: int = 3):
             "disagree_fraction": float(np.mean(occ_cl != occ_em)), "occluded_fraction": float(occ_em.mean())}
 
 
-def whole(plant, backend, samples, bands=3):
+def whole_transfer(plant, backend, samples, bands=3):
     from pipeline.transfer import TransferSettings, compute_transfer
 
     t0 = time.perf_counter()
@@ -135,8 +135,8 @@ def cmd(plants, samples, points, whole, whole_samples, scaling, json_out):
         sc.any_alpha = sc._has_alpha
         if whole:
             click.echo(f"{name}: whole transfer, {whole_samples} samples", err=True)
-            entry["whole_opencl"] = whole(plant, "opencl", whole_samples)
-            entry["whole_embree"] = whole(plant, "embree", whole_samples)
+            entry["whole_opencl"] = whole_transfer(plant, "opencl", whole_samples)
+            entry["whole_embree"] = whole_transfer(plant, "embree", whole_samples)
             entry["whole_ratio"] = entry["whole_embree"]["seconds"] / entry["whole_opencl"]["seconds"]
         report["plants"][name] = entry
         for kind in ("alpha_rays", "opaque_rays"):
@@ -153,12 +153,12 @@ def cmd(plants, samples, points, whole, whole_samples, scaling, json_out):
             for size in (5000, 20000, 80000):
                 click.echo(f"scaling: broadleaf {size} triangles", err=True)
                 plant = generate_plant("broadleaf", seed=0, size=size)
-                r = whole(plant, "opencl", 128)
+                r = whole_transfer(plant, "opencl", 128)
                 report["scaling"][f"triangles_{plant.n_faces}"] = r
             plant = generate_plant("broadleaf", seed=0, size=20000)
             for s in (64, 256, 1024):
                 click.echo(f"scaling: {s} samples", err=True)
-                report["scaling"][f"samples_{s}"] = whole(plant, "opencl", s)
+                report["scaling"][f"samples_{s}"] = whole_transfer(plant, "opencl", s)
     report["peak_rss_mb"] = peak_rss_mb()
     click.echo(f"{'plant':30s} {'rays':10s} {'n':>9s} {'OpenCL Mr/s':>12s} {'Embree Mr/s':>12s} {'CL/Embree':>10s}"
                f" {'(CPU s)':>8s} {'load':>5s}")
