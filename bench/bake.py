@@ -59,6 +59,9 @@ def _bake(path: Path, outdir: Path, quality: str, timeout: float, extra: list[st
     row.update(stages=manifest["stages"], statistics=manifest["statistics"],
                validation=manifest.get("validation", []), seconds_total=manifest.get("seconds_total"),
                memory_method=manifest.get("memory_method"))
+    # the job resets the kernel's high-water mark before each stage (clear_refs), which also
+    # resets what wait4 reports: the process peak is the largest stage peak
+    row["max_rss_mb"] = max(row["max_rss_mb"], *(c["peak_rss_mb"] for c in row["stages"].values()))
     return row
 
 
@@ -104,10 +107,24 @@ def _memory_table(rows: list[dict]) -> list[str]:
 @click.option("--doc", type=click.Path(dir_okay=False), default=str(REPO / "docs" / "benchmarks-bake.md"),
               show_default=True, help="Markdown report to write ('' for none).")
 @click.option("--bake-args", default="", help="Extra `plantbake bake` flags, e.g. '--per-vertex'.")
+@click.option("--from-json", type=click.Path(dir_okay=False), default=None,
+              help="Rebuild the table and report from an earlier --json-out instead of baking.")
 @click.option("--keep", type=click.Path(file_okay=False), default=None,
               help="Keep the baked assets in this folder (default: a temporary folder).")
-def cmd(plants_dir, only, generated_size, generated_kind, quality, timeout, json_out, doc, bake_args, keep):
+def cmd(plants_dir, only, generated_size, generated_kind, quality, timeout, json_out, doc, bake_args, from_json, keep):
     """Per-stage seconds and peak memory of `plantbake bake` for real and generated plants."""
+    if from_json:
+        report = json.loads(Path(from_json).read_text())
+        for r in report["rows"]:
+            if r.get("exit_code") == 0:
+                r["max_rss_mb"] = max(r["max_rss_mb"], *(c["peak_rss_mb"] for c in r["stages"].values()))
+        lines = _table(report["rows"])
+        click.echo("\n".join(lines))
+        if json_out:
+            Path(json_out).write_text(json.dumps(report, indent=2))
+        if doc:
+            _write_doc(Path(doc), report, lines)
+        return
     plants_dir = Path(plants_dir)
     inputs = sorted(p for p in plants_dir.iterdir() if p.suffix.lower() in PLANT_SUFFIXES) \
         if plants_dir.is_dir() else []
@@ -156,10 +173,11 @@ def _write_doc(path: Path, report: dict, lines: list[str]) -> None:
         "",
         *lines,
         "",
-        "Peak MB is the bake process's maximum resident set (`ru_maxrss` from `wait4`). Per-stage "
-        "peaks (below) are the process's resident high-water mark while the stage ran "
-        "(`/proc/self/status` VmHWM, reset through `/proc/self/clear_refs` before each stage), so "
-        "they include the artifacts earlier stages keep in memory.",
+        "Per-stage peaks (below) are the bake process's resident high-water mark while the stage "
+        "ran (`/proc/self/status` VmHWM, reset through `/proc/self/clear_refs` before each stage), "
+        "so they include the artifacts earlier stages keep in memory. Peak MB above is the largest "
+        "of them (the reset also resets the `ru_maxrss` that `wait4` reports, so that figure alone "
+        "would only cover the last stage).",
         "",
         *_memory_table(rows),
         "",
