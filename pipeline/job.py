@@ -6,7 +6,8 @@ ran, read from ``VmHWM`` in ``/proc/self/status`` after resetting the high-water
 "5" to ``/proc/self/clear_refs`` before the stage (Linux >= 4.0). Where the reset is not allowed,
 the figure is the process peak so far (``ru_maxrss``), which can only over-state a stage; the
 manifest says which (``memory_method``). Worker subprocesses, if a stage uses any, are counted
-through ``RUSAGE_CHILDREN``. tracemalloc is not used: it slows numpy-heavy code several-fold and
+through ``RUSAGE_CHILDREN``. The reset also resets the process's own ``ru_maxrss``, so the
+whole bake's peak is the largest stage peak (``peak_rss_mb`` in the manifest). tracemalloc is not used: it slows numpy-heavy code several-fold and
 misses memory allocated outside Python's allocator (OpenCL, Embree, OpenImageIO).
 """
 from __future__ import annotations
