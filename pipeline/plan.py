@@ -33,7 +33,7 @@ WEATHERS = ("clear", "hazy", "overcast")
 # accuracy costs"); values are the defaults a plan starts from before plant and scene rules.
 QUALITY_PRESETS: dict[str, dict[str, Any]] = {
     "draft": {"samples": 256, "bands": 2, "bounces": 0, "per_texel": False},
-    "default": {"samples": 1024, "bands": 3, "bounces": 1, "per_texel": False},
+    "default": {"samples": 1024, "bands": 3, "bounces": 0, "per_texel": False},
     "high": {"samples": 4096, "bands": 4, "bounces": 2, "per_texel": True},
 }
 
@@ -154,14 +154,16 @@ def make_plan(plant: Plant, profile: SceneProfile | None = None, quality: str = 
         f"in green (quality '{quality}')" if bounces
         else f"interreflection off: quality '{quality}'")
 
+    # Per-texel transfer costs `samples` rays per texel (millions): only for true close-ups,
+    # where per-vertex interpolation over a 4-vertex card shows, or when the preset asks for it.
     size = plant.bounding_sphere_diameter() if plant.n_faces else 1.0
-    close = profile.min_distance < 2.0 * size
+    close = profile.min_distance < 0.5 * size
     plan.per_texel = bool(preset["per_texel"]) or (close and quality != "draft")
     if preset["per_texel"]:
         reasons["per_texel"] = f"per-texel transfer: quality '{quality}'"
     elif plan.per_texel:
         reasons["per_texel"] = (f"per-texel transfer: scene views plants from "
-                                f"{profile.min_distance:g} m, closer than 2x their size "
+                                f"{profile.min_distance:g} m, closer than half their size "
                                 f"({size:.2f} m)")
     else:
         reasons["per_texel"] = "per-vertex transfer interpolated over faces (the paper's way)"

@@ -50,7 +50,7 @@ def test_forced_flag_overrides_and_says_so():
 
 def test_close_views_ask_for_per_texel_transfer():
     far = make_plan(_card_plant(size=1.0), SceneProfile(min_distance=50.0))
-    near = make_plan(_card_plant(size=1.0), SceneProfile(min_distance=0.5))
+    near = make_plan(_card_plant(size=1.0), SceneProfile(min_distance=0.3))
     assert not far.per_texel and near.per_texel
     assert "closer than" in near.reasons["per_texel"]
 
