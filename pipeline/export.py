@@ -404,7 +404,11 @@ def _check_inputs(plant: Plant, transfer: Transfer, cloud: BillboardCloud, baked
         raise InputError("plant has no faces: nothing to export", plant.source)
     if not np.all(np.isfinite(plant.positions)):
         raise InputError("plant positions contain NaN or infinity", plant.source)
+    if not np.all(np.isfinite(plant.uvs)):
+        raise InputError("plant texture coordinates contain NaN or infinity", plant.source)
     c = np.asarray(transfer.coeffs)
+    if not np.all(np.isfinite(c)):
+        raise InputError("transfer contains NaN or infinity", plant.source)
     if c.ndim != 4 or c.shape[0] != plant.n_vertices:
         raise SettingsError(f"transfer coeffs shape {c.shape} does not match "
                             f"{plant.n_vertices} plant vertices (V, S, K, C)")
