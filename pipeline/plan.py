@@ -154,17 +154,19 @@ def make_plan(plant: Plant, profile: SceneProfile | None = None, quality: str = 
         f"in green (quality '{quality}')" if bounces
         else f"interreflection off: quality '{quality}'")
 
-    # Per-texel transfer costs `samples` rays per texel (millions): only for true close-ups,
-    # where per-vertex interpolation over a 4-vertex card shows, or when the preset asks for it.
+    # Per-texel transfer costs `samples` rays per texel (millions of rays): the preset decides
+    # (quality 'high'); close views in the profile only recommend it, since at default quality
+    # it would multiply the bake time several times over.
     size = plant.bounding_sphere_diameter() if plant.n_faces else 1.0
     close = profile.min_distance < 0.5 * size
-    plan.per_texel = bool(preset["per_texel"]) or (close and quality != "draft")
-    if preset["per_texel"]:
+    plan.per_texel = bool(preset["per_texel"])
+    if plan.per_texel:
         reasons["per_texel"] = f"per-texel transfer: quality '{quality}'"
-    elif plan.per_texel:
-        reasons["per_texel"] = (f"per-texel transfer: scene views plants from "
-                                f"{profile.min_distance:g} m, closer than half their size "
-                                f"({size:.2f} m)")
+    elif close:
+        reasons["per_texel"] = (f"per-vertex transfer (quality '{quality}'); the scene views "
+                                f"plants from {profile.min_distance:g} m, closer than half their "
+                                f"size ({size:.2f} m): --per-texel or --quality high would "
+                                f"sharpen close-ups")
     else:
         reasons["per_texel"] = "per-vertex transfer interpolated over faces (the paper's way)"
 

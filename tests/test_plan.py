@@ -48,11 +48,13 @@ def test_forced_flag_overrides_and_says_so():
     assert "(forced)" in format_plan(plan)
 
 
-def test_close_views_ask_for_per_texel_transfer():
+def test_close_views_recommend_per_texel_transfer():
     far = make_plan(_card_plant(size=1.0), SceneProfile(min_distance=50.0))
     near = make_plan(_card_plant(size=1.0), SceneProfile(min_distance=0.3))
-    assert not far.per_texel and near.per_texel
+    assert not far.per_texel and not near.per_texel  # only the preset or a flag turns it on
     assert "closer than" in near.reasons["per_texel"]
+    assert "closer than" not in far.reasons["per_texel"]
+    assert make_plan(_card_plant(size=1.0), quality="high").per_texel
 
 
 @pytest.mark.parametrize("force", [{"bands": 0}, {"bands": 99}, {"samples": -3}, {"warp": 1},
