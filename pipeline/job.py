@@ -49,7 +49,8 @@ class JobSettings:
     quality: preset name (pipeline.plan.QUALITY_PRESETS); scene: scene profile path or None;
     force: plan overrides ({"bands": 4, "translucency": False}, pipeline.plan.FORCEABLE);
     load/cleanup/transfer/cluster/bake/export: keyword overrides of each stage's settings
-    dataclass (unknown keys are an error); name: asset name (default: the input's stem);
+    dataclass (unknown keys are an error; ``bake --material`` writes
+    ``load.material_overrides``, so leaf/bark optics travel in the JSON and the manifest); name: asset name (default: the input's stem);
     contact_sheet: also write a contact sheet image when the renderer is available.
     """
 

@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from pipeline.commands.options import material_option, parse_material_specs
 from pipeline.errors import SettingsError
 
 
@@ -97,9 +98,11 @@ def _progress(msg: str, quiet: bool):
 @click.option("--frames", type=int, default=8, show_default=True, help="Frames of a --times range.")
 @click.option("--save-environment", type=click.Path(dir_okay=False), default=None,
               help="Write the lat-long sky used (with the sun disk) as a float EXR.")
+@material_option
 @click.option("--json", "as_json", is_flag=True, help="Print stats as JSON on stdout.")
 @click.option("-q", "--quiet", is_flag=True)
-def render_cmd(scene, output, lod, linear, no_background, times, frames, save_environment, as_json, quiet, **kw):
+def render_cmd(scene, output, lod, linear, no_background, times, frames, save_environment, material_specs,
+               as_json, quiet, **kw):
     """Render an asset or forest SCENE (.usda) under daylight or an HDR environment."""
     from renderer.camera import make_camera
     from renderer.lights import resolve_lighting
@@ -108,8 +111,12 @@ def render_cmd(scene, output, lod, linear, no_background, times, frames, save_en
     from renderer.sky_sh import write_exr
 
     st = _settings(kw, lod, not no_background)
+    materials = parse_material_specs(material_specs)
     _progress(f"loading {scene}", quiet)
-    sc = load_scene(scene)
+    sc = load_scene(scene, materials or None)
+    for p in sc.prototypes:
+        for w in p.info.get("warnings", []):
+            _progress(f"warning: {p.name}: {w}", quiet)
     cam = make_camera(kw["camera"], sc.plant_bounds(), st.width / st.height, kw["fov"], scene, sc.bounds())
     r = Renderer()
     out = Path(output)
@@ -162,8 +169,9 @@ def render_cmd(scene, output, lod, linear, no_background, times, frames, save_en
               help="Side-by-side picture (original | billboards | FLIP error), default ASSET_compare.png.")
 @click.option("--json", "as_json", is_flag=True)
 @lighting_options
+@material_option
 @click.option("-q", "--quiet", is_flag=True)
-def compare_cmd(asset, views, times, output, as_json, quiet, **kw):
+def compare_cmd(asset, views, times, output, as_json, material_specs, quiet, **kw):
     """Billboards against the original mesh of ASSET: FLIP and PSNR per view and overall."""
     from renderer.compare import compare_lods
     from renderer.lights import resolve_lighting
@@ -175,7 +183,7 @@ def compare_cmd(asset, views, times, output, as_json, quiet, **kw):
     if kw["size"] == "800x600":
         kw["size"] = "256x256"
     st = _settings(kw)
-    sc = load_scene(asset)
+    sc = load_scene(asset, parse_material_specs(material_specs) or None)
     tl = parse_times(times, 2)
     lights = {t: resolve_lighting(sc.lights, _lighting_opts(kw, time=t)) for t in tl}
     _progress(f"comparing {len(tl)} times x {views} views", quiet)

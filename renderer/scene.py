@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.errors import InputError
+from pipeline.errors import InputError, SettingsError
 from pipeline.model import Atlas, BakedTextures, BillboardCloud, Plant, Transfer
 
 
@@ -266,16 +266,32 @@ def single_asset_scene(proto: Prototype, path=None) -> Scene:
 # files
 # --------------------------------------------------------------------------------------------
 
-def load_asset_prototype(path) -> Prototype:
-    """Prototype of an asset USD via ``pipeline.usd_read.read_asset``."""
+def load_asset_prototype(path, material_overrides: dict | None = None) -> Prototype:
+    """Prototype of an asset USD via ``pipeline.usd_read.read_asset``; ``material_overrides``
+    (LoadSettings.material_overrides format) are remixed into its transfer
+    (renderer.material_override)."""
     from pipeline.usd_read import read_asset
 
     a = read_asset(path)
-    return prototype_from_artifacts(a.plant, a.transfer, a.cloud, a.baked, name=a.name)
+    plant, transfer, cloud, baked = a.plant, a.transfer, a.cloud, a.baked
+    info = {}
+    if material_overrides:
+        from renderer.material_override import apply_material_overrides
+
+        try:
+            plant, transfer, cloud, baked, info = apply_material_overrides(
+                plant, transfer, cloud, baked, material_overrides)
+        except SettingsError as exc:
+            raise SettingsError(f"{a.name}: {exc.message}") from None
+    proto = prototype_from_artifacts(plant, transfer, cloud, baked, name=a.name)
+    if info:
+        proto.info.update(info)
+    return proto
 
 
-def load_scene(path) -> Scene:
-    """A forest (has a UsdGeomPointInstancer) or a single asset USD file."""
+def load_scene(path, material_overrides: dict | None = None) -> Scene:
+    """A forest (has a UsdGeomPointInstancer) or a single asset USD file; ``material_overrides``
+    apply to every asset (see load_asset_prototype)."""
     path = Path(path)
     if not path.is_file():
         raise InputError("scene file does not exist", path)
@@ -289,8 +305,8 @@ def load_scene(path) -> Scene:
         raise InputError("cannot open USD", path)
     inst = [p for p in stage.TraverseAll() if p.IsA(UsdGeom.PointInstancer)]
     if inst:
-        return load_forest(path)
-    proto = load_asset_prototype(path)
+        return load_forest(path, material_overrides)
+    proto = load_asset_prototype(path, material_overrides)
     sc = single_asset_scene(proto, path)
     sc.lights = read_lights(path)
     return sc
@@ -303,7 +319,7 @@ def _xform_matrix(prim) -> np.ndarray:
     return np.array(m, np.float64).T
 
 
-def load_forest(path) -> Scene:
+def load_forest(path, material_overrides: dict | None = None) -> Scene:
     """Forest USD (contracts.md layout): PointInstancer prototypes -> assets (read once each),
     instance transforms via ComputeInstanceTransformsAtTime, /Forest/Ground, UsdLux lights."""
     from pxr import Usd, UsdGeom
@@ -324,7 +340,7 @@ def load_forest(path) -> Scene:
         idx = np.asarray(pi.GetProtoIndicesAttr().Get() or [], np.int64)
         for ti, t in enumerate(targets):
             asset = _referenced_asset(stage, t, path)
-            proto = load_asset_prototype(asset)
+            proto = load_asset_prototype(asset, material_overrides)
             # the prototype prim may carry its own transform (e.g. a unit change)
             own = _xform_matrix(stage.GetPrimAtPath(t))
             protos.append(proto)

@@ -6,7 +6,8 @@ import time
 
 import click
 
-from pipeline.commands.options import force_options, parse_force
+from pipeline.commands.options import (force_options, material_option, merge_material_overrides,
+                                      parse_force, parse_material_specs)
 
 EFFECTS = ("shadowing", "translucency", "interreflection")
 
@@ -74,11 +75,12 @@ def _parse_effects(value: str | None) -> dict:
               help="Comma list of effects to simulate (shadowing, translucency, "
                    "interreflection) or 'none'; the others are forced off.")
 @force_options
+@material_option
 @click.option("--contact-sheet", is_flag=True, help="Also render a contact sheet into the asset.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON on stdout.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress on stderr.")
 def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, billboards,
-             effects, contact_sheet, as_json, quiet, **force_flags):
+             effects, material_specs, contact_sheet, as_json, quiet, **force_flags):
     """Bake INPUT (OBJ, glTF/GLB, USD, PLY plant) into a relightable billboard-cloud USD asset:
     load, clean up, plan, transfer, cluster, bake textures, export, validate."""
     from pipeline.errors import SettingsError
@@ -100,6 +102,11 @@ def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, b
     force.update(_parse_effects(effects))
     force.update(parse_force(force_flags))
     d["force"] = force
+    materials = parse_material_specs(material_specs)
+    if materials:  # through JobSettings.load into LoadSettings.material_overrides (and the manifest)
+        load = dict(d.get("load") or {})
+        load["material_overrides"] = merge_material_overrides(load.get("material_overrides"), materials)
+        d["load"] = load
     if epsilon is not None:
         if not (epsilon > 0):
             raise SettingsError(f"--epsilon must be a positive fraction of the diameter, got {epsilon}")

@@ -44,3 +44,61 @@ def parse_force(flags: dict) -> dict:
     if "bands" in out and not 1 <= out["bands"] <= 8:
         raise SettingsError(f"--bands must be in 1..8, got {out['bands']}")
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# --material TARGET:key=value[,key=value...]  (bake and render)
+
+# which keys a target may set: roles have their own, a material name may set any of them
+MATERIAL_KEYS = {"leaf": ("reflectance", "transmittance"), "bark": ("albedo",)}
+_NAMED_KEYS = ("reflectance", "transmittance", "albedo")
+
+
+def material_option(f):
+    """``--material SPEC`` (repeatable): leaf/bark optical overrides for bake and render."""
+    return click.option(
+        "--material", "material_specs", multiple=True, metavar="SPEC",
+        help="Material override TARGET:key=value[,key=value] (repeatable). TARGET is leaf, bark "
+             "or a material name; keys reflectance, transmittance (leaf), albedo (bark), each a "
+             "number or r/g/b in [0, 1], e.g. leaf:reflectance=0.1,transmittance=0.05/0.12/0.02.")(f)
+
+
+def _material_value(text: str, spec: str) -> float | list[float]:
+    parts = text.split("/")
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        vals = []
+    if len(vals) not in (1, 3) or not all(0.0 <= v <= 1.0 for v in vals):  # also rejects NaN
+        raise SettingsError(f"--material {spec!r}: {text!r} must be a number or r/g/b triple in [0, 1]")
+    return vals[0] if len(vals) == 1 else vals
+
+
+def parse_material_specs(specs) -> dict[str, dict]:
+    """('leaf:transmittance=0', 'bark:albedo=0.3/0.2/0.1') -> LoadSettings.material_overrides
+    ({'leaf': {'transmittance': 0.0}, 'bark': {'albedo': [0.3, 0.2, 0.1]}}); later specs win."""
+    out: dict[str, dict] = {}
+    for spec in specs or ():
+        target, sep, body = str(spec).partition(":")
+        target = target.strip()
+        if not sep or not target or not body.strip():
+            raise SettingsError(f"--material {spec!r} is not TARGET:key=value[,key=value...]")
+        allowed = MATERIAL_KEYS.get(target, _NAMED_KEYS)
+        entry = out.setdefault(target, {})
+        for item in body.split(","):
+            key, eq, value = item.partition("=")
+            key = key.strip()
+            if not eq or not key:
+                raise SettingsError(f"--material {spec!r}: {item.strip()!r} is not key=value")
+            if key not in allowed:
+                raise SettingsError(f"--material {spec!r}: {target} takes {', '.join(allowed)}, not {key!r}")
+            entry[key] = _material_value(value.strip(), spec)
+    return out
+
+
+def merge_material_overrides(base: dict | None, extra: dict) -> dict:
+    """Per-target merge of two material_overrides mappings; ``extra``'s keys win."""
+    out = {k: dict(v) for k, v in (base or {}).items()}
+    for target, keys in extra.items():
+        out.setdefault(target, {}).update(keys)
+    return out
