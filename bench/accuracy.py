@@ -587,7 +587,7 @@ def preset_settings(plant, baseline: Setting) -> dict[str, Setting]:
 def run_bench(input_path: Path, report_dir: Path, quick: bool = False, knobs: list[str] | None = None,
               reference_samples: int | None = None, size: int = 256, views: int = 4,
               texels_base: int | None = None, backend: str = "opencl", plots: bool = True,
-              log=None) -> dict:
+              log=None, base: dict | None = None) -> dict:
     """The whole benchmark of one plant; returns the report dict (also written to disk)."""
     from pipeline.cleanup import cleanup_plant
     from pipeline.cluster import DEFAULT_EPSILON
@@ -622,6 +622,8 @@ def run_bench(input_path: Path, report_dir: Path, quick: bool = False, knobs: li
     baseline = Setting(int(plan.samples), int(plan.bands), int(plan.bounces) if plan.interreflection else 0,
                        bool(plan.two_sided), float(DEFAULT_EPSILON),
                        int(texels_base or TEXELS_BASE[mode]), False)
+    if base:
+        baseline = dataclasses.replace(baseline, **base)
     ref_samples = int(reference_samples or REFERENCE[mode])
     imaging = Imaging(plant, size, views)
     reference = load_or_make_reference(plant, plan, sha, ref_samples, imaging,
@@ -799,6 +801,29 @@ def markdown(report: dict) -> str:
     return "\n".join(L) + "\n"
 
 
+def parse_base(items) -> dict:
+    """['bounces=3', 'per_texel=true'] -> {'bounces': 3, 'per_texel': True} (Setting fields)."""
+    types = {f.name: f.type for f in dataclasses.fields(Setting)}
+    out = {}
+    for item in items or ():
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or key not in types:
+            raise SettingsError(f"--base {item!r}: use KNOB=VALUE with KNOB one of {', '.join(types)}")
+        try:
+            if types[key] in (bool, "bool"):
+                if raw.strip().lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(raw)
+                out[key] = raw.strip().lower() in ("true", "1")
+            elif types[key] in (float, "float"):
+                out[key] = float(raw)
+            else:
+                out[key] = int(raw)
+        except ValueError:
+            raise SettingsError(f"--base {item!r}: bad value for {key}") from None
+    return out
+
+
 def _parse_knobs(spec: str | None) -> list[str] | None:
     if not spec:
         return None
@@ -820,13 +845,15 @@ def _parse_knobs(spec: str | None) -> list[str] | None:
               help=f"Rays per point of the converged reference (default {REFERENCE['full']}, quick {REFERENCE['quick']}).")
 @click.option("--texels-base", type=int, default=None,
               help=f"Billboard texels of the baseline bake (default {TEXELS_BASE['full']}, quick {TEXELS_BASE['quick']}).")
+@click.option("--base", "base", multiple=True, metavar="KNOB=VALUE",
+              help="Override the baseline (repeatable), e.g. --base bounces=3 --base epsilon=0.01.")
 @click.option("--size", type=int, default=256, show_default=True, help="Image side in pixels.")
 @click.option("--views", type=int, default=4, show_default=True, help="Orbit views per lighting.")
 @click.option("--backend", type=click.Choice(["opencl", "embree"]), default="opencl", show_default=True)
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Also write the JSON here.")
 @click.option("--json", "as_json", is_flag=True, help="Print the JSON report instead of the table.")
-def cmd(input_path, report_dir, quick, knobs, reference_samples, texels_base, size, views, backend,
+def cmd(input_path, report_dir, quick, knobs, reference_samples, texels_base, base, size, views, backend,
         no_plots, json_out, as_json):
     """Sweep the accuracy knobs of a bake of INPUT: time, memory, size and error per setting."""
     knob_list = _parse_knobs(knobs)
@@ -839,7 +866,7 @@ def cmd(input_path, report_dir, quick, knobs, reference_samples, texels_base, si
     if not 1 <= views <= 16:
         raise SettingsError(f"--views {views} must be in 1..16")
     report = run_bench(Path(input_path), Path(report_dir), quick, knob_list, reference_samples, size,
-                       views, texels_base, backend, plots=not no_plots)
+                       views, texels_base, backend, plots=not no_plots, base=parse_base(base))
     if json_out:
         Path(json_out).parent.mkdir(parents=True, exist_ok=True)
         Path(json_out).write_text(json.dumps(_plain(report), indent=1))

@@ -18,7 +18,7 @@ def quick_report(tmp_path_factory):
     plant = write_example("broadleaf", root / "plant" / "tiny.obj", size=700)
     out = root / "report"
     args = [str(plant), "-o", str(out), "--quick", "--knobs", "samples,bands,two_sided",
-            "--reference-samples", "2048", "--size", "96", "--views", "2"]
+            "--reference-samples", "2048", "--size", "96", "--views", "2", "--base", "bounces=3"]
     res = CliRunner().invoke(cmd, args, catch_exceptions=False)
     assert res.exit_code == 0, res.output
     return out, json.loads((out / "report.json").read_text()), res.output, args
@@ -49,7 +49,8 @@ def test_transfer_error_falls_with_samples(quick_report):
     errs = [r["transfer_rel_rms"] for r in rows]
     assert [r["value"] for r in rows] == [64, 256, 1024]
     assert errs[0] > errs[1] > errs[2], errs
-    # Monte Carlo: 16x the rays should cut the error at least 2x (1/sqrt(N) would be 4x)
+    # baseline bounces = the reference's (3): only Monte Carlo error is left, and 16x the rays
+    # should cut it at least 2x (1/sqrt(N) would be 4x)
     assert errs[0] > 2 * errs[2], errs
 
 
