@@ -32,9 +32,9 @@ WEATHERS = ("clear", "hazy", "overcast")
 # Quality presets. Chosen from the accuracy/time Pareto front (docs/accuracy/, README "What
 # accuracy costs"); values are the defaults a plan starts from before plant and scene rules.
 QUALITY_PRESETS: dict[str, dict[str, Any]] = {
-    "draft": {"samples": 256, "bands": 2, "bounces": 0, "per_texel": False},
-    "default": {"samples": 1024, "bands": 3, "bounces": 0, "per_texel": False},
-    "high": {"samples": 4096, "bands": 4, "bounces": 2, "per_texel": True},
+    "draft": {"samples": 256, "bands": 2, "bounces": 1, "per_texel": False},
+    "default": {"samples": 1024, "bands": 3, "bounces": 1, "per_texel": False},
+    "high": {"samples": 4096, "bands": 5, "bounces": 2, "per_texel": True},
 }
 
 FORCEABLE = ("shadowing", "translucency", "interreflection", "bounces", "two_sided", "bands",

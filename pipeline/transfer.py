@@ -79,6 +79,11 @@ class TransferSettings:
     translucency: bool = True
     interreflection: bool = False
     bounces: int = 0
+    # Rays per point for each interreflection gather (None: samples // 8, at least 64). Indirect
+    # light is smooth and ~20-30 % of the total in green, so an eighth of the direct rays keeps
+    # its noise near the direct term's while a bounce costs ~15 % of the direct pass, not 100 %
+    # (pine, 1024 samples: +14 % with 128 gather rays, +122 % with 1024).
+    bounce_samples: int | None = None
     two_sided: bool = True
     seed: int = 0
     sampling: str = "stratified"
@@ -463,6 +468,15 @@ class RaySets:
         return int(both.sum()) * 2 * len(self.half) + int((~both).sum()) * len(self.full)
 
 
+def bounce_ray_sets(settings: TransferSettings) -> RaySets:
+    """The (smaller) sample sets of the interreflection gathers, from another seed so their
+    error is independent of the direct pass's."""
+    n = settings.bounce_samples
+    if n is None:
+        n = max(min(int(settings.samples), 64), int(settings.samples) // 8)
+    return ray_sets(replace(settings, samples=max(int(n), 1), seed=int(settings.seed) + 7919))
+
+
 def ray_sets(settings: TransferSettings) -> RaySets:
     n = int(settings.samples)
     return RaySets(sampling.local_sample_set(n, settings.seed, settings.sampling),
@@ -519,11 +533,12 @@ def _estimate(plant: Plant, scene: Scene, pts: SamplePoints, settings: TransferS
         t1 = time.perf_counter()
         faces = np.asarray(plant.faces, np.int64)
         vert = direct[: pts.n_vertices]
+        gather_dirs = bounce_ray_sets(settings)
         for bounce in range(nb):
             prev_v = fit_vertices(total, pts, faces).astype(np.float32)
-            ia, ib = backend.bounce(scene, lpos, frames, flags, pts.src, local_dirs, order,
+            ia, ib = backend.bounce(scene, lpos, frames, flags, pts.src, gather_dirs, order,
                                     settings, prev_v, K)
-            rays += local_dirs.rays(flags)
+            rays += gather_dirs.rays(flags)
             total = direct.copy()
             total[:, 0] += ia + r[:, :, None] * ib
             total[:, 1] += ib + r[:, :, None] * ia
@@ -642,12 +657,12 @@ def transfer_at_points(plant: Plant, points: np.ndarray, normals: np.ndarray,
             pc = np.concatenate([pc, np.zeros_like(pc)], axis=1)
         if prev.bands != settings.bands:
             raise SettingsError("vertex_transfer bands differ from settings")
-        local_dirs = ray_sets(settings)
+        gather_dirs = bounce_ray_sets(settings)
         frames = sampling.tangent_frames(pts.normal, settings.seed)
         order = _morton_order(scene.to_local(pts.pos))
         flags = point_flags(pts.back)
         ia, ib = _backend(settings).bounce(scene, scene.to_local(pts.pos).astype(np.float32), frames, flags,
-                                           pts.src, local_dirs, order, settings, pc, 3)
+                                           pts.src, gather_dirs, order, settings, pc, 3)
         r = pts.ratio
         values[:, 0] += ia + r[:, :, None] * ib
         values[:, 1] += ib + r[:, :, None] * ia
