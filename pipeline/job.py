@@ -26,6 +26,7 @@ from typing import Any, Callable
 
 from pipeline import __version__
 from pipeline.errors import InputError, PlantbakeError, SettingsError
+from pipeline.plan import QUALITY_PRESETS
 
 STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "export", "validate")
 
@@ -343,7 +344,10 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
             if progress else None
         tsettings = settings.stage_settings("transfer", plan=plan, progress=tprogress)
         transfer = run("transfer", transfer_mod.compute_transfer, plant, tsettings)
-        cloud = run("cluster", cluster_mod.cluster_plant, plant, settings.stage_settings("cluster"))
+        # the preset's error bound unless the job steers the cloud itself (epsilon or count)
+        steer = {} if {"epsilon", "billboards"} & set(settings.cluster) else \
+            {"epsilon": QUALITY_PRESETS[settings.quality]["epsilon"]}
+        cloud = run("cluster", cluster_mod.cluster_plant, plant, settings.stage_settings("cluster", **steer))
         bprogress = (lambda done, total: progress("bake", "progress", {"fraction": done / max(total, 1),
                                                                        "message": f"billboard {done}/{total}"})) \
             if progress else None

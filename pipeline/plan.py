@@ -29,12 +29,13 @@ from pipeline.model import EffectPlan, Plant
 
 WEATHERS = ("clear", "hazy", "overcast")
 
-# Quality presets. Chosen from the accuracy/time Pareto front (docs/accuracy/, README "What
-# accuracy costs"); values are the defaults a plan starts from before plant and scene rules.
+# Quality presets, chosen from the accuracy/time Pareto fronts (docs/accuracy/, README "What
+# accuracy costs"): the defaults a plan starts from before plant and scene rules. ``epsilon`` is
+# the billboard error bound the bake job gives the cluster stage (the largest image-error knob).
 QUALITY_PRESETS: dict[str, dict[str, Any]] = {
-    "draft": {"samples": 256, "bands": 2, "bounces": 1, "per_texel": False},
-    "default": {"samples": 1024, "bands": 3, "bounces": 1, "per_texel": False},
-    "high": {"samples": 4096, "bands": 5, "bounces": 2, "per_texel": True},
+    "draft": {"samples": 256, "bands": 2, "bounces": 1, "per_texel": False, "epsilon": 0.04},
+    "default": {"samples": 1024, "bands": 3, "bounces": 1, "per_texel": False, "epsilon": 0.02},
+    "high": {"samples": 4096, "bands": 5, "bounces": 2, "per_texel": True, "epsilon": 0.01},
 }
 
 FORCEABLE = ("shadowing", "translucency", "interreflection", "bounces", "two_sided", "bands",

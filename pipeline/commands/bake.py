@@ -68,7 +68,7 @@ def _parse_effects(value: str | None) -> dict:
 @click.option("--name", default=None, help="Asset name (default: the input's file stem).")
 @click.option("--epsilon", type=float, default=None,
               help="Billboard-cloud error bound as a fraction of the plant's diameter "
-                   "(Decoret's epsilon; default 0.02).")
+                   "(Decoret's epsilon; default: the quality preset's, 0.04 draft, 0.02 default, 0.01 high).")
 @click.option("--billboards", type=int, default=None,
               help="Billboard count instead of an error bound.")
 @click.option("--effects", default=None, metavar="LIST",
