@@ -28,8 +28,9 @@ Atlas texels outside every cell get the mean of the cells' values (never sampled
 
 Texel density: ``texels_per_meter``; or ``texels_per_diameter`` (texels across the plant's
 bounding-box diagonal); or, by default, the density that gives the billboards ``target_texels``
-texels in total (2**21, about 1.4K x 1.4K, so a typical tree lands in one 2K x 2K atlas with its
-gutters).
+texels in total (2**20, about 1K x 1K, so a typical tree lands in one 1K-2K atlas with its
+gutters; the accuracy reports show 2**17 -> 2**21 changing image error by < 0.01 FLIP at 256 px
+while the asset grows ~9x, and the SH atlases dominate the asset size).
 """
 from __future__ import annotations
 
@@ -63,7 +64,7 @@ class BakeSettings:
     """Settings of the texture bake (see the module docstring for what each rule does).
 
     texels_per_meter / texels_per_diameter / target_texels: texel density (first one given wins;
-        giving both densities is an error). Default: ``target_texels`` = 2**21 billboard texels.
+        giving both densities is an error). Default: ``target_texels`` = 2**20 billboard texels.
     max_atlas_size: largest atlas side (power of two); more atlases when one is not enough.
     min_texels / max_texels: clamp of a billboard rectangle's side in texels.
     supersample: samples per texel per axis for coverage and colour (4 -> 16 samples).
@@ -78,7 +79,7 @@ class BakeSettings:
 
     texels_per_meter: float | None = None
     texels_per_diameter: float | None = None
-    target_texels: int = 1 << 21
+    target_texels: int = 1 << 20
     max_atlas_size: int = 4096
     min_texels: int = 8
     max_texels: int = 2048
