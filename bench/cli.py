@@ -1,9 +1,9 @@
 """``plantbake bench NAME``: lazily composed benchmark commands (one module per benchmark)."""
 from __future__ import annotations
 
-import importlib
-
 import click
+
+from pipeline.cli import LazyGroup
 
 BENCHMARKS: dict[str, str] = {
     "transfer": "bench.transfer:cmd",
@@ -16,23 +16,9 @@ BENCHMARKS: dict[str, str] = {
 }
 
 
-class _LazyBench(click.Group):
-    def list_commands(self, ctx):
-        return sorted(BENCHMARKS)
-
-    def get_command(self, ctx, name):
-        target = BENCHMARKS.get(name)
-        if target is None:
-            return None
-        module, attr = target.split(":")
-        try:
-            return getattr(importlib.import_module(module), attr)
-        except (ImportError, AttributeError) as exc:
-            @click.command(name=name, help=f"(unavailable: {exc})")
-            def unavailable():
-                raise click.ClickException(f"benchmark '{name}' is unavailable: {exc}")
-
-            return unavailable
+class _LazyBench(LazyGroup):
+    table = BENCHMARKS
+    kind = "benchmark"
 
 
 @click.group(cls=_LazyBench, name="bench")

@@ -32,20 +32,28 @@ COMMANDS: dict[str, str] = {
 
 
 class LazyGroup(click.Group):
+    """A click group whose commands are imported on first use from a {name: "module:attr"}
+    table; a command whose module cannot be imported shows up as unavailable, with the reason."""
+
+    table: dict[str, str] = COMMANDS
+    kind = "command"
+
     def list_commands(self, ctx):
-        return sorted(COMMANDS)
+        return sorted(self.table)
 
     def get_command(self, ctx, name):
-        target = COMMANDS.get(name)
+        target = self.table.get(name)
         if target is None:
             return None
         module, attr = target.split(":")
         try:
             return getattr(importlib.import_module(module), attr)
-        except (ImportError, AttributeError) as exc:  # command not built yet / broken install
+        except (ImportError, AttributeError) as exc:  # not built yet / broken install
+            kind = self.kind
+
             @click.command(name=name, help=f"(unavailable: {exc})")
             def unavailable():
-                raise click.ClickException(f"command '{name}' is unavailable: {exc}")
+                raise click.ClickException(f"{kind} '{name}' is unavailable: {exc}")
 
             return unavailable
 
