@@ -16,7 +16,8 @@ from renderer.material_override import apply_material_overrides, remix_ratio
 
 pytest.importorskip("pipeline.cleanup")
 
-FAST = ["--quality", "draft", "--samples", "32", "--bands", "3"]
+# no bounces: the render-time remix holds only for transfer without interreflection
+FAST = ["--quality", "draft", "--samples", "32", "--bands", "3", "--bounces", "0"]
 
 
 def run(*args):
