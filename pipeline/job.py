@@ -52,7 +52,7 @@ class JobSettings:
     load/cleanup/transfer/cluster/bake/export: keyword overrides of each stage's settings
     dataclass (unknown keys are an error; ``bake --material`` writes
     ``load.material_overrides``, so leaf/bark optics travel in the JSON and the manifest); name: asset name (default: the input's stem);
-    contact_sheet: also write a contact sheet image when the renderer is available.
+    contact_sheet: also write contact_sheet.png: the atlases per mip level (colour, alpha, SH).
     """
 
     quality: str = "default"
@@ -383,7 +383,11 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         from pipeline.export import update_manifest
 
         if settings.contact_sheet:
-            _contact_sheet(tmp, usda, warnings)
+            from pipeline.contact_sheet import write_contact_sheet
+
+            # the atlas per mip level: colour, alpha, SH bands (a render comparison of the two
+            # levels of detail is `plantbake compare`'s picture: pipeline never imports renderer)
+            write_contact_sheet(baked, tmp / "contact_sheet.png")
         manifest = update_manifest(tmp, stages=stages, seconds_total=total,
                                    peak_rss_mb=max(c.peak_rss_mb for c in costs.values()),
                                    validation=problems, warnings=warnings)
@@ -433,12 +437,3 @@ def _publish(tmp: Path, final: Path) -> None:
         raise
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
-
-
-def _contact_sheet(asset_dir: Path, usda: Path, warnings: list[str]) -> None:
-    try:
-        from renderer.contact_sheet import contact_sheet  # written by the renderer's engineer
-    except ImportError:
-        warnings.append("contact sheet skipped: renderer.contact_sheet is not available")
-        return
-    contact_sheet(usda, asset_dir / "contact_sheet.png")

@@ -79,3 +79,18 @@ def test_absurd_flags_exit_2(example, tmp_path, args):
 def test_help():
     r = run("bake", "--help")
     assert r.returncode == 0 and "--epsilon" in r.stdout and "--contact-sheet" in r.stdout
+
+
+def test_contact_sheet_shows_the_atlas_levels(example, tmp_path):
+    """--contact-sheet writes the atlas per mip level (one row a level) beside the asset."""
+    from PIL import Image
+
+    obj, settings = example
+    r = run("bake", obj, "-o", tmp_path / "out", *FAST, "--settings", settings, "--contact-sheet")
+    assert r.returncode == 0, r.stderr
+    sheet = tmp_path / "out" / "tuft" / "contact_sheet.png"
+    img = Image.open(sheet)
+    manifest = json.loads((tmp_path / "out" / "tuft" / "manifest.json").read_text())
+    # one row per mip level (>= 3 levels of 192-px thumbnails), columns colour, alpha, SH bands
+    assert img.height >= 3 * 192 and img.width >= 4 * 192
+    assert not manifest["warnings"] or all("contact" not in w for w in manifest["warnings"])
