@@ -269,6 +269,19 @@ def _finish(raw: RawMesh, path: Path, settings: LoadSettings) -> Plant:
     return plant
 
 
+def apply_optical_overrides(m: Material, ov: dict) -> Material:
+    """Set reflectance (or bark albedo) and transmittance of ``m`` in place from an override
+    mapping ({"reflectance": x | [r, g, b], "albedo": ..., "transmittance": ...}); the rest of
+    the mapping is left to the caller. Shared by the loader and the renderer's --material."""
+    if "reflectance" in ov:
+        m.reflectance = _vec(ov["reflectance"], 3, "reflectance")
+    if "albedo" in ov:
+        m.reflectance = _vec(ov["albedo"], 3, "albedo")
+    if "transmittance" in ov:
+        m.transmittance = _vec(ov["transmittance"], 3, "transmittance")
+    return m
+
+
 def _vec(value, n: int, what: str) -> np.ndarray:
     a = np.asarray(value, np.float32).ravel()
     if a.size == 1:
@@ -301,12 +314,7 @@ def _decide_material(m: Material, side_known: bool, settings: LoadSettings) -> M
         m.reflectance = np.array(DEFAULT_BARK_ALBEDO, np.float32)
         m.transmittance = np.zeros(3, np.float32)
     for ov in (settings.material_overrides.get(role, {}), per_name):
-        if "reflectance" in ov:
-            m.reflectance = _vec(ov["reflectance"], 3, "reflectance")
-        if "albedo" in ov:
-            m.reflectance = _vec(ov["albedo"], 3, "albedo")
-        if "transmittance" in ov:
-            m.transmittance = _vec(ov["transmittance"], 3, "transmittance")
+        apply_optical_overrides(m, ov)
         if "base_color" in ov:
             m.base_color = _vec(ov["base_color"], 4, "base_color")
         if "alpha_mode" in ov:

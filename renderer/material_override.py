@@ -53,7 +53,7 @@ def remix_ratio(front: np.ndarray, back: np.ndarray, r_old, r_new) -> tuple[np.n
 def overridden_material(m: Material, overrides: dict[str, dict[str, Any]]) -> Material:
     """A copy of ``m`` with the role-wide, then per-name reflectance/transmittance/albedo
     overrides applied (same rules as pipeline.load)."""
-    from pipeline.load import _vec
+    from pipeline.load import apply_optical_overrides
 
     out = dataclasses.replace(m, reflectance=np.array(m.reflectance, np.float32),
                               transmittance=np.array(m.transmittance, np.float32),
@@ -63,12 +63,7 @@ def overridden_material(m: Material, overrides: dict[str, dict[str, Any]]) -> Ma
         if unknown:
             raise SettingsError(f"material override {m.name!r}: cannot change {sorted(unknown)} at render time; "
                                 f"{_REBAKE}")
-        if "reflectance" in ov:
-            out.reflectance = _vec(ov["reflectance"], 3, "reflectance")
-        if "albedo" in ov:
-            out.reflectance = _vec(ov["albedo"], 3, "albedo")
-        if "transmittance" in ov:
-            out.transmittance = _vec(ov["transmittance"], 3, "transmittance")
+        apply_optical_overrides(out, ov)
     if np.any(out.reflectance + out.transmittance > 1.0):
         raise SettingsError(f"material {m.name!r}: reflectance + transmittance exceeds 1")
     return out
