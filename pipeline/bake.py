@@ -88,6 +88,11 @@ class BakeSettings:
     full_chain: bool = True
     alpha_cutoff: float = 0.5
     per_texel: bool = False
+    # 2: the SH chains start at the colour's level 1 (half resolution). SH transfer is smooth
+    # (low-frequency light) while colour carries leaf edges, and the SH atlases (2 sides x K*C
+    # half channels) are most of an asset's bytes: half resolution cuts them 4x. The gutter
+    # and the mips are the colour's, so the same (u, v) samples both.
+    sh_scale: int = 1
     transfer_settings: Any = None
     back_color: Literal["auto", "always", "never"] = "auto"
     max_fragments: int = 1 << 21
@@ -113,6 +118,8 @@ class BakeSettings:
                 bad(f"{name} must be a positive number, got {v}")
         if self.texels_per_meter is not None and self.texels_per_diameter is not None:
             bad("give texels_per_meter or texels_per_diameter, not both")
+        if self.sh_scale not in (1, 2):
+            bad(f"sh_scale must be 1 (full) or 2 (half resolution), got {self.sh_scale}")
         if not (1 <= int(self.target_texels) <= 1 << 28):
             bad(f"target_texels must be in 1..2**28, got {self.target_texels}")
         m = int(self.max_atlas_size)
@@ -483,7 +490,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         color_back = None
         if keep_back:
             color_back = [np.concatenate([linear_to_srgb(c[..., 3:6]), al[..., None]], -1) for c, al in zip(rgb, alpha)]
-        sh = [lv["img"][f"sh{v}"] for v in range(S)]
+        drop = 1 if settings.sh_scale == 2 and len(lv["img"]["sh0"]) > 1 else 0
+        sh = [lv["img"][f"sh{v}"][drop:] for v in range(S)]
         del lv["img"]
         atlases.append(Atlas(color=color, sh=sh, coverage_threshold=cutoff, color_back=color_back))
         t0 = timer.add("encode", t0)

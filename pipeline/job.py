@@ -356,7 +356,8 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
             lambda frac, msg: progress("bake", "progress", {"fraction": frac, "message": f"per-texel transfer: {msg}"}))
             if progress else None) if dataclasses.is_dataclass(tsettings) else tsettings
         baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud,
-                    settings.stage_settings("bake", plan=plan, transfer_settings=btransfer),
+                    settings.stage_settings("bake", plan=plan, transfer_settings=btransfer,
+                                            sh_scale=2),  # SH at half resolution (model.Atlas)
                     progress=bprogress)
         warnings = list(map(str, plant.warnings))
         for art in (transfer, cloud, baked):

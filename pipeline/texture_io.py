@@ -218,7 +218,9 @@ def read_atlas(paths: dict) -> Atlas:
         if key not in paths:
             break
         chain, _ = read_levels(paths[key])
-        if len(chain) != len(color) or chain[0].shape[:2] != color[0].shape[:2]:
+        # the SH chain is the colour's from level 0 (full) or level 1 (half resolution) on
+        drop = len(color) - len(chain)
+        if drop not in (0, 1) or chain[0].shape[:2] != color[drop].shape[:2]:
             raise InputError(f"{key} levels do not match the colour texture's", paths[key])
         sh.append(chain)
     threshold = float(meta.get("plantbake:coverageThreshold", 0.5))
