@@ -19,7 +19,7 @@ from pathlib import Path
 
 import click
 
-from bench.transfer import SHARED, load
+from bench.transfer import load, plant_paths
 
 # effect -> (settings with the effect on, the same settings with it off)
 EFFECTS = {
@@ -66,11 +66,7 @@ def cmd(plants, samples, bands, repeats, backend, json_out):
     report = {"samples": samples, "bands": bands, "backend": backend, "repeats": repeats,
               "plants": {}}
     rows = []
-    for name in [p.strip() for p in plants.split(",") if p.strip()]:
-        path = Path(name) if Path(name).exists() else SHARED / name
-        if not path.exists():
-            click.echo(f"skip {name}: not found", err=True)
-            continue
+    for name, path in plant_paths(plants):
         plant = load(path)
         compute_transfer(plant, TransferSettings(samples=4, bands=bands, backend=backend))  # warm
         res = {}

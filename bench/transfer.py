@@ -26,6 +26,19 @@ SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "plants"
 DEFAULT_PLANTS = ["pine_medium.obj", "sapling_weeping_willow.glb"]
 
 
+def plant_paths(spec: str) -> list[tuple[str, Path]]:
+    """Comma-separated plant names or paths -> (name, path), names looked up in ../shared/plants;
+    missing ones are reported on stderr and left out."""
+    out = []
+    for name in [p.strip() for p in spec.split(",") if p.strip()]:
+        path = Path(name) if Path(name).exists() else SHARED / name
+        if path.exists():
+            out.append((name, path))
+        else:
+            click.echo(f"skip {name}: not found", err=True)
+    return out
+
+
 def load(path):
     from pipeline.load import load_plant
 
@@ -119,11 +132,7 @@ def cmd(plants, samples, points, whole, whole_samples, scaling, json_out):
                           "device": opencl.device_name(), "load_1min_start": os.getloadavg()[0]},
               "plants": {}, "scaling": {}}
     rows = []
-    for name in [p.strip() for p in plants.split(",") if p.strip()]:
-        path = Path(name) if Path(name).exists() else SHARED / name
-        if not path.exists():
-            click.echo(f"skip {name}: not found", err=True)
-            continue
+    for name, path in plant_paths(plants):
         click.echo(f"{name}: loading", err=True)
         plant = load(path)
         sc, o, d = ray_set(plant, samples, points)

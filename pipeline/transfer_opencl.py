@@ -171,6 +171,13 @@ class _RaySettings:
     shadowing = True
 
 
+def _float4(v: np.ndarray) -> np.ndarray:
+    """(N, 3) -> (N, 4) float32, w = 0: the kernels read rays as float4."""
+    out = np.zeros((len(v), 4), np.float32)
+    out[:, :3] = v
+    return out
+
+
 def occlusion_rays(scene, origins, dirs, settings=None, local_size=64):
     """(N,) bool occluded for explicit local-frame rays (benchmarks, cross-checks)."""
     import pyopencl as cl
@@ -178,10 +185,7 @@ def occlusion_rays(scene, origins, dirs, settings=None, local_size=64):
     _, queue = opencl.context_queue()
     knl = _kernel("occlusion_rays", scene, settings or _RaySettings, False)
     n = len(origins)
-    o4 = np.zeros((n, 4), np.float32)
-    o4[:, :3] = origins
-    d4 = np.zeros((n, 4), np.float32)
-    d4[:, :3] = dirs
+    o4, d4 = _float4(origins), _float4(dirs)
     out = opencl.empty(n)
     obuf, dbuf = opencl.to_device(o4), opencl.to_device(d4)  # keep references alive while queued
     knl.set_args(*scene_args(scene), obuf, dbuf, np.int32(n), np.float32(1.0e4), out)
@@ -199,10 +203,7 @@ def closest_rays(scene, origins, dirs, settings=None, local_size=64):
     _, queue = opencl.context_queue()
     knl = _kernel("closest_rays", scene, settings or _RaySettings, False)
     n = len(origins)
-    o4 = np.zeros((n, 4), np.float32)
-    o4[:, :3] = origins
-    d4 = np.zeros((n, 4), np.float32)
-    d4[:, :3] = dirs
+    o4, d4 = _float4(origins), _float4(dirs)
     prim, tuv = opencl.empty(4 * n), opencl.empty(16 * n)
     obuf, dbuf = opencl.to_device(o4), opencl.to_device(d4)
     knl.set_args(*scene_args(scene), obuf, dbuf, np.int32(n), np.float32(1.0e4), prim, tuv)
