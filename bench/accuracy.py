@@ -318,7 +318,7 @@ def _empty_cloud_baked(transfer):
 
 
 def reference_settings(plan, samples: int):
-    from pipeline.transfer import TransferSettings
+    from pipeline.transfer.stage import TransferSettings
 
     return TransferSettings.from_plan(plan, samples=int(samples), bands=REFERENCE_BANDS,
                                       bounces=REFERENCE_BOUNCES, interreflection=True,
@@ -329,7 +329,7 @@ def load_or_make_reference(plant, plan, sha: str, samples: int, imaging: Imaging
                            log) -> dict:
     """Reference transfer (per vertex and at surface points) and images, cached as .npz."""
     from pipeline.model import Transfer
-    from pipeline.transfer import compute_transfer, transfer_at_points
+    from pipeline.transfer.stage import compute_transfer, transfer_at_points
     from renderer.scene import prototype_from_artifacts
 
     ts = reference_settings(plan, samples)
@@ -385,7 +385,7 @@ def translucent_card(bands_list=(2, 3, 4, 5), ref_bands: int = 8, samples: int =
     (max(0,cos) + r max(0,-cos)) / pi, and the front response at normal vs grazing light."""
     from pipeline import sh
     from pipeline.model import DEFAULT_LEAF_REFLECTANCE, DEFAULT_LEAF_TRANSMITTANCE, Material, Plant
-    from pipeline.transfer import TransferSettings, compute_transfer
+    from pipeline.transfer.stage import TransferSettings, compute_transfer
 
     rho = np.array(DEFAULT_LEAF_REFLECTANCE, np.float32)
     tau = np.array(DEFAULT_LEAF_TRANSMITTANCE, np.float32)
@@ -469,12 +469,12 @@ class Bench:
         self.used[np.unique(plant.faces)] = True
 
     def plan(self, s: Setting):
-        from pipeline.plan import make_plan
+        from pipeline.plan.effects import make_plan
 
         return make_plan(self.plant, None, "default", s.force())
 
     def transfer(self, s: Setting):
-        from pipeline.transfer import TransferSettings, compute_transfer
+        from pipeline.transfer.stage import TransferSettings, compute_transfer
 
         k = s.transfer_key()
         if k not in self.transfers:
@@ -485,7 +485,7 @@ class Bench:
         return (*self.transfers[k], True)
 
     def cloud(self, s: Setting):
-        from pipeline.cluster import ClusterSettings, cluster_plant
+        from pipeline.cluster.stage import ClusterSettings, cluster_plant
 
         if s.epsilon not in self.clouds:
             cl, secs, mb = timed(self.meter, cluster_plant, self.plant, ClusterSettings(epsilon=s.epsilon))
@@ -496,9 +496,9 @@ class Bench:
     def run(self, s: Setting) -> dict:
         if s.key() in self.rows:
             return self.rows[s.key()]
-        from pipeline.bake import BakeSettings, bake_textures
-        from pipeline.export import ExportSettings, export_asset
-        from pipeline.transfer import transfer_at_points
+        from pipeline.bake.stage import BakeSettings, bake_textures
+        from pipeline.export.usd_asset import ExportSettings, export_asset
+        from pipeline.transfer.stage import transfer_at_points
         from renderer.scene import prototype_from_artifacts
 
         load0 = os.getloadavg()[0]
@@ -572,9 +572,9 @@ def pareto_front(points: list[tuple[float, float]]) -> list[int]:
 
 
 def preset_settings(plant, baseline: Setting) -> dict[str, Setting]:
-    """The quality presets of pipeline.plan as sweep settings (the plan's rules applied: e.g.
+    """The quality presets of pipeline.plan.effects as sweep settings (the plan's rules applied: e.g.
     translucent leaves get >= 3 bands; per_texel as the preset says)."""
-    from pipeline.plan import QUALITY_PRESETS, make_plan
+    from pipeline.plan.effects import QUALITY_PRESETS, make_plan
 
     out = {}
     for name, preset in QUALITY_PRESETS.items():
@@ -589,11 +589,11 @@ def run_bench(input_path: Path, report_dir: Path, quick: bool = False, knobs: li
               texels_base: int | None = None, backend: str = "opencl", plots: bool = True,
               log=None, base: dict | None = None) -> dict:
     """The whole benchmark of one plant; returns the report dict (also written to disk)."""
-    from pipeline.cleanup import cleanup_plant
-    from pipeline.cluster import DEFAULT_EPSILON
-    from pipeline.export import file_sha256
-    from pipeline.load import load_plant
-    from pipeline.plan import QUALITY_PRESETS, make_plan
+    from pipeline.cleanup.meshlab import cleanup_plant
+    from pipeline.cluster.stage import DEFAULT_EPSILON
+    from pipeline.export.usd_asset import file_sha256
+    from pipeline.load.dispatch import load_plant
+    from pipeline.plan.effects import QUALITY_PRESETS, make_plan
 
     log = log or (lambda m: click.echo(m, err=True))
     mode = "quick" if quick else "full"

@@ -1,7 +1,7 @@
 """``plantbake bench bake``: per-stage seconds and peak memory of ``plantbake bake`` at one quality
 (default: 'default') for every plant in ../shared/plants and a generated 500k-triangle plant.
 
-Each plant is baked by a fresh ``plantbake bake`` process (``python -m pipeline.cli``), so its
+Each plant is baked by a fresh ``plantbake bake`` process (``python -m pipeline.cli.main``), so its
 peak memory is its own: the figure is that process's ru_maxrss (os.wait4), beside the
 per-stage peaks the job records in the manifest (VmHWM with a reset per stage). Prints a table,
 writes JSON (--json-out) and the Markdown report (--doc, default docs/benchmarks-bake.md).
@@ -134,7 +134,7 @@ def cmd(plants_dir, only, generated_size, generated_kind, quality, timeout, json
         work = Path(keep) if keep else Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
         if generated_size > 0:
-            from pipeline.examples import write_example
+            from pipeline.examples.generate import write_example
 
             gen = work / "inputs" / f"generated_{generated_kind}_{generated_size // 1000}k.glb"
             gen.parent.mkdir(parents=True, exist_ok=True)

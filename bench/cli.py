@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from pipeline.cli import LazyGroup
+from pipeline.cli.main import LazyGroup
 
 BENCHMARKS: dict[str, str] = {
     "transfer": "bench.transfer:cmd",

@@ -27,7 +27,7 @@ ANCHORS = {
 
 
 def _run(plant, eps, method, bark="auto"):
-    from pipeline.cluster import ClusterSettings, cluster_plant
+    from pipeline.cluster.stage import ClusterSettings, cluster_plant
 
     t0, c0 = time.perf_counter(), time.process_time()
     cloud = cluster_plant(plant, ClusterSettings(epsilon=eps, method=method, bark=bark))
@@ -52,7 +52,7 @@ def _run(plant, eps, method, bark="auto"):
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Write results as JSON.")
 def cmd(plants, epsilons, methods, sizes, kmeans_max_elements, json_out):
     """Billboard count, error and time: greedy vs kmeans on real plants, and growth with faces."""
-    from pipeline.commands.cluster import load_clean
+    from pipeline.cli.cluster import load_clean
 
     eps_list = [float(e) for e in epsilons.split(",") if e]
     method_list = [m for m in methods.split(",") if m]
@@ -80,7 +80,7 @@ def cmd(plants, epsilons, methods, sizes, kmeans_max_elements, json_out):
             rows.append(row)
 
     growth = []
-    from pipeline.examples import generate_plant
+    from pipeline.examples.generate import generate_plant
 
     for size in [int(s) for s in sizes.split(",") if s]:
         plant = generate_plant("broadleaf", seed=0, size=size)

@@ -41,7 +41,7 @@ def _own_work(effect: str, stats: dict, rays_off_baseline: int | None = None) ->
 
 
 def _time(plant, settings, repeats):
-    from pipeline.transfer import compute_transfer
+    from pipeline.transfer.stage import compute_transfer
 
     best, tr = None, None
     for _ in range(repeats):
@@ -61,7 +61,7 @@ def _time(plant, settings, repeats):
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
 def cmd(plants, samples, bands, repeats, backend, json_out):
     """Transfer seconds with each effect on and off, and what a switched-off effect still costs."""
-    from pipeline.transfer import TransferSettings, compute_transfer
+    from pipeline.transfer.stage import TransferSettings, compute_transfer
 
     report = {"samples": samples, "bands": bands, "backend": backend, "repeats": repeats,
               "plants": {}}

@@ -99,7 +99,7 @@ def _queued_noop(target: str, lib: Path, out: Path, in_process: bool) -> dict:
 
 def _plants_per_hour(tmp: Path, n: int, size: int, settings: dict, concurrency: int) -> dict:
     try:
-        from pipeline.examples import write_example
+        from pipeline.examples.generate import write_example
         from pipeline.job import bake_asset
     except ImportError as exc:
         return {"unavailable": str(exc)}

@@ -40,11 +40,11 @@ def plant_paths(spec: str) -> list[tuple[str, Path]]:
 
 
 def load(path):
-    from pipeline.load import load_plant
+    from pipeline.load.dispatch import load_plant
 
     plant = load_plant(path)
     try:
-        from pipeline.cleanup import cleanup_plant
+        from pipeline.cleanup.meshlab import cleanup_plant
 
         plant = cleanup_plant(plant)
     except ImportError:
@@ -54,7 +54,9 @@ def load(path):
 
 def ray_set(plant, samples, max_points, seed=0):
     """Scene + (origins, dirs) in the local frame: the transfer's rays at a subset of points."""
-    from pipeline import sampling, transfer, transfer_embree
+    from pipeline.transfer import sampling
+    from pipeline.transfer import stage as transfer
+    from pipeline.transfer.backends import embree as transfer_embree
 
     st = transfer.TransferSettings(samples=samples, seed=seed)
     sc = transfer.prepare_scene(plant, st)
@@ -70,7 +72,8 @@ def ray_set(plant, samples, max_points, seed=0):
 
 def time_rays(sc, o, d, alpha: bool, repeats: int = 3):
     """Same rays through both backends, interleaved ``repeats`` times; best of each."""
-    from pipeline import transfer_embree, transfer_opencl
+    from pipeline.transfer.backends import embree as transfer_embree
+    from pipeline.transfer.backends import opencl as transfer_opencl
 
     had = bool(getattr(sc, "_has_alpha", sc.any_alpha))
     sc.any_alpha = alpha and had
@@ -96,7 +99,7 @@ def time_rays(sc, o, d, alpha: bool, repeats: int = 3):
 
 
 def whole_transfer(plant, backend, samples, bands=3):
-    from pipeline.transfer import TransferSettings, compute_transfer
+    from pipeline.transfer.stage import TransferSettings, compute_transfer
 
     t0 = time.perf_counter()
     load0 = os.getloadavg()[0]
@@ -125,7 +128,7 @@ def peak_rss_mb():
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
 def cmd(plants, samples, points, whole, whole_samples, scaling, json_out):
     """OpenCL vs Embree on the same rays (alpha-tested and opaque), both using 2 cores."""
-    from pipeline import opencl
+    from pipeline.transfer.backends import opencl_runtime as opencl
 
     os.environ.setdefault("OMP_NUM_THREADS", "2")
     report = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
@@ -155,7 +158,7 @@ def cmd(plants, samples, points, whole, whole_samples, scaling, json_out):
                              e["ratio_cpu"], e["load_1min"]))
     if scaling:
         try:
-            from pipeline.examples import generate_plant
+            from pipeline.examples.generate import generate_plant
         except ImportError:
             generate_plant = None
         if generate_plant is not None:

@@ -375,9 +375,9 @@ class Worker:
             import importlib
 
             # imports only: no OpenCL context or thread may exist in the slot before a fork
-            for module in ("pipeline.job", "pipeline.load", "pipeline.cleanup", "pipeline.plan",
-                           "pipeline.transfer", "pipeline.cluster", "pipeline.bake",
-                           "pipeline.export"):
+            for module in ("pipeline.job", "pipeline.load.dispatch", "pipeline.cleanup.meshlab", "pipeline.plan.effects",
+                           "pipeline.transfer.stage", "pipeline.cluster.stage", "pipeline.bake.stage",
+                           "pipeline.export.usd_asset"):
                 try:
                     importlib.import_module(module)
                 except ImportError:

@@ -26,18 +26,18 @@ from typing import Any, Callable
 
 from pipeline import __version__
 from pipeline.errors import InputError, PlantbakeError, SettingsError
-from pipeline.plan import QUALITY_PRESETS
+from pipeline.plan.effects import QUALITY_PRESETS
 
 STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "export", "validate")
 
 # stage name -> (module, settings class); instantiated from the JobSettings dicts at run time
 _STAGE_SETTINGS = {
-    "load": ("pipeline.load", "LoadSettings"),
-    "cleanup": ("pipeline.cleanup", "CleanupSettings"),
-    "transfer": ("pipeline.transfer", "TransferSettings"),
-    "cluster": ("pipeline.cluster", "ClusterSettings"),
-    "bake": ("pipeline.bake", "BakeSettings"),
-    "export": ("pipeline.export", "ExportSettings"),
+    "load": ("pipeline.load.dispatch", "LoadSettings"),
+    "cleanup": ("pipeline.cleanup.meshlab", "CleanupSettings"),
+    "transfer": ("pipeline.transfer.stage", "TransferSettings"),
+    "cluster": ("pipeline.cluster.stage", "ClusterSettings"),
+    "bake": ("pipeline.bake.stage", "BakeSettings"),
+    "export": ("pipeline.export.usd_asset", "ExportSettings"),
 }
 
 Progress = Callable[[str, str, dict], None]  # (stage, 'start' | 'progress' | 'done', info)
@@ -71,7 +71,7 @@ class JobSettings:
         self.validate()
 
     def validate(self) -> None:
-        from pipeline.plan import FORCEABLE, QUALITY_PRESETS
+        from pipeline.plan.effects import FORCEABLE, QUALITY_PRESETS
 
         if self.quality not in QUALITY_PRESETS:
             raise SettingsError(f"unknown quality '{self.quality}' (use {', '.join(QUALITY_PRESETS)})")
@@ -294,8 +294,8 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
     if outdir.exists() and not outdir.is_dir():
         raise InputError("output path exists and is not a folder", outdir)
 
-    from pipeline.export import ExportSettings, asset_name, export_asset, file_sha256
-    from pipeline.plan import DEFAULT_PROFILE, load_scene_profile
+    from pipeline.export.usd_asset import ExportSettings, asset_name, export_asset, file_sha256
+    from pipeline.plan.effects import DEFAULT_PROFILE, load_scene_profile
 
     profile = load_scene_profile(settings.scene) if settings.scene else DEFAULT_PROFILE
     name = settings.name or input_path.stem
@@ -325,12 +325,12 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
     _sweep_stale(outdir, name)
     tmp = outdir / f".tmp-{name}-{os.getpid()}-{secrets.token_hex(4)}"
     try:
-        from pipeline import bake as bake_mod
-        from pipeline import cleanup as cleanup_mod
-        from pipeline import cluster as cluster_mod
-        from pipeline import load as load_mod
-        from pipeline import transfer as transfer_mod
-        from pipeline.plan import make_plan
+        from pipeline.bake import stage as bake_mod
+        from pipeline.cleanup import meshlab as cleanup_mod
+        from pipeline.cluster import stage as cluster_mod
+        from pipeline.load import dispatch as load_mod
+        from pipeline.transfer import stage as transfer_mod
+        from pipeline.plan.effects import make_plan
 
         sha = file_sha256(input_path)
         plant = run("load", load_mod.load_plant, input_path, settings.stage_settings("load"))
@@ -375,16 +375,16 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
             esettings.name = name
         esettings.manifest_extra = {**extra, **(esettings.manifest_extra or {})}
         usda = run("export", export_asset, plant, transfer, cloud, baked, plan, esettings, tmp)
-        from pipeline.export import validate_asset
+        from pipeline.export.usd_asset import validate_asset
 
         problems = run("validate", validate_asset, usda)
         warnings += [f"validation: {p}" for p in problems]
         stages = {k: dataclasses.asdict(v) for k, v in costs.items()}
         total = round(time.perf_counter() - t_all, 3)
-        from pipeline.export import update_manifest
+        from pipeline.export.usd_asset import update_manifest
 
         if settings.contact_sheet:
-            from pipeline.contact_sheet import write_contact_sheet
+            from pipeline.bake.contact_sheet import write_contact_sheet
 
             # the atlas per mip level: colour, alpha, SH bands (a render comparison of the two
             # levels of detail is `plantbake compare`'s picture: pipeline never imports renderer)

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from pipeline.commands.options import material_option, parse_material_specs
+from pipeline.cli.options import material_option, parse_material_specs
 from pipeline.errors import SettingsError
 
 

@@ -52,8 +52,8 @@ def remix_ratio(front: np.ndarray, back: np.ndarray, r_old, r_new) -> tuple[np.n
 
 def overridden_material(m: Material, overrides: dict[str, dict[str, Any]]) -> Material:
     """A copy of ``m`` with the role-wide, then per-name reflectance/transmittance/albedo
-    overrides applied (same rules as pipeline.load)."""
-    from pipeline.load import apply_optical_overrides
+    overrides applied (same rules as pipeline.load.dispatch)."""
+    from pipeline.load.dispatch import apply_optical_overrides
 
     out = dataclasses.replace(m, reflectance=np.array(m.reflectance, np.float32),
                               transmittance=np.array(m.transmittance, np.float32),
@@ -103,7 +103,7 @@ def _remix_block(coeffs: np.ndarray, r_old: np.ndarray, r_new: np.ndarray, k_out
 
 def _srgb_scale(level: np.ndarray, scale: np.ndarray) -> np.ndarray:
     """sRGB-encoded RGBA level with its linear colour scaled (clipped to [0, 1])."""
-    from pipeline.raster import linear_to_srgb, srgb_to_linear
+    from pipeline.bake.raster import linear_to_srgb, srgb_to_linear
 
     out = np.array(level, np.float32, copy=True)
     out[..., :3] = linear_to_srgb(np.clip(srgb_to_linear(out[..., :3]) * scale, 0.0, 1.0))

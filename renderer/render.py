@@ -176,7 +176,7 @@ def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
     """Mip chain of a source material texture (original LoD), made on the CPU like the bake's:
     for cut-out textures colour averaged in linear space weighted by coverage, empty texels
     push-pull filled (no bleeding of the colour under transparent texels) and coverage-preserving
-    alpha (pipeline.mips); plain box filtering otherwise or for non-power-of-two sizes."""
+    alpha (pipeline.bake.mips); plain box filtering otherwise or for non-power-of-two sizes."""
     if texture is None:
         return [np.full((1, 1, 4), 255, np.uint8)]
     t = np.asarray(texture)
@@ -188,7 +188,7 @@ def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
     h, w = f.shape[:2]
     pot = (h & (h - 1)) == 0 and (w & (w - 1)) == 0
     if alpha_test and pot:
-        from pipeline.mips import build_mip_chain
+        from pipeline.bake.mips import build_mip_chain
 
         alphas, _, (rgb,) = build_mip_chain(f[..., 3], [_srgb_decode(f[..., :3])], cutoff=cutoff)
         return srgb_uint8([np.concatenate([_srgb_encode(c), a[..., None]], 2) for c, a in zip(rgb, alphas)])

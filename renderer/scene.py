@@ -270,7 +270,7 @@ def load_asset_prototype(path, material_overrides: dict | None = None) -> Protot
     """Prototype of an asset USD via ``pipeline.usd_read.read_asset``; ``material_overrides``
     (LoadSettings.material_overrides format) are remixed into its transfer
     (renderer.material_override)."""
-    from pipeline.usd_read import read_asset
+    from pipeline.export.usd_read import read_asset
 
     a = read_asset(path)
     plant, transfer, cloud, baked = a.plant, a.transfer, a.cloud, a.baked

@@ -133,9 +133,9 @@ def bake_cards(plant: Plant, transfer: Transfer, cloud: BillboardCloud, texels: 
         # the cell and its gutter hold the same coefficients (dilation under empty texels)
         sh[:, y - gutter:y + texels + gutter, x - gutter:x + texels + gutter] = np.pad(
             block, ((0, 0), (gutter, gutter), (gutter, gutter), (0, 0)), mode="edge")
-    # mips as the real bake makes them (pipeline.mips): coverage-weighted, push-pull filled,
+    # mips as the real bake makes them (pipeline.bake.mips): coverage-weighted, push-pull filled,
     # coverage-preserving alpha
-    from pipeline.mips import build_mip_chain
+    from pipeline.bake.mips import build_mip_chain
 
     lin = np.where(color[..., :3] <= 0.04045, color[..., :3] / 12.92, ((color[..., :3] + 0.055) / 1.055) ** 2.4)
     alphas, _, chains = build_mip_chain(color[..., 3], [lin] + [sh[i] for i in range(s)], cutoff=0.5)

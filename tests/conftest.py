@@ -1,9 +1,14 @@
 """Shared fixtures. Tests that need ../shared/plants use ``shared_plants`` and skip when absent."""
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import pytest
+
+# Tests mirror the package layout (tests/load, tests/transfer, ...); the shared helper modules
+# (hardcases, jobs_fixtures, asset_artifacts, transfer_scenes) live here, one level up.
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_PLANTS = REPO.parent / "shared" / "plants"

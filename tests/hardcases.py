@@ -3,7 +3,7 @@
 Each ``HardCase`` writes one plant file (OBJ+MTL+PNG or GLB) into a folder and says what it
 guards against (``guards``), whether the pipeline must reject it with a clear ``InputError``
 (``rejects``: a fragment of the message) or bake it, and any stage setting or lighting it needs.
-The writers are our own (not ``pipeline.examples``) so that broken data -- NaN, Inf, reversed
+The writers are our own (not ``pipeline.examples.generate``) so that broken data -- NaN, Inf, reversed
 normals, missing UVs -- reaches the loaders exactly as a broken file from a plant library would,
 and so that coordinates far from the origin keep all their digits (``%.17g``).
 
@@ -563,14 +563,14 @@ def run_stages(path: Path, outdir: Path, transfer: dict | None = None, bake: dic
     stopping after ``until`` (one of those names). Settings: FAST_* updated by the arguments;
     the plan is the draft preset, so what a draft job would run. ``out`` is filled stage by
     stage, so after an exception it holds what the earlier stages made."""
-    from pipeline.bake import BakeSettings, bake_textures
-    from pipeline.cleanup import cleanup_plant
-    from pipeline.cluster import ClusterSettings, cluster_plant
-    from pipeline.export import ExportSettings, export_asset, validate_asset
-    from pipeline.load import load_plant
-    from pipeline.plan import make_plan
-    from pipeline.transfer import TransferSettings, compute_transfer
-    from pipeline.usd_read import read_asset
+    from pipeline.bake.stage import BakeSettings, bake_textures
+    from pipeline.cleanup.meshlab import cleanup_plant
+    from pipeline.cluster.stage import ClusterSettings, cluster_plant
+    from pipeline.export.usd_asset import ExportSettings, export_asset, validate_asset
+    from pipeline.load.dispatch import load_plant
+    from pipeline.plan.effects import make_plan
+    from pipeline.transfer.stage import TransferSettings, compute_transfer
+    from pipeline.export.usd_read import read_asset
 
     out = out if out is not None else StageOutputs(Path(path))
     out.path = Path(path)

@@ -143,13 +143,13 @@ def dummy_library(root: Path, n: int, nested: bool = True) -> Path:
 def bake_available() -> str | None:
     """None when the full bake chain imports, else why not (for skip reasons)."""
     try:
-        import pipeline.bake  # noqa: F401
-        import pipeline.cleanup  # noqa: F401
-        import pipeline.cluster  # noqa: F401
-        import pipeline.examples  # noqa: F401
-        import pipeline.export  # noqa: F401
+        import pipeline.bake.stage  # noqa: F401
+        import pipeline.cleanup.meshlab  # noqa: F401
+        import pipeline.cluster.stage  # noqa: F401
+        import pipeline.examples.generate  # noqa: F401
+        import pipeline.export.usd_asset  # noqa: F401
         import pipeline.job  # noqa: F401
-        import pipeline.transfer  # noqa: F401
+        import pipeline.transfer.stage  # noqa: F401
     except ImportError as exc:
         return f"bake chain not available yet: {exc}"
     return None
@@ -169,7 +169,7 @@ def tiny_settings(folder: Path) -> Path:
 
 def plant_library(root: Path, n_good: int, corrupt: bool = True, size: int = 1200) -> Path:
     """``n_good`` generated plants (OBJ and GLB, nested folders) and 3 corrupt files."""
-    from pipeline.examples import write_example
+    from pipeline.examples.generate import write_example
 
     kinds = ("broadleaf", "conifer", "shrub", "grass")
     for i in range(n_good):

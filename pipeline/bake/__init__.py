@@ -1,0 +1,1 @@
+"""Bake stage: colour and SH textures per billboard, mip chains, atlases."""

@@ -1,0 +1,550 @@
+"""Texture bake: per billboard an unlit colour texture with alpha and the SH illumination textures,
+with alpha-dilated, coverage-preserving mip chains, packed into atlases.
+
+Per billboard (pipeline/raster.py for the rasteriser and its overlap rule):
+
+* **alpha** = supersampled coverage of the opaque (alpha-test passing) surface: the fraction of the
+  ``supersample x supersample`` samples of a texel that hit a leaf (leaf texture alpha test x
+  coverage). The same for both sides.
+* **colour** (``Atlas.color``, front view) = mean over the covered samples of the nearest-to-front
+  surface's colour (leaf/bark texture via the faces' per-corner UVs, nearest texel, times the
+  material base colour), averaged in linear light, stored sRGB with straight alpha.
+  ``Atlas.color_back`` = the same for the surface nearest the back side, kept only where it
+  differs (``back_color="auto"``: when any covered texel differs by more than 2/255).
+* **SH** (``Atlas.sh[side]``) = the plant's transfer of the visible surface, interpolated over the
+  face from its three vertices with the sample's barycentrics (``transfer.coeffs[plant.faces]``,
+  the paper's way) and averaged over the covered samples; or, with ``per_texel``, computed by
+  ``pipeline.transfer.transfer_at_points`` at the texel's surface point on the original face.
+  Side 0 is the billboard's front view, side 1 its back view. A face whose normal points away
+  from the viewer shows its back transfer (transfer side 1), otherwise its front (side 0).
+
+Mips (pipeline/mips.py): levels 0..mip_levels-1 are built per billboard cell (coverage-weighted
+averages, push-pull filling under alpha 0, Castano coverage-preserving alpha per billboard); the
+cell gutter of ``2**mip_levels`` texels between billboards keeps them apart at every one of these
+levels. With ``full_chain`` the chain continues on the whole atlas down to 1x1 (same three rules,
+coverage preserved atlas-wide), so a tiled EXR holds a complete chain that every consumer can use
+as is; at those levels a texel may mix neighbouring billboards (they are a few pixels on screen).
+Atlas texels outside every cell get the mean of the cells' values (never sampled).
+
+Texel density: ``texels_per_meter``; or ``texels_per_diameter`` (texels across the plant's
+bounding-box diagonal); or, by default, the density that gives the billboards ``target_texels``
+texels in total (2**20, about 1K x 1K, so a typical tree lands in one 1K-2K atlas with its
+gutters; the accuracy reports show 2**17 -> 2**21 changing image error by < 0.01 FLIP at 256 px
+while the asset grows ~9x, and the SH atlases dominate the asset size).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from pipeline.bake.atlas import pack_cells
+from pipeline.errors import InputError, SettingsError
+from pipeline.bake.mips import (
+    alpha_test_coverage,
+    build_mip_chain,
+    coverage_preserving_scale,
+    downsample,
+    push_pull,
+    scale_alpha,
+)
+from pipeline.model import Atlas, AtlasPlacement, BakedTextures, Billboard, BillboardCloud, Plant, Transfer
+from pipeline.bake.raster import CellGrid, SampleBuffer, linear_to_srgb, rasterize_billboard, sample_material
+
+# Linear grey used for colour where a billboard has no opaque texel at all (never visible).
+EMPTY_LINEAR_GREY = 0.18
+
+
+@dataclass
+class BakeSettings:
+    """Settings of the texture bake (see the module docstring for what each rule does).
+
+    texels_per_meter / texels_per_diameter / target_texels: texel density (first one given wins;
+        giving both densities is an error). Default: ``target_texels`` = 2**20 billboard texels.
+    max_atlas_size: largest atlas side (power of two); more atlases when one is not enough.
+    min_texels / max_texels: clamp of a billboard rectangle's side in texels.
+    supersample: samples per texel per axis for coverage and colour (4 -> 16 samples).
+    mip_levels: levels built per billboard with the gutter guarantee (gutter = 2**mip_levels).
+    full_chain: continue the chain atlas-wide down to 1x1.
+    alpha_cutoff: the alpha-test cutoff the coverage-preserving alpha is built for.
+    per_texel: compute transfer per texel with ``pipeline.transfer.transfer_at_points``
+        (``transfer_settings`` is passed through; None derives one from the Transfer).
+    back_color: "auto" | "always" | "never" -- whether ``Atlas.color_back`` is kept.
+    max_fragments: rasteriser working-set bound (candidate face-sample pairs per chunk).
+    """
+
+    texels_per_meter: float | None = None
+    texels_per_diameter: float | None = None
+    target_texels: int = 1 << 20
+    max_atlas_size: int = 4096
+    min_texels: int = 8
+    max_texels: int = 2048
+    supersample: int = 4
+    mip_levels: int = 5
+    full_chain: bool = True
+    alpha_cutoff: float = 0.5
+    per_texel: bool = False
+    # 2: the SH chains start at the colour's level 1 (half resolution). SH transfer is smooth
+    # (low-frequency light) while colour carries leaf edges, and the SH atlases (2 sides x K*C
+    # half channels) are most of an asset's bytes: half resolution cuts them 4x. The gutter
+    # and the mips are the colour's, so the same (u, v) samples both.
+    sh_scale: int = 1
+    transfer_settings: Any = None
+    back_color: Literal["auto", "always", "never"] = "auto"
+    max_fragments: int = 1 << 21
+
+    @classmethod
+    def from_plan(cls, plan, **overrides) -> "BakeSettings":
+        """Settings for an EffectPlan (its ``per_texel`` decision), with explicit overrides."""
+        kw = {"per_texel": bool(getattr(plan, "per_texel", False))}
+        kw.update(overrides)
+        return cls(**kw)
+
+    @property
+    def gutter(self) -> int:
+        return 2 ** self.mip_levels
+
+    def validate(self) -> None:
+        def bad(msg):
+            raise SettingsError(f"bake settings: {msg}")
+
+        for name in ("texels_per_meter", "texels_per_diameter"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                bad(f"{name} must be a positive number, got {v}")
+        if self.texels_per_meter is not None and self.texels_per_diameter is not None:
+            bad("give texels_per_meter or texels_per_diameter, not both")
+        if self.sh_scale not in (1, 2):
+            bad(f"sh_scale must be 1 (full) or 2 (half resolution), got {self.sh_scale}")
+        if not (1 <= int(self.target_texels) <= 1 << 28):
+            bad(f"target_texels must be in 1..2**28, got {self.target_texels}")
+        m = int(self.max_atlas_size)
+        if m < 16 or m > 32768 or (m & (m - 1)):
+            bad(f"max_atlas_size must be a power of two in 16..32768, got {self.max_atlas_size}")
+        if not (1 <= self.mip_levels <= 10):
+            bad(f"mip_levels must be in 1..10, got {self.mip_levels}")
+        if self.gutter * 2 >= m:
+            bad(f"mip_levels {self.mip_levels} leaves no room in a {m} atlas (gutter {self.gutter})")
+        if not (1 <= self.min_texels <= self.max_texels):
+            bad(f"need 1 <= min_texels <= max_texels, got {self.min_texels}, {self.max_texels}")
+        if not (1 <= self.supersample <= 8):
+            bad(f"supersample must be in 1..8, got {self.supersample}")
+        if not (0.0 < self.alpha_cutoff < 1.0):
+            bad(f"alpha_cutoff must be in (0, 1), got {self.alpha_cutoff}")
+        if self.back_color not in ("auto", "always", "never"):
+            bad(f"back_color must be auto, always or never, got {self.back_color!r}")
+        if self.max_fragments < 1024:
+            bad("max_fragments must be at least 1024")
+
+
+def _validate_inputs(plant: Plant, transfer: Transfer, cloud: BillboardCloud) -> None:
+    c = transfer.coeffs
+    src = plant.source
+    if c.ndim != 4 or c.shape[0] != plant.n_vertices:
+        raise InputError(f"transfer coeffs shape {c.shape} does not match {plant.n_vertices} vertices (V,S,K,C)", src)
+    if c.shape[3] != transfer.bands ** 2:
+        raise InputError(f"transfer has {c.shape[3]} coefficients for {transfer.bands} bands", src)
+    if not np.isfinite(c).all():
+        raise InputError("transfer has non-finite coefficients", src)
+    if not np.isfinite(plant.positions).all():
+        raise InputError("plant has non-finite vertex positions", src)
+    if not np.isfinite(plant.uvs).all():
+        raise InputError("plant has non-finite texture coordinates", src)
+    for m in plant.materials:
+        if not np.isfinite(np.asarray(m.base_color, np.float64)).all():
+            raise InputError(f"material '{m.name}' has a non-finite base colour", src)
+    for i, bb in enumerate(cloud.billboards):
+        f = np.asarray(bb.faces)
+        if len(f) and (f.min() < 0 or f.max() >= plant.n_faces):
+            raise InputError(f"billboard {i} refers to faces outside the plant", src)
+        vals = np.concatenate([np.ravel(bb.normal), np.ravel(bb.origin), np.ravel(bb.axis_u), np.ravel(bb.axis_v), np.ravel(bb.size)])
+        if not np.isfinite(vals).all():
+            raise InputError(f"billboard {i} has non-finite geometry", src)
+
+
+def texel_density(plant: Plant, cloud: BillboardCloud, settings: BakeSettings) -> float:
+    """Texels per metre used for the bake."""
+    if settings.texels_per_meter is not None:
+        return float(settings.texels_per_meter)
+    if settings.texels_per_diameter is not None:
+        return float(settings.texels_per_diameter) / max(plant.bounding_sphere_diameter(), 1e-9)
+    area = sum(float(b.size[0]) * float(b.size[1]) for b in cloud.billboards)
+    if area <= 0:
+        return float(settings.min_texels) / max(plant.bounding_sphere_diameter(), 1e-9)
+    return math.sqrt(settings.target_texels / area)
+
+
+def billboard_texel_sizes(cloud: BillboardCloud, tpm: float, settings: BakeSettings) -> np.ndarray:
+    """(N, 2) content size (w, h) in texels of each billboard rectangle."""
+    pad = settings.gutter // 2
+    hi = min(settings.max_texels, settings.max_atlas_size - 2 * pad)
+    lo = min(settings.min_texels, hi)
+    out = np.zeros((len(cloud.billboards), 2), np.int64)
+    for i, bb in enumerate(cloud.billboards):
+        for a in range(2):
+            out[i, a] = int(np.clip(math.ceil(float(bb.size[a]) * tpm - 1e-6), lo, hi))
+    return out
+
+
+def _round_up(n: np.ndarray, a: int) -> np.ndarray:
+    return (n + a - 1) // a * a
+
+
+# ----------------------------------------------------------------------------------------------
+# Resolve: sample buffers -> per-texel colour and SH
+
+
+def resolve_color(plant: Plant, buf: SampleBuffer, chunk: int = 1 << 20) -> np.ndarray:
+    """(T, 3) float32 linear RGB: mean over a texel's covered samples (0 where none)."""
+    t, n = buf.face.shape
+    face = buf.face.ravel()
+    idx = np.nonzero(face >= 0)[0]
+    sums = np.zeros((t, 3), np.float64)
+    for s in range(0, len(idx), chunk):
+        ids = idx[s:s + chunk]
+        f = face[ids]
+        b = buf.bary.reshape(-1, 2)[ids]
+        uvf = plant.uvs[f]
+        uv = (1.0 - b[:, :1] - b[:, 1:]) * uvf[:, 0] + b[:, :1] * uvf[:, 1] + b[:, 1:] * uvf[:, 2]
+        rgb = np.zeros((len(ids), 3), np.float32)
+        mats = plant.face_material[f]
+        for m in np.unique(mats):
+            rows = np.nonzero(mats == m)[0]
+            rgb[rows] = sample_material(plant.materials[int(m)], uv[rows])[:, :3]
+        texel = ids // n
+        for c in range(3):
+            sums[:, c] += np.bincount(texel, weights=rgb[:, c], minlength=t)
+    count = (buf.face >= 0).sum(1)
+    return np.where(count[:, None] > 0, sums / np.maximum(count, 1)[:, None], 0.0).astype(np.float32)
+
+
+def resolve_surface(buf: SampleBuffer):
+    """Group each texel's covered samples by face.
+
+    Returns a list of rounds (rows, face, b1, b2, count): in each round every texel in ``rows``
+    contributes its samples on one face (``count`` of them, mean barycentrics b1, b2). Round 0
+    holds each covered texel's first face: its representative surface point.
+    """
+    t, n = buf.face.shape
+    remaining = buf.face >= 0
+    rows = np.nonzero(remaining.any(1))[0]
+    rounds = []
+    while len(rows):
+        fr = buf.face[rows]
+        rem = remaining[rows]
+        first = fr[np.arange(len(rows)), np.argmax(rem, axis=1)]
+        match = rem & (fr == first[:, None])
+        cnt = match.sum(1)
+        br = buf.bary[rows]
+        b1 = (br[..., 0] * match).sum(1) / cnt
+        b2 = (br[..., 1] * match).sum(1) / cnt
+        rounds.append((rows, first, b1.astype(np.float64), b2.astype(np.float64), cnt))
+        remaining[rows] = rem & ~match
+        rows = rows[remaining[rows].any(1)]
+    return rounds
+
+
+def _face_sides(plant: Plant, bb: Billboard, faces: np.ndarray, sides: int, view: int,
+                face_normals: np.ndarray | None = None) -> np.ndarray:
+    """Transfer side each face shows to a viewer on the billboard's ``view`` side (0 front, 1 back)."""
+    if sides == 1:
+        return np.zeros(len(faces), np.int64)
+    fn = plant.face_normals() if face_normals is None else face_normals
+    facing = fn[faces] @ np.asarray(bb.normal, np.float64) >= 0.0
+    own_front = facing if view == 0 else ~facing
+    return np.where(own_front, 0, 1).astype(np.int64)
+
+
+def interpolate_transfer(plant: Plant, coeffs_flat: np.ndarray, faces: np.ndarray, b1, b2, side) -> np.ndarray:
+    """(N, K*C) transfer at barycentric points of faces, of the given transfer side per point."""
+    vid = plant.faces[faces]  # (N, 3)
+    w = np.stack([1.0 - b1 - b2, b1, b2], 1).astype(np.float32)
+    vals = coeffs_flat[vid, side[:, None]]  # (N, 3, KC)
+    return np.einsum("nk,nkc->nc", w, vals).astype(np.float32)
+
+
+def resolve_sh(plant, bb, coeffs_flat, buf, sides, view, rounds=None, face_normals=None):
+    """(T, K*C) float32 mean transfer over each texel's covered samples (0 where none)."""
+    t = buf.face.shape[0]
+    kc = coeffs_flat.shape[2]
+    rounds = resolve_surface(buf) if rounds is None else rounds
+    acc = np.zeros((t, kc), np.float32)
+    total = np.zeros(t, np.int64)
+    for rows, face, b1, b2, cnt in rounds:
+        side = _face_sides(plant, bb, face, sides, view, face_normals)
+        acc[rows] += interpolate_transfer(plant, coeffs_flat, face, b1, b2, side) * cnt[:, None]
+        total[rows] += cnt
+    return np.where(total[:, None] > 0, acc / np.maximum(total, 1)[:, None], 0.0).astype(np.float32)
+
+
+def _per_texel_transfer(plant, transfer, bb, buf, views, settings, rounds, face_normals=None):
+    """Per-texel transfer at each covered texel's representative surface point.
+
+    Returns {view: (T, K*C)} for the requested views (covered texels only, 0 elsewhere)."""
+    try:
+        from pipeline.transfer.stage import transfer_at_points
+    except ImportError as exc:  # the transfer stage is another module; fail clearly
+        raise SettingsError(f"per_texel bake needs pipeline.transfer.transfer_at_points ({exc})")
+    t = buf.face.shape[0]
+    s, k, c = transfer.coeffs.shape[1:]
+    out = {v: np.zeros((t, k * c), np.float32) for v in views}
+    if not rounds:
+        return out
+    rows, face, b1, b2, _ = rounds[0]
+    corners = plant.positions[plant.faces[face]]
+    pts = (1.0 - b1 - b2)[:, None] * corners[:, 0] + b1[:, None] * corners[:, 1] + b2[:, None] * corners[:, 2]
+    nrm = (plant.face_normals() if face_normals is None else face_normals)[face]
+    ts = settings.transfer_settings if settings.transfer_settings is not None else _transfer_settings_for(transfer)
+    per_point = np.asarray(transfer_at_points(plant, pts, nrm, ts, faces=face.astype(np.int64),
+                                              vertex_transfer=transfer), np.float32)
+    per_point = per_point.reshape(len(rows), per_point.shape[1], k * c)
+    for v in views:
+        side = np.minimum(_face_sides(plant, bb, face, s, v, face_normals), per_point.shape[1] - 1)
+        out[v][rows] = per_point[np.arange(len(rows)), side]
+    return out
+
+
+def _transfer_settings_for(transfer: Transfer):
+    """A TransferSettings matching an existing Transfer's bands, samples and seed."""
+    from pipeline.transfer import stage as transfer_mod
+
+    cls = transfer_mod.TransferSettings
+    want = {"bands": transfer.bands, "samples": transfer.samples, "seed": transfer.seed}
+    if dataclasses.is_dataclass(cls):
+        names = {f.name for f in dataclasses.fields(cls)}
+        want = {k: v for k, v in want.items() if k in names}
+    return cls(**want)
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Timer:
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def add(self, name: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        self.seconds[name] = self.seconds.get(name, 0.0) + (t1 - t0)
+        return t1
+
+
+def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
+                  settings: BakeSettings | None = None, progress=None) -> BakedTextures:
+    """Bake colour + SH atlases with explicit mip chains for every billboard of ``cloud``.
+
+    progress: optional callable(done, total) called after each billboard.
+    Returns BakedTextures with placements[i] for cloud.billboards[i].
+    """
+    settings = settings or BakeSettings()
+    settings.validate()
+    _validate_inputs(plant, transfer, cloud)
+    timer = _Timer()
+    t_start = t0 = time.perf_counter()
+
+    S, K, C = transfer.coeffs.shape[1:]
+    KC = K * C
+    coeffs_flat = np.ascontiguousarray(transfer.coeffs.reshape(len(transfer.coeffs), S, KC), np.float32)
+    face_normals = plant.face_normals()
+    L = settings.mip_levels
+    align = 2 ** (L - 1)
+    pad = settings.gutter // 2
+    ss = settings.supersample
+    cutoff = settings.alpha_cutoff
+    need_back = S == 2 or settings.back_color != "never"
+    # One stacked image per cell and level: [rgb front | rgb back | SH side 0 | SH side 1].
+    c_rgb_b = 3 if need_back else 0
+    c_sh = 3 + c_rgb_b
+    n_ch = c_sh + S * KC
+    grey = np.full(3, EMPTY_LINEAR_GREY, np.float32)
+
+    tpm = texel_density(plant, cloud, settings)
+    content = billboard_texel_sizes(cloud, tpm, settings)
+    cells = _round_up(content + 2 * pad, align)
+    t0 = timer.add("layout", t0)
+    positions, atlas_sizes = pack_cells(cells, settings.max_atlas_size, align)
+    t0 = timer.add("pack", t0)
+
+    # Atlas levels 0..L-1 per channel group: "rgb" = [front | back] linear colour, "sh<v>".
+    groups = {"rgb": slice(0, c_sh)}
+    for v in range(S):
+        groups[f"sh{v}"] = slice(c_sh + v * KC, c_sh + (v + 1) * KC)
+    atl = []
+    for (aw, ah) in atlas_sizes:
+        dims = [(max(1, ah >> lev), max(1, aw >> lev)) for lev in range(L)]
+        atl.append({
+            "img": {g: [np.empty(d + (sl.stop - sl.start,), np.float32) for d in dims] for g, sl in groups.items()},
+            "cov": [np.zeros(d, np.float32) for d in dims],
+            "alpha": [np.zeros(d, np.float32) for d in dims],
+            "inside": [np.zeros(d, bool) for d in dims],
+            "sum": np.zeros(n_ch, np.float64),
+            "count": 0,
+        })
+    t0 = timer.add("allocate", t0)
+
+    placements: list[AtlasPlacement] = []
+    warnings: list[str] = []
+    covered_texels = 0
+    back_differs = False
+    n_bb = len(cloud.billboards)
+    for i, bb in enumerate(cloud.billboards):
+        w, h = int(content[i, 0]), int(content[i, 1])
+        a, cx, cy = (int(v) for v in positions[i])
+        grid = CellGrid(w, h, pad, ss, int(cells[i, 0]), int(cells[i, 1]))
+        placements.append(AtlasPlacement(a, cx + pad, cy + pad, w, h))
+        texels, front, back = rasterize_billboard(plant, bb, grid, max_fragments=settings.max_fragments)
+        t0 = timer.add("raster", t0)
+
+        # Resolve only the covered texels (Tc rows), then scatter into the cell image.
+        cov0 = np.zeros(grid.texels, np.float32)
+        cov0[texels] = (front.face >= 0).sum(1) / float(ss * ss)
+        covered_texels += len(texels)
+        if len(bb.faces) and not len(texels):
+            warnings.append(f"billboard {i}: no opaque texel (its faces are fully transparent or edge-on)")
+        vals = np.zeros((len(texels), n_ch), np.float32)
+        fallback = np.zeros(n_ch, np.float32)
+        fallback[:3] = grey
+        fallback[3:c_sh] = grey[:c_rgb_b]
+        rounds = {0: resolve_surface(front), 1: resolve_surface(back) if need_back else None}
+        vals[:, :3] = resolve_color(plant, front)
+        if need_back:
+            vals[:, 3:6] = resolve_color(plant, back)
+        t0 = timer.add("resolve_color", t0)
+        bufs = {0: front, 1: back}
+        if settings.per_texel:
+            for v in range(S):
+                sh = _per_texel_transfer(plant, transfer, bb, bufs[v], [v], settings, rounds[v], face_normals)[v]
+                vals[:, c_sh + v * KC:c_sh + (v + 1) * KC] = sh
+            t0 = timer.add("per_texel_transfer", t0)
+        else:
+            for v in range(S):
+                vals[:, c_sh + v * KC:c_sh + (v + 1) * KC] = resolve_sh(
+                    plant, bb, coeffs_flat, bufs[v], S, v, rounds[v], face_normals)
+            t0 = timer.add("resolve_sh", t0)
+        vsel = plant.faces[np.asarray(bb.faces, np.int64)].ravel() if len(bb.faces) else slice(None)
+        for v in range(S):
+            fallback[c_sh + v * KC:c_sh + (v + 1) * KC] = coeffs_flat[vsel, v].mean(0)
+        del front, back, bufs, rounds
+        stack = np.zeros((grid.texels, n_ch), np.float32)
+        stack[texels] = vals
+
+        ch_, cw_ = grid.cell_h, grid.cell_w
+        alphas, covs, chains = build_mip_chain(cov0.reshape(ch_, cw_), [stack.reshape(ch_, cw_, n_ch)],
+                                               L, cutoff, [fallback])
+        t0 = timer.add("mips", t0)
+
+        dst = atl[a]
+        for lev in range(L):
+            y0, x0 = cy >> lev, cx >> lev
+            hh, ww = alphas[lev].shape
+            sl = (slice(y0, y0 + hh), slice(x0, x0 + ww))
+            dst["cov"][lev][sl] = covs[lev]
+            dst["alpha"][lev][sl] = alphas[lev]
+            dst["inside"][lev][sl] = True
+            for g, gsl in groups.items():
+                dst["img"][g][lev][sl] = chains[0][lev][..., gsl]
+        # For the atlas texels outside every cell: the mean of the cells (their smallest level).
+        small = chains[0][L - 1]
+        dst["sum"] += small.sum((0, 1), dtype=np.float64)
+        dst["count"] += small.shape[0] * small.shape[1]
+        if need_back and not back_differs and cov0.any():
+            m = cov0.reshape(ch_, cw_) > 0
+            lvl0 = chains[0][0][m]
+            back_differs = bool(np.abs(linear_to_srgb(lvl0[:, :3]) - linear_to_srgb(lvl0[:, 3:6])).max() > 2.0 / 255.0)
+        t0 = timer.add("assemble", t0)
+        if progress is not None:
+            progress(i + 1, n_bb)
+
+    keep_back = need_back and (settings.back_color == "always" or (settings.back_color == "auto" and back_differs))
+
+    atlases = []
+    for lv in atl:
+        # Texels outside every cell: the mean of the cells' values (defined, never sampled).
+        for lev in range(L):
+            inside = lv["inside"][lev]
+            if not inside.all():
+                mean = (lv["sum"] / max(int(lv["count"]), 1)).astype(np.float32)
+                for g, gsl in groups.items():
+                    np.copyto(lv["img"][g][lev], mean[gsl], where=~inside[..., None])
+        del lv["inside"]
+        t0 = timer.add("assemble", t0)
+        if settings.full_chain:
+            target = alpha_test_coverage(lv["alpha"][0], cutoff)
+            cov = lv["cov"][-1]
+            while cov.shape != (1, 1):
+                prev = cov
+                for g in groups:
+                    img = lv["img"][g][-1]
+                    fallback = img.reshape(-1, img.shape[-1]).mean(0)  # for an all-empty level
+                    cov, (img,) = downsample(prev, [img])
+                    lv["img"][g].append(push_pull(img, cov > 0, fallback))
+                lv["cov"].append(cov)
+                lv["alpha"].append(scale_alpha(cov, coverage_preserving_scale(cov, target, cutoff)))
+            t0 = timer.add("tail_mips", t0)
+        rgb, alpha = lv["img"]["rgb"], lv["alpha"]
+        color = [np.concatenate([linear_to_srgb(c[..., :3]), al[..., None]], -1) for c, al in zip(rgb, alpha)]
+        color_back = None
+        if keep_back:
+            color_back = [np.concatenate([linear_to_srgb(c[..., 3:6]), al[..., None]], -1) for c, al in zip(rgb, alpha)]
+        drop = 1 if settings.sh_scale == 2 and len(lv["img"]["sh0"]) > 1 else 0
+        sh = [lv["img"][f"sh{v}"][drop:] for v in range(S)]
+        del lv["img"]
+        atlases.append(Atlas(color=color, sh=sh, coverage_threshold=cutoff, color_back=color_back))
+        t0 = timer.add("encode", t0)
+
+    total_s = time.perf_counter() - t_start
+    stats = _stats(atlases, placements, content, tpm, settings, covered_texels, timer, total_s, warnings)
+    return BakedTextures(
+        atlases=atlases,
+        placements=placements,
+        texels_per_meter=float(tpm),
+        bands=int(transfer.bands),
+        sides=int(S),
+        channels=int(K),
+        gutter=int(settings.gutter),
+        stats=stats,
+    )
+
+
+def _stats(atlases, placements, content, tpm, settings, covered_texels, timer, total_s, warnings):
+    def nbytes(levels):
+        return int(sum(x.nbytes for x in levels)) if levels else 0
+
+    per_atlas = []
+    for a in atlases:
+        sh_ch = a.sh[0][0].shape[-1] if a.sh else 0
+        texels = int(sum(x.shape[0] * x.shape[1] for x in a.color))
+        per_atlas.append({
+            "size": list(a.size),
+            "levels": a.levels,
+            "sh_channels": int(sh_ch),
+            "sides": len(a.sh),
+            "color_back": a.color_back is not None,
+            # In memory (float32) and as written (half-float EXR, uncompressed estimate).
+            "bytes_float32": nbytes(a.color) + sum(nbytes(s) for s in a.sh) + nbytes(a.color_back),
+            "bytes_half_estimate": texels * 2 * (4 * (1 + (a.color_back is not None)) + sh_ch * len(a.sh)),
+        })
+    content_texels = int((content[:, 0] * content[:, 1]).sum()) if len(content) else 0
+    atlas_texels = int(sum(a.size[0] * a.size[1] for a in atlases))
+    return {
+        "billboards": len(placements),
+        "atlases": per_atlas,
+        "atlas_texels": atlas_texels,
+        "content_texels": content_texels,
+        "covered_texels": int(covered_texels),
+        "fill_ratio": content_texels / atlas_texels if atlas_texels else 0.0,
+        "texels_per_meter": float(tpm),
+        "supersample": settings.supersample,
+        "mip_levels_per_cell": settings.mip_levels,
+        "gutter": settings.gutter,
+        "per_texel": settings.per_texel,
+        "bytes_float32": int(sum(p["bytes_float32"] for p in per_atlas)),
+        "bytes_half_estimate": int(sum(p["bytes_half_estimate"] for p in per_atlas)),
+        "seconds": {k: round(v, 4) for k, v in timer.seconds.items()},
+        "seconds_total": round(total_s, 4),
+        "warnings": warnings,
+    }

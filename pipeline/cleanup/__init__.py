@@ -1,0 +1,1 @@
+"""Cleanup stage (pymeshlab): ``cleanup_plant(plant, settings) -> Plant``."""

@@ -1,0 +1,1 @@
+"""Procedural example plants made by the project itself."""

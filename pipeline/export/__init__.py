@@ -1,0 +1,1 @@
+"""Export stage: USD component assets, forest scenes, and reading assets back."""

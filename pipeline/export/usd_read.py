@@ -1,0 +1,270 @@
+"""Read a plantbake USD asset back into pipeline artifacts (the renderer draws from exactly this).
+
+The inverse of ``pipeline.export.usd_asset``: the billboard quads and their planes, the atlases with their
+explicit mip chains (``pipeline.texture_io.read_atlas``), the bark mesh with its per-vertex
+transfer, and the cleaned original mesh with materials, textures and per-vertex transfer.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.model import (
+    AtlasPlacement,
+    BakedTextures,
+    BarkMesh,
+    Billboard,
+    BillboardCloud,
+    EffectPlan,
+    Material,
+    Plant,
+    Transfer,
+)
+
+
+@dataclass
+class AssetData:
+    """One asset as pipeline artifacts. ``path`` is the root layer; ``manifest`` the parsed
+    manifest.json beside it ({} when absent)."""
+
+    name: str
+    plant: Plant
+    transfer: Transfer
+    cloud: BillboardCloud
+    baked: BakedTextures
+    plan: EffectPlan
+    manifest: dict[str, Any]
+    path: Path
+
+
+def read_asset(usda_path: str | Path) -> AssetData:
+    """Open ``<name>.usda`` (payload loaded, every lod composed) and rebuild the artifacts."""
+    from pxr import Sdf, Usd
+
+    path = Path(usda_path)
+    if not path.is_file():
+        raise InputError("asset not found", path)
+    try:
+        layer = Sdf.Layer.FindOrOpen(str(path))
+    except Exception as exc:  # Tf.ErrorException
+        raise InputError(f"not a readable USD file ({_last_line(exc)})", path) from None
+    if layer is None:
+        raise InputError("not a readable USD file", path)
+    # a session layer turns every lod on, so both groups compose without touching the file
+    stage = Usd.Stage.Open(layer, Sdf.Layer.CreateAnonymous(".usda"), Usd.Stage.LoadAll)
+    root = stage.GetDefaultPrim()
+    if not root:
+        raise InputError("asset has no defaultPrim", path)
+    name = root.GetName()
+    with Usd.EditContext(stage, stage.GetSessionLayer()):
+        for group in ("Billboards", "Original"):
+            p = stage.GetPrimAtPath(f"/{name}/Geometry/{group}")
+            if p:
+                p.SetActive(True)
+            else:
+                stage.OverridePrim(f"/{name}/Geometry/{group}").SetActive(True)
+    info = root.GetAssetInfo() or {}
+    pb = info.get("plantbake", {})
+    if not pb:
+        raise InputError("not a plantbake asset (assetInfo has no 'plantbake' entry)", path)
+    geo = f"/{name}/Geometry"
+    orig = stage.GetPrimAtPath(f"{geo}/Original/Mesh")
+    cards = stage.GetPrimAtPath(f"{geo}/Billboards/Cards")
+    if not orig or not cards:
+        raise InputError("asset lacks its Original/Mesh or Billboards/Cards prim", path)
+
+    materials = _read_materials(stage, name, path.parent)
+    plant = _read_plant(orig, materials)
+    transfer = _read_transfer(orig)
+    baked = _read_baked(stage, name, cards, path.parent)
+    cloud = _read_cloud(cards, stage.GetPrimAtPath(f"{geo}/Billboards/Bark"))
+    plan = _plan_from_json(pb.get("plan", "{}"))
+    manifest_path = path.parent / "manifest.json"
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {}
+    return AssetData(name=name, plant=plant, transfer=transfer, cloud=cloud, baked=baked,
+                     plan=plan, manifest=manifest, path=path)
+
+
+def _last_line(exc: Exception) -> str:
+    lines = str(exc).strip().splitlines()
+    return lines[-1] if lines else type(exc).__name__
+
+
+def _get(prim, name: str, default=None):
+    attr = prim.GetAttribute(name)
+    if not attr or not attr.HasValue():
+        return default
+    return attr.Get()
+
+
+def _np(prim, name: str, dtype, shape=None) -> np.ndarray:
+    v = _get(prim, name)
+    a = np.zeros(0, dtype) if v is None else np.asarray(v, dtype)
+    return a.reshape(shape) if shape is not None else a
+
+
+def _plan_from_json(text: str) -> EffectPlan:
+    d = json.loads(text) if isinstance(text, str) else dict(text)
+    known = {f.name for f in fields(EffectPlan)}
+    return EffectPlan(**{k: v for k, v in d.items() if k in known})
+
+
+def _read_materials(stage, name: str, folder: Path) -> list[Material]:
+    """Plant materials in their original order (plantbake:index), textures read from PNG."""
+    from pxr import UsdShade
+
+    found = []
+    mats = stage.GetPrimAtPath(f"/{name}/Materials")
+    for prim in mats.GetChildren() if mats else []:
+        m = UsdShade.Material(prim)
+        idx = m.GetInput("plantbake:index")
+        if not idx:
+            continue
+        val = {i.GetBaseName(): i.Get() for i in m.GetInputs() if i.GetBaseName().startswith("plantbake:")}
+        val = {k.split(":", 1)[1]: v for k, v in val.items()}
+        texture = None
+        if val.get("hasTexture"):
+            tex = UsdShade.Shader(stage.GetPrimAtPath(prim.GetPath().AppendChild("ColorTexture")))
+            texture = _read_png(folder, tex.GetInput("file").Get().path)
+        found.append((int(val["index"]), Material(
+            name=str(val.get("name", prim.GetName())),
+            base_color=np.asarray(val.get("baseColor", (1, 1, 1, 1)), np.float32),
+            texture=texture, texture_path=val.get("sourceTexture"),
+            alpha_mode=str(val.get("alphaMode", "OPAQUE")),
+            alpha_cutoff=float(val.get("alphaCutoff", 0.5)),
+            double_sided=bool(val.get("doubleSided", False)), role=str(val.get("role", "bark")),
+            reflectance=np.asarray(val.get("reflectance", (0.2, 0.15, 0.1)), np.float32),
+            transmittance=np.asarray(val.get("transmittance", (0, 0, 0)), np.float32))))
+    found.sort(key=lambda t: t[0])
+    return [m for _, m in found]
+
+
+def _read_png(folder: Path, rel: str) -> np.ndarray:
+    from PIL import Image
+
+    p = (folder / rel).resolve()
+    if not p.is_file():
+        raise InputError("texture of the asset is missing", p)
+    with Image.open(p) as im:
+        return np.asarray(im.convert("RGBA"), np.uint8).copy()
+
+
+def _mesh_arrays(prim):
+    from pxr import UsdGeom
+
+    mesh = UsdGeom.Mesh(prim)
+    points = np.asarray(mesh.GetPointsAttr().Get(), np.float64).reshape(-1, 3)
+    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(), np.int32)
+    if counts.size and np.any(counts != 3):
+        raise InputError(f"{prim.GetPath()}: expected triangles", prim.GetStage().GetRootLayer().realPath)
+    faces = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), np.int32).reshape(-1, 3)
+    st = UsdGeom.PrimvarsAPI(prim).GetPrimvar("st").Get()
+    uvs = np.asarray(st, np.float32).reshape(-1, 3, 2) if st is not None else np.zeros((len(faces), 3, 2), np.float32)
+    face_material = _np(prim, "plantbake:faceMaterial", np.int32)
+    exact = _np(prim, "plantbake:positions", np.float64)
+    if exact.size == points.size:
+        points = exact.reshape(-1, 3)
+    return points, faces, uvs, face_material
+
+
+def _read_coeffs(prim) -> np.ndarray | None:
+    from pxr import UsdGeom
+
+    shape = _np(prim, "plantbake:transfer:shape", np.int64)
+    if shape.size != 4:
+        return None
+    v, s, k, c = (int(x) for x in shape)
+    pv = UsdGeom.PrimvarsAPI(prim)
+    sides = []
+    for label in ("transferFront", "transferBack")[:s]:
+        sides.append(np.asarray(pv.GetPrimvar(f"plantbake:{label}").Get(), np.float32).reshape(v, k, c))
+    return np.stack(sides, axis=1)
+
+
+def _read_plant(prim, materials: list[Material]) -> Plant:
+    points, faces, uvs, face_material = _mesh_arrays(prim)
+    source = _get(prim, "plantbake:plant:source", "")
+    return Plant(
+        name=_get(prim, "plantbake:plant:name", prim.GetName()), positions=points, faces=faces,
+        uvs=uvs, face_material=face_material, materials=materials,
+        double_sided=_np(prim, "plantbake:plant:doubleSided", bool),
+        leaf_id=_np(prim, "plantbake:plant:leafId", np.int32),
+        source=Path(source) if source else None,
+        source_sha256=_get(prim, "plantbake:plant:sourceSha256", "") or None,
+        source_up_axis=_get(prim, "plantbake:plant:sourceUpAxis", "Y"),
+        source_meters_per_unit=float(_get(prim, "plantbake:plant:sourceMetersPerUnit", 1.0)),
+        cleanup_report=json.loads(_get(prim, "plantbake:plant:cleanupReport", "{}")),
+        warnings=list(_get(prim, "plantbake:plant:warnings", []) or []),
+    )
+
+
+def _read_transfer(prim) -> Transfer:
+    coeffs = _read_coeffs(prim)
+    if coeffs is None:
+        raise InputError(f"{prim.GetPath()}: no per-vertex transfer", prim.GetStage().GetRootLayer().realPath)
+    return Transfer(coeffs=coeffs, bands=int(_get(prim, "plantbake:transfer:bands")),
+                    effects=list(_get(prim, "plantbake:transfer:effects", []) or []),
+                    samples=int(_get(prim, "plantbake:transfer:samples", 0)),
+                    seed=int(_get(prim, "plantbake:transfer:seed", 0)),
+                    backend=str(_get(prim, "plantbake:transfer:backend", "")),
+                    stats=json.loads(_get(prim, "plantbake:transfer:stats", "{}")))
+
+
+def _read_cloud(cards, bark_prim) -> BillboardCloud:
+    g = lambda n, w=None: _np(cards, f"plantbake:billboard:{n}", np.float64,  # noqa: E731
+                              (-1, w) if w else None)
+    normal, origin, axis_u, axis_v, size = g("normal", 3), g("origin", 3), g("axisU", 3), g("axisV", 3), g("size", 2)
+    offset, max_error, coverage = g("offset"), g("maxError"), g("coverage")
+    counts = _np(cards, "plantbake:billboard:faceCounts", np.int64)
+    flat = _np(cards, "plantbake:billboard:faces", np.int32)
+    splits = np.split(flat, np.cumsum(counts)[:-1]) if counts.size else []
+    bbs = [Billboard(normal=normal[i], offset=float(offset[i]), origin=origin[i], axis_u=axis_u[i],
+                     axis_v=axis_v[i], size=size[i], faces=splits[i].astype(np.int32),
+                     max_error=float(max_error[i]), coverage=float(coverage[i]))
+           for i in range(len(counts))]
+    bark_mesh = None
+    if bark_prim and bark_prim.IsValid():
+        pts, faces, uvs, fm = _mesh_arrays(bark_prim)
+        bark_mesh = BarkMesh(positions=pts, faces=faces, uvs=uvs, face_material=fm,
+                             coeffs=_read_coeffs(bark_prim))
+    return BillboardCloud(billboards=bbs, bark_faces=_np(cards, "plantbake:cloud:barkFaces", np.int32),
+                          bark_mesh=bark_mesh, epsilon=float(_get(cards, "plantbake:cloud:epsilon", 0.0)),
+                          stats=json.loads(_get(cards, "plantbake:cloud:stats", "{}")))
+
+
+def _read_baked(stage, name: str, cards, folder: Path) -> BakedTextures:
+    from pxr import UsdShade
+
+    from pipeline.bake import texture_io
+    from pipeline.export.usd_asset import _input_name
+
+    atlases = []
+    i = 0
+    while True:
+        prim = stage.GetPrimAtPath(f"/{name}/Materials/Atlas{i}")
+        if not prim:
+            break
+        m = UsdShade.Material(prim)
+        keys = list(m.GetInput("plantbake:textureKeys").Get() or [])
+        paths = {}
+        for key in keys:
+            rel = m.GetInput(f"plantbake:{_input_name(key)}").Get().path
+            p = (folder / rel).resolve()
+            if not p.is_file():
+                raise InputError("atlas texture of the asset is missing", p)
+            paths[key] = p
+        atlases.append(texture_io.read_atlas(paths))
+        i += 1
+    pl = _np(cards, "plantbake:bake:placements", np.int64, (-1, 5))
+    return BakedTextures(
+        atlases=atlases, placements=[AtlasPlacement(*(int(x) for x in row)) for row in pl],
+        texels_per_meter=float(_get(cards, "plantbake:bake:texelsPerMeter", 0.0)),
+        bands=int(_get(cards, "plantbake:bake:bands", 0)), sides=int(_get(cards, "plantbake:bake:sides", 0)),
+        channels=int(_get(cards, "plantbake:bake:channels", 0)),
+        gutter=int(_get(cards, "plantbake:bake:gutter", 0)),
+        stats=json.loads(_get(cards, "plantbake:bake:stats", "{}")))

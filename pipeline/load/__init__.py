@@ -1,0 +1,1 @@
+"""Load stage: a plant file (OBJ+MTL, glTF/GLB, PLY, USD) -> one raw ``Plant``."""

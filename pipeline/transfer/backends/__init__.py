@@ -1,0 +1,1 @@
+"""Transfer backends: one interface, an OpenCL (PoCL) and an Embree implementation."""

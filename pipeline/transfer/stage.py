@@ -1,0 +1,681 @@
+"""Monte Carlo SH transfer of the original plant (Sloan et al. 2002), per vertex.
+
+Entry point: ``compute_transfer(plant, settings) -> Transfer``; ``transfer_at_points`` does the
+same for arbitrary points (the bake's per-texel mode).
+
+What is estimated (pipeline/model.py ``Transfer``): for a sample point with geometric normal n,
+
+    A_c = 1/N sum_j V(+d_j) Y_c(+d_j),      B_c = 1/N sum_j V(-d_j) Y_c(-d_j)
+
+with d_j cosine-weighted about +n (pdf cos/pi, so A is the projection of V max(0, n.w)/pi), and
+
+    front[k] = A + r_k B  (+ bounce terms),   back[k] = B + r_k A  (+ bounce terms)
+
+where r_k = transmittance_k / reflectance_k of the point's leaf material (0 for bark or with
+translucency off). Interreflection (K bounces, per RGB channel): every ray that hits a surface
+gathers albedo_k * T_prev of the side it sees, interpolated barycentrically over the hit face
+(the classic PRT interreflection pass); front += IA + r IB, back += IB + r IA.
+
+Ray budget: ``samples`` = N rays per sample point in all. A point that needs the back
+hemisphere (a double-sided *leaf* face, or a translucent leaf) casts N/2 cosine-weighted rays
+about +n and the same set negated about -n (its own stratified set of N/2); every other point
+casts N about +n. Bark is one-sided even when its material says doubleSided (the willow's glTF
+marks all materials so): it is opaque and its back is inside the branch, so it gets no back
+hemisphere, no back-side transfer and no back-face bounce light.
+
+Robustness: the plant is moved into a local frame (bounds centre at the origin, half diagonal 1)
+before anything is cast, so translated or scaled plants give the same transfer; ray origins get a
+Wächter-Binder offset along the normal of the side they leave and the source triangle is skipped;
+degenerate faces are left out of the BVH; zero normals fall back to the largest adjacent face or
++Y; every output is finite.
+
+Sample points: every vertex (normal = area-weighted geometric normal of its faces; for vertices on
+a leaf card the card's area-weighted normal), plus, on leaf triangles larger than
+``(extra_spacing * diameter)^2``, the points of a g-fold barycentric subdivision
+(g = ceil(sqrt(area) / spacing), at most 4) excluding the corners, at most
+``extra_max_ratio`` x V of them (the spacing grows until they fit). Only large cards get any:
+the cleaned willow (179,618 vertices, cards ~1 % of the diameter) and the generated 500k
+broadleaf (794,939 vertices) get none, so their points are exactly their vertices. Vertex values then solve the
+least squares problem  min sum_v |x_v - t_v|^2 + sum_e |sum_i w_ei x_i - t_e|^2  (w = barycentric
+weights of extra point e), so interpolated vertex values match the card's interior samples.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Callable
+
+import numpy as np
+
+from pipeline import sh
+
+from pipeline.transfer import sampling
+from pipeline.errors import InputError, SettingsError
+from pipeline.model import EffectPlan, Plant, Transfer
+
+EFFECTS = ("shadowing", "translucency", "interreflection")
+TMAX = 1.0e4  # ray length in local units (the plant fits in the unit ball)
+
+
+@dataclass
+class TransferSettings:
+    """How the transfer is computed.
+
+    backend: "opencl" (kernels/, PoCL on this machine) or "embree" (embreex reference).
+    samples: rays per sample point in all: a point that needs both hemispheres (a two-sided or
+    translucent leaf) casts samples // 2 about +n and as many about -n, every other point casts
+    ``samples`` about +n. bands: SH bands (1..10; C = bands**2).
+    shadowing / translucency / interreflection with ``bounces``: the effects (each compiled in or
+    out of the kernels). two_sided: back-side transfer for double-sided leaf faces (bark is
+    one-sided even where its material says doubleSided: its back is inside the branch).
+    seed: sample set and per-point rotations. extra_points / extra_spacing: the leaf-card interior
+    points (spacing as a fraction of the bounding diameter). chunk_points: points per launch.
+    threads: Embree threads (OpenCL uses every compute unit of its device).
+    """
+
+    backend: str = "opencl"
+    samples: int = 1024
+    bands: int = 3
+    shadowing: bool = True
+    translucency: bool = True
+    interreflection: bool = False
+    bounces: int = 0
+    # Rays per point for each interreflection gather (None: samples // 8, at least 64). Indirect
+    # light is smooth and ~20-30 % of the total in green, so an eighth of the direct rays keeps
+    # its noise near the direct term's while a bounce costs ~15 % of the direct pass, not 100 %
+    # (pine, 1024 samples: +14 % with 128 gather rays, +122 % with 1024).
+    bounce_samples: int | None = None
+    two_sided: bool = True
+    seed: int = 0
+    sampling: str = "stratified"
+    extra_points: bool = True
+    extra_spacing: float = 0.05
+    extra_max_ratio: float = 0.5
+    chunk_points: int = 8192
+    threads: int = 2
+    progress: Callable[[float, str], None] | None = field(default=None, repr=False, compare=False)
+
+    @classmethod
+    def from_plan(cls, plan: EffectPlan, **overrides) -> "TransferSettings":
+        """Settings that compute exactly what the plan asks for; ``overrides`` win."""
+        kw = dict(shadowing=plan.shadowing, translucency=plan.translucency,
+                  interreflection=bool(plan.interreflection and plan.bounces > 0),
+                  bounces=int(plan.bounces) if plan.interreflection else 0,
+                  two_sided=plan.two_sided, bands=plan.bands, samples=plan.samples)
+        names = {f.name for f in fields(cls)}
+        bad = set(overrides) - names
+        if bad:
+            raise SettingsError(f"unknown transfer setting(s): {', '.join(sorted(bad))}")
+        kw.update(overrides)
+        return cls(**kw)
+
+    @property
+    def bounce_count(self) -> int:
+        return int(self.bounces) if self.interreflection else 0
+
+    def effects(self) -> list[str]:
+        out = []
+        if self.shadowing:
+            out.append("shadowing")
+        if self.translucency:
+            out.append("translucency")
+        if self.bounce_count > 0:
+            out.append("interreflection")
+        return out
+
+    def validate(self) -> "TransferSettings":
+        if self.backend not in ("opencl", "embree"):
+            raise SettingsError(f"backend must be opencl or embree, not {self.backend!r}")
+        if not (1 <= int(self.samples) <= 1 << 20):
+            raise SettingsError(f"samples must be in 1..1048576, not {self.samples}")
+        if not (1 <= int(self.bands) <= 10):
+            raise SettingsError(f"bands must be in 1..10, not {self.bands}")
+        if self.interreflection and not (0 <= int(self.bounces) <= 16):
+            raise SettingsError(f"bounces must be in 0..16, not {self.bounces}")
+        if self.bounces < 0:
+            raise SettingsError(f"bounces must be >= 0, not {self.bounces}")
+        if self.sampling not in ("stratified", "hammersley", "uniform"):
+            raise SettingsError(f"unknown sampling {self.sampling!r}")
+        if not (self.extra_spacing > 0 and math.isfinite(self.extra_spacing)):
+            raise SettingsError("extra_spacing must be a positive number")
+        if self.chunk_points < 1:
+            raise SettingsError("chunk_points must be >= 1")
+        return self
+
+
+# ----------------------------------------------------------------------------------------------
+# Scene preparation (shared by both backends)
+
+
+def srgb_to_linear(c: np.ndarray) -> np.ndarray:
+    c = np.asarray(c, np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+_SRGB_LUT = srgb_to_linear(np.arange(256) / 255.0)  # uint8 sRGB -> linear
+
+
+@dataclass
+class Scene:
+    """The plant in its local frame, with everything the kernels need.
+
+    centre (3,), scale: local = (world - centre) / scale. tri (F, 3, 3) float32 local vertices.
+    face_normal (F, 3) float64 unit (world orientation). mat_alpha_offset/w/h/tested/cutoff per
+    material; alpha (n,) uint8 packed masks. albedo (M, 3) linear; ratio (M, 3) tau/rho.
+    face_back (F,) bool: the back of the face reflects/transmits light (bounces).
+    """
+
+    plant: Plant
+    centre: np.ndarray
+    scale: float
+    tri: np.ndarray
+    face_normal: np.ndarray
+    face_area: np.ndarray
+    uv: np.ndarray
+    mat_info: np.ndarray
+    mat_cutoff: np.ndarray
+    alpha: np.ndarray
+    albedo: np.ndarray
+    ratio: np.ndarray
+    face_back: np.ndarray
+    any_alpha: bool
+    bvh: Any = None
+    bvh_seconds: float = 0.0
+
+    def to_local(self, p: np.ndarray) -> np.ndarray:
+        return (np.asarray(p, np.float64) - self.centre) / self.scale
+
+
+def two_sided_faces(plant: Plant, two_sided: bool = True) -> np.ndarray:
+    """(F,) bool: faces with a back-side transfer: double-sided *leaf* faces. Bark is opaque
+    and its back is inside the branch, so it is one-sided even when flagged double-sided (the
+    willow's glTF marks every material doubleSided)."""
+    if not two_sided:
+        return np.zeros(plant.n_faces, bool)
+    return np.asarray(plant.double_sided, bool) & plant.is_leaf_face()
+
+
+def validate_plant(plant: Plant) -> None:
+    path = plant.source
+    pos = np.asarray(plant.positions)
+    if pos.ndim != 2 or pos.shape[1] != 3:
+        raise InputError("positions must be (V, 3)", path)
+    if len(pos) == 0 or len(plant.faces) == 0:
+        raise InputError("plant has no geometry", path)
+    if not np.all(np.isfinite(pos)):
+        raise InputError("plant positions contain NaN or Inf", path)
+    f = np.asarray(plant.faces)
+    if f.min() < 0 or f.max() >= len(pos):
+        raise InputError("face index out of range", path)
+    if plant.uvs is not None and not np.all(np.isfinite(plant.uvs)):
+        raise InputError("plant UVs contain NaN or Inf", path)
+
+
+def prepare_scene(plant: Plant, settings: TransferSettings, build_bvh: bool = True) -> Scene:
+    validate_plant(plant)
+    lo, hi = plant.bounds()
+    centre = 0.5 * (lo + hi)
+    scale = 0.5 * float(np.linalg.norm(hi - lo))
+    if not (scale > 0 and math.isfinite(scale)):
+        scale = 1.0
+    local = (plant.positions - centre) / scale
+    tri = local[plant.faces].astype(np.float32)
+    fn = plant.face_normals()
+    area = plant.face_areas()
+    uv = np.asarray(plant.uvs, np.float32) if plant.uvs is not None else np.zeros((plant.n_faces, 3, 2), np.float32)
+    mats = plant.materials
+    nm = max(len(mats), 1)
+    mat_info = np.zeros((nm, 4), np.int32)
+    cutoff = np.zeros(nm, np.float32)
+    albedo = np.zeros((nm, 3), np.float64)
+    ratio = np.zeros((nm, 3), np.float64)
+    chunks, off = [], 0
+    for i, m in enumerate(mats):
+        cutoff[i] = float(m.alpha_cutoff) if m.alpha_mode == "MASK" else max(float(m.alpha_cutoff), 0.5) if m.alpha_mode == "BLEND" else 0.5
+        base = np.asarray(m.base_color, np.float64)[:3]
+        tex = m.texture
+        if tex is not None and tex.ndim == 3 and tex.shape[0] > 0 and tex.shape[1] > 0:
+            h, w = tex.shape[:2]
+            a = tex[..., 3] if tex.shape[2] >= 4 else np.full((h, w), 255, np.uint8)
+            rgb = _SRGB_LUT[np.asarray(tex[..., :3], np.uint8).reshape(-1, 3)]
+            keep = (a.ravel() / 255.0 >= cutoff[i]) if m.alpha_tested else np.ones(h * w, bool)
+            mean = rgb[keep].mean(0) if keep.any() else rgb.mean(0)
+            albedo[i] = mean * base
+            if m.alpha_tested:
+                mat_info[i] = (off, w, h, 1)
+                chunks.append(np.ascontiguousarray(a, np.uint8).ravel())
+                off += h * w
+        else:
+            albedo[i] = np.asarray(m.reflectance, np.float64)
+        if m.role == "leaf" and m.translucent and settings.translucency:
+            rho = np.maximum(np.asarray(m.reflectance, np.float64), 1e-4)
+            ratio[i] = np.clip(np.asarray(m.transmittance, np.float64) / rho, 0.0, 100.0)
+    albedo = np.clip(np.nan_to_num(albedo), 0.0, 1.0)
+    alpha = np.concatenate(chunks) if chunks else np.zeros(16, np.uint8)
+    fmat = np.asarray(plant.face_material, np.int64)
+    face_back = two_sided_faces(plant, settings.two_sided) | np.any(ratio[fmat] > 0, axis=1)
+    sc = Scene(plant, centre, scale, tri, fn, area, uv, mat_info, cutoff, alpha, albedo, ratio,
+               face_back, bool(chunks))
+    if build_bvh and settings.backend == "opencl":
+        from pipeline.transfer.bvh import build_wide_bvh
+
+        t0 = time.perf_counter()
+        sc.bvh = build_wide_bvh(tri, leaf_size=8)  # 8 (two packets) measured ~10 % faster than 4
+        sc.bvh_seconds = time.perf_counter() - t0
+    return sc
+
+
+# ----------------------------------------------------------------------------------------------
+# Sample points
+
+
+@dataclass
+class SamplePoints:
+    """pos (P, 3) world, normal (P, 3) unit, src (P,) source face, ratio (P, 3) tau/rho,
+    back (P,) bool cast the -n hemisphere. The first n_vertices rows are the vertices; the rest
+    are extra points with ``extra_face`` (E,) and barycentric ``extra_bary`` (E, 3)."""
+
+    pos: np.ndarray
+    normal: np.ndarray
+    src: np.ndarray
+    ratio: np.ndarray
+    back: np.ndarray
+    n_vertices: int
+    extra_face: np.ndarray
+    extra_bary: np.ndarray
+    used: np.ndarray  # (V,) bool vertex belongs to some face
+
+
+def _scatter_add(faces: np.ndarray, per_face: np.ndarray, v: int) -> np.ndarray:
+    """(V, ...) sums of per-face values (F, ...) over each vertex's faces (np.bincount)."""
+    idx = faces.ravel()
+    flat = np.repeat(per_face.reshape(len(faces), -1), 3, axis=0)
+    out = np.stack([np.bincount(idx, flat[:, j], v) for j in range(flat.shape[1])], axis=1)
+    return out.reshape((v,) + per_face.shape[1:])
+
+
+def vertex_normals(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
+    """(V, 3) unit normals (area-weighted face normals; leaf cards share the card normal) and
+    (V,) the largest adjacent face (-1 for unused vertices)."""
+    v = plant.n_vertices
+    faces = np.asarray(plant.faces, np.int64)
+    fn = plant.face_normals()
+    area = plant.face_areas()
+    wn = fn * area[:, None]
+    # leaf cards: area-weighted normal of the whole card
+    leaf = np.asarray(plant.leaf_id, np.int64)
+    on_card = leaf >= 0
+    if on_card.any():
+        nid = int(leaf.max()) + 1
+        card_n = np.stack([np.bincount(leaf[on_card], wn[on_card, k], nid) for k in range(3)], axis=1)
+        ln = np.linalg.norm(card_n, axis=1, keepdims=True)
+        card_n = np.divide(card_n, ln, out=np.zeros_like(card_n), where=ln > 0)
+        wn = wn.copy()
+        wn[on_card] = card_n[leaf[on_card]] * area[on_card, None]
+    acc = _scatter_add(faces, wn, v)
+    ln = np.linalg.norm(acc, axis=1, keepdims=True)
+    # largest adjacent face per vertex
+    corner_v = faces.ravel()
+    corner_f = np.repeat(np.arange(len(faces)), 3)
+    order = np.lexsort((area[corner_f], corner_v))
+    best = np.full(v, -1, np.int64)
+    best[corner_v[order]] = corner_f[order]  # last (largest area) wins
+    fallback = np.where(best[:, None] >= 0, fn[np.maximum(best, 0)], np.array([0.0, 1.0, 0.0]))
+    fb_ok = np.linalg.norm(fallback, axis=1, keepdims=True) > 0.5
+    fallback = np.where(fb_ok, fallback, np.array([0.0, 1.0, 0.0]))
+    n = np.where(ln > 1e-12 * max(float(area.max(initial=0.0)), 1e-300), acc / np.where(ln > 0, ln, 1.0), fallback)
+    return n, best
+
+
+def sample_points(plant: Plant, scene: Scene, settings: TransferSettings) -> SamplePoints:
+    faces = np.asarray(plant.faces, np.int64)
+    fmat = np.asarray(plant.face_material, np.int64)
+    v = plant.n_vertices
+    vn, best = vertex_normals(plant)
+    used = best >= 0
+    face_ratio = scene.ratio[fmat]  # (F, 3)
+    face_back = two_sided_faces(plant, settings.two_sided) | np.any(face_ratio > 0, axis=1)
+    # per-vertex ratio: area-weighted over adjacent faces
+    w = scene.face_area
+    sums = _scatter_add(faces, np.concatenate([face_ratio * w[:, None], w[:, None], face_back[:, None]], axis=1), v)
+    rat, wsum, back_v = sums[:, :3], sums[:, 3], sums[:, 4] > 0
+    rat = np.divide(rat, wsum[:, None], out=np.zeros_like(rat), where=wsum[:, None] > 0)
+    pos = [plant.positions]
+    nrm = [vn]
+    src = [best]
+    ratio = [rat]
+    back = [back_v]
+    ef = np.zeros(0, np.int64)
+    eb = np.zeros((0, 3))
+    if settings.extra_points:
+        ef, eb = extra_point_layout(plant, scene, settings)
+        if len(ef):
+            p = plant.positions[faces[ef]]
+            pos.append(np.einsum("ek,ekd->ed", eb, p))
+            # card normal: the same normal the card's vertices use (average of corner normals)
+            cn = np.einsum("ek,ekd->ed", eb, vn[faces[ef]])
+            ln = np.linalg.norm(cn, axis=1, keepdims=True)
+            cn = np.where(ln > 1e-12, cn / np.where(ln > 0, ln, 1), scene.face_normal[ef])
+            nrm.append(cn)
+            src.append(ef)
+            ratio.append(face_ratio[ef])
+            back.append(face_back[ef])
+    return SamplePoints(np.concatenate(pos), np.concatenate(nrm), np.concatenate(src).astype(np.int64),
+                        np.concatenate(ratio), np.concatenate(back), v, ef, eb, used)
+
+
+def extra_point_layout(plant: Plant, scene: Scene, settings: TransferSettings):
+    """Extra points on large leaf triangles: (E,) face ids and (E, 3) barycentrics."""
+    leaf = plant.is_leaf_face()
+    area = scene.face_area
+    if not leaf.any():
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    spacing = settings.extra_spacing * max(plant.bounding_sphere_diameter(), 1e-300)
+    cap = max(int(settings.extra_max_ratio * plant.n_vertices), 64)
+    for _ in range(20):
+        g = np.where(leaf, np.ceil(np.sqrt(area) / spacing), 1).astype(np.int64)
+        g = np.clip(g, 1, 4)
+        # points of a g-subdivision minus 3 corners: (g+1)(g+2)/2 - 3
+        n_extra = np.where(g > 1, (g + 1) * (g + 2) // 2 - 3, 0)
+        if n_extra.sum() <= cap:
+            break
+        spacing *= 1.5
+    faces_out, bary_out = [], []
+    for gg in (2, 3, 4):
+        sel = np.nonzero(g == gg)[0]
+        if not len(sel):
+            continue
+        lat = [(i, j) for i in range(gg + 1) for j in range(gg + 1 - i)]
+        lat = [(i, j) for i, j in lat if not ((i == 0 and j == 0) or (i == gg and j == 0) or (i == 0 and j == gg))]
+        b = np.array([[1 - (i + j) / gg, i / gg, j / gg] for i, j in lat])
+        faces_out.append(np.repeat(sel, len(b)))
+        bary_out.append(np.tile(b, (len(sel), 1)))
+    if not faces_out:
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    return np.concatenate(faces_out), np.concatenate(bary_out)
+
+
+def fit_vertices(values: np.ndarray, pts: SamplePoints, faces: np.ndarray) -> np.ndarray:
+    """Least squares vertex values from vertex + extra point values (module docstring)."""
+    nv = pts.n_vertices
+    if len(pts.extra_face) == 0:
+        return values[:nv]
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    e = len(pts.extra_face)
+    rows = np.repeat(np.arange(e), 3)
+    cols = np.asarray(faces, np.int64)[pts.extra_face].ravel()
+    wmat = sp.csr_matrix((pts.extra_bary.ravel(), (rows, cols)), shape=(e, nv))
+    normal = (sp.identity(nv, format="csr") + wmat.T @ wmat).tocsc()
+    flat = values.reshape(len(values), -1).astype(np.float64)
+    rhs = flat[:nv] + wmat.T @ flat[nv:]
+    sol = spla.splu(normal).solve(rhs)
+    return sol.reshape((nv,) + values.shape[1:])
+
+
+# ----------------------------------------------------------------------------------------------
+# The estimator
+
+
+def ray_origins(local_pos: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Wächter-Binder offset (float32, same as kernels/common.cl offset_ray). (N,3) -> (N,3)."""
+    p = np.asarray(local_pos, np.float32)
+    n = np.asarray(normal, np.float32)
+    of_i = (np.float32(256.0) * n).astype(np.int32)
+    pi = p.view(np.int32)
+    moved = (pi + np.where(p < 0, -of_i, of_i)).astype(np.int32).view(np.float32)
+    return np.where(np.abs(p) < np.float32(1.0 / 32.0), p + np.float32(1.0 / 65536.0) * n, moved).astype(np.float32)
+
+
+def sample_directions(frames32: np.ndarray, local32: np.ndarray) -> np.ndarray:
+    """float32 world directions exactly as the kernel forms them: (P,3,3),(N,3) -> (P,N,3)."""
+    d = (local32[None, :, 0:1] * frames32[:, None, 0] + local32[None, :, 1:2] * frames32[:, None, 1]
+         + local32[None, :, 2:3] * frames32[:, None, 2])
+    return (d / np.linalg.norm(d, axis=2, keepdims=True)).astype(np.float32)
+
+
+def _channels(settings: TransferSettings, scene: Scene, pts: SamplePoints) -> int:
+    if settings.bounce_count > 0:
+        return 3
+    r = pts.ratio
+    if settings.translucency and np.any(np.abs(r - r[:, :1]) > 0):
+        return 3
+    return 1
+
+
+def _morton_order(p: np.ndarray) -> np.ndarray:
+    from pipeline.transfer.bvh import morton_codes
+
+    if len(p) < 2:
+        return np.arange(len(p))
+    return np.argsort(morton_codes(p), kind="stable")
+
+
+@dataclass
+class RaySets:
+    """The local sample sets (cosine-weighted about +Z): ``full`` (N, 3) for points casting one
+    hemisphere, ``half`` (N // 2, 3) for points casting both (+n and, negated, -n)."""
+
+    full: np.ndarray
+    half: np.ndarray
+
+    def per_hemisphere(self, flags: np.ndarray) -> np.ndarray:
+        """(P,) rays per cast hemisphere for the points' flags (bit 0 +n, bit 1 -n)."""
+        return np.where((flags & 3) == 3, len(self.half), len(self.full))
+
+    def rays(self, flags: np.ndarray) -> int:
+        both = (flags & 3) == 3
+        return int(both.sum()) * 2 * len(self.half) + int((~both).sum()) * len(self.full)
+
+
+def bounce_ray_sets(settings: TransferSettings) -> RaySets:
+    """The (smaller) sample sets of the interreflection gathers, from another seed so their
+    error is independent of the direct pass's."""
+    n = settings.bounce_samples
+    if n is None:
+        n = max(min(int(settings.samples), 64), int(settings.samples) // 8)
+    return ray_sets(replace(settings, samples=max(int(n), 1), seed=int(settings.seed) + 7919))
+
+
+def ray_sets(settings: TransferSettings) -> RaySets:
+    n = int(settings.samples)
+    return RaySets(sampling.local_sample_set(n, settings.seed, settings.sampling),
+                   sampling.local_sample_set(max(n // 2, 1), settings.seed, settings.sampling))
+
+
+def point_flags(back: np.ndarray) -> np.ndarray:
+    """(P,) int32 kernel flags: bit 0 cast +n (always), bit 1 cast -n."""
+    return (1 | (np.asarray(back, np.int32) << 1)).astype(np.int32)
+
+
+def _estimate(plant: Plant, scene: Scene, pts: SamplePoints, settings: TransferSettings,
+              stats: dict) -> tuple[np.ndarray, int]:
+    """(P, 2, K, C) float64 transfer (both sides) at the sample points, and K."""
+    bands = int(settings.bands)
+    c = bands * bands
+    P = len(pts.pos)
+    local_dirs = ray_sets(settings)
+    frames = sampling.tangent_frames(pts.normal, settings.seed)
+    order = _morton_order(scene.to_local(pts.pos))
+    lpos = scene.to_local(pts.pos).astype(np.float32)
+    flags = point_flags(pts.back)
+    K = _channels(settings, scene, pts)
+    backend = _backend(settings)
+    t0 = time.perf_counter()
+    rays = 0
+    if settings.shadowing:
+        a, b, vis = backend.direct(scene, lpos, frames, flags, pts.src, local_dirs, order, settings)
+        rays += local_dirs.rays(flags)
+        stats["seconds_kernel"] = float(getattr(backend.direct, "last_kernel_seconds", 0.0))
+        # Monte Carlo standard error (i.i.d. bound; stratification does better) of the DC term
+        per = local_dirs.per_hemisphere(flags).astype(np.float64)
+        frac = vis[:, 0] / per
+        se = np.sqrt(np.maximum(frac * (1 - frac), 0) / per)
+        mean_vis = float(frac.mean()) if P else 0.0
+        stats["visible_fraction"] = mean_vis
+        stats["standard_error_dc"] = float(np.sqrt(np.mean(se ** 2)) * sh.sh_basis(np.array([0, 0, 1.0]), 1)[0]) if P else 0.0
+        stats["standard_error_relative"] = float(np.sqrt(np.mean(se ** 2)) / max(mean_vis, 1e-12)) if P else 0.0
+    else:
+        a = sh.clamped_cosine_coeffs(pts.normal, bands)
+        b = np.where(pts.back[:, None], sh.clamped_cosine_coeffs(-pts.normal, bands), 0.0)
+        stats["standard_error_dc"] = 0.0
+        stats["standard_error_relative"] = 0.0
+    r = pts.ratio[:, :K] if K == 3 else pts.ratio[:, :1]
+    a = a.astype(np.float64)
+    b = b.astype(np.float64)
+    direct = np.empty((P, 2, K, c))
+    direct[:, 0] = a[:, None, :] + r[:, :, None] * b[:, None, :]
+    direct[:, 1] = b[:, None, :] + r[:, :, None] * a[:, None, :]
+    stats["seconds_direct"] = time.perf_counter() - t0
+    total = direct
+    nb = settings.bounce_count
+    if nb > 0:
+        t1 = time.perf_counter()
+        faces = np.asarray(plant.faces, np.int64)
+        vert = direct[: pts.n_vertices]
+        gather_dirs = bounce_ray_sets(settings)
+        for bounce in range(nb):
+            prev_v = fit_vertices(total, pts, faces).astype(np.float32)
+            ia, ib = backend.bounce(scene, lpos, frames, flags, pts.src, gather_dirs, order,
+                                    settings, prev_v, K)
+            rays += gather_dirs.rays(flags)
+            total = direct.copy()
+            total[:, 0] += ia + r[:, :, None] * ib
+            total[:, 1] += ib + r[:, :, None] * ia
+            if settings.progress:
+                settings.progress((bounce + 1) / nb, f"bounce {bounce + 1}/{nb}")
+        del vert
+        stats["seconds_bounces"] = time.perf_counter() - t1
+    stats["rays"] = rays
+    return total, K
+
+
+def _backend(settings: TransferSettings):
+    if settings.backend == "embree":
+        from pipeline.transfer.backends import embree as transfer_embree
+
+        return transfer_embree
+    from pipeline.transfer.backends import opencl as transfer_opencl
+
+    return transfer_opencl
+
+
+def _sides(plant: Plant, settings: TransferSettings) -> int:
+    return 2 if bool(two_sided_faces(plant, settings.two_sided).any()) else 1
+
+
+def _finite32(x: np.ndarray) -> np.ndarray:
+    return np.nan_to_num(np.asarray(x, np.float64), nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32)
+
+
+def compute_transfer(plant: Plant, settings: TransferSettings | None = None) -> Transfer:
+    """Per-vertex SH transfer of ``plant``. Returns Transfer with coeffs (V, S, K, C) float32."""
+    settings = (settings or TransferSettings()).validate()
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    stats: dict[str, Any] = {}
+    scene = prepare_scene(plant, settings)
+    pts = sample_points(plant, scene, settings)
+    values, K = _estimate(plant, scene, pts, settings, stats)
+    coeffs = fit_vertices(values, pts, plant.faces)
+    coeffs[~pts.used] = 0.0
+    S = _sides(plant, settings)
+    coeffs = _finite32(coeffs[:, :S])
+    total = time.perf_counter() - t0
+    stats.update(_common_stats(scene, settings, total, len(pts.pos), len(pts.extra_face)))
+    # CPU seconds of this process (all kernel threads): on a shared machine the wall time
+    # depends on the load, this much less (idle 2-core estimate ~ seconds_cpu / 2)
+    stats["seconds_cpu"] = time.process_time() - c0
+    return Transfer(coeffs=coeffs, bands=int(settings.bands), effects=settings.effects(),
+                    samples=int(settings.samples), seed=int(settings.seed), backend=settings.backend,
+                    stats=stats)
+
+
+def _common_stats(scene: Scene, settings: TransferSettings, total: float, n_points: int, n_extra: int) -> dict:
+    st = {"seconds_bvh": float(scene.bvh_seconds), "seconds_total": total, "points": n_points,
+          "extra_points": n_extra, "triangles": int(scene.plant.n_faces), "effects": settings.effects(),
+          "bands": int(settings.bands), "samples": int(settings.samples), "backend": settings.backend}
+    if settings.backend == "opencl":
+        from pipeline.transfer.backends import opencl_runtime as opencl
+
+        st["device"] = opencl.device_name()
+    else:
+        import embreex
+
+        st["device"] = f"Embree (embreex {getattr(embreex, '__version__', '?')}), {settings.threads} threads"
+    return st
+
+
+def transfer_at_points(plant: Plant, points: np.ndarray, normals: np.ndarray,
+                       settings: TransferSettings | None = None, faces: np.ndarray | None = None,
+                       vertex_transfer: Transfer | None = None) -> np.ndarray:
+    """Transfer at arbitrary world points (N, 3) with unit normals (N, 3) -> (N, S, K, C) float32.
+
+    faces (N,) optional source face per point (skipped by its rays; gives the material for the
+    translucency ratio); without it the nearest face centroid is used for the material and no face
+    is skipped. With interreflection the last bounce gathers from ``vertex_transfer`` (computed
+    with compute_transfer when not given). S, K as compute_transfer would give for this plant.
+    """
+    settings = (settings or TransferSettings()).validate()
+    pts_in = np.asarray(points, np.float64).reshape(-1, 3)
+    nrm_in = np.asarray(normals, np.float64).reshape(-1, 3)
+    if len(pts_in) != len(nrm_in):
+        raise SettingsError("points and normals differ in length")
+    if not (np.all(np.isfinite(pts_in)) and np.all(np.isfinite(nrm_in))):
+        raise InputError("points or normals contain NaN or Inf", plant.source)
+    scene = prepare_scene(plant, settings)
+    fmat = np.asarray(plant.face_material, np.int64)
+    if faces is None:
+        from scipy.spatial import cKDTree
+
+        cent = plant.positions[plant.faces].mean(1)
+        near = cKDTree(cent).query(pts_in)[1] if len(pts_in) else np.zeros(0, np.int64)
+        src = np.full(len(pts_in), -1, np.int64)
+    else:
+        near = np.asarray(faces, np.int64).reshape(-1)
+        src = near
+    ds = two_sided_faces(plant, settings.two_sided)
+    ratio = scene.ratio[fmat[near]] if len(near) else np.zeros((0, 3))
+    back = ds[near] | np.any(ratio > 0, axis=1) if len(near) else np.zeros(0, bool)
+    full = sample_points(plant, scene, replace(settings, extra_points=False))
+    pts = SamplePoints(pts_in, nrm_in, src, ratio, back, 0, np.zeros(0, np.int64), np.zeros((0, 3)),
+                       np.zeros(0, bool))
+    stats: dict[str, Any] = {}
+    if settings.bounce_count > 0:
+        # the vertices' transfer after bounces-1 bounces, then one gather at the points
+        prev = vertex_transfer
+        if prev is None or prev.coeffs.shape[0] != plant.n_vertices:
+            prev = compute_transfer(plant, replace(settings, bounces=settings.bounce_count - 1,
+                                                   interreflection=settings.bounce_count > 1, extra_points=True))
+        values, K = _estimate(plant, scene, pts, replace(settings, interreflection=False, bounces=0), stats)
+        K = 3
+        values = np.broadcast_to(values, values.shape[:2] + (3,) + values.shape[3:]).copy() if values.shape[2] == 1 else values
+        pc = prev.coeffs.astype(np.float32)
+        if pc.shape[2] == 1:
+            pc = np.repeat(pc, 3, axis=2)
+        if pc.shape[1] == 1:
+            pc = np.concatenate([pc, np.zeros_like(pc)], axis=1)
+        if prev.bands != settings.bands:
+            raise SettingsError("vertex_transfer bands differ from settings")
+        gather_dirs = bounce_ray_sets(settings)
+        frames = sampling.tangent_frames(pts.normal, settings.seed)
+        order = _morton_order(scene.to_local(pts.pos))
+        flags = point_flags(pts.back)
+        ia, ib = _backend(settings).bounce(scene, scene.to_local(pts.pos).astype(np.float32), frames, flags,
+                                           pts.src, gather_dirs, order, settings, pc, 3)
+        r = pts.ratio
+        values[:, 0] += ia + r[:, :, None] * ib
+        values[:, 1] += ib + r[:, :, None] * ia
+        if _channels(settings, scene, full) == 1:
+            pass
+    else:
+        values, K = _estimate(plant, scene, pts, settings, stats)
+        k_full = _channels(settings, scene, full)
+        if k_full == 3 and K == 1:
+            values = np.repeat(values, 3, axis=2)
+        elif k_full == 1 and K == 3:
+            values = values[:, :, :1]
+    S = _sides(plant, settings)
+    return _finite32(values[:, :S])

@@ -1,0 +1,96 @@
+"""``plantbake bake``: JSON result, progress on stderr, one-line errors with exit code 2."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+pytest.importorskip("pipeline.cleanup.meshlab")
+
+FAST = ["--quality", "draft", "--samples", "32"]
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def example(tmp_path_factory):
+    from pipeline.examples.generate import write_example
+
+    folder = tmp_path_factory.mktemp("in")
+    settings = folder / "settings.json"
+    settings.write_text(json.dumps({"bake": {"target_texels": 65536, "mip_levels": 3}}))
+    return write_example("grass", folder / "tuft.obj", seed=2, size=1500), settings
+
+
+def test_bake_json_and_progress(example, tmp_path):
+    obj, settings = example
+    r = run("bake", obj, "-o", tmp_path / "out", *FAST, "--settings", settings,
+            "--effects", "shadowing", "--json")
+    assert r.returncode == 0, r.stderr
+    result = json.loads(r.stdout)
+    assert result["name"] == "tuft" and result["statistics"]["billboards"] > 0
+    assert set(result["stages"]) >= {"load", "transfer", "cluster", "bake", "export"}
+    assert "[1/8] load" in r.stderr and "transfer done" in r.stderr
+    manifest = json.loads((tmp_path / "out" / "tuft" / "manifest.json").read_text())
+    plan = manifest["plan"]
+    assert plan["shadowing"] and not plan["translucency"] and not plan["interreflection"]
+    assert {"translucency", "interreflection", "samples"} <= set(plan["forced"])
+    assert manifest["settings"]["bake"]["mip_levels"] == 3
+    assert manifest["validation"] == []
+
+
+def test_bake_text_output_and_name(example, tmp_path):
+    obj, settings = example
+    r = run("bake", obj, "-o", tmp_path, *FAST, "--settings", settings, "--name", "my tuft",
+            "--billboards", "6", "-q")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines()[0].endswith("my_tuft.usda") and "billboards" in r.stdout
+    assert "[1/8]" not in r.stderr
+
+
+@pytest.mark.parametrize("content", [b"", b"v 0 0 0\nf 1 2 3\n", b"\x89PNG\r\n\x1a\n garbage"])
+def test_bad_input_one_line_exit_2_no_output(tmp_path, content):
+    bad = tmp_path / "bad.obj"
+    bad.write_bytes(content)
+    out = tmp_path / "out"
+    r = run("bake", bad, "-o", out, *FAST, "-q")
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("plantbake: error:") and "bad.obj" in lines[0]
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("args", [["--samples", "0"], ["--epsilon", "-1"], ["--billboards", "0"],
+                                  ["--epsilon", "0.1", "--billboards", "3"], ["--effects", "glow"],
+                                  ["--quality", "ultra"]])
+def test_absurd_flags_exit_2(example, tmp_path, args):
+    obj, _ = example
+    r = run("bake", obj, "-o", tmp_path / "out", "-q", *args)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_help():
+    r = run("bake", "--help")
+    assert r.returncode == 0 and "--epsilon" in r.stdout and "--contact-sheet" in r.stdout
+
+
+def test_contact_sheet_shows_the_atlas_levels(example, tmp_path):
+    """--contact-sheet writes the atlas per mip level (one row a level) beside the asset."""
+    from PIL import Image
+
+    obj, settings = example
+    r = run("bake", obj, "-o", tmp_path / "out", *FAST, "--settings", settings, "--contact-sheet")
+    assert r.returncode == 0, r.stderr
+    sheet = tmp_path / "out" / "tuft" / "contact_sheet.png"
+    img = Image.open(sheet)
+    manifest = json.loads((tmp_path / "out" / "tuft" / "manifest.json").read_text())
+    # one row per mip level (>= 3 levels of 192-px thumbnails), columns colour, alpha, SH bands
+    assert img.height >= 3 * 192 and img.width >= 4 * 192
+    assert not manifest["warnings"] or all("contact" not in w for w in manifest["warnings"])

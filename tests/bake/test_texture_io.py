@@ -1,0 +1,104 @@
+"""Texture files: explicit mip levels written and read back exactly; PNG preview; contact sheet."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from pipeline.bake.stage import BakeSettings, bake_textures
+from pipeline.bake.contact_sheet import write_contact_sheet
+from pipeline.errors import InputError
+from pipeline.model import Atlas
+from pipeline.bake.texture_io import read_atlas, read_levels, sh_channel_names, split_channels, write_atlas
+
+
+def random_chain(w, h, c, rng, lo=0.0, hi=1.0):
+    out = []
+    lev = 0
+    while True:
+        hh, ww = max(1, h >> lev), max(1, w >> lev)
+        out.append(rng.uniform(lo, hi, (hh, ww, c)).astype(np.float32))
+        if (hh, ww) == (1, 1):
+            return out
+        lev += 1
+
+
+def half(x):
+    return x.astype(np.float16).astype(np.float32)
+
+
+def test_round_trip_of_explicit_levels(tmp_path):
+    rng = np.random.default_rng(0)
+    color = random_chain(128, 64, 4, rng)
+    color[0][..., 3][:10] = 0.0  # straight alpha 0 with colour must survive
+    back = random_chain(128, 64, 4, rng)
+    sh = [random_chain(128, 64, 12, rng, -2, 2), random_chain(128, 64, 12, rng, -2, 2)]
+    atlas = Atlas(color=color, sh=sh, coverage_threshold=0.4, color_back=back)
+    paths = write_atlas(atlas, tmp_path / "tex", "atlas0")
+    assert list(paths)[0] == "color_png"
+    assert set(paths) == {"color_png", "color", "color_back", "color_back_png", "sh_front", "sh_back"}
+    got = read_atlas(paths)
+    assert got.levels == atlas.levels == 8
+    assert got.coverage_threshold == pytest.approx(0.4)
+    for a, b in zip(atlas.color, got.color):
+        assert np.array_equal(half(a), b)
+    for a, b in zip(atlas.color_back, got.color_back):
+        assert np.array_equal(half(a), b)
+    for s in range(2):
+        for a, b in zip(atlas.sh[s], got.sh[s]):
+            assert np.array_equal(half(a), b)
+    levels, meta = read_levels(paths["sh_back"])
+    assert meta["channelnames"] == sh_channel_names(12) == [f"sh.{k}.{c}" for k in range(3) for c in range(4)]
+    assert meta["plantbake:side"] == 1 and meta["plantbake:channels"] == 3
+    # Level 0 PNG: 8-bit, straight alpha kept (colour under alpha 0 not premultiplied away).
+    png = np.asarray(Image.open(paths["color_png"]))
+    assert np.array_equal(png, np.round(np.clip(color[0], 0, 1) * 255).astype(np.uint8))
+
+
+def test_channel_split_is_unambiguous():
+    assert split_channels(27) == (3, 9) and split_channels(9) == (1, 9)
+    assert split_channels(12) == (3, 4) and split_channels(4) == (1, 4) and split_channels(1) == (1, 1)
+    with pytest.raises(ValueError):
+        split_channels(10)
+
+
+def test_write_rejects_incomplete_or_nonfinite_chains(tmp_path):
+    rng = np.random.default_rng(1)
+    color = random_chain(32, 32, 4, rng)
+    sh = [random_chain(32, 32, 4, rng)]
+    with pytest.raises(ValueError, match="1x1"):
+        write_atlas(Atlas(color=color[:3], sh=[sh[0][:3]]), tmp_path, "a")
+    bad = [x.copy() for x in sh[0]]
+    bad[2][0, 0, 0] = np.inf
+    with pytest.raises(ValueError, match="non-finite"):
+        write_atlas(Atlas(color=color, sh=[bad]), tmp_path, "b")
+
+
+def test_read_errors_name_the_file(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        read_atlas({"color": tmp_path / "missing.exr"})
+    junk = tmp_path / "junk.exr"
+    junk.write_bytes(b"not an exr at all")
+    with pytest.raises(InputError) as e:
+        read_atlas({"color": junk})
+    assert "junk.exr" in str(e.value)
+
+
+def test_bake_write_read_and_contact_sheet(tmp_path):
+    from test_bake import leafy
+
+    plant, transfer, cloud = leafy(30, seed=4)
+    baked = bake_textures(plant, transfer, cloud, BakeSettings(target_texels=1 << 15))
+    atlas = baked.atlases[0]
+    paths = write_atlas(atlas, tmp_path, "atlas0")
+    got = read_atlas(paths)
+    assert got.levels == atlas.levels
+    for a, b in zip(atlas.sh[0], got.sh[0]):
+        assert np.array_equal(half(a), b)
+    # Alpha-test coverage survives the half-float round trip at every level.
+    for a, b in zip(atlas.color, got.color):
+        assert np.array_equal(a[..., 3] >= 0.5, b[..., 3] >= 0.5)
+    sheets = write_contact_sheet(baked, tmp_path / "sheet.png", thumb=64)
+    img = np.asarray(Image.open(sheets[0]))
+    assert img.ndim == 3 and img.shape[0] > 64 * 4 and img.shape[1] > 64 * 5
+    assert img.std() > 10  # not blank

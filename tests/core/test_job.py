@@ -1,0 +1,176 @@
+"""The whole bake: settings as plain JSON, all stages, manifest, atomic publish, clean failure."""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.errors import InputError, PlantbakeError, SettingsError
+from pipeline.job import STAGES, JobSettings, bake_asset
+
+# small and quick: few samples, a small atlas, short mip chains
+FAST = {"quality": "draft", "force": {"samples": 32},
+        "bake": {"target_texels": 65536, "mip_levels": 3}}
+
+
+def test_settings_round_trip_plain_json():
+    s = JobSettings.from_dict({"quality": "high", "scene": "x.toml", "force": {"bands": 4},
+                               "cluster": {"epsilon": 0.05}, "bake": {"mip_levels": 4},
+                               "name": "tree"})
+    d = s.to_dict()
+    assert json.loads(json.dumps(d)) == d
+    assert JobSettings.from_dict(d) == s
+    assert JobSettings.from_dict(None) == JobSettings()
+
+
+@pytest.mark.parametrize("bad", [
+    {"quality": "ultra"}, {"unknown": 1}, {"force": {"bands": 99}}, {"force": {"colour": True}},
+    {"force": {"samples": 0}}, {"cluster": {"epsilon": float("nan")}}, {"cluster": {"epsilon": 5.0}},
+    {"cluster": {"no_such_setting": 1}}, {"bake": {"max_atlas_size": 1000}},
+    {"transfer": {"samples": -3}}, {"name": ""}, {"cluster": "fast"}, [1, 2],
+])
+def test_absurd_settings_are_settings_errors(bad):
+    with pytest.raises(SettingsError):
+        JobSettings.from_dict(bad)
+
+
+def test_settings_file(tmp_path):
+    f = tmp_path / "s.json"
+    f.write_text(json.dumps({"quality": "draft"}))
+    assert JobSettings.from_file(f).quality == "draft"
+    f.write_text("{not json")
+    with pytest.raises(InputError, match="s.json"):
+        JobSettings.from_file(f)
+    f.write_text(json.dumps({"quality": "nope"}))
+    with pytest.raises(SettingsError) as e:
+        JobSettings.from_file(f)
+    assert "s.json" in e.value.line()
+
+
+@pytest.fixture(scope="module")
+def example_obj(tmp_path_factory):
+    pytest.importorskip("pipeline.cleanup.meshlab")
+    from pipeline.examples.generate import write_example
+
+    return write_example("broadleaf", tmp_path_factory.mktemp("in") / "tree.obj", seed=1, size=2000)
+
+
+@pytest.fixture(scope="module")
+def baked(example_obj, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out")
+    events = []
+    result = bake_asset(example_obj, out, FAST, progress=lambda *e: events.append(e))
+    return result, out, events
+
+
+def test_bake_publishes_a_valid_asset(baked, example_obj):
+    from pipeline.export.usd_asset import file_sha256, validate_asset
+
+    result, out, events = baked
+    assert result.asset_dir == out / "tree" and result.usda_path.is_file()
+    assert sorted(p.name for p in out.iterdir()) == ["tree"]  # no temp folder left
+    assert validate_asset(result.usda_path) == []
+    m = json.loads((result.asset_dir / "manifest.json").read_text())
+    assert m["input"]["sha256"] == file_sha256(example_obj)
+    assert set(m["stages"]) == set(STAGES)
+    for cost in m["stages"].values():
+        assert cost["seconds"] >= 0 and cost["peak_rss_mb"] > 10
+    assert m["settings"]["quality"] == "draft" and m["plan"]["samples"] == 32
+    assert "samples" in m["plan"]["forced"] and m["plan"]["reasons"]
+    assert m["statistics"]["triangles_in"] > 0 and m["statistics"]["billboards"] > 0
+    assert m["validation"] == []
+    started = [s for s, ev, _ in events if ev == "start"]
+    assert started == list(STAGES)
+
+
+def test_bake_round_trips(baked):
+    from pipeline.export.usd_read import read_asset
+
+    result, _, _ = baked
+    data = read_asset(result.usda_path)
+    assert data.plant.n_faces == result.manifest["statistics"]["triangles_in"]
+    assert len(data.cloud.billboards) == result.manifest["statistics"]["billboards"]
+    assert data.transfer.coeffs.shape[0] == data.plant.n_vertices
+    assert data.baked.atlases and data.baked.atlases[0].levels >= 3
+    faces = np.concatenate([b.faces for b in data.cloud.billboards] + [data.cloud.bark_faces])
+    assert np.array_equal(np.sort(faces), np.arange(data.plant.n_faces))  # no face lost
+
+
+def test_rebake_replaces_the_old_asset(baked, example_obj):
+    result, out, _ = baked
+    marker = result.asset_dir / "stale.txt"
+    marker.write_text("old")
+    again = bake_asset(example_obj, out, {**FAST, "cluster": {"epsilon": 0.05}})
+    assert again.asset_dir == result.asset_dir and not marker.exists()
+    assert sorted(p.name for p in out.iterdir()) == ["tree"]
+    assert json.loads((again.asset_dir / "manifest.json").read_text())["settings"]["cluster"] == {"epsilon": 0.05}
+
+
+@pytest.mark.parametrize("content", [b"", b"this is not an obj\x00\xff", b"v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"])
+def test_bad_input_leaves_nothing(tmp_path, content):
+    pytest.importorskip("pipeline.cleanup.meshlab")
+    bad = tmp_path / "broken.obj"
+    bad.write_bytes(content)
+    out = tmp_path / "out"
+    with pytest.raises(PlantbakeError) as e:
+        bake_asset(bad, out, FAST)
+    assert "broken.obj" in e.value.line() and "\n" not in e.value.line()
+    assert not out.exists()
+
+
+def test_failure_in_a_late_stage_removes_the_temp_folder(example_obj, tmp_path, monkeypatch):
+    import pipeline.export.usd_asset as export
+
+    def boom(*a, **k):
+        raise InputError("simulated failure while exporting", example_obj)
+
+    monkeypatch.setattr(export, "export_asset", boom)
+    out = tmp_path / "out"
+    out.mkdir()  # an existing output folder stays, without the temporary asset folder
+    with pytest.raises(InputError, match="simulated"):
+        bake_asset(example_obj, out, FAST)
+    assert list(out.iterdir()) == []
+
+
+def test_missing_input(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        bake_asset(tmp_path / "none.obj", tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+
+
+SHARED = ["aspen_small.obj", "bush_1.obj", "flower_bushes.glb", "oak_medium.obj",
+          "pine_medium.obj", "sapling_weeping_willow.glb"]
+
+
+@pytest.mark.slow
+@pytest.mark.shared_plants
+@pytest.mark.parametrize("plant", SHARED)
+def test_shared_plant_bakes_to_a_valid_asset(shared_plants, plant, tmp_path):
+    """Every real plant: a clean asset (all validators, each lod, every texture resolved) that
+    reads back into artifacts. Draft quality and a small atlas keep it short; the figures at
+    the default quality come from `plantbake bench bake`."""
+    from pipeline.export.usd_asset import validate_asset
+    from pipeline.export.usd_read import read_asset
+
+    result = bake_asset(shared_plants / plant, tmp_path, FAST)
+    assert validate_asset(result.usda_path) == []
+    data = read_asset(result.usda_path)
+    assert data.plant.n_faces == result.manifest["statistics"]["triangles_in"] > 0
+    assert len(data.baked.atlases) == result.manifest["statistics"]["atlases"]
+    faces = np.concatenate([b.faces for b in data.cloud.billboards] + [data.cloud.bark_faces])
+    assert np.array_equal(np.sort(faces), np.arange(data.plant.n_faces))
+
+
+def test_stale_temp_folder_of_a_killed_bake_is_swept(example_obj, tmp_path):
+    import subprocess
+    import sys
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f".tmp-tree-{dead.pid}-abcd1234"
+    (stale / "textures").mkdir(parents=True)
+    bake_asset(example_obj, tmp_path, FAST)
+    assert not stale.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["tree"]
