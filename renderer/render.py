@@ -10,25 +10,35 @@ irradiance E adds base * E * T(w_sun)), vis the PCF-filtered alpha-tested shadow
 Lsun = E Y(w_sun) is the sun projected into SH (the shadow attenuates the whole SH term).
 
 The sky SH and the sun are rotated per instance into the plant's local frame (SH rotation) on
-the CPU and read by the shaders from a storage buffer. One instanced draw per prototype part.
+the CPU and read by the shaders from a storage buffer. One instanced draw per prototype part and
+level of detail. The passes live in renderer/passes/ (shadow, sky, geometry, tonemap), the GPU
+copies in renderer/gpu.py, the per-instance level of detail in renderer/lod.py; this module
+orders them and times each (``stats["seconds"]``: shadow, sky, main, tonemap, other = the CPU
+work between them (grouping, light buffers, LoD selection), frame = their sum, readback).
 """
 from __future__ import annotations
 
-import re
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
+import moderngl
 import numpy as np
 
 from pipeline.errors import SettingsError
-from renderer.camera import Camera, look_at, orthographic
-from renderer.context import MipTexture, box_mips, create_context
-from renderer.scene import BillboardPart, MeshPart, Prototype, Scene
-from renderer.sky_sh import Lighting, sh_basis, sh_rotation
+from renderer import lod as lodsel
+from renderer.camera import Camera
+from renderer.context import create_context
+from renderer.gpu import ProtoGPU, load_source
+from renderer.packing import (frustum_visible, instance_rotations, mat_bytes, packed_layers,  # noqa: F401
+                              packed_light, packed_sh_levels, packed_transfer, srgb_uint8)
+from renderer.passes.geometry import frame_uniforms, geometry_pass
+from renderer.passes.shadow import ShadowMap, light_matrix, shadow_pass
+from renderer.passes.sky import sky_pass
+from renderer.passes.tonemap import read_back, tonemap_pass
+from renderer.scene import Prototype, Scene
+from renderer.sky_sh import Lighting
 
-SHADERS = Path(__file__).with_name("shaders")
-LODS = ("billboards", "original")
+LODS = ("billboards", "original", "auto")
 SUN_MODES = ("transfer", "paper")
 DEFAULT_EXPOSURE = 0.08  # 1 / (kcd/m^2): a mid-grey leaf at noon lands mid-curve
 
@@ -47,6 +57,8 @@ class RenderSettings:
     background: bool = True
     sun_disk: bool = True
     cull: bool = True
+    lod_pixels: float = lodsel.DEFAULT_PIXELS  # auto: projected size (px) below which billboards take over
+    read_linear: bool = True       # read the linear HDR image back (the viewer does not need it)
 
     def validate(self) -> "RenderSettings":
         if not (8 <= self.width <= 16384 and 8 <= self.height <= 16384):
@@ -61,6 +73,8 @@ class RenderSettings:
             raise SettingsError(f"tone map {self.tonemap!r} is not aces or clamp")
         if self.msaa not in (0, 1, 2, 4, 8):
             raise SettingsError(f"msaa {self.msaa} must be 0, 1, 2, 4 or 8")
+        if not (np.isfinite(self.lod_pixels) and 1 <= self.lod_pixels <= 1e5):
+            raise SettingsError(f"lod pixels {self.lod_pixels} must be in 1..100000")
         if not 64 <= self.shadow_size <= 16384:
             raise SettingsError(f"shadow map size {self.shadow_size} is outside 64..16384")
         return self
@@ -72,186 +86,27 @@ class RenderResult:
     radiance (kcd/m^2 under daylight), alpha = coverage; row 0 = top of the image."""
 
     image: np.ndarray
-    linear: np.ndarray
+    linear: np.ndarray | None
     stats: dict = field(default_factory=dict)
 
 
 # --------------------------------------------------------------------------------------------
-# packing (CPU side of the shader contract, see shaders/common.glsl)
+# the renderer
 # --------------------------------------------------------------------------------------------
 
-def packed_layers(channels: int, bands: int) -> int:
-    """Number of vec4 per side for K*C coefficients."""
-    return -(-channels * bands * bands // 4)
+_GROUND_INSTANCE = np.eye(4)[None]  # one array, so the ground's cache key never changes
 
 
-def instance_rotations(matrices: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotation part of local->world matrices (N, 4, 4) (column scale removed)."""
-    r = np.asarray(matrices, np.float64)[:, :3, :3]
-    return r / np.maximum(np.linalg.norm(r, axis=1, keepdims=True), 1e-12)
+@dataclass
+class _Group:
+    """All instances of one prototype in a frame (a prototype listed twice is drawn once)."""
 
-
-def packed_light(lighting: Lighting, bands: int, channels: int, rotations: np.ndarray,
-                 sun_mode: str = "transfer") -> np.ndarray:
-    """(N, 6*NL, 4) float32 per-instance light vectors: sky R, G, B then sun R, G, B, each laid
-    out like a transfer side (index k*C + c), in each instance's local frame."""
-    c = bands * bands
-    nl = packed_layers(channels, bands)
-    rot = np.asarray(rotations, np.float64).reshape(-1, 3, 3)
-    n = len(rot)
-    d = sh_rotation(rot, bands) if n else np.zeros((0, c, c))
-    sky = np.einsum("ncd,kd->nkc", d, lighting.sky_for(bands))  # (N, 3, C)
-    sun = np.zeros_like(sky)
-    if lighting.has_sun:
-        local = np.einsum("nji,j->ni", rot, lighting.sun_direction)  # R^T s
-        sun = sh_basis(local, bands)[:, None, :] * lighting.sun_irradiance[None, :, None]
-    out = np.zeros((n, 6, nl * 4), np.float32)
-    for o in range(3):
-        sl = slice(0, c) if channels == 1 else slice(o * c, (o + 1) * c)
-        out[:, o, sl] = sky[:, o]
-        out[:, 3 + o, sl] = sun[:, o]
-    return out.reshape(n, 6 * nl, 4)
-
-
-def packed_transfer(coeffs: np.ndarray) -> np.ndarray:
-    """(V*S*NL, 4) float32 transfer (V, S, K, C) for the mesh storage buffer."""
-    v, s, k, c = coeffs.shape
-    nl = -(-k * c // 4)
-    out = np.zeros((v, s, nl * 4), np.float32)
-    out[:, :, : k * c] = coeffs.reshape(v, s, k * c)
-    return out.reshape(-1, 4)
-
-
-def packed_sh_levels(atlas_sh: list[list[np.ndarray]]) -> list[np.ndarray]:
-    """Per mip level (S*NL, H, W, 4) float32 layers from Atlas.sh[side][level] (H, W, K*C)."""
-    sides = len(atlas_sh)
-    out = []
-    for lv in range(len(atlas_sh[0])):
-        h, w, kc = atlas_sh[0][lv].shape
-        nl = -(-kc // 4)
-        a = np.zeros((sides, h, w, nl * 4), np.float32)
-        for s in range(sides):
-            a[s, :, :, :kc] = atlas_sh[s][lv]
-        out.append(a.reshape(sides, h, w, nl, 4).transpose(0, 3, 1, 2, 4).reshape(sides * nl, h, w, 4))
-    return out
-
-
-def srgb_uint8(levels: list[np.ndarray]) -> list[np.ndarray]:
-    return [np.clip(np.rint(np.asarray(l, np.float32) * 255), 0, 255).astype(np.uint8) for l in levels]
-
-
-def frustum_visible(centres: np.ndarray, radii: np.ndarray, planes: np.ndarray) -> np.ndarray:
-    """(N,) bool: spheres touching the frustum (planes (6, 4) inward, normalised)."""
-    if len(centres) == 0:
-        return np.zeros(0, bool)
-    dist = centres @ planes[:, :3].T + planes[:, 3]
-    return np.all(dist >= -radii[:, None], axis=1)
-
-
-def mat_bytes(m: np.ndarray) -> bytes:
-    """Column-major float32 bytes of a (4, 4) column-vector matrix for a GLSL mat4."""
-    return np.ascontiguousarray(np.asarray(m, np.float32).T).tobytes()
-
-
-# --------------------------------------------------------------------------------------------
-# GPU resources
-# --------------------------------------------------------------------------------------------
-
-_INST_DTYPE = np.dtype([("m", "<f4", 16), ("i", "<u4")])
-_MESH_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2), ("vid", "<u4")])
-_BB_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2)])
-
-
-def _srgb_decode(c):
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-def _srgb_encode(c):
-    c = np.clip(c, 0.0, 1.0)
-    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
-
-
-def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
-                     cutoff: float = 0.5) -> list[np.ndarray]:
-    """Mip chain of a source material texture (original LoD), made on the CPU like the bake's:
-    for cut-out textures colour averaged in linear space weighted by coverage, empty texels
-    push-pull filled (no bleeding of the colour under transparent texels) and coverage-preserving
-    alpha (pipeline.bake.mips); plain box filtering otherwise or for non-power-of-two sizes."""
-    if texture is None:
-        return [np.full((1, 1, 4), 255, np.uint8)]
-    t = np.asarray(texture)
-    if t.ndim == 2:
-        t = np.repeat(t[:, :, None], 3, 2)
-    if t.shape[2] == 3:
-        t = np.concatenate([t, np.full(t.shape[:2] + (1,), 255, t.dtype)], 2)
-    f = t.astype(np.float32) / 255.0
-    h, w = f.shape[:2]
-    pot = (h & (h - 1)) == 0 and (w & (w - 1)) == 0
-    if alpha_test and pot:
-        from pipeline.bake.mips import build_mip_chain
-
-        alphas, _, (rgb,) = build_mip_chain(f[..., 3], [_srgb_decode(f[..., :3])], cutoff=cutoff)
-        return srgb_uint8([np.concatenate([_srgb_encode(c), a[..., None]], 2) for c, a in zip(rgb, alphas)])
-    return srgb_uint8(box_mips(f))
-
-
-class _PartGPU:
-    def __init__(self, vbo, ibo, textures, n_tri, part):
-        self.vbo, self.ibo, self.textures, self.n_tri, self.part = vbo, ibo, textures, n_tri, part
-        self.vaos = {}
-
-
-class _ProtoGPU:
-    """Uploaded buffers and textures of one prototype (both LoDs)."""
-
-    def __init__(self, ctx, proto: Prototype, capacity: int):
-        self.proto = proto
-        self.nl = packed_layers(proto.channels, proto.bands)
-        self.ssbo_transfer = [ctx.buffer(packed_transfer(t).tobytes()) for t in proto.transfers]
-        self.billboards = []
-        for bp in proto.billboards:
-            v = np.zeros(len(bp.positions), _BB_DTYPE)
-            v["p"], v["n"], v["uv"] = bp.positions, bp.normals, bp.uvs
-            tex = {"color": MipTexture(srgb_uint8(bp.atlas.color), array=False, srgb=True),
-                   "sh": MipTexture(packed_sh_levels(bp.atlas.sh), array=True)}
-            if bp.atlas.color_back is not None:
-                tex["color_back"] = MipTexture(srgb_uint8(bp.atlas.color_back), array=False, srgb=True)
-            self.billboards.append(_PartGPU(ctx.buffer(v.tobytes()), ctx.buffer(bp.indices.astype("u4").tobytes()),
-                                            tex, bp.triangles, bp))
-        self.meshes = {}
-        for key, parts in (("original", proto.original_meshes), ("billboards", proto.billboard_meshes)):
-            lst = []
-            for mp in parts:
-                v = np.zeros(len(mp.positions), _MESH_DTYPE)
-                v["p"], v["n"], v["uv"], v["vid"] = mp.positions, mp.normals, mp.uvs, mp.vertex_ids
-                tex = {"color": MipTexture(_material_levels(mp.texture, mp.alpha_test, mp.cutoff),
-                                           array=False, srgb=True)}
-                lst.append(_PartGPU(ctx.buffer(v.tobytes()), None, tex, mp.triangles, mp))
-            self.meshes[key] = lst
-        self.capacity = max(1, capacity)
-        self.inst = ctx.buffer(reserve=self.capacity * _INST_DTYPE.itemsize)
-        self.light_key = None
-        self.ssbo_light = None
-
-    def release(self):
-        for p in self.billboards + [m for v in self.meshes.values() for m in v]:
-            p.vbo.release()
-            if p.ibo is not None:
-                p.ibo.release()
-            for t in p.textures.values():
-                t.release()
-            for vao in p.vaos.values():
-                vao.release()
-        for b in self.ssbo_transfer:
-            b.release()
-        self.inst.release()
-        if self.ssbo_light is not None:
-            self.ssbo_light.release()
-
-
-def _load_source(name: str) -> str:
-    src = (SHADERS / name).read_text()
-    return re.sub(r'#include "([^"]+)"', lambda m: (SHADERS / m.group(1)).read_text(), src)
+    gpu: ProtoGPU
+    mats: np.ndarray          # (N, 4, 4) local -> world
+    key: tuple                # identity of the scene's instance arrays (cache key)
+    ground: bool
+    ssbo: object = None       # per-instance light buffer
+    lam: np.ndarray | None = None  # (N,) LoD level coordinates
 
 
 class Renderer:
@@ -260,7 +115,7 @@ class Renderer:
     def __init__(self, ctx=None):
         self.ctx = ctx if ctx is not None else create_context("egl")
         c = self.ctx
-        prog = lambda vs, fs: c.program(vertex_shader=_load_source(vs), fragment_shader=_load_source(fs))
+        prog = lambda vs, fs: c.program(vertex_shader=load_source(vs), fragment_shader=load_source(fs))
         self.p_billboard = prog("billboard.vert", "billboard.frag")
         self.p_mesh = prog("mesh.vert", "mesh.frag")
         self.p_shadow = prog("shadow.vert", "shadow.frag")
@@ -268,7 +123,7 @@ class Renderer:
         self.p_tonemap = prog("fullscreen.vert", "tonemap.frag")
         self.vao_full = c.vertex_array(self.p_sky, [])
         self.vao_tone = c.vertex_array(self.p_tonemap, [])
-        self._protos: dict[int, _ProtoGPU] = {}
+        self._protos: dict[int, ProtoGPU] = {}
         self._targets = None
         self._shadow = None
         self._env = None
@@ -277,20 +132,12 @@ class Renderer:
         self._white_depth.compare_func = "<="
 
     # -- resources ------------------------------------------------------------------------
-    def _proto(self, proto: Prototype, capacity: int) -> _ProtoGPU:
+    def _proto(self, proto: Prototype) -> ProtoGPU:
         g = self._protos.get(id(proto))
-        if g is not None and g.proto is proto and g.capacity < capacity:
-            g.inst.release()  # more instances: only the instance buffer grows
-            for p in g.billboards + [m for v in g.meshes.values() for m in v]:
-                for vao in p.vaos.values():
-                    vao.release()
-                p.vaos.clear()
-            g.capacity = capacity
-            g.inst = self.ctx.buffer(reserve=capacity * _INST_DTYPE.itemsize)
         if g is None or g.proto is not proto:
             if g is not None:
                 g.release()
-            g = _ProtoGPU(self.ctx, proto, capacity)
+            g = ProtoGPU(self.ctx, proto)
             self._protos[id(proto)] = g
         return g
 
@@ -322,39 +169,8 @@ class Renderer:
         self._targets = (key, t)
         return t
 
-    def _shadow_target(self, size):
-        if self._shadow is not None and self._shadow[0] == size:
-            return self._shadow[1], self._shadow[2]
-        if self._shadow is not None:
-            self._shadow[1].release()
-            self._shadow[2].release()
-        tex = self.ctx.depth_texture((size, size))
-        tex.compare_func = "<="
-        tex.repeat_x = tex.repeat_y = False
-        import moderngl
-
-        tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
-        fbo = self.ctx.framebuffer(depth_attachment=tex)
-        self._shadow = (size, tex, fbo)
-        return tex, fbo
-
-    def _environment(self, lighting: Lighting):
-        if self._env is not None and self._env_src is lighting.background:
-            return self._env
-        if self._env is not None:
-            self._env.release()
-        img = np.ascontiguousarray(np.flipud(lighting.background[:, :, :3]), np.float32)
-        tex = self.ctx.texture((img.shape[1], img.shape[0]), 3, img.tobytes(), dtype="f4")
-        import moderngl
-
-        tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
-        tex.repeat_x, tex.repeat_y = True, False
-        self._env, self._env_src = tex, lighting.background
-        return tex
-
-    # -- helpers -------------------------------------------------------------------------
     @staticmethod
-    def _set(prog, name, value):
+    def set_uniform(prog, name, value):
         if name in prog:
             u = prog[name]
             if isinstance(value, (bytes, bytearray)):
@@ -362,68 +178,78 @@ class Renderer:
             else:
                 u.value = value
 
-    def _vao(self, part: _PartGPU, kind: str, prog, inst):
-        v = part.vaos.get(kind)
-        if v is not None:
-            return v
-        ifmt_full = "4f 4f 4f 4f 1u /i"
-        ifmt_shadow = "4f 4f 4f 4f 4x /i"
-        inames = ("i_m0", "i_m1", "i_m2", "i_m3")
-        if kind == "bb":
-            content = [(part.vbo, "3f 3f 2f", "a_pos", "a_normal", "a_uv"),
-                       (inst, ifmt_full, *inames, "i_index")]
-        elif kind == "mesh":
-            content = [(part.vbo, "3f 3f 2f 1u", "a_pos", "a_normal", "a_uv", "a_vid"),
-                       (inst, ifmt_full, *inames, "i_index")]
-        elif kind == "bb_shadow":
-            content = [(part.vbo, "3f 12x 2f", "a_pos", "a_uv"), (inst, ifmt_shadow, *inames)]
-        else:  # mesh_shadow
-            content = [(part.vbo, "3f 12x 2f 4x", "a_pos", "a_uv"), (inst, ifmt_shadow, *inames)]
-        v = self.ctx.vertex_array(prog, content, index_buffer=part.ibo, skip_errors=True)
-        part.vaos[kind] = v
-        return v
+    def light_matrix(self, scene: Scene, sun_dir: np.ndarray, size: int):
+        """See renderer.passes.shadow.light_matrix."""
+        return light_matrix(scene, sun_dir, size)
 
-    def _light_ssbo(self, g: _ProtoGPU, lighting: Lighting, mats: np.ndarray, sun_mode: str):
-        key = (id(lighting), id(mats), len(mats), sun_mode)
+    def _light_ssbo(self, grp: _Group, lighting: Lighting, sun_mode: str):
+        g = grp.gpu
+        key = (id(lighting), grp.key, sun_mode)
         if g.light_key == key and g.ssbo_light is not None:
             return g.ssbo_light
-        data = packed_light(lighting, g.proto.bands, g.proto.channels, instance_rotations(mats), sun_mode)
+        data = packed_light(lighting, g.proto.bands, g.proto.channels, instance_rotations(grp.mats), sun_mode)
         if g.ssbo_light is not None:
             g.ssbo_light.release()
         g.ssbo_light = self.ctx.buffer(data.tobytes() if data.size else np.zeros(4, np.float32).tobytes())
         g.light_key = key
-        g._light_refs = (lighting, mats)  # keep ids valid
+        g._light_refs = (lighting, grp.mats)  # keep ids valid
         return g.ssbo_light
 
-    # -- the frame ----------------------------------------------------------------------
-    def light_matrix(self, scene: Scene, sun_dir: np.ndarray, size: int):
-        """Orthographic light view-projection fitting every plant instance (casters) and the
-        ground (receivers); returns (matrix, world size of a shadow texel, depth range)."""
-        s = np.asarray(sun_dir, np.float64)
-        s = s / np.linalg.norm(s)
-        cs, rs = [], []
-        for i in range(len(scene.prototypes)):
-            if len(scene.instances[i]):
-                c, r = scene.instance_spheres(i)
-                cs.append(c)
-                rs.append(r)
-        cs = np.concatenate(cs) if cs else np.zeros((1, 3))
-        rs = np.concatenate(rs) if rs else np.ones(1)
-        centre = 0.5 * ((cs - rs[:, None]).min(0) + (cs + rs[:, None]).max(0))
-        extent = float(np.max(np.linalg.norm(cs - centre, axis=1) + rs))
-        view = look_at(centre + s * extent * 2.0, centre)
-        lc = cs @ view[:3, :3].T + view[:3, 3]
-        lo = (lc[:, :2] - rs[:, None]).min(0)
-        hi = (lc[:, :2] + rs[:, None]).max(0)
-        znear = max(float((-lc[:, 2] - rs).min()) - 0.01 * extent, 1e-3)
-        zfar = float((-lc[:, 2] + rs).max())
-        b = scene.bounds()
-        corners = np.array([[b[i][0], b[j][1], b[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
-        zfar = max(zfar, float((-(corners @ view[:3, :3].T + view[:3, 3])[:, 2]).max())) + 0.01 * extent
-        proj = orthographic(lo[0], hi[0], lo[1], hi[1], znear, zfar)
-        texel = float(max(hi - lo)) / size
-        return proj @ view, texel, zfar - znear
+    # -- what to draw -------------------------------------------------------------------
+    def _groups(self, scene: Scene) -> list[_Group]:
+        items = list(zip(scene.prototypes, scene.instances))
+        if scene.ground is not None:
+            items.append((scene.ground, _GROUND_INSTANCE))
+        grouped: dict[int, list] = {}
+        for proto, mats in items:
+            if len(mats):
+                grouped.setdefault(id(proto), [proto, []])[1].append(mats)
+        out = []
+        for proto, arrays in grouped.values():
+            g = self._proto(proto)
+            key = tuple(id(a) for a in arrays)
+            if getattr(g, "_mats_key", None) == key:
+                mats = g._mats  # the same arrays as the last frame: reuse the stacked copy
+            else:
+                mats = np.concatenate([np.asarray(a, np.float64).reshape(-1, 4, 4) for a in arrays])
+                g._mats, g._mats_key, g._mats_refs = mats, key, arrays
+            out.append(_Group(g, mats, key, proto is scene.ground))
+        return out
 
+    def _levels(self, grp: _Group, camera: Camera, st: RenderSettings) -> np.ndarray:
+        """(N,) level coordinate of every instance (renderer.lod)."""
+        n, g = len(grp.mats), grp.gpu
+        if grp.ground or st.lod == "original":
+            return np.zeros(n)
+        if st.lod == "billboards":
+            return np.ones(n)
+        m = grp.mats
+        c = m[:, :3, :3] @ g.proto.centre + m[:, :3, 3]
+        rad = np.linalg.norm(m[:, :3, :3], axis=1).max(1) * g.proto.radius
+        held = g.lod_held if g.lod_key == grp.key else None
+        lam, g.lod_held = lodsel.instance_levels(c, rad, camera.eye, camera.fov_deg, st.height,
+                                                 g.proto.level_errors, st.lod_pixels, held)
+        g.lod_key = grp.key
+        return lam
+
+    @staticmethod
+    def _upload(grp: _Group, which: np.ndarray | None, stats: dict | None):
+        """Write the instances ``which`` (all when None) into each level's buffer; returns
+        [(level, n)] of the levels that received any."""
+        g = grp.gpu
+        sel = np.arange(len(grp.mats)) if which is None else which
+        out = []
+        for k, (idx, fade) in enumerate(lodsel.level_batches(grp.lam[sel], len(g.levels))):
+            if len(idx) == 0 or not g.levels[k].parts:
+                continue
+            n = g.levels[k].upload(grp.mats[sel[idx]], sel[idx], fade)
+            out.append((g.levels[k], n))
+            if stats is not None and not grp.ground:
+                stats["levels"][k] += n
+                stats["lod_fading"] += int(np.count_nonzero(fade))
+        return out
+
+    # -- the frame ----------------------------------------------------------------------
     def render(self, scene: Scene, lighting: Lighting, camera: Camera,
                settings: RenderSettings | None = None) -> RenderResult:
         """One frame of ``scene`` under ``lighting`` seen by ``camera``."""
@@ -434,114 +260,51 @@ class Renderer:
 
     def _render(self, scene, lighting, camera, st) -> RenderResult:
         ctx = self.ctx
-        import moderngl
+        clock = [time.perf_counter()]
+        seconds = {}
 
-        t0 = time.perf_counter()
+        def lap(name):
+            ctx.finish()
+            now = time.perf_counter()
+            seconds[name] = seconds.get(name, 0.0) + now - clock[0]
+            clock[0] = now
+
         w, h = st.width, st.height
         samples = min(st.msaa, ctx.max_samples) if st.msaa > 1 else 0
         tg = self._render_targets(w, h, samples)
-        lod = st.lod
         sun_on = lighting.has_sun
         sun_mode = 0 if not sun_on else (2 if st.sun_mode == "paper" else 1)
-        planes = camera.frustum_planes()
+        groups = self._groups(scene)
+        n_levels = max([len(grp.gpu.levels) for grp in groups] or [2])
+        stats = {"lod": st.lod, "instances": 0, "instances_total": 0, "triangles": 0,
+                 "shadow_triangles": 0, "draw_calls": 0, "shadow_pass": False,
+                 "levels": [0] * n_levels, "lod_fading": 0}
+        for grp in groups:
+            grp.ssbo = self._light_ssbo(grp, lighting, st.sun_mode)
+            grp.lam = self._levels(grp, camera, st)
+        lap("other")
 
-        # what to draw: (gpu proto, all instance matrices, visible matrices, their indices)
-        draws = []
-        items = list(zip(scene.prototypes, scene.instances))
-        if scene.ground is not None:
-            items.append((scene.ground, np.eye(4)[None]))
-        grouped: dict[int, list] = {}  # a prototype listed twice is drawn once, instanced
-        for proto, mats in items:
-            mats = np.asarray(mats, np.float64).reshape(-1, 4, 4)
-            if len(mats):
-                grouped.setdefault(id(proto), [proto, []])[1].append(mats)
-        for proto, mats_list in grouped.values():
-            mats = mats_list[0] if len(mats_list) == 1 else np.concatenate(mats_list)
-            g = self._proto(proto, len(mats))
-            draws.append([g, mats])
-        stats = {"lod": lod, "instances": 0, "instances_total": 0, "triangles": 0,
-                 "shadow_triangles": 0, "draw_calls": 0, "shadow_pass": False}
-
-        # light buffers (cached per lighting and instance set)
-        for d in draws:
-            d.append(self._light_ssbo(d[0], lighting, d[1], st.sun_mode))
-
-        # shadow pass: every instance, alpha tested, current LoD
-        lightvp = np.eye(4)
-        shadow_tex = self._white_depth
-        texel = 1.0
-        drange = 1.0
-        t_sh = time.perf_counter()
+        shadow = ShadowMap(self._white_depth, np.eye(4))
         if sun_on and st.shadows:
-            lightvp, texel, drange = self.light_matrix(scene, lighting.sun_direction, st.shadow_size)
-            shadow_tex, sfbo = self._shadow_target(st.shadow_size)
-            sfbo.use()
-            sfbo.clear(depth=1.0)
-            ctx.enable(moderngl.DEPTH_TEST)
-            ctx.disable(moderngl.CULL_FACE)
-            self._set(self.p_shadow, "u_lightvp", mat_bytes(lightvp))
-            self._set(self.p_shadow, "u_color", 0)
-            for g, mats, _ in draws:
-                if g.proto.name == "ground" and g.proto is scene.ground:
-                    continue  # the ground receives, it casts onto nothing above it
-                self._upload_instances(g, mats, np.arange(len(mats)))
-                n = len(mats)
-                if lod == "billboards":
-                    for p in g.billboards:
-                        p.textures["color"].use(0)
-                        self._set(self.p_shadow, "u_alpha_test", True)
-                        self._set(self.p_shadow, "u_cutoff", float(p.part.atlas.coverage_threshold))
-                        self._set(self.p_shadow, "u_alpha_scale", 1.0)
-                        self._vao(p, "bb_shadow", self.p_shadow, g.inst).render(moderngl.TRIANGLES, instances=n)
-                        stats["shadow_triangles"] += p.n_tri * n
-                for p in g.meshes[lod]:
-                    p.textures["color"].use(0)
-                    self._set(self.p_shadow, "u_alpha_test", bool(p.part.alpha_test))
-                    self._set(self.p_shadow, "u_cutoff", float(p.part.cutoff))
-                    self._set(self.p_shadow, "u_alpha_scale", float(p.part.base_color[3]))
-                    self._vao(p, "mesh_shadow", self.p_shadow, g.inst).render(moderngl.TRIANGLES, instances=n)
-                    stats["shadow_triangles"] += p.n_tri * n
-            stats["shadow_pass"] = True
-        ctx.finish()
-        t_main = time.perf_counter()
+            def casters():  # the ground receives, it casts onto nothing above it
+                return [(grp.gpu, lv, n) for grp in groups if not grp.ground
+                        for lv, n in self._upload(grp, None, None)]
 
-        # main pass
+            shadow = shadow_pass(self, scene, lighting.sun_direction, st.shadow_size, casters, stats)
+        lap("shadow")
+
         target = tg["ms"] if samples > 1 else tg["resolved"]
         target.use()
         ctx.viewport = (0, 0, w, h)
         target.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        ctx.disable(moderngl.DEPTH_TEST)
-        env = self._environment(lighting)
-        env.use(4)
-        ps = self.p_sky
-        self._set(ps, "u_inv_viewproj", mat_bytes(np.linalg.inv(camera.viewproj)))
-        self._set(ps, "u_env", 4)
-        self._set(ps, "u_sun", bool(sun_on and st.sun_disk))
-        self._set(ps, "u_sun_dir", tuple(float(v) for v in lighting.sun_direction))
-        half = np.radians(lighting.sun_angle_deg / 2)
-        omega = 2 * np.pi * (1 - np.cos(half))
-        self._set(ps, "u_sun_radiance", tuple(float(v) for v in lighting.sun_irradiance / omega))
-        self._set(ps, "u_sun_cos", float(np.cos(half)))
-        self._set(ps, "u_scale", 1.0 if st.background else 0.0)
-        self.vao_full.render(moderngl.TRIANGLES, vertices=3)
+        sky_pass(self, lighting, camera, st.sun_disk, st.background)
+        lap("sky")
 
-        ctx.enable(moderngl.DEPTH_TEST)
-        ctx.disable(moderngl.CULL_FACE)
-        shadow_tex.use(3)
-        vp = mat_bytes(camera.viewproj)
-        for prog in (self.p_billboard, self.p_mesh):
-            self._set(prog, "u_viewproj", vp)
-            self._set(prog, "u_lightvp", mat_bytes(lightvp))
-            self._set(prog, "u_shadow", 3)
-            self._set(prog, "u_sun_mode", sun_mode)
-            self._set(prog, "u_sun_dir", tuple(float(v) for v in lighting.sun_direction))
-            self._set(prog, "u_normal_offset", float(1.5 * texel))
-            self._set(prog, "u_depth_bias", float(min(0.5 * texel / max(drange, 1e-9), 0.01)))
-            self._set(prog, "u_shadow_texel", 1.0 / st.shadow_size)
-            self._set(prog, "u_color", 0)
-            self._set(prog, "u_color_back", 1)
-            self._set(prog, "u_sh", 2)
-        for g, mats, ssbo in draws:
+        frame_uniforms(self, camera, lighting, shadow, sun_mode, st.shadow_size)
+        planes = camera.frustum_planes()
+        batches = []
+        for grp in groups:
+            mats, g = grp.mats, grp.gpu
             if st.cull:
                 c = mats[:, :3, :3] @ g.proto.centre + mats[:, :3, 3]
                 r = np.linalg.norm(mats[:, :3, :3], axis=1).max(1) * g.proto.radius
@@ -551,63 +314,21 @@ class Renderer:
             stats["instances_total"] += len(mats)
             if len(vis) == 0:
                 continue
-            is_ground = g.proto is scene.ground
-            if not is_ground:
+            if not grp.ground:
                 stats["instances"] += len(vis)
-            self._upload_instances(g, mats[vis], vis)
-            n = len(vis)
-            ssbo.bind_to_storage_buffer(0)
-            if lod == "billboards":
-                pb = self.p_billboard
-                self._set(pb, "u_nl", g.nl)
-                self._set(pb, "u_sides", g.proto.sides)
-                for p in g.billboards:
-                    p.textures["color"].use(0)
-                    p.textures["sh"].use(2)
-                    back = p.textures.get("color_back")
-                    if back is not None:
-                        back.use(1)
-                    self._set(pb, "u_has_back", back is not None)
-                    self._set(pb, "u_cutoff", float(p.part.atlas.coverage_threshold))
-                    self._vao(p, "bb", pb, g.inst).render(moderngl.TRIANGLES, instances=n)
-                    stats["triangles"] += p.n_tri * n
-                    stats["draw_calls"] += 1
-            pm = self.p_mesh
-            self._set(pm, "u_nl", g.nl)
-            self._set(pm, "u_sides", g.proto.sides)
-            for p in g.meshes[lod]:
-                g.ssbo_transfer[p.part.transfer].bind_to_storage_buffer(1)
-                p.textures["color"].use(0)
-                self._set(pm, "u_base_color", tuple(float(v) for v in p.part.base_color))
-                self._set(pm, "u_alpha_test", bool(p.part.alpha_test))
-                self._set(pm, "u_cutoff", float(p.part.cutoff))
-                self._vao(p, "mesh", pm, g.inst).render(moderngl.TRIANGLES, instances=n)
-                stats["triangles"] += p.n_tri * n
-                stats["draw_calls"] += 1
+            batches += [(g, grp.ssbo, lv, n) for lv, n in self._upload(grp, vis, stats)]
+        geometry_pass(self, batches, stats)
         if samples > 1:
             ctx.copy_framebuffer(tg["resolved"], tg["ms"])
-        ctx.finish()
-        t_tone = time.perf_counter()
+        lap("main")
 
-        # tone mapping
-        ctx.disable(moderngl.DEPTH_TEST)
-        tg["ldr"].use()
-        tg["hdr"].use(5)
-        self._set(self.p_tonemap, "u_hdr", 5)
-        self._set(self.p_tonemap, "u_exposure", float(st.exposure))
-        self._set(self.p_tonemap, "u_curve", 0 if st.tonemap == "aces" else 1)
-        self.vao_tone.render(moderngl.TRIANGLES, vertices=3)
-        ctx.finish()
-        t_end = time.perf_counter()
-        img = np.frombuffer(tg["ldr"].read(components=4), np.uint8).reshape(h, w, 4)[::-1].copy()
-        lin = np.frombuffer(tg["hdr"].read(), np.float32).reshape(h, w, 4)[::-1].copy()
-        stats["seconds"] = {"shadow": t_main - t_sh, "main": t_tone - t_main,
-                            "tonemap": t_end - t_tone, "frame": t_end - t0}
+        tonemap_pass(self, tg, st.exposure, st.tonemap)
+        lap("tonemap")
+        img, lin = read_back(tg, w, h, st.read_linear)
+        lap("readback")
+        seconds["frame"] = sum(seconds[k] for k in ("other", "shadow", "sky", "main", "tonemap"))
+        seconds["passes"] = sum(seconds[k] for k in ("shadow", "sky", "main", "tonemap"))
+        stats["seconds"] = seconds
         stats["size"] = [w, h]
+        stats["gpu_buffer_bytes"] = sum(grp.gpu.bytes() for grp in groups)
         return RenderResult(img, lin, stats)
-
-    def _upload_instances(self, g: _ProtoGPU, mats: np.ndarray, index: np.ndarray):
-        a = np.zeros(len(mats), _INST_DTYPE)
-        a["m"] = np.transpose(mats, (0, 2, 1)).reshape(-1, 16)
-        a["i"] = index
-        g.inst.write(a.tobytes())

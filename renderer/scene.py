@@ -57,11 +57,28 @@ class BillboardPart:
 
 
 @dataclass
+class CoarseLevel:
+    """A further billboard cloud for far plants: its quads, its bark mesh parts (if any) and its
+    geometric error in metres (largest distance of a leaf sample from its card)."""
+
+    billboards: list[BillboardPart]
+    meshes: list[MeshPart]
+    error: float
+    name: str = ""
+
+    @property
+    def triangles(self) -> int:
+        return sum(b.triangles for b in self.billboards) + sum(m.triangles for m in self.meshes)
+
+
+@dataclass
 class Prototype:
-    """One asset, ready for the GPU: both levels of detail with their transfer.
+    """One asset, ready for the GPU: its levels of detail with their transfer.
 
     transfers: list of (V, S, K, C) float32 blocks referenced by MeshPart.transfer.
     bounds: (2, 3) local bounding box; radius: bounding-sphere radius about its centre.
+    Levels (renderer/lod.py): 0 original_meshes, 1 billboards + billboard_meshes (error
+    ``billboard_error`` metres), 2.. ``coarse``.
     """
 
     name: str
@@ -74,6 +91,13 @@ class Prototype:
     transfers: list[np.ndarray]
     bounds: np.ndarray
     info: dict[str, Any] = field(default_factory=dict)
+    coarse: list[CoarseLevel] = field(default_factory=list)
+    billboard_error: float = 0.0
+
+    @property
+    def level_errors(self) -> list[float]:
+        """Errors (metres) of levels 1.. (the billboard cloud, then the coarse clouds)."""
+        return [self.billboard_error] + [c.error for c in self.coarse]
 
     @property
     def centre(self) -> np.ndarray:
@@ -86,6 +110,8 @@ class Prototype:
     def triangles(self, lod: str) -> int:
         if lod == "original":
             return sum(m.triangles for m in self.original_meshes)
+        if lod.startswith("coarse"):  # coarse<k>, k = 1.. (level k + 1)
+            return self.coarse[int(lod[6:] or 1) - 1].triangles
         return sum(b.triangles for b in self.billboards) + sum(m.triangles for m in self.billboard_meshes)
 
 
@@ -203,11 +229,32 @@ def billboard_parts(cloud: BillboardCloud, baked: BakedTextures) -> list[Billboa
     return out
 
 
+def cloud_error(cloud: BillboardCloud) -> float:
+    """Largest billboard error of a cloud, metres (0 for an empty one)."""
+    return max((float(b.max_error) for b in cloud.billboards), default=0.0)
+
+
+def _cloud_meshes(plant: Plant, cloud: BillboardCloud, transfers: list[np.ndarray]) -> list[MeshPart]:
+    """Bark of a cloud as meshes: its simplified bark mesh with its own transfer (appended to
+    ``transfers``) when present, else the plant's bark faces (transfer block 0)."""
+    bm = cloud.bark_mesh
+    if bm is not None and len(bm.faces) and bm.coeffs is not None:
+        transfers.append(np.asarray(bm.coeffs, np.float32))
+        return _mesh_parts(bm.positions, bm.faces, bm.uvs, bm.face_material, plant.materials,
+                           len(transfers) - 1)
+    if len(cloud.bark_faces):
+        return _mesh_parts(plant.positions, plant.faces, plant.uvs, plant.face_material,
+                           plant.materials, 0, keep=cloud.bark_faces)
+    return []
+
+
 def prototype_from_artifacts(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
-                             baked: BakedTextures, name: str | None = None) -> Prototype:
-    """Both LoDs of one asset. Original: the cleaned plant with per-vertex transfer. Billboards:
+                             baked: BakedTextures, name: str | None = None,
+                             coarse: list[tuple[BillboardCloud, BakedTextures]] | None = None) -> Prototype:
+    """Every LoD of one asset. Original: the cleaned plant with per-vertex transfer. Billboards:
     the cloud's quads with SH atlases, plus bark as a mesh (the cloud's simplified bark mesh with
-    its own transfer when present, else the plant's bark faces)."""
+    its own transfer when present, else the plant's bark faces). ``coarse``: further (cloud,
+    baked) pairs of the same plant and transfer, finest first (levels 2..)."""
     tc = np.asarray(transfer.coeffs, np.float32)
     if tc.ndim != 4 or tc.shape[0] != plant.n_vertices:
         raise InputError(f"transfer has shape {tc.shape}, expected ({plant.n_vertices}, S, K, C)")
@@ -217,25 +264,24 @@ def prototype_from_artifacts(plant: Plant, transfer: Transfer, cloud: BillboardC
     transfers = [tc]
     original = _mesh_parts(plant.positions, plant.faces, plant.uvs, plant.face_material,
                            plant.materials, 0)
-    bb_meshes = []
-    bm = cloud.bark_mesh
-    if bm is not None and len(bm.faces) and bm.coeffs is not None:
-        transfers.append(np.asarray(bm.coeffs, np.float32))
-        bb_meshes = _mesh_parts(bm.positions, bm.faces, bm.uvs, bm.face_material, plant.materials, 1)
-    elif len(cloud.bark_faces):
-        bb_meshes = _mesh_parts(plant.positions, plant.faces, plant.uvs, plant.face_material,
-                                plant.materials, 0, keep=cloud.bark_faces)
+    bb_meshes = _cloud_meshes(plant, cloud, transfers)
     bbs = billboard_parts(cloud, baked)
-    for part in bbs:
+    levels = []
+    for i, (ccloud, cbaked) in enumerate(coarse or []):
+        levels.append(CoarseLevel(billboard_parts(ccloud, cbaked), _cloud_meshes(plant, ccloud, transfers),
+                                  cloud_error(ccloud), f"coarse{i + 1}"))
+    for part in bbs + [b for lv in levels for b in lv.billboards]:
         for side in part.atlas.sh:
             if side[0].shape[2] != k * c:
                 raise InputError(f"SH atlas has {side[0].shape[2]} channels, transfer has K*C = {k * c}")
-    pts = [plant.positions] + [b.positions for b in bbs]
+    pts = [plant.positions] + [b.positions for b in bbs] + [b.positions for lv in levels for b in lv.billboards]
     allp = np.concatenate([np.asarray(p, np.float64).reshape(-1, 3) for p in pts])
     bounds = np.stack([allp.min(0), allp.max(0)])
     return Prototype(name or plant.name, int(transfer.bands), s, k, bbs, bb_meshes, original,
                      transfers, bounds, info={"billboards": len(cloud.billboards),
-                                              "effects": list(transfer.effects)})
+                                              "effects": list(transfer.effects),
+                                              "coarse_billboards": [len(c.billboards) for c, _ in coarse or []]},
+                     coarse=levels, billboard_error=cloud_error(cloud))
 
 
 def ground_prototype(positions, faces, albedo=(0.16, 0.15, 0.11), bands: int = 3,

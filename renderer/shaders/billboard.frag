@@ -1,5 +1,7 @@
 #version 430
 #include "common.glsl"
+#include "lod.glsl"
+flat in float v_fade;
 in vec2 v_uv;
 in vec3 v_world;
 in vec3 v_nworld;
@@ -12,6 +14,7 @@ uniform int u_sides;
 uniform float u_cutoff;
 out vec4 frag;
 void main() {
+    if (lod_masked(v_fade)) discard;
     bool back = !gl_FrontFacing;
     vec4 c = (u_has_back && back) ? texture(u_color_back, v_uv) : texture(u_color, v_uv);
     if (c.a < u_cutoff) discard;

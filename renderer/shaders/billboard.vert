@@ -6,13 +6,16 @@ in vec4 i_m0;
 in vec4 i_m1;
 in vec4 i_m2;
 in vec4 i_m3;
+in float i_fade;              // level-of-detail cross-fade (lod.glsl)
 in uint i_index;
 uniform mat4 u_viewproj;
 out vec2 v_uv;
 out vec3 v_world;
 out vec3 v_nworld;
 flat out int v_inst;
+flat out float v_fade;
 void main() {
+    v_fade = i_fade;
     mat4 m = mat4(i_m0, i_m1, i_m2, i_m3);
     vec4 w = m * vec4(a_pos, 1.0);
     v_world = w.xyz;

@@ -1,5 +1,7 @@
 #version 430
 #include "common.glsl"
+#include "lod.glsl"
+flat in float v_fade;
 in vec2 v_uv;
 in vec3 v_world;
 in vec3 v_nworld;
@@ -13,6 +15,7 @@ uniform bool u_alpha_test;
 uniform float u_cutoff;
 out vec4 frag;
 void main() {
+    if (lod_masked(v_fade)) discard;
     vec4 c = texture(u_color, v_uv) * u_base_color;
     if (u_alpha_test && c.a < u_cutoff) discard;
     bool back = !gl_FrontFacing;

@@ -1,0 +1,185 @@
+"""GPU copies of prototypes: vertex buffers, textures and per-level instance buffers.
+
+Levels of detail (renderer/lod.py): 0 the original meshes, 1 the billboard cloud (+ its bark
+mesh), 2.. the coarser clouds of ``Prototype.coarse``. Each level has its own instance buffer
+(local -> world mat4, light index, LoD fade) so that every level is one instanced draw per part.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from renderer.context import MipTexture, box_mips
+from renderer.packing import packed_layers, packed_sh_levels, packed_transfer, srgb_uint8
+from renderer.scene import Prototype
+
+SHADERS = Path(__file__).with_name("shaders")
+INST_DTYPE = np.dtype([("m", "<f4", 16), ("i", "<u4"), ("f", "<f4")])
+_MESH_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2), ("vid", "<u4")])
+_BB_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2)])
+_INAMES = ("i_m0", "i_m1", "i_m2", "i_m3")
+_VAO_LAYOUT = {  # kind -> (vertex format and names, instance format and names)
+    "bb": (("3f 3f 2f", "a_pos", "a_normal", "a_uv"), ("4f 4f 4f 4f 1u 1f /i", *_INAMES, "i_index", "i_fade")),
+    "mesh": (("3f 3f 2f 1u", "a_pos", "a_normal", "a_uv", "a_vid"),
+             ("4f 4f 4f 4f 1u 1f /i", *_INAMES, "i_index", "i_fade")),
+    "bb_shadow": (("3f 12x 2f", "a_pos", "a_uv"), ("4f 4f 4f 4f 4x 1f /i", *_INAMES, "i_fade")),
+    "mesh_shadow": (("3f 12x 2f 4x", "a_pos", "a_uv"), ("4f 4f 4f 4f 4x 1f /i", *_INAMES, "i_fade")),
+}
+
+
+def load_source(name: str) -> str:
+    """A shader's source with its ``#include "file"`` lines expanded (one level)."""
+    src = (SHADERS / name).read_text()
+    return re.sub(r'#include "([^"]+)"', lambda m: (SHADERS / m.group(1)).read_text(), src)
+
+
+def _srgb_decode(c):
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def _srgb_encode(c):
+    c = np.clip(c, 0.0, 1.0)
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+
+
+def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
+                     cutoff: float = 0.5) -> list[np.ndarray]:
+    """Mip chain of a source material texture (original LoD), made on the CPU like the bake's:
+    for cut-out textures colour averaged in linear space weighted by coverage, empty texels
+    push-pull filled (no bleeding of the colour under transparent texels) and coverage-preserving
+    alpha (pipeline.bake.mips); plain box filtering otherwise or for non-power-of-two sizes."""
+    if texture is None:
+        return [np.full((1, 1, 4), 255, np.uint8)]
+    t = np.asarray(texture)
+    if t.ndim == 2:
+        t = np.repeat(t[:, :, None], 3, 2)
+    if t.shape[2] == 3:
+        t = np.concatenate([t, np.full(t.shape[:2] + (1,), 255, t.dtype)], 2)
+    f = t.astype(np.float32) / 255.0
+    h, w = f.shape[:2]
+    pot = (h & (h - 1)) == 0 and (w & (w - 1)) == 0
+    if alpha_test and pot:
+        from pipeline.bake.mips import build_mip_chain
+
+        alphas, _, (rgb,) = build_mip_chain(f[..., 3], [_srgb_decode(f[..., :3])], cutoff=cutoff)
+        return srgb_uint8([np.concatenate([_srgb_encode(c), a[..., None]], 2) for c, a in zip(rgb, alphas)])
+    return srgb_uint8(box_mips(f))
+
+
+class PartGPU:
+    """One part's buffers and textures; ``kind`` 'bb' (billboard quads) or 'mesh'."""
+
+    def __init__(self, ctx, part, kind: str):
+        self.part, self.kind, self.vaos = part, kind, {}
+        if kind == "bb":
+            v = np.zeros(len(part.positions), _BB_DTYPE)
+            v["p"], v["n"], v["uv"] = part.positions, part.normals, part.uvs
+            self.textures = {"color": MipTexture(srgb_uint8(part.atlas.color), array=False, srgb=True),
+                             "sh": MipTexture(packed_sh_levels(part.atlas.sh), array=True)}
+            if part.atlas.color_back is not None:
+                self.textures["color_back"] = MipTexture(srgb_uint8(part.atlas.color_back), array=False, srgb=True)
+            self.ibo = ctx.buffer(part.indices.astype("u4").tobytes())
+        else:
+            v = np.zeros(len(part.positions), _MESH_DTYPE)
+            v["p"], v["n"], v["uv"], v["vid"] = part.positions, part.normals, part.uvs, part.vertex_ids
+            self.textures = {"color": MipTexture(_material_levels(part.texture, part.alpha_test, part.cutoff),
+                                                 array=False, srgb=True)}
+            self.ibo = None
+        self.vbo = ctx.buffer(v.tobytes())
+        self.n_tri = part.triangles
+
+    def vao(self, ctx, kind: str, prog, inst):
+        v = self.vaos.get(kind)
+        if v is None:
+            (vfmt, *vnames), (ifmt, *inames) = _VAO_LAYOUT[kind]
+            v = ctx.vertex_array(prog, [(self.vbo, vfmt, *vnames), (inst, ifmt, *inames)],
+                                 index_buffer=self.ibo, skip_errors=True)
+            self.vaos[kind] = v
+        return v
+
+    def drop_vaos(self):
+        for v in self.vaos.values():
+            v.release()
+        self.vaos.clear()
+
+    def release(self):
+        self.vbo.release()
+        if self.ibo is not None:
+            self.ibo.release()
+        for t in self.textures.values():
+            t.release()
+        self.drop_vaos()
+
+
+class LevelGPU:
+    """The parts of one level of detail and its instance buffer (grown on demand)."""
+
+    def __init__(self, ctx, billboards, meshes):
+        self.ctx = ctx
+        self.parts = [PartGPU(ctx, b, "bb") for b in billboards] + [PartGPU(ctx, m, "mesh") for m in meshes]
+        self.capacity = 0
+        self.inst = None
+
+    def upload(self, mats: np.ndarray, index: np.ndarray, fade: np.ndarray | None = None) -> int:
+        """Write instances (n, 4, 4) with light indices (n,) and fades (n,); returns n."""
+        n = len(mats)
+        if n > self.capacity or self.inst is None:
+            if self.inst is not None:
+                self.inst.release()
+                for p in self.parts:
+                    p.drop_vaos()
+            self.capacity = max(n, 1)
+            self.inst = self.ctx.buffer(reserve=self.capacity * INST_DTYPE.itemsize)
+        if n:
+            a = np.zeros(n, INST_DTYPE)
+            a["m"] = np.transpose(mats, (0, 2, 1)).reshape(-1, 16)
+            a["i"] = index
+            if fade is not None:
+                a["f"] = fade
+            self.inst.write(a.tobytes())
+        return n
+
+    @property
+    def triangles(self) -> int:
+        return sum(p.n_tri for p in self.parts)
+
+    def release(self):
+        for p in self.parts:
+            p.release()
+        if self.inst is not None:
+            self.inst.release()
+
+
+class ProtoGPU:
+    """Uploaded buffers and textures of one prototype (every level of detail), its per-instance
+    light buffer (cached per lighting and instance set) and its LoD hysteresis state."""
+
+    def __init__(self, ctx, proto: Prototype):
+        self.proto = proto
+        self.nl = packed_layers(proto.channels, proto.bands)
+        self.ssbo_transfer = [ctx.buffer(packed_transfer(t).tobytes()) for t in proto.transfers]
+        self.levels = [LevelGPU(ctx, [], proto.original_meshes),
+                       LevelGPU(ctx, proto.billboards, proto.billboard_meshes)]
+        self.levels += [LevelGPU(ctx, c.billboards, c.meshes) for c in proto.coarse]
+        self.light_key = None
+        self.ssbo_light = None
+        self.lod_key = None
+        self.lod_held = None
+
+    def release(self):
+        for lv in self.levels:
+            lv.release()
+        for b in self.ssbo_transfer:
+            b.release()
+        if self.ssbo_light is not None:
+            self.ssbo_light.release()
+
+    def bytes(self) -> int:
+        """GPU memory of its buffers (textures excluded), bytes."""
+        n = sum(b.size for b in self.ssbo_transfer) + (self.ssbo_light.size if self.ssbo_light else 0)
+        for lv in self.levels:
+            n += (lv.inst.size if lv.inst is not None else 0) + sum(p.vbo.size for p in lv.parts)
+            n += sum(p.ibo.size for p in lv.parts if p.ibo is not None)
+        return int(n)

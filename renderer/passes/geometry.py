@@ -1,0 +1,60 @@
+"""The main pass: plants (every level of detail, one instanced draw per part) and the ground,
+relit per fragment from the per-instance light buffer and the shadow map (render.py's
+docstring has the shading formula)."""
+from __future__ import annotations
+
+import moderngl
+
+from renderer.packing import mat_bytes
+
+
+def frame_uniforms(r, camera, lighting, shadow, sun_mode: int, shadow_size: int) -> None:
+    """Camera, sun and shadow-map uniforms of both surface programs."""
+    vp = mat_bytes(camera.viewproj)
+    shadow.texture.use(3)
+    for prog in (r.p_billboard, r.p_mesh):
+        r.set_uniform(prog, "u_viewproj", vp)
+        r.set_uniform(prog, "u_lightvp", mat_bytes(shadow.lightvp))
+        r.set_uniform(prog, "u_shadow", 3)
+        r.set_uniform(prog, "u_sun_mode", sun_mode)
+        r.set_uniform(prog, "u_sun_dir", tuple(float(v) for v in lighting.sun_direction))
+        r.set_uniform(prog, "u_normal_offset", float(1.5 * shadow.texel))
+        r.set_uniform(prog, "u_depth_bias", float(min(0.5 * shadow.texel / max(shadow.depth_range, 1e-9), 0.01)))
+        r.set_uniform(prog, "u_shadow_texel", 1.0 / shadow_size)
+        r.set_uniform(prog, "u_color", 0)
+        r.set_uniform(prog, "u_color_back", 1)
+        r.set_uniform(prog, "u_sh", 2)
+
+
+def draw_level(r, g, lv, n: int, stats: dict) -> None:
+    """Draw ``n`` uploaded instances of one level ``lv`` of prototype ``g``."""
+    for p in lv.parts:
+        if p.kind == "bb":
+            prog = r.p_billboard
+            p.textures["sh"].use(2)
+            back = p.textures.get("color_back")
+            if back is not None:
+                back.use(1)
+            r.set_uniform(prog, "u_has_back", back is not None)
+            r.set_uniform(prog, "u_cutoff", float(p.part.atlas.coverage_threshold))
+        else:
+            prog = r.p_mesh
+            g.ssbo_transfer[p.part.transfer].bind_to_storage_buffer(1)
+            r.set_uniform(prog, "u_base_color", tuple(float(v) for v in p.part.base_color))
+            r.set_uniform(prog, "u_alpha_test", bool(p.part.alpha_test))
+            r.set_uniform(prog, "u_cutoff", float(p.part.cutoff))
+        r.set_uniform(prog, "u_nl", g.nl)
+        r.set_uniform(prog, "u_sides", g.proto.sides)
+        p.textures["color"].use(0)
+        p.vao(r.ctx, p.kind, prog, lv.inst).render(moderngl.TRIANGLES, instances=n)
+        stats["triangles"] += p.n_tri * n
+        stats["draw_calls"] += 1
+
+
+def geometry_pass(r, batches, stats: dict) -> None:
+    """Depth-tested draw of (ProtoGPU, light buffer, level, instance count) batches."""
+    r.ctx.enable(moderngl.DEPTH_TEST)
+    r.ctx.disable(moderngl.CULL_FACE)
+    for g, ssbo, lv, n in batches:
+        ssbo.bind_to_storage_buffer(0)
+        draw_level(r, g, lv, n, stats)

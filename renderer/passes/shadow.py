@@ -1,0 +1,102 @@
+"""The sun shadow map: an orthographic depth map of every plant instance, alpha tested, each
+instance at the level(s) of detail the main pass draws it with (cross-fade masks included, so
+the shadow fades with the plant)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import moderngl
+import numpy as np
+
+from renderer.camera import look_at, orthographic
+from renderer.packing import mat_bytes
+
+
+@dataclass
+class ShadowMap:
+    """texture: depth texture (compare mode); lightvp: (4, 4) light view-projection; texel: world
+    size of a texel (m); depth_range: far - near of the light frustum (m)."""
+
+    texture: object
+    lightvp: np.ndarray
+    texel: float = 1.0
+    depth_range: float = 1.0
+
+
+def light_matrix(scene, sun_dir: np.ndarray, size: int):
+    """Orthographic light view-projection fitting every plant instance (casters) and the
+    ground (receivers); returns (matrix, world size of a shadow texel, depth range)."""
+    s = np.asarray(sun_dir, np.float64)
+    s = s / np.linalg.norm(s)
+    cs, rs = [], []
+    for i in range(len(scene.prototypes)):
+        if len(scene.instances[i]):
+            c, r = scene.instance_spheres(i)
+            cs.append(c)
+            rs.append(r)
+    cs = np.concatenate(cs) if cs else np.zeros((1, 3))
+    rs = np.concatenate(rs) if rs else np.ones(1)
+    centre = 0.5 * ((cs - rs[:, None]).min(0) + (cs + rs[:, None]).max(0))
+    extent = float(np.max(np.linalg.norm(cs - centre, axis=1) + rs))
+    view = look_at(centre + s * extent * 2.0, centre)
+    lc = cs @ view[:3, :3].T + view[:3, 3]
+    lo = (lc[:, :2] - rs[:, None]).min(0)
+    hi = (lc[:, :2] + rs[:, None]).max(0)
+    znear = max(float((-lc[:, 2] - rs).min()) - 0.01 * extent, 1e-3)
+    zfar = float((-lc[:, 2] + rs).max())
+    b = scene.bounds()
+    corners = np.array([[b[i][0], b[j][1], b[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    zfar = max(zfar, float((-(corners @ view[:3, :3].T + view[:3, 3])[:, 2]).max())) + 0.01 * extent
+    proj = orthographic(lo[0], hi[0], lo[1], hi[1], znear, zfar)
+    texel = float(max(hi - lo)) / size
+    return proj @ view, texel, zfar - znear
+
+
+def shadow_target(r, size: int):
+    """(depth texture, framebuffer) of ``size``^2, cached on the renderer."""
+    if r._shadow is not None and r._shadow[0] == size:
+        return r._shadow[1], r._shadow[2]
+    if r._shadow is not None:
+        r._shadow[1].release()
+        r._shadow[2].release()
+    tex = r.ctx.depth_texture((size, size))
+    tex.compare_func = "<="
+    tex.repeat_x = tex.repeat_y = False
+    tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
+    fbo = r.ctx.framebuffer(depth_attachment=tex)
+    r._shadow = (size, tex, fbo)
+    return tex, fbo
+
+
+def draw_casters(r, batches, stats: dict) -> None:
+    """Depth of every (ProtoGPU, level, instance count) batch (instances already uploaded)."""
+    ps = r.p_shadow
+    for g, lv, n in batches:
+        for p in lv.parts:
+            p.textures["color"].use(0)
+            if p.kind == "bb":
+                alpha_test, cutoff, scale = True, p.part.atlas.coverage_threshold, 1.0
+            else:
+                alpha_test, cutoff, scale = p.part.alpha_test, p.part.cutoff, p.part.base_color[3]
+            r.set_uniform(ps, "u_alpha_test", bool(alpha_test))
+            r.set_uniform(ps, "u_cutoff", float(cutoff))
+            r.set_uniform(ps, "u_alpha_scale", float(scale))
+            kind = "bb_shadow" if p.kind == "bb" else "mesh_shadow"
+            p.vao(r.ctx, kind, ps, lv.inst).render(moderngl.TRIANGLES, instances=n)
+            stats["shadow_triangles"] += p.n_tri * n
+
+
+def shadow_pass(r, scene, sun_direction, size: int, upload, stats: dict) -> ShadowMap:
+    """Render the shadow map; ``upload()`` writes the casters' instances and returns the
+    batches to draw (see draw_casters)."""
+    lightvp, texel, drange = light_matrix(scene, sun_direction, size)
+    tex, fbo = shadow_target(r, size)
+    fbo.use()
+    fbo.clear(depth=1.0)
+    r.ctx.enable(moderngl.DEPTH_TEST)
+    r.ctx.disable(moderngl.CULL_FACE)
+    r.set_uniform(r.p_shadow, "u_lightvp", mat_bytes(lightvp))
+    r.set_uniform(r.p_shadow, "u_color", 0)
+    draw_casters(r, upload(), stats)
+    stats["shadow_pass"] = True
+    return ShadowMap(tex, lightvp, texel, drange)
