@@ -107,7 +107,7 @@ def run_bench(asset=None, counts=(1000, 10000), size=(640, 480), frames=3, compa
 @click.option("-q", "--quiet", is_flag=True)
 def cmd(asset, counts, size, frames, json_out, quiet):
     """Frame time of 1,000 / 10,000-instance forests: billboards vs original meshes."""
-    from renderer.cli import _size
+    from renderer.options import parse_size as _size
 
     ns = tuple(int(c) for c in counts.split(",") if c.strip())
     if not ns or min(ns) < 1 or max(ns) > 200000 or not 1 <= frames <= 50:

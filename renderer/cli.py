@@ -10,75 +10,7 @@ import numpy as np
 
 from pipeline.cli.options import material_option, parse_material_specs
 from pipeline.errors import SettingsError
-
-
-def _size(s: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in s.lower().split("x"))
-    except ValueError:
-        raise SettingsError(f"--size {s!r} is not WxH") from None
-    if not (8 <= w <= 16384 and 8 <= h <= 16384):
-        raise SettingsError(f"--size {s} is outside 8..16384")
-    return w, h
-
-
-def lighting_options(f):
-    """Daylight, environment and camera flags shared by render, compare and view."""
-    opts = [
-        click.option("--date", default=None, help="YYYY-MM-DD (default: the scene's, else 2026-06-21)."),
-        click.option("--time", "time_", default=None, help="HH:MM local solar time (default: the scene's, else 12:00)."),
-        click.option("--latitude", type=float, default=None, help="Degrees north (default 48)."),
-        click.option("--longitude", type=float, default=None, help="Degrees east; with --timezone, --time is clock time."),
-        click.option("--timezone", type=float, default=None, help="Hours east of UTC for clock time."),
-        click.option("--weather", type=click.Choice(["clear", "hazy", "overcast"]), default=None),
-        click.option("--environment", type=click.Path(dir_okay=False), default=None,
-                     help="HDR lat-long sky (EXR/HDR, OpenEXR orientation) instead of the analytic sky."),
-        click.option("--environment-rotation", type=float, default=0.0, help="Degrees about +Y."),
-        click.option("--environment-intensity", type=float, default=1.0, help="Scale on the environment."),
-        click.option("--sun", "sun_choice", type=click.Choice(["auto", "split", "daylight", "none"]), default="auto",
-                     help="Sun source: scene DistantLight / split off the HDR / daylight model / none."),
-        click.option("--sh-window", type=click.Choice(["lanczos", "hanning", "none"]), default="lanczos",
-                     help="SH windowing against ringing."),
-        click.option("--camera", default=None, help="orbit:AZ,EL[,DIST] or a UsdGeomCamera prim path."),
-        click.option("--fov", type=float, default=None, help="Vertical field of view, degrees (default 40)."),
-        click.option("--size", default="800x600", show_default=True, help="Image size WxH."),
-        click.option("--exposure", type=float, default=None, help="Exposure (1/(kcd/m^2)), default 0.08."),
-        click.option("--sun-mode", type=click.Choice(["transfer", "paper"]), default="transfer",
-                     help="Sun term: transfer in the sun direction x shadow map, or the paper's "
-                          "simpler rule (shadow attenuates the SH term)."),
-        click.option("--shadow-size", type=int, default=2048, show_default=True),
-    ]
-    for o in reversed(opts):
-        f = o(f)
-    return f
-
-
-def _lighting_opts(kw, **over):
-    from renderer.lights import LightingOptions
-
-    return LightingOptions(date=kw["date"], time=over.get("time", kw["time_"]), latitude=kw["latitude"],
-                           longitude=kw["longitude"], timezone=kw["timezone"], weather=kw["weather"],
-                           environment=kw["environment"], environment_rotation=kw["environment_rotation"],
-                           environment_intensity=kw["environment_intensity"], sun=kw["sun_choice"],
-                           window=kw["sh_window"])
-
-
-def _settings(kw, lod="billboards", background=True):
-    from renderer.render import DEFAULT_EXPOSURE, RenderSettings
-
-    w, h = _size(kw["size"])
-    return RenderSettings(w, h, lod=lod, exposure=kw["exposure"] or DEFAULT_EXPOSURE,
-                          shadow_size=kw["shadow_size"], sun_mode=kw["sun_mode"],
-                          background=background).validate()
-
-
-def _save_png(img: np.ndarray, path: Path, alpha: bool) -> None:
-    from PIL import Image
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.png")
-    Image.fromarray(img if alpha else img[..., :3]).save(tmp)
-    tmp.replace(path)
+from renderer.options import lighting_options, lighting_opts, parse_size, render_settings, save_png
 
 
 def _progress(msg: str, quiet: bool):
@@ -89,7 +21,13 @@ def _progress(msg: str, quiet: bool):
 @click.command("render")
 @click.argument("scene", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", type=click.Path(dir_okay=False), required=True, help="PNG to write.")
-@click.option("--lod", type=click.Choice(["billboards", "original"]), default="billboards", show_default=True)
+@click.option("--lod", type=click.Choice(["billboards", "original", "auto"]), default="billboards", show_default=True,
+              help="Level of detail: force one, or auto per instance from its projected size.")
+@click.option("--lod-pixels", type=float, default=None,
+              help="auto: projected diameter in pixels below which billboards replace the original "
+                   "(coarser clouds take over further down; docs/renderer.md). Default 150.")
+@click.option("--lod-band", type=float, default=None,
+              help="auto: cross-fade band, a factor (1 + band) either side of each switch (0: hard).")
 @lighting_options
 @click.option("--linear", type=click.Path(dir_okay=False), default=None,
               help="Also write linear radiance as EXR (no tone mapping, alpha = coverage).")
@@ -101,7 +39,7 @@ def _progress(msg: str, quiet: bool):
 @material_option
 @click.option("--json", "as_json", is_flag=True, help="Print stats as JSON on stdout.")
 @click.option("-q", "--quiet", is_flag=True)
-def render_cmd(scene, output, lod, linear, no_background, times, frames, save_environment, material_specs,
+def render_cmd(scene, output, lod, lod_pixels, lod_band, linear, no_background, times, frames, save_environment, material_specs,
                as_json, quiet, **kw):
     """Render an asset or forest SCENE (.usda) under daylight or an HDR environment."""
     from renderer.camera import make_camera
@@ -110,7 +48,8 @@ def render_cmd(scene, output, lod, linear, no_background, times, frames, save_en
     from renderer.scene import load_scene
     from renderer.sky_sh import write_exr
 
-    st = _settings(kw, lod, not no_background)
+    lod_extra = {k: v for k, v in (("lod_pixels", lod_pixels), ("lod_band", lod_band)) if v is not None}
+    st = render_settings(kw, lod, not no_background, **lod_extra)
     materials = parse_material_specs(material_specs)
     _progress(f"loading {scene}", quiet)
     sc = load_scene(scene, materials or None)
@@ -127,17 +66,17 @@ def render_cmd(scene, output, lod, linear, no_background, times, frames, save_en
         imgs = []
         for i, t in enumerate(tl):
             _progress(f"frame {i + 1}/{len(tl)} {t}", quiet)
-            res = r.render(sc, resolve_lighting(sc.lights, _lighting_opts(kw, time=t)), cam, st)
+            res = r.render(sc, resolve_lighting(sc.lights, lighting_opts(kw, time=t)), cam, st)
             imgs.append(res.image)
         info = write_timelapse(imgs, out, tl)
         info.update({"times": tl, "camera": cam.spec})
     else:
-        lt = resolve_lighting(sc.lights, _lighting_opts(kw))
+        lt = resolve_lighting(sc.lights, lighting_opts(kw))
         _progress(f"rendering {st.width}x{st.height} {lod}", quiet)
         res = r.render(sc, lt, cam, st)
         if not np.all(np.isfinite(res.linear)):
             raise SettingsError("render produced non-finite pixels")
-        _save_png(res.image, out, alpha=no_background)
+        save_png(res.image, out, alpha=no_background)
         if linear:
             Path(linear).parent.mkdir(parents=True, exist_ok=True)
             write_exr(linear, res.linear)
@@ -182,16 +121,16 @@ def compare_cmd(asset, views, times, output, as_json, material_specs, quiet, **k
         raise SettingsError(f"--views {views} must be 1..64")
     if kw["size"] == "800x600":
         kw["size"] = "256x256"
-    st = _settings(kw)
+    st = render_settings(kw)
     sc = load_scene(asset, parse_material_specs(material_specs) or None)
     tl = parse_times(times, 2)
-    lights = {t: resolve_lighting(sc.lights, _lighting_opts(kw, time=t)) for t in tl}
+    lights = {t: resolve_lighting(sc.lights, lighting_opts(kw, time=t)) for t in tl}
     _progress(f"comparing {len(tl)} times x {views} views", quiet)
     res = compare_lods(sc, lights, views, kw["camera"], kw["fov"], (st.width, st.height),
                        settings=st, stage_path=asset)
     out = Path(output) if output else Path(asset).with_name(Path(asset).stem + "_compare.png")
     if res.picture is not None:
-        _save_png(res.picture, out, alpha=False)
+        save_png(res.picture, out, alpha=False)
     d = res.to_dict()
     d["picture"] = str(out)
     if as_json:
@@ -207,9 +146,10 @@ def compare_cmd(asset, views, times, output, as_json, material_specs, quiet, **k
 @click.command("view")
 @click.argument("scene", type=click.Path(dir_okay=False))
 @lighting_options
-def view_cmd(scene, **kw):
+@click.option("--log", is_flag=True, help="Print each frame's status line (frame and pass times) on stdout.")
+def view_cmd(scene, log, **kw):
     """Interactive window (needs a display): arrows orbit, +/- zoom, [ ] time of day,
-    w weather, l level of detail, s sun mode, q quit."""
+    w weather, l level of detail (billboards, original, auto), s sun mode, q quit."""
     from renderer.context import has_display
 
     if not has_display():
@@ -218,4 +158,4 @@ def view_cmd(scene, **kw):
         sys.exit(2)
     from renderer.viewer import run_viewer
 
-    run_viewer(scene, kw)
+    run_viewer(scene, kw, log)

@@ -17,7 +17,7 @@ The screen-space rule (one knob, PX):
     position, so instances at one distance do not switch together (no ring);
   * hysteresis: the log-size used follows the true one with a lag of up to HYSTERESIS (a
     backlash: a camera wobbling by less than that changes nothing); state kept per instance set.
-  * transition band: within a factor (1 + BAND) either side of a switch size both levels are
+  * transition band (``--lod-band``, 0 = a hard switch): within a factor (1 + BAND) either side of a switch size both levels are
     drawn with complementary screen-space dither masks (an 8x8 Bayer matrix, shaders/lod.glsl):
     a fraction f of the pixels from the coarser level, 1 - f from the finer one, f rising
     linearly in log-size across the band, so the covered pixels stay the same and nothing pops.
@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 DEFAULT_PIXELS = 150.0
-BAND = 0.15
+BAND = 0.25
 JITTER = 0.10
 HYSTERESIS = 0.02
 _MIN_FADE = 1.0 / 128  # below half a dither step a level is not drawn at all
@@ -88,7 +88,7 @@ def level_coordinate(log_size: np.ndarray, switches: np.ndarray, band: float = B
     lam = np.zeros_like(log_size)
     w = np.log1p(band)
     for t in np.log(np.asarray(switches, np.float64)):
-        lam += np.clip((t + w - log_size) / (2 * w), 0.0, 1.0)
+        lam += (log_size < t) if w <= 0 else np.clip((t + w - log_size) / (2 * w), 0.0, 1.0)
     return lam
 
 

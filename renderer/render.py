@@ -58,6 +58,7 @@ class RenderSettings:
     sun_disk: bool = True
     cull: bool = True
     lod_pixels: float = lodsel.DEFAULT_PIXELS  # auto: projected size (px) below which billboards take over
+    lod_band: float = lodsel.BAND  # auto: cross-fade band, a factor (1 + band) either side (0: hard switch)
     read_linear: bool = True       # read the linear HDR image back (the viewer does not need it)
 
     def validate(self) -> "RenderSettings":
@@ -75,6 +76,8 @@ class RenderSettings:
             raise SettingsError(f"msaa {self.msaa} must be 0, 1, 2, 4 or 8")
         if not (np.isfinite(self.lod_pixels) and 1 <= self.lod_pixels <= 1e5):
             raise SettingsError(f"lod pixels {self.lod_pixels} must be in 1..100000")
+        if not (np.isfinite(self.lod_band) and 0 <= self.lod_band <= 1):
+            raise SettingsError(f"lod band {self.lod_band} must be in 0..1")
         if not 64 <= self.shadow_size <= 16384:
             raise SettingsError(f"shadow map size {self.shadow_size} is outside 64..16384")
         return self
@@ -228,7 +231,7 @@ class Renderer:
         rad = np.linalg.norm(m[:, :3, :3], axis=1).max(1) * g.proto.radius
         held = g.lod_held if g.lod_key == grp.key else None
         lam, g.lod_held = lodsel.instance_levels(c, rad, camera.eye, camera.fov_deg, st.height,
-                                                 g.proto.level_errors, st.lod_pixels, held)
+                                                 g.proto.level_errors, st.lod_pixels, held, band=st.lod_band)
         g.lod_key = grp.key
         return lam
 

@@ -11,9 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.bake.lod_chain import bake_lod_chain
+from pipeline.bake.stage import BakeSettings
+from pipeline.cluster.stage import ClusterSettings
 from pipeline.model import (Atlas, AtlasPlacement, BakedTextures, Billboard, BillboardCloud,
                             Material, Plant, Transfer)
 from renderer.context import box_mips
+from renderer.scene import prototype_from_artifacts
 from renderer.sky_sh import cosine_lobe
 
 
@@ -199,3 +203,18 @@ def subdivide_cards(plant: Plant, transfer: Transfer, n: int) -> tuple[Plant, Tr
                   np.zeros(len(faces), np.int32), plant.materials)
     return dense, Transfer(coeffs.astype(np.float32), transfer.bands, transfer.effects, 0,
                            backend="analytic")
+
+
+def lod_bush(n_cards: int = 60, seed: int = 0, subdivide: int = 0, name: str | None = None):
+    """A Prototype of ``bush`` with a full level-of-detail chain: original (cards, optionally
+    subdivided n x n into a heavy mesh), the one-card-per-leaf cloud, and the coarser clouds
+    clustered and baked from the same transfer by the real stages (pipeline.bake.lod_chain)."""
+    pl, tr, cl, bk = bush(n_cards, seed=seed)
+    chain = bake_lod_chain(pl, tr, cl, ClusterSettings(), BakeSettings(target_texels=1 << 16))
+    orig, otr = subdivide_cards(pl, tr, subdivide) if subdivide > 1 else (pl, tr)
+    proto = prototype_from_artifacts(pl, tr, cl, bk, name=name or f"lod_bush{seed}",
+                                     coarse=[(c, b) for _, c, b in chain])
+    if subdivide > 1:  # the heavy original: the same cards as an n x n grid each
+        dense = prototype_from_artifacts(orig, otr, cl, bk)
+        proto.original_meshes, proto.transfers[0] = dense.original_meshes, dense.transfers[0]
+    return proto

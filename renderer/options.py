@@ -1,0 +1,81 @@
+"""Options shared by ``plantbake render``, ``compare`` and ``view`` (renderer/cli.py and
+renderer/viewer.py both build on them): image size, lighting flags, render settings, PNG output."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+import numpy as np
+
+from pipeline.errors import SettingsError
+from renderer.lights import LightingOptions
+from renderer.render import DEFAULT_EXPOSURE, RenderSettings
+
+
+def parse_size(s: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in s.lower().split("x"))
+    except ValueError:
+        raise SettingsError(f"--size {s!r} is not WxH") from None
+    if not (8 <= w <= 16384 and 8 <= h <= 16384):
+        raise SettingsError(f"--size {s} is outside 8..16384")
+    return w, h
+
+
+def lighting_options(f):
+    """Daylight, environment and camera flags shared by render, compare and view."""
+    opts = [
+        click.option("--date", default=None, help="YYYY-MM-DD (default: the scene's, else 2026-06-21)."),
+        click.option("--time", "time_", default=None, help="HH:MM local solar time (default: the scene's, else 12:00)."),
+        click.option("--latitude", type=float, default=None, help="Degrees north (default 48)."),
+        click.option("--longitude", type=float, default=None, help="Degrees east; with --timezone, --time is clock time."),
+        click.option("--timezone", type=float, default=None, help="Hours east of UTC for clock time."),
+        click.option("--weather", type=click.Choice(["clear", "hazy", "overcast"]), default=None),
+        click.option("--environment", type=click.Path(dir_okay=False), default=None,
+                     help="HDR lat-long sky (EXR/HDR, OpenEXR orientation) instead of the analytic sky."),
+        click.option("--environment-rotation", type=float, default=0.0, help="Degrees about +Y."),
+        click.option("--environment-intensity", type=float, default=1.0, help="Scale on the environment."),
+        click.option("--sun", "sun_choice", type=click.Choice(["auto", "split", "daylight", "none"]), default="auto",
+                     help="Sun source: scene DistantLight / split off the HDR / daylight model / none."),
+        click.option("--sh-window", type=click.Choice(["lanczos", "hanning", "none"]), default="lanczos",
+                     help="SH windowing against ringing."),
+        click.option("--camera", default=None, help="orbit:AZ,EL[,DIST] or a UsdGeomCamera prim path."),
+        click.option("--fov", type=float, default=None, help="Vertical field of view, degrees (default 40)."),
+        click.option("--size", default="800x600", show_default=True, help="Image size WxH."),
+        click.option("--exposure", type=float, default=None, help="Exposure (1/(kcd/m^2)), default 0.08."),
+        click.option("--sun-mode", type=click.Choice(["transfer", "paper"]), default="transfer",
+                     help="Sun term: transfer in the sun direction x shadow map, or the paper's "
+                          "simpler rule (shadow attenuates the SH term)."),
+        click.option("--shadow-size", type=int, default=2048, show_default=True),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+def lighting_opts(kw, **over) -> LightingOptions:
+    """LightingOptions from the lighting flags ``kw`` (``over``: replace e.g. time)."""
+    return LightingOptions(date=kw["date"], time=over.get("time", kw["time_"]), latitude=kw["latitude"],
+                           longitude=kw["longitude"], timezone=kw["timezone"], weather=kw["weather"],
+                           environment=kw["environment"], environment_rotation=kw["environment_rotation"],
+                           environment_intensity=kw["environment_intensity"], sun=kw["sun_choice"],
+                           window=kw["sh_window"])
+
+
+def render_settings(kw, lod="billboards", background=True, **extra) -> RenderSettings:
+    """RenderSettings from the flags ``kw``; ``extra``: further RenderSettings fields."""
+    w, h = parse_size(kw["size"])
+    return RenderSettings(w, h, lod=lod, exposure=kw["exposure"] or DEFAULT_EXPOSURE,
+                          shadow_size=kw["shadow_size"], sun_mode=kw["sun_mode"],
+                          background=background, **extra).validate()
+
+
+def save_png(img: np.ndarray, path: Path, alpha: bool) -> None:
+    from PIL import Image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.png")
+    Image.fromarray(img if alpha else img[..., :3]).save(tmp)
+    tmp.replace(path)
+
+
