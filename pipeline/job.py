@@ -28,7 +28,7 @@ from pipeline import __version__
 from pipeline.errors import InputError, PlantbakeError, SettingsError
 from pipeline.plan.effects import QUALITY_PRESETS
 
-STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "export", "validate")
+STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "lod", "export", "validate")
 
 # stage name -> (module, settings class); instantiated from the JobSettings dicts at run time
 _STAGE_SETTINGS = {
@@ -53,6 +53,9 @@ class JobSettings:
     dataclass (unknown keys are an error; ``bake --material`` writes
     ``load.material_overrides``, so leaf/bark optics travel in the JSON and the manifest); name: asset name (default: the input's stem);
     contact_sheet: also write contact_sheet.png: the atlases per mip level (colour, alpha, SH).
+    lod_chain: also bake the coarser billboard clouds for far plants (pipeline.bake.lod_chain:
+    4x the error bound, and at most 8 cards) from the same transfer, stored as further ``lod``
+    variants (the ``lod`` stage; skipped, 0 s, when False).
     """
 
     quality: str = "default"
@@ -66,6 +69,7 @@ class JobSettings:
     export: dict[str, Any] = field(default_factory=dict)
     name: str | None = None
     contact_sheet: bool = False
+    lod_chain: bool = True
 
     def __post_init__(self) -> None:
         self.validate()
@@ -325,6 +329,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
     _sweep_stale(outdir, name)
     tmp = outdir / f".tmp-{name}-{os.getpid()}-{secrets.token_hex(4)}"
     try:
+        from pipeline.bake import lod_chain as lod_mod
         from pipeline.bake import stage as bake_mod
         from pipeline.cleanup import meshlab as cleanup_mod
         from pipeline.cluster import stage as cluster_mod
@@ -347,7 +352,8 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         # the preset's error bound unless the job steers the cloud itself (epsilon or count)
         steer = {} if {"epsilon", "billboards"} & set(settings.cluster) else \
             {"epsilon": QUALITY_PRESETS[settings.quality]["epsilon"]}
-        cloud = run("cluster", cluster_mod.cluster_plant, plant, settings.stage_settings("cluster", **steer))
+        csettings = settings.stage_settings("cluster", **steer)
+        cloud = run("cluster", cluster_mod.cluster_plant, plant, csettings)
         bprogress = (lambda done, total: progress("bake", "progress", {"fraction": done / max(total, 1),
                                                                        "message": f"billboard {done}/{total}"})) \
             if progress else None
@@ -355,10 +361,12 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         btransfer = dataclasses.replace(tsettings, progress=(
             lambda frac, msg: progress("bake", "progress", {"fraction": frac, "message": f"per-texel transfer: {msg}"}))
             if progress else None) if dataclasses.is_dataclass(tsettings) else tsettings
-        baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud,
-                    settings.stage_settings("bake", plan=plan, transfer_settings=btransfer,
-                                            sh_scale=2),  # SH at half resolution (model.Atlas)
-                    progress=bprogress)
+        bsettings = settings.stage_settings("bake", plan=plan, transfer_settings=btransfer,
+                                            sh_scale=2)  # SH at half resolution (model.Atlas)
+        baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud, bsettings, progress=bprogress)
+        # the coarser clouds for far plants, from the same transfer ([] when not wanted)
+        chain = run("lod", lod_mod.bake_lod_chain, plant, transfer, cloud, csettings, bsettings) \
+            if settings.lod_chain else run("lod", list)
         warnings = list(map(str, plant.warnings))
         for art in (transfer, cloud, baked):
             warnings += [str(w) for w in (getattr(art, "stats", {}) or {}).get("warnings", [])]
@@ -374,7 +382,8 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         if esettings.name is None:
             esettings.name = name
         esettings.manifest_extra = {**extra, **(esettings.manifest_extra or {})}
-        usda = run("export", export_asset, plant, transfer, cloud, baked, plan, esettings, tmp)
+        usda = run("export", export_asset, plant, transfer, cloud, baked, plan, esettings, tmp,
+                   lod_chain=chain)
         from pipeline.export.usd_asset import validate_asset
 
         problems = run("validate", validate_asset, usda)

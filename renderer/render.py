@@ -14,7 +14,8 @@ the CPU and read by the shaders from a storage buffer. One instanced draw per pr
 level of detail. The passes live in renderer/passes/ (shadow, sky, geometry, tonemap), the GPU
 copies in renderer/gpu.py, the per-instance level of detail in renderer/lod.py; this module
 orders them and times each (``stats["seconds"]``: shadow, sky, main, tonemap, other = the CPU
-work between them (grouping, light buffers, LoD selection), frame = their sum, readback).
+work between them (uploads of new prototypes, light buffers, LoD selection; ``upload`` alone
+beside it), frame = their sum, passes = the four passes, readback of the images).
 """
 from __future__ import annotations
 
@@ -277,7 +278,8 @@ class Renderer:
         tg = self._render_targets(w, h, samples)
         sun_on = lighting.has_sun
         sun_mode = 0 if not sun_on else (2 if st.sun_mode == "paper" else 1)
-        groups = self._groups(scene)
+        groups = self._groups(scene)  # uploads prototypes met for the first time
+        seconds["upload"] = time.perf_counter() - clock[0]  # part of "other"
         n_levels = max([len(grp.gpu.levels) for grp in groups] or [2])
         stats = {"lod": st.lod, "instances": 0, "instances_total": 0, "triangles": 0,
                  "shadow_triangles": 0, "draw_calls": 0, "shadow_pass": False,

@@ -321,7 +321,10 @@ def load_asset_prototype(path, material_overrides: dict | None = None) -> Protot
     a = read_asset(path)
     plant, transfer, cloud, baked = a.plant, a.transfer, a.cloud, a.baked
     info = {}
+    coarse = [(c, b) for _, c, b in a.lod_chain]
     if material_overrides:
+        # the coarser clouds carry the unmixed materials: the remixed asset draws without them
+        coarse = []
         from renderer.material_override import apply_material_overrides
 
         try:
@@ -329,7 +332,7 @@ def load_asset_prototype(path, material_overrides: dict | None = None) -> Protot
                 plant, transfer, cloud, baked, material_overrides)
         except SettingsError as exc:
             raise SettingsError(f"{a.name}: {exc.message}") from None
-    proto = prototype_from_artifacts(plant, transfer, cloud, baked, name=a.name)
+    proto = prototype_from_artifacts(plant, transfer, cloud, baked, name=a.name, coarse=coarse)
     if info:
         proto.info.update(info)
     return proto

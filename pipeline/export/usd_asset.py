@@ -18,9 +18,12 @@ Prim tree (in the payload)::
     /<name>/Geometry/Billboards/Cards  all billboard quads, GeomSubsets per atlas
     /<name>/Geometry/Billboards/Bark   the simplified bark mesh (when kept), per-vertex transfer
     /<name>/Geometry/Original/Mesh   cleaned original mesh, per-vertex transfer primvars
+    /<name>/Geometry/<Level>/Cards   the coarser clouds of the level-of-detail chain (Coarse, Far;
+    /<name>/Geometry/<Level>/Bark    pipeline.bake.lod_chain), with their own atlases
+    /<name>/Materials/<Level>Atlas<i>  (textures/<level>_atlas<i>*), laid out like Billboards
 
-The ``lod`` variants (``billboards`` default, ``original``) deactivate the other group, so a
-viewer draws one level of detail. Everything needed to rebuild the pipeline artifacts exactly
+The ``lod`` variants (``billboards`` default, ``original``, then ``coarse`` and ``far`` when
+the asset has them) deactivate every other group, so a viewer draws one level of detail. Everything needed to rebuild the pipeline artifacts exactly
 (``pipeline.export.usd_read``) is stored as ``plantbake:`` attributes beside the standard geometry.
 """
 from __future__ import annotations
@@ -48,7 +51,7 @@ from pipeline.model import (
 
 ASSET_VERSION = 1
 MANIFEST_VERSION = 1
-LOD_VARIANTS = ("billboards", "original")
+LOD_VARIANTS = ("billboards", "original")  # always present; a lod chain adds "coarse", "far"
 
 
 @dataclass
@@ -264,12 +267,12 @@ def _transfer_primvars(prim, coeffs: np.ndarray | None) -> None:
 
 
 def export_asset(plant: Plant, transfer: Transfer, cloud: BillboardCloud, baked: BakedTextures,
-                 plan: EffectPlan, settings: ExportSettings | None, outdir: str | Path) -> Path:
+                 plan: EffectPlan, settings: ExportSettings | None, outdir: str | Path,
+                 lod_chain: list[tuple[str, BillboardCloud, BakedTextures]] | None = None) -> Path:
     """Write the asset into the folder ``outdir`` (created; must be empty or absent) and return
-    the root layer path ``outdir/<name>.usda``."""
+    the root layer path ``outdir/<name>.usda``. ``lod_chain``: the coarser (name, cloud, baked)
+    levels, finest first (names from pipeline.bake.lod_chain.LEVEL_NAMES)."""
     from pxr import Sdf, Usd, UsdGeom
-
-    from pipeline.bake import texture_io
 
     settings = settings or ExportSettings()
     _check_inputs(plant, transfer, cloud, baked)
@@ -311,30 +314,13 @@ def export_asset(plant: Plant, transfer: Transfer, cloud: BillboardCloud, baked:
         _material_description(um, m, i)
         plant_mats.append(um)
 
-    # atlases: texture_io files (explicit mips) + a colour preview PNG for generic viewers
-    atlas_mats = []
-    atlas_files: list[dict[str, str]] = []
-    for a, atlas in enumerate(baked.atlases):
-        stem = f"atlas{a}"
-        paths = texture_io.write_atlas(atlas, texdir, stem)
-        rel = {str(k): "./" + Path(os.path.relpath(Path(p), outdir)).as_posix()
-               for k, p in paths.items()}
-        preview = _color_preview(atlas, rel, texdir, stem, outdir)
-        um = _preview_surface(stage, f"/{name}/Materials/Atlas{a}", color_file=preview,
-                              base_color=np.ones(4), opacity_from_texture=True,
-                              cutoff=float(atlas.coverage_threshold), wrap="clamp")
-        _atlas_description(um, atlas, baked, rel, preview)
-        atlas_mats.append(um)
-        atlas_files.append(rel)
-
-    # LOD billboards: the quads (+ the bark mesh)
-    UsdGeom.Scope.Define(stage, f"/{name}/Geometry/Billboards")
-    cards = _billboard_mesh(stage, f"/{name}/Geometry/Billboards/Cards", cloud, baked, atlas_mats)
-    if cloud.bark_mesh is not None and len(cloud.bark_mesh.faces):
-        bm = cloud.bark_mesh
-        _mesh(stage, f"/{name}/Geometry/Billboards/Bark", bm.positions, bm.faces, bm.uvs,
-              bm.face_material, plant_mats, double_sided=False, coeffs=bm.coeffs)
-    _cloud_attributes(cards.GetPrim(), cloud, baked)
+    # atlases (texture_io files with explicit mips + a colour preview PNG for generic viewers)
+    # and the quads (+ the bark mesh) of the billboard cloud, then of each coarser level
+    atlas_files = _cloud_group(stage, name, "Billboards", "", cloud, baked, plant_mats, texdir, outdir)
+    chain_files = {}
+    for level, ccloud, cbaked in lod_chain or []:
+        chain_files[level] = _cloud_group(stage, name, level.capitalize(), level.capitalize(), ccloud,
+                                          cbaked, plant_mats, texdir, outdir, stem=f"{level}_")
 
     # LOD original: the cleaned mesh with per-vertex transfer
     UsdGeom.Scope.Define(stage, f"/{name}/Geometry/Original")
@@ -365,18 +351,58 @@ def export_asset(plant: Plant, transfer: Transfer, cloud: BillboardCloud, baked:
     Usd.ModelAPI(rprim).SetAssetInfo(info)
     rprim.GetPayloads().AddPayload(f"./{payload_name}", f"/{name}")
     vset = rprim.GetVariantSets().AddVariantSet("lod")
-    for variant in LOD_VARIANTS:
+    groups = {"billboards": "Billboards", "original": "Original"}
+    groups.update({level: level.capitalize() for level, _, _ in lod_chain or []})
+    for variant in groups:
         vset.AddVariant(variant)
-    for variant, hide in (("billboards", "Original"), ("original", "Billboards")):
+    for variant, shown in groups.items():
         vset.SetVariantSelection(variant)
         with vset.GetVariantEditContext():
-            # an 'over' deactivating the other level of detail (its prims are not composed)
-            rstage.OverridePrim(f"/{name}/Geometry/{hide}").SetActive(False)
+            # 'over's deactivating the other levels of detail (their prims are not composed)
+            for hide in groups.values():
+                if hide != shown:
+                    rstage.OverridePrim(f"/{name}/Geometry/{hide}").SetActive(False)
     vset.SetVariantSelection("billboards")
     rstage.GetRootLayer().Save()
 
     _write_manifest(outdir, name, plant, transfer, cloud, baked, plan, settings, atlas_files)
+    if lod_chain:
+        update_manifest(outdir, lod_chain=[
+            {"name": level, "variant": level, "billboards": len(c.billboards),
+             "bark_triangles": int(len(c.bark_mesh.faces)) if c.bark_mesh is not None else 0,
+             "max_error_m": max((float(bb.max_error) for bb in c.billboards), default=0.0),
+             "epsilon": float(c.epsilon), "atlas_sizes": [list(a.size) for a in b.atlases],
+             "atlas_files": chain_files[level]} for level, c, b in lod_chain])
     return root_path
+
+
+def _cloud_group(stage, name: str, group: str, prefix: str, cloud: BillboardCloud,
+                 baked: BakedTextures, plant_mats, texdir: Path, outdir: Path, stem: str = "") -> list[dict[str, str]]:
+    """Atlas materials /<name>/Materials/<prefix>Atlas<i> (files textures/<stem>atlas<i>*) and
+    the prims /<name>/Geometry/<group>/Cards (+ Bark) of one billboard cloud; returns the atlas
+    files (relative paths per texture key)."""
+    from pxr import UsdGeom
+
+    atlas_mats, atlas_files = [], []
+    for a, atlas in enumerate(baked.atlases):
+        paths = _texture_io().write_atlas(atlas, texdir, f"{stem}atlas{a}")
+        rel = {str(k): "./" + Path(os.path.relpath(Path(p), outdir)).as_posix()
+               for k, p in paths.items()}
+        preview = _color_preview(atlas, rel, texdir, f"{stem}atlas{a}", outdir)
+        um = _preview_surface(stage, f"/{name}/Materials/{prefix}Atlas{a}", color_file=preview,
+                              base_color=np.ones(4), opacity_from_texture=True,
+                              cutoff=float(atlas.coverage_threshold), wrap="clamp")
+        _atlas_description(um, atlas, baked, rel, preview)
+        atlas_mats.append(um)
+        atlas_files.append(rel)
+    UsdGeom.Scope.Define(stage, f"/{name}/Geometry/{group}")
+    cards = _billboard_mesh(stage, f"/{name}/Geometry/{group}/Cards", cloud, baked, atlas_mats)
+    if cloud.bark_mesh is not None and len(cloud.bark_mesh.faces):
+        bm = cloud.bark_mesh
+        _mesh(stage, f"/{name}/Geometry/{group}/Bark", bm.positions, bm.faces, bm.uvs,
+              bm.face_material, plant_mats, double_sided=False, coeffs=bm.coeffs)
+    _cloud_attributes(cards.GetPrim(), cloud, baked)
+    return atlas_files
 
 
 def _stage_metadata(stage, name: str) -> None:

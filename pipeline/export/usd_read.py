@@ -7,7 +7,7 @@ transfer, and the cleaned original mesh with materials, textures and per-vertex 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,7 @@ class AssetData:
     plan: EffectPlan
     manifest: dict[str, Any]
     path: Path
+    lod_chain: list[tuple[str, BillboardCloud, BakedTextures]] = field(default_factory=list)
 
 
 def read_asset(usda_path: str | Path) -> AssetData:
@@ -61,8 +62,11 @@ def read_asset(usda_path: str | Path) -> AssetData:
     if not root:
         raise InputError("asset has no defaultPrim", path)
     name = root.GetName()
+    vsets = root.GetVariantSets()
+    levels = [v for v in (vsets.GetVariantSet("lod").GetVariantNames() if vsets.HasVariantSet("lod") else [])
+              if v not in ("billboards", "original")]  # the coarser clouds of a lod chain
     with Usd.EditContext(stage, stage.GetSessionLayer()):
-        for group in ("Billboards", "Original"):
+        for group in ["Billboards", "Original"] + [v.capitalize() for v in levels]:
             p = stage.GetPrimAtPath(f"/{name}/Geometry/{group}")
             if p:
                 p.SetActive(True)
@@ -83,11 +87,18 @@ def read_asset(usda_path: str | Path) -> AssetData:
     transfer = _read_transfer(orig)
     baked = _read_baked(stage, name, cards, path.parent)
     cloud = _read_cloud(cards, stage.GetPrimAtPath(f"{geo}/Billboards/Bark"))
+    chain = []
+    for level in levels:
+        lcards = stage.GetPrimAtPath(f"{geo}/{level.capitalize()}/Cards")
+        if not lcards:
+            raise InputError(f"asset lacks the Cards of its lod variant '{level}'", path)
+        chain.append((level, _read_cloud(lcards, stage.GetPrimAtPath(f"{geo}/{level.capitalize()}/Bark")),
+                      _read_baked(stage, name, lcards, path.parent, prefix=level.capitalize())))
     plan = _plan_from_json(pb.get("plan", "{}"))
     manifest_path = path.parent / "manifest.json"
     manifest = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {}
     return AssetData(name=name, plant=plant, transfer=transfer, cloud=cloud, baked=baked,
-                     plan=plan, manifest=manifest, path=path)
+                     plan=plan, manifest=manifest, path=path, lod_chain=chain)
 
 
 def _last_line(exc: Exception) -> str:
@@ -237,7 +248,7 @@ def _read_cloud(cards, bark_prim) -> BillboardCloud:
                           stats=json.loads(_get(cards, "plantbake:cloud:stats", "{}")))
 
 
-def _read_baked(stage, name: str, cards, folder: Path) -> BakedTextures:
+def _read_baked(stage, name: str, cards, folder: Path, prefix: str = "") -> BakedTextures:
     from pxr import UsdShade
 
     from pipeline.bake import texture_io
@@ -246,7 +257,7 @@ def _read_baked(stage, name: str, cards, folder: Path) -> BakedTextures:
     atlases = []
     i = 0
     while True:
-        prim = stage.GetPrimAtPath(f"/{name}/Materials/Atlas{i}")
+        prim = stage.GetPrimAtPath(f"/{name}/Materials/{prefix}Atlas{i}")
         if not prim:
             break
         m = UsdShade.Material(prim)

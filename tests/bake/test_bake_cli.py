@@ -7,6 +7,8 @@ import sys
 
 import pytest
 
+from pipeline.job import STAGES
+
 pytest.importorskip("pipeline.cleanup.meshlab")
 
 FAST = ["--quality", "draft", "--samples", "32"]
@@ -35,7 +37,7 @@ def test_bake_json_and_progress(example, tmp_path):
     result = json.loads(r.stdout)
     assert result["name"] == "tuft" and result["statistics"]["billboards"] > 0
     assert set(result["stages"]) >= {"load", "transfer", "cluster", "bake", "export"}
-    assert "[1/8] load" in r.stderr and "transfer done" in r.stderr
+    assert f"[1/{len(STAGES)}] load" in r.stderr and "transfer done" in r.stderr
     manifest = json.loads((tmp_path / "out" / "tuft" / "manifest.json").read_text())
     plan = manifest["plan"]
     assert plan["shadowing"] and not plan["translucency"] and not plan["interreflection"]

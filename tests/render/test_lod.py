@@ -18,13 +18,6 @@ from renderer.synthetic import bake_cards, bush, leaf_texture, lod_bush
 
 
 @pytest.fixture(scope="module")
-def renderer():
-    r = Renderer()
-    yield r
-    r.release()
-
-
-@pytest.fixture(scope="module")
 def proto():
     return lod_bush(60, seed=0)
 
@@ -98,18 +91,18 @@ def _camera(proto, size_px, h):
                   40.0, 1.0), d
 
 
-def test_complementary_masks_cover_exactly_once(renderer, proto):
+def test_complementary_masks_cover_exactly_once(proto):
     """The same level drawn through both masks (fade f and -f) covers exactly the pixels
     the level covers alone."""
     sc = single_asset_scene(proto)
     lt = daylight_lighting(time="10:00")
     cam, _ = _camera(proto, 150.0, 96)
     st = RenderSettings(96, 96, lod="billboards", background=False, shadows=False, msaa=0)
-    whole = renderer.render(sc, lt, cam, st).linear[..., 3]
+    r = Renderer()
+    whole = r.render(sc, lt, cam, st).linear[..., 3]
     twice = type(proto)(**{**proto.__dict__, "coarse": [type(proto.coarse[0])(
         proto.billboards, proto.billboard_meshes, 1.0, "same")]})
     sc2 = single_asset_scene(twice)
-    r = Renderer()
     for lam in (1.25, 1.5, 1.9):
         r._levels = lambda grp, camera, s, lam=lam: np.full(len(grp.mats), lam)
         res = r.render(sc2, lt, cam, RenderSettings(96, 96, lod="auto", background=False, shadows=False, msaa=0))
@@ -126,7 +119,7 @@ def _blocks(img):
     return img[:h * BLOCK, :w * BLOCK].reshape(h, BLOCK, w, BLOCK, -1).mean((1, 3))
 
 
-def _dolly(renderer, proto, pixels, sizes, h, band):
+def _dolly(proto, pixels, sizes, h, band):
     sc = single_asset_scene(proto)
     lt = daylight_lighting(time="10:00")
     covs, imgs, lams = [], [], []
@@ -170,7 +163,7 @@ def contrast_proto():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("case", ["original-billboards", "billboards-coarse", "contrast"])
-def test_dolly_through_a_transition_band(renderer, proto, contrast_proto, case):
+def test_dolly_through_a_transition_band(proto, contrast_proto, case):
     """Camera dolly from near to far through one switch (at 150 px on a 192-px image, 45 steps
     of 3 % in distance over a factor 4): the instance's coverage changes by <= 3 % per step
     inside the band, and no step inside it changes the image more than the largest step
@@ -180,10 +173,10 @@ def test_dolly_through_a_transition_band(renderer, proto, contrast_proto, case):
     p, level = (contrast_proto, 2) if case == "contrast" else (proto, 1 if case.startswith("original") else 2)
     pixels = at * 4 ** (level - 1)   # the card clouds have no error: a factor 4 per level
     sizes = np.geomspace(2.0 * at, at / 2.0, 46)
-    step_cov, jumps, inband, lams = _dolly(renderer, p, pixels, sizes, h, lod.BAND)
+    step_cov, jumps, inband, lams = _dolly(p, pixels, sizes, h, lod.BAND)
     assert lams[0] == level - 1 and lams[-1] == level and inband.sum() >= 10
     assert step_cov[inband].max() <= 0.03, step_cov[inband]
     assert jumps[inband].max() <= jumps[~inband].max(), (jumps[inband].max(), jumps[~inband].max())
     if case == "contrast":
-        hard_cov, hard, hard_band, _ = _dolly(renderer, p, pixels, sizes, h, 0.0)
+        hard_cov, hard, hard_band, _ = _dolly(p, pixels, sizes, h, 0.0)
         assert hard_cov[hard_band].max() > 0.06  # measured 10 %: the pop the band removes

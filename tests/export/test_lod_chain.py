@@ -1,0 +1,58 @@
+"""The level-of-detail chain of an asset: coarser clouds baked by the real cluster and bake
+stages from the same transfer, written as further ``lod`` variants, read back exactly, every
+variant validating clean (UsdValidation). (tests/core/test_job.py bakes a whole job, the
+``lod`` stage included, and validates it.)"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.bake.lod_chain import FAR_CARDS, bake_lod_chain
+from pipeline.bake.stage import BakeSettings
+from pipeline.cluster.stage import ClusterSettings
+from pipeline.export.usd_asset import ExportSettings, export_asset, validate_asset
+from pipeline.export.usd_read import read_asset
+from pipeline.model import EffectPlan
+from renderer.synthetic import bush
+
+
+@pytest.fixture(scope="module")
+def chain_asset(tmp_path_factory):
+    pl, tr, cl, bk = bush(60, seed=3)
+    chain = bake_lod_chain(pl, tr, cl, ClusterSettings(), BakeSettings(target_texels=1 << 15))
+    path = export_asset(pl, tr, cl, bk, EffectPlan(), ExportSettings(name="bush"),
+                        tmp_path_factory.mktemp("chain") / "bush", lod_chain=chain)
+    return path, chain, cl
+
+
+def test_chain_levels_get_coarser(chain_asset):
+    _, chain, cl = chain_asset
+    counts = [len(cl.billboards)] + [len(c.billboards) for _, c, _ in chain]
+    assert len(chain) >= 1 and all(a > b for a, b in zip(counts, counts[1:])), counts
+    assert counts[-1] <= FAR_CARDS
+
+
+def test_chain_round_trips_and_validates(chain_asset):
+    path, chain, _ = chain_asset
+    a = read_asset(path)
+    assert [n for n, _, _ in a.lod_chain] == [n for n, _, _ in chain]
+    for (_, c0, b0), (_, c1, b1) in zip(chain, a.lod_chain):
+        assert len(c1.billboards) == len(c0.billboards)
+        assert np.allclose([b.origin for b in c1.billboards], [b.origin for b in c0.billboards])
+        assert [p.__dict__ for p in b1.placements] == [p.__dict__ for p in b0.placements]
+        assert np.allclose(b1.atlases[0].color[0], b0.atlases[0].color[0], atol=1 / 255)
+    assert validate_asset(path) == []
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(path))
+    vset = stage.GetDefaultPrim().GetVariantSets().GetVariantSet("lod")
+    assert {"billboards", "original", "coarse"} <= set(vset.GetVariantNames())
+    for variant in vset.GetVariantNames():  # each variant shows exactly one group
+        vset.SetVariantSelection(variant)
+        geo = stage.GetDefaultPrim().GetChild("Geometry")
+        active = sorted(c.GetName() for c in geo.GetChildren() if c.IsActive())
+        assert active == [variant.capitalize()], (variant, active)
+    m = json.loads((path.parent / "manifest.json").read_text())
+    assert [l["name"] for l in m["lod_chain"]] == [n for n, _, _ in chain]
