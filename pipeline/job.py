@@ -294,7 +294,8 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
     if outdir.exists() and not outdir.is_dir():
         raise InputError("output path exists and is not a folder", outdir)
 
-    from pipeline.export.usd_asset import ExportSettings, asset_name, export_asset, file_sha256
+    from pipeline.export.manifest import file_sha256
+    from pipeline.export.usd_asset import ExportSettings, asset_name, export_asset
     from pipeline.plan.effects import DEFAULT_PROFILE, load_scene_profile
 
     profile = load_scene_profile(settings.scene) if settings.scene else DEFAULT_PROFILE
@@ -375,13 +376,13 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
             esettings.name = name
         esettings.manifest_extra = {**extra, **(esettings.manifest_extra or {})}
         usda = run("export", export_asset, plant, transfer, cloud, baked, plan, esettings, tmp)
-        from pipeline.export.usd_asset import validate_asset
+        from pipeline.export.validate import validate_asset
 
         problems = run("validate", validate_asset, usda)
         warnings += [f"validation: {p}" for p in problems]
         stages = {k: dataclasses.asdict(v) for k, v in costs.items()}
         total = round(time.perf_counter() - t_all, 3)
-        from pipeline.export.usd_asset import update_manifest
+        from pipeline.export.manifest import update_manifest
 
         if settings.contact_sheet:
             from pipeline.bake.contact_sheet import write_contact_sheet

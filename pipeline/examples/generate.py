@@ -184,7 +184,7 @@ def _srgb_to_linear(c):
 
 
 def _materials(kind: str, seed: int) -> list[Material]:
-    from pipeline.load.dispatch import LoadSettings, _decide_material
+    from pipeline.load.dispatch import LoadSettings, decide_material
 
     if kind == "conifer":
         tex, name = leaf_texture.needle_spray(seed), "needles"
@@ -199,8 +199,8 @@ def _materials(kind: str, seed: int) -> list[Material]:
     bark_rgb = {"conifer": (0.30, 0.22, 0.16), "shrub": (0.35, 0.28, 0.20)}.get(kind, (0.36, 0.29, 0.22))
     bark = Material(name="bark", base_color=np.array(list(_srgb_to_linear(bark_rgb)) + [1.0], np.float32))
     settings = LoadSettings()
-    mats = [] if kind == "grass" else [_decide_material(bark, True, settings)]
-    return mats + [_decide_material(leaf, True, settings)]
+    mats = [] if kind == "grass" else [decide_material(bark, True, settings)]
+    return mats + [decide_material(leaf, True, settings)]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -241,7 +241,7 @@ def _read_baked(stage, name: str, cards, folder: Path) -> BakedTextures:
     from pxr import UsdShade
 
     from pipeline.bake import texture_io
-    from pipeline.export.usd_asset import _input_name
+    from pipeline.export.usd_geom import input_name as _input_name
 
     atlases = []
     i = 0

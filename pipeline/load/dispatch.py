@@ -1,7 +1,8 @@
 """Load stage: a plant file (OBJ+MTL, glTF/GLB, PLY, USD) -> one raw ``Plant``.
 
 Entry point ``load_plant(path, settings) -> Plant``. The per-format readers live in
-``load_obj``, ``load_gltf``, ``load_ply`` and ``load_usd``; each returns a ``RawMesh`` in the
+``pipeline.load.obj``, ``.gltf``, ``.ply`` and ``.usd``; each returns a ``RawMesh``
+(``pipeline.load.raw``, with the helpers the readers share) in the
 file's own frame, and this module validates it, normalises it to Y up and metres, decides the
 leaf/bark role of every material and applies the user's material overrides.
 
@@ -18,6 +19,7 @@ folder tree is refused (``InputError``); nothing outside is ever opened.
 from __future__ import annotations
 
 import hashlib
+import importlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import InputError, SettingsError
+from pipeline.load.raw import RawMesh, has_real_transparency
 from pipeline.model import (
     DEFAULT_BARK_ALBEDO,
     DEFAULT_LEAF_REFLECTANCE,
@@ -34,8 +37,10 @@ from pipeline.model import (
 )
 
 SUPPORTED_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".usd", ".usda", ".usdc", ".usdz")
+# suffix -> (reader module, function); .glb reads as .gltf, .usda/.usdc/.usdz as .usd
+READERS = {".obj": ("pipeline.load.obj", "read_obj"), ".gltf": ("pipeline.load.gltf", "read_gltf"),
+           ".ply": ("pipeline.load.ply", "read_ply"), ".usd": ("pipeline.load.usd", "read_usd")}
 # A texture has "real transparency" when at least this fraction of its texels is below 50 % alpha.
-TRANSPARENT_FRACTION = 1e-3
 _OVERRIDE_KEYS = {
     "role", "reflectance", "transmittance", "albedo", "alpha_mode", "alpha_cutoff",
     "double_sided", "base_color",
@@ -76,100 +81,6 @@ class LoadSettings:
                 )
 
 
-@dataclass
-class RawMesh:
-    """What a format reader returns, in the file's own frame and units.
-
-    positions (V,3) float64, faces (F,3) int64, uvs (F,3,2) float32 V-up, face_material (F,) int,
-    materials: Material objects with texture / alpha / double-sided set but role not yet decided.
-    side_known[i]: the file states double-sidedness for material i (glTF, USD) or not (OBJ, PLY).
-    """
-
-    positions: np.ndarray
-    faces: np.ndarray
-    uvs: np.ndarray
-    face_material: np.ndarray
-    materials: list[Material]
-    side_known: list[bool]
-    up_axis: str = "Y"
-    meters_per_unit: float = 1.0
-    warnings: list[str] = field(default_factory=list)
-
-
-# ---------------------------------------------------------------------------------------------
-# shared helpers for the readers
-
-
-def safe_path(ref: str, base_dir: Path, root: Path, source: Path, what: str = "texture") -> Path:
-    """Resolve a path ``ref`` written in a file (relative to ``base_dir``) and refuse it unless it
-    lies inside ``root`` (the input file's folder tree) and exists."""
-    ref = ref.strip().strip('"')
-    if not ref:
-        raise InputError(f"empty {what} path", source)
-    if ref.startswith("file://"):
-        ref = ref[len("file://"):]
-    candidate = Path(ref.replace("\\", "/"))
-    full = (candidate if candidate.is_absolute() else base_dir / candidate).resolve()
-    root = root.resolve()
-    if full != root and root not in full.parents:
-        raise InputError(
-            f"{what} path {ref!r} points outside the input file's folder; refused", source
-        )
-    if not full.is_file():
-        raise InputError(f"missing {what} file {ref!r}", source)
-    return full
-
-
-def read_texture(path: Path, source: Path) -> np.ndarray:
-    """(H, W, 4) uint8 straight-alpha RGBA, row 0 = top. Palette PNGs with tRNS become RGBA."""
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(path) as img:
-            img.load()
-            return pil_to_rgba(img)
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
-        raise InputError(f"cannot read texture {path.name!r}: {exc}", source) from None
-
-
-def pil_to_rgba(img) -> np.ndarray:
-    """PIL image -> (H, W, 4) uint8. 16-bit and float images are scaled to 8 bit first."""
-    if img.mode in ("I;16", "I;16B", "I;16L", "I"):
-        a = np.asarray(img, dtype=np.float64)
-        a = np.clip(a / (65535.0 if a.max() > 255 else 255.0) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        from PIL import Image
-
-        img = Image.fromarray(a, "L")
-    elif img.mode == "F":
-        a = np.clip(np.asarray(img) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        from PIL import Image
-
-        img = Image.fromarray(a, "L")
-    if img.mode == "P" and "transparency" in img.info:
-        img = img.convert("PA")  # keeps tRNS as alpha on the way to RGBA
-    return np.ascontiguousarray(np.asarray(img.convert("RGBA"), dtype=np.uint8))
-
-
-def has_real_transparency(texture: np.ndarray | None) -> bool:
-    if texture is None:
-        return False
-    alpha = texture[..., 3]
-    return float(np.count_nonzero(alpha < 128)) >= TRANSPARENT_FRACTION * alpha.size
-
-
-def fan_triangulate(counts: np.ndarray) -> np.ndarray:
-    """Polygons with ``counts[p]`` corners stored consecutively -> (T, 3) corner indices of a
-    fan triangulation (0, i, i+1). Polygons with fewer than 3 corners must be rejected before."""
-    counts = np.asarray(counts, np.int64)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    ntri = counts - 2
-    poly = np.repeat(np.arange(len(counts)), ntri)
-    tri_start = np.concatenate([[0], np.cumsum(ntri)[:-1]])
-    i = np.arange(int(ntri.sum())) - np.repeat(tri_start, ntri) + 1
-    s = starts[poly]
-    return np.stack([s, s + i, s + i + 1], axis=1)
-
-
 # ---------------------------------------------------------------------------------------------
 # entry point
 
@@ -192,14 +103,10 @@ def load_plant(path: str | Path, settings: LoadSettings | None = None) -> Plant:
     if len(data) == 0:
         raise InputError("empty file", path)
 
-    if suffix == ".obj":
-        from pipeline.load.obj import read_obj as reader
-    elif suffix in (".gltf", ".glb"):
-        from pipeline.load.gltf import read_gltf as reader
-    elif suffix == ".ply":
-        from pipeline.load.ply import read_ply as reader
-    else:
-        from pipeline.load.usd import read_usd as reader
+    # Readers are imported on first use: each pulls in a heavy library (trimesh, pxr) that the
+    # other formats do not need.
+    module, func = READERS[".gltf" if suffix == ".glb" else suffix if suffix in READERS else ".usd"]
+    reader = getattr(importlib.import_module(module), func)
     try:
         raw = reader(path, data)
     except InputError:
@@ -247,7 +154,7 @@ def _finish(raw: RawMesh, path: Path, settings: LoadSettings) -> Plant:
         positions = positions * mpu
 
     # unreferenced vertices stay (cleanup removes and reports them); unused materials go
-    materials = [_decide_material(m, known, settings) for m, known in zip(raw.materials, raw.side_known)]
+    materials = [decide_material(m, known, settings) for m, known in zip(raw.materials, raw.side_known)]
     used_mat = np.unique(face_material)
     remap = np.full(len(materials), -1, np.int64)
     remap[used_mat] = np.arange(len(used_mat))
@@ -291,7 +198,7 @@ def _vec(value, n: int, what: str) -> np.ndarray:
     return a
 
 
-def _decide_material(m: Material, side_known: bool, settings: LoadSettings) -> Material:
+def decide_material(m: Material, side_known: bool, settings: LoadSettings) -> Material:
     """Decide role, optical defaults and overrides of one material (in place, returned)."""
     per_name = settings.material_overrides.get(m.name, {})
     name = m.name.lower()

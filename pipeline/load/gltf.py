@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.load.dispatch import RawMesh, pil_to_rgba, safe_path
+from pipeline.load.raw import RawMesh, pil_to_rgba, safe_path
 from pipeline.model import Material
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.load.dispatch import RawMesh, fan_triangulate, read_texture, safe_path
+from pipeline.load.raw import RawMesh, fan_triangulate, read_texture, safe_path
 from pipeline.model import Material
 
 # MTL texture-map options and how many arguments each takes

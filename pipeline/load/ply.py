@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.load.dispatch import RawMesh, read_texture, safe_path
+from pipeline.load.raw import RawMesh, read_texture, safe_path
 from pipeline.model import Material
 
 

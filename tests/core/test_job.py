@@ -67,7 +67,7 @@ def baked(example_obj, tmp_path_factory):
 
 
 def test_bake_publishes_a_valid_asset(baked, example_obj):
-    from pipeline.export.usd_asset import file_sha256, validate_asset
+    from pipeline.export import file_sha256, validate_asset
 
     result, out, events = baked
     assert result.asset_dir == out / "tree" and result.usda_path.is_file()
@@ -152,7 +152,7 @@ def test_shared_plant_bakes_to_a_valid_asset(shared_plants, plant, tmp_path):
     """Every real plant: a clean asset (all validators, each lod, every texture resolved) that
     reads back into artifacts. Draft quality and a small atlas keep it short; the figures at
     the default quality come from `plantbake bench bake`."""
-    from pipeline.export.usd_asset import validate_asset
+    from pipeline.export.validate import validate_asset
     from pipeline.export.usd_read import read_asset
 
     result = bake_asset(shared_plants / plant, tmp_path, FAST)
