@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.color import linear_to_srgb, srgb_to_linear
 from pipeline.errors import SettingsError
 from pipeline.model import Atlas, BakedTextures, BillboardCloud, Material, Plant, Transfer
 
@@ -103,7 +104,6 @@ def _remix_block(coeffs: np.ndarray, r_old: np.ndarray, r_new: np.ndarray, k_out
 
 def _srgb_scale(level: np.ndarray, scale: np.ndarray) -> np.ndarray:
     """sRGB-encoded RGBA level with its linear colour scaled (clipped to [0, 1])."""
-    from pipeline.bake.raster import linear_to_srgb, srgb_to_linear
 
     out = np.array(level, np.float32, copy=True)
     out[..., :3] = linear_to_srgb(np.clip(srgb_to_linear(out[..., :3]) * scale, 0.0, 1.0))

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.color import linear_to_srgb, srgb_to_linear
 from pipeline.errors import SettingsError
 from renderer.camera import Camera, look_at, orthographic
 from renderer.context import MipTexture, box_mips, create_context
@@ -162,15 +163,6 @@ _MESH_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2), ("vi
 _BB_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2)])
 
 
-def _srgb_decode(c):
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-def _srgb_encode(c):
-    c = np.clip(c, 0.0, 1.0)
-    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
-
-
 def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
                      cutoff: float = 0.5) -> list[np.ndarray]:
     """Mip chain of a source material texture (original LoD), made on the CPU like the bake's:
@@ -190,8 +182,8 @@ def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
     if alpha_test and pot:
         from pipeline.bake.mips import build_mip_chain
 
-        alphas, _, (rgb,) = build_mip_chain(f[..., 3], [_srgb_decode(f[..., :3])], cutoff=cutoff)
-        return srgb_uint8([np.concatenate([_srgb_encode(c), a[..., None]], 2) for c, a in zip(rgb, alphas)])
+        alphas, _, (rgb,) = build_mip_chain(f[..., 3], [srgb_to_linear(f[..., :3])], cutoff=cutoff)
+        return srgb_uint8([np.concatenate([linear_to_srgb(c), a[..., None]], 2) for c, a in zip(rgb, alphas)])
     return srgb_uint8(box_mips(f))
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.color import linear_to_srgb, srgb_to_linear
 from pipeline.model import (Atlas, AtlasPlacement, BakedTextures, Billboard, BillboardCloud,
                             Material, Plant, Transfer)
 from renderer.context import box_mips
@@ -137,10 +138,9 @@ def bake_cards(plant: Plant, transfer: Transfer, cloud: BillboardCloud, texels: 
     # coverage-preserving alpha
     from pipeline.bake.mips import build_mip_chain
 
-    lin = np.where(color[..., :3] <= 0.04045, color[..., :3] / 12.92, ((color[..., :3] + 0.055) / 1.055) ** 2.4)
+    lin = srgb_to_linear(color[..., :3])
     alphas, _, chains = build_mip_chain(color[..., 3], [lin] + [sh[i] for i in range(s)], cutoff=0.5)
-    enc = lambda c: np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.clip(c, 0, 1) ** (1 / 2.4) - 0.055)
-    color_m = [np.concatenate([enc(c), a[..., None]], 2).astype(np.float32) for c, a in zip(chains[0], alphas)]
+    color_m = [np.concatenate([linear_to_srgb(c), a[..., None]], 2).astype(np.float32) for c, a in zip(chains[0], alphas)]
     sh_m = chains[1:]
     if levels is not None:
         color_m = color_m[:levels]

@@ -25,29 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pipeline.color import SRGB_TO_LINEAR_LUT
 from pipeline.model import Billboard, Material, Plant
 
-# sRGB transfer function as lookup for 8-bit texture values.
-SRGB_TO_LINEAR_LUT = np.where(
-    np.arange(256) / 255.0 <= 0.04045,
-    np.arange(256) / 255.0 / 12.92,
-    ((np.arange(256) / 255.0 + 0.055) / 1.055) ** 2.4,
-).astype(np.float32)
-
-
-def srgb_to_linear(x: np.ndarray) -> np.ndarray:
-    """sRGB-encoded [0, 1] -> linear, float32, any shape."""
-    x = np.clip(np.asarray(x, np.float32), 0.0, 1.0)
-    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
-
-
-def linear_to_srgb(x: np.ndarray) -> np.ndarray:
-    """Linear [0, 1] -> sRGB-encoded [0, 1], float32, any shape."""
-    x = np.clip(np.asarray(x, np.float32), np.float32(0.0), np.float32(1.0))
-    out = np.power(x, np.float32(1 / 2.4)) * np.float32(1.055) - np.float32(0.055)
-    low = x <= np.float32(0.0031308)
-    out[low] = x[low] * np.float32(12.92)
-    return out
 
 
 @dataclass

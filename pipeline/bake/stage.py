@@ -53,7 +53,8 @@ from pipeline.bake.mips import (
     scale_alpha,
 )
 from pipeline.model import Atlas, AtlasPlacement, BakedTextures, Billboard, BillboardCloud, Plant, Transfer
-from pipeline.bake.raster import CellGrid, SampleBuffer, linear_to_srgb, rasterize_billboard, sample_material
+from pipeline.bake.raster import CellGrid, SampleBuffer, rasterize_billboard, sample_material
+from pipeline.color import linear_to_srgb
 
 # Linear grey used for colour where a billboard has no opaque texel at all (never visible).
 EMPTY_LINEAR_GREY = 0.18

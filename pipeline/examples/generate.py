@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.examples import leaf_texture
+from pipeline.color import srgb_to_linear
 from pipeline.errors import SettingsError
 from pipeline.model import Material, Plant
 
@@ -178,11 +179,6 @@ def _leaf_points(br: Branches, n: int, s_lo: float, rng):
 # materials
 
 
-def _srgb_to_linear(c):
-    c = np.asarray(c, np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
 def _materials(kind: str, seed: int) -> list[Material]:
     from pipeline.load.dispatch import LoadSettings, decide_material
 
@@ -197,7 +193,7 @@ def _materials(kind: str, seed: int) -> list[Material]:
     leaf = Material(name=name, texture=tex, texture_path=f"{name}.png", alpha_mode="MASK",
                     alpha_cutoff=0.5, double_sided=True)
     bark_rgb = {"conifer": (0.30, 0.22, 0.16), "shrub": (0.35, 0.28, 0.20)}.get(kind, (0.36, 0.29, 0.22))
-    bark = Material(name="bark", base_color=np.array(list(_srgb_to_linear(bark_rgb)) + [1.0], np.float32))
+    bark = Material(name="bark", base_color=np.array(list(srgb_to_linear(np.asarray(bark_rgb, np.float64))) + [1.0], np.float32))
     settings = LoadSettings()
     mats = [] if kind == "grass" else [decide_material(bark, True, settings)]
     return mats + [decide_material(leaf, True, settings)]

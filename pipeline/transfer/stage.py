@@ -51,6 +51,7 @@ import numpy as np
 from pipeline import sh
 
 from pipeline.transfer import sampling
+from pipeline.color import SRGB_TO_LINEAR_LUT64
 from pipeline.errors import InputError, SettingsError
 from pipeline.model import EffectPlan, Plant, Transfer
 
@@ -148,12 +149,6 @@ class TransferSettings:
 # Scene preparation (shared by both backends)
 
 
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    c = np.asarray(c, np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-_SRGB_LUT = srgb_to_linear(np.arange(256) / 255.0)  # uint8 sRGB -> linear
 
 
 @dataclass
@@ -238,7 +233,7 @@ def prepare_scene(plant: Plant, settings: TransferSettings, build_bvh: bool = Tr
         if tex is not None and tex.ndim == 3 and tex.shape[0] > 0 and tex.shape[1] > 0:
             h, w = tex.shape[:2]
             a = tex[..., 3] if tex.shape[2] >= 4 else np.full((h, w), 255, np.uint8)
-            rgb = _SRGB_LUT[np.asarray(tex[..., :3], np.uint8).reshape(-1, 3)]
+            rgb = SRGB_TO_LINEAR_LUT64[np.asarray(tex[..., :3], np.uint8).reshape(-1, 3)]
             keep = (a.ravel() / 255.0 >= cutoff[i]) if m.alpha_tested else np.ones(h * w, bool)
             mean = rgb[keep].mean(0) if keep.any() else rgb.mean(0)
             albedo[i] = mean * base

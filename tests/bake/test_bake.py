@@ -9,7 +9,7 @@ from pipeline.bake.stage import BakeSettings, bake_textures
 from pipeline.errors import InputError, SettingsError
 from pipeline.bake.mips import alpha_test_coverage
 from pipeline.model import Billboard, BillboardCloud, Material, Plant, Transfer
-from pipeline.bake.raster import SRGB_TO_LINEAR_LUT, linear_to_srgb
+from pipeline.color import SRGB_TO_LINEAR_LUT, linear_to_srgb
 
 # ---------------------------------------------------------------------------------------------
 # Small hand-made inputs (shared with the other bake tests)

@@ -88,3 +88,16 @@ def test_parity_and_rotation():
     n = np.array([0.0, 0.0, 1.0])
     m = sh.sh_rotation_from_samples(rot, 4)
     np.testing.assert_allclose(m @ sh.clamped_cosine_coeffs(n, 4), sh.clamped_cosine_coeffs(rot @ n, 4), atol=1e-8)
+
+
+def test_srgb_curve_round_trips_and_matches_the_standard_points():
+    """pipeline.color against the IEC 61966-2-1 definition at its knee and end points."""
+    from pipeline.color import SRGB_TO_LINEAR_LUT, linear_to_srgb, srgb_to_linear
+
+    x = np.linspace(0.0, 1.0, 1001)
+    assert np.allclose(linear_to_srgb(srgb_to_linear(x)), x, atol=1e-12)
+    assert srgb_to_linear(x).dtype == np.float64 and srgb_to_linear(x.astype(np.float32)).dtype == np.float32
+    assert np.isclose(srgb_to_linear(np.array([0.5]))[0], ((0.5 + 0.055) / 1.055) ** 2.4)
+    assert np.isclose(srgb_to_linear(np.array([0.04045]))[0], 0.04045 / 12.92)
+    assert SRGB_TO_LINEAR_LUT[0] == 0.0 and SRGB_TO_LINEAR_LUT[255] == 1.0
+    assert np.all(np.diff(SRGB_TO_LINEAR_LUT) > 0)
