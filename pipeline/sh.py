@@ -18,6 +18,8 @@ import math
 
 import numpy as np
 
+from pipeline.errors import SettingsError
+
 
 def n_coeffs(bands: int) -> int:
     """Number of SH coefficients for ``bands`` bands (l = 0..bands-1)."""
@@ -152,12 +154,64 @@ def project(fn, bands: int, n: int = 20000) -> np.ndarray:
     return (4.0 * math.pi / n) * (y.T @ v).T
 
 
-def sh_rotation_from_samples(rot: np.ndarray, bands: int, n: int = 4000) -> np.ndarray:
-    """(C, C) matrix M with coeffs(f o R^-1) = M @ coeffs(f) for a 3x3 rotation ``rot`` (least
-    squares on a sample set; exact up to rounding because the SH span is rotation invariant)."""
-    d = fibonacci_sphere(n)
-    y = sh_basis(d, bands)
-    yr = sh_basis(d @ np.asarray(rot).T, bands)  # rows Y(R d)
-    # g = f o R^-1 has g(R d) = f(d); the solve of yr @ X = y is that M (checked in tests/test_sh.py)
-    mt, *_ = np.linalg.lstsq(yr, y, rcond=None)
-    return mt
+# --------------------------------------------------------------------------------------------
+# windowing against ringing
+
+WINDOWS = ("lanczos", "hanning", "none")
+DEFAULT_WINDOW = "lanczos"
+
+
+def window_weights(bands: int, window: str = DEFAULT_WINDOW) -> np.ndarray:
+    """(bands**2,) per-coefficient sigma factors of ``window`` for a ``bands``-band expansion:
+    ``lanczos`` sinc(l / (B + 1)), ``hanning`` (1 + cos(pi l / (B + 1))) / 2, ``none`` 1. Band 0
+    always keeps weight 1, so a constant function is reproduced exactly."""
+    if window not in WINDOWS:
+        raise SettingsError(f"SH window {window!r} is not one of {', '.join(WINDOWS)}")
+    l = band_of(bands).astype(np.float64)
+    if window == "none":
+        return np.ones_like(l)
+    if window == "lanczos":
+        return np.sinc(l / (bands + 1))
+    return 0.5 * (1.0 + np.cos(np.pi * l / (bands + 1)))
+
+
+# --------------------------------------------------------------------------------------------
+# rotation
+
+_ROTATION_FIT_DIRS = 64  # directions the per-band rotation blocks are fitted on (>= 2B-1 needed)
+_ROTATION_FIT_SEED = 12345
+_rot_dirs: np.ndarray | None = None
+
+
+def sh_rotation(rotations: np.ndarray, bands: int) -> np.ndarray:
+    """(N, C, C) block-diagonal D with  sh(w -> f(R w)) = D @ sh(f)  for rotations R (N, 3, 3).
+
+    If L holds the SH of a function f in the world frame, D @ L is the SH of the same function
+    seen in the local frame of an instance whose local->world rotation is R (its axes are the
+    columns of R). Fitted per band by least squares on fixed directions: exact up to rounding,
+    because each band is closed under rotation.
+    """
+    global _rot_dirs
+    r = np.asarray(rotations, np.float64).reshape(-1, 3, 3)
+    c = bands * bands
+    if _rot_dirs is None:
+        v = np.random.default_rng(_ROTATION_FIT_SEED).normal(size=(_ROTATION_FIT_DIRS, 3))
+        _rot_dirs = v / np.linalg.norm(v, axis=1, keepdims=True)
+    y0 = sh_basis(_rot_dirs, bands)  # (M, C)
+    rd = np.einsum("nij,mj->nmi", np.transpose(r, (0, 2, 1)), _rot_dirs)  # R^T w
+    y1 = sh_basis(rd.reshape(-1, 3), bands).reshape(len(r), len(_rot_dirs), c)
+    out = np.zeros((len(r), c, c))
+    for l in range(bands):
+        s = slice(l * l, (l + 1) * (l + 1))
+        pinv = np.linalg.pinv(y0[:, s])  # (2l+1, M)
+        # y1[:, :, s] = y0[:, s] @ A^T  ->  A^T = pinv @ y1
+        out[:, s, s] = np.transpose(np.einsum("km,nmj->nkj", pinv, y1[:, :, s]), (0, 2, 1))
+    return out
+
+
+def rotate_sh(coeffs: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """SH of f(R^T w) (f turned by the rotation R (3, 3)) from the SH of f; coeffs (..., C)."""
+    bands = int(round(math.sqrt(coeffs.shape[-1])))
+    # sh(f o R^T)_i = int f(R^T w) Y_i(w) dw = int f(w') Y_i(R w') dw' -> uses Y(R w)
+    d = sh_rotation(np.asarray(rotation).T[None], bands)[0]
+    return coeffs @ d.T

@@ -26,7 +26,8 @@ from pipeline.errors import SettingsError
 from renderer.camera import Camera, look_at, orthographic
 from renderer.context import MipTexture, box_mips, create_context
 from renderer.scene import BillboardPart, MeshPart, Prototype, Scene
-from renderer.sky_sh import Lighting, sh_basis, sh_rotation
+from pipeline.sh import sh_basis, sh_rotation
+from renderer.sky_sh import Lighting
 
 SHADERS = Path(__file__).with_name("shaders")
 LODS = ("billboards", "original")

@@ -241,7 +241,7 @@ def prototype_from_artifacts(plant: Plant, transfer: Transfer, cloud: BillboardC
 def ground_prototype(positions, faces, albedo=(0.16, 0.15, 0.11), bands: int = 3,
                      name: str = "ground") -> Prototype:
     """A ground mesh lit as an unoccluded diffuse surface (cosine-lobe transfer per vertex)."""
-    from renderer.sky_sh import cosine_lobe
+    from pipeline.sh import clamped_cosine_coeffs
 
     p = np.asarray(positions, np.float64)
     f = np.asarray(faces, np.int64)
@@ -250,7 +250,7 @@ def ground_prototype(positions, faces, albedo=(0.16, 0.15, 0.11), bands: int = 3
     for j in range(3):
         np.add.at(vn, f[:, j], fn)
     vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)
-    coeffs = np.stack([cosine_lobe(n, bands) for n in vn])[:, None, None, :].astype(np.float32)
+    coeffs = np.stack([clamped_cosine_coeffs(n, bands) for n in vn])[:, None, None, :].astype(np.float32)
     uvs = np.zeros((len(f), 3, 2), np.float32)
     part = _mesh_parts(p, f, uvs, np.zeros(len(f), np.int32), None, 0)[0]
     part.base_color = np.array([*albedo, 1.0], np.float32)

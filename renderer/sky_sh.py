@@ -1,115 +1,26 @@
 """Skies and HDR environments projected to spherical harmonics, and the sun kept out of them.
 
-SH basis: real spherical harmonics, index ``i = l*l + l + m`` (pipeline/model.py), in the
-standard real form of the complex ``scipy.special.sph_harm_y`` (Condon-Shortley phase cancelled)
-with the polar axis along world **+Z** and azimuth phi = atan2(y, x), i.e. evaluated on the
-world-frame direction vector as is: Y_1,-1 ~ y, Y_1,0 ~ z, Y_1,1 ~ x.
+SH basis, windows and rotations are the project's one copy in ``pipeline.sh`` (the same basis the
+transfer is computed in); this module only projects skies and environments into it.
 
 Ringing: a truncated SH expansion of a sky with sharp features (horizon, a bright region) rings
 (negative lobes). Coefficients are multiplied per band by a window ("sigma factors"):
 ``lanczos`` sigma_l = sinc(l / (B + 1)), ``hanning`` sigma_l = (1 + cos(pi l / (B + 1))) / 2, or
 ``none``. Band 0 always keeps weight 1, so constant environments are reproduced exactly. The sun is
-never put into SH (NOTES.md: it breaks SH); `split_sun` cuts the brightest compact region of an
+never put into SH (docs/renderer.md: a sun in 9 coefficients gives 7-12 % irradiance error and
+negative irradiance on many normals); `split_sun` cuts the brightest compact region of an
 HDR out into a directional light instead.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from math import factorial
 from pathlib import Path
 
 import numpy as np
 
 from pipeline import daylight
-from pipeline import sh as _pipeline_sh
+from pipeline.sh import DEFAULT_WINDOW, sh_basis, window_weights
 from pipeline.errors import InputError, SettingsError
-
-WINDOWS = ("lanczos", "hanning", "none")
-DEFAULT_WINDOW = "lanczos"
-
-
-# --------------------------------------------------------------------------------------------
-# basis
-# --------------------------------------------------------------------------------------------
-
-def sh_basis(directions: np.ndarray, bands: int) -> np.ndarray:
-    """(N, bands**2) float64 real SH at unit directions (N, 3): the project's one basis
-    (pipeline.sh, the same the transfer is computed in)."""
-    return _pipeline_sh.sh_basis(np.asarray(directions, np.float64).reshape(-1, 3), bands)
-
-
-def band_of(bands: int) -> np.ndarray:
-    """(bands**2,) int band index l of each coefficient."""
-    return np.concatenate([np.full(2 * l + 1, l) for l in range(bands)])
-
-
-def window_weights(bands: int, window: str = DEFAULT_WINDOW) -> np.ndarray:
-    """(bands**2,) per-coefficient sigma factors of ``window`` for a ``bands``-band expansion."""
-    if window not in WINDOWS:
-        raise SettingsError(f"SH window {window!r} is not one of {', '.join(WINDOWS)}")
-    l = band_of(bands).astype(np.float64)
-    if window == "none":
-        return np.ones_like(l)
-    if window == "lanczos":
-        return np.sinc(l / (bands + 1))
-    return 0.5 * (1.0 + np.cos(np.pi * l / (bands + 1)))
-
-
-def cosine_lobe(normal: np.ndarray, bands: int) -> np.ndarray:
-    """(bands**2,) SH of max(0, n.w) / pi (unoccluded diffuse transfer of a surface facing n)."""
-    a = np.zeros(bands)
-    a[0] = np.pi
-    if bands > 1:
-        a[1] = 2 * np.pi / 3
-    for l in range(2, bands):
-        if l % 2 == 0:  # Ramamoorthi & Hanrahan 2001
-            a[l] = 2 * np.pi * (-1) ** (l // 2 - 1) / ((l + 2) * (l - 1)) * (
-                factorial(l) / (2 ** l * factorial(l // 2) ** 2))
-    return a[band_of(bands)] * sh_basis(np.asarray(normal)[None], bands)[0] / np.pi
-
-
-# --------------------------------------------------------------------------------------------
-# rotation
-# --------------------------------------------------------------------------------------------
-
-_ROT_DIRS = None
-
-
-def sh_rotation(rotations: np.ndarray, bands: int) -> np.ndarray:
-    """(N, C, C) block-diagonal D with  sh(w -> f(R w)) = D @ sh(f)  for rotations R (N,3,3).
-
-    I.e. if L holds the SH of a function f in the world frame, D @ L is the SH of the same
-    function seen in the local frame of an instance whose local->world rotation is R (its axes
-    are the columns of R). Fitted per band by least squares on fixed directions (exact: each
-    band is closed under rotation).
-    """
-    global _ROT_DIRS
-    r = np.asarray(rotations, np.float64).reshape(-1, 3, 3)
-    c = bands * bands
-    if _ROT_DIRS is None:
-        rng = np.random.default_rng(12345)
-        v = rng.normal(size=(64, 3))
-        _ROT_DIRS = v / np.linalg.norm(v, axis=1, keepdims=True)
-    y0 = sh_basis(_ROT_DIRS, bands)  # (M, C)
-    rd = np.einsum("nij,mj->nmi", np.transpose(r, (0, 2, 1)), _ROT_DIRS)  # R^T w
-    y1 = sh_basis(rd.reshape(-1, 3), bands).reshape(len(r), len(_ROT_DIRS), c)
-    out = np.zeros((len(r), c, c))
-    for l in range(bands):
-        s = slice(l * l, (l + 1) * (l + 1))
-        pinv = np.linalg.pinv(y0[:, s])  # (2l+1, M)
-        # y1[:, :, s] = y0[:, s] @ A^T  ->  A^T = pinv @ y1
-        out[:, s, s] = np.transpose(np.einsum("km,nmj->nkj", pinv, y1[:, :, s]), (0, 2, 1))
-    return out
-
-
-def rotate_sh(coeffs: np.ndarray, rotation: np.ndarray) -> np.ndarray:
-    """SH of f(R^T w) (f rotated by R) from the SH of f; coeffs (..., C)."""
-    c = coeffs.shape[-1]
-    bands = int(round(np.sqrt(c)))
-    # sh(f o R^T)_i = int f(R^T w) Y_i(w) dw = int f(w') Y_i(R w') dw' -> uses Y(R w)
-    d = sh_rotation(np.asarray(rotation).T[None], bands)[0]
-    return coeffs @ d.T
-
 
 # --------------------------------------------------------------------------------------------
 # projection

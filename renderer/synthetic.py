@@ -15,7 +15,7 @@ from pipeline.color import linear_to_srgb, srgb_to_linear
 from pipeline.model import (Atlas, AtlasPlacement, BakedTextures, Billboard, BillboardCloud,
                             Material, Plant, Transfer)
 from renderer.context import box_mips
-from renderer.sky_sh import cosine_lobe
+from pipeline.sh import clamped_cosine_coeffs
 
 
 def leaf_texture(size: int = 32, color=(60, 140, 40), shape: str = "ellipse") -> np.ndarray:
@@ -72,8 +72,8 @@ def lobe_transfer(plant: Plant, bands: int = 3, translucency: float = 0.0, visib
     vn[plant.faces[:, 0]] = fn
     vn[plant.faces[:, 1]] = fn
     vn[plant.faces[:, 2]] = fn
-    front = np.stack([cosine_lobe(n, bands) for n in vn])
-    back = np.stack([cosine_lobe(-n, bands) for n in vn])
+    front = np.stack([clamped_cosine_coeffs(n, bands) for n in vn])
+    back = np.stack([clamped_cosine_coeffs(-n, bands) for n in vn])
     s0 = front + translucency * back
     s1 = back + translucency * front
     co = np.stack([s0, s1], 1)[:, :sides]  # (V, S, C)

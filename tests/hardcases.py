@@ -566,7 +566,7 @@ def run_stages(path: Path, outdir: Path, transfer: dict | None = None, bake: dic
     from pipeline.bake.stage import BakeSettings, bake_textures
     from pipeline.cleanup.meshlab import cleanup_plant
     from pipeline.cluster.stage import ClusterSettings, cluster_plant
-    from pipeline.export.usd_asset import ExportSettings, export_asset, validate_asset
+    from pipeline.export import ExportSettings, export_asset, validate_asset
     from pipeline.load.dispatch import load_plant
     from pipeline.plan.effects import make_plan
     from pipeline.transfer.stage import TransferSettings, compute_transfer

@@ -23,7 +23,8 @@ from pipeline.cluster.stage import ClusterSettings, cluster_plant
 from pipeline.load.dispatch import load_plant
 from pipeline.sh import sh_basis
 from pipeline.transfer.stage import TransferSettings, compute_transfer
-from renderer.sky_sh import daylight_lighting, rotate_sh
+from pipeline.sh import rotate_sh
+from renderer.sky_sh import daylight_lighting
 
 SETTINGS = TransferSettings(samples=64, bands=3)
 

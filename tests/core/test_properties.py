@@ -23,7 +23,7 @@ from pipeline.errors import InputError
 from pipeline.model import DEFAULT_LEAF_REFLECTANCE, DEFAULT_LEAF_TRANSMITTANCE, Material, Plant
 from pipeline.sh import sh_basis
 from pipeline.transfer.stage import TransferSettings, compute_transfer
-from renderer.sky_sh import rotate_sh
+from pipeline.sh import rotate_sh
 
 FAST = settings(max_examples=15, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

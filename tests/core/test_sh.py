@@ -86,8 +86,7 @@ def test_parity_and_rotation():
     a = 0.7
     rot = np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
     n = np.array([0.0, 0.0, 1.0])
-    m = sh.sh_rotation_from_samples(rot, 4)
-    np.testing.assert_allclose(m @ sh.clamped_cosine_coeffs(n, 4), sh.clamped_cosine_coeffs(rot @ n, 4), atol=1e-8)
+    np.testing.assert_allclose(sh.rotate_sh(sh.clamped_cosine_coeffs(n, 4), rot), sh.clamped_cosine_coeffs(rot @ n, 4), atol=1e-8)
 
 
 def test_srgb_curve_round_trips_and_matches_the_standard_points():

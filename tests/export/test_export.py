@@ -13,7 +13,7 @@ from asset_artifacts import make_all  # noqa: E402
 from pxr import Sdf, Usd, UsdGeom, UsdShade, UsdUtils  # noqa: E402
 
 from pipeline.errors import InputError  # noqa: E402
-from pipeline.export.usd_asset import ExportSettings, export_asset, validate_asset  # noqa: E402
+from pipeline.export import ExportSettings, export_asset, validate_asset  # noqa: E402
 
 
 @pytest.fixture(scope="module")

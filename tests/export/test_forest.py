@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 
 from pipeline.daylight import sun_direction
 from pipeline.errors import InputError, SettingsError
-from pipeline.export.usd_asset import validate_asset
+from pipeline.export.validate import validate_asset
 from pipeline.export.forest import ForestSettings, make_forest, poisson_disk, scatter
 
 

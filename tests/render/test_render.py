@@ -8,8 +8,8 @@ from pipeline.model import Atlas, AtlasPlacement, BakedTextures
 from renderer.camera import Camera, look_at, orbit_camera, perspective
 from renderer.render import RenderSettings, Renderer, packed_light, instance_rotations
 from renderer.scene import Scene, prototype_from_artifacts, single_asset_scene
-from renderer.sky_sh import (Lighting, constant_lighting, daylight_lighting, rotate_sh,
-                             sh_basis)
+from pipeline.sh import rotate_sh, sh_basis
+from renderer.sky_sh import Lighting, constant_lighting, daylight_lighting
 from renderer.synthetic import bush, card_asset, leaf_texture
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])

@@ -6,6 +6,7 @@ import pytest
 
 from pipeline import daylight
 from pipeline.errors import InputError, SettingsError
+from pipeline import sh
 from renderer import sky_sh
 
 
@@ -18,7 +19,7 @@ def test_basis_matches_scipy_to_band_8():
     from scipy.special import sph_harm_y
 
     d = _dirs()
-    y = sky_sh.sh_basis(d, 8)
+    y = sh.sh_basis(d, 8)
     th, ph = np.arccos(d[:, 2]), np.arctan2(d[:, 1], d[:, 0])
     for l in range(8):
         for m in range(-l, l + 1):
@@ -33,7 +34,7 @@ def test_constant_environment_projects_exactly():
     assert np.allclose(c[:, 0], 2.5 * 2 * np.sqrt(np.pi), rtol=1e-9)
     assert np.abs(c[:, 1:]).max() < 3e-4 * c[0, 0]  # midpoint rule in latitude
     # and the cosine lobe turns it into radiance L for albedo 1 (white furnace, CPU side)
-    assert np.isclose(c[0] @ sky_sh.cosine_lobe(np.array([0.3, 0.9, 0.1]) / np.linalg.norm([0.3, 0.9, 0.1]), 4), 2.5, rtol=5e-4)
+    assert np.isclose(c[0] @ sh.clamped_cosine_coeffs(np.array([0.3, 0.9, 0.1]) / np.linalg.norm([0.3, 0.9, 0.1]), 4), 2.5, rtol=5e-4)
 
 
 def test_sky_irradiance_from_9_coefficients_is_accurate():
@@ -46,26 +47,26 @@ def test_sky_irradiance_from_9_coefficients_is_accurate():
     errs = []
     for n in _dirs(40, 3):
         truth = (rad * (np.maximum(d @ n, 0) * om)[:, None]).sum(0) / np.pi  # radiance, albedo 1
-        approx = c @ sky_sh.cosine_lobe(n, 3)
+        approx = c @ sh.clamped_cosine_coeffs(n, 3)
         errs.append(np.abs(approx - truth) / truth)
     assert np.mean(errs) < 0.02  # NOTES: 9 coefficients, 0.3-1.2 % mean (sun kept out)
 
 
 def test_windows():
-    for w in sky_sh.WINDOWS:
-        ww = sky_sh.window_weights(4, w)
+    for w in sh.WINDOWS:
+        ww = sh.window_weights(4, w)
         assert ww[0] == 1.0
         assert np.all(np.diff(ww[[0, 1, 4, 9]]) <= 0)
     with pytest.raises(SettingsError):
-        sky_sh.window_weights(3, "gauss")
+        sh.window_weights(3, "gauss")
     # windowing reduces the negative lobe (ringing) of a sharp sky: half bright, half black
     img = np.zeros((64, 128, 3), np.float32)
     img[:20] = 10.0  # bright polar cap (above ~34 deg latitude)
     c = sky_sh.project_latlong(img, 4)
     d = _dirs(2000, 1)
-    y = sky_sh.sh_basis(d, 4)
+    y = sh.sh_basis(d, 4)
     raw = (y @ c[0]).min()
-    win = (y @ (c[0] * sky_sh.window_weights(4, "hanning"))).min()
+    win = (y @ (c[0] * sh.window_weights(4, "hanning"))).min()
     assert raw < win
 
 
@@ -76,10 +77,10 @@ def test_rotation_matrices_rotate_functions():
     f = lambda w: (np.exp(2 * w @ np.array([0.3, 0.5, 0.81])) + w[:, 0] ** 2)[:, None]
     c = sky_sh.project_function(f, 4, 512)[0]
     local = sky_sh.project_function(lambda w: f(w @ r.T), 4, 512)[0]  # w -> f(R w)
-    d = sky_sh.sh_rotation(r[None], 4)[0]
+    d = sh.sh_rotation(r[None], 4)[0]
     assert np.allclose(d @ c, local, atol=2e-3 * np.abs(c).max())
     rotated = sky_sh.project_function(lambda w: f(w @ r), 4, 512)[0]  # f(R^T w)
-    assert np.allclose(sky_sh.rotate_sh(c, r), rotated, atol=2e-3 * np.abs(c).max())
+    assert np.allclose(sh.rotate_sh(c, r), rotated, atol=2e-3 * np.abs(c).max())
 
 
 def test_split_sun_recovers_direction_and_irradiance(tmp_path):
@@ -121,4 +122,4 @@ def test_environment_rotation_matches_sh_rotation():
     rot = sky_sh.project_latlong(sky_sh.rotate_latlong(img, 90.0), 3)
     a = np.radians(90.0)
     r = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    assert np.allclose(rot, sky_sh.rotate_sh(c, r), atol=0.02 * np.abs(c).max())
+    assert np.allclose(rot, sh.rotate_sh(c, r), atol=0.02 * np.abs(c).max())
