@@ -591,7 +591,7 @@ def run_bench(input_path: Path, report_dir: Path, quick: bool = False, knobs: li
     """The whole benchmark of one plant; returns the report dict (also written to disk)."""
     from pipeline.cleanup.meshlab import cleanup_plant
     from pipeline.cluster.stage import DEFAULT_EPSILON
-    from pipeline.export.usd_asset import file_sha256
+    from pipeline.export.manifest import file_sha256
     from pipeline.load.dispatch import load_plant
     from pipeline.plan.effects import QUALITY_PRESETS, make_plan
 

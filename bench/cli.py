@@ -18,7 +18,6 @@ BENCHMARKS: dict[str, str] = {
 
 class _LazyBench(LazyGroup):
     table = BENCHMARKS
-    kind = "benchmark"
 
 
 @click.group(cls=_LazyBench, name="bench")

@@ -52,7 +52,7 @@ def _run(plant, eps, method, bark="auto"):
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Write results as JSON.")
 def cmd(plants, epsilons, methods, sizes, kmeans_max_elements, json_out):
     """Billboard count, error and time: greedy vs kmeans on real plants, and growth with faces."""
-    from pipeline.cli.cluster import load_clean
+    from pipeline.cli.common import load_clean
 
     eps_list = [float(e) for e in epsilons.split(",") if e]
     method_list = [m for m in methods.split(",") if m]

@@ -13,6 +13,7 @@ misses memory allocated outside Python's allocator (OpenCL, Embree, OpenImageIO)
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 import math
 import os
@@ -24,7 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from pipeline import __version__
+from pxr import Tf
+
 from pipeline.errors import InputError, PlantbakeError, SettingsError
 from pipeline.plan.effects import QUALITY_PRESETS
 
@@ -97,13 +99,8 @@ class JobSettings:
     def _check_stage(self, stage: str, overrides: dict) -> None:
         """Build the stage's settings from the overrides alone and let it validate itself, so
         absurd parameters fail before any work is done."""
-        import importlib
-
         module, cls_name = _STAGE_SETTINGS[stage]
-        try:
-            cls = getattr(importlib.import_module(module), cls_name)
-        except (ImportError, AttributeError):  # stage not installed: checked when it runs
-            return
+        cls = getattr(importlib.import_module(module), cls_name)
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(overrides) - known)
         if unknown:
@@ -295,17 +292,12 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         raise InputError("output path exists and is not a folder", outdir)
 
     from pipeline.export.manifest import file_sha256
-    from pipeline.export.usd_asset import ExportSettings, asset_name, export_asset
+    from pipeline.export.usd_asset import export_asset
     from pipeline.plan.effects import DEFAULT_PROFILE, load_scene_profile
 
     profile = load_scene_profile(settings.scene) if settings.scene else DEFAULT_PROFILE
     name = settings.name or input_path.stem
-    try:
-        from pxr import Tf
-
-        name = Tf.MakeValidIdentifier(name)
-    except ImportError:
-        pass
+    name = Tf.MakeValidIdentifier(name)
 
     meter = _Meter()
     costs: dict[str, StageCost] = {}

@@ -26,10 +26,6 @@ def n_coeffs(bands: int) -> int:
     return bands * bands
 
 
-def sh_index(l: int, m: int) -> int:
-    return l * l + l + m
-
-
 def _norm_table(bands: int) -> np.ndarray:
     """(bands, bands) K[l, m] = sqrt((2l+1)/(4pi) (l-m)!/(l+m)!), m <= l, computed by a product."""
     k = np.zeros((bands, bands))

@@ -96,13 +96,6 @@ def sample_material(mat: Material, uv: np.ndarray) -> np.ndarray:
     return out
 
 
-def passes_alpha_test(mat: Material, uv: np.ndarray) -> np.ndarray:
-    """(N,) bool: fragment is opaque (non-alpha-tested materials always are)."""
-    if not mat.alpha_tested:
-        return np.ones(len(uv), bool)
-    return material_alpha(mat, uv) >= float(mat.alpha_cutoff)
-
-
 def project_faces(plant: Plant, bb: Billboard, faces: np.ndarray, grid: CellGrid):
     """Faces in cell sample coordinates.
 

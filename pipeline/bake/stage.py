@@ -34,7 +34,6 @@ while the asset grows ~9x, and the SH atlases dominate the asset size).
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -55,6 +54,7 @@ from pipeline.bake.mips import (
 from pipeline.model import Atlas, AtlasPlacement, BakedTextures, Billboard, BillboardCloud, Plant, Transfer
 from pipeline.bake.raster import CellGrid, SampleBuffer, rasterize_billboard, sample_material
 from pipeline.color import linear_to_srgb
+from pipeline.transfer.stage import TransferSettings, transfer_at_points
 
 # Linear grey used for colour where a billboard has no opaque texel at all (never visible).
 EMPTY_LINEAR_GREY = 0.18
@@ -286,10 +286,6 @@ def _per_texel_transfer(plant, transfer, bb, buf, views, settings, rounds, face_
     """Per-texel transfer at each covered texel's representative surface point.
 
     Returns {view: (T, K*C)} for the requested views (covered texels only, 0 elsewhere)."""
-    try:
-        from pipeline.transfer.stage import transfer_at_points
-    except ImportError as exc:  # the transfer stage is another module; fail clearly
-        raise SettingsError(f"per_texel bake needs pipeline.transfer.transfer_at_points ({exc})")
     t = buf.face.shape[0]
     s, k, c = transfer.coeffs.shape[1:]
     out = {v: np.zeros((t, k * c), np.float32) for v in views}
@@ -309,16 +305,9 @@ def _per_texel_transfer(plant, transfer, bb, buf, views, settings, rounds, face_
     return out
 
 
-def _transfer_settings_for(transfer: Transfer):
+def _transfer_settings_for(transfer: Transfer) -> TransferSettings:
     """A TransferSettings matching an existing Transfer's bands, samples and seed."""
-    from pipeline.transfer import stage as transfer_mod
-
-    cls = transfer_mod.TransferSettings
-    want = {"bands": transfer.bands, "samples": transfer.samples, "seed": transfer.seed}
-    if dataclasses.is_dataclass(cls):
-        names = {f.name for f in dataclasses.fields(cls)}
-        want = {k: v for k, v in want.items() if k in names}
-    return cls(**want)
+    return TransferSettings(bands=transfer.bands, samples=transfer.samples, seed=transfer.seed)
 
 
 # ----------------------------------------------------------------------------------------------

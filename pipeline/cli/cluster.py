@@ -6,19 +6,8 @@ import json
 
 import click
 
+from pipeline.cli.common import load_clean
 from pipeline.errors import SettingsError
-
-
-def load_clean(path):
-    """load_plant + cleanup_plant (cleanup fills leaf_id); cleanup skipped when not available."""
-    from pipeline.load.dispatch import load_plant
-
-    plant = load_plant(path)
-    try:
-        from pipeline.cleanup.meshlab import cleanup_plant
-    except ImportError:  # cluster groups leaf faces into cards itself when leaf_id is unset
-        return plant
-    return cleanup_plant(plant)
 
 
 def cloud_summary(cloud, input_path=None) -> dict:

@@ -33,10 +33,9 @@ COMMANDS: dict[str, str] = {
 
 class LazyGroup(click.Group):
     """A click group whose commands are imported on first use from a {name: "module:attr"}
-    table; a command whose module cannot be imported shows up as unavailable, with the reason."""
+    table. Modules are imported plainly: a broken install is ``plantbake doctor``'s to report."""
 
     table: dict[str, str] = COMMANDS
-    kind = "command"
 
     def list_commands(self, ctx):
         return sorted(self.table)
@@ -46,16 +45,7 @@ class LazyGroup(click.Group):
         if target is None:
             return None
         module, attr = target.split(":")
-        try:
-            return getattr(importlib.import_module(module), attr)
-        except (ImportError, AttributeError) as exc:  # not built yet / broken install
-            kind = self.kind
-
-            @click.command(name=name, help=f"(unavailable: {exc})")
-            def unavailable():
-                raise click.ClickException(f"{kind} '{name}' is unavailable: {exc}")
-
-            return unavailable
+        return getattr(importlib.import_module(module), attr)
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})

@@ -9,18 +9,8 @@ from pathlib import Path
 
 import click
 
+from pipeline.cli.common import load_clean
 from pipeline.errors import SettingsError
-
-
-def _load(path: str):
-    from pipeline.load.dispatch import load_plant
-
-    plant = load_plant(path)
-    try:
-        from pipeline.cleanup.meshlab import cleanup_plant
-    except ImportError:  # cleanup not available: transfer of the raw plant
-        return plant
-    return cleanup_plant(plant)
 
 
 def _progress(frac: float, what: str) -> None:
@@ -63,7 +53,7 @@ def transfer_cmd(input_path, output, backend, samples, bands, effects, bounces, 
                                 shadowing="shadowing" in names, translucency="translucency" in names,
                                 interreflection=ir, bounces=bounces if ir else 0, seed=seed,
                                 two_sided=not one_sided, progress=None if as_json else _progress).validate()
-    plant = _load(input_path)
+    plant = load_clean(input_path)
     tr = compute_transfer(plant, settings)
     stats = dict(tr.stats)
     stats["rays_per_second"] = stats["rays"] / max(stats.get("seconds_direct", 0) + stats.get("seconds_bounces", 0), 1e-9)

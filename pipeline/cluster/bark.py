@@ -65,12 +65,6 @@ def face_radius(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
         return np.where(curv > 0, 1.5 / np.maximum(curv, 1e-300), np.inf)
 
 
-def classify_bark(plant: Plant, bark: np.ndarray, radius_abs: float) -> np.ndarray:
-    """(len(bark),) bool: True where the bark face should stay a mesh (radius > radius_abs m)."""
-    r = face_radius(plant.positions, plant.faces[bark])
-    return r > radius_abs
-
-
 def simplify_bark(plant: Plant, bark: np.ndarray, budget: int) -> BarkMesh:
     """Quadric-decimate the bark faces ``bark`` (indices into plant.faces) to <= budget triangles."""
     import pymeshlab

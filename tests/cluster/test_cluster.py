@@ -323,7 +323,7 @@ def test_cli_json(tmp_path):
 
 @pytest.mark.shared_plants
 def test_real_plant(shared_plants):
-    from pipeline.cli.cluster import load_clean
+    from pipeline.cli.common import load_clean
 
     plant = load_clean(shared_plants / "aspen_small.obj")
     cloud = cluster_plant(plant, ClusterSettings(epsilon=0.04))
