@@ -28,7 +28,8 @@ from typing import Any, Callable
 from pxr import Tf
 
 from pipeline.errors import InputError, PlantbakeError, SettingsError
-from pipeline.plan.effects import QUALITY_PRESETS
+from pipeline.limits import check_int
+from pipeline.plan.effects import FORCEABLE, QUALITY_PRESETS
 
 STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "export", "validate")
 
@@ -41,6 +42,11 @@ _STAGE_SETTINGS = {
     "bake": ("pipeline.bake.stage", "BakeSettings"),
     "export": ("pipeline.export.usd_asset", "ExportSettings"),
 }
+
+# SH atlases at half the colour resolution in every job bake (BakeSettings.sh_scale; stage-level
+# callers keep full resolution by default): 4x smaller SH, identical images wherever the colour
+# samples mip level >= 1 (docs/benchmarks.md, willow 47 MB of textures)
+JOB_SH_SCALE = 2
 
 Progress = Callable[[str, str, dict], None]  # (stage, 'start' | 'progress' | 'done', info)
 
@@ -73,8 +79,6 @@ class JobSettings:
         self.validate()
 
     def validate(self) -> None:
-        from pipeline.plan.effects import FORCEABLE, QUALITY_PRESETS
-
         if self.quality not in QUALITY_PRESETS:
             raise SettingsError(f"unknown quality '{self.quality}' (use {', '.join(QUALITY_PRESETS)})")
         if self.scene is not None and not isinstance(self.scene, str):
@@ -205,12 +209,9 @@ def _check_plain(where: str, d: dict) -> None:
 
 
 def _check_force_values(force: dict) -> None:
-    limits = {"bands": (1, 8), "samples": (1, 1 << 20), "bounces": (0, 8)}
-    for key, (lo, hi) in limits.items():
+    for key in ("bands", "samples", "bounces"):
         if key in force:
-            v = force[key]
-            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                raise SettingsError(f"force.{key} must be an integer in {lo}..{hi}, got {v!r}")
+            check_int(key, force[key], f"force.{key}")
 
 
 @dataclass
@@ -339,7 +340,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         transfer = run("transfer", transfer_mod.compute_transfer, plant, tsettings)
         # the preset's error bound unless the job steers the cloud itself (epsilon or count)
         steer = {} if {"epsilon", "billboards"} & set(settings.cluster) else \
-            {"epsilon": QUALITY_PRESETS[settings.quality]["epsilon"]}
+            {"epsilon": QUALITY_PRESETS[settings.quality].epsilon}
         cloud = run("cluster", cluster_mod.cluster_plant, plant, settings.stage_settings("cluster", **steer))
         bprogress = (lambda done, total: progress("bake", "progress", {"fraction": done / max(total, 1),
                                                                        "message": f"billboard {done}/{total}"})) \
@@ -350,7 +351,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
             if progress else None) if dataclasses.is_dataclass(tsettings) else tsettings
         baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud,
                     settings.stage_settings("bake", plan=plan, transfer_settings=btransfer,
-                                            sh_scale=2),  # SH at half resolution (model.Atlas)
+                                            sh_scale=JOB_SH_SCALE),
                     progress=bprogress)
         warnings = list(map(str, plant.warnings))
         for art in (transfer, cloud, baked):

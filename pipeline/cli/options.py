@@ -4,6 +4,7 @@ from __future__ import annotations
 import click
 
 from pipeline.errors import SettingsError
+from pipeline.limits import check_int
 
 
 def force_options(f):
@@ -41,8 +42,9 @@ def parse_force(flags: dict) -> dict:
             flags.pop(key)
             if value is not None:
                 out[key[len("force_"):]] = value
-    if "bands" in out and not 1 <= out["bands"] <= 8:
-        raise SettingsError(f"--bands must be in 1..8, got {out['bands']}")
+    for key in ("bands", "samples", "bounces"):
+        if key in out:
+            check_int(key, out[key], f"--{key}")
     return out
 
 

@@ -34,11 +34,13 @@ from pipeline.cluster.bark import face_radius, simplify_bark
 from pipeline.errors import InputError, SettingsError
 from pipeline.model import Billboard, BillboardCloud, Plant
 from pipeline.cluster.rect import min_area_rect
+from pipeline.plan.effects import QUALITY_PRESETS
 
 BarkMode = Literal["auto", "billboard", "mesh"]
 Method = Literal["greedy", "kmeans"]
 
-DEFAULT_EPSILON = 0.02  # 2 % of the bounding-box diagonal (Décoret: ~1 %, Lacewell: 4-10 %)
+# the default quality preset's bound: 2 % of the bounding-box diagonal (Décoret: ~1 %, Lacewell: 4-10 %)
+DEFAULT_EPSILON = QUALITY_PRESETS["default"].epsilon
 
 
 @dataclass

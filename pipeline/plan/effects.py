@@ -18,7 +18,8 @@ Scene profile (TOML)::
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,10 +33,38 @@ WEATHERS = ("clear", "hazy", "overcast")
 # Quality presets, chosen from the accuracy/time Pareto fronts (docs/accuracy/, README "What
 # accuracy costs"): the defaults a plan starts from before plant and scene rules. ``epsilon`` is
 # the billboard error bound the bake job gives the cluster stage (the largest image-error knob).
-QUALITY_PRESETS: dict[str, dict[str, Any]] = {
-    "draft": {"samples": 256, "bands": 2, "bounces": 1, "per_texel": False, "epsilon": 0.04},
-    "default": {"samples": 1024, "bands": 3, "bounces": 1, "per_texel": False, "epsilon": 0.02},
-    "high": {"samples": 4096, "bands": 5, "bounces": 2, "per_texel": True, "epsilon": 0.01},
+@dataclass(frozen=True)
+class QualityPreset(Mapping):
+    """One quality preset: rays per point, SH bands, interreflection bounces, per-texel transfer,
+    and the billboard error bound (fraction of the bounding-box diagonal). Read-only; also a
+    mapping of those five fields (``dict(preset)``, ``preset["samples"]``) for JSON reports."""
+
+    samples: int
+    bands: int
+    bounces: int
+    per_texel: bool
+    epsilon: float
+
+    def __getitem__(self, key: str):
+        if key not in self._fields():
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def __iter__(self):
+        return iter(self._fields())
+
+    def __len__(self) -> int:
+        return len(self._fields())
+
+    @staticmethod
+    def _fields() -> tuple[str, ...]:
+        return ("samples", "bands", "bounces", "per_texel", "epsilon")
+
+
+QUALITY_PRESETS: dict[str, QualityPreset] = {
+    "draft": QualityPreset(samples=256, bands=2, bounces=1, per_texel=False, epsilon=0.04),
+    "default": QualityPreset(samples=1024, bands=3, bounces=1, per_texel=False, epsilon=0.02),
+    "high": QualityPreset(samples=4096, bands=5, bounces=2, per_texel=True, epsilon=0.01),
 }
 
 FORCEABLE = ("shadowing", "translucency", "interreflection", "bounces", "two_sided", "bands",

@@ -53,6 +53,7 @@ from pipeline import sh
 from pipeline.transfer import sampling
 from pipeline.color import SRGB_TO_LINEAR_LUT64
 from pipeline.errors import InputError, SettingsError
+from pipeline.limits import check_int
 from pipeline.model import EffectPlan, Plant, Transfer
 
 EFFECTS = ("shadowing", "translucency", "interreflection")
@@ -128,14 +129,9 @@ class TransferSettings:
     def validate(self) -> "TransferSettings":
         if self.backend not in ("opencl", "embree"):
             raise SettingsError(f"backend must be opencl or embree, not {self.backend!r}")
-        if not (1 <= int(self.samples) <= 1 << 20):
-            raise SettingsError(f"samples must be in 1..1048576, not {self.samples}")
-        if not (1 <= int(self.bands) <= 10):
-            raise SettingsError(f"bands must be in 1..10, not {self.bands}")
-        if self.interreflection and not (0 <= int(self.bounces) <= 16):
-            raise SettingsError(f"bounces must be in 0..16, not {self.bounces}")
-        if self.bounces < 0:
-            raise SettingsError(f"bounces must be >= 0, not {self.bounces}")
+        check_int("samples", int(self.samples))
+        check_int("bands", int(self.bands))
+        check_int("bounces", int(self.bounces))
         if self.sampling not in ("stratified", "hammersley", "uniform"):
             raise SettingsError(f"unknown sampling {self.sampling!r}")
         if not (self.extra_spacing > 0 and math.isfinite(self.extra_spacing)):
