@@ -23,7 +23,8 @@ import numpy as np
 AlphaMode = Literal["OPAQUE", "MASK", "BLEND"]
 Role = Literal["leaf", "bark"]
 
-# Documented defaults (PROSPECT-like green leaf, NOTES.md): reflectance and transmittance per
+# Documented defaults (PROSPECT-like green leaf: reflectance 0.11-0.15 and transmittance
+# 0.12-0.15 in green, red and blue much lower): reflectance and transmittance per
 # linear RGB channel. Only the ratio transmittance/reflectance and the bounce albedo use them;
 # the visible colour comes from the base-colour texture.
 DEFAULT_LEAF_REFLECTANCE = (0.05, 0.13, 0.03)

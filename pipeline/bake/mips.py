@@ -1,6 +1,7 @@
 """Mip chains for alpha-tested billboard textures (all plain vectorised numpy).
 
-Three fixes for the three failure modes of filtering cut-out textures (NOTES.md, textures):
+Three fixes for the three failure modes of filtering cut-out textures (colour bleeding from
+empty texels, bleeding between atlas cells, alpha-test coverage loss at distance):
 
 * ``downsample``: coverage-weighted 2x2 averaging. Colour (linear) and SH transfer are averaged
   with the texel coverage as weight -- SH is linear, so this is the exact downsample of the

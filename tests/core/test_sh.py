@@ -66,7 +66,7 @@ def test_clamped_cosine_zonal_closed_form_and_energy():
     assert z[1] == pytest.approx(1 / math.sqrt(3 * math.pi))
     assert z[2] == pytest.approx(math.sqrt(5) / (8 * math.sqrt(math.pi)))
     assert abs(z[3]) < 1e-12 and abs(z[5]) < 1e-12
-    # energy by band (NOTES.md): l=0 37.5 %, l=1 50 %, l=2 11.7 %
+    # energy of the clamped cosine by band: l=0 37.5 %, l=1 50 %, l=2 11.7 %
     total = 2 / (3 * math.pi)  # int (max(0,cos)/pi)^2 dw = 2 pi / (3 pi^2)
     assert z[0] ** 2 / total == pytest.approx(0.375, abs=1e-3)
     assert z[1] ** 2 / total == pytest.approx(0.5, abs=1e-3)

@@ -49,7 +49,7 @@ def test_sky_irradiance_from_9_coefficients_is_accurate():
         truth = (rad * (np.maximum(d @ n, 0) * om)[:, None]).sum(0) / np.pi  # radiance, albedo 1
         approx = c @ sh.clamped_cosine_coeffs(n, 3)
         errs.append(np.abs(approx - truth) / truth)
-    assert np.mean(errs) < 0.02  # NOTES: 9 coefficients, 0.3-1.2 % mean (sun kept out)
+    assert np.mean(errs) < 0.02  # 9 coefficients: 0.3-1.2 % mean irradiance error measured for skies without the sun
 
 
 def test_windows():
