@@ -34,6 +34,7 @@ import numpy as np
 from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 
 from pipeline import __version__
+from pipeline.export import schema
 from pipeline.bake import texture_io
 from pipeline.errors import InputError, SettingsError
 from pipeline.export.manifest import ASSET_VERSION, to_json, write_manifest
@@ -215,7 +216,7 @@ def _check_inputs(plant: Plant, transfer: Transfer, cloud: BillboardCloud, baked
 def _material_description(material, m: Material, index: int) -> None:
     """The plant material's physical parameters as plantbake:* material inputs (round trip)."""
     def inp(n, t, v):
-        material.CreateInput(f"plantbake:{n}", t).Set(v)
+        material.CreateInput(schema.attr(n), t).Set(v)
 
     inp("name", Sdf.ValueTypeNames.String, m.name)
     inp("index", Sdf.ValueTypeNames.Int, int(index))
@@ -249,7 +250,7 @@ def _atlas_description(material, atlas, baked: BakedTextures, rel: dict[str, str
                        preview: str) -> None:
     """SH texture files and their description as plantbake:* material inputs."""
     def inp(n, t, v):
-        material.CreateInput(f"plantbake:{n}", t).Set(v)
+        material.CreateInput(schema.attr(n), t).Set(v)
 
     keys = sorted(rel)
     for key in keys:
@@ -329,46 +330,46 @@ def _cloud_attributes(prim, cloud: BillboardCloud, baked: BakedTextures) -> None
                         np.float64).reshape(n, width)
 
     for attr, width in (("normal", 3), ("origin", 3), ("axis_u", 3), ("axis_v", 3), ("size", 2)):
-        set_custom(prim, f"plantbake:billboard:{input_name(attr)}", T.DoubleArray, doubles(stack(attr, width)))
-    set_custom(prim, "plantbake:billboard:offset", T.DoubleArray, doubles(np.array([b.offset for b in bbs], np.float64)))
-    set_custom(prim, "plantbake:billboard:maxError", T.DoubleArray, doubles(np.array([b.max_error for b in bbs], np.float64)))
-    set_custom(prim, "plantbake:billboard:coverage", T.DoubleArray, doubles(np.array([b.coverage for b in bbs], np.float64)))
+        set_custom(prim, schema.attr("billboard", input_name(attr)), T.DoubleArray, doubles(stack(attr, width)))
+    set_custom(prim, schema.BILLBOARD_OFFSET, T.DoubleArray, doubles(np.array([b.offset for b in bbs], np.float64)))
+    set_custom(prim, schema.BILLBOARD_MAX_ERROR, T.DoubleArray, doubles(np.array([b.max_error for b in bbs], np.float64)))
+    set_custom(prim, schema.BILLBOARD_COVERAGE, T.DoubleArray, doubles(np.array([b.coverage for b in bbs], np.float64)))
     counts = np.array([len(b.faces) for b in bbs], np.int32)
     flat = np.concatenate([np.asarray(b.faces, np.int32).reshape(-1) for b in bbs]) if n else np.zeros(0, np.int32)
-    set_custom(prim, "plantbake:billboard:faceCounts", T.IntArray, ints(counts))
-    set_custom(prim, "plantbake:billboard:faces", T.IntArray, ints(flat))
-    set_custom(prim, "plantbake:cloud:barkFaces", T.IntArray, ints(np.asarray(cloud.bark_faces, np.int32)))
-    set_custom(prim, "plantbake:cloud:epsilon", T.Double, float(cloud.epsilon))
-    set_custom(prim, "plantbake:cloud:stats", T.String, to_json(cloud.stats))
+    set_custom(prim, schema.BILLBOARD_FACE_COUNTS, T.IntArray, ints(counts))
+    set_custom(prim, schema.BILLBOARD_FACES, T.IntArray, ints(flat))
+    set_custom(prim, schema.CLOUD_BARK_FACES, T.IntArray, ints(np.asarray(cloud.bark_faces, np.int32)))
+    set_custom(prim, schema.CLOUD_EPSILON, T.Double, float(cloud.epsilon))
+    set_custom(prim, schema.CLOUD_STATS, T.String, to_json(cloud.stats))
     pl = np.array([(p.atlas, p.x, p.y, p.w, p.h) for p in baked.placements], np.int32).reshape(-1, 5)
-    set_custom(prim, "plantbake:bake:placements", T.IntArray, ints(pl))
-    set_custom(prim, "plantbake:bake:texelsPerMeter", T.Double, float(baked.texels_per_meter))
-    set_custom(prim, "plantbake:bake:bands", T.Int, int(baked.bands))
-    set_custom(prim, "plantbake:bake:sides", T.Int, int(baked.sides))
-    set_custom(prim, "plantbake:bake:channels", T.Int, int(baked.channels))
-    set_custom(prim, "plantbake:bake:gutter", T.Int, int(baked.gutter))
-    set_custom(prim, "plantbake:bake:stats", T.String, to_json(baked.stats))
+    set_custom(prim, schema.BAKE_PLACEMENTS, T.IntArray, ints(pl))
+    set_custom(prim, schema.BAKE_TEXELS_PER_METER, T.Double, float(baked.texels_per_meter))
+    set_custom(prim, schema.BAKE_BANDS, T.Int, int(baked.bands))
+    set_custom(prim, schema.BAKE_SIDES, T.Int, int(baked.sides))
+    set_custom(prim, schema.BAKE_CHANNELS, T.Int, int(baked.channels))
+    set_custom(prim, schema.BAKE_GUTTER, T.Int, int(baked.gutter))
+    set_custom(prim, schema.BAKE_STATS, T.String, to_json(baked.stats))
 
 
 def _plant_attributes(prim, plant: Plant, transfer: Transfer) -> None:
     """Exact plant and transfer data the standard Mesh attributes lose (float64 positions,
     per-face flags, provenance)."""
     T = Sdf.ValueTypeNames
-    set_custom(prim, "plantbake:plant:name", T.String, plant.name)
-    set_custom(prim, "plantbake:plant:doubleSided", T.BoolArray,
+    set_custom(prim, schema.PLANT_NAME, T.String, plant.name)
+    set_custom(prim, schema.PLANT_DOUBLE_SIDED, T.BoolArray,
             Vt.BoolArray(np.asarray(plant.double_sided, bool).reshape(-1).tolist()))
-    set_custom(prim, "plantbake:plant:leafId", T.IntArray, ints(plant.leaf_id))
-    set_custom(prim, "plantbake:plant:source", T.String, str(plant.source) if plant.source else "")
-    set_custom(prim, "plantbake:plant:sourceSha256", T.String, plant.source_sha256 or "")
-    set_custom(prim, "plantbake:plant:sourceUpAxis", T.String, plant.source_up_axis)
-    set_custom(prim, "plantbake:plant:sourceMetersPerUnit", T.Double, float(plant.source_meters_per_unit))
-    set_custom(prim, "plantbake:plant:cleanupReport", T.String, to_json(plant.cleanup_report))
-    set_custom(prim, "plantbake:plant:warnings", T.StringArray, Vt.StringArray(list(map(str, plant.warnings))))
-    set_custom(prim, "plantbake:transfer:bands", T.Int, int(transfer.bands))
-    set_custom(prim, "plantbake:transfer:effects", T.StringArray, Vt.StringArray(list(transfer.effects)))
-    set_custom(prim, "plantbake:transfer:samples", T.Int, int(transfer.samples))
-    set_custom(prim, "plantbake:transfer:seed", T.Int, int(transfer.seed))
-    set_custom(prim, "plantbake:transfer:backend", T.String, str(transfer.backend))
-    set_custom(prim, "plantbake:transfer:stats", T.String, to_json(transfer.stats))
+    set_custom(prim, schema.PLANT_LEAF_ID, T.IntArray, ints(plant.leaf_id))
+    set_custom(prim, schema.PLANT_SOURCE, T.String, str(plant.source) if plant.source else "")
+    set_custom(prim, schema.PLANT_SOURCE_SHA256, T.String, plant.source_sha256 or "")
+    set_custom(prim, schema.PLANT_SOURCE_UP_AXIS, T.String, plant.source_up_axis)
+    set_custom(prim, schema.PLANT_SOURCE_METERS_PER_UNIT, T.Double, float(plant.source_meters_per_unit))
+    set_custom(prim, schema.PLANT_CLEANUP_REPORT, T.String, to_json(plant.cleanup_report))
+    set_custom(prim, schema.PLANT_WARNINGS, T.StringArray, Vt.StringArray(list(map(str, plant.warnings))))
+    set_custom(prim, schema.TRANSFER_BANDS, T.Int, int(transfer.bands))
+    set_custom(prim, schema.TRANSFER_EFFECTS, T.StringArray, Vt.StringArray(list(transfer.effects)))
+    set_custom(prim, schema.TRANSFER_SAMPLES, T.Int, int(transfer.samples))
+    set_custom(prim, schema.TRANSFER_SEED, T.Int, int(transfer.seed))
+    set_custom(prim, schema.TRANSFER_BACKEND, T.String, str(transfer.backend))
+    set_custom(prim, schema.TRANSFER_STATS, T.String, to_json(transfer.stats))
 
 

@@ -10,6 +10,7 @@ from PIL import Image
 from pxr import Gf, Sdf, Tf, UsdGeom, UsdShade, Vt
 
 from pipeline import __version__
+from pipeline.export import schema
 
 
 def vec3f(a: np.ndarray):
@@ -122,9 +123,9 @@ def triangle_mesh(stage, path: str, positions, faces, uvs, face_material, materi
             UsdShade.MaterialBindingAPI.Apply(subset.GetPrim()).Bind(materials_usd[int(m)])
         if len(used):
             binding.SetMaterialBindSubsetsFamilyType(UsdGeom.Tokens.partition)
-    set_custom(mesh.GetPrim(), "plantbake:faceMaterial", Sdf.ValueTypeNames.IntArray, ints(face_material))
+    set_custom(mesh.GetPrim(), schema.FACE_MATERIAL, Sdf.ValueTypeNames.IntArray, ints(face_material))
     # points are float32; the exact float64 positions travel beside them for the round trip
-    set_custom(mesh.GetPrim(), "plantbake:positions", Sdf.ValueTypeNames.DoubleArray, doubles(positions))
+    set_custom(mesh.GetPrim(), schema.POSITIONS, Sdf.ValueTypeNames.DoubleArray, doubles(positions))
     return mesh
 
 
@@ -136,11 +137,11 @@ def transfer_primvars(prim, coeffs: np.ndarray | None) -> None:
     v, s, k, c = coeffs.shape
     pv = UsdGeom.PrimvarsAPI(prim)
     for side, label in zip(range(s), ("transferFront", "transferBack")):
-        p = pv.CreatePrimvar(f"plantbake:{label}", Sdf.ValueTypeNames.FloatArray,
+        p = pv.CreatePrimvar(schema.attr(label), Sdf.ValueTypeNames.FloatArray,
                              UsdGeom.Tokens.vertex, k * c)
         p.Set(floats(coeffs[:, side]))
-    set_custom(prim, "plantbake:transfer:shape", Sdf.ValueTypeNames.IntArray, ints(np.array([v, s, k, c])))
-    set_custom(prim, "plantbake:transfer:channelOrder", Sdf.ValueTypeNames.String,
+    set_custom(prim, schema.TRANSFER_SHAPE, Sdf.ValueTypeNames.IntArray, ints(np.array([v, s, k, c])))
+    set_custom(prim, schema.TRANSFER_CHANNEL_ORDER, Sdf.ValueTypeNames.String,
             "per vertex: channel k-major, index k*C + c; C = bands^2, SH index l*l+l+m")
 
 

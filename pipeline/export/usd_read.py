@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.export import schema
 from pipeline.errors import InputError
 from pipeline.model import (
     AtlasPlacement,
@@ -122,10 +123,10 @@ def _read_materials(stage, name: str, folder: Path) -> list[Material]:
     mats = stage.GetPrimAtPath(f"/{name}/Materials")
     for prim in mats.GetChildren() if mats else []:
         m = UsdShade.Material(prim)
-        idx = m.GetInput("plantbake:index")
+        idx = m.GetInput(schema.INDEX)
         if not idx:
             continue
-        val = {i.GetBaseName(): i.Get() for i in m.GetInputs() if i.GetBaseName().startswith("plantbake:")}
+        val = {i.GetBaseName(): i.Get() for i in m.GetInputs() if i.GetBaseName().startswith(schema.NAMESPACE + ":")}
         val = {k.split(":", 1)[1]: v for k, v in val.items()}
         texture = None
         if val.get("hasTexture"):
@@ -165,8 +166,8 @@ def _mesh_arrays(prim):
     faces = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), np.int32).reshape(-1, 3)
     st = UsdGeom.PrimvarsAPI(prim).GetPrimvar("st").Get()
     uvs = np.asarray(st, np.float32).reshape(-1, 3, 2) if st is not None else np.zeros((len(faces), 3, 2), np.float32)
-    face_material = _np(prim, "plantbake:faceMaterial", np.int32)
-    exact = _np(prim, "plantbake:positions", np.float64)
+    face_material = _np(prim, schema.FACE_MATERIAL, np.int32)
+    exact = _np(prim, schema.POSITIONS, np.float64)
     if exact.size == points.size:
         points = exact.reshape(-1, 3)
     return points, faces, uvs, face_material
@@ -175,31 +176,31 @@ def _mesh_arrays(prim):
 def _read_coeffs(prim) -> np.ndarray | None:
     from pxr import UsdGeom
 
-    shape = _np(prim, "plantbake:transfer:shape", np.int64)
+    shape = _np(prim, schema.TRANSFER_SHAPE, np.int64)
     if shape.size != 4:
         return None
     v, s, k, c = (int(x) for x in shape)
     pv = UsdGeom.PrimvarsAPI(prim)
     sides = []
     for label in ("transferFront", "transferBack")[:s]:
-        sides.append(np.asarray(pv.GetPrimvar(f"plantbake:{label}").Get(), np.float32).reshape(v, k, c))
+        sides.append(np.asarray(pv.GetPrimvar(schema.attr(label)).Get(), np.float32).reshape(v, k, c))
     return np.stack(sides, axis=1)
 
 
 def _read_plant(prim, materials: list[Material]) -> Plant:
     points, faces, uvs, face_material = _mesh_arrays(prim)
-    source = _get(prim, "plantbake:plant:source", "")
+    source = _get(prim, schema.PLANT_SOURCE, "")
     return Plant(
-        name=_get(prim, "plantbake:plant:name", prim.GetName()), positions=points, faces=faces,
+        name=_get(prim, schema.PLANT_NAME, prim.GetName()), positions=points, faces=faces,
         uvs=uvs, face_material=face_material, materials=materials,
-        double_sided=_np(prim, "plantbake:plant:doubleSided", bool),
-        leaf_id=_np(prim, "plantbake:plant:leafId", np.int32),
+        double_sided=_np(prim, schema.PLANT_DOUBLE_SIDED, bool),
+        leaf_id=_np(prim, schema.PLANT_LEAF_ID, np.int32),
         source=Path(source) if source else None,
-        source_sha256=_get(prim, "plantbake:plant:sourceSha256", "") or None,
-        source_up_axis=_get(prim, "plantbake:plant:sourceUpAxis", "Y"),
-        source_meters_per_unit=float(_get(prim, "plantbake:plant:sourceMetersPerUnit", 1.0)),
-        cleanup_report=json.loads(_get(prim, "plantbake:plant:cleanupReport", "{}")),
-        warnings=list(_get(prim, "plantbake:plant:warnings", []) or []),
+        source_sha256=_get(prim, schema.PLANT_SOURCE_SHA256, "") or None,
+        source_up_axis=_get(prim, schema.PLANT_SOURCE_UP_AXIS, "Y"),
+        source_meters_per_unit=float(_get(prim, schema.PLANT_SOURCE_METERS_PER_UNIT, 1.0)),
+        cleanup_report=json.loads(_get(prim, schema.PLANT_CLEANUP_REPORT, "{}")),
+        warnings=list(_get(prim, schema.PLANT_WARNINGS, []) or []),
     )
 
 
@@ -207,21 +208,21 @@ def _read_transfer(prim) -> Transfer:
     coeffs = _read_coeffs(prim)
     if coeffs is None:
         raise InputError(f"{prim.GetPath()}: no per-vertex transfer", prim.GetStage().GetRootLayer().realPath)
-    return Transfer(coeffs=coeffs, bands=int(_get(prim, "plantbake:transfer:bands")),
-                    effects=list(_get(prim, "plantbake:transfer:effects", []) or []),
-                    samples=int(_get(prim, "plantbake:transfer:samples", 0)),
-                    seed=int(_get(prim, "plantbake:transfer:seed", 0)),
-                    backend=str(_get(prim, "plantbake:transfer:backend", "")),
-                    stats=json.loads(_get(prim, "plantbake:transfer:stats", "{}")))
+    return Transfer(coeffs=coeffs, bands=int(_get(prim, schema.TRANSFER_BANDS)),
+                    effects=list(_get(prim, schema.TRANSFER_EFFECTS, []) or []),
+                    samples=int(_get(prim, schema.TRANSFER_SAMPLES, 0)),
+                    seed=int(_get(prim, schema.TRANSFER_SEED, 0)),
+                    backend=str(_get(prim, schema.TRANSFER_BACKEND, "")),
+                    stats=json.loads(_get(prim, schema.TRANSFER_STATS, "{}")))
 
 
 def _read_cloud(cards, bark_prim) -> BillboardCloud:
-    g = lambda n, w=None: _np(cards, f"plantbake:billboard:{n}", np.float64,  # noqa: E731
+    g = lambda n, w=None: _np(cards, schema.attr("billboard", n), np.float64,  # noqa: E731
                               (-1, w) if w else None)
     normal, origin, axis_u, axis_v, size = g("normal", 3), g("origin", 3), g("axisU", 3), g("axisV", 3), g("size", 2)
     offset, max_error, coverage = g("offset"), g("maxError"), g("coverage")
-    counts = _np(cards, "plantbake:billboard:faceCounts", np.int64)
-    flat = _np(cards, "plantbake:billboard:faces", np.int32)
+    counts = _np(cards, schema.BILLBOARD_FACE_COUNTS, np.int64)
+    flat = _np(cards, schema.BILLBOARD_FACES, np.int32)
     splits = np.split(flat, np.cumsum(counts)[:-1]) if counts.size else []
     bbs = [Billboard(normal=normal[i], offset=float(offset[i]), origin=origin[i], axis_u=axis_u[i],
                      axis_v=axis_v[i], size=size[i], faces=splits[i].astype(np.int32),
@@ -232,9 +233,9 @@ def _read_cloud(cards, bark_prim) -> BillboardCloud:
         pts, faces, uvs, fm = _mesh_arrays(bark_prim)
         bark_mesh = BarkMesh(positions=pts, faces=faces, uvs=uvs, face_material=fm,
                              coeffs=_read_coeffs(bark_prim))
-    return BillboardCloud(billboards=bbs, bark_faces=_np(cards, "plantbake:cloud:barkFaces", np.int32),
-                          bark_mesh=bark_mesh, epsilon=float(_get(cards, "plantbake:cloud:epsilon", 0.0)),
-                          stats=json.loads(_get(cards, "plantbake:cloud:stats", "{}")))
+    return BillboardCloud(billboards=bbs, bark_faces=_np(cards, schema.CLOUD_BARK_FACES, np.int32),
+                          bark_mesh=bark_mesh, epsilon=float(_get(cards, schema.CLOUD_EPSILON, 0.0)),
+                          stats=json.loads(_get(cards, schema.CLOUD_STATS, "{}")))
 
 
 def _read_baked(stage, name: str, cards, folder: Path) -> BakedTextures:
@@ -250,21 +251,21 @@ def _read_baked(stage, name: str, cards, folder: Path) -> BakedTextures:
         if not prim:
             break
         m = UsdShade.Material(prim)
-        keys = list(m.GetInput("plantbake:textureKeys").Get() or [])
+        keys = list(m.GetInput(schema.TEXTURE_KEYS).Get() or [])
         paths = {}
         for key in keys:
-            rel = m.GetInput(f"plantbake:{_input_name(key)}").Get().path
+            rel = m.GetInput(schema.attr(_input_name(key))).Get().path
             p = (folder / rel).resolve()
             if not p.is_file():
                 raise InputError("atlas texture of the asset is missing", p)
             paths[key] = p
         atlases.append(texture_io.read_atlas(paths))
         i += 1
-    pl = _np(cards, "plantbake:bake:placements", np.int64, (-1, 5))
+    pl = _np(cards, schema.BAKE_PLACEMENTS, np.int64, (-1, 5))
     return BakedTextures(
         atlases=atlases, placements=[AtlasPlacement(*(int(x) for x in row)) for row in pl],
-        texels_per_meter=float(_get(cards, "plantbake:bake:texelsPerMeter", 0.0)),
-        bands=int(_get(cards, "plantbake:bake:bands", 0)), sides=int(_get(cards, "plantbake:bake:sides", 0)),
-        channels=int(_get(cards, "plantbake:bake:channels", 0)),
-        gutter=int(_get(cards, "plantbake:bake:gutter", 0)),
-        stats=json.loads(_get(cards, "plantbake:bake:stats", "{}")))
+        texels_per_meter=float(_get(cards, schema.BAKE_TEXELS_PER_METER, 0.0)),
+        bands=int(_get(cards, schema.BAKE_BANDS, 0)), sides=int(_get(cards, schema.BAKE_SIDES, 0)),
+        channels=int(_get(cards, schema.BAKE_CHANNELS, 0)),
+        gutter=int(_get(cards, schema.BAKE_GUTTER, 0)),
+        stats=json.loads(_get(cards, schema.BAKE_STATS, "{}")))
