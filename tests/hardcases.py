@@ -12,14 +12,13 @@ every stage in about a second. Units: metres, Y up.
 """
 from __future__ import annotations
 
-import io
-import json
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
+from pipeline.examples.glb import glb_bytes, png_bytes
 
 # ---------------------------------------------------------------------------------------------
 # mesh description and textures
@@ -37,6 +36,11 @@ class MaterialSpec:
     alpha_mode: str = "MASK"
     alpha_cutoff: float = 0.5
     double_sided: bool = True
+
+    @property
+    def base_color(self) -> tuple[float, float, float, float]:
+        """glTF baseColorFactor: Kd with opaque alpha."""
+        return (*self.kd, 1.0)
 
 
 @dataclass
@@ -172,14 +176,6 @@ def base_plant(n_cards: int = 6, seed: int = 0, bark: bool = True,
 # writers
 
 
-def _png(texture: np.ndarray) -> bytes:
-    from PIL import Image
-
-    buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(texture, np.uint8), "RGBA").save(buf, "PNG")
-    return buf.getvalue()
-
-
 def _g(x: float) -> str:
     """Full-precision number as OBJ text; NaN / Inf as 'nan' / 'inf' (what broken exporters write)."""
     return repr(float(x))
@@ -196,7 +192,7 @@ def write_obj(mesh: MeshSpec, path: Path) -> Path:
         mtl += [f"newmtl {m.name}", "Kd " + " ".join(f"{c:.6f}" for c in m.kd)]
         if m.texture is not None:
             png = f"{stem}_{m.name}.png"
-            path.with_name(png).write_bytes(_png(m.texture))
+            path.with_name(png).write_bytes(png_bytes(m.texture))
             mtl.append(f"map_Kd {png}")
             if m.cutout:
                 mtl.append(f"map_d {png}")
@@ -226,77 +222,14 @@ def write_obj(mesh: MeshSpec, path: Path) -> Path:
 
 
 def write_glb(mesh: MeshSpec, path: Path) -> Path:
-    """Binary glTF 2.0: one primitive per material with un-welded corners (3 vertices per
-    face), POSITION / NORMAL (when given, per corner from the vertex) / TEXCOORD_0 (when given,
-    V flipped to glTF's top-left origin), embedded PNG textures, alphaMode / alphaCutoff /
-    doubleSided from the material. Accessor min/max skip non-finite values (so a NaN case stays
-    valid JSON and reaches the mesh reader)."""
+    """Binary glTF 2.0 by the project's writer (pipeline.examples.glb), un-welded: one primitive
+    per material with 3 vertices per face; NORMAL / TEXCOORD_0 only when given; non-finite
+    values reach the file as they are (accessor min/max skip them)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    blobs: list[bytes] = []
-    views: list[dict] = []
-    accessors: list[dict] = []
-
-    def view(data: bytes, target=None) -> int:
-        off = sum(len(b) for b in blobs)
-        blobs.append(data + b"\x00" * (-len(data) % 4))
-        v: dict[str, Any] = {"buffer": 0, "byteOffset": off, "byteLength": len(data)}
-        if target:
-            v["target"] = target
-        views.append(v)
-        return len(views) - 1
-
-    def accessor(arr: np.ndarray, ctype: int, typ: str, target: int, minmax: bool = False) -> int:
-        acc: dict[str, Any] = {"bufferView": view(arr.tobytes(), target), "componentType": ctype,
-                               "count": int(len(arr)), "type": typ}
-        if minmax:
-            fin = np.where(np.isfinite(arr), arr, 0.0)
-            acc["min"] = [float(x) for x in fin.min(0)]
-            acc["max"] = [float(x) for x in fin.max(0)]
-        accessors.append(acc)
-        return len(accessors) - 1
-
-    images, textures, materials, prims = [], [], [], []
-    for mi, m in enumerate(mesh.materials):
-        pbr: dict[str, Any] = {"baseColorFactor": [*m.kd, 1.0], "metallicFactor": 0.0, "roughnessFactor": 1.0}
-        if m.texture is not None:
-            images.append({"bufferView": view(_png(m.texture)), "mimeType": "image/png"})
-            textures.append({"source": len(images) - 1})
-            pbr["baseColorTexture"] = {"index": len(textures) - 1}
-        mat: dict[str, Any] = {"name": m.name, "pbrMetallicRoughness": pbr,
-                               "doubleSided": bool(m.double_sided), "alphaMode": m.alpha_mode}
-        if m.alpha_mode == "MASK":
-            mat["alphaCutoff"] = float(m.alpha_cutoff)
-        materials.append(mat)
-        sel = np.flatnonzero(mesh.face_material == mi)
-        if not len(sel):
-            continue
-        corner_v = mesh.faces[sel].reshape(-1)
-        attrs = {"POSITION": accessor(mesh.positions[corner_v].astype(np.float32), 5126, "VEC3", 34962, True)}
-        if mesh.normals is not None:
-            attrs["NORMAL"] = accessor(mesh.normals[corner_v].astype(np.float32), 5126, "VEC3", 34962)
-        if mesh.uvs is not None:
-            uv = mesh.uvs[sel].reshape(-1, 2).astype(np.float32).copy()
-            uv[:, 1] = 1.0 - uv[:, 1]
-            attrs["TEXCOORD_0"] = accessor(uv, 5126, "VEC2", 34962)
-        idx = accessor(np.arange(len(corner_v), dtype=np.uint32), 5125, "SCALAR", 34963)
-        prims.append({"attributes": attrs, "indices": idx, "material": mi, "mode": 4})
-    binary = b"".join(blobs)
-    doc: dict[str, Any] = {
-        "asset": {"version": "2.0", "generator": "plantbake hard cases"},
-        "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0, "name": path.stem}],
-        "meshes": [{"name": path.stem, "primitives": prims}], "materials": materials,
-        "accessors": accessors, "bufferViews": views, "buffers": [{"byteLength": len(binary)}],
-    }
-    if images:
-        doc["images"], doc["textures"] = images, textures
-    js = json.dumps(doc, separators=(",", ":"), allow_nan=False).encode()
-    js += b" " * (-len(js) % 4)
-    total = 12 + 8 + len(js) + 8 + len(binary)
-    data = struct.pack("<4sII", b"glTF", 2, total)
-    data += struct.pack("<I4s", len(js), b"JSON") + js
-    data += struct.pack("<I4s", len(binary), b"BIN\x00") + binary
-    path.write_bytes(data)
+    path.write_bytes(glb_bytes(mesh.positions, mesh.faces, mesh.face_material, mesh.materials,
+                               uvs=mesh.uvs, normals=mesh.normals, weld=False, name=path.stem,
+                               generator="plantbake hard cases"))
     return path
 
 

@@ -17,15 +17,14 @@ every card has its own 4 vertices, as plant exporters do; cleanup welds the seam
 """
 from __future__ import annotations
 
-import json
 import os
-import struct
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.examples import leaf_texture
+from pipeline.examples.glb import float_bits, glb_bytes, png_bytes, unique_rows
 from pipeline.color import srgb_to_linear
 from pipeline.errors import SettingsError
 from pipeline.model import Material, Plant
@@ -355,34 +354,6 @@ def generate_plant(kind: str, seed: int = 0, size: int | None = None) -> Plant:
 # writers
 
 
-def _unique_corners(keys: np.ndarray):
-    """keys (N, k) integer rows -> (first index of each unique row, inverse (N,)), first-seen order
-    irrelevant; lexsort based (fast for millions of rows)."""
-    order = np.lexsort(keys.T[::-1])
-    sk = keys[order]
-    new = np.ones(len(sk), bool)
-    new[1:] = np.any(sk[1:] != sk[:-1], axis=1)
-    group = np.cumsum(new) - 1
-    inverse = np.empty(len(keys), np.int64)
-    inverse[order] = group
-    return order[new], inverse
-
-
-def _uv_bits(uv: np.ndarray) -> np.ndarray:
-    """(N, 2) float32 -> (N, 2) int64 exact bit patterns (so unique = exactly equal)."""
-    return np.ascontiguousarray(uv, np.float32).view(np.uint32).astype(np.int64)
-
-
-def _png_bytes(texture: np.ndarray) -> bytes:
-    import io
-
-    from PIL import Image
-
-    buf = io.BytesIO()
-    Image.fromarray(texture, "RGBA").save(buf, format="PNG", optimize=False)
-    return buf.getvalue()
-
-
 def _safe_name(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in name) or "material"
 
@@ -399,12 +370,12 @@ def write_obj(plant: Plant, path: Path) -> dict[Path, bytes]:
         mtl += [f"newmtl {m.name}", f"Kd {kd[0]:.6f} {kd[1]:.6f} {kd[2]:.6f}", f"d {kd[3]:.6f}"]
         if m.texture is not None:
             png = f"{stem}_{_safe_name(m.name)}.png"
-            files[path.with_name(png)] = _png_bytes(m.texture)
+            files[path.with_name(png)] = png_bytes(m.texture)
             mtl += [f"map_Kd {png}", f"map_d {png}"]
     files[path.with_suffix(".mtl")] = ("\n".join(mtl) + "\n").encode()
 
     corner_uv = plant.uvs.reshape(-1, 2)
-    first, vt_index = _unique_corners(_uv_bits(corner_uv))
+    first, vt_index = unique_rows(float_bits(corner_uv))
     vt = corner_uv[first]
     order = np.argsort(plant.face_material, kind="stable")
     v = plant.positions
@@ -426,84 +397,10 @@ def write_obj(plant: Plant, path: Path) -> dict[Path, bytes]:
 
 
 def write_glb(plant: Plant, path: Path) -> dict[Path, bytes]:
-    """Binary glTF: one primitive per material, alphaMode MASK + cutoff for cut-out materials,
-    doubleSided from the material, textures embedded as PNG, V flipped to glTF's top-left."""
-    blobs: list[bytes] = []
-    views, accessors = [], []
-
-    def add_view(data: bytes, target=None) -> int:
-        off = sum(len(b) for b in blobs)
-        blobs.append(data + b"\x00" * (-len(data) % 4))
-        view = {"buffer": 0, "byteOffset": off, "byteLength": len(data)}
-        if target:
-            view["target"] = target
-        views.append(view)
-        return len(views) - 1
-
-    def add_accessor(arr: np.ndarray, ctype: int, typ: str, target, minmax=False) -> int:
-        acc = {"bufferView": add_view(arr.tobytes(), target), "componentType": ctype,
-               "count": int(len(arr)), "type": typ}
-        if minmax:
-            acc["min"] = [float(x) for x in arr.min(0)]
-            acc["max"] = [float(x) for x in arr.max(0)]
-        accessors.append(acc)
-        return len(accessors) - 1
-
-    images, textures, materials, primitives = [], [], [], []
-    for mi, m in enumerate(plant.materials):
-        pbr = {"baseColorFactor": [float(x) for x in m.base_color], "metallicFactor": 0.0, "roughnessFactor": 1.0}
-        if m.texture is not None:
-            images.append({"bufferView": add_view(_png_bytes(m.texture)), "mimeType": "image/png", "name": m.name})
-            textures.append({"source": len(images) - 1, "sampler": 0})
-            pbr["baseColorTexture"] = {"index": len(textures) - 1}
-        mat = {"name": m.name, "pbrMetallicRoughness": pbr, "doubleSided": bool(m.double_sided),
-               "alphaMode": m.alpha_mode}
-        if m.alpha_mode == "MASK":
-            mat["alphaCutoff"] = float(m.alpha_cutoff)
-        materials.append(mat)
-        sel = np.flatnonzero(plant.face_material == mi)
-        if len(sel) == 0:
-            continue
-        corner_v = plant.faces[sel].reshape(-1).astype(np.int64)
-        corner_uv = plant.uvs[sel].reshape(-1, 2)
-        keys = np.concatenate([corner_v[:, None], _uv_bits(corner_uv)], axis=1)
-        first, inverse = _unique_corners(keys)
-        pos = plant.positions[corner_v[first]].astype(np.float32)
-        uv = corner_uv[first].astype(np.float32).copy()
-        uv[:, 1] = 1.0 - uv[:, 1]
-        prim = {
-            "attributes": {
-                "POSITION": add_accessor(pos, 5126, "VEC3", 34962, minmax=True),
-                "TEXCOORD_0": add_accessor(uv, 5126, "VEC2", 34962),
-            },
-            "indices": add_accessor(inverse.astype(np.uint32), 5125, "SCALAR", 34963),
-            "material": mi,
-            "mode": 4,
-        }
-        primitives.append(prim)
-    binary = b"".join(blobs)
-    doc = {
-        "asset": {"version": "2.0", "generator": "plantbake examples"},
-        "scene": 0,
-        "scenes": [{"nodes": [0]}],
-        "nodes": [{"mesh": 0, "name": plant.name}],
-        "meshes": [{"name": plant.name, "primitives": primitives}],
-        "materials": materials,
-        "accessors": accessors,
-        "bufferViews": views,
-        "buffers": [{"byteLength": len(binary)}],
-    }
-    if images:
-        doc["images"] = images
-        doc["textures"] = textures
-        doc["samplers"] = [{"magFilter": 9729, "minFilter": 9987, "wrapS": 10497, "wrapT": 10497}]
-    js = json.dumps(doc, separators=(",", ":")).encode()
-    js += b" " * (-len(js) % 4)
-    total = 12 + 8 + len(js) + 8 + len(binary)
-    out = struct.pack("<4sII", b"glTF", 2, total)
-    out += struct.pack("<I4s", len(js), b"JSON") + js
-    out += struct.pack("<I4s", len(binary), b"BIN\x00") + binary
-    return {Path(path): out}
+    """Binary glTF (``pipeline.examples.glb``): one primitive per material, alphaMode MASK +
+    cutoff for cut-out materials, doubleSided from the material, textures embedded as PNG."""
+    return {Path(path): glb_bytes(plant.positions, plant.faces, plant.face_material, plant.materials,
+                                  uvs=plant.uvs, name=plant.name, generator="plantbake examples")}
 
 
 def write_plant(plant: Plant, path: str | Path) -> Path:
