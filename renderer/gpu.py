@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.bake.mips import build_mip_chain
+from pipeline.color import linear_to_srgb, srgb_to_linear
 from renderer.context import MipTexture, box_mips
 from renderer.packing import packed_layers, packed_sh_levels, packed_transfer, srgb_uint8
 from renderer.scene import Prototype
@@ -35,15 +37,6 @@ def load_source(name: str) -> str:
     return re.sub(r'#include "([^"]+)"', lambda m: (SHADERS / m.group(1)).read_text(), src)
 
 
-def _srgb_decode(c):
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-def _srgb_encode(c):
-    c = np.clip(c, 0.0, 1.0)
-    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
-
-
 def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
                      cutoff: float = 0.5) -> list[np.ndarray]:
     """Mip chain of a source material texture (original LoD), made on the CPU like the bake's:
@@ -61,10 +54,8 @@ def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
     h, w = f.shape[:2]
     pot = (h & (h - 1)) == 0 and (w & (w - 1)) == 0
     if alpha_test and pot:
-        from pipeline.bake.mips import build_mip_chain
-
-        alphas, _, (rgb,) = build_mip_chain(f[..., 3], [_srgb_decode(f[..., :3])], cutoff=cutoff)
-        return srgb_uint8([np.concatenate([_srgb_encode(c), a[..., None]], 2) for c, a in zip(rgb, alphas)])
+        alphas, _, (rgb,) = build_mip_chain(f[..., 3], [srgb_to_linear(f[..., :3])], cutoff=cutoff)
+        return srgb_uint8([np.concatenate([linear_to_srgb(c), a[..., None]], 2) for c, a in zip(rgb, alphas)])
     return srgb_uint8(box_mips(f))
 
 

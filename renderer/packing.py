@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from renderer.sky_sh import Lighting, sh_basis, sh_rotation
+from pipeline.sh import sh_basis, sh_rotation
+from renderer.sky_sh import Lighting
 
 
 def packed_layers(channels: int, bands: int) -> int:

@@ -51,7 +51,9 @@ import numpy as np
 from pipeline import sh
 
 from pipeline.transfer import sampling
+from pipeline.color import SRGB_TO_LINEAR_LUT64
 from pipeline.errors import InputError, SettingsError
+from pipeline.limits import check_int
 from pipeline.model import EffectPlan, Plant, Transfer
 
 EFFECTS = ("shadowing", "translucency", "interreflection")
@@ -127,14 +129,9 @@ class TransferSettings:
     def validate(self) -> "TransferSettings":
         if self.backend not in ("opencl", "embree"):
             raise SettingsError(f"backend must be opencl or embree, not {self.backend!r}")
-        if not (1 <= int(self.samples) <= 1 << 20):
-            raise SettingsError(f"samples must be in 1..1048576, not {self.samples}")
-        if not (1 <= int(self.bands) <= 10):
-            raise SettingsError(f"bands must be in 1..10, not {self.bands}")
-        if self.interreflection and not (0 <= int(self.bounces) <= 16):
-            raise SettingsError(f"bounces must be in 0..16, not {self.bounces}")
-        if self.bounces < 0:
-            raise SettingsError(f"bounces must be >= 0, not {self.bounces}")
+        check_int("samples", int(self.samples))
+        check_int("bands", int(self.bands))
+        check_int("bounces", int(self.bounces))
         if self.sampling not in ("stratified", "hammersley", "uniform"):
             raise SettingsError(f"unknown sampling {self.sampling!r}")
         if not (self.extra_spacing > 0 and math.isfinite(self.extra_spacing)):
@@ -148,12 +145,6 @@ class TransferSettings:
 # Scene preparation (shared by both backends)
 
 
-def srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    c = np.asarray(c, np.float64)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-_SRGB_LUT = srgb_to_linear(np.arange(256) / 255.0)  # uint8 sRGB -> linear
 
 
 @dataclass
@@ -238,7 +229,7 @@ def prepare_scene(plant: Plant, settings: TransferSettings, build_bvh: bool = Tr
         if tex is not None and tex.ndim == 3 and tex.shape[0] > 0 and tex.shape[1] > 0:
             h, w = tex.shape[:2]
             a = tex[..., 3] if tex.shape[2] >= 4 else np.full((h, w), 255, np.uint8)
-            rgb = _SRGB_LUT[np.asarray(tex[..., :3], np.uint8).reshape(-1, 3)]
+            rgb = SRGB_TO_LINEAR_LUT64[np.asarray(tex[..., :3], np.uint8).reshape(-1, 3)]
             keep = (a.ravel() / 255.0 >= cutoff[i]) if m.alpha_tested else np.ones(h * w, bool)
             mean = rgb[keep].mean(0) if keep.any() else rgb.mean(0)
             albedo[i] = mean * base

@@ -66,7 +66,7 @@ def test_clamped_cosine_zonal_closed_form_and_energy():
     assert z[1] == pytest.approx(1 / math.sqrt(3 * math.pi))
     assert z[2] == pytest.approx(math.sqrt(5) / (8 * math.sqrt(math.pi)))
     assert abs(z[3]) < 1e-12 and abs(z[5]) < 1e-12
-    # energy by band (NOTES.md): l=0 37.5 %, l=1 50 %, l=2 11.7 %
+    # energy of the clamped cosine by band: l=0 37.5 %, l=1 50 %, l=2 11.7 %
     total = 2 / (3 * math.pi)  # int (max(0,cos)/pi)^2 dw = 2 pi / (3 pi^2)
     assert z[0] ** 2 / total == pytest.approx(0.375, abs=1e-3)
     assert z[1] ** 2 / total == pytest.approx(0.5, abs=1e-3)
@@ -86,5 +86,17 @@ def test_parity_and_rotation():
     a = 0.7
     rot = np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
     n = np.array([0.0, 0.0, 1.0])
-    m = sh.sh_rotation_from_samples(rot, 4)
-    np.testing.assert_allclose(m @ sh.clamped_cosine_coeffs(n, 4), sh.clamped_cosine_coeffs(rot @ n, 4), atol=1e-8)
+    np.testing.assert_allclose(sh.rotate_sh(sh.clamped_cosine_coeffs(n, 4), rot), sh.clamped_cosine_coeffs(rot @ n, 4), atol=1e-8)
+
+
+def test_srgb_curve_round_trips_and_matches_the_standard_points():
+    """pipeline.color against the IEC 61966-2-1 definition at its knee and end points."""
+    from pipeline.color import SRGB_TO_LINEAR_LUT, linear_to_srgb, srgb_to_linear
+
+    x = np.linspace(0.0, 1.0, 1001)
+    assert np.allclose(linear_to_srgb(srgb_to_linear(x)), x, atol=1e-12)
+    assert srgb_to_linear(x).dtype == np.float64 and srgb_to_linear(x.astype(np.float32)).dtype == np.float32
+    assert np.isclose(srgb_to_linear(np.array([0.5]))[0], ((0.5 + 0.055) / 1.055) ** 2.4)
+    assert np.isclose(srgb_to_linear(np.array([0.04045]))[0], 0.04045 / 12.92)
+    assert SRGB_TO_LINEAR_LUT[0] == 0.0 and SRGB_TO_LINEAR_LUT[255] == 1.0
+    assert np.all(np.diff(SRGB_TO_LINEAR_LUT) > 0)
