@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import shutil
 import socket
 import subprocess
@@ -22,6 +23,14 @@ import time
 from pathlib import Path
 
 import click
+
+from jobs.batch import plan_batch, submit_batch
+from jobs.kinds import run_kind
+from jobs.queue import open_queue
+from jobs.worker import Worker, WorkerConfig, stage_dir
+from pipeline.examples import write_example
+from pipeline.job import bake_asset
+from pipeline.publish import publish_dir
 
 
 def _start_redis(workdir: Path):
@@ -59,25 +68,18 @@ def _noop_library(root: Path, n: int) -> Path:
 
 def _direct_noop(lib: Path, out: Path) -> float:
     """Seconds per job to run the no-op job with no queue (stage, sidecar, publish)."""
-    from jobs.batch import plan_batch
-    from jobs.worker import _stage_dir, publish, run_kind
-
     _, records = plan_batch(lib, out, {}, "noop")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     for rec in records:
-        stage = _stage_dir(rec)
+        stage = stage_dir(rec)
         result = run_kind(rec, stage)
-        publish(Path(result.staged), out / rec.name)
+        publish_dir(Path(result.staged), out / rec.name)
         shutil.rmtree(stage, ignore_errors=True)
     return (time.perf_counter() - t0) / len(records)
 
 
 def _queued_noop(target: str, lib: Path, out: Path, in_process: bool) -> dict:
-    from jobs.batch import submit_batch
-    from jobs.queue import open_queue
-    from jobs.worker import Worker, WorkerConfig
-
     queue = open_queue(target, create=True)
     try:
         t0 = time.perf_counter()
@@ -97,12 +99,28 @@ def _queued_noop(target: str, lib: Path, out: Path, in_process: bool) -> dict:
             "run_ms_per_job": 1e3 * run_s / n, "done": stats.done}
 
 
-def _plants_per_hour(tmp: Path, n: int, size: int, settings: dict, concurrency: int) -> dict:
-    try:
-        from pipeline.examples import write_example
-        from pipeline.job import bake_asset
-    except ImportError as exc:
-        return {"unavailable": str(exc)}
+_J_LINE = re.compile(r"converting with (\d+) local worker")
+
+
+def _batch_run(lib: Path, out: Path, settings_file: Path, jobs: int | None) -> dict:
+    """`plantbake batch LIB -o OUT` (local workers; ``jobs`` None: its default -j)."""
+    cli = [sys.executable, "-m", "pipeline.cli", "batch", str(lib), "-o", str(out),
+           "--settings", str(settings_file)] + ([] if jobs is None else ["-j", str(jobs)])
+    t0 = time.perf_counter()
+    proc = subprocess.run(cli, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"batch exited {proc.returncode}: {proc.stderr[-400:]}")
+    with open_queue(out) as queue:
+        counts = queue.ledger.counts()
+    found = _J_LINE.search(proc.stderr)
+    return {"jobs": int(found.group(1)) if found else jobs, "seconds": seconds,
+            "done": counts["done"], "failed": counts["failed"],
+            "plants_per_hour": 3600 * counts["done"] / seconds}
+
+
+def _plants_per_hour(tmp: Path, n: int, size: int, settings: dict,
+                     concurrency: int | None) -> dict:
     kinds = ("broadleaf", "conifer", "shrub", "grass")
     lib = tmp / "plants"
     for i in range(n):
@@ -115,29 +133,25 @@ def _plants_per_hour(tmp: Path, n: int, size: int, settings: dict, concurrency: 
     except Exception as exc:  # noqa: BLE001 - report why, the overhead figures still stand
         return {"unavailable": f"bake failed: {type(exc).__name__}: {exc}"}
     direct_s = time.perf_counter() - t0
-    out = tmp / "queued"
-    cli = [sys.executable, "-m", "pipeline.cli"]
-    t0 = time.perf_counter()
     settings_file = tmp / "settings.json"
     settings_file.write_text(json.dumps(settings))
-    subprocess.run(cli + ["batch", str(lib), "-o", str(out), "--settings", str(settings_file)],
-                   check=True, capture_output=True)
-    subprocess.run(cli + ["worker", "--queue", str(out), "--concurrency", str(concurrency),
-                          "--burst", "--heartbeat", "2", "--lease", "10"],
-                   check=True, capture_output=True)
-    queued_s = time.perf_counter() - t0
-    from jobs.queue import open_queue
-
-    with open_queue(out) as queue:
-        counts = queue.ledger.counts()
-    return {"plants": n, "triangles": size, "settings": settings, "concurrency": concurrency,
-            "direct_s": direct_s, "queued_s": queued_s, "done": counts["done"],
-            "failed": counts["failed"],
-            "direct_plants_per_hour": 3600 * n / direct_s,
-            "queued_plants_per_hour": 3600 * counts["done"] / queued_s}
+    runs = [_batch_run(lib, tmp / "queued-default", settings_file, concurrency)]
+    if runs[0]["jobs"] != 1:
+        runs.append(_batch_run(lib, tmp / "queued-j1", settings_file, 1))
+    return {"plants": n, "triangles": size, "settings": settings,
+            "concurrency": runs[0]["jobs"], "direct_s": direct_s,
+            "queued_s": runs[0]["seconds"], "done": runs[0]["done"],
+            "failed": runs[0]["failed"], "direct_plants_per_hour": 3600 * n / direct_s,
+            "queued_plants_per_hour": runs[0]["plants_per_hour"], "runs": runs}
 
 
-_PPH_NOTE = ("A bake already uses every core (PoCL OpenCL, Embree threads), so on a 2-core machine more worker processes mostly compete with each other; a ratio below 1 is the queue's cost (per-job process, JSON messages, ledger writes, starting workers) plus that contention. Throughput grows with machines: each runs `plantbake worker --queue redis://...` against the same library and OUTDIR.")
+_PPH_NOTE = ("A bake already uses every core in its parallel stages (PoCL OpenCL, Embree "
+             "threads), so on a 2-core machine two local workers mainly overlap one plant's "
+             "serial stages (load, cleanup, cluster, export) with another's parallel ones; "
+             "a ratio below 1 is the batch's fixed cost (discovery, hashing, forking workers) "
+             "on a handful of small plants plus contention. Throughput grows with machines: "
+             "each runs `plantbake worker --queue redis://...` against the same library and "
+             "OUTDIR.")
 
 
 def _markdown(report: dict) -> str:
@@ -146,6 +160,8 @@ def _markdown(report: dict) -> str:
              f"{report['load_before']:.1f} before, {report['load_after']:.1f} after). The CPU is "
              "shared with other work while this runs: figures are noisy; compare the ratios "
              "within one run.", "",
+             "The ledger is the queue: a worker claims a job with one atomic statement "
+             "(SQLite `UPDATE ... RETURNING`, a Lua script in Redis); no broker. "
              "Modes: `job-process` (default) runs each job in a forked job process that the "
              "worker reuses for up to `--jobs-per-child` jobs and replaces when it crashes; "
              "`in-process` (`--in-process`) runs the job inside the worker with a heartbeat "
@@ -159,10 +175,9 @@ def _markdown(report: dict) -> str:
         lines.append(f"| {row['engine']} | {row['mode']} | {row['submit_ms_per_job']:.2f} | "
                      f"{row['run_ms_per_job']:.2f} | {row['run_ms_per_job'] / direct:.1f}x |")
     lines += ["", "Run ms/job: one worker process taking, claiming, running, publishing and "
-              "recording each job (ledger compare-and-set, heartbeat, JSON message). The direct "
+              "recording each job (atomic claim, heartbeat, compare-and-set). The direct "
               "call does the same staging, sidecar and atomic rename with no queue. Submit "
-              "ms/job: `plantbake batch` work per job (discovery, content hash, ledger rows, "
-              "one JSON message each).", "",
+              "ms/job: `plantbake batch` work per job (discovery, content hash, ledger rows).", "",
               "## Plants per hour (generated library)", ""]
     pph = report["plants"]
     if "unavailable" in pph:
@@ -170,13 +185,16 @@ def _markdown(report: dict) -> str:
     else:
         lines += ["| run | plants | seconds | plants/hour | ratio |", "|---|---:|---:|---:|---:|",
                   f"| bake_asset in a loop | {pph['plants']} | {pph['direct_s']:.1f} | "
-                  f"{pph['direct_plants_per_hour']:.0f} | 1.0x |",
-                  f"| queue, {pph['concurrency']} workers | {pph['done']} | "
-                  f"{pph['queued_s']:.1f} | {pph['queued_plants_per_hour']:.0f} | "
-                  f"{pph['queued_plants_per_hour'] / pph['direct_plants_per_hour']:.2f}x |", "",
-                  f"{pph['triangles']}-triangle generated plants, settings "
-                  f"`{json.dumps(pph['settings'])}`; the queued time includes `plantbake batch` "
-                  "and starting the worker processes.", "", _PPH_NOTE]
+                  f"{pph['direct_plants_per_hour']:.0f} | 1.0x |"]
+        for i, run in enumerate(pph.get("runs", [])):
+            label = f"`plantbake batch`, -j {run['jobs']}" + (" (its default)" if i == 0 else "")
+            lines.append(f"| {label} | {run['done']} | {run['seconds']:.1f} | "
+                         f"{run['plants_per_hour']:.0f} | "
+                         f"{run['plants_per_hour'] / pph['direct_plants_per_hour']:.2f}x |")
+        lines += ["", f"{pph['triangles']}-triangle generated plants, settings "
+                  f"`{json.dumps(pph['settings'])}`; a batch's time is the whole command "
+                  "(discovery, hashing, starting the local workers, per-plant lines).", "",
+                  _PPH_NOTE]
     return "\n".join(lines) + "\n"
 
 
@@ -188,7 +206,8 @@ def _markdown(report: dict) -> str:
 @click.option("--quality", default="draft", show_default=True)
 @click.option("--settings", "settings_file", type=click.Path(exists=True, dir_okay=False),
               default=None, help="job settings JSON for the bakes (overrides --quality)")
-@click.option("--concurrency", default=2, show_default=True)
+@click.option("--concurrency", "-j", "concurrency", default=None, type=int,
+              help="local workers for the plants/hour batch (default: batch's own -j)")
 @click.option("--redis/--no-redis", "use_redis", default=True,
               help="also measure Redis (starts a private redis-server if installed)")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
@@ -253,10 +272,11 @@ def cmd(n_jobs, n_plants, size, quality, settings_file, concurrency, use_redis, 
     if "unavailable" in plants:
         click.echo(f"plants/hour: {plants['unavailable']}")
     else:
-        click.echo(f"plants/hour: direct {plants['direct_plants_per_hour']:.0f}, queue with "
-                   f"{plants['concurrency']} workers {plants['queued_plants_per_hour']:.0f} "
-                   f"({plants['queued_plants_per_hour'] / plants['direct_plants_per_hour']:.2f}x)"
-                   f"; {plants['failed']} failed")
+        click.echo(f"plants/hour: direct {plants['direct_plants_per_hour']:.0f}")
+        for run in plants["runs"]:
+            click.echo(f"  batch -j {run['jobs']}: {run['plants_per_hour']:.0f} "
+                       f"({run['plants_per_hour'] / plants['direct_plants_per_hour']:.2f}x); "
+                       f"{run['failed']} failed")
     if json_out:
         Path(json_out).write_text(json.dumps(report, indent=1))
     if markdown_out:

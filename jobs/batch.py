@@ -1,4 +1,13 @@
-"""Submitting a batch: settings, content hashes, up-to-date checks, ledger rows, messages."""
+"""Planning and submitting a batch: settings, the files each input pulls in, content hashes,
+up-to-date checks, memory estimates, ledger rows.
+
+An input's *companions* (an OBJ's MTL files and the textures they name, a glTF's buffers and
+images, a USD layer's sublayers, references, payloads and asset-valued attributes) go into its
+content hash, so a re-run recomputes a plant whose texture changed. A companion is only read
+when it lies inside the input's folder tree (the loader's rule, ``pipeline.load.safe_path``):
+a reference that points elsewhere fails that job at once with the reason, and the file it
+names is never opened.
+"""
 from __future__ import annotations
 
 import hashlib
@@ -9,14 +18,17 @@ import time
 from pathlib import Path
 from urllib.parse import unquote
 
-from jobs.discover import find_plants, output_names
+from jobs.discover import OUTPUT_SIDECAR, find_plants, output_names
 from jobs.ledger import JobRecord
 from jobs.payload import PayloadError, validate_settings
+from jobs.resources import estimate_mem_mb
 from pipeline import __version__
-from pipeline.errors import InputError, SettingsError
+from pipeline.errors import InputError, PlantbakeError, SettingsError
+from pipeline.job import JobSettings
+from pipeline.load import safe_path
 
 #: written into every published output folder: what produced it (the idempotency check)
-SIDECAR = "plantbake-job.json"
+SIDECAR = OUTPUT_SIDECAR
 
 
 def load_settings(path: str | Path | None) -> dict:
@@ -26,11 +38,12 @@ def load_settings(path: str | Path | None) -> dict:
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise SettingsError(f"cannot read settings file ({exc.strerror})", path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SettingsError(f"cannot read settings file ({getattr(exc, 'strerror', exc)})",
+                            path) from None
     try:
         if path.suffix.lower() == ".toml":
-            import tomllib
+            import tomllib  # stdlib, only needed for TOML settings
 
             data = tomllib.loads(text)
         else:
@@ -49,71 +62,129 @@ def canonical_settings(settings: dict, kind: str) -> dict:
     if kind != "bake":
         return dict(settings)
     try:
-        from pipeline.job import JobSettings
-    except ImportError:  # bake stage not installed yet: hash what was given
-        return dict(settings)
-    try:
         return JobSettings.from_dict(settings).to_dict()
     except (TypeError, ValueError, KeyError) as exc:
         raise SettingsError(f"invalid job settings: {exc}") from None
 
 
-_OBJ_REFS = re.compile(r"^\s*(?:mtllib|map_\w+|bump|disp|decal|norm|refl)\s+(.+?)\s*$",
+# ---- companions ---------------------------------------------------------------------------
+
+_MTL_KEYS = re.compile(r"^\s*(mtllib|map_\w+|bump|disp|decal|norm|refl)\s+(.+?)\s*$",
                        re.IGNORECASE | re.MULTILINE)
+#: MTL texture options and how many values follow each (the OBJ loader reads them alike)
+_MAP_OPTION_ARITY = {"-blendu": 1, "-blendv": 1, "-bm": 1, "-boost": 1, "-cc": 1,
+                     "-clamp": 1, "-imfchan": 1, "-mm": 2, "-o": 3, "-s": 3, "-t": 3,
+                     "-texres": 1, "-type": 1}
 
 
-def _obj_companions(path: Path) -> list[Path]:
-    """MTL files an OBJ names, and the textures those MTLs name (option flags skipped)."""
-    out: list[Path] = []
-    seen = set()
-    todo = [path]
-    while todo:
-        current = todo.pop()
-        try:
-            text = current.read_text(encoding="utf-8", errors="replace")
-        except OSError:
-            continue
-        for match in _OBJ_REFS.finditer(text):
-            ref = match.group(1).split()[-1]  # "map_Kd -s 1 1 1 leaf.png" -> leaf.png
-            candidate = (current.parent / ref).resolve()
-            if candidate in seen or not candidate.is_file():
-                continue
-            seen.add(candidate)
-            out.append(candidate)
-            if candidate.suffix.lower() == ".mtl":
-                todo.append(candidate)
-    return out
+def _texture_name(rest: str) -> str:
+    """The file name of a ``map_*`` statement: what follows the options, spaces kept."""
+    words = rest.split()
+    while words and words[0].lower() in _MAP_OPTION_ARITY:
+        words = words[1 + _MAP_OPTION_ARITY[words[0].lower()]:]
+    return " ".join(words)
 
 
-def _gltf_companions(path: Path) -> list[Path]:
+def _obj_refs(path: Path, text: str) -> list[tuple[str, str]]:
+    refs = []
+    for key, rest in _MTL_KEYS.findall(text):
+        key = key.lower()
+        if key == "mtllib":
+            refs.append(("material library", rest.strip()))
+        else:
+            refs.append(("texture", _texture_name(rest)))
+    return refs
+
+
+def _gltf_refs(path: Path, text: str) -> list[tuple[str, str]]:
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        doc = json.loads(text)
+    except ValueError:
+        return []  # the loader reports the broken JSON
+    refs = []
+    for what in ("buffers", "images"):
+        for item in doc.get(what) or [] if isinstance(doc, dict) else []:
+            uri = item.get("uri") if isinstance(item, dict) else None
+            if isinstance(uri, str) and uri and not uri.startswith("data:"):
+                refs.append(("buffer" if what == "buffers" else "texture", unquote(uri)))
+    return refs
+
+
+def _usd_refs(path: Path) -> list[tuple[str, str]]:
+    """Sublayers, references, payloads and asset-valued attributes written in one layer."""
+    from pxr import Sdf  # heavy (usd-core): only for USD inputs
+
+    layer = Sdf.Layer.FindOrOpen(str(path))
+    if layer is None:
         return []
-    out = []
-    for item in (doc.get("buffers") or []) + (doc.get("images") or []):
-        uri = item.get("uri") if isinstance(item, dict) else None
-        if isinstance(uri, str) and not uri.startswith("data:"):
-            candidate = (path.parent / unquote(uri)).resolve()
-            if candidate.is_file():
-                out.append(candidate)
-    return out
+    refs = [("layer", p) for p in layer.GetCompositionAssetDependencies()]
+
+    def visit(spec_path):
+        spec = layer.GetObjectAtPath(spec_path)
+        if not isinstance(spec, Sdf.AttributeSpec):
+            return
+        value = spec.default
+        if spec.typeName == Sdf.ValueTypeNames.AssetArray and value:
+            values = list(value)
+        elif spec.typeName == Sdf.ValueTypeNames.Asset:
+            values = [value]
+        else:
+            return
+        refs.extend(("texture", v.path) for v in values
+                    if isinstance(v, Sdf.AssetPath) and v.path)
+
+    layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    return refs
 
 
 def input_files(path: Path) -> list[Path]:
-    """The input and the files it pulls in (OBJ: MTL + textures; glTF: buffers + images)."""
-    suffix = path.suffix.lower()
-    extra = _obj_companions(path) if suffix == ".obj" else (
-        _gltf_companions(path) if suffix == ".gltf" else [])
-    return [path] + sorted(set(extra) - {path.resolve()})
+    """The input and the files it pulls in (OBJ: MTL + textures; glTF: buffers + images;
+    USD text/crate layers: sublayers, references, payloads, asset attributes), every one
+    inside the input's folder tree. Raises InputError naming a reference that points outside
+    it (that file is not opened) or a companion that cannot be read."""
+    path = Path(path)
+    root = path.parent.resolve()
+    out = [path]
+    seen = {path.resolve()}
+    todo = [path]
+    while todo:
+        current = todo.pop()
+        suffix = current.suffix.lower()
+        if suffix in (".obj", ".mtl", ".gltf"):
+            try:
+                text = current.read_text(encoding="utf-8", errors="replace")
+            except OSError as exc:
+                raise InputError(f"cannot read ({exc.strerror})", current) from None
+            refs = _gltf_refs(current, text) if suffix == ".gltf" else _obj_refs(current, text)
+        elif suffix in (".usd", ".usda", ".usdc"):
+            refs = _usd_refs(current)
+        else:
+            continue
+        for what, ref in refs:
+            if not ref or "://" in ref.replace("file://", ""):
+                continue  # empty, or a URL resolved by some other system: not a local file
+            try:
+                full = safe_path(ref, current.parent, root, current, what=what)
+            except InputError as exc:
+                if "missing" in exc.message:
+                    continue  # a missing file: the loader says so (or does not need it)
+                raise
+            if full in seen:
+                continue
+            seen.add(full)
+            out.append(full)
+            if full.suffix.lower() in (".mtl", ".usd", ".usda", ".usdc"):
+                todo.append(full)
+    return [path] + sorted(out[1:])
 
 
-def content_hash(path: Path, settings: dict, kind: str) -> str:
+def content_hash(path: Path, settings: dict, kind: str,
+                 files: list[Path] | None = None) -> str:
     """sha256 over the input file(s), the canonical settings, the job kind and the version."""
     h = hashlib.sha256()
     h.update(f"plantbake {__version__}\0kind {kind}\0".encode())
     h.update(json.dumps(settings, sort_keys=True, separators=(",", ":")).encode())
-    for f in input_files(path):
+    for f in files if files is not None else input_files(path):
         h.update(b"\0file\0" + f.name.encode() + b"\0")
         try:
             with open(f, "rb") as fh:
@@ -123,6 +194,8 @@ def content_hash(path: Path, settings: dict, kind: str) -> str:
             raise InputError(f"cannot read input ({exc.strerror})", f) from None
     return h.hexdigest()
 
+
+# ---- outputs --------------------------------------------------------------------------------
 
 def output_is_valid(folder: Path) -> bool:
     """A published output: a folder with its sidecar, a parseable manifest.json and, for a
@@ -152,32 +225,51 @@ def new_batch_id() -> str:
     return f"{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(3)}"
 
 
+def _job_mem_mb(files: list[Path], settings: dict, kind: str) -> int:
+    if kind == "bake":
+        return estimate_mem_mb(files)
+    try:  # test kinds: the estimate is a setting (memory-limit tests)
+        return max(0, int(settings.get("mem_mb", 0)))
+    except (TypeError, ValueError):
+        raise SettingsError(f"mem_mb must be a whole number, got {settings['mem_mb']!r}") from None
+
+
 def plan_batch(library: str | Path, outdir: str | Path, settings: dict, kind: str = "bake",
                max_attempts: int = 3, batch_id: str | None = None,
-               ledger=None) -> tuple[str, list[JobRecord]]:
-    """Ledger rows for every plant file in ``library``.
+               ledger=None, notes: list[str] | None = None) -> tuple[str, list[JobRecord]]:
+    """Ledger rows for every plant file in ``library`` (OUTDIR and published outputs inside
+    it are not inputs).
 
     Up to date (nothing recomputed): an output folder made from the same content hash is
     ``done``; an input that failed as bad input with the same hash (``ledger`` verdict) is
-    ``failed`` again with its earlier reason.
+    ``failed`` again with its earlier reason; an input whose references leave its folder is
+    ``failed`` at once. ``notes`` collects one line per input-name clash.
     """
     library = Path(library).resolve()
     outdir = Path(outdir).resolve()
     if max_attempts < 1:
         raise SettingsError(f"max attempts must be >= 1, got {max_attempts}")
-    paths = find_plants(library)
+    paths = find_plants(library, exclude=[outdir])
     if not paths:
         raise InputError("no plant files found (looked for .obj .glb .gltf .ply .usd .usda "
                          ".usdc .usdz)", library)
     canon = canonical_settings(settings, kind)
-    names = output_names(library, paths)
+    names = output_names(library, paths, notes)
     batch_id = batch_id or new_batch_id()
     records = []
     for i, path in enumerate(paths):
         rec = JobRecord(job_id=f"{batch_id}.{i:05d}", batch_id=batch_id, kind=kind,
                         input_path=str(path), outdir=str(outdir), name=names[path],
-                        settings=canon, content_hash=content_hash(path, canon, kind),
-                        max_attempts=max_attempts)
+                        settings=canon, content_hash="0" * 64, max_attempts=max_attempts)
+        records.append(rec)
+        try:
+            files = input_files(path)
+            rec.content_hash = content_hash(path, canon, kind, files)
+        except PlantbakeError as exc:
+            rec.state, rec.error, rec.finished_at = "failed", exc.line(), time.time()
+            rec.content_hash = hashlib.sha256(str(path).encode()).hexdigest()
+            continue
+        rec.mem_mb = _job_mem_mb(files, canon, kind)
         final = outdir / rec.name
         if output_is_current(final, rec.content_hash):
             rec.state, rec.cached, rec.output_path = "done", 1, str(final)
@@ -188,17 +280,20 @@ def plan_batch(library: str | Path, outdir: str | Path, settings: dict, kind: st
                 earlier = ledger.get(verdict[1])
                 rec.state, rec.cached, rec.finished_at = "failed", 1, time.time()
                 rec.error = earlier.error if earlier else "failed earlier (bad input)"
-        records.append(rec)
     return batch_id, records
 
 
 def submit_batch(queue, library, outdir, settings: dict | None = None, kind: str = "bake",
-                 max_attempts: int = 3) -> tuple[str, list[JobRecord]]:
-    """Record a batch in the ledger and send one message per job that needs computing."""
+                 max_attempts: int = 3,
+                 notes: list[str] | None = None) -> tuple[str, list[JobRecord]]:
+    """Record a batch in the ledger: its queued rows are the work workers claim."""
     batch_id, records = plan_batch(library, outdir, settings or {}, kind, max_attempts,
-                                   ledger=queue.ledger)
-    Path(outdir).mkdir(parents=True, exist_ok=True)
+                                   ledger=queue.ledger, notes=notes)
+    try:
+        Path(outdir).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SettingsError(f"cannot create the output folder ({exc.strerror})",
+                            outdir) from None
     queue.ledger.add_batch(batch_id, str(Path(library).resolve()),
                            str(Path(outdir).resolve()), records)
-    queue.dispatch_due()
     return batch_id, records

@@ -8,11 +8,19 @@ import time
 
 import click
 
+from jobs.batch import load_settings, submit_batch
 from jobs.payload import KINDS
-from jobs.redact import Redactor, RedactingFilter
+from jobs.progress import follow_batch, status_lines, status_report, watch_status
+from jobs.queue import open_queue, queue_errors
+from jobs.redact import Redactor, RedactingFilter, redact_url
+from jobs.resources import MEMORY_SHARE, available_mb, default_jobs, parse_memory_gb
+from jobs.worker import LocalWorkers, WorkerConfig, run_workers
 
-QUEUE_HELP = ("queue: redis://[:PASSWORD@]HOST:PORT/DB for many machines, or the embedded "
-              "SQLite queue: an OUTDIR (its .plantbake/queue.sqlite) or sqlite:///FILE")
+__all__ = ["batch_cmd", "worker_cmd", "status_cmd", "status_report"]
+
+QUEUE_HELP = ("queue: redis://[:PASSWORD@]HOST:PORT/DB for many machines (or the password in "
+              "$PLANTBAKE_REDIS_PASSWORD), or the embedded SQLite queue: an OUTDIR (its "
+              ".plantbake/queue.sqlite) or sqlite:///FILE")
 
 
 def _setup_logging(url: str | None, level: str = "INFO") -> Redactor:
@@ -42,6 +50,14 @@ def _parse_sets(pairs: tuple[str, ...]) -> dict:
     return out
 
 
+def _local_memory_mb(memory_gb, records) -> int:
+    """The memory local workers plan with: --memory-gb, else what is free now (never less
+    than the largest job needs: that one then runs alone)."""
+    if memory_gb is not None:
+        return parse_memory_gb(memory_gb)
+    return max(int(available_mb() * MEMORY_SHARE), max((r.mem_mb for r in records), default=0))
+
+
 @click.command("batch")
 @click.argument("library_dir", type=click.Path(exists=True, file_okay=False))
 @click.option("-o", "--outdir", required=True, type=click.Path(file_okay=False),
@@ -57,78 +73,90 @@ def _parse_sets(pairs: tuple[str, ...]) -> dict:
               help="job kind: bake; noop/sleep/fail exist for benchmarks and tests")
 @click.option("--max-attempts", default=3, show_default=True, type=int,
               help="attempts before a job that keeps failing transiently ends failed")
-@click.option("--wait", is_flag=True, help="show progress until the batch has ended")
+@click.option("-j", "--jobs", "n_jobs", type=click.IntRange(1, 256), default=None,
+              help="local worker processes (default: what this machine's cores and memory "
+                   "allow for these plants; with a Redis queue: none unless given)")
+@click.option("--memory-gb", type=float, default=None,
+              help="memory the local workers may use together (default: what is free)")
+@click.option("--no-work", is_flag=True,
+              help="only queue the jobs (farms: workers elsewhere run them)")
+@click.option("--wait", is_flag=True,
+              help="with workers elsewhere: show progress until the batch has ended")
 @click.option("--json", "as_json", is_flag=True, help="print the batch as JSON")
 def batch_cmd(library_dir, outdir, queue_url, settings_file, sets, quality, kind, max_attempts,
-              wait, as_json):
-    """Queue one job per plant file found (recursively) in LIBRARY_DIR; print the batch id.
+              n_jobs, memory_gb, no_work, wait, as_json):
+    """Convert every plant file found (recursively) in LIBRARY_DIR into OUTDIR/<name>/.
 
-    Files already converted with the same input, settings and plantbake version are not
-    queued again. Start workers with `plantbake worker --queue ...` (any number of machines
-    for a Redis queue); `--wait` shows a progress bar and exits 1 if any job failed.
+    On the embedded queue (the default) this runs local workers and exits 0 when every
+    plant converted, 1 when any failed. Files already converted with the same input,
+    settings and plantbake version are not recomputed. `--no-work` only queues; with a
+    Redis queue, workers on any number of machines run `plantbake worker --queue ...`, and
+    `--wait` shows progress until the batch has ended (exit 1 if any job failed).
     """
-    from jobs.batch import load_settings, submit_batch
-    from jobs.queue import open_queue
-
-    redactor = _setup_logging(queue_url)
+    redactor = _setup_logging(queue_url, "WARNING")  # per-plant lines say what happens
     settings = load_settings(settings_file)
     settings.update(_parse_sets(sets))
     if quality:
         settings["quality"] = quality
-    queue = open_queue(queue_url or outdir, create=True)
     try:
-        batch_id, records = submit_batch(queue, library_dir, outdir, settings, kind,
-                                         max_attempts)
-        cached = sum(r.state == "done" for r in records)
-        known_bad = sum(r.state == "failed" for r in records)
-        queued = sum(r.state == "queued" for r in records)
-        worker_target = queue.display_url if queue.engine == "redis" else outdir
-        if as_json:
-            click.echo(json.dumps({"batch_id": batch_id, "queue": queue.display_url,
-                                   "jobs": len(records), "up_to_date": cached,
-                                   "failed_unchanged": known_bad, "queued": queued}))
-        else:
-            click.echo(batch_id)
-        bad_note = f", {known_bad} unchanged bad input(s)" if known_bad else ""
-        click.echo(redactor(f"batch {batch_id}: {len(records)} plant(s), {cached} up to date"
-                            f"{bad_note}, {queued} queued on {queue.display_url}\n"
-                            f"run workers: plantbake worker --queue {worker_target}"),
-                   err=True)
-        if wait:
-            counts = _wait_with_bar(queue, batch_id, len(records))
-            _print_summary(queue, batch_id, redactor)
-            if counts["failed"]:
-                sys.exit(1)
+        memory_mb = parse_memory_gb(memory_gb)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--memory-gb") from None
+    target = queue_url or outdir
+    queue = open_queue(target, create=True)
+    try:
+        with queue_errors(queue.display_url):
+            notes: list[str] = []
+            batch_id, records = submit_batch(queue, library_dir, outdir, settings, kind,
+                                             max_attempts, notes)
+            code = _run_batch(queue, target, batch_id, records, notes, redactor, as_json,
+                              n_jobs, memory_mb, no_work, wait, outdir)
     finally:
         queue.close()
+    if code:
+        sys.exit(code)
 
 
-def _wait_with_bar(queue, batch_id: str, total: int) -> dict:
-    """A progress bar on a terminal; on a pipe or log file, one line per change."""
-    from jobs.queue import wait_for_batch
-
-    if not sys.stderr.isatty():
-        last = [None]
-
-        def line(counts):
-            ended = counts["done"] + counts["failed"]
-            if ended != last[0]:
-                last[0] = ended
-                click.echo(f"batch {batch_id}: {ended}/{total} ended ({counts['done']} done, "
-                           f"{counts['failed']} failed, {counts['running']} running)", err=True)
-
-        return wait_for_batch(queue, batch_id, on_progress=line)
-    with click.progressbar(length=total, label=f"batch {batch_id}", file=sys.stderr,
-                           show_pos=True, show_eta=True) as bar:
-        shown = [0]
-
-        def progress(counts):
-            ended = counts["done"] + counts["failed"]
-            if ended > shown[0]:
-                bar.update(ended - shown[0])
-                shown[0] = ended
-
-        return wait_for_batch(queue, batch_id, on_progress=progress)
+def _run_batch(queue, target, batch_id, records, notes, redactor, as_json, n_jobs, memory_mb,
+               no_work, wait, outdir) -> int:
+    cached = sum(r.state == "done" for r in records)
+    known_bad = sum(r.state == "failed" for r in records)
+    todo = [r for r in records if r.state == "queued"]
+    if as_json:
+        click.echo(json.dumps({"batch_id": batch_id, "queue": queue.display_url,
+                               "jobs": len(records), "up_to_date": cached,
+                               "failed_unchanged": known_bad, "queued": len(todo)}))
+    else:
+        click.echo(batch_id)
+    for note in notes:
+        click.echo(redactor(f"plantbake: note: {note}"), err=True)
+    bad_note = f", {known_bad} failed (bad input)" if known_bad else ""
+    click.echo(redactor(f"batch {batch_id}: {len(records)} plant(s), {cached} up to date"
+                        f"{bad_note}, {len(todo)} queued on {queue.display_url}"), err=True)
+    local = not no_work and (queue.engine == "sqlite" or n_jobs is not None)
+    if not local and not wait:
+        worker_target = queue.display_url if queue.engine == "redis" else outdir
+        click.echo(redactor(f"run workers: plantbake worker --queue {worker_target}"),
+                   err=True)
+        return 0
+    workers = None
+    if local and todo:
+        n, why = default_jobs([r.mem_mb for r in todo], memory_mb)
+        if n_jobs is not None:
+            n, why = n_jobs, f"-j {n_jobs} (given)"
+        budget = memory_mb if memory_mb is not None else _local_memory_mb(None, todo)
+        click.echo(f"converting with {n} local worker(s): {why}", err=True)
+        workers = LocalWorkers(target, n, WorkerConfig(exit_when_idle=True,
+                                                       memory_mb=budget)).start()
+    try:
+        counts = follow_batch(queue, batch_id, len(records), redactor,
+                              keep_going=(workers.poll if workers else lambda: True))
+    finally:
+        if workers is not None:
+            workers.stop()
+            workers.join()
+    _print_summary(queue, batch_id, redactor)
+    return 1 if counts["failed"] or counts["queued"] or counts["running"] else 0
 
 
 def _print_summary(queue, batch_id, redactor):
@@ -160,59 +188,32 @@ def _print_summary(queue, batch_id, redactor):
               help="run jobs inside the worker process instead of a forked child per job")
 @click.option("--jobs-per-child", default=25, show_default=True, type=click.IntRange(1),
               help="jobs one forked job process runs before it is replaced (1: fresh per job)")
+@click.option("--memory-gb", type=float, default=None,
+              help="memory this machine's worker processes may use together; a job is "
+                   "claimed only when its estimate fits (a 500k-triangle plant needs ~2 GB)")
 @click.option("--log-level", default="INFO", show_default=True,
               type=click.Choice(["DEBUG", "INFO", "WARNING", "ERROR"], case_sensitive=False))
 def worker_cmd(queue_url, concurrency, exit_when_idle, max_jobs, lease_s, heartbeat_s,
-               retry_base_s, job_timeout_s, in_process, jobs_per_child, log_level):
+               retry_base_s, job_timeout_s, in_process, jobs_per_child, memory_gb, log_level):
     """Run jobs from a queue: each job is claimed under a lease, renewed by heartbeats, and
     its output published atomically; a killed worker's job runs again once its lease expires."""
-    from jobs.worker import WorkerConfig, run_workers
-
     _setup_logging(queue_url, log_level)
+    try:
+        memory_mb = parse_memory_gb(memory_gb)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--memory-gb") from None
     try:
         config = WorkerConfig(lease_s=lease_s, heartbeat_s=heartbeat_s,
                               retry_base_s=retry_base_s, exit_when_idle=exit_when_idle,
                               max_jobs=max_jobs, in_process=in_process,
-                              job_timeout_s=job_timeout_s, jobs_per_child=jobs_per_child)
+                              job_timeout_s=job_timeout_s, jobs_per_child=jobs_per_child,
+                              memory_mb=memory_mb)
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--lease/--heartbeat") from None
-    code = run_workers(queue_url, concurrency, config)
+    with queue_errors(redact_url(queue_url)):
+        code = run_workers(queue_url, concurrency, config)
     if code:
         sys.exit(code)
-
-
-def status_report(queue, batch_id: str | None = None, all_batches: bool = False) -> dict:
-    """Plain-JSON status: per batch the counts and every job's state, error and output."""
-    redactor = Redactor.for_url(queue.url)
-    batches = queue.ledger.batches()
-    if batch_id is not None:
-        chosen = [b for b in batches if b["batch_id"] == batch_id]
-        if not chosen:
-            from pipeline.errors import SettingsError
-
-            raise SettingsError(f"no batch {batch_id!r} on {queue.display_url}")
-    else:
-        chosen = batches if all_batches else batches[-1:]
-    now = time.time()
-    out = {"queue": queue.display_url, "engine": queue.engine,
-           "broker_pending": queue.pending_count(), "batches": []}
-    for b in chosen:
-        jobs = []
-        for rec in queue.ledger.jobs(b["batch_id"]):
-            job = {"job_id": rec.job_id, "name": rec.name, "input": rec.input_path,
-                   "state": rec.state, "attempts": rec.attempts,
-                   "max_attempts": rec.max_attempts, "error": redactor(rec.error),
-                   "output": rec.output_path, "cached": bool(rec.cached)}
-            if rec.state == "running":
-                job["worker"] = rec.lease_owner
-                job["lease_left_s"] = round(rec.lease_expires - now, 1)
-            if rec.state == "queued" and rec.not_before > now:
-                job["retry_in_s"] = round(rec.not_before - now, 1)
-            jobs.append(job)
-        counts = {s: sum(j["state"] == s for j in jobs) for s in
-                  ("queued", "running", "done", "failed")}
-        out["batches"].append({**b, "counts": counts, "jobs": jobs})
-    return out
 
 
 @click.command("status")
@@ -220,37 +221,28 @@ def status_report(queue, batch_id: str | None = None, all_batches: bool = False)
 @click.option("--batch", "batch_id", default=None, help="batch id (default: the latest batch)")
 @click.option("--all", "all_batches", is_flag=True, help="every batch on the queue")
 @click.option("--json", "as_json", is_flag=True, help="machine-readable output")
-def status_cmd(queue_url, batch_id, all_batches, as_json):
-    """Show queued / running / done / failed jobs, each failure's reason and each output."""
-    from jobs.queue import open_queue
-
+@click.option("--watch", "--wait", "watch", is_flag=True,
+              help="live view: redraw until the batch has ended (exit 1 if a job failed)")
+@click.option("--interval", default=1.0, show_default=True, type=click.FloatRange(0.05),
+              help="seconds between redraws with --watch")
+def status_cmd(queue_url, batch_id, all_batches, as_json, watch, interval):
+    """Show queued / running / done / failed jobs, each failure's reason and each output, and
+    what every worker runs (progress, ETA)."""
     redactor = _setup_logging(queue_url)
     queue = open_queue(queue_url)
     try:
-        report = status_report(queue, batch_id, all_batches)
+        with queue_errors(queue.display_url):
+            if watch:
+                report = watch_status(queue, batch_id, all_batches, as_json, interval,
+                                      redactor)
+                if any(b["counts"]["failed"] for b in report["batches"]):
+                    sys.exit(1)
+                return
+            report = status_report(queue, batch_id, all_batches)
     finally:
         queue.close()
     if as_json:
         click.echo(redactor(json.dumps(report, indent=1)))
         return
-    click.echo(f"queue {report['queue']} ({report['engine']}), "
-               f"{report['broker_pending']} message(s) waiting")
-    if not report["batches"]:
-        click.echo("no batches")
-    for b in report["batches"]:
-        c = b["counts"]
-        click.echo(f"batch {b['batch_id']}  {b['total']} jobs: {c['queued']} queued, "
-                   f"{c['running']} running, {c['done']} done, {c['failed']} failed")
-        for j in b["jobs"]:
-            if j["state"] == "done":
-                note = " (up to date)" if j["cached"] else ""
-                line = f"  done     {j['name']} -> {j['output']}{note}"
-            elif j["state"] == "failed":
-                line = f"  FAILED   {j['name']}: {j['error']}"
-            elif j["state"] == "running":
-                line = (f"  running  {j['name']} on {j['worker']} (attempt {j['attempts']}, "
-                        f"lease {j['lease_left_s']:+.0f} s)")
-            else:
-                retry = f", retry in {j['retry_in_s']:.0f} s" if "retry_in_s" in j else ""
-                line = f"  queued   {j['name']} (attempts {j['attempts']}{retry})"
-            click.echo(redactor(line))
+    for line in status_lines(report):
+        click.echo(redactor(line))

@@ -1,96 +1,36 @@
-"""One queue, two engines: huey as the transport, the ledger as the source of truth.
+"""Opening a queue: the ledger is the queue (see ``jobs.ledger``), on one of two engines.
 
-    open_queue("OUTDIR")                          embedded: SqliteHuey + SqliteLedger in
-    open_queue("sqlite:///OUTDIR/.plantbake/queue.sqlite")   one SQLite file, no server
-    open_queue("redis://[:PASSWORD@]HOST:PORT/DB")  RedisHuey + RedisLedger, many machines
+    open_queue("OUTDIR")                          embedded: the SQLite file
+    open_queue("sqlite:///OUTDIR/.plantbake/queue.sqlite")   OUTDIR/.plantbake/queue.sqlite
+    open_queue("redis://[:PASSWORD@]HOST:PORT/DB")  Redis, for workers on many machines
 
-Both engines go through the same ``JobQueue`` code. huey pickles messages by default and loses
-a task whose worker is SIGKILLed, so here huey only moves JSON messages ``{"huey": {...},
-"payload": {...}}`` (``JsonMessageSerializer``: no pickle anywhere, validated both ways), and a
-lost or duplicated message changes nothing: the ledger hands each dispatch token to one worker,
-and ``maintain`` re-sends what the broker lost and re-queues jobs whose lease expired.
+A Redis password can stay out of argv: ``PLANTBAKE_REDIS_PASSWORD`` is used when the URL has
+none. It is never printed: every message and log line goes through ``jobs.redact``.
 """
 from __future__ import annotations
 
-import json
-import logging
+import contextlib
 import os
+import sqlite3
 import time
 from pathlib import Path
-from urllib.parse import urlsplit
+from urllib.parse import parse_qsl, urlsplit
 
-from huey import RedisHuey, SqliteHuey
-from huey.registry import Message
-from huey.serializer import Serializer
+import redis
 
-from jobs.ledger import JobRecord, Ledger, RedisLedger, SqliteLedger
-from jobs.payload import PayloadError, validate_payload
-from jobs.redact import redact_url
+from jobs.ledger import NO_LIMIT_MB, JobRecord, Ledger, QueueError
+from jobs.ledger_redis import RedisLedger
+from jobs.ledger_sqlite import SqliteLedger
+from jobs.redact import PASSWORD_ENV, redact_url
 from pipeline.errors import SettingsError
-
-log = logging.getLogger("plantbake.jobs")
 
 QUEUE_DIRNAME = ".plantbake"
 QUEUE_FILENAME = "queue.sqlite"
-TASK_NAME = "plantbake.job"
-HUEY_NAME = "plantbake"
+REDIS_SCHEMES = ("redis://", "rediss://", "unix://")
 
 
-class JsonMessageSerializer(Serializer):
-    """huey serializer that writes and reads JSON job messages only.
-
-    A huey ``Message`` is flattened to ``{"huey": {"id", "name", "priority"}, "payload": {...}}``;
-    anything else (retries, callbacks, ETAs, results, arbitrary args) is refused on the way in,
-    and on the way out the bytes are parsed as JSON and validated, so a pickle placed in the
-    broker by anyone is rejected without being loaded.
-    """
-
-    def __init__(self):
-        super().__init__(compression=False)
-
-    def _serialize(self, data) -> bytes:
-        if not isinstance(data, Message):
-            raise TypeError(f"only job messages go through the broker, not {type(data)!r}")
-        if data.name != TASK_NAME or data.args or set(data.kwargs or {}) != {"payload"}:
-            raise PayloadError(f"refusing to send a non-job message ({data.name})")
-        if any(getattr(data, f) not in (None, 0) for f in
-               ("eta", "retries", "retry_delay", "on_complete", "on_error", "expires",
-                "timeout", "chord_config", "retry_backoff")):
-            raise PayloadError("refusing to send a message with huey scheduling options")
-        body = {"huey": {"id": str(data.id), "name": data.name,
-                         "priority": data.priority or 0},
-                "payload": validate_payload(data.kwargs["payload"])}
-        return json.dumps(body, sort_keys=True, allow_nan=False).encode("utf-8")
-
-    def _deserialize(self, data) -> Message:
-        raw = bytes(data)
-        try:
-            body = json.loads(raw.decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError):
-            raise PayloadError(f"broker message is not JSON (starts {raw[:8]!r}); "
-                               "rejected, not executed") from None
-        if not isinstance(body, dict) or set(body) != {"huey", "payload"}:
-            raise PayloadError("broker message has the wrong shape; rejected")
-        head = body["huey"]
-        if (not isinstance(head, dict) or head.get("name") != TASK_NAME
-                or not isinstance(head.get("id"), str)
-                or not isinstance(head.get("priority", 0), (int, float))):
-            raise PayloadError("broker message header is invalid; rejected")
-        payload = validate_payload(body["payload"])
-        return Message(head["id"], TASK_NAME, None, 0, 0, head.get("priority") or None, (),
-                       {"payload": payload})
-
-
-def _register_task(huey):
-    """huey needs a registered task to build messages; it is never executed by huey."""
-
-    def plantbake_job(payload):  # pragma: no cover - workers use jobs.worker, not huey.execute
-        raise RuntimeError("plantbake jobs are run by jobs.worker, not by huey's consumer")
-
-    # registry key is "<module>.<name>": make it exactly TASK_NAME
-    module, _, name = TASK_NAME.rpartition(".")
-    plantbake_job.__module__ = module
-    return huey.task(name=name)(plantbake_job)
+def is_remote(target: str | os.PathLike | None) -> bool:
+    return target is not None and os.fspath(target).startswith(REDIS_SCHEMES)
 
 
 def sqlite_path_for(target: str | os.PathLike) -> Path:
@@ -106,56 +46,26 @@ def sqlite_path_for(target: str | os.PathLike) -> Path:
 
 
 class JobQueue:
-    """A broker (huey storage) plus a ledger, for either engine."""
+    """A ledger plus how it was reached (``url``, ``engine``, a printable ``display_url``)."""
 
-    def __init__(self, huey, ledger: Ledger, url: str, engine: str):
-        self.huey = huey
-        self.task = _register_task(huey)
+    def __init__(self, ledger: Ledger, url: str, engine: str):
         self.ledger = ledger
         self.url = url
         self.engine = engine
         self.display_url = redact_url(url)
 
-    # ---- sending ------------------------------------------------------------------------
-    def send(self, rec: JobRecord) -> None:
-        """Put the message for ``rec``'s current token on the broker (JSON, validated)."""
-        self.huey.enqueue(self.task.s(payload=rec.payload()))
+    def claim(self, owner: str, lease_s: float,
+              max_mem_mb: float = NO_LIMIT_MB) -> JobRecord | None:
+        """The next due job that fits ``max_mem_mb``, now running for ``owner``; or None."""
+        return self.ledger.claim_next(owner, lease_s, max_mem_mb)
 
-    def dispatch_due(self) -> int:
-        """Send messages for every queued job that has none for its current token."""
-        n = 0
-        for rec in self.ledger.due_for_dispatch():
-            if self.ledger.mark_sent(rec):
-                self.send(rec)
-                n += 1
-        return n
-
-    def maintain(self, lost_after_s: float = 5.0) -> dict:
-        """Reap expired leases, recover messages the broker lost, dispatch what is due."""
-        reaped = self.ledger.reap()
-        for job_id, what in reaped:
-            log.warning("job %s: lease expired, %s", job_id, what)
-        recovered = 0
-        if self.pending_count() == 0:
-            recovered = self.ledger.unmark_lost(lost_after_s)
-        sent = self.dispatch_due()
-        return {"reaped": len(reaped), "recovered": recovered, "sent": sent}
-
-    # ---- receiving ----------------------------------------------------------------------
-    def receive(self) -> dict | None:
-        """Take one message off the broker; its validated payload, or None when empty.
-
-        Raises PayloadError for a message that is not a valid JSON job (it is consumed and
-        dropped, never executed).
-        """
-        data = self.huey.storage.dequeue()
-        if data is None:
-            return None
-        message = self.huey.serializer.deserialize(data)
-        return message.kwargs["payload"]
+    def maintain(self) -> dict:
+        """Re-queue (or fail, after max attempts) jobs whose lease expired."""
+        return {"reaped": len(self.ledger.reap())}
 
     def pending_count(self) -> int:
-        return int(self.huey.storage.queue_size())
+        """Queued jobs claimable now."""
+        return self.ledger.due_count()
 
     def __enter__(self) -> "JobQueue":
         return self
@@ -165,55 +75,80 @@ class JobQueue:
 
     def close(self) -> None:
         self.ledger.close()
-        try:
-            self.huey.storage.close()
-        except Exception:  # noqa: BLE001 - best effort on shutdown
-            pass
+
+
+@contextlib.contextmanager
+def queue_errors(display_url: str = "queue"):
+    """Turn storage errors into one-line ``QueueError``s (transient: worth waiting out)."""
+    try:
+        yield
+    except redis.RedisError as exc:
+        raise QueueError(f"queue {display_url} unavailable: {type(exc).__name__}",
+                         transient=True) from None
+    except sqlite3.Error as exc:
+        raise QueueError(f"queue {display_url}: database error ({exc})") from None
+
+
+def _open_redis(text: str) -> JobQueue:
+    try:
+        parts = urlsplit(text)
+        parts.port  # noqa: B018 - raises ValueError on a malformed port
+        query = dict(parse_qsl(parts.query))
+    except ValueError as exc:
+        raise SettingsError(f"malformed queue URL {redact_url(text)!r}: "
+                            f"{str(exc).split(':')[0]}") from None
+    extra = {}
+    if not parts.password and "password" not in query and os.environ.get(PASSWORD_ENV):
+        extra["password"] = os.environ[PASSWORD_ENV]
+    try:
+        pool = redis.ConnectionPool.from_url(text, socket_connect_timeout=5,
+                                             health_check_interval=30, **extra)
+    except (ValueError, TypeError) as exc:
+        raise SettingsError(f"malformed queue URL {redact_url(text)!r}: "
+                            f"{type(exc).__name__}") from None
+    client = redis.Redis(connection_pool=pool)
+    try:
+        client.ping()
+    except redis.RedisError as exc:
+        raise QueueError(f"cannot reach queue {redact_url(text)}: {type(exc).__name__}",
+                         transient=True) from None
+    return JobQueue(RedisLedger(client, url=text), text, "redis")
 
 
 def open_queue(target: str | os.PathLike, create: bool = False) -> JobQueue:
     """Open the queue named by ``target`` (see module doc). ``create`` makes the SQLite file."""
     text = os.fspath(target)
-    if text.startswith(("redis://", "rediss://", "unix://")):
-        import redis
-
-        try:
-            parts = urlsplit(text)
-            parts.port  # noqa: B018 - raises ValueError on a malformed port
-        except ValueError as exc:
-            raise SettingsError(f"malformed queue URL {redact_url(text)!r}: {exc}") from None
-        pool = redis.ConnectionPool.from_url(text, socket_connect_timeout=5,
-                                             health_check_interval=30)
-        huey = RedisHuey(HUEY_NAME, connection_pool=pool, results=False,
-                         serializer=JsonMessageSerializer(), blocking=False)
-        client = redis.Redis(connection_pool=pool)
-        try:
-            client.ping()
-        except redis.RedisError as exc:
-            raise SettingsError(f"cannot reach queue {redact_url(text)}: "
-                                f"{type(exc).__name__}", transient=True) from None
-        return JobQueue(huey, RedisLedger(client), text, "redis")
+    if is_remote(text):
+        return _open_redis(text)
     path = sqlite_path_for(text)
     if not path.exists():
         if not create:
             raise SettingsError(f"no queue at {path} (run `plantbake batch` first, or pass "
                                 "--queue redis://HOST:PORT/DB)", path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-    # fsync=False: the broker may lose a message on power loss; the ledger resends it
-    huey = SqliteHuey(HUEY_NAME, filename=str(path), results=False,
-                      serializer=JsonMessageSerializer(), timeout=30, fsync=False)
-    return JobQueue(huey, SqliteLedger(str(path)), f"sqlite://{path.resolve()}", "sqlite")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise SettingsError(f"cannot create the queue folder ({exc.strerror})",
+                                path.parent) from None
+    elif not path.is_file():
+        raise QueueError("queue path exists and is not a file", path)
+    ledger = SqliteLedger(str(path))
+    return JobQueue(ledger, f"sqlite://{path.resolve()}", "sqlite")
 
 
 def wait_for_batch(queue: JobQueue, batch_id: str, poll_s: float = 0.5,
-                   timeout_s: float | None = None, on_progress=None) -> dict[str, int]:
-    """Block until every job of the batch is done or failed; returns the final counts."""
+                   timeout_s: float | None = None, on_progress=None,
+                   keep_going=lambda: True) -> dict[str, int]:
+    """Block until every job of the batch is done or failed (or ``keep_going()`` turns
+    false); returns the last counts."""
     start = time.monotonic()
     while True:
         counts = queue.ledger.counts(batch_id)
         if on_progress is not None:
             on_progress(counts)
         if counts["queued"] == 0 and counts["running"] == 0:
+            return counts
+        if not keep_going():
             return counts
         if timeout_s is not None and time.monotonic() - start > timeout_s:
             raise TimeoutError(f"batch {batch_id} not finished after {timeout_s} s: {counts}")

@@ -1,47 +1,58 @@
 """Keep queue credentials out of logs and status output.
 
-``redact_url`` hides the password of a URL (``redis://:***@host:6379/0``); ``Redactor`` scrubs
-known secrets from any text, and ``RedactingFilter`` applies it to every log record.
+``redact_url`` hides the password of a URL, in the user part (``redis://:***@host:6379/0``)
+and in query parameters (``?password=***``); ``Redactor`` scrubs known secrets (those and the
+``PLANTBAKE_REDIS_PASSWORD`` environment variable) from any text, and ``RedactingFilter``
+applies it to every log record.
 """
 from __future__ import annotations
 
 import logging
-from urllib.parse import unquote, urlsplit, urlunsplit
+import os
+import re
+from urllib.parse import parse_qsl, unquote, urlsplit
 
 MASK = "***"
+#: environment variable holding the Redis password (keeps it out of argv and shell history)
+PASSWORD_ENV = "PLANTBAKE_REDIS_PASSWORD"
+#: query parameters that carry a secret
+SECRET_PARAMS = ("password", "passwd", "pass", "pw")
+_USERINFO = re.compile(r"^([a-z][a-z0-9+.-]*://)([^@/?#]*)@", re.IGNORECASE)
+_PARAM = re.compile(r"([?&;](?:%s)=)([^&;#]*)" % "|".join(SECRET_PARAMS), re.IGNORECASE)
+
+
+def _with_decoded(values: list[str]) -> list[str]:
+    out = []
+    for v in values:
+        if v:
+            out.append(v)
+            if unquote(v) != v:
+                out.append(unquote(v))
+    return out
 
 
 def url_secrets(url: str) -> list[str]:
-    """The secret parts of a URL: its password, raw and percent-decoded."""
+    """The secret parts of a URL: its password (user part and query), raw and decoded."""
+    found = []
+    m = _USERINFO.match(url)
+    if m and ":" in m.group(2):
+        found.append(m.group(2).split(":", 1)[1])
+    found += [v for _, v in _PARAM.findall(url)]
     try:
-        parts = urlsplit(url)
+        found += [v for k, v in parse_qsl(urlsplit(url).query) if k.lower() in SECRET_PARAMS]
     except ValueError:
-        return []
-    secrets = []
-    if parts.password:
-        secrets.append(parts.password)
-        decoded = unquote(parts.password)
-        if decoded != parts.password:
-            secrets.append(decoded)
-    return secrets
+        pass
+    return _with_decoded(found)
 
 
 def redact_url(url: str) -> str:
-    """``url`` with its password replaced by ``***`` (username and the rest kept)."""
-    try:
-        parts = urlsplit(url)
-    except ValueError:
-        return MASK
-    if parts.password is None:
-        return url
-    user = parts.username or ""
-    host = parts.hostname or ""
-    if ":" in host:  # IPv6 literal
-        host = f"[{host}]"
-    netloc = f"{user}:{MASK}@{host}"
-    if parts.port is not None:
-        netloc += f":{parts.port}"
-    return urlunsplit((parts.scheme, netloc, parts.path, parts.query, parts.fragment))
+    """``url`` with its password replaced by ``***`` (username and the rest kept); works on
+    malformed URLs too (a bad port), never raises."""
+    m = _USERINFO.match(url)
+    if m and ":" in m.group(2):
+        user = m.group(2).split(":", 1)[0]
+        url = f"{m.group(1)}{user}:{MASK}@{url[m.end():]}"
+    return _PARAM.sub(lambda p: p.group(1) + MASK, url)
 
 
 class Redactor:
@@ -53,7 +64,9 @@ class Redactor:
 
     @classmethod
     def for_url(cls, url: str | None) -> "Redactor":
-        return cls(url_secrets(url) if url else ())
+        """Secrets of ``url`` plus the password from ``PLANTBAKE_REDIS_PASSWORD``."""
+        secrets = url_secrets(url) if url else []
+        return cls(secrets + _with_decoded([os.environ.get(PASSWORD_ENV, "")]))
 
     def __call__(self, text: str) -> str:
         for secret in self.secrets:
@@ -78,14 +91,3 @@ class RedactingFilter(logging.Filter):
             record.msg = self.redactor(message)
             record.args = None
         return True
-
-
-def install_log_redaction(url: str | None, logger: logging.Logger | None = None) -> Redactor:
-    """Attach a RedactingFilter for ``url``'s password to every handler of ``logger`` (root)."""
-    redactor = Redactor.for_url(url)
-    logger = logger or logging.getLogger()
-    filt = RedactingFilter(redactor)
-    for handler in logger.handlers:
-        handler.addFilter(filt)
-    logger.addFilter(filt)
-    return redactor

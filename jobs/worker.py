@@ -1,38 +1,47 @@
-"""Worker processes: take job messages, claim them in the ledger, run them, publish atomically.
+"""Worker slots: claim a job from the ledger, run it in a job process, publish atomically.
 
-One worker *slot* loops: maintain the queue (reap expired leases, resend lost messages), take a
-message, ``claim`` it (one winner per dispatch token), run the job in a forked child process
-while the slot renews the lease every ``heartbeat_s``, then publish the child's staged folder
-with a rename and mark the job done. A child that dies (segfault, OOM kill) costs one attempt;
-a slot that dies (SIGKILL) stops renewing, and another slot re-queues the job once the lease
-expires. Bad input (``PlantbakeError`` with ``transient=False``) fails at once; anything else is
-retried with exponential backoff until ``max_attempts``, then the job ends ``failed`` - so a
-poison job never blocks the others.
+One worker *slot* loops: reap expired leases, ``claim`` the next due job that fits the memory
+this host has free (one atomic statement on the ledger: nobody else can take it), run it in a
+forked job process while renewing the lease (and recording progress) every ``heartbeat_s``,
+then publish the staged folder with ``pipeline.publish.publish_dir`` and mark the job done.
+
+Processes die together: a job process asks the kernel (``PR_SET_PDEATHSIG``) to SIGKILL it
+when its slot dies, and a slot does the same for its supervisor, so a SIGKILLed worker never
+leaves a bake running that would overlap the job's retry. A job process that dies (segfault,
+OOM kill) costs one attempt; a slot that dies stops renewing, and any worker re-queues the job
+once the lease expires. Bad input (``PlantbakeError`` with ``transient=False``) fails at once;
+anything else is retried with exponential backoff until ``max_attempts``, then the job ends
+``failed`` - so a poison job never blocks the others. Each slot registers itself in the
+ledger (``put_worker``): ``status`` shows what every worker runs.
 """
 from __future__ import annotations
 
-import json
+import importlib
 import logging
+import multiprocessing
 import os
-import select
 import shutil
 import signal
 import socket
-import threading
 import time
-import traceback
-import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from jobs.batch import SIDECAR, output_is_current, output_is_valid
-from jobs.ledger import JobRecord
-from jobs.payload import PayloadError
+from jobs.batch import output_is_current, output_is_valid
+from jobs.jobprocess import RELEASED, JobProcess, die_with_parent, run_in_process
+from jobs.kinds import Outcome
+from jobs.ledger import NO_LIMIT_MB, JobRecord, QueueError
+from jobs.payload import PayloadError, validate_payload
 from jobs.queue import QUEUE_DIRNAME, JobQueue, open_queue
-from pipeline import __version__
-from pipeline.errors import PlantbakeError
+from pipeline.publish import publish_dir
 
 log = logging.getLogger("plantbake.jobs.worker")
+
+#: modules a bake imports: loaded once in the slot so every forked job process starts warm
+BAKE_MODULES = ("pipeline.job", "pipeline.load", "pipeline.cleanup", "pipeline.plan",
+                "pipeline.transfer", "pipeline.cluster", "pipeline.bake", "pipeline.export")
+#: times a supervisor replaces a slot that was killed before it gives up
+MAX_RESPAWNS = 10
 
 
 @dataclass
@@ -41,12 +50,13 @@ class WorkerConfig:
     heartbeat_s: float = 10.0      # lease renewal period (keep well below lease_s)
     retry_base_s: float = 2.0      # transient failure n waits retry_base_s * 2**(n-1)
     retry_max_s: float = 300.0
-    idle_poll_s: float = 0.25      # longest sleep between broker polls when idle
-    exit_when_idle: bool = False   # leave when no job anywhere is queued or running
+    idle_poll_s: float = 0.25      # longest sleep between claims when idle
+    exit_when_idle: bool = False   # leave when nothing this host could run is queued/running
     max_jobs: int | None = None    # leave after this many claimed jobs
     in_process: bool = False       # run jobs in the slot itself (heartbeat thread), no fork
     jobs_per_child: int = 25       # jobs one forked job process runs before a fresh one
     job_timeout_s: float | None = None
+    memory_mb: int | None = None   # this host's memory for jobs (all slots together)
 
     def __post_init__(self):
         if not (0 < self.heartbeat_s < self.lease_s):
@@ -61,138 +71,46 @@ class WorkerStats:
     failed: int = 0
     retried: int = 0
     rejected: int = 0
-    stale: int = 0
     lost_lease: int = 0
     job_seconds: list = field(default_factory=list)
 
 
-class _Outcome:
-    def __init__(self, ok: bool, staged: str = "", result: dict | None = None,
-                 reason: str = "", transient: bool = True):
-        self.ok, self.staged, self.result = ok, staged, result or {}
-        self.reason, self.transient = reason, transient
+class MemoryBudget:
+    """Memory shared by the slots of one host: each slot books its job's estimate in its own
+    cell (so a killed slot's booking is simply cleared by the supervisor)."""
 
+    def __init__(self, total_mb: int | None, slots: int = 1):
+        self.total_mb = total_mb
+        self.cells = multiprocessing.get_context("fork").Array("q", max(1, slots))
+        self.index = 0
 
-# ---- job kinds (registered names only; never a callable from the broker) ----------------
+    @property
+    def limit(self) -> float:
+        return NO_LIMIT_MB if self.total_mb is None else self.total_mb
 
-def _write_manifest(folder: Path, data: dict) -> None:
-    (folder / "manifest.json").write_text(json.dumps(data, indent=1, sort_keys=True))
-
-
-def _kind_noop(rec: JobRecord, stage: Path) -> tuple[Path, dict]:
-    folder = stage / rec.name
-    folder.mkdir()
-    _write_manifest(folder, {"name": rec.name, "kind": "noop"})
-    return folder, {}
-
-
-def _kind_sleep(rec: JobRecord, stage: Path) -> tuple[Path, dict]:
-    """Write an output slowly (part file first, manifest last): a stand-in for a long bake."""
-    seconds = float(rec.settings.get("seconds", 1.0))
-    folder = stage / rec.name
-    folder.mkdir()
-    (folder / "part.bin").write_bytes(os.urandom(1024))
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        time.sleep(min(0.05, max(0.0, end - time.monotonic())))
-    _write_manifest(folder, {"name": rec.name, "kind": "sleep", "seconds": seconds})
-    return folder, {"seconds": seconds}
-
-
-def _kind_fail(rec: JobRecord, stage: Path) -> tuple[Path, dict]:
-    """Test kind: fail in a chosen way for the first ``fail_attempts`` attempts, then succeed."""
-    s = rec.settings
-    if rec.attempts <= int(s.get("fail_attempts", 1 << 30)):
-        mode = s.get("mode", "input")
-        if mode == "crash":
-            os.kill(os.getpid(), signal.SIGSEGV)
-            time.sleep(5)
-        if mode == "transient":
-            raise PlantbakeError(s.get("message", "simulated transient error"),
-                                 rec.input_path, transient=True)
-        if mode == "bug":
-            raise RuntimeError(s.get("message", "simulated bug"))
-        raise PlantbakeError(s.get("message", "simulated bad input"), rec.input_path)
-    return _kind_noop(rec, stage)
-
-
-def _result_to_dict(result) -> dict:
-    import dataclasses
-
-    if hasattr(result, "to_dict"):
-        data = result.to_dict()
-    elif dataclasses.is_dataclass(result):
-        data = dataclasses.asdict(result)
-    elif isinstance(result, dict):
-        data = dict(result)
-    else:
-        data = {"repr": repr(result)}
-    return json.loads(json.dumps(data, default=str))
-
-
-def _kind_bake(rec: JobRecord, stage: Path) -> tuple[Path, dict]:
-    from pipeline.job import bake_asset
-
-    # the asset (root prim, file stem) is named like its output folder: unique per input
-    result = bake_asset(rec.input_path, stage, {**rec.settings, "name": rec.name})
-    published = [p for p in stage.iterdir() if p.is_dir() and not p.name.startswith(".")]
-    if len(published) != 1:
-        raise RuntimeError(f"bake_asset published {len(published)} folders, expected one")
-    return published[0], _result_to_dict(result)
-
-
-KIND_FUNCTIONS = {"bake": _kind_bake, "noop": _kind_noop, "sleep": _kind_sleep,
-                  "fail": _kind_fail}
-
-
-def run_kind(rec: JobRecord, stage: Path) -> _Outcome:
-    """Run ``rec`` into ``stage``; bad input -> non-transient failure, else transient."""
-    try:
-        folder, result = KIND_FUNCTIONS[rec.kind](rec, stage)
-        (folder / SIDECAR).write_text(json.dumps(
-            {"hash": rec.content_hash, "job_id": rec.job_id, "input": rec.input_path,
-             "kind": rec.kind, "plantbake": __version__, "finished_at": time.time(),
-             "pid": os.getpid()},
-            indent=1, sort_keys=True))
-        return _Outcome(True, str(folder), result)
-    except PlantbakeError as exc:
-        return _Outcome(False, reason=exc.line(), transient=bool(exc.transient))
-    except MemoryError:
-        return _Outcome(False, reason="out of memory", transient=True)
-    except Exception as exc:  # noqa: BLE001 - a bug or an environment failure: retry, report
-        tb = traceback.extract_tb(exc.__traceback__)
-        where = f" at {Path(tb[-1].filename).name}:{tb[-1].lineno}" if tb else ""
-        return _Outcome(False, reason=f"{type(exc).__name__}: {exc}{where}", transient=True)
-
-
-# ---- publishing -------------------------------------------------------------------------
-
-def publish(staged: Path, final: Path) -> None:
-    """Move a finished folder into place with renames; the final path is never partial."""
-    trash_root = final.parent / QUEUE_DIRNAME / "trash"
-    for _ in range(5):
+    def claim(self, take):
+        """``take(max_mb)`` under the host's lock with what is free; books the job taken."""
+        if self.total_mb is None:
+            return take(NO_LIMIT_MB)
+        lock = self.cells.get_lock()
+        locked = lock.acquire(timeout=10)  # a slot killed holding it must not block the rest
         try:
-            os.rename(staged, final)
-            return
-        except OSError:
-            if not final.exists():
-                raise
-        # an older output is in the way: move it aside (atomic), then put the new one in
-        trash_root.mkdir(parents=True, exist_ok=True)
-        trash = trash_root / f"{final.name}-{uuid.uuid4().hex[:8]}"
-        try:
-            os.rename(final, trash)
-        except FileNotFoundError:
-            continue
-        try:
-            os.rename(staged, final)
-            return
+            free = self.total_mb - sum(self.cells[:])
+            rec = take(free) if free > 0 else None
+            if rec is not None:
+                self.cells[self.index] = rec.mem_mb
+            return rec
         finally:
-            shutil.rmtree(trash, ignore_errors=True)
-    raise OSError(f"could not publish {final}: keeps being replaced")
+            if locked:
+                lock.release()
+
+    def release(self) -> None:
+        self.cells[self.index] = 0
 
 
-def _stage_dir(rec: JobRecord) -> Path:
+def stage_dir(rec: JobRecord) -> Path:
+    """A fresh stage folder for this attempt under OUTDIR/.plantbake/stage (same filesystem
+    as the outputs, so publishing is a rename); older attempts' leftovers are removed."""
     root = Path(rec.outdir) / QUEUE_DIRNAME / "stage"
     root.mkdir(parents=True, exist_ok=True)
     for old in root.glob(f"{rec.job_id}-t*"):  # leftovers of earlier (killed) attempts
@@ -202,222 +120,81 @@ def _stage_dir(rec: JobRecord) -> Path:
     return stage
 
 
-# ---- running one job --------------------------------------------------------------------
-
-_RELEASED = _Outcome(False, reason="released: worker shutting down")
-
-
-class JobProcess:
-    """A forked child that runs jobs one at a time, sent as JSON lines over a pipe.
-
-    It stays alive for up to ``jobs_per_child`` jobs, so what a bake warms up (OpenCL
-    programs, imported libraries, caches) is paid once, not per plant, while a crash still
-    takes down only the child: the slot sees the pipe close, records the crash against the
-    job and forks a fresh child for the next one. The child never forks, and the slot never
-    initialises OpenCL or threads, so forking is safe.
-    """
-
-    def __init__(self, jobs_per_child: int = 25):
-        self.jobs_per_child = max(1, jobs_per_child)
-        self.pid = 0
-        self.used = 0
-        self._to_child = self._from_child = -1
-        self._buf = b""
-
-    def _start(self) -> None:
-        r_job, w_job = os.pipe()
-        r_res, w_res = os.pipe()
-        pid = os.fork()
-        if pid == 0:  # child
-            code = 0
-            try:
-                os.close(w_job)
-                os.close(r_res)
-                signal.signal(signal.SIGTERM, signal.SIG_DFL)
-                signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C: the slot decides
-                _child_loop(r_job, w_res)
-            except BaseException:  # noqa: BLE001
-                code = 70
-            finally:
-                os._exit(code)  # never run the slot's cleanup (its DB handles) in the child
-        os.close(r_job)
-        os.close(w_res)
-        self.pid, self.used, self._buf = pid, 0, b""
-        self._to_child, self._from_child = w_job, r_res
-
-    def _kill(self) -> None:
-        if self.pid:
-            try:
-                os.kill(self.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            self._reap()
-
-    def _reap(self) -> int:
-        """Wait for the child; its wait status. Closes the pipes."""
-        _, status = os.waitpid(self.pid, 0)
-        for fd in (self._to_child, self._from_child):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-        self.pid = 0
-        return status
-
-    def close(self) -> None:
-        if self.pid:
-            os.close(self._to_child)  # EOF: the child leaves its loop
-            self._to_child = -1
-            self._reap()
-
-    def run(self, rec: JobRecord, stage: Path, renew, config: WorkerConfig,
-            stopping=lambda: False) -> _Outcome | None:
-        """Run one job while renewing the lease; None if the lease was lost, ``_RELEASED`` if
-        the worker was asked to stop (the child is killed either way)."""
-        if not self.pid:
-            self._start()
-        line = json.dumps({"rec": rec.to_dict(), "stage": str(stage)}).encode() + b"\n"
-        try:
-            view = memoryview(line)
-            while view:
-                view = view[os.write(self._to_child, view):]
-        except BrokenPipeError:
-            pass  # the child is gone: reported below as a crash
-        self.used += 1
-        started = time.monotonic()
-        next_beat = started + config.heartbeat_s
-        while b"\n" not in self._buf:
-            ready, _, _ = select.select([self._from_child], [], [], 0.2)
-            if ready:
-                chunk = os.read(self._from_child, 1 << 16)
-                if not chunk:  # the child died mid-job
-                    status = self._reap()
-                    if os.WIFSIGNALED(status):
-                        sig = signal.Signals(os.WTERMSIG(status)).name
-                        return _Outcome(False, reason=f"job process crashed ({sig})")
-                    return _Outcome(False, reason="job process exited with code "
-                                    f"{os.WEXITSTATUS(status)} and no result")
-                self._buf += chunk
-                continue
-            now = time.monotonic()
-            if stopping():
-                self._kill()
-                return _RELEASED
-            if now >= next_beat:
-                next_beat = now + config.heartbeat_s
-                if not renew():
-                    self._kill()
-                    return None
-            if config.job_timeout_s and now - started > config.job_timeout_s:
-                self._kill()
-                return _Outcome(False, reason=f"timed out after {config.job_timeout_s:g} s")
-        line, _, self._buf = self._buf.partition(b"\n")
-        data = json.loads(line)
-        if self.used >= self.jobs_per_child:
-            self.close()  # bounded reuse: memory a bake leaks never accumulates for long
-        return _Outcome(data["ok"], data["staged"], data["result"], data["reason"],
-                        data["transient"])
-
-
-def _child_loop(r_job: int, w_res: int) -> None:
-    """In the job process: read job lines, run each, answer with one JSON line each."""
-    reader = os.fdopen(r_job, "rb")
-    for line in reader:
-        msg = json.loads(line)
-        out = run_kind(JobRecord(**msg["rec"]), Path(msg["stage"]))
-        data = json.dumps({"ok": out.ok, "staged": out.staged, "result": out.result,
-                           "reason": out.reason, "transient": out.transient}).encode() + b"\n"
-        view = memoryview(data)
-        while view:
-            view = view[os.write(w_res, view):]
-
-
-def _run_in_process(rec: JobRecord, stage: Path, renew, config: WorkerConfig,
-                    stopping=lambda: False) -> _Outcome | None:
-    stop = threading.Event()
-    lost = threading.Event()
-
-    def beat():
-        while not stop.wait(config.heartbeat_s):
-            if not renew():
-                lost.set()
-                return
-
-    thread = threading.Thread(target=beat, name="heartbeat", daemon=True)
-    thread.start()
-    try:
-        out = run_kind(rec, stage)
-    finally:
-        stop.set()
-        thread.join()
-    return None if lost.is_set() else out
 
 
 class Worker:
     """One worker slot on one queue."""
 
     def __init__(self, queue: JobQueue, config: WorkerConfig | None = None,
-                 worker_id: str | None = None):
+                 worker_id: str | None = None, budget: MemoryBudget | None = None):
         self.queue = queue
         self.config = config or WorkerConfig()
         self.worker_id = worker_id or f"{socket.gethostname()}:{os.getpid()}"
+        self.budget = budget or MemoryBudget(self.config.memory_mb)
         self.stats = WorkerStats()
+        self.exit_code = 0
         self._stop = False
         self._preloaded: set[str] = set()
+        self._info = {"host": socket.gethostname(), "pid": os.getpid(),
+                      "started_at": time.time(), "memory_mb": self.config.memory_mb,
+                      "job_id": "", "name": "", "batch_id": ""}
         self.job_process = JobProcess(self.config.jobs_per_child)
 
     def stop(self, *_):
         self._stop = True
 
-    def _preload(self, kind: str) -> None:
-        """Import a kind's modules in the slot once, so each forked job starts warm."""
-        if kind == "bake" and kind not in self._preloaded:
-            import importlib
+    def _register(self, **changes) -> None:
+        """Tell the ledger what this slot does now (``status`` shows it)."""
+        self._info.update(changes, seen_at=time.time())
+        self.queue.ledger.put_worker(self.worker_id, self._info)
 
-            # imports only: no OpenCL context or thread may exist in the slot before a fork
-            for module in ("pipeline.job", "pipeline.load", "pipeline.cleanup", "pipeline.plan",
-                           "pipeline.transfer", "pipeline.cluster", "pipeline.bake",
-                           "pipeline.export"):
-                try:
-                    importlib.import_module(module)
-                except ImportError:
-                    pass
+    def _preload(self, kind: str) -> None:
+        """Import a kind's modules in the slot once, so each forked job starts warm (imports
+        only: no OpenCL context or thread may exist in the slot before a fork)."""
+        if kind == "bake" and kind not in self._preloaded:
+            for module in BAKE_MODULES:
+                importlib.import_module(module)
         self._preloaded.add(kind)
 
-    def process(self, payload: dict) -> str:
-        """Handle one message; returns what happened (for logs and tests)."""
+    def _refuse(self, rec: JobRecord, reason: str) -> str:
+        self.queue.ledger.fail(rec.job_id, rec.token, self.worker_id, reason)
+        self.stats.rejected += 1
+        log.error("job %s refused (not run): %s", rec.job_id, reason)
+        return "failed"
+
+    def process(self, rec: JobRecord) -> str:
+        """Run one claimed job to its next state; returns what happened (logs and tests)."""
         ledger, cfg = self.queue.ledger, self.config
-        rec = ledger.claim(payload["job_id"], payload["token"], self.worker_id, cfg.lease_s)
-        if rec is None:
-            self.stats.stale += 1
-            return "stale"
         self.stats.claimed += 1
         token = rec.token
-        if (rec.kind, rec.input_path, rec.name, rec.content_hash, rec.outdir) != (
-                payload["kind"], payload["input"], payload["name"], payload["hash"],
-                payload["outdir"]):
-            ledger.fail(rec.job_id, token, self.worker_id,
-                        "message does not match the ledger record; refused")
-            self.stats.failed += 1
-            return "failed"
+        if rec.problem:
+            return self._refuse(rec, rec.problem)
+        try:
+            validate_payload(rec.payload())
+        except PayloadError as exc:
+            return self._refuse(rec, f"invalid job row: {exc}")
         final = Path(rec.outdir) / rec.name
         if output_is_current(final, rec.content_hash):
             ledger.complete(rec.job_id, token, self.worker_id, str(final), {}, cached=True)
             self.stats.cached += 1
             return "cached"
+        self._register(job_id=rec.job_id, name=rec.name, batch_id=rec.batch_id,
+                       job_started_at=time.time())
 
-        def renew() -> bool:
-            return ledger.heartbeat(rec.job_id, token, self.worker_id, cfg.lease_s)
+        def renew(progress: float = 0.0, stage_name: str = "") -> bool:
+            self._register()
+            return ledger.heartbeat(rec.job_id, token, self.worker_id, cfg.lease_s,
+                                    progress, stage_name)
 
         log.info("job %s (%s): attempt %d/%d", rec.job_id, rec.name, rec.attempts,
                  rec.max_attempts)
         self._preload(rec.kind)
         t0 = time.monotonic()
-        stage = _stage_dir(rec)
+        stage = stage_dir(rec)
         try:
-            runner = _run_in_process if cfg.in_process else self.job_process.run
+            runner = run_in_process if cfg.in_process else self.job_process.run
             out = runner(rec, stage, renew, cfg, lambda: self._stop)
-            if out is _RELEASED:
+            if out is RELEASED:
                 ledger.release(rec.job_id, token, self.worker_id)
                 log.info("job %s: released (worker stopping), queued again", rec.job_id)
                 return "released"
@@ -428,9 +205,9 @@ class Worker:
             if out.ok:
                 staged = Path(out.staged)
                 if not output_is_valid(staged):
-                    out = _Outcome(False, reason="job finished without a valid output folder")
-                elif renew():  # still ours: publish, then record
-                    publish(staged, final)
+                    out = Outcome(False, reason="job finished without a valid output folder")
+                elif renew(1.0, "publish"):  # still ours: publish, then record
+                    publish_dir(staged, final)
                     ledger.complete(rec.job_id, token, self.worker_id, str(final), out.result)
                     self.stats.done += 1
                     self.stats.job_seconds.append(time.monotonic() - t0)
@@ -440,6 +217,11 @@ class Worker:
                     return "lost"
         finally:
             shutil.rmtree(stage, ignore_errors=True)
+            self._register(job_id="", name="", batch_id="")
+        return self._settle_failure(rec, out)
+
+    def _settle_failure(self, rec: JobRecord, out: Outcome) -> str:
+        ledger, cfg, token = self.queue.ledger, self.config, rec.token
         if not out.transient:
             ledger.fail(rec.job_id, token, self.worker_id, out.reason, bad_input=True)
             self.stats.failed += 1
@@ -458,8 +240,14 @@ class Worker:
         log.warning("job %s: %s; retry in %.1f s", rec.job_id, out.reason, delay)
         return "retry"
 
+    def _claim(self) -> JobRecord | None:
+        return self.budget.claim(
+            lambda free: self.queue.claim(self.worker_id, self.config.lease_s, free))
+
     def run(self) -> WorkerStats:
-        """Loop until stopped, idle (``exit_when_idle``) or ``max_jobs`` jobs were claimed."""
+        """Loop until stopped, idle (``exit_when_idle``) or ``max_jobs`` jobs were claimed.
+        A queue that is unusable for good (a corrupt file) ends the loop with
+        ``exit_code`` 2; an outage (Redis down, database busy) is waited out."""
         cfg = self.config
         next_maintenance = 0.0
         idle_sleep = 0.01
@@ -469,13 +257,22 @@ class Worker:
                 now = time.monotonic()
                 try:
                     if now >= next_maintenance:
-                        self.queue.maintain(lost_after_s=max(2.0, cfg.heartbeat_s))
+                        for job_id, what in self.queue.ledger.reap():
+                            log.warning("job %s: lease expired, %s", job_id, what)
+                        self._register()
                         next_maintenance = now + min(cfg.heartbeat_s, 2.0)
-                    payload = self.queue.receive()
+                    rec = self._claim()
+                    idle = rec is None and cfg.exit_when_idle and not self.queue.ledger.has_work(
+                        self.budget.limit)
                     outage = 0.5
-                except PayloadError as exc:
-                    self.stats.rejected += 1
-                    log.error("rejected a broker message (not run): %s", exc)
+                except QueueError as exc:
+                    if not exc.transient:
+                        log.error("%s", exc.line())
+                        self.exit_code = 2
+                        break
+                    log.error("queue unavailable (%s); retrying in %.1f s", exc.line(), outage)
+                    time.sleep(outage)
+                    outage = min(30.0, outage * 2)
                     continue
                 except Exception as exc:  # noqa: BLE001 - broker/ledger outage: wait, retry
                     log.error("queue unavailable (%s: %s); retrying in %.1f s",
@@ -483,69 +280,152 @@ class Worker:
                     time.sleep(outage)
                     outage = min(30.0, outage * 2)
                     continue
-                if payload is None:
-                    if cfg.exit_when_idle and self.queue.ledger.active_count() == 0:
+                if rec is None:
+                    if idle:
                         break
                     time.sleep(idle_sleep)
                     idle_sleep = min(cfg.idle_poll_s, idle_sleep * 2)
                     continue
                 idle_sleep = 0.01
                 try:
-                    self.process(payload)
+                    self.process(rec)
                 except Exception:  # noqa: BLE001 - keep serving; the lease brings the job back
                     log.exception("job %s: worker error; it runs again after its lease expires",
-                                  payload.get("job_id"))
+                                  rec.job_id)
+                finally:
+                    self.budget.release()
                 if cfg.max_jobs is not None and self.stats.claimed >= cfg.max_jobs:
                     break
         finally:
             self.job_process.close()
+            try:
+                self.queue.ledger.drop_worker(self.worker_id)
+            except Exception:  # noqa: BLE001 - the queue may be what failed
+                pass
         return self.stats
 
 
-def _slot_main(target: str, config: WorkerConfig, index: int) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the supervisor decides when we stop
-    queue = open_queue(target)
-    worker = Worker(queue, config, f"{socket.gethostname()}:{os.getpid()}")
+# ---- running slots on this machine ---------------------------------------------------------
+
+def _slot_main(target: str, config: WorkerConfig, budget: MemoryBudget, index: int,
+               parent: int | None) -> int:
+    if parent is not None:
+        die_with_parent(parent)  # a SIGKILLed supervisor takes its slots along
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the supervisor decides when we stop
+    budget.index = index
+    try:
+        queue = open_queue(target)
+    except QueueError as exc:
+        log.error("%s", exc.line())
+        return 2
+    worker = Worker(queue, config, f"{socket.gethostname()}:{os.getpid()}", budget)
     signal.signal(signal.SIGTERM, worker.stop)
+    if parent is None:  # the only slot, in the worker command itself: Ctrl-C stops politely
+        signal.signal(signal.SIGINT, worker.stop)
     try:
         stats = worker.run()
         log.info("worker slot %d leaves: %s", index, {k: v for k, v in vars(stats).items()
                                                         if k != "job_seconds"})
     finally:
         queue.close()
+    return worker.exit_code
+
+
+def _slot_process(target, config, budget, index, parent):
+    os._exit(_slot_main(target, config, budget, index, parent))
+
+
+class LocalWorkers:
+    """``n`` worker slots forked on this machine, sharing one memory budget.
+
+    ``start()`` forks them; ``poll()`` replaces a slot that was killed (its memory booking is
+    cleared) and says whether any still run; ``stop()`` asks them to release their jobs and
+    leave (SIGTERM); ``join()`` waits and returns an exit code (0 when every slot left
+    cleanly, 2 when the queue was unusable, else 1).
+    """
+
+    def __init__(self, target: str, n: int, config: WorkerConfig):
+        if n < 1:
+            raise ValueError("concurrency must be >= 1")
+        self.target, self.n, self.config = target, n, config
+        self.budget = MemoryBudget(config.memory_mb, n)
+        self.ctx = multiprocessing.get_context("fork")
+        self.procs: list = [None] * n
+        self.codes: list[int] = []
+        self.respawns = 0
+        self.stopping = False
+
+    def _spawn(self, i: int) -> None:
+        p = self.ctx.Process(target=_slot_process, name=f"slot-{i}",
+                             args=(self.target, self.config, self.budget, i, os.getpid()))
+        p.start()
+        self.procs[i] = p
+
+    def start(self) -> "LocalWorkers":
+        for i in range(self.n):
+            self._spawn(i)
+        return self
+
+    def poll(self) -> bool:
+        alive = False
+        for i, p in enumerate(self.procs):
+            if p is None:
+                continue
+            if p.is_alive():
+                alive = True
+                continue
+            p.join()
+            self.budget.cells[i] = 0
+            self.procs[i] = None
+            if p.exitcode is not None and p.exitcode < 0 and not self.stopping \
+                    and self.respawns < MAX_RESPAWNS:
+                log.warning("worker slot %d was killed (%s); starting a new one", i,
+                            signal.Signals(-p.exitcode).name)
+                self.respawns += 1
+                self._spawn(i)
+                alive = True
+            else:
+                self.codes.append(p.exitcode or 0)
+        return alive
+
+    def stop(self) -> None:
+        self.stopping = True
+        for p in self.procs:
+            if p is not None and p.is_alive():
+                os.kill(p.pid, signal.SIGTERM)
+
+    def join(self) -> int:
+        while self.poll():
+            time.sleep(0.1)
+        if any(c == 2 for c in self.codes):
+            return 2
+        return 0 if all(c == 0 for c in self.codes) else 1
 
 
 def run_workers(target: str, concurrency: int = 1, config: WorkerConfig | None = None) -> int:
-    """Run ``concurrency`` worker processes on the queue ``target``; returns an exit code."""
-    import multiprocessing
-
+    """Run ``concurrency`` worker slots on the queue ``target``; returns an exit code. One
+    slot runs in this process; more are forked and supervised (SIGINT/SIGTERM: each releases
+    its job and leaves)."""
     config = config or WorkerConfig()
     if concurrency < 1:
         raise ValueError("concurrency must be >= 1")
     with open_queue(target) as queue:  # fail here, once, on a bad URL or a missing queue
-        log.info("worker on %s (%s): %d process(es), lease %g s, heartbeat %g s%s",
+        queue.ledger.counts()          # ... or a corrupt queue file
+        limit = "" if config.memory_mb is None else f", {config.memory_mb / 1024:.1f} GB"
+        log.info("worker on %s (%s): %d process(es), lease %g s, heartbeat %g s%s%s",
                  queue.display_url, queue.engine, concurrency, config.lease_s,
-                 config.heartbeat_s, ", in-process" if config.in_process else "")
+                 config.heartbeat_s, limit, ", in-process" if config.in_process else "")
     if concurrency == 1:
-        _slot_main(target, config, 0)
-        return 0
-    ctx = multiprocessing.get_context("fork")
-    procs = [ctx.Process(target=_slot_main, args=(target, config, i), name=f"slot-{i}")
-             for i in range(concurrency)]
-    for p in procs:
-        p.start()
+        return _slot_main(target, config, MemoryBudget(config.memory_mb), 0, None)
+    workers = LocalWorkers(target, concurrency, config).start()
 
     def forward(signum, _frame):
-        for p in procs:
-            if p.is_alive():
-                os.kill(p.pid, signal.SIGTERM)
+        workers.stop()
 
     old_int = signal.signal(signal.SIGINT, forward)
     old_term = signal.signal(signal.SIGTERM, forward)
     try:
-        for p in procs:
-            p.join()
+        return workers.join()
     finally:
         signal.signal(signal.SIGINT, old_int)
         signal.signal(signal.SIGTERM, old_term)
-    return 0 if all(p.exitcode == 0 for p in procs) else 1

@@ -27,6 +27,7 @@ from typing import Any, Callable
 from pipeline import __version__
 from pipeline.errors import InputError, PlantbakeError, SettingsError
 from pipeline.plan import QUALITY_PRESETS
+from pipeline.publish import publish_dir
 
 STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "export", "validate")
 
@@ -393,7 +394,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
                                    peak_rss_mb=max(c.peak_rss_mb for c in costs.values()),
                                    validation=problems, warnings=warnings)
         final = outdir / name
-        _publish(tmp, final)
+        publish_dir(tmp, final)
     except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         if created:  # a folder this bake made and left empty goes too
@@ -421,20 +422,3 @@ def _sweep_stale(outdir: Path, name: str) -> None:
             shutil.rmtree(p, ignore_errors=True)
         except (ValueError, PermissionError):
             pass
-
-
-def _publish(tmp: Path, final: Path) -> None:
-    """Rename the finished folder into place; an older asset is renamed away first (so a
-    reader sees either the old or the new asset, never a mixture), then removed."""
-    old = None
-    if final.exists():
-        old = final.with_name(f".old-{final.name}-{secrets.token_hex(4)}")
-        os.replace(final, old)
-    try:
-        os.replace(tmp, final)
-    except BaseException:
-        if old is not None:
-            os.replace(old, final)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)

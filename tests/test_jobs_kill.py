@@ -65,7 +65,7 @@ def _kill_mid_job_and_recover(queue_target: str, out: Path, batch_id: str, tmp_p
 def test_sigkill_worker_mid_job(engine, tmp_path, request):
     lib, out = dummy_library(tmp_path / "lib", 6), tmp_path / "out"
     target = str(out) if engine == "sqlite" else request.getfixturevalue("redis_server")
-    batch_id = plantbake("batch", lib, "-o", out, "--queue", target, "--kind", "sleep",
+    batch_id = plantbake("batch", lib, "-o", out, "--no-work", "--queue", target, "--kind", "sleep",
                          "--set", "seconds=2").stdout.strip()
     _kill_mid_job_and_recover(target, out, batch_id, tmp_path, min_run_s=0.5)
 
@@ -77,7 +77,7 @@ def test_sigkill_worker_mid_bake(tmp_path):
         pytest.skip(reason)
     lib = plant_library(tmp_path / "lib", 4, corrupt=False, size=1500)
     out = tmp_path / "out"
-    batch_id = plantbake("batch", lib, "-o", out, "--settings",
+    batch_id = plantbake("batch", lib, "-o", out, "--no-work", "--settings",
                          tiny_settings(tmp_path)).stdout.strip()
     _kill_mid_job_and_recover(str(out), out, batch_id, tmp_path, min_run_s=0.3)
 
@@ -88,7 +88,7 @@ def test_sigterm_releases_the_running_job_at_once(tmp_path):
     import signal
 
     lib, out = dummy_library(tmp_path / "lib", 2, nested=False), tmp_path / "out"
-    batch_id = plantbake("batch", lib, "-o", out, "--kind", "sleep",
+    batch_id = plantbake("batch", lib, "-o", out, "--no-work", "--kind", "sleep",
                          "--set", "seconds=30").stdout.strip()
     with open_queue(out) as queue:
         led = queue.ledger

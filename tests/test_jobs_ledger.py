@@ -5,7 +5,6 @@ from __future__ import annotations
 import io
 import json
 import logging
-import pickle
 import time
 from pathlib import Path
 
@@ -14,9 +13,11 @@ from jobs_fixtures import REDIS_PASSWORD, redis_server  # noqa: F401 - fixture
 
 from jobs.batch import content_hash, input_files, output_is_current, plan_batch
 from jobs.discover import find_plants, output_names
-from jobs.ledger import JobRecord, RedisLedger, SqliteLedger
+from jobs.ledger import JobRecord
+from jobs.ledger_redis import RedisLedger
+from jobs.ledger_sqlite import SqliteLedger
 from jobs.payload import PayloadError, decode_payload, encode_payload, validate_payload
-from jobs.queue import JsonMessageSerializer, open_queue
+from jobs.queue import open_queue
 from jobs.redact import RedactingFilter, Redactor, redact_url
 from pipeline.errors import InputError
 
@@ -69,7 +70,7 @@ def test_expired_lease_is_requeued_then_fails_after_max_attempts(ledger):
     time.sleep(0.1)
     assert ledger.reap() == [("b1.00000", "requeued")]
     rec = ledger.get("b1.00000")
-    assert rec.state == "queued" and rec.token == 1 and rec.sent == 0
+    assert rec.state == "queued" and rec.token == 1
     assert "stopped renewing" in rec.error
     # the dead worker wakes up: it can neither renew nor finish the job any more
     assert not ledger.heartbeat("b1.00000", 0, "w1", 30)
@@ -83,26 +84,74 @@ def test_expired_lease_is_requeued_then_fails_after_max_attempts(ledger):
     assert ledger.active_count() == 0
 
 
-def test_retry_backoff_and_single_sender(ledger):
-    ledger.add_batch("b1", "/lib", "/out", [_rec(0), _rec(1)])
-    due = ledger.due_for_dispatch()
-    assert [r.job_id for r in due] == ["b1.00000", "b1.00001"]
-    assert ledger.mark_sent(due[0]) and not ledger.mark_sent(due[0])  # one sender wins
-    assert [r.job_id for r in ledger.due_for_dispatch()] == ["b1.00001"]
-    ledger.claim("b1.00000", 0, "w1", 30)
-    assert ledger.retry_later("b1.00000", 0, "w1", "disk full", delay_s=0.2)
-    rec = ledger.get("b1.00000")
+def test_claim_next_order_backoff_memory(ledger):
+    """The ledger is the queue: claim_next takes the oldest due job that fits the memory
+    offered, each job once; a retried job waits out its backoff."""
+    ledger.add_batch("b1", "/lib", "/out", [_rec(0, mem_mb=3000), _rec(1, mem_mb=500),
+                                            _rec(2, mem_mb=100)])
+    assert ledger.claim_next("w1", 30, max_mem_mb=1000).job_id == "b1.00001"  # 0 too big
+    assert ledger.claim_next("w2", 30, max_mem_mb=1000).job_id == "b1.00002"
+    assert ledger.claim_next("w3", 30, max_mem_mb=1000) is None
+    assert ledger.has_work(1000) and ledger.due_count() == 1
+    big = ledger.claim_next("w3", 30)
+    assert big.job_id == "b1.00000" and big.state == "running" and big.attempts == 1
+    assert ledger.claim_next("w4", 30) is None                     # nothing left to take
+    assert ledger.retry_later("b1.00001", 0, "w1", "disk full", delay_s=0.3)
+    rec = ledger.get("b1.00001")
     assert rec.state == "queued" and rec.token == 1 and rec.error == "disk full"
-    assert "b1.00000" not in [r.job_id for r in ledger.due_for_dispatch()]
-    time.sleep(0.25)
-    assert "b1.00000" in [r.job_id for r in ledger.due_for_dispatch()]
-    # a message presumed lost (sent long ago, still queued) is made sendable again
-    assert ledger.unmark_lost(older_than_s=0.0, now=time.time() + 1) == 0  # b1.00000 unsent
-    rec1 = ledger.get("b1.00001")
-    assert ledger.mark_sent(rec1)
-    assert ledger.unmark_lost(older_than_s=10.0) == 0
-    assert ledger.unmark_lost(older_than_s=0.0, now=time.time() + 1) == 1
-    assert ledger.get("b1.00001").sent == 0
+    assert ledger.claim_next("w4", 30) is None                     # still backing off
+    time.sleep(0.35)
+    again = ledger.claim_next("w4", 30)
+    assert again.job_id == "b1.00001" and again.attempts == 2 and again.token == 1
+    assert not ledger.heartbeat("b1.00001", 0, "w1", 30)           # old token: fenced off
+    assert ledger.heartbeat("b1.00001", 1, "w4", 30, progress=0.4, stage="transfer")
+    rec = ledger.get("b1.00001")
+    assert (rec.progress, rec.stage) == (0.4, "transfer")
+
+
+def test_claims_race_without_duplicates(ledger, tmp_path):
+    """Four threads (own connections) drain 40 jobs: every job claimed exactly once."""
+    import threading
+
+    ledger.add_batch("b1", "/lib", "/out", [_rec(i) for i in range(40)])
+    if isinstance(ledger, SqliteLedger):
+        make = lambda: SqliteLedger(ledger.path)  # noqa: E731
+    else:
+        make = lambda: RedisLedger(ledger.r.__class__(connection_pool=ledger.r.connection_pool),  # noqa: E731,E501
+                                   prefix=ledger.prefix)
+    got: list[str] = []
+    lock = threading.Lock()
+
+    def drain(name):
+        led = make()
+        while (rec := led.claim_next(name, 30)) is not None:
+            with lock:
+                got.append(rec.job_id)
+
+    threads = [threading.Thread(target=drain, args=(f"w{i}",)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(got) == [f"b1.{i:05d}" for i in range(40)]
+    assert ledger.counts("b1")["running"] == 40
+
+
+def test_damaged_rows_are_reported_not_raised(ledger):
+    ledger.add_batch("b1", "/lib", "/out", [_rec(0), _rec(1)])
+    if isinstance(ledger, SqliteLedger):
+        conn = ledger._conn()
+        conn.execute("UPDATE plantbake_jobs SET attempts = 'abc', settings = '{trunc' "
+                     "WHERE job_id = 'b1.00000'")
+    else:
+        ledger.r.hset(ledger._k("job", "b1.00000"), mapping={"attempts": "abc",
+                                                               "settings": "{trunc"})
+    rec = ledger.get("b1.00000")
+    assert "attempts='abc'" in rec.problem and "settings=" in rec.problem
+    assert ledger.counts("b1")["queued"] + ledger.counts("b1")["failed"] == 2
+    claimed = [ledger.claim_next("w", 30), ledger.claim_next("w", 30)]
+    ok = [r for r in claimed if r is not None and not r.problem]
+    assert [r.job_id for r in ok] == ["b1.00001"]                  # the good job still runs
 
 
 def test_fail_and_batches_listing(ledger):
@@ -144,42 +193,6 @@ def test_payload_validation():
         decode_payload(b"\x80\x04\x95 not json")
     with pytest.raises(PayloadError):
         decode_payload('{"v": NaN}')
-
-
-class _Evil:
-    """Unpickling this creates a marker file: proof that a pickle was executed."""
-
-    marker = None
-
-    def __reduce__(self):
-        return (open, (str(self.marker), "w"))
-
-
-def test_serializer_round_trip_and_refuses_pickles(tmp_path):
-    queue = open_queue(tmp_path, create=True)
-    try:
-        rec = _rec(0)
-        queue.send(rec)
-        assert queue.pending_count() == 1
-        raw = queue.huey.storage.enqueued_items()[0]
-        body = json.loads(bytes(raw))                          # what is in the broker: JSON
-        assert body["payload"] == rec.payload()
-        assert queue.receive() == rec.payload()
-        # a pickled message (even a valid huey Message) is rejected without being unpickled
-        _Evil.marker = tmp_path / "pwned"
-        queue.huey.storage.enqueue(pickle.dumps(_Evil()))
-        with pytest.raises(PayloadError, match="not JSON"):
-            queue.receive()
-        assert not _Evil.marker.exists()
-        ser = JsonMessageSerializer()
-        from huey.registry import Message
-
-        with pytest.raises(PayloadError):  # nothing but a job message may be sent
-            ser.serialize(Message("1", "plantbake.job", None, 0, 0, None, (), {"payload": {}}))
-        with pytest.raises(TypeError):
-            ser.serialize({"result": 1})
-    finally:
-        queue.close()
 
 
 # ---- discovery, names, hashing ------------------------------------------------------------

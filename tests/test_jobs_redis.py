@@ -36,6 +36,7 @@ def test_redis_queue_two_workers_and_no_password_anywhere(redis_server, tmp_path
     assert all(j["attempts"] == 1 and output_is_valid(Path(j["output"])) for j in batch["jobs"])
     with open_queue(url) as queue:
         owners = {queue.ledger.get(j["job_id"]).lease_owner for j in batch["jobs"]}
+        assert queue.ledger.workers() == []                        # both deregistered
     assert len(owners) == 2, owners                                 # both workers took jobs
     text = plantbake("status", "--queue", url).stdout
     assert "8 done" in text
@@ -61,17 +62,26 @@ class _Evil:
         return (open, (str(self.marker), "w"))
 
 
-def test_redis_worker_rejects_pickled_message(redis_server, tmp_path):
-    lib, out = dummy_library(tmp_path / "lib", 2), tmp_path / "out"
+def test_redis_malformed_rows_fail_alone(redis_server, tmp_path):
+    """A tampered Redis row (attempts 'abc', pickled settings, an unknown kind) neither
+    crashes `status` nor stops the workers: each fails with its reason, the rest run."""
+    import redis
+
+    lib, out = dummy_library(tmp_path / "lib", 3), tmp_path / "out"
     batch_id = plantbake("batch", lib, "-o", out, "--queue", redis_server, "--kind",
                          "noop").stdout.strip()
     marker = tmp_path / "pickle-was-executed"
-    with open_queue(redis_server) as queue:
-        queue.huey.storage.enqueue(pickle.dumps(_Evil(marker)))
-        queue.huey.storage.enqueue(b'{"huey": {"id": "x", "name": "plantbake.job"}, '
-                                   b'"payload": {"kind": "os.system"}}')
-        assert queue.pending_count() == 4
+    r = redis.Redis.from_url(redis_server)
+    ids = [m.decode() for m in r.lrange(f"plantbake:batch:{batch_id}:jobs", 0, -1)]
+    r.hset(f"plantbake:job:{ids[0]}", "attempts", "abc")
+    r.hset(f"plantbake:job:{ids[1]}", "settings", pickle.dumps(_Evil(marker)))
+    status = plantbake("status", "--queue", redis_server, "--json")
+    jobs = {j["job_id"]: j for j in json.loads(status.stdout)["batches"][0]["jobs"]}
+    assert "attempts='abc'" in jobs[ids[0]]["problem"]              # shown, no traceback
     proc = plantbake("worker", "--queue", redis_server, "--burst", *FAST, timeout=60)
-    assert not marker.exists()
-    assert proc.stderr.count("rejected a broker message") == 2
-    assert status_json(redis_server, batch_id)["batches"][0]["counts"]["done"] == 2
+    assert not marker.exists() and "Traceback" not in proc.stderr
+    assert "queue unavailable" not in proc.stderr
+    jobs = {j["job_id"]: j for j in status_json(redis_server, batch_id)["batches"][0]["jobs"]}
+    assert jobs[ids[0]]["state"] == "failed" and "attempts=abc" in jobs[ids[0]]["error"]
+    assert jobs[ids[1]]["state"] == "failed" and "settings=" in jobs[ids[1]]["error"]
+    assert jobs[ids[2]]["state"] == "done"

@@ -35,7 +35,7 @@ def _assert_outputs_clean(outdir: Path, jobs: list[dict]) -> None:
 
 def test_two_worker_processes_and_idempotent_rerun(tmp_path):
     lib, out = dummy_library(tmp_path / "lib", 10), tmp_path / "out"
-    first = json.loads(plantbake("batch", lib, "-o", out, "--kind", "sleep", "--set",
+    first = json.loads(plantbake("batch", lib, "-o", out, "--no-work", "--kind", "sleep", "--set",
                                  "seconds=0.25", "--json").stdout)
     assert first["jobs"] == 10 and first["queued"] == 10
     plantbake("worker", "--queue", out, "--concurrency", "2", "--burst", *FAST, timeout=90)
@@ -51,14 +51,14 @@ def test_two_worker_processes_and_idempotent_rerun(tmp_path):
     # unique names for inputs in different folders
     assert len({j["output"] for j in jobs}) == 10
 
-    again = json.loads(plantbake("batch", lib, "-o", out, "--kind", "sleep", "--set",
+    again = json.loads(plantbake("batch", lib, "-o", out, "--no-work", "--kind", "sleep", "--set",
                                  "seconds=0.25", "--json").stdout)
     assert again["up_to_date"] == 10 and again["queued"] == 0    # a re-run recomputes 0
     (lib / "group1" / "plant001.obj").write_text("changed\n")
-    third = json.loads(plantbake("batch", lib, "-o", out, "--kind", "sleep", "--set",
+    third = json.loads(plantbake("batch", lib, "-o", out, "--no-work", "--kind", "sleep", "--set",
                                  "seconds=0.25", "--json").stdout)
     assert third["up_to_date"] == 9 and third["queued"] == 1
-    changed = json.loads(plantbake("batch", lib, "-o", out, "--kind", "sleep", "--set",
+    changed = json.loads(plantbake("batch", lib, "-o", out, "--no-work", "--kind", "sleep", "--set",
                                    "seconds=0.5", "--json").stdout)
     assert changed["queued"] == 10                               # settings changed: all
 
@@ -70,7 +70,7 @@ def test_retries_bad_input_and_crashing_job_do_not_block_others(tmp_path):
         lib = dummy_library(tmp_path / name, n, nested=False)
         for p in lib.iterdir():
             p.rename(p.with_name(f"{name}_{p.name}"))
-        return plantbake("batch", lib, "-o", out, *opts).stdout.strip()
+        return plantbake("batch", lib, "-o", out, "--no-work", *opts).stdout.strip()
 
     flaky = batch("flaky", 2, "--kind", "fail", "--set", "mode=transient",
                   "--set", "fail_attempts=1")
@@ -93,7 +93,7 @@ def test_retries_bad_input_and_crashing_job_do_not_block_others(tmp_path):
     assert [j["state"] for j in jobs(good)] == ["done"] * 3
     _assert_outputs_clean(out, jobs(flaky) + jobs(good))
     # an unchanged bad input is reported again without recomputing
-    again = json.loads(plantbake("batch", tmp_path / "bad", "-o", out, "--kind", "fail",
+    again = json.loads(plantbake("batch", tmp_path / "bad", "-o", out, "--no-work", "--kind", "fail",
                                  "--set", "mode=input", "--set", "message=not a plant file",
                                  "--json").stdout)
     assert again["failed_unchanged"] == 2 and again["queued"] == 0
@@ -106,9 +106,9 @@ def test_poison_job_that_kills_its_worker_ends_failed(tmp_path):
     lib = tmp_path / "poison"
     lib.mkdir()
     (lib / "poison.obj").write_text("x")
-    poison = plantbake("batch", lib, "-o", out, "--kind", "fail", "--set", "mode=crash",
+    poison = plantbake("batch", lib, "-o", out, "--no-work", "--kind", "fail", "--set", "mode=crash",
                        "--max-attempts", "2").stdout.strip()
-    good = plantbake("batch", dummy_library(tmp_path / "good", 3), "-o", out,
+    good = plantbake("batch", dummy_library(tmp_path / "good", 3), "-o", out, "--no-work",
                      "--kind", "noop").stdout.strip()
     runs = 0
     while status_json(str(out), poison)["batches"][0]["counts"]["failed"] == 0:
@@ -134,19 +134,39 @@ class _Evil:
         return (open, (str(self.marker), "w"))
 
 
-def test_worker_rejects_pickled_message(tmp_path):
+def test_worker_refuses_tampered_rows(tmp_path):
+    """Someone with write access to the queue file plants rows: a pickle as settings, an
+    unknown kind, a path-escaping name, a non-number attempts count. Each is failed with its
+    reason (never unpickled, never run), and the real jobs complete."""
+    import sqlite3
+
     lib, out = dummy_library(tmp_path / "lib", 2), tmp_path / "out"
-    batch = plantbake("batch", lib, "-o", out, "--kind", "noop").stdout.strip()
+    batch = plantbake("batch", lib, "-o", out, "--no-work", "--kind", "noop").stdout.strip()
     marker = tmp_path / "pickle-was-executed"
-    queue = open_queue(out)
-    try:
-        queue.huey.storage.enqueue(pickle.dumps(_Evil(marker)), 10)  # first in line
-    finally:
-        queue.close()
+    db = sqlite3.connect(out / ".plantbake" / "queue.sqlite")
+    (row,) = db.execute("SELECT * FROM plantbake_jobs LIMIT 1").fetchall()
+    cols = [c[1] for c in db.execute("PRAGMA table_info(plantbake_jobs)")]
+    base = dict(zip(cols, row))
+    evil = {"settings": pickle.dumps(_Evil(marker)), "kind": "os.system",
+            "name": "../../escape", "attempts": "abc"}
+    for i, (field, value) in enumerate(evil.items()):
+        fake = {**base, "job_id": f"{batch}.9000{i}", field: value, "not_before": 0}
+        db.execute(f"INSERT INTO plantbake_jobs ({', '.join(fake)}) VALUES "
+                   f"({', '.join('?' * len(fake))})", list(fake.values()))
+    db.commit()
+    db.close()
     proc = plantbake("worker", "--queue", out, "--burst", *FAST, timeout=60)
-    assert not marker.exists()
-    assert "rejected a broker message" in proc.stderr
-    assert status_json(str(out), batch)["batches"][0]["counts"]["done"] == 2
+    assert not marker.exists() and not (tmp_path / "escape").exists()
+    (b,) = status_json(str(out), batch)["batches"]
+    fakes = {j["job_id"][-1]: j for j in b["jobs"] if ".9000" in j["job_id"]}
+    assert [fakes[k]["state"] for k in "0123"] == ["failed"] * 4
+    assert "settings" in fakes["0"]["error"] and "corrupt ledger row" in fakes["0"]["error"]
+    assert "unknown job kind" in fakes["1"]["error"]
+    assert "unsafe output name" in fakes["2"]["error"]
+    assert "attempts='abc'" in fakes["3"]["error"]
+    assert proc.stderr.count("refused (not run)") == 4 and "Traceback" not in proc.stderr
+    assert b["counts"]["done"] == 2
+    assert _published(out) == sorted(j["name"] for j in b["jobs"] if j["state"] == "done")
 
 
 def test_batch_wait_shows_progress_and_status_text(tmp_path):
@@ -173,7 +193,7 @@ def test_batch_wait_shows_progress_and_status_text(tmp_path):
 def test_job_process_reuse(tmp_path, per_child):
     """Jobs run in a forked job process that is reused (warm caches) up to --jobs-per-child."""
     lib, out = dummy_library(tmp_path / "lib", 4), tmp_path / "out"
-    plantbake("batch", lib, "-o", out, "--kind", "noop")
+    plantbake("batch", lib, "-o", out, "--no-work", "--kind", "noop")
     plantbake("worker", "--queue", out, "--burst", "--jobs-per-child", per_child, *FAST)
     pids = {json.loads((p / "plantbake-job.json").read_text())["pid"]
             for p in out.iterdir() if not p.name.startswith(".")}
@@ -202,7 +222,7 @@ def test_twenty_plants_three_corrupt(tmp_path):
     lib = plant_library(tmp_path / "lib", 17, corrupt=True)
     out = tmp_path / "out"
     settings = tiny_settings(tmp_path)
-    first = json.loads(plantbake("batch", lib, "-o", out, "--settings", settings,
+    first = json.loads(plantbake("batch", lib, "-o", out, "--no-work", "--settings", settings,
                                  "--json").stdout)
     assert first["jobs"] == 20 and first["queued"] == 20
     plantbake("worker", "--queue", out, "--concurrency", "2", "--burst", *FAST, timeout=600)
@@ -219,7 +239,7 @@ def test_twenty_plants_three_corrupt(tmp_path):
             assert j["attempts"] == 1
             assert (Path(j["output"]) / f"{j['name']}.usda").is_file(), j  # named per input
     _assert_outputs_clean(out, jobs)
-    again = json.loads(plantbake("batch", lib, "-o", out, "--settings", settings,
+    again = json.loads(plantbake("batch", lib, "-o", out, "--no-work", "--settings", settings,
                                  "--json").stdout)
     assert (again["up_to_date"], again["failed_unchanged"], again["queued"]) == (17, 3, 0)
 

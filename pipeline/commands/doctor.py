@@ -4,7 +4,7 @@ from __future__ import annotations
 import click
 
 KEY_PACKAGES = ("numpy", "scipy", "pyopencl", "pocl-binary-distribution", "trimesh", "Pillow",
-                "embreex", "OpenImageIO", "usd-core", "pymeshlab", "moderngl", "click", "huey",
+                "embreex", "OpenImageIO", "usd-core", "pymeshlab", "moderngl", "click",
                 "redis", "rectpack", "flip-evaluator")
 
 
