@@ -38,8 +38,9 @@ from pipeline.publish import publish_dir
 log = logging.getLogger("plantbake.jobs.worker")
 
 #: modules a bake imports: loaded once in the slot so every forked job process starts warm
-BAKE_MODULES = ("pipeline.job", "pipeline.load", "pipeline.cleanup", "pipeline.plan",
-                "pipeline.transfer", "pipeline.cluster", "pipeline.bake", "pipeline.export")
+BAKE_MODULES = ("pipeline.job", "pipeline.load.dispatch", "pipeline.cleanup.meshlab",
+                "pipeline.plan.effects", "pipeline.transfer.stage", "pipeline.cluster.stage",
+                "pipeline.bake.stage", "pipeline.export.usd_asset")
 #: times a supervisor replaces a slot that was killed before it gives up
 MAX_RESPAWNS = 10
 
