@@ -140,8 +140,7 @@ class JobProcess:
                         return Outcome(False, reason=f"job process crashed ({sig})")
                     return Outcome(False, reason="job process exited with code "
                                    f"{os.WEXITSTATUS(status)} and no result")
-                self._buf += chunk
-                continue
+                self._buf += chunk  # progress lines arrive often: still renew below
             now = time.monotonic()
             if stopping():
                 self._kill()
