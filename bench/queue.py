@@ -104,7 +104,7 @@ _J_LINE = re.compile(r"converting with (\d+) local worker")
 
 def _batch_run(lib: Path, out: Path, settings_file: Path, jobs: int | None) -> dict:
     """`plantbake batch LIB -o OUT` (local workers; ``jobs`` None: its default -j)."""
-    cli = [sys.executable, "-m", "pipeline.cli.main", "batch", str(lib), "-o", str(out),
+    cli = [sys.executable, "-m", "pipeline.cli", "batch", str(lib), "-o", str(out),
            "--settings", str(settings_file)] + ([] if jobs is None else ["-j", str(jobs)])
     t0 = time.perf_counter()
     proc = subprocess.run(cli, capture_output=True, text=True)

@@ -87,8 +87,11 @@ def _kind_noop(rec: JobRecord, stage: Path, progress: Progress) -> tuple[Path, d
 
 
 def _kind_sleep(rec: JobRecord, stage: Path, progress: Progress) -> tuple[Path, dict]:
-    """Write an output slowly (part file first, manifest last): a stand-in for a long bake."""
+    """Write an output slowly (part file first, manifest last): a stand-in for a long bake;
+    ``quiet`` reports no progress (like a bake deep inside one long stage)."""
     seconds = float(rec.settings.get("seconds", 1.0))
+    if rec.settings.get("quiet"):
+        progress = _nothing
     folder = stage / rec.name
     folder.mkdir()
     (folder / "part.bin").write_bytes(os.urandom(1024))

@@ -113,7 +113,7 @@ def test_status_shows_workers_progress_eta_and_watch(tmp_path):
     lib, out = dummy_library(tmp_path / "lib", 3, nested=False), tmp_path / "out"
     batch = plantbake("batch", lib, "-o", out, "--no-work", "--kind", "sleep",
                       "--set", "seconds=3").stdout.strip()
-    watcher = subprocess.Popen([sys.executable, "-m", "pipeline.cli.main", "status", "--queue",
+    watcher = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "status", "--queue",
                                 str(out), "--watch", "--interval", "0.2"],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     w = start_worker(out, "--burst", *FAST, log_path=tmp_path / "w.log")
