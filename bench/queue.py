@@ -24,6 +24,9 @@ from pathlib import Path
 
 import click
 
+import redis
+
+from bench.queue_kills import kill_run
 from jobs.batch import plan_batch, submit_batch
 from jobs.kinds import run_kind
 from jobs.queue import open_queue
@@ -37,8 +40,6 @@ def _start_redis(workdir: Path):
     exe = shutil.which("redis-server")
     if exe is None:
         return None, None
-    import redis
-
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -195,6 +196,18 @@ def _markdown(report: dict) -> str:
                   f"`{json.dumps(pph['settings'])}`; a batch's time is the whole command "
                   "(discovery, hashing, starting the local workers, per-plant lines).", "",
                   _PPH_NOTE]
+    if report.get("kills"):
+        lines += ["", "## Workers SIGKILLed during a batch", "",
+                  "| engine | jobs | SIGKILLs | lost | published | re-runs | orphaned processes "
+                  "| stage leftovers |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+        for k in report["kills"]:
+            lines.append(f"| {k['engine']} | {k['jobs']} | {k['kills']} | {k['lost']} | "
+                         f"{k['published']} | {k['extra_attempts']} | {k['orphans']} | "
+                         f"{k['stage_leftovers']} |")
+        lines += ["", "Each SIGKILL hits a `plantbake worker -c 2` supervisor at a random "
+                  "moment (0.8-2 s after it started); its slots and job processes die with it "
+                  "(`PR_SET_PDEATHSIG`), their jobs come back when the lease (1.5 s) expires. "
+                  "Re-runs: attempts beyond one per job."]
     return "\n".join(lines) + "\n"
 
 
@@ -210,11 +223,14 @@ def _markdown(report: dict) -> str:
               help="local workers for the plants/hour batch (default: batch's own -j)")
 @click.option("--redis/--no-redis", "use_redis", default=True,
               help="also measure Redis (starts a private redis-server if installed)")
+@click.option("--kills", default=0, show_default=True,
+              help="also SIGKILL workers this many times during a batch (per engine) and "
+                   "count lost / doubled jobs and orphaned processes")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
 @click.option("--markdown-out", type=click.Path(dir_okay=False), default=None,
               help="write the report as Markdown (e.g. docs/benchmarks-queue.md)")
-def cmd(n_jobs, n_plants, size, quality, settings_file, concurrency, use_redis, json_out,
-        markdown_out):
+def cmd(n_jobs, n_plants, size, quality, settings_file, concurrency, use_redis, kills,
+        json_out, markdown_out):
     """Queue overhead per no-op job (SQLite vs Redis, fork vs in-process, vs a direct call)
     and plants per hour for a generated library."""
     import logging
@@ -241,12 +257,17 @@ def cmd(n_jobs, n_plants, size, quality, settings_file, concurrency, use_redis, 
                 lib = _noop_library(tmp / f"lib-{tag}", n_jobs)
                 out = tmp / f"out-{tag}"
                 if url:  # a fresh Redis database per run keeps the runs independent
-                    import redis
-
                     redis.Redis.from_url(url).flushdb()
                 row = _queued_noop(url or str(out), lib, out, in_process=(mode == "in-process"))
                 rows.append({"engine": engine, "mode": mode, **row})
                 click.echo(f"  {tag}: {row['run_ms_per_job']:.2f} ms/job", err=True)
+        kill_rows = []
+        for engine, url in (targets if kills else []):
+            click.echo(f"{kills} SIGKILLs on {engine} ...", err=True)
+            if url:
+                redis.Redis.from_url(url).flushdb()
+            kill_rows.append({"engine": engine, **kill_run(tmp / f"kills-{engine}", url,
+                                                            kills)})
         plants = {"unavailable": "skipped (--plants 0)"}
         if n_plants:
             click.echo("plants per hour ...", err=True)
@@ -262,7 +283,8 @@ def cmd(n_jobs, n_plants, size, quality, settings_file, concurrency, use_redis, 
               "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
               "date": time.strftime("%Y-%m-%d"), "load_before": load_before,
               "load_after": os.getloadavg()[0],
-              "noop": {"direct_ms_per_job": direct_ms, "rows": rows}, "plants": plants}
+              "noop": {"direct_ms_per_job": direct_ms, "rows": rows}, "plants": plants,
+              "kills": kill_rows}
     click.echo(f"{'engine':<8} {'mode':<12} {'submit ms/job':>13} {'run ms/job':>10} "
                f"{'vs direct':>9}")
     click.echo(f"{'(none)':<8} {'direct':<12} {'-':>13} {direct_ms:>10.2f} {1.0:>8.1f}x")
@@ -277,6 +299,10 @@ def cmd(n_jobs, n_plants, size, quality, settings_file, concurrency, use_redis, 
             click.echo(f"  batch -j {run['jobs']}: {run['plants_per_hour']:.0f} "
                        f"({run['plants_per_hour'] / plants['direct_plants_per_hour']:.2f}x); "
                        f"{run['failed']} failed")
+    for k in kill_rows:
+        click.echo(f"{k['engine']}: {k['kills']} SIGKILLs over {k['jobs']} jobs: {k['lost']} "
+                   f"lost, {k['published']} published, {k['extra_attempts']} re-runs, "
+                   f"{k['orphans']} orphans, {k['stage_leftovers']} stage leftovers")
     if json_out:
         Path(json_out).write_text(json.dumps(report, indent=1))
     if markdown_out:

@@ -109,13 +109,19 @@ class MemoryBudget:
         self.cells[self.index] = 0
 
 
+def clear_stage(rec: JobRecord) -> Path:
+    """Remove what earlier (killed) attempts of ``rec`` left in the stage folder; the folder."""
+    root = Path(rec.outdir) / QUEUE_DIRNAME / "stage"
+    for old in root.glob(f"{rec.job_id}-t*"):
+        shutil.rmtree(old, ignore_errors=True)
+    return root
+
+
 def stage_dir(rec: JobRecord) -> Path:
     """A fresh stage folder for this attempt under OUTDIR/.plantbake/stage (same filesystem
     as the outputs, so publishing is a rename); older attempts' leftovers are removed."""
-    root = Path(rec.outdir) / QUEUE_DIRNAME / "stage"
+    root = clear_stage(rec)
     root.mkdir(parents=True, exist_ok=True)
-    for old in root.glob(f"{rec.job_id}-t*"):  # leftovers of earlier (killed) attempts
-        shutil.rmtree(old, ignore_errors=True)
     stage = root / f"{rec.job_id}-t{rec.token}-{os.getpid()}"
     stage.mkdir()
     return stage
@@ -176,6 +182,8 @@ class Worker:
             return self._refuse(rec, f"invalid job row: {exc}")
         final = Path(rec.outdir) / rec.name
         if output_is_current(final, rec.content_hash):
+            # e.g. a worker killed between publishing and recording: its output stands
+            clear_stage(rec)
             ledger.complete(rec.job_id, token, self.worker_id, str(final), {}, cached=True)
             self.stats.cached += 1
             return "cached"
