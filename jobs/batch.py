@@ -25,7 +25,7 @@ from jobs.resources import estimate_mem_mb
 from pipeline import __version__
 from pipeline.errors import InputError, PlantbakeError, SettingsError
 from pipeline.job import JobSettings
-from pipeline.load.dispatch import safe_path
+from pipeline.load.raw import safe_path
 
 #: written into every published output folder: what produced it (the idempotency check)
 SIDECAR = OUTPUT_SIDECAR
