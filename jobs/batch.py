@@ -25,6 +25,7 @@ from jobs.resources import estimate_mem_mb
 from pipeline import __version__
 from pipeline.errors import InputError, PlantbakeError, SettingsError
 from pipeline.job import JobSettings
+from pipeline.load.obj import map_filename
 from pipeline.load.raw import safe_path
 
 #: written into every published output folder: what produced it (the idempotency check)
@@ -71,28 +72,17 @@ def canonical_settings(settings: dict, kind: str) -> dict:
 
 _MTL_KEYS = re.compile(r"^\s*(mtllib|map_\w+|bump|disp|decal|norm|refl)\s+(.+?)\s*$",
                        re.IGNORECASE | re.MULTILINE)
-#: MTL texture options and how many values follow each (the OBJ loader reads them alike)
-_MAP_OPTION_ARITY = {"-blendu": 1, "-blendv": 1, "-bm": 1, "-boost": 1, "-cc": 1,
-                     "-clamp": 1, "-imfchan": 1, "-mm": 2, "-o": 3, "-s": 3, "-t": 3,
-                     "-texres": 1, "-type": 1}
-
-
-def _texture_name(rest: str) -> str:
-    """The file name of a ``map_*`` statement: what follows the options, spaces kept."""
-    words = rest.split()
-    while words and words[0].lower() in _MAP_OPTION_ARITY:
-        words = words[1 + _MAP_OPTION_ARITY[words[0].lower()]:]
-    return " ".join(words)
 
 
 def _obj_refs(path: Path, text: str) -> list[tuple[str, str]]:
     refs = []
     for key, rest in _MTL_KEYS.findall(text):
         key = key.lower()
-        if key == "mtllib":
-            refs.append(("material library", rest.strip()))
+        if key == "mtllib":  # one name with spaces, or several libraries: hash what exists
+            names = [rest.strip()] + (rest.split() if len(rest.split()) > 1 else [])
+            refs += [("material library", n) for n in names]
         else:
-            refs.append(("texture", _texture_name(rest)))
+            refs.append(("texture", map_filename(rest)))  # as the loader reads it
     return refs
 
 

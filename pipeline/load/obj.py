@@ -59,7 +59,8 @@ def _floats(lines: list[str], width: int, path: Path, what: str) -> np.ndarray:
         raise InputError(f"bad number in {what} data ({exc})", path) from None
 
 
-def _map_filename(rest: str) -> str:
+def map_filename(rest: str) -> str:
+    """The file name of a ``map_*`` statement: what follows the options, spaces kept."""
     tokens = rest.split()
     i = 0
     while i < len(tokens) and tokens[i].startswith("-") and tokens[i].lower() in _MAP_OPTIONS:
@@ -89,7 +90,7 @@ def parse_mtl(mtl_path: Path, root: Path, source: Path) -> dict[str, Material]:
             except ValueError:
                 raise InputError(f"bad number in {mtl_path.name}: {line[:80]!r}", source) from None
         elif key in ("map_kd", "map_d"):
-            cur[key] = _map_filename(rest)
+            cur[key] = map_filename(rest)
 
     materials: dict[str, Material] = {}
     cache: dict[Path, np.ndarray] = {}

@@ -142,16 +142,8 @@ def test_malformed_queue_url_is_one_line(tmp_path, command):
 
 # ---- item 9: everything an input pulls in is in its hash ------------------------------------
 
-def test_hash_covers_texture_names_with_spaces_and_usd_sublayers(tmp_path):
-    obj = tmp_path / "p.obj"
-    (tmp_path / "p.mtl").write_text("newmtl leaf\nmap_Kd -s 1 1 1 -o 0 0 0 my leaf.png\n")
-    (tmp_path / "my leaf.png").write_bytes(b"png-1")
-    obj.write_text("mtllib p.mtl\nv 0 0 0\n")
-    assert [f.name for f in input_files(obj)] == ["p.obj", "my leaf.png", "p.mtl"]
-    h0 = content_hash(obj, {}, "bake")
-    (tmp_path / "my leaf.png").write_bytes(b"png-2")
-    assert content_hash(obj, {}, "bake") != h0
-
+def test_hash_covers_usd_sublayers_references_and_assets(tmp_path):
+    """(Texture names with spaces: test_jobs_ledger.py::test_content_hash_covers_...)"""
     usd = tmp_path / "u"
     (usd / "parts").mkdir(parents=True)
     (usd / "root.usda").write_text('#usda 1.0\n(\n    subLayers = [@./parts/sub.usda@]\n)\n'

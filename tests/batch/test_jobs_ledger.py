@@ -217,15 +217,16 @@ def test_discovery_and_unique_names(tmp_path):
 
 def test_content_hash_covers_companions_and_settings(tmp_path):
     obj = tmp_path / "p.obj"
-    (tmp_path / "p.mtl").write_text("newmtl leaf\nmap_Kd -s 1 1 1 leaf.png\n")
-    (tmp_path / "leaf.png").write_bytes(b"png-1")
+    # a texture name with a space, after options (issue 18, item 9)
+    (tmp_path / "p.mtl").write_text("newmtl leaf\nmap_Kd -s 1 1 1 -o 0 0 0 my leaf.png\n")
+    (tmp_path / "my leaf.png").write_bytes(b"png-1")
     obj.write_text("mtllib p.mtl\nv 0 0 0\n")
-    assert [f.name for f in input_files(obj)] == ["p.obj", "leaf.png", "p.mtl"]
+    assert [f.name for f in input_files(obj)] == ["p.obj", "my leaf.png", "p.mtl"]
     h0 = content_hash(obj, {}, "bake")
     assert h0 == content_hash(obj, {}, "bake")
     assert h0 != content_hash(obj, {"quality": "draft"}, "bake")
     assert h0 != content_hash(obj, {}, "noop")
-    (tmp_path / "leaf.png").write_bytes(b"png-2")  # the texture changed: recompute
+    (tmp_path / "my leaf.png").write_bytes(b"png-2")  # the texture changed: recompute
     assert h0 != content_hash(obj, {}, "bake")
 
 
