@@ -158,3 +158,27 @@ def test_long_job_keeps_its_lease_while_reporting_progress(tmp_path):
               timeout=60)
     (j,) = status_json(str(out), batch)["batches"][0]["jobs"]
     assert (j["state"], j["attempts"]) == ("done", 1), j
+
+
+def test_ctrl_c_on_batch_gives_the_jobs_back(tmp_path):
+    """SIGINT to `plantbake batch`: its local workers release their jobs (uncharged), the
+    command ends with 130 within seconds, nothing is published."""
+    import signal
+
+    lib, out = dummy_library(tmp_path / "lib", 2, nested=False), tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "batch", str(lib), "-o",
+                             str(out), "--kind", "sleep", "--set", "seconds=60"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_until(lambda: (out / ".plantbake" / "queue.sqlite").exists() and status_json(
+            str(out))["batches"][0]["counts"]["running"] == 2, 60, 0.2, "2 running jobs")
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=30)
+        assert proc.returncode == 130 and time.monotonic() - t0 < 15, stderr
+        assert "Traceback" not in stderr
+    finally:
+        stop_all([proc])
+    (b,) = status_json(str(out))["batches"]
+    assert [(j["state"], j["attempts"]) for j in b["jobs"]] == [("queued", 0)] * 2
+    assert [p for p in out.iterdir() if not p.name.startswith(".")] == []

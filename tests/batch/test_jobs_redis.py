@@ -85,3 +85,17 @@ def test_redis_malformed_rows_fail_alone(redis_server, tmp_path):
     assert jobs[ids[0]]["state"] == "failed" and "attempts=abc" in jobs[ids[0]]["error"]
     assert jobs[ids[1]]["state"] == "failed" and "settings=" in jobs[ids[1]]["error"]
     assert jobs[ids[2]]["state"] == "done"
+
+
+def test_redis_batch_with_jobs_converts_here(redis_server, tmp_path):
+    """With a Redis queue, `batch` only queues unless -j is given; with -j it also runs local
+    workers and ends 0 when all converted."""
+    lib, out = dummy_library(tmp_path / "lib", 3), tmp_path / "out"
+    queued = plantbake("batch", lib, "-o", out, "--queue", redis_server, "--kind", "noop")
+    assert "run workers: plantbake worker --queue redis://:***@" in queued.stderr
+    assert status_json(redis_server)["batches"][0]["counts"]["queued"] == 3
+    lib2 = dummy_library(tmp_path / "lib2", 3)
+    here = plantbake("batch", lib2, "-o", tmp_path / "out2", "--queue", redis_server,
+                     "--kind", "noop", "-j", "2")
+    assert "converting with 2 local worker(s)" in here.stderr
+    assert status_json(redis_server)["batches"][-1]["counts"]["done"] == 3
