@@ -50,11 +50,9 @@ def _parse_sets(pairs: tuple[str, ...]) -> dict:
     return out
 
 
-def _local_memory_mb(memory_gb, records) -> int:
-    """The memory local workers plan with: --memory-gb, else what is free now (never less
-    than the largest job needs: that one then runs alone)."""
-    if memory_gb is not None:
-        return parse_memory_gb(memory_gb)
+def _free_memory_mb(records) -> int:
+    """What local workers plan with when --memory-gb is not given: what is free now, never
+    less than the largest job needs (that one then runs alone)."""
     return max(int(available_mb() * MEMORY_SHARE), max((r.mem_mb for r in records), default=0))
 
 
@@ -144,8 +142,13 @@ def _run_batch(queue, target, batch_id, records, notes, redactor, as_json, n_job
         n, why = default_jobs([r.mem_mb for r in todo], memory_mb)
         if n_jobs is not None:
             n, why = n_jobs, f"-j {n_jobs} (given)"
-        budget = memory_mb if memory_mb is not None else _local_memory_mb(None, todo)
+        budget = memory_mb if memory_mb is not None else _free_memory_mb(todo)
         click.echo(f"converting with {n} local worker(s): {why}", err=True)
+        for rec in todo:
+            if rec.mem_mb > budget:
+                click.echo(f"plantbake: note: {rec.input_path} needs ~{rec.mem_mb / 1024:.1f} "
+                           f"GB, more than --memory-gb {budget / 1024:g}: it stays queued for "
+                           "a bigger worker", err=True)
         workers = LocalWorkers(target, n, WorkerConfig(exit_when_idle=True,
                                                        memory_mb=budget)).start()
     try:

@@ -107,6 +107,12 @@ def test_memory_limit_and_default_jobs(tmp_path):
     spans = sorted((r.started_at, r.finished_at) for r in jobs)
     # 2 slots but 2 GB for 1.5 GB jobs: they ran one after another, never two at once
     assert all(b0 >= a1 - 0.05 for (_, a1), (b0, _) in zip(spans, spans[1:])), spans
+    # a local batch whose plant needs more than --memory-gb: said, left queued, exit 1
+    big = plantbake("batch", dummy_library(tmp_path / "big", 1, nested=False), "-o",
+                    tmp_path / "out-big", "--kind", "sleep", "--set", "mem_mb=3000",
+                    "--memory-gb", "1", check=False, timeout=60)
+    assert big.returncode == 1 and "more than --memory-gb 1" in big.stderr, big.stderr
+    assert status_json(str(tmp_path / "out-big"))["batches"][0]["counts"]["queued"] == 1
 
 
 def test_status_shows_workers_progress_eta_and_watch(tmp_path):
