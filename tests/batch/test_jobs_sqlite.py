@@ -247,10 +247,12 @@ def test_twenty_plants_three_corrupt(tmp_path):
 def test_bench_queue_smoke(tmp_path):
     out = tmp_path / "bench.json"
     md = tmp_path / "bench.md"
-    plantbake("bench", "queue", "--jobs", "5", "--plants", "0", "--no-redis",
-              "--json-out", out, "--markdown-out", md)
+    plantbake("bench", "queue", "--jobs", "5", "--plants", "0", "--no-redis", "--kills", "1",
+              "--json-out", out, "--markdown-out", md, timeout=180)
     report = json.loads(out.read_text())
     modes = {(r["engine"], r["mode"]) for r in report["noop"]["rows"]}
     assert modes == {("sqlite", "job-process"), ("sqlite", "in-process")}
     assert all(r["done"] == 5 and r["run_ms_per_job"] > 0 for r in report["noop"]["rows"])
     assert "| sqlite | in-process |" in md.read_text()
+    (kill,) = report["kills"]                   # one SIGKILL mid-batch: nothing lost or left
+    assert (kill["lost"], kill["published"], kill["orphans"]) == (0, kill["jobs"], 0)
