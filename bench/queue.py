@@ -3,8 +3,9 @@
 1. Queue overhead per job: N no-op jobs through each engine (embedded SQLite, Redis when
    ``redis-server`` is installed) and each run mode (a forked child per job, or in-process),
    against calling the no-op job directly with no queue at all. Submit cost per job too.
-2. Plants per hour: a generated library baked directly one after another, and through the
-   queue with ``--concurrency`` worker processes.
+2. Plants per hour: a generated library baked directly one after another, and by
+   ``plantbake batch LIB -o OUT`` with its default ``-j`` (or ``--concurrency``), and with -j 1.
+3. ``--kills N``: workers SIGKILLed N times during a batch (``bench.queue_kills``).
 
 Prints a table and writes JSON (``--json-out``) and a Markdown report (``--markdown-out``).
 """
