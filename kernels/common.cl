@@ -1,41 +1,17 @@
-// Shared helpers: ray-origin offset, real SH basis (float32 recurrence). OpenCL C 1.2, no
-// extensions, so the same source runs on PoCL's CPU device and on GPUs.
+// Shared helpers: real SH basis (float32 recurrence). OpenCL C 1.2, no extensions, so the same
+// source runs on PoCL's CPU device and on GPUs.
 //
-// Build options (set by pipeline/opencl.py from the transfer settings):
-//   PB_BANDS=B         SH bands (C = B*B coefficients), compile-time so loops unroll
-//   PB_ALPHA_TEST      alpha-tested leaf materials present: test texture alpha at hits
-//   PB_SHADOWING       trace visibility rays (else the direct transfer is analytic, on the host)
-//   PB_BACK            some points need the -n hemisphere (translucency or two-sided output)
-//   PB_CHANNELS=K      colour channels of the bounce pass
-//   PB_STACK=S         traversal stack entries
+// Build options: the kernel variant table VARIANTS in pipeline/kernel_variants.py is the one list
+// of every PB_* define (what it means, where its value comes from); the same options are the key
+// of the program cache. The layout constants (PB_NODE_FLOATS, ...) come from pipeline/bvh.py.
 
 #ifndef PB_BANDS
 #define PB_BANDS 3
 #endif
 #define PB_C (PB_BANDS * PB_BANDS)
-#ifndef PB_STACK
-#define PB_STACK 64
-#endif
 #ifndef PB_CHANNELS
 #define PB_CHANNELS 3
 #endif
-
-// Wächter & Binder, Ray Tracing Gems ch. 6: move p off the surface along n by a few ULPs
-// (scales with the coordinate), or by a fixed float_scale near the origin.
-inline float3 offset_ray(float3 p, float3 n) {
-    const float origin = 1.0f / 32.0f;
-    const float float_scale = 1.0f / 65536.0f;
-    const float int_scale = 256.0f;
-    int3 of_i = convert_int3(int_scale * n);
-    float3 p_i = (float3)(
-        as_float(as_int(p.x) + ((p.x < 0.0f) ? -of_i.x : of_i.x)),
-        as_float(as_int(p.y) + ((p.y < 0.0f) ? -of_i.y : of_i.y)),
-        as_float(as_int(p.z) + ((p.z < 0.0f) ? -of_i.z : of_i.z)));
-    return (float3)(
-        fabs(p.x) < origin ? p.x + float_scale * n.x : p_i.x,
-        fabs(p.y) < origin ? p.y + float_scale * n.y : p_i.y,
-        fabs(p.z) < origin ? p.z + float_scale * n.z : p_i.z);
-}
 
 // Normalisation of the real SH basis: kn[l*l+l+m] (m >= 0) = K_lm, times sqrt(2) (-1)^m for
 // m > 0 (pipeline/sh.py conventions). Computed once per work-item: sqrt is an out-of-line call

@@ -16,6 +16,7 @@ typedef struct {
     __global const int4* mat_info;
     __global const float* mat_cutoff;
     __global const uchar* alpha;
+    __global const int* corners;  // (F, 3) welded vertex ids of the face corners (source exclusion)
 } Scene;
 
 typedef struct {
@@ -23,7 +24,6 @@ typedef struct {
     int prim;  // original triangle id, -1 when nothing hit
 } Hit;
 
-#define NODE_FLOATS 64
 
 // PoCL 3.0's CPU device calls most built-ins (vload8, fmin, fmax, fabs, clz, vstore8, floor) as
 // out-of-line functions; in the traversal loop that costs more than the work itself. The hot
@@ -62,6 +62,17 @@ inline bool alpha_passes(const Scene* s, int f, float u, float v) {
     return a < s->mat_cutoff[mat];
 }
 #endif
+
+// Source exclusion (pipeline/rays.py): skip.x a face id; skip.y a welded vertex id: faces with
+// a corner there are ignored (a vertex's one-ring), and with skip.z >= 0 too only faces with a
+// corner at skip.z as well (the faces of the edge an edge point lies on); -1 for none.
+inline bool skipped(const Scene* s, int f, int4 skip) {
+    if (f == skip.x) return true;
+    if (skip.y < 0) return false;
+    __global const int* c = s->corners + 3 * f;
+    if (!(c[0] == skip.y || c[1] == skip.y || c[2] == skip.y)) return false;
+    return skip.z < 0 || c[0] == skip.z || c[1] == skip.z || c[2] == skip.z;
+}
 
 inline int mask4(int4 h) {
     int4 b = h & (int4)(1, 2, 4, 8);
@@ -122,42 +133,42 @@ inline void ray_setup(float3 d, float3* inv_d, int3* near_off) {
     *near_off = (int3)(dd.x < 0.0f ? 1 : 0, dd.y < 0.0f ? 1 : 0, dd.z < 0.0f ? 1 : 0);
 }
 
-// Any opaque hit among the packets of a leaf (child code c < 0); `skip` = original id of the
-// triangle to ignore (the source triangle), or -1.
-inline bool leaf_occludes(const Scene* s, int c, float3 o, float3 d, float tmax, int skip) {
+// Any opaque hit among the packets of a leaf (child code c < 0), not counting skipped faces.
+inline bool leaf_occludes(const Scene* s, int c, float3 o, float3 d, float tmax, int4 skip) {
     int code = -(c + 1);
-    int first = code >> 1, last = first + (code & 1);
+    int first = code >> PB_LEAF_SHIFT, last = first + (code & PB_LEAF_MASK);
     for (int q = first; q <= last; ++q) {
-        __global const float4* pk = s->packets + q * 10;
+        __global const float4* pk = s->packets + q * PB_PACKET_FLOAT4;
         float4 u, v, t;
         int m = packet_hits(pk, o, d, tmax, &u, &v, &t);
         if (!m) continue;
-        int4 ids = as_int4(pk[9]);
-        int4 keep = (ids >> 1) != (int4)(skip);
+        int4 ids = as_int4(pk[PB_PACKET_FLOAT4 - 1]);
+        const int* ia = (const int*)&ids;
 #ifdef PB_ALPHA_TEST
-        int tested = mask4((ids & (int4)(1)) != (int4)(0)) & m & mask4(keep);
-        m &= mask4(keep) & ~tested;
-        if (m) return true;
-        if (tested) {
-            const float* ua = (const float*)&u;
-            const float* va = (const float*)&v;
-            const int* ia = (const int*)&ids;
-            while (tested) {
-                int k = lowest_bit(tested);
-                tested &= tested - 1;
-                if (!alpha_passes(s, ia[k] >> 1, ua[k], va[k])) return true;
-            }
-        }
-#else
-        if (m & mask4(keep)) return true;
+        const float* ua = (const float*)&u;
+        const float* va = (const float*)&v;
 #endif
+        while (m) {
+            int k = lowest_bit(m);
+            m &= m - 1;
+            int f = ia[k] >> 1;
+            if (skipped(s, f, skip)) continue;
+#ifdef PB_ALPHA_TEST
+            if ((ia[k] & 1) && alpha_passes(s, f, ua[k], va[k])) continue;
+#endif
+            return true;
+        }
     }
     return false;
 }
 
 // Push the inner children of one node onto the stack sorted far -> near (nearest popped first).
+// PB_STACK is the proven bound (pipeline/bvh.py traversal_stack_size); *overflow records a
+// push that would not fit (the host raises), so no node is ever dropped silently.
 #define PUSH_SORTED(c, tnk)                                                                   \
-    if (sp < PB_STACK) {                                                                      \
+    if (sp >= PB_STACK) {                                                                     \
+        *overflow = 1;                                                                        \
+    } else {                                                                                  \
         int j_ = sp++;                                                                        \
         while (j_ > base && stack_t[j_ - 1] < (tnk)) {                                        \
             stack[j_] = stack[j_ - 1];                                                        \
@@ -171,7 +182,7 @@ inline bool leaf_occludes(const Scene* s, int c, float3 o, float3 d, float tmax,
 // Any hit: true when something opaque lies on the ray within (0, tmax). Leaves are tested as
 // soon as their node is reached; inner children are visited nearest first, so an occluded ray
 // (the common case next to a plant's surface) stops early.
-inline bool occluded(const Scene* s, float3 o, float3 d, float tmax, int skip) {
+inline bool occluded(const Scene* s, float3 o, float3 d, float tmax, int4 skip, int* overflow) {
     float3 inv_d;
     int3 near_off;
     ray_setup(d, &inv_d, &near_off);
@@ -180,10 +191,10 @@ inline bool occluded(const Scene* s, float3 o, float3 d, float tmax, int skip) {
     int sp = 0;
     int node = 0;
     for (;;) {
-        __global const float* nb = s->nodes + node * NODE_FLOATS;
+        __global const float* nb = s->nodes + node * PB_NODE_FLOATS;
         float8 tn8;
         int mask = node_hits(nb, o, inv_d, near_off, tmax, &tn8);
-        int8 ch8 = *(__global const int8*)(nb + 48);
+        int8 ch8 = *(__global const int8*)(nb + PB_CHILD_OFFSET);
         int leaf_bits = mask4(ch8.lo < (int4)(0)) | (mask4(ch8.hi < (int4)(0)) << 4);
         int leaves = mask & leaf_bits;
         int inner = mask & ~leaves;
@@ -214,7 +225,7 @@ inline bool occluded(const Scene* s, float3 o, float3 d, float tmax, int skip) {
 }
 
 // Closest opaque hit within (0, tmax).
-inline Hit closest_hit(const Scene* s, float3 o, float3 d, float tmax, int skip) {
+inline Hit closest_hit(const Scene* s, float3 o, float3 d, float tmax, int4 skip, int* overflow) {
     float3 inv_d;
     int3 near_off;
     ray_setup(d, &inv_d, &near_off);
@@ -227,11 +238,11 @@ inline Hit closest_hit(const Scene* s, float3 o, float3 d, float tmax, int skip)
     hit.u = hit.v = 0.0f;
     hit.prim = -1;
     for (;;) {
-        __global const float* nb = s->nodes + node * NODE_FLOATS;
+        __global const float* nb = s->nodes + node * PB_NODE_FLOATS;
         float8 tn8;
         int mask = node_hits(nb, o, inv_d, near_off, hit.t, &tn8);
         const float* tn = (const float*)&tn8;
-        int8 ch8 = *(__global const int8*)(nb + 48);
+        int8 ch8 = *(__global const int8*)(nb + PB_CHILD_OFFSET);
         const int* cs = (const int*)&ch8;
         int base = sp;
         while (mask) {
@@ -242,13 +253,13 @@ inline Hit closest_hit(const Scene* s, float3 o, float3 d, float tmax, int skip)
                 PUSH_SORTED(c, tn[k])
             } else {
                 int code = -(c + 1);
-                int first = code >> 1, last = first + (code & 1);
+                int first = code >> PB_LEAF_SHIFT, last = first + (code & PB_LEAF_MASK);
                 for (int q = first; q <= last; ++q) {
-                    __global const float4* pk = s->packets + q * 10;
+                    __global const float4* pk = s->packets + q * PB_PACKET_FLOAT4;
                     float4 u4, v4, t4;
                     int m = packet_hits(pk, o, d, hit.t, &u4, &v4, &t4);
                     if (!m) continue;
-                    int4 ids4 = as_int4(pk[9]);
+                    int4 ids4 = as_int4(pk[PB_PACKET_FLOAT4 - 1]);
                     const float* ua = (const float*)&u4;
                     const float* va = (const float*)&v4;
                     const float* ta = (const float*)&t4;
@@ -257,7 +268,7 @@ inline Hit closest_hit(const Scene* s, float3 o, float3 d, float tmax, int skip)
                         int k2 = lowest_bit(m);
                         m &= m - 1;
                         int f = ia[k2] >> 1;
-                        if (f == skip || ta[k2] >= hit.t) continue;
+                        if (ta[k2] >= hit.t || skipped(s, f, skip)) continue;
 #ifdef PB_ALPHA_TEST
                         if ((ia[k2] & 1) && alpha_passes(s, f, ua[k2], va[k2])) continue;
 #endif

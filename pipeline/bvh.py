@@ -1,17 +1,18 @@
-"""Host BVH build (numpy-vectorised): Morton-ordered binary LBVH, collapsed to an 8-wide BVH.
+"""Host BVH build (numpy-vectorised): top-down binned-SAH binary BVH, collapsed to an 8-wide BVH.
 
-Build: triangles are sorted by a 63-bit Morton code of their centroids; every node covers a
-contiguous range of the sorted triangles and is split where the highest differing Morton bit
-flips (Karras 2012's split, found with one vectorised ``searchsorted`` per level). Node bounds
-come from range reductions over the sorted triangle boxes, one ``reduceat`` per level.
+Build: ``build_binary_sah`` (Wald 2007's binned SAH, all nodes of a level at once).
 
 Collapse: each wide node takes the binary children of its binary node and greedily opens the
 child of largest surface area until it has 8 children (vectorised over all nodes of a level).
 
-Layout for SIMD-over-children traversal (kernels/bvh.h): ``boxes (N, 6, 8) float32`` rows
-lo_x, hi_x, lo_y, hi_y, lo_z, hi_z over the 8 child slots (an empty slot has lo=+1e30,
-hi=-1e30, which a sign-selected slab test always misses); ``children (N, 8) int32``: >= 0 a wide
-node index, < 0 a leaf ``-(start << 3 | (count - 1)) - 1`` over ``prim_order``.
+Tree: ``boxes (N, 6, 8) float32`` rows lo_x, hi_x, lo_y, hi_y, lo_z, hi_z over the 8 child slots
+(an empty slot has lo=+1e30, hi=-1e30, which a sign-selected slab test always misses);
+``children (N, 8) int32``: >= 0 a wide node index, < 0 a leaf ``-(start << 3 | (count - 1)) - 1``
+over ``prim_order``. ``kernel_layout`` turns it into the records kernels/traverse.cl reads; the
+layout constants below are handed to the kernels as build options (pipeline/kernel_variants.py),
+so the kernel source holds no copy of them.
+
+``morton_codes`` orders sample points for coherent kernel launches.
 """
 from __future__ import annotations
 
@@ -62,98 +63,6 @@ def morton_codes(points: np.ndarray) -> np.ndarray:
     return (_spread_bits_21(q[:, 0]) << np.uint64(2)) | (_spread_bits_21(q[:, 1]) << np.uint64(1)) | _spread_bits_21(q[:, 2])
 
 
-def _range_reduce(arr: np.ndarray, starts: np.ndarray, ends: np.ndarray, op, padded: bool = False) -> np.ndarray:
-    """op over arr[s:e] for disjoint, sorted ranges (one reduceat). ``padded``: arr already has
-    one extra row at the end (so e == len is a valid index)."""
-    pad = arr if padded else np.concatenate([arr, arr[-1:]], axis=0)
-    idx = np.empty(2 * len(starts), np.int64)
-    idx[0::2] = starts
-    idx[1::2] = ends
-    return op.reduceat(pad, idx, axis=0)[0::2]
-
-
-def _sah_split(slo, shi, s, e, mid, k):
-    """Best split of each range [s, e) along the Morton order by the surface area heuristic,
-    among the Morton-bit split ``mid`` and k-1 evenly spaced positions."""
-    cnt = e - s
-    cands = [mid] + [s + np.maximum(1, np.minimum(cnt - 1, (cnt * j) // k)) for j in range(1, k)]
-    best = mid
-    best_cost = np.full(len(s), np.inf)
-    for c in cands:
-        llo = _range_reduce(slo, s, c, np.minimum, True)
-        lhi = _range_reduce(shi, s, c, np.maximum, True)
-        rlo = _range_reduce(slo, c, e, np.minimum, True)
-        rhi = _range_reduce(shi, c, e, np.maximum, True)
-        cost = _area(llo, lhi) * (c - s) + _area(rlo, rhi) * (e - c)
-        better = cost < best_cost
-        best = np.where(better, c, best)
-        best_cost = np.where(better, cost, best_cost)
-    return best
-
-
-def build_binary(tri_lo: np.ndarray, tri_hi: np.ndarray, leaf_size: int = 4, sah_candidates: int = 8):
-    """Binary LBVH. tri_lo/hi (M, 3) boxes. Returns (order, left, right, start, count, lo, hi);
-    left = -1 marks a leaf; nodes are numbered breadth-first, root 0. With sah_candidates > 0 each
-    split is the best of the Morton-bit split and that many positions along the Morton order by
-    the surface area heuristic (much better trees for scattered leaf cards at ~2x build time)."""
-    m = len(tri_lo)
-    cent = 0.5 * (tri_lo + tri_hi)
-    codes = morton_codes(cent.astype(np.float64))
-    order = np.argsort(codes, kind="stable")
-    codes = codes[order]
-    slo, shi = tri_lo[order], tri_hi[order]
-    slo_pad = np.concatenate([slo, slo[-1:]]).astype(np.float32)
-    shi_pad = np.concatenate([shi, shi[-1:]]).astype(np.float32)
-    starts_all, counts_all, left_all, right_all, lo_all, hi_all = [], [], [], [], [], []
-    lvl_s = np.array([0], np.int64)
-    lvl_e = np.array([m], np.int64)
-    next_id = 1
-    while len(lvl_s):
-        lo = _range_reduce(slo, lvl_s, lvl_e, np.minimum)
-        hi = _range_reduce(shi, lvl_s, lvl_e, np.maximum)
-        cnt = lvl_e - lvl_s
-        split_me = cnt > leaf_size
-        s, e = lvl_s[split_me], lvl_e[split_me]
-        a, b = codes[s], codes[e - 1]
-        x = a ^ b
-        # highest differing bit; equal codes -> median split
-        hb = np.zeros(len(x), np.uint64)
-        nz = x != 0
-        hb[nz] = np.floor(np.log2(x[nz].astype(np.float64))).astype(np.uint64)
-        # float log2 can be off by one near powers of two: fix up exactly
-        too_big = nz & ((x >> hb) == 0)
-        hb[too_big] -= np.uint64(1)
-        too_small = nz & ((x >> hb) > 1)
-        hb[too_small] += np.uint64(1)
-        target = ((a >> hb) | np.uint64(1)) << hb
-        mid = np.searchsorted(codes, target, side="left").astype(np.int64)
-        mid = np.where(nz, mid, (s + e) // 2)
-        mid = np.clip(mid, s + 1, e - 1)
-        if sah_candidates and len(s) and cnt.max() >= 32:  # small ranges: the Morton split is fine
-            mid = _sah_split(slo_pad, shi_pad, s, e, mid, sah_candidates)
-        nsplit = int(split_me.sum())
-        left = np.full(len(lvl_s), -1, np.int64)
-        right = np.full(len(lvl_s), -1, np.int64)
-        ids = next_id + 2 * np.arange(nsplit)
-        left[split_me] = ids
-        right[split_me] = ids + 1
-        next_id += 2 * nsplit
-        starts_all.append(lvl_s)
-        counts_all.append(cnt)
-        left_all.append(left)
-        right_all.append(right)
-        lo_all.append(lo)
-        hi_all.append(hi)
-        ns = np.empty(2 * nsplit, np.int64)
-        ne = np.empty(2 * nsplit, np.int64)
-        ns[0::2], ne[0::2] = s, mid
-        ns[1::2], ne[1::2] = mid, e
-        lvl_s, lvl_e = ns, ne
-    cat = np.concatenate
-    return (order.astype(np.int64), cat(left_all), cat(right_all), cat(starts_all), cat(counts_all),
-            cat(lo_all), cat(hi_all))
-
-
 def _segment_index(s: np.ndarray, e: np.ndarray) -> np.ndarray:
     """Concatenation of the index ranges [s_i, e_i) (vectorised)."""
     cnt = e - s
@@ -174,7 +83,8 @@ def build_binary_sah(tri_lo: np.ndarray, tri_hi: np.ndarray, leaf_size: int = 4,
     triangles twice); a stable partition by cumulative sums (no sort) moves the triangles of each
     node left or right of its plane. Degenerate nodes (all centroids in one bin) split at the
     median. Per-triangle data is one (12, M) float32 array (lo, centroid, hi, centroid rows).
-    Returns (order, left, right, start, count, lo, hi) like ``build_binary``."""
+    Returns (order (M,) triangle ids in leaf order, then per binary node breadth-first: left,
+    right child ids (-1 for a leaf), start, count into ``order``, box lo, hi (n, 3))."""
     m = len(tri_lo)
     lo32 = np.asarray(tri_lo, np.float32)
     hi32 = np.asarray(tri_hi, np.float32)
@@ -282,12 +192,10 @@ def _area(lo, hi):
     return d[..., 0] * d[..., 1] + d[..., 1] * d[..., 2] + d[..., 2] * d[..., 0]
 
 
-def build_wide_bvh(vertices: np.ndarray, leaf_size: int = 4, sah_candidates: int = 8,
-                   method: str = "binned") -> WideBVH:
-    """8-wide BVH over triangles ``vertices (F, 3, 3)`` (float, local frame). Triangles of zero
-    area or with non-finite vertices are left out (they can't occlude anything).
-    method: "binned" (top-down binned SAH, ``build_binary_sah``) or "morton" (LBVH with
-    SAH-chosen splits along the Morton order, ``build_binary``)."""
+def build_wide_bvh(vertices: np.ndarray, leaf_size: int = 4) -> WideBVH:
+    """8-wide BVH over triangles ``vertices (F, 3, 3)`` (float, local frame) by binned SAH
+    (``build_binary_sah``) collapsed to 8 children per node. Triangles of zero area or with
+    non-finite vertices are left out (they can't occlude anything)."""
     v = np.asarray(vertices, np.float64)
     leaf_size = int(min(max(leaf_size, 1), MAX_LEAF))
     cr = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
@@ -300,12 +208,7 @@ def build_wide_bvh(vertices: np.ndarray, leaf_size: int = 4, sah_candidates: int
         return WideBVH(boxes, np.zeros((1, WIDTH), np.int32), np.zeros(0, np.int32), 1, 0)
     tv = v[ids]
     tlo, thi = tv.min(1), tv.max(1)
-    if method == "binned":
-        order, left, right, start, count, lo, hi = build_binary_sah(tlo, thi, leaf_size)
-    elif method == "morton":
-        order, left, right, start, count, lo, hi = build_binary(tlo, thi, leaf_size, sah_candidates)
-    else:
-        raise ValueError(f"unknown BVH build method {method!r}")
+    order, left, right, start, count, lo, hi = build_binary_sah(tlo, thi, leaf_size)
     nb = len(left)
     is_leaf = left < 0
     area = np.where(is_leaf, -1.0, _area(lo, hi))
@@ -388,8 +291,25 @@ def leaf_ranges(bvh: WideBVH) -> list[tuple[int, int]]:
 # Kernel layout (kernels/traverse.cl)
 
 NODE_FLOATS = 64  # 6 x 8 box floats, 8 child ints, 8 pad: one 256-byte record per node
+CHILD_OFFSET = 6 * WIDTH  # float index of the 8 child ints in a node record
 PACKET = 4  # triangles per leaf packet (SoA float4)
 PACKET_FLOAT4 = 10  # v0 x/y/z, e1 x/y/z, e2 x/y/z, ids
+LEAF_SHIFT = 1  # kernel leaf code -(first_packet << LEAF_SHIFT | (packets - 1)) - 1
+LEAF_MASK = (1 << LEAF_SHIFT) - 1  # packets - 1 (a leaf holds MAX_LEAF // PACKET = 2 packets)
+# the constants the kernels are built with (pipeline/kernel_variants.py)
+KERNEL_CONSTANTS = {"PB_NODE_FLOATS": NODE_FLOATS, "PB_CHILD_OFFSET": CHILD_OFFSET,
+                    "PB_PACKET_FLOAT4": PACKET_FLOAT4, "PB_LEAF_SHIFT": LEAF_SHIFT, "PB_LEAF_MASK": LEAF_MASK}
+
+
+def traversal_stack_size(depth: int) -> int:
+    """Stack entries the kernels' depth-first traversal of a tree of ``depth`` wide levels needs.
+
+    The stack holds, for every level on the path from the root to the current node, the
+    children of that level's node not yet visited: at most WIDTH - 1 (one was taken to descend),
+    and the current node pushes at most WIDTH before popping one. So (WIDTH - 1) * (depth - 1)
+    + WIDTH entries always suffice (leaf children are never pushed, so even this is slack by one
+    level); the kernels still flag a push past it and the host raises."""
+    return (WIDTH - 1) * max(int(depth) - 1, 0) + WIDTH
 
 
 def kernel_layout(bvh: WideBVH, tri: np.ndarray, alpha_tested: np.ndarray | None = None):
@@ -402,17 +322,17 @@ def kernel_layout(bvh: WideBVH, tri: np.ndarray, alpha_tested: np.ndarray | None
     which never hit, and id -2). tri (F, 3, 3) local vertices; alpha_tested (F,) bool."""
     n = bvh.n_nodes
     nodes = np.zeros((n, NODE_FLOATS), np.float32)
-    nodes[:, :48] = bvh.boxes.reshape(n, 48)
+    nodes[:, :CHILD_OFFSET] = bvh.boxes.reshape(n, CHILD_OFFSET)
     ch = bvh.children.astype(np.int64).copy()
     leaf = ch < 0
     code = -(ch[leaf] + 1)
     start, count = code >> 3, (code & 7) + 1
     npk = (count + PACKET - 1) // PACKET
-    if np.any(npk > 2):
-        raise ValueError("leaves hold at most 8 triangles")
+    if np.any(npk > LEAF_MASK + 1):
+        raise ValueError(f"leaves hold at most {PACKET * (LEAF_MASK + 1)} triangles")
     first = np.concatenate([[0], np.cumsum(npk)[:-1]]).astype(np.int64)
-    ch[leaf] = -((first << 1) | (npk - 1)) - 1
-    nodes[:, 48:56] = ch.astype(np.int32).view(np.float32)
+    ch[leaf] = -((first << LEAF_SHIFT) | (npk - 1)) - 1
+    nodes[:, CHILD_OFFSET:CHILD_OFFSET + WIDTH] = ch.astype(np.int32).view(np.float32)
     q = int(npk.sum())
     packets = np.zeros((q, PACKET_FLOAT4, PACKET), np.float32)
     ids = np.full((q, PACKET), -2, np.int32)
@@ -433,5 +353,5 @@ def kernel_layout(bvh: WideBVH, tri: np.ndarray, alpha_tested: np.ndarray | None
         packets[:, 6 + a] = np.where(valid, e2[..., a], 0)
     tested = np.zeros(len(tri), bool) if alpha_tested is None else np.asarray(alpha_tested, bool)
     ids[valid] = (face[valid].astype(np.int32) << 1) | tested[face[valid]].astype(np.int32)
-    packets[:, 9] = ids.view(np.float32)
+    packets[:, PACKET_FLOAT4 - 1] = ids.view(np.float32)
     return nodes, packets

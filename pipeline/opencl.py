@@ -13,6 +13,7 @@ from importlib import resources
 
 import numpy as np
 
+from pipeline import kernel_variants
 from pipeline.errors import PlantbakeError
 
 SOURCES = ("common.cl", "traverse.cl", "transfer.cl")
@@ -79,23 +80,10 @@ def kernel_source() -> str:
     return "\n".join(parts)
 
 
-def build_options(defines: dict) -> list[str]:
-    """{'PB_BANDS': 3, 'PB_SHADOWING': True, 'PB_BACK': False} -> ['-DPB_BANDS=3', '-DPB_SHADOWING']."""
-    opts = []
-    for k in sorted(defines):
-        v = defines[k]
-        if v is True:
-            opts.append(f"-D{k}")
-        elif v is False or v is None:
-            continue
-        else:
-            opts.append(f"-D{k}={int(v)}")
-    return opts
-
-
-def program(defines: dict, flags: tuple[str, ...] = ()):
-    """Built program for these -D defines and compiler ``flags`` (cached per process)."""
-    opts = tuple(build_options(defines)) + tuple(flags)
+def program(defines: dict):
+    """Built program of the variant ``defines`` ({'PB_BANDS': 3, ...}, names from the table in
+    pipeline/kernel_variants.py), cached per process by its build options."""
+    opts = kernel_variants.build_options(**defines)
     with _lock:
         prg = _programs.get(opts)
     if prg is not None:
@@ -119,6 +107,13 @@ def to_device(arr: np.ndarray):
     if a.nbytes == 0:
         a = np.zeros(16, np.uint8)
     return cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
+
+
+def to_device_rw(arr: np.ndarray):
+    """Read-write device buffer initialised with ``arr`` (status flags the kernels set)."""
+    cl = _cl()
+    ctx, _ = context_queue()
+    return cl.Buffer(ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(arr))
 
 
 def empty(nbytes: int):

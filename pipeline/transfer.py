@@ -24,10 +24,12 @@ marks all materials so): it is opaque and its back is inside the branch, so it g
 hemisphere, no back-side transfer and no back-face bounce light.
 
 Robustness: the plant is moved into a local frame (bounds centre at the origin, half diagonal 1)
-before anything is cast, so translated or scaled plants give the same transfer; ray origins get a
-Wächter-Binder offset along the normal of the side they leave and the source triangle is skipped;
-degenerate faces are left out of the BVH; zero normals fall back to the largest adjacent face or
-+Y; every output is finite.
+before anything is cast, so translated or scaled plants give the same transfer; every backend
+follows the ray rules of pipeline/rays.py (origins offset along the normal by a fixed fraction of
+the plant's size, a vertex's rays ignore its one-ring, an interior point's rays its face; one alpha
+rule) and is held ray for ray to the brute-force oracle of pipeline/oracle.py; degenerate faces
+are left out of the BVH; zero normals fall back to the largest adjacent face or +Y; every output
+is finite. Backends implement the protocol of pipeline/backend.py (docs/transfer.md).
 
 Sample points: every vertex (normal = area-weighted geometric normal of its faces; for vertices on
 a leaf card the card's area-weighted normal), plus, on leaf triangles larger than
@@ -49,11 +51,21 @@ from typing import Any, Callable
 import numpy as np
 
 from pipeline import sampling, sh
+from pipeline.backend import PointBatch, RaySets
+from pipeline.bvh import morton_codes
 from pipeline.errors import InputError, SettingsError
 from pipeline.model import EffectPlan, Plant, Transfer
+from pipeline.rays import TMAX, corner_position_ids, offset_origins
 
 EFFECTS = ("shadowing", "translucency", "interreflection")
-TMAX = 1.0e4  # ray length in local units (the plant fits in the unit ball)
+BACKENDS = ("opencl", "embree")
+MAX_SAMPLES = 1 << 20  # rays per sample point
+MAX_BANDS = 10  # SH bands the kernels are built for (the job and CLI may allow fewer)
+MAX_BOUNCES = 16
+BOUNCE_SAMPLES_DIVISOR = 8  # gather rays per point: samples // 8 ...
+MIN_BOUNCE_SAMPLES = 64  # ... but at least this many (or samples, when fewer)
+BOUNCE_SEED_OFFSET = 7919  # the gathers' sample sets: seed + this (a prime), independent of the direct set
+__all__ = ["TMAX", "RaySets", "TransferSettings", "compute_transfer", "transfer_at_points"]
 
 
 @dataclass
@@ -64,8 +76,9 @@ class TransferSettings:
     samples: rays per sample point in all: a point that needs both hemispheres (a two-sided or
     translucent leaf) casts samples // 2 about +n and as many about -n, every other point casts
     ``samples`` about +n. bands: SH bands (1..10; C = bands**2).
-    shadowing / translucency / interreflection with ``bounces``: the effects (each compiled in or
-    out of the kernels). two_sided: back-side transfer for double-sided leaf faces (bark is
+    shadowing / translucency / interreflection with ``bounces``: the effects (without shadowing
+    the direct transfer is the analytic clamped cosine, no ray is cast; translucency sets the
+    back-hemisphere ratio; interreflection runs the bounce kernel). two_sided: back-side transfer for double-sided leaf faces (bark is
     one-sided even where its material says doubleSided: its back is inside the branch).
     seed: sample set and per-point rotations. extra_points / extra_spacing: the leaf-card interior
     points (spacing as a fraction of the bounding diameter). chunk_points: points per launch.
@@ -123,14 +136,14 @@ class TransferSettings:
         return out
 
     def validate(self) -> "TransferSettings":
-        if self.backend not in ("opencl", "embree"):
-            raise SettingsError(f"backend must be opencl or embree, not {self.backend!r}")
-        if not (1 <= int(self.samples) <= 1 << 20):
-            raise SettingsError(f"samples must be in 1..1048576, not {self.samples}")
-        if not (1 <= int(self.bands) <= 10):
-            raise SettingsError(f"bands must be in 1..10, not {self.bands}")
-        if self.interreflection and not (0 <= int(self.bounces) <= 16):
-            raise SettingsError(f"bounces must be in 0..16, not {self.bounces}")
+        if self.backend not in BACKENDS:
+            raise SettingsError(f"backend must be {' or '.join(BACKENDS)}, not {self.backend!r}")
+        if not (1 <= int(self.samples) <= MAX_SAMPLES):
+            raise SettingsError(f"samples must be in 1..{MAX_SAMPLES}, not {self.samples}")
+        if not (1 <= int(self.bands) <= MAX_BANDS):
+            raise SettingsError(f"bands must be in 1..{MAX_BANDS}, not {self.bands}")
+        if self.interreflection and not (0 <= int(self.bounces) <= MAX_BOUNCES):
+            raise SettingsError(f"bounces must be in 0..{MAX_BOUNCES}, not {self.bounces}")
         if self.bounces < 0:
             raise SettingsError(f"bounces must be >= 0, not {self.bounces}")
         if self.sampling not in ("stratified", "hammersley", "uniform"):
@@ -162,6 +175,8 @@ class Scene:
     face_normal (F, 3) float64 unit (world orientation). mat_alpha_offset/w/h/tested/cutoff per
     material; alpha (n,) uint8 packed masks. albedo (M, 3) linear; ratio (M, 3) tau/rho.
     face_back (F,) bool: the back of the face reflects/transmits light (bounces).
+    vertex_id (V,) and corners (F, 3) int32: welded vertex ids by local position (source exclusion,
+    pipeline/rays.py). The backends (pipeline/backend.py) own everything they build from it.
     """
 
     plant: Plant
@@ -178,8 +193,8 @@ class Scene:
     ratio: np.ndarray
     face_back: np.ndarray
     any_alpha: bool
-    bvh: Any = None
-    bvh_seconds: float = 0.0
+    vertex_id: np.ndarray
+    corners: np.ndarray
 
     def to_local(self, p: np.ndarray) -> np.ndarray:
         return (np.asarray(p, np.float64) - self.centre) / self.scale
@@ -210,7 +225,7 @@ def validate_plant(plant: Plant) -> None:
         raise InputError("plant UVs contain NaN or Inf", path)
 
 
-def prepare_scene(plant: Plant, settings: TransferSettings, build_bvh: bool = True) -> Scene:
+def prepare_scene(plant: Plant, settings: TransferSettings) -> Scene:
     validate_plant(plant)
     lo, hi = plant.bounds()
     centre = 0.5 * (lo + hi)
@@ -253,15 +268,9 @@ def prepare_scene(plant: Plant, settings: TransferSettings, build_bvh: bool = Tr
     alpha = np.concatenate(chunks) if chunks else np.zeros(16, np.uint8)
     fmat = np.asarray(plant.face_material, np.int64)
     face_back = two_sided_faces(plant, settings.two_sided) | np.any(ratio[fmat] > 0, axis=1)
-    sc = Scene(plant, centre, scale, tri, fn, area, uv, mat_info, cutoff, alpha, albedo, ratio,
-               face_back, bool(chunks))
-    if build_bvh and settings.backend == "opencl":
-        from pipeline.bvh import build_wide_bvh
-
-        t0 = time.perf_counter()
-        sc.bvh = build_wide_bvh(tri, leaf_size=8)  # 8 (two packets) measured ~10 % faster than 4
-        sc.bvh_seconds = time.perf_counter() - t0
-    return sc
+    vid, corners = corner_position_ids(local, plant.faces)
+    return Scene(plant, centre, scale, tri, fn, area, uv, mat_info, cutoff, alpha, albedo, ratio,
+                 face_back, bool(chunks), vid, corners)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -270,7 +279,8 @@ def prepare_scene(plant: Plant, settings: TransferSettings, build_bvh: bool = Tr
 
 @dataclass
 class SamplePoints:
-    """pos (P, 3) world, normal (P, 3) unit, src (P,) source face, ratio (P, 3) tau/rho,
+    """pos (P, 3) world, normal (P, 3) unit, src (P,) the face the point's rays skip (-1 none),
+    skip_vertex (P,) the welded vertex whose one-ring they skip (-1 none), ratio (P, 3) tau/rho,
     back (P,) bool cast the -n hemisphere. The first n_vertices rows are the vertices; the rest
     are extra points with ``extra_face`` (E,) and barycentric ``extra_bary`` (E, 3)."""
 
@@ -283,6 +293,15 @@ class SamplePoints:
     extra_face: np.ndarray
     extra_bary: np.ndarray
     used: np.ndarray  # (V,) bool vertex belongs to some face
+    skip_vertex: np.ndarray | None = None  # (P, 2) welded vertex pair (pipeline/rays.py), -1 none
+
+    def skip(self) -> np.ndarray:
+        """(P, 4) int32 source exclusion rules of the points' rays (pipeline/rays.py)."""
+        out = np.full((len(self.src), 4), -1, np.int32)
+        out[:, 0] = self.src
+        if self.skip_vertex is not None:
+            out[:, 1:3] = self.skip_vertex
+        return out
 
 
 def _scatter_add(faces: np.ndarray, per_face: np.ndarray, v: int) -> np.ndarray:
@@ -341,7 +360,8 @@ def sample_points(plant: Plant, scene: Scene, settings: TransferSettings) -> Sam
     rat = np.divide(rat, wsum[:, None], out=np.zeros_like(rat), where=wsum[:, None] > 0)
     pos = [plant.positions]
     nrm = [vn]
-    src = [best]
+    src = [np.full(v, -1, np.int64)]  # a vertex's rays skip its one-ring, not one face
+    skipv = [np.stack([np.where(used, scene.vertex_id, -1), np.full(v, -1)], axis=1)]
     ratio = [rat]
     back = [back_v]
     ef = np.zeros(0, np.int64)
@@ -357,10 +377,26 @@ def sample_points(plant: Plant, scene: Scene, settings: TransferSettings) -> Sam
             cn = np.where(ln > 1e-12, cn / np.where(ln > 0, ln, 1), scene.face_normal[ef])
             nrm.append(cn)
             src.append(ef)
+            skipv.append(_edge_rule(scene.corners[ef], eb))
             ratio.append(face_ratio[ef])
             back.append(face_back[ef])
     return SamplePoints(np.concatenate(pos), np.concatenate(nrm), np.concatenate(src).astype(np.int64),
-                        np.concatenate(ratio), np.concatenate(back), v, ef, eb, used)
+                        np.concatenate(ratio), np.concatenate(back), v, ef, eb, used,
+                        np.concatenate(skipv).astype(np.int64))
+
+
+def _edge_rule(corners: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """(E, 2) welded vertex pair of the edge each extra point lies on ((-1, -1) inside the face):
+    its rays then ignore both faces of that edge (pipeline/rays.py)."""
+    out = np.full((len(bary), 2), -1, np.int64)
+    zero = bary <= 0
+    on_edge = zero.sum(1) == 1
+    k = np.argmax(zero, axis=1)
+    for j in range(3):
+        m = on_edge & (k == j)
+        out[m, 0] = corners[m, (j + 1) % 3]
+        out[m, 1] = corners[m, (j + 2) % 3]
+    return out
 
 
 def extra_point_layout(plant: Plant, scene: Scene, settings: TransferSettings):
@@ -418,23 +454,31 @@ def fit_vertices(values: np.ndarray, pts: SamplePoints, faces: np.ndarray) -> np
 
 
 def ray_origins(local_pos: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """Wächter-Binder offset (float32, same as kernels/common.cl offset_ray). (N,3) -> (N,3)."""
-    p = np.asarray(local_pos, np.float32)
-    n = np.asarray(normal, np.float32)
-    of_i = (np.float32(256.0) * n).astype(np.int32)
-    pi = p.view(np.int32)
-    moved = (pi + np.where(p < 0, -of_i, of_i)).astype(np.int32).view(np.float32)
-    return np.where(np.abs(p) < np.float32(1.0 / 32.0), p + np.float32(1.0 / 65536.0) * n, moved).astype(np.float32)
+    """Ray origins of the ray rules (pipeline/rays.py offset_origins): (N,3),(N,3) -> (N,3) float32."""
+    return offset_origins(local_pos, normal)
 
 
-def sample_directions(frames32: np.ndarray, local32: np.ndarray) -> np.ndarray:
-    """float32 world directions exactly as the kernel forms them: (P,3,3),(N,3) -> (P,N,3)."""
-    d = (local32[None, :, 0:1] * frames32[:, None, 0] + local32[None, :, 1:2] * frames32[:, None, 1]
-         + local32[None, :, 2:3] * frames32[:, None, 2])
-    return (d / np.linalg.norm(d, axis=2, keepdims=True)).astype(np.float32)
+def point_batch(scene: Scene, pts: SamplePoints, settings: TransferSettings, sets: RaySets) -> PointBatch:
+    """The backends' view of the sample points (pipeline/backend.py PointBatch)."""
+    lpos = scene.to_local(pts.pos)
+    frames = sampling.tangent_frames(pts.normal, settings.seed).astype(np.float32)
+    n = frames[:, 2]
+    return PointBatch(offset_origins(lpos, n), offset_origins(lpos, -n), frames, point_flags(pts.back),
+                      pts.skip(), _morton_order(lpos), sets)
 
 
-def _channels(settings: TransferSettings, scene: Scene, pts: SamplePoints) -> int:
+def make_backend(scene: Scene, settings: TransferSettings):
+    """The TransferBackend of ``settings.backend`` for this scene (pipeline/backend.py)."""
+    if settings.backend == "embree":
+        from pipeline.transfer_embree import EmbreeBackend  # embreex: heavy optional library
+
+        return EmbreeBackend(scene, settings)
+    from pipeline.transfer_opencl import OpenCLBackend  # pyopencl: heavy optional library
+
+    return OpenCLBackend(scene, settings)
+
+
+def _channels(settings: TransferSettings, pts: SamplePoints) -> int:
     if settings.bounce_count > 0:
         return 3
     r = pts.ratio
@@ -444,28 +488,9 @@ def _channels(settings: TransferSettings, scene: Scene, pts: SamplePoints) -> in
 
 
 def _morton_order(p: np.ndarray) -> np.ndarray:
-    from pipeline.bvh import morton_codes
-
     if len(p) < 2:
         return np.arange(len(p))
     return np.argsort(morton_codes(p), kind="stable")
-
-
-@dataclass
-class RaySets:
-    """The local sample sets (cosine-weighted about +Z): ``full`` (N, 3) for points casting one
-    hemisphere, ``half`` (N // 2, 3) for points casting both (+n and, negated, -n)."""
-
-    full: np.ndarray
-    half: np.ndarray
-
-    def per_hemisphere(self, flags: np.ndarray) -> np.ndarray:
-        """(P,) rays per cast hemisphere for the points' flags (bit 0 +n, bit 1 -n)."""
-        return np.where((flags & 3) == 3, len(self.half), len(self.full))
-
-    def rays(self, flags: np.ndarray) -> int:
-        both = (flags & 3) == 3
-        return int(both.sum()) * 2 * len(self.half) + int((~both).sum()) * len(self.full)
 
 
 def bounce_ray_sets(settings: TransferSettings) -> RaySets:
@@ -473,8 +498,8 @@ def bounce_ray_sets(settings: TransferSettings) -> RaySets:
     error is independent of the direct pass's."""
     n = settings.bounce_samples
     if n is None:
-        n = max(min(int(settings.samples), 64), int(settings.samples) // 8)
-    return ray_sets(replace(settings, samples=max(int(n), 1), seed=int(settings.seed) + 7919))
+        n = max(min(int(settings.samples), MIN_BOUNCE_SAMPLES), int(settings.samples) // BOUNCE_SAMPLES_DIVISOR)
+    return ray_sets(replace(settings, samples=max(int(n), 1), seed=int(settings.seed) + BOUNCE_SEED_OFFSET))
 
 
 def ray_sets(settings: TransferSettings) -> RaySets:
@@ -488,25 +513,23 @@ def point_flags(back: np.ndarray) -> np.ndarray:
     return (1 | (np.asarray(back, np.int32) << 1)).astype(np.int32)
 
 
-def _estimate(plant: Plant, scene: Scene, pts: SamplePoints, settings: TransferSettings,
+def _estimate(plant: Plant, scene: Scene, backend, pts: SamplePoints, settings: TransferSettings,
               stats: dict) -> tuple[np.ndarray, int]:
     """(P, 2, K, C) float64 transfer (both sides) at the sample points, and K."""
     bands = int(settings.bands)
     c = bands * bands
     P = len(pts.pos)
     local_dirs = ray_sets(settings)
-    frames = sampling.tangent_frames(pts.normal, settings.seed)
-    order = _morton_order(scene.to_local(pts.pos))
-    lpos = scene.to_local(pts.pos).astype(np.float32)
-    flags = point_flags(pts.back)
-    K = _channels(settings, scene, pts)
-    backend = _backend(settings)
+    batch = point_batch(scene, pts, settings, local_dirs)
+    flags = batch.flags
+    K = _channels(settings, pts)
     t0 = time.perf_counter()
     rays = 0
     if settings.shadowing:
-        a, b, vis = backend.direct(scene, lpos, frames, flags, pts.src, local_dirs, order, settings)
+        res = backend.direct(batch)
+        a, b, vis = res.a, res.b, res.vis
         rays += local_dirs.rays(flags)
-        stats["seconds_kernel"] = float(getattr(backend.direct, "last_kernel_seconds", 0.0))
+        stats["seconds_kernel"] = float(res.seconds_kernel)
         # Monte Carlo standard error (i.i.d. bound; stratification does better) of the DC term
         per = local_dirs.per_hemisphere(flags).astype(np.float64)
         frac = vis[:, 0] / per
@@ -532,32 +555,20 @@ def _estimate(plant: Plant, scene: Scene, pts: SamplePoints, settings: TransferS
     if nb > 0:
         t1 = time.perf_counter()
         faces = np.asarray(plant.faces, np.int64)
-        vert = direct[: pts.n_vertices]
-        gather_dirs = bounce_ray_sets(settings)
+        gather = replace(batch, sets=bounce_ray_sets(settings))
         for bounce in range(nb):
             prev_v = fit_vertices(total, pts, faces).astype(np.float32)
-            ia, ib = backend.bounce(scene, lpos, frames, flags, pts.src, gather_dirs, order,
-                                    settings, prev_v, K)
-            rays += gather_dirs.rays(flags)
+            g = backend.bounce(gather, prev_v, K)
+            ia, ib = g.ia, g.ib
+            rays += gather.sets.rays(flags)
             total = direct.copy()
             total[:, 0] += ia + r[:, :, None] * ib
             total[:, 1] += ib + r[:, :, None] * ia
             if settings.progress:
                 settings.progress((bounce + 1) / nb, f"bounce {bounce + 1}/{nb}")
-        del vert
         stats["seconds_bounces"] = time.perf_counter() - t1
     stats["rays"] = rays
     return total, K
-
-
-def _backend(settings: TransferSettings):
-    if settings.backend == "embree":
-        from pipeline import transfer_embree
-
-        return transfer_embree
-    from pipeline import transfer_opencl
-
-    return transfer_opencl
 
 
 def _sides(plant: Plant, settings: TransferSettings) -> int:
@@ -575,14 +586,15 @@ def compute_transfer(plant: Plant, settings: TransferSettings | None = None) -> 
     c0 = time.process_time()
     stats: dict[str, Any] = {}
     scene = prepare_scene(plant, settings)
+    backend = make_backend(scene, settings)
     pts = sample_points(plant, scene, settings)
-    values, K = _estimate(plant, scene, pts, settings, stats)
+    values, K = _estimate(plant, scene, backend, pts, settings, stats)
     coeffs = fit_vertices(values, pts, plant.faces)
     coeffs[~pts.used] = 0.0
     S = _sides(plant, settings)
     coeffs = _finite32(coeffs[:, :S])
     total = time.perf_counter() - t0
-    stats.update(_common_stats(scene, settings, total, len(pts.pos), len(pts.extra_face)))
+    stats.update(_common_stats(scene, backend, settings, total, len(pts.pos), len(pts.extra_face)))
     # CPU seconds of this process (all kernel threads): on a shared machine the wall time
     # depends on the load, this much less (idle 2-core estimate ~ seconds_cpu / 2)
     stats["seconds_cpu"] = time.process_time() - c0
@@ -591,19 +603,12 @@ def compute_transfer(plant: Plant, settings: TransferSettings | None = None) -> 
                     stats=stats)
 
 
-def _common_stats(scene: Scene, settings: TransferSettings, total: float, n_points: int, n_extra: int) -> dict:
-    st = {"seconds_bvh": float(scene.bvh_seconds), "seconds_total": total, "points": n_points,
-          "extra_points": n_extra, "triangles": int(scene.plant.n_faces), "effects": settings.effects(),
-          "bands": int(settings.bands), "samples": int(settings.samples), "backend": settings.backend}
-    if settings.backend == "opencl":
-        from pipeline import opencl
-
-        st["device"] = opencl.device_name()
-    else:
-        import embreex
-
-        st["device"] = f"Embree (embreex {getattr(embreex, '__version__', '?')}), {settings.threads} threads"
-    return st
+def _common_stats(scene: Scene, backend, settings: TransferSettings, total: float, n_points: int,
+                  n_extra: int) -> dict:
+    return {"seconds_bvh": float(backend.build_seconds), "seconds_total": total, "points": n_points,
+            "extra_points": n_extra, "triangles": int(scene.plant.n_faces), "effects": settings.effects(),
+            "bands": int(settings.bands), "samples": int(settings.samples), "backend": settings.backend,
+            "device": backend.device()}
 
 
 def transfer_at_points(plant: Plant, points: np.ndarray, normals: np.ndarray,
@@ -624,6 +629,7 @@ def transfer_at_points(plant: Plant, points: np.ndarray, normals: np.ndarray,
     if not (np.all(np.isfinite(pts_in)) and np.all(np.isfinite(nrm_in))):
         raise InputError("points or normals contain NaN or Inf", plant.source)
     scene = prepare_scene(plant, settings)
+    backend = make_backend(scene, settings)
     fmat = np.asarray(plant.face_material, np.int64)
     if faces is None:
         from scipy.spatial import cKDTree
@@ -647,8 +653,7 @@ def transfer_at_points(plant: Plant, points: np.ndarray, normals: np.ndarray,
         if prev is None or prev.coeffs.shape[0] != plant.n_vertices:
             prev = compute_transfer(plant, replace(settings, bounces=settings.bounce_count - 1,
                                                    interreflection=settings.bounce_count > 1, extra_points=True))
-        values, K = _estimate(plant, scene, pts, replace(settings, interreflection=False, bounces=0), stats)
-        K = 3
+        values, _ = _estimate(plant, scene, backend, pts, replace(settings, interreflection=False, bounces=0), stats)
         values = np.broadcast_to(values, values.shape[:2] + (3,) + values.shape[3:]).copy() if values.shape[2] == 1 else values
         pc = prev.coeffs.astype(np.float32)
         if pc.shape[2] == 1:
@@ -657,20 +662,13 @@ def transfer_at_points(plant: Plant, points: np.ndarray, normals: np.ndarray,
             pc = np.concatenate([pc, np.zeros_like(pc)], axis=1)
         if prev.bands != settings.bands:
             raise SettingsError("vertex_transfer bands differ from settings")
-        gather_dirs = bounce_ray_sets(settings)
-        frames = sampling.tangent_frames(pts.normal, settings.seed)
-        order = _morton_order(scene.to_local(pts.pos))
-        flags = point_flags(pts.back)
-        ia, ib = _backend(settings).bounce(scene, scene.to_local(pts.pos).astype(np.float32), frames, flags,
-                                           pts.src, gather_dirs, order, settings, pc, 3)
+        g = backend.bounce(point_batch(scene, pts, settings, bounce_ray_sets(settings)), pc, 3)
         r = pts.ratio
-        values[:, 0] += ia + r[:, :, None] * ib
-        values[:, 1] += ib + r[:, :, None] * ia
-        if _channels(settings, scene, full) == 1:
-            pass
+        values[:, 0] += g.ia + r[:, :, None] * g.ib
+        values[:, 1] += g.ib + r[:, :, None] * g.ia
     else:
-        values, K = _estimate(plant, scene, pts, settings, stats)
-        k_full = _channels(settings, scene, full)
+        values, K = _estimate(plant, scene, backend, pts, settings, stats)
+        k_full = _channels(settings, full)
         if k_full == 3 and K == 1:
             values = np.repeat(values, 3, axis=2)
         elif k_full == 1 and K == 3:

@@ -1,11 +1,14 @@
-"""Embree backend of the transfer (embreex + numpy): the reference for tests, the peer in benchmarks.
+"""Embree backend of the transfer (embreex + numpy): the peer of the OpenCL kernels in benchmarks
+and tests; both follow the ray rules of pipeline/rays.py and are held to the oracle
+(pipeline/oracle.py).
 
-Same sample set and same float32 rays as the OpenCL kernels (pipeline/transfer.py builds them).
 embreex has no filter callbacks and tnear is fixed at 0, so alpha-tested leaves and the skipped
-source triangle are handled by re-casting: an occluded ray gets a closest-hit query; when that
-hit is the source triangle or a cut-out texel, the ray restarts just past the hit (Wächter-Binder
-offset to the far side) until it escapes or hits something opaque. Rays are split over
-``settings.threads`` threads (EmbreeScene.run releases the GIL).
+source faces are handled by re-casting along the *same line*: an occluded ray gets a closest-hit
+query; when that hit is a skipped face or a cut-out texel, the ray restarts at o + T d (T the
+distance reached so far, formed in float64 from the original origin, so the line does not drift)
+and the face just passed is ignored once more if it is met again at t ~ 0, until the ray escapes
+or hits something opaque. Rays are split over ``settings.threads`` threads (EmbreeScene.run
+releases the GIL).
 """
 from __future__ import annotations
 
@@ -15,34 +18,17 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from pipeline import sh
+from pipeline.backend import BounceResult, DirectResult, PointBatch, gather_hits, no_skip
+from pipeline.rays import TMAX, skipped_faces
 
 MAX_RECASTS = 256
+ADVANCE = 1e-7  # local units: least step past a face met again right after it was passed
+RAYS_PER_CHUNK = 2_000_000  # direct pass: rays per host chunk (the (n, N, 3) directions, (n, N, C) SH)
+BOUNCE_RAYS_PER_CHUNK = 1_000_000  # bounce pass: each ray also gathers K x C floats
 
 
-def embree_scene(scene):
-    """(EmbreeScene, good triangle ids) for the scene (cached on it)."""
-    cached = getattr(scene, "_embree", None)
-    if cached is not None:
-        return cached
-    import time
-
-    from embreex import rtcore_scene
-    from embreex.mesh_construction import TriangleMesh
-
-    t0 = time.perf_counter()
-    tri = scene.tri
-    cr = np.cross(tri[:, 1].astype(np.float64) - tri[:, 0], tri[:, 2].astype(np.float64) - tri[:, 0])
-    good = np.nonzero(np.linalg.norm(cr, axis=1) > 0)[0]
-    es = rtcore_scene.EmbreeScene()
-    if len(good):
-        TriangleMesh(es, np.ascontiguousarray(tri[good], np.float32))
-    scene._embree = (es, good)
-    scene.bvh_seconds = time.perf_counter() - t0
-    return scene._embree
-
-
-def _alpha_passes(scene, face, u, v):
-    """(n,) bool: hit (face, u, v) lies on a cut-out texel (alpha below the material cutoff)."""
+def alpha_passes(scene, face, u, v):
+    """(n,) bool: hit (face, u, v) lies on a cut-out texel (pipeline/rays.py alpha rule)."""
     fmat = np.asarray(scene.plant.face_material, np.int64)[face]
     info = scene.mat_info[fmat]
     tested = info[:, 3] != 0
@@ -62,177 +48,165 @@ def _alpha_passes(scene, face, u, v):
     return tested & (a < scene.mat_cutoff[fmat])
 
 
-def _past_hit(scene, face, u, v, d):
-    """Restart points just behind hits: barycentric hit position, offset to the far side."""
-    from pipeline.transfer import ray_origins
+class EmbreeBackend:
+    """TransferBackend (pipeline/backend.py) on embreex; owns its Embree scene."""
 
-    tri = scene.tri[face]
-    p = tri[:, 0] + u[:, None] * (tri[:, 1] - tri[:, 0]) + v[:, None] * (tri[:, 2] - tri[:, 0])
-    ng = scene.face_normal[face].astype(np.float32)
-    side = np.where(np.sum(ng * d, axis=1) > 0, 1.0, -1.0).astype(np.float32)[:, None]
-    return ray_origins(p, ng * side)
+    name = "embree"
 
+    def __init__(self, scene, settings, alpha_test: bool | None = None):
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
 
-def _trace(scene, o, d, src, closest: bool):
-    """One thread's rays: occluded (n,) bool, or with closest=True (face, u, v) of the first
-    opaque hit (face -1 when none)."""
-    es, good = embree_scene(scene)
-    n = len(o)
-    face = np.full(n, -1, np.int64)
-    uu = np.zeros(n, np.float32)
-    vv = np.zeros(n, np.float32)
-    if len(good) == 0 or n == 0:
-        return (face, uu, vv) if closest else np.zeros(n, bool)
-    o = np.ascontiguousarray(o, np.float32)
-    d = np.ascontiguousarray(d, np.float32)
-    occl = np.zeros(n, bool)
-    live = np.arange(n)
-    if not closest:
-        r = es.run(o, d, query="OCCLUDED")
-        live = np.nonzero(r != -1)[0]
-        if not scene.any_alpha and src is None:
-            occl[live] = True
-            return occl
-    cur_o = o[live]
-    for _ in range(MAX_RECASTS):
-        if not len(live):
-            break
-        res = es.run(cur_o, d[live], output=True)
-        pid = res["primID"]
-        hit = pid != -1
-        f = np.where(hit, good[np.maximum(pid, 0)], -1)
-        u = res["u"].astype(np.float32)
-        v = res["v"].astype(np.float32)
-        passes = np.zeros(len(live), bool)
-        if src is not None:
-            passes |= hit & (f == src[live])
-        if scene.any_alpha:
-            passes[hit] |= _alpha_passes(scene, f[hit], u[hit], v[hit])
-        stop = hit & ~passes
+        self.scene = scene
+        self.settings = settings
+        self.alpha_test = scene.any_alpha if alpha_test is None else bool(alpha_test) and scene.any_alpha
+        t0 = time.perf_counter()
+        tri = scene.tri
+        cr = np.cross(tri[:, 1].astype(np.float64) - tri[:, 0], tri[:, 2].astype(np.float64) - tri[:, 0])
+        self.good = np.nonzero(np.linalg.norm(cr, axis=1) > 0)[0]
+        self.es = rtcore_scene.EmbreeScene()
+        if len(self.good):
+            TriangleMesh(self.es, np.ascontiguousarray(tri[self.good], np.float32))
+        self.build_seconds = time.perf_counter() - t0
+
+    def device(self) -> str:
+        import embreex
+
+        return f"Embree (embreex {getattr(embreex, '__version__', '?')}), {self.settings.threads} threads"
+
+    def _trace(self, o, d, skip, closest: bool):
+        """One thread's rays: occluded (n,) bool, or with closest=True (face, t, u, v) of the
+        first opaque hit (face -1 when none)."""
+        n = len(o)
+        face = np.full(n, -1, np.int64)
+        tt = np.full(n, np.float32(TMAX), np.float32)
+        uu = np.zeros(n, np.float32)
+        vv = np.zeros(n, np.float32)
+        if len(self.good) == 0 or n == 0:
+            return (face, tt, uu, vv) if closest else np.zeros(n, bool)
+        o = np.ascontiguousarray(o, np.float32)
+        d = np.ascontiguousarray(d, np.float32)
+        occl = np.zeros(n, bool)
+        live = np.arange(n)
+        if not closest:
+            r = self.es.run(o, d, query="OCCLUDED")
+            live = np.nonzero(r != -1)[0]
+            if not self.alpha_test and not np.any(skip >= 0):
+                occl[live] = True
+                return occl
+        reach = np.zeros(len(live))  # T: distance along the ray reached so far (float64)
+        passed = np.full(len(live), -1, np.int64)  # the face passed last
+        cur_o = o[live]
+        for _ in range(MAX_RECASTS):
+            if not len(live):
+                break
+            res = self.es.run(cur_o, d[live], dists=(TMAX - reach).astype(np.float32), output=True)
+            pid = res["primID"]
+            hit = pid != -1
+            f = np.where(hit, self.good[np.maximum(pid, 0)], -1)
+            t = res["tfar"].astype(np.float64)
+            u = res["u"].astype(np.float32)
+            v = res["v"].astype(np.float32)
+            again_same = hit & (f == passed)
+            passes = again_same | skipped_faces(self.scene.corners, f, skip[live])
+            if self.alpha_test:
+                m = hit & ~passes
+                passes[m] |= alpha_passes(self.scene, f[m], u[m], v[m])
+            stop = hit & ~passes
+            if closest:
+                face[live[stop]] = f[stop]
+                tt[live[stop]] = (reach[stop] + t[stop]).astype(np.float32)
+                uu[live[stop]] = u[stop]
+                vv[live[stop]] = v[stop]
+            else:
+                occl[live[stop]] = True
+            if not passes.any():
+                break
+            step = np.where(again_same, np.maximum(t, ADVANCE), t)[passes]
+            reach = reach[passes] + step
+            passed = f[passes]
+            live = live[passes]
+            cur_o = (o[live].astype(np.float64) + reach[:, None] * d[live].astype(np.float64)).astype(np.float32)
+        return (face, tt, uu, vv) if closest else occl
+
+    def _split(self, o, d, skip, closest):
+        n = len(o)
+        skip = no_skip(n) if skip is None else np.asarray(skip, np.int32).reshape(n, 4)
+        threads = max(1, int(self.settings.threads))
+        if threads == 1 or n < 4096:
+            return self._trace(o, d, skip, closest)
+        bounds = np.linspace(0, n, threads + 1).astype(np.int64)
+        parts = [(bounds[i], bounds[i + 1]) for i in range(threads)]
+        with ThreadPoolExecutor(threads) as ex:
+            res = list(ex.map(lambda ab: self._trace(o[ab[0]:ab[1]], d[ab[0]:ab[1]], skip[ab[0]:ab[1]], closest),
+                              parts))
         if closest:
-            face[live[stop]] = f[stop]
-            uu[live[stop]] = u[stop]
-            vv[live[stop]] = v[stop]
-        else:
-            occl[live[stop]] = True
-        again = passes
-        if not again.any():
-            break
-        cur_o = _past_hit(scene, f[again], u[again], v[again], d[live[again]])
-        live = live[again]
-    return (face, uu, vv) if closest else occl
+            return tuple(np.concatenate([r[i] for r in res]) for i in range(4))
+        return np.concatenate(res)
 
+    def occluded(self, origins, dirs, skip=None) -> np.ndarray:
+        return self._split(origins, dirs, skip, False)
 
-def trace(scene, o, d, src=None, closest=False, threads=2):
-    """Split rays over threads. Returns occluded (n,) or (face, u, v)."""
-    n = len(o)
-    threads = max(1, int(threads))
-    if threads == 1 or n < 4096:
-        return _trace(scene, o, d, src, closest)
-    embree_scene(scene)
-    bounds = np.linspace(0, n, threads + 1).astype(np.int64)
-    parts = [(bounds[i], bounds[i + 1]) for i in range(threads)]
-    with ThreadPoolExecutor(threads) as ex:
-        res = list(ex.map(lambda ab: _trace(scene, o[ab[0]:ab[1]], d[ab[0]:ab[1]],
-                                            None if src is None else src[ab[0]:ab[1]], closest), parts))
-    if closest:
-        return tuple(np.concatenate([r[i] for r in res]) for i in range(3))
-    return np.concatenate(res)
+    def closest(self, origins, dirs, skip=None):
+        face, t, u, v = self._split(origins, dirs, skip, True)
+        return face, t, u, v
 
+    def _chunk(self, batch: PointBatch, what: str, budget: int):
+        """(hemisphere, points, local set) over the batch in launch order, ``budget`` rays a chunk."""
+        P = len(batch)
+        chunk = max(1, min(int(self.settings.chunk_points), max(1, budget // len(batch.sets.full))))
+        for s0 in range(0, P, chunk):
+            idx = batch.order[s0:s0 + chunk]
+            for hemi, sel, local in batch.groups(idx):
+                yield hemi, sel, local
+            if self.settings.progress:
+                self.settings.progress(min(1.0, (s0 + len(idx)) / P), what)
 
-def _chunk_rays(scene, lpos, frames, idx, local_dirs, hemi):
-    from pipeline.transfer import ray_origins, sample_directions
+    @staticmethod
+    def _rays(batch, sel, hemi, local):
+        orig, dirs = batch.hemisphere(sel, hemi, local)
+        N = len(local)
+        return np.repeat(orig, N, axis=0), dirs.reshape(-1, 3), np.repeat(batch.skip[sel], N, axis=0), dirs
 
-    f32 = frames[idx].astype(np.float32)
-    dirs = sample_directions(f32, local_dirs.astype(np.float32))  # (n, N, 3)
-    nrm = f32[:, 2]
-    if hemi:
-        dirs = -dirs
-        nrm = -nrm
-    orig = ray_origins(lpos[idx], nrm)
-    n, N = dirs.shape[:2]
-    o = np.repeat(orig, N, axis=0)
-    return o, dirs.reshape(-1, 3), dirs
-
-
-def _groups(idx, flags, sets):
-    """(hemisphere, points, local set) of a chunk: one-sided points use the full set, points
-    casting both hemispheres the half set (kernels/transfer.cl sample_range)."""
-    both = (flags[idx] & 3) == 3
-    for hemi in (0, 1):
-        on = (flags[idx] & (1 << hemi)) != 0
-        for sel, dirs in ((idx[on & ~both], sets.full), (idx[on & both], sets.half)):
-            if len(sel):
-                yield hemi, sel, dirs
-
-
-def direct(scene, lpos, frames, flags, src, sets, order, settings):
-    """A (P, C), B (P, C), vis (P, 2): the same estimator as the OpenCL kernel."""
-    bands = int(settings.bands)
-    c = bands * bands
-    P = len(lpos)
-    a = np.zeros((P, c))
-    b = np.zeros((P, c))
-    vis = np.zeros((P, 2), np.int64)
-    chunk = max(1, min(int(settings.chunk_points), max(1, 2_000_000 // len(sets.full))))
-    t_trace = 0.0
-    for s0 in range(0, P, chunk):
-        idx = order[s0:s0 + chunk]
-        for hemi, sel, local_dirs in _groups(idx, flags, sets):
-            N = len(local_dirs)
-            o, d, dirs = _chunk_rays(scene, lpos, frames, sel, local_dirs, hemi)
+    def direct(self, batch: PointBatch) -> DirectResult:
+        """The same estimator as kernels/transfer.cl transfer_direct."""
+        bands = int(self.settings.bands)
+        c = bands * bands
+        P = len(batch)
+        a, b = np.zeros((P, c)), np.zeros((P, c))
+        vis = np.zeros((P, 2), np.int64)
+        t_trace = 0.0
+        for hemi, sel, local in self._chunk(batch, "direct", RAYS_PER_CHUNK):
+            N = len(local)
+            o, d, sk, dirs = self._rays(batch, sel, hemi, local)
             t0 = time.perf_counter()
-            occ = trace(scene, o, d, np.repeat(src[sel], N), threads=settings.threads).reshape(len(sel), N)
+            occ = self.occluded(o, d, sk).reshape(len(sel), N)
             t_trace += time.perf_counter() - t0
-            v = (~occ).astype(np.float64)
             y = sh.sh_basis(dirs.astype(np.float64), bands)  # (n, N, C) of the cast direction
-            proj = np.einsum("nj,njc->nc", v, y) / N
-            if hemi == 0:
-                a[sel] = proj
-            else:
-                b[sel] = proj
+            proj = np.einsum("nj,njc->nc", (~occ).astype(np.float64), y) / N
+            (a if hemi == 0 else b)[sel] = proj
             vis[sel, hemi] = (~occ).sum(1)
-        if settings.progress:
-            settings.progress(min(1.0, (s0 + len(idx)) / P), "direct")
-    direct.last_kernel_seconds = t_trace
-    return a, b, vis
+        return DirectResult(a, b, vis, t_trace)
 
-
-def bounce(scene, lpos, frames, flags, src, sets, order, settings, prev, channels):
-    """IA, IB (P, K, C): one interreflection gather from ``prev`` (V, 2, K, C)."""
-    K = int(channels)
-    c = int(settings.bands) ** 2
-    prev = np.asarray(prev, np.float64)
-    if prev.shape[1] == 1:
-        prev = np.concatenate([prev, np.zeros_like(prev)], axis=1)
-    if prev.shape[2] != K:
-        prev = np.broadcast_to(prev[:, :, :1], prev.shape[:2] + (K, c))
-    faces = np.asarray(scene.plant.faces, np.int64)
-    fmat = np.asarray(scene.plant.face_material, np.int64)
-    alb = scene.albedo if K == 3 else scene.albedo.mean(1, keepdims=True)
-    P = len(lpos)
-    ia = np.zeros((P, K, c))
-    ib = np.zeros((P, K, c))
-    chunk = max(1, min(int(settings.chunk_points), max(1, 1_000_000 // len(sets.full))))
-    for s0 in range(0, P, chunk):
-        idx = order[s0:s0 + chunk]
-        for hemi, sel, local_dirs in _groups(idx, flags, sets):
-            N = len(local_dirs)
-            o, d, _ = _chunk_rays(scene, lpos, frames, sel, local_dirs, hemi)
-            f, u, v = trace(scene, o, d, np.repeat(src[sel], N), closest=True, threads=settings.threads)
-            hit = f >= 0
-            fh = f[hit]
-            ng = scene.face_normal[fh]
-            side = (np.sum(ng * d[hit], axis=1) >= 0).astype(np.int64)
-            ok = (side == 0) | scene.face_back[fh]
-            w = np.stack([1 - u[hit] - v[hit], u[hit], v[hit]], axis=1).astype(np.float64)
-            vals = np.einsum("rk,rkqc->rqc", w, prev[faces[fh], side[:, None].repeat(3, 1)])
-            vals *= alb[fmat[fh]][:, :, None] * ok[:, None, None]
-            contrib = np.zeros((len(sel) * N, K, c))
-            contrib[hit] = vals
-            s = contrib.reshape(len(sel), N, K, c).sum(1) / N
-            if hemi == 0:
-                ia[sel] = s
-            else:
-                ib[sel] = s
-    return ia, ib
+    def bounce(self, batch: PointBatch, prev: np.ndarray, channels: int) -> BounceResult:
+        """IA, IB (P, K, C): one interreflection gather from ``prev`` (V, 2, K, C)."""
+        K = int(channels)
+        c = int(self.settings.bands) ** 2
+        prev = np.asarray(prev, np.float64)
+        if prev.shape[1] == 1:
+            prev = np.concatenate([prev, np.zeros_like(prev)], axis=1)
+        if prev.shape[2] != K:
+            prev = np.broadcast_to(prev[:, :, :1], prev.shape[:2] + (K, c))
+        alb = self.scene.albedo if K == 3 else self.scene.albedo.mean(1, keepdims=True)
+        P = len(batch)
+        ia, ib = np.zeros((P, K, c)), np.zeros((P, K, c))
+        t_trace = 0.0
+        for hemi, sel, local in self._chunk(batch, "bounce", BOUNCE_RAYS_PER_CHUNK):
+            N = len(local)
+            o, d, sk, _ = self._rays(batch, sel, hemi, local)
+            t0 = time.perf_counter()
+            f, _, u, v = self.closest(o, d, sk)
+            t_trace += time.perf_counter() - t0
+            s = gather_hits(self.scene, prev, f, u, v, d, alb).reshape(len(sel), N, K, c).sum(1) / N
+            (ia if hemi == 0 else ib)[sel] = s
+        return BounceResult(ia, ib, t_trace)

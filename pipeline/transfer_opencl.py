@@ -1,11 +1,10 @@
-"""OpenCL backend of the transfer (kernels/transfer.cl): scene upload, launches in point chunks.
+"""OpenCL backend of the transfer (kernels/transfer.cl): BVH build, scene upload, launches in chunks.
 
-Same interface as pipeline/transfer_embree.py: ``direct(...) -> (A, B, vis)`` and
-``bounce(...) -> (IA, IB)``; see pipeline/transfer.py for what they estimate.
-
-The scene (BVH nodes, triangle packets, UVs, alpha masks) is uploaded once per scene; the points
-of one pass are uploaded once, in Morton order, and the kernel is launched over chunks of them
-with a global offset (for progress), the results read back once at the end.
+``OpenCLBackend(scene, settings)`` implements pipeline/backend.py's TransferBackend and owns its
+BVH and device buffers. The points of one pass are uploaded once, in Morton order, and the kernel
+is launched over chunks of them with a global offset (for progress), the results read back once
+at the end. Kernel variants come from the table in pipeline/kernel_variants.py; a traversal that
+would overflow its stack sets a status flag and the backend raises.
 """
 from __future__ import annotations
 
@@ -14,200 +13,186 @@ import time
 import numpy as np
 
 from pipeline import opencl
+from pipeline.backend import BounceResult, DirectResult, PointBatch, no_skip
+from pipeline.bvh import build_wide_bvh, kernel_layout, traversal_stack_size
+from pipeline.rays import TMAX
 
 LOCAL_SIZE = 8  # work-items per group (PoCL: rays of one point per work-item, 8 best here)
-BUILD_FLAGS = ("-cl-mad-enable",)
-
-
-def scene_buffers(scene) -> dict:
-    """Device buffers of the scene (uploaded once, cached on the scene)."""
-    bufs = getattr(scene, "_cl_buffers", None)
-    if bufs is not None:
-        return bufs
-    from pipeline.bvh import kernel_layout
-
-    fmat = np.asarray(scene.plant.face_material, np.int32)
-    tested = scene.mat_info[fmat, 3] != 0 if scene.any_alpha else None
-    nodes, packets = kernel_layout(scene.bvh, scene.tri, tested)
-    uv = scene.uv.astype(np.float32) if scene.any_alpha else np.zeros((1, 3, 2), np.float32)
-    bufs = {
-        "nodes": opencl.to_device(nodes.reshape(-1)),
-        "packets": opencl.to_device(packets.reshape(-1)),
-        "tri_uv": opencl.to_device(uv.reshape(-1)),
-        "face_mat": opencl.to_device(fmat),
-        "mat_info": opencl.to_device(scene.mat_info.astype(np.int32).reshape(-1)),
-        "mat_cutoff": opencl.to_device(scene.mat_cutoff.astype(np.float32)),
-        "alpha": opencl.to_device(scene.alpha.astype(np.uint8)),
-        "nbytes": int(nodes.nbytes + packets.nbytes + uv.nbytes),
-    }
-    scene._cl_buffers = bufs
-    return bufs
-
-
-def scene_args(scene):
-    b = scene_buffers(scene)
-    return [b["nodes"], b["packets"], b["tri_uv"], b["face_mat"], b["mat_info"], b["mat_cutoff"], b["alpha"]]
-
-
-def defines(scene, settings, back: bool, channels: int = 1) -> dict:
-    return {
-        "PB_BANDS": int(settings.bands),
-        "PB_STACK": 7 * int(scene.bvh.depth) + 9,
-        "PB_ALPHA_TEST": bool(scene.any_alpha),
-        "PB_SHADOWING": bool(settings.shadowing),
-        "PB_BACK": bool(back),
-        "PB_CHANNELS": int(channels),
-    }
-
-
-def _kernel(name, scene, settings, back, channels=1):
-    import pyopencl as cl
-
-    prg = opencl.program(defines(scene, settings, back, channels), BUILD_FLAGS)
-    return cl.Kernel(prg, name)
-
-
-def _point_buffers(lpos, frames, flags, src, order):
-    """Point data in launch order (uploaded once per pass)."""
-    p4 = np.zeros((len(order), 4), np.float32)
-    p4[:, :3] = lpos[order]
-    f4 = np.zeros((len(order), 3, 4), np.float32)
-    f4[:, :, :3] = frames[order]
-    return [opencl.to_device(p4), opencl.to_device(f4), opencl.to_device(flags[order].astype(np.int32)),
-            opencl.to_device(src[order].astype(np.int32))]
-
-
-def _samples_buffer(sets):
-    """One buffer: the full set, then the half set (kernels/transfer.cl sample_range)."""
-    s = np.concatenate([sets.full, sets.half])
-    s4 = np.zeros((len(s), 4), np.float32)
-    s4[:, :3] = s
-    return opencl.to_device(s4), np.int32(len(sets.full)), np.int32(len(sets.half))
-
-
-def _round_up(n: int, k: int | None = None) -> int:
-    k = LOCAL_SIZE if k is None else k
-    return ((n + k - 1) // k) * k
-
-
-def _launch(knl, P, settings, what):
-    """Run ``knl`` over P points in chunks (global offset); returns kernel seconds."""
-    import pyopencl as cl
-
-    _, queue = opencl.context_queue()
-    chunk = _round_up(max(int(settings.chunk_points), LOCAL_SIZE))
-    t0 = time.perf_counter()
-    for s0 in range(0, P, chunk):
-        n = min(chunk, P - s0)
-        cl.enqueue_nd_range_kernel(queue, knl, (_round_up(n),), (LOCAL_SIZE,), global_work_offset=(s0,))
-        if settings.progress:
-            queue.finish()
-            settings.progress(min(1.0, (s0 + n) / P), what)
-    queue.finish()
-    return time.perf_counter() - t0
-
-
-def direct(scene, lpos, frames, flags, src, sets, order, settings):
-    """A (P, C), B (P, C) float64 and vis (P, 2) int: see pipeline/transfer.py."""
-    back = bool(np.any(flags & 2))
-    knl = _kernel("transfer_direct", scene, settings, back)
-    c = int(settings.bands) ** 2
-    P = len(lpos)
-    a = np.zeros((P, c))
-    b = np.zeros((P, c))
-    vis = np.zeros((P, 2), np.int64)
-    if P == 0:
-        direct.last_kernel_seconds = 0.0
-        return a, b, vis
-    sbuf, n_full, n_half = _samples_buffer(sets)
-    pbufs = _point_buffers(lpos, frames, flags, src, order)
-    oa, ob, ov = opencl.empty(P * c * 4), opencl.empty(P * c * 4), opencl.empty(P * 8)
-    knl.set_args(*scene_args(scene), *pbufs, sbuf, n_full, n_half, np.int32(P), np.float32(1.0e4), oa, ob, ov)
-    direct.last_kernel_seconds = _launch(knl, P, settings, "direct")
-    a[order] = opencl.read(oa, np.float32, (P, c))
-    b[order] = opencl.read(ob, np.float32, (P, c))
-    vis[order] = opencl.read(ov, np.int32, (P, 2))
-    return a, b, vis
-
-
-def bounce(scene, lpos, frames, flags, src, sets, order, settings, prev, channels):
-    """IA, IB (P, K, C) float64: one interreflection gather from ``prev`` (V, 2, K, C)."""
-    K = int(channels)
-    c = int(settings.bands) ** 2
-    knl = _kernel("transfer_bounce", scene, settings, bool(np.any(flags & 2)), K)
-    prev = np.ascontiguousarray(prev, np.float32)
-    if prev.shape[1] == 1:
-        prev = np.concatenate([prev, np.zeros_like(prev)], axis=1)
-    if prev.shape[2] != K:
-        prev = np.ascontiguousarray(np.broadcast_to(prev[:, :, :1], prev.shape[:2] + (K, c)))
-    plant = scene.plant
-    alb = np.zeros((len(scene.albedo), 4), np.float32)
-    alb[:, :3] = scene.albedo
-    if K == 1:
-        alb[:, 0] = scene.albedo.mean(1)
-    ng = np.zeros((plant.n_faces, 4), np.float32)
-    ng[:, :3] = scene.face_normal
-    extra = [opencl.to_device(np.asarray(plant.faces, np.int32).reshape(-1)), opencl.to_device(ng),
-             opencl.to_device(scene.face_back.astype(np.uint8)),
-             opencl.to_device(alb), opencl.to_device(prev.reshape(-1))]
-    P = len(lpos)
-    ia = np.zeros((P, K, c))
-    ib = np.zeros((P, K, c))
-    if P == 0:
-        return ia, ib
-    sbuf, n_full, n_half = _samples_buffer(sets)
-    pbufs = _point_buffers(lpos, frames, flags, src, order)
-    oa, ob = opencl.empty(P * K * c * 4), opencl.empty(P * K * c * 4)
-    knl.set_args(*scene_args(scene), *pbufs, sbuf, n_full, n_half, np.int32(P), np.float32(1.0e4),
-                 *extra, oa, ob)
-    _launch(knl, P, settings, "bounce")
-    ia[order] = opencl.read(oa, np.float32, (P, K, c))
-    ib[order] = opencl.read(ob, np.float32, (P, K, c))
-    return ia, ib
-
-
-class _RaySettings:
-    bands = 1
-    shadowing = True
+RAY_LOCAL_SIZE = 64  # work-items per group of the explicit-ray kernels (one ray each)
+LEAF_SIZE = 8  # triangles per BVH leaf: 8 (two packets) measured ~10 % faster than 4
 
 
 def _float4(v: np.ndarray) -> np.ndarray:
-    """(N, 3) -> (N, 4) float32, w = 0: the kernels read rays as float4."""
+    """(N, 3) -> (N, 4) float32, w = 0: the kernels read points and rays as float4."""
+    v = np.asarray(v, np.float32).reshape(-1, 3)
     out = np.zeros((len(v), 4), np.float32)
     out[:, :3] = v
     return out
 
 
-def occlusion_rays(scene, origins, dirs, settings=None, local_size=64):
-    """(N,) bool occluded for explicit local-frame rays (benchmarks, cross-checks)."""
-    import pyopencl as cl
-
-    _, queue = opencl.context_queue()
-    knl = _kernel("occlusion_rays", scene, settings or _RaySettings, False)
-    n = len(origins)
-    o4, d4 = _float4(origins), _float4(dirs)
-    out = opencl.empty(n)
-    obuf, dbuf = opencl.to_device(o4), opencl.to_device(d4)  # keep references alive while queued
-    knl.set_args(*scene_args(scene), obuf, dbuf, np.int32(n), np.float32(1.0e4), out)
-    t0 = time.perf_counter()
-    cl.enqueue_nd_range_kernel(queue, knl, (_round_up(n, local_size),), (local_size,))
-    queue.finish()
-    occlusion_rays.last_seconds = time.perf_counter() - t0
-    return opencl.read(out, np.uint8, (n,)).astype(bool)
+def _round_up(n: int, k: int = LOCAL_SIZE) -> int:
+    return ((n + k - 1) // k) * k
 
 
-def closest_rays(scene, origins, dirs, settings=None, local_size=64):
-    """Closest hits of explicit local-frame rays: face (N,) int (-1 none), t, u, v (N,) float32."""
-    import pyopencl as cl
+class OpenCLBackend:
+    """TransferBackend on the OpenCL kernels; owns the BVH and the scene's device buffers."""
 
-    _, queue = opencl.context_queue()
-    knl = _kernel("closest_rays", scene, settings or _RaySettings, False)
-    n = len(origins)
-    o4, d4 = _float4(origins), _float4(dirs)
-    prim, tuv = opencl.empty(4 * n), opencl.empty(16 * n)
-    obuf, dbuf = opencl.to_device(o4), opencl.to_device(d4)
-    knl.set_args(*scene_args(scene), obuf, dbuf, np.int32(n), np.float32(1.0e4), prim, tuv)
-    cl.enqueue_nd_range_kernel(queue, knl, (_round_up(n, local_size),), (local_size,))
-    queue.finish()
-    h = opencl.read(tuv, np.float32, (n, 4))
-    return opencl.read(prim, np.int32, (n,)), h[:, 0], h[:, 1], h[:, 2]
+    name = "opencl"
+
+    def __init__(self, scene, settings, alpha_test: bool | None = None):
+        self.scene = scene
+        self.settings = settings
+        self.alpha_test = scene.any_alpha if alpha_test is None else bool(alpha_test) and scene.any_alpha
+        t0 = time.perf_counter()
+        self.bvh = build_wide_bvh(scene.tri, leaf_size=LEAF_SIZE)
+        self.build_seconds = time.perf_counter() - t0
+        fmat = np.asarray(scene.plant.face_material, np.int32)
+        tested = scene.mat_info[fmat, 3] != 0 if self.alpha_test else None
+        nodes, packets = kernel_layout(self.bvh, scene.tri, tested)
+        uv = scene.uv.astype(np.float32) if self.alpha_test else np.zeros((1, 3, 2), np.float32)
+        self._scene_args = [opencl.to_device(nodes.reshape(-1)), opencl.to_device(packets.reshape(-1)),
+                            opencl.to_device(uv.reshape(-1)), opencl.to_device(fmat),
+                            opencl.to_device(scene.mat_info.astype(np.int32).reshape(-1)),
+                            opencl.to_device(scene.mat_cutoff.astype(np.float32)),
+                            opencl.to_device(scene.alpha.astype(np.uint8)),
+                            opencl.to_device(np.asarray(scene.corners, np.int32).reshape(-1))]
+        self.nbytes = int(nodes.nbytes + packets.nbytes + uv.nbytes)
+
+    def device(self) -> str:
+        return opencl.device_name()
+
+    def variant(self, back: bool, channels: int = 1) -> dict:
+        """This scene's kernel variant (names from pipeline/kernel_variants.py VARIANTS)."""
+        return {"PB_BANDS": int(self.settings.bands), "PB_STACK": traversal_stack_size(self.bvh.depth),
+                "PB_ALPHA_TEST": bool(self.alpha_test), "PB_BACK": bool(back), "PB_CHANNELS": int(channels)}
+
+    def _kernel(self, name, back, channels=1):
+        import pyopencl as cl
+
+        return cl.Kernel(opencl.program(self.variant(back, channels)), name)
+
+    @staticmethod
+    def _status():
+        return opencl.to_device_rw(np.zeros(1, np.int32))
+
+    @staticmethod
+    def _check(status) -> None:
+        if opencl.read(status, np.int32, (1,))[0]:
+            raise RuntimeError("BVH traversal stack overflow (bvh.traversal_stack_size is wrong)")
+
+    def _point_args(self, batch: PointBatch):
+        """Point data in launch order (uploaded once per pass) and the sample buffer."""
+        o = batch.order
+        f4 = np.zeros((len(o), 3, 4), np.float32)
+        f4[:, :, :3] = batch.frames[o]
+        s = np.concatenate([batch.sets.full, batch.sets.half])
+        return [opencl.to_device(_float4(batch.origin_front[o])), opencl.to_device(_float4(batch.origin_back[o])),
+                opencl.to_device(f4), opencl.to_device(batch.flags[o].astype(np.int32)),
+                opencl.to_device(np.ascontiguousarray(batch.skip[o], np.int32)),
+                opencl.to_device(_float4(s)), np.int32(len(batch.sets.full)), np.int32(len(batch.sets.half)),
+                np.int32(len(o)), np.float32(TMAX)]
+
+    def _launch(self, knl, P, what):
+        """Run ``knl`` over P points in chunks (global offset); returns kernel seconds."""
+        import pyopencl as cl
+
+        _, queue = opencl.context_queue()
+        chunk = _round_up(max(int(self.settings.chunk_points), LOCAL_SIZE))
+        t0 = time.perf_counter()
+        for s0 in range(0, P, chunk):
+            n = min(chunk, P - s0)
+            cl.enqueue_nd_range_kernel(queue, knl, (_round_up(n),), (LOCAL_SIZE,), global_work_offset=(s0,))
+            if self.settings.progress:
+                queue.finish()
+                self.settings.progress(min(1.0, (s0 + n) / P), what)
+        queue.finish()
+        return time.perf_counter() - t0
+
+    def direct(self, batch: PointBatch) -> DirectResult:
+        """A (P, C), B (P, C) float64 and vis (P, 2) int: see pipeline/transfer.py."""
+        c = int(self.settings.bands) ** 2
+        P = len(batch)
+        a, b = np.zeros((P, c)), np.zeros((P, c))
+        vis = np.zeros((P, 2), np.int64)
+        if P == 0:
+            return DirectResult(a, b, vis, 0.0)
+        knl = self._kernel("transfer_direct", bool(np.any(batch.flags & 2)))
+        oa, ob, ov = opencl.empty(P * c * 4), opencl.empty(P * c * 4), opencl.empty(P * 8)
+        status = self._status()
+        args = self._point_args(batch)
+        knl.set_args(*self._scene_args, *args, oa, ob, ov, status)
+        secs = self._launch(knl, P, "direct")
+        self._check(status)
+        o = batch.order
+        a[o] = opencl.read(oa, np.float32, (P, c))
+        b[o] = opencl.read(ob, np.float32, (P, c))
+        vis[o] = opencl.read(ov, np.int32, (P, 2))
+        return DirectResult(a, b, vis, secs)
+
+    def bounce(self, batch: PointBatch, prev: np.ndarray, channels: int) -> BounceResult:
+        """IA, IB (P, K, C) float64: one interreflection gather from ``prev`` (V, 2, K, C)."""
+        K = int(channels)
+        c = int(self.settings.bands) ** 2
+        P = len(batch)
+        ia, ib = np.zeros((P, K, c)), np.zeros((P, K, c))
+        if P == 0:
+            return BounceResult(ia, ib, 0.0)
+        knl = self._kernel("transfer_bounce", bool(np.any(batch.flags & 2)), K)
+        prev = np.ascontiguousarray(prev, np.float32)
+        if prev.shape[1] == 1:
+            prev = np.concatenate([prev, np.zeros_like(prev)], axis=1)
+        if prev.shape[2] != K:
+            prev = np.ascontiguousarray(np.broadcast_to(prev[:, :, :1], prev.shape[:2] + (K, c)))
+        sc = self.scene
+        alb = np.zeros((len(sc.albedo), 4), np.float32)
+        alb[:, :3] = sc.albedo
+        if K == 1:
+            alb[:, 0] = sc.albedo.mean(1)
+        ng = np.zeros((sc.plant.n_faces, 4), np.float32)
+        ng[:, :3] = sc.face_normal
+        extra = [opencl.to_device(np.asarray(sc.plant.faces, np.int32).reshape(-1)), opencl.to_device(ng),
+                 opencl.to_device(sc.face_back.astype(np.uint8)), opencl.to_device(alb),
+                 opencl.to_device(prev.reshape(-1))]
+        oa, ob = opencl.empty(P * K * c * 4), opencl.empty(P * K * c * 4)
+        status = self._status()
+        args = self._point_args(batch)
+        knl.set_args(*self._scene_args, *args, *extra, oa, ob, status)
+        secs = self._launch(knl, P, "bounce")
+        self._check(status)
+        o = batch.order
+        ia[o] = opencl.read(oa, np.float32, (P, K, c))
+        ib[o] = opencl.read(ob, np.float32, (P, K, c))
+        return BounceResult(ia, ib, secs)
+
+    def _rays(self, name, origins, dirs, skip, outs):
+        """Explicit rays through kernel ``name``; returns kernel seconds."""
+        import pyopencl as cl
+
+        _, queue = opencl.context_queue()
+        n = len(origins)
+        skip = no_skip(n) if skip is None else np.ascontiguousarray(skip, np.int32).reshape(n, 4)
+        bufs = [opencl.to_device(_float4(origins)), opencl.to_device(_float4(dirs)), opencl.to_device(skip)]
+        status = self._status()
+        knl = self._kernel(name, False)
+        knl.set_args(*self._scene_args, *bufs, np.int32(n), np.float32(TMAX), *outs, status)
+        t0 = time.perf_counter()
+        cl.enqueue_nd_range_kernel(queue, knl, (_round_up(max(n, 1), RAY_LOCAL_SIZE),), (RAY_LOCAL_SIZE,))
+        queue.finish()
+        secs = time.perf_counter() - t0
+        self._check(status)
+        return secs
+
+    def occluded(self, origins, dirs, skip=None) -> np.ndarray:
+        """(N,) bool occluded for explicit local-frame rays (benchmarks, oracle comparison)."""
+        n = len(origins)
+        out = opencl.empty(n)
+        self._rays("occlusion_rays", origins, dirs, skip, [out])
+        return opencl.read(out, np.uint8, (n,)).astype(bool)
+
+    def closest(self, origins, dirs, skip=None):
+        """Closest hits of explicit local-frame rays: face (N,) int (-1 none), t, u, v (N,) float32."""
+        n = len(origins)
+        prim, tuv = opencl.empty(4 * n), opencl.empty(16 * n)
+        self._rays("closest_rays", origins, dirs, skip, [prim, tuv])
+        h = opencl.read(tuv, np.float32, (n, 4))
+        return opencl.read(prim, np.int32, (n,)), h[:, 0], h[:, 1], h[:, 2]
