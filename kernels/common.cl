@@ -1,9 +1,9 @@
 // Shared helpers: real SH basis (float32 recurrence). OpenCL C 1.2, no extensions, so the same
 // source runs on PoCL's CPU device and on GPUs.
 //
-// Build options: the kernel variant table VARIANTS in pipeline/kernel_variants.py is the one list
+// Build options: the kernel variant table VARIANTS in pipeline/transfer/backends/variants.py is the one list
 // of every PB_* define (what it means, where its value comes from); the same options are the key
-// of the program cache. The layout constants (PB_NODE_FLOATS, ...) come from pipeline/bvh.py.
+// of the program cache. The layout constants (PB_NODE_FLOATS, ...) come from pipeline/transfer/bvh.py.
 
 #ifndef PB_BANDS
 #define PB_BANDS 3

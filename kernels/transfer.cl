@@ -3,9 +3,9 @@
 // sums in private memory, so no atomics and no per-ray output.
 //
 // Per point p: frame rows (t, b, n) in frames[3p..3p+2]; ray origins o_front[p] (rays about +n)
-// and o_back[p] (about -n), formed on the host by pipeline/rays.py; flags[p] bit 0 = cast the +n
+// and o_back[p] (about -n), formed on the host by pipeline/transfer/rays.py; flags[p] bit 0 = cast the +n
 // hemisphere, bit 1 = cast the -n hemisphere; skip[p] = (face, welded vertex) the point's rays
-// ignore (pipeline/rays.py source exclusion). status[0] is set to 1 when a traversal stack
+// ignore (pipeline/transfer/rays.py source exclusion). status[0] is set to 1 when a traversal stack
 // would overflow (the host raises).
 // Ray budget: a point casting one hemisphere uses the full local sample set samples[0..n_full);
 // a point casting both uses the half set samples[n_full..n_full+n_half) about +n and its
@@ -25,7 +25,7 @@
     scene.face_mat = face_mat; scene.mat_info = mat_info; scene.mat_cutoff = mat_cutoff;        \
     scene.alpha = alpha; scene.corners = corners;
 
-// World direction of local sample s in frame (t, b, n), exactly as pipeline/backend.py
+// World direction of local sample s in frame (t, b, n), exactly as pipeline/transfer/backends/base.py
 // sample_directions forms it on the host: no contraction into fma, each operation rounded once,
 // division by the correctly rounded sqrt, so the host's rays (Embree, oracle) are these rays.
 inline float3 sample_dir(float3 s, float3 t, float3 b, float3 n) {

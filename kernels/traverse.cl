@@ -1,5 +1,5 @@
 // 8-wide BVH traversal, SIMD over the 8 children of a node (float8 slab tests) and over the 4
-// triangles of a leaf packet (float4 Moller-Trumbore). Layout from pipeline/bvh.py kernel_layout:
+// triangles of a leaf packet (float4 Moller-Trumbore). Layout from pipeline/transfer/bvh.py kernel_layout:
 // node n is one 256-byte record of 64 floats  lo_x[8] hi_x[8] lo_y[8] hi_y[8] lo_z[8] hi_z[8]
 // children[8] (int bits: >= 0 inner node, < 0 leaf -(first_packet << 1 | (packets - 1)) - 1) pad[8].
 // A packet is 10 float4: v0 x/y/z, e1 x/y/z, e2 x/y/z (e = v - v0) of 4 triangles, then the lane
@@ -63,7 +63,7 @@ inline bool alpha_passes(const Scene* s, int f, float u, float v) {
 }
 #endif
 
-// Source exclusion (pipeline/rays.py): skip.x a face id; skip.y a welded vertex id: faces with
+// Source exclusion (pipeline/transfer/rays.py): skip.x a face id; skip.y a welded vertex id: faces with
 // a corner there are ignored (a vertex's one-ring), and with skip.z >= 0 too only faces with a
 // corner at skip.z as well (the faces of the edge an edge point lies on); -1 for none.
 inline bool skipped(const Scene* s, int f, int4 skip) {
@@ -163,7 +163,7 @@ inline bool leaf_occludes(const Scene* s, int c, float3 o, float3 d, float tmax,
 }
 
 // Push the inner children of one node onto the stack sorted far -> near (nearest popped first).
-// PB_STACK is the proven bound (pipeline/bvh.py traversal_stack_size); *overflow records a
+// PB_STACK is the proven bound (pipeline/transfer/bvh.py traversal_stack_size); *overflow records a
 // push that would not fit (the host raises), so no node is ever dropped silently.
 #define PUSH_SORTED(c, tnk)                                                                   \
     if (sp >= PB_STACK) {                                                                     \
