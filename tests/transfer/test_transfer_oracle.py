@@ -1,0 +1,98 @@
+"""The transfer backends against the brute-force oracle (pipeline/transfer/oracle.py), ray for ray,
+on the shared plants and on generated plants written to OBJ and glTF; plus the oracle itself
+against closed forms, and the whole transfer of both backends against each other."""
+import numpy as np
+import pytest
+
+from pipeline.cleanup.meshlab import cleanup_plant
+from pipeline.examples.generate import write_example
+from pipeline.load.dispatch import load_plant
+from pipeline.transfer import oracle
+from pipeline.transfer import stage as transfer
+from pipeline.transfer.backends.embree import EmbreeBackend
+from pipeline.transfer.backends.opencl import OpenCLBackend
+from pipeline.transfer.rays import RAY_OFFSET, offset_origins
+
+from transfer_scenes import cards_plant, quad_plant
+
+SAMPLES = 64
+SHARED = {"aspen_small.obj": 200, "pine_medium.obj": 150, "oak_medium.obj": 150, "bush_1.obj": 120,
+          "flower_bushes.glb": 200, "sapling_weeping_willow.glb": 60}
+SLOW = {"pine_medium.obj", "oak_medium.obj", "bush_1.obj", "sapling_weeping_willow.glb"}
+
+
+def rel_rms(a, b):
+    return float(np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b ** 2)))
+
+
+def check(plant, n_points, seed=0):
+    st = transfer.TransferSettings(samples=SAMPLES, seed=7)
+    sc = transfer.prepare_scene(plant, st)
+    pts = transfer.sample_points(plant, sc, st)
+    batch = transfer.point_batch(sc, pts, st, transfer.ray_sets(st))
+    idx = np.sort(np.random.default_rng(seed).choice(len(pts.pos), min(n_points, len(pts.pos)), replace=False))
+    return oracle.check_backends(sc, batch, idx, [OpenCLBackend(sc, st), EmbreeBackend(sc, st)])
+
+
+def assert_agree(res):
+    assert res["oracle"]["rays"] >= 3000
+    assert 0.05 < res["oracle"]["occluded_fraction"] < 0.99
+    for name in ("opencl", "embree"):
+        r = res[name]
+        assert r["identical_fraction"] >= 0.999, (name, r)
+        assert r["unexplained"] == 0, (name, r["causes"])
+        # closest hits: the same face except where the oracle names why float32 may differ
+        assert r["closest_identical_fraction"] >= 0.995, (name, r)
+        assert "unexplained" not in r["closest_causes"], (name, r["closest_causes"])
+
+
+def test_oracle_against_closed_forms():
+    """A unit quad at y = 0 (normal +y): rays from above hit it at the analytic t, the alpha
+    rule cuts where the texture is transparent, a vertex's one-ring is skipped, and the origin
+    offset is RAY_OFFSET along the normal."""
+    plant = quad_plant(size=1.0)
+    sc = transfer.prepare_scene(plant, transfer.TransferSettings())
+    os_ = oracle.oracle_scene(sc, sc.corners)
+    o = sc.to_local(np.array([0.3, 0.5, -0.2])).astype(np.float32)
+    d = np.array([[0.0, -1.0, 0.0], [0.6, -0.8, 0.0], [0.0, 1.0, 0.0]], np.float32)
+    occ, face, t, _, _, _ = oracle.trace_point(os_, o, d, np.array([-1, -1, -1, -1]))
+    h = 0.5 / sc.scale
+    np.testing.assert_array_equal(occ, [True, True, False])
+    np.testing.assert_allclose(t[:2], [h, h / 0.8], rtol=1e-6)
+    # a corner vertex: its one-ring (both triangles share vertex 0) is skipped
+    p0 = sc.to_local(plant.positions[:1])
+    o0 = offset_origins(p0, -np.array([[0.0, 1.0, 0.0]]))[0]
+    np.testing.assert_allclose(o0 - p0[0], [0, -RAY_OFFSET, 0], atol=1e-7)
+    d_up = np.array([[0.5, 1.0, 0.5]], np.float32) / np.float32(np.sqrt(1.5))
+    assert oracle.trace_point(os_, o0, d_up, np.array([-1, -1, -1, -1]))[0][0]
+    assert not oracle.trace_point(os_, o0, d_up, np.array([-1, sc.vertex_id[0], -1, -1]))[0][0]
+
+
+def test_synthetic_cards_agree_with_the_oracle():
+    assert_agree(check(cards_plant(30, seed=1), 120))
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in sorted(SHARED)])
+def test_shared_plants_agree_with_the_oracle(shared_plants, name):
+    plant = cleanup_plant(load_plant(shared_plants / name))
+    assert_agree(check(plant, SHARED[name]))
+
+
+@pytest.mark.parametrize("kind,suffix", [("conifer", ".obj"), ("grass", ".glb"), ("broadleaf", ".glb"),
+                                         ("shrub", ".obj")])
+def test_generated_plants_agree_with_the_oracle(tmp_path, kind, suffix):
+    path = write_example(kind, tmp_path / f"{kind}{suffix}", seed=2, size=6000)
+    plant = cleanup_plant(load_plant(path))
+    assert any(m.alpha_tested for m in plant.materials)
+    assert_agree(check(plant, 120))
+
+
+@pytest.mark.parametrize("name", ["aspen_small.obj"])
+def test_whole_transfer_of_both_backends_agrees(shared_plants, name):
+    """Both backends' whole transfer at 64 samples with shadowing, translucency and one bounce:
+    relative RMS <= 1e-3 (before the common ray rules: 1.4e-2 on the aspen)."""
+    plant = cleanup_plant(load_plant(shared_plants / name))
+    kw = dict(samples=SAMPLES, bands=3, seed=7, shadowing=True, translucency=True, interreflection=True, bounces=1)
+    a = transfer.compute_transfer(plant, transfer.TransferSettings(backend="opencl", **kw)).coeffs
+    b = transfer.compute_transfer(plant, transfer.TransferSettings(backend="embree", **kw)).coeffs
+    assert rel_rms(a, b) <= 1e-3
