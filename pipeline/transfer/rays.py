@@ -29,9 +29,13 @@ length here is relative to the plant's size and nothing depends on where the pla
 from __future__ import annotations
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 TMAX = 1.0e4  # ray length in local units (the plant fits in the unit ball)
 RAY_OFFSET = 1.0e-5  # origin offset along the normal, local units (1e-5 of the half diagonal)
+WELD_TOLERANCE = 0.25 * RAY_OFFSET  # vertices this close are one position for source exclusion
 
 
 def offset_origins(local_pos: np.ndarray, normal: np.ndarray) -> np.ndarray:
@@ -42,14 +46,19 @@ def offset_origins(local_pos: np.ndarray, normal: np.ndarray) -> np.ndarray:
 
 
 def corner_position_ids(local_pos: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Welded ids of the vertices by exact float32 position: (V,) id per vertex and (F, 3) int32
-    ids of every face corner. Two vertices at one position share an id (source exclusion)."""
-    p = np.ascontiguousarray(np.asarray(local_pos, np.float32))
+    """Welded ids of the vertices by position: (V,) id per vertex and (F, 3) int32 ids of every
+    face corner. Vertices closer than WELD_TOLERANCE (chains of them) share an id, so copies of a
+    vertex, split at a UV seam or a non-manifold edge or stored a float ULP apart, all count as
+    the one vertex whose one-ring a ray skips (scipy cKDTree pairs + connected components)."""
+    p = np.asarray(local_pos, np.float64)
+    f = np.asarray(faces, np.int64)
     if len(p) == 0:
-        return np.zeros(0, np.int32), np.zeros((len(faces), 3), np.int32)
-    _, inv = np.unique(p.view(np.dtype((np.void, 12))).ravel(), return_inverse=True)
-    vid = inv.astype(np.int32).ravel()
-    return vid, vid[np.asarray(faces, np.int64)].astype(np.int32)
+        return np.zeros(0, np.int32), np.zeros((len(f), 3), np.int32)
+    pairs = cKDTree(p).query_pairs(WELD_TOLERANCE, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(p), len(p)))
+    _, vid = connected_components(graph, directed=False)
+    vid = vid.astype(np.int32)
+    return vid, vid[f].astype(np.int32)
 
 
 def skipped_faces(corners: np.ndarray, face: np.ndarray, skip: np.ndarray) -> np.ndarray:

@@ -107,20 +107,28 @@ def _hash_u01(seed: int, idx: np.ndarray) -> np.ndarray:
     return (x >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
 
 
+# The tangent field's singular direction: frames turn continuously with the normal everywhere but
+# within a hair of +-FRAME_POLE (any tangent field has such a point). Duff et al.'s branchless
+# basis flips across the whole n.z = 0 circle instead, where the vertical leaves and bark of a
+# plant put many normals, so a rounding of the input re-drew all their sample directions.
+FRAME_POLE = np.array([0.5377, 0.2511, -0.8050]) / np.linalg.norm([0.5377, 0.2511, -0.8050])
+
+
 def tangent_frames(normals: np.ndarray, seed: int = 0, first_index: int = 0) -> np.ndarray:
     """(N, 3, 3) float64 orthonormal frames: rows tangent, bitangent, normal (= unit input normal;
-    zero normals become +Y). The tangent is turned about the normal by a per-point random angle.
+    zero normals become +Y). The base tangent is normalize(FRAME_POLE x n) (continuous in n away
+    from +-FRAME_POLE), turned about the normal by a per-point random angle from a hash of
+    (seed, point index), so nothing about it depends on the point's position or its neighbours.
     A local direction s maps to the world as s @ frame."""
     n = np.asarray(normals, np.float64).reshape(-1, 3)
     ln = np.linalg.norm(n, axis=1, keepdims=True)
     ok = (ln[:, 0] > 1e-30) & np.all(np.isfinite(n), axis=1)
     n = np.where(ok[:, None], n / np.where(ln > 0, ln, 1.0), np.array([0.0, 1.0, 0.0]))
-    # Duff et al. 2017 branchless orthonormal basis
-    sign = np.where(n[:, 2] >= 0, 1.0, -1.0)
-    a = -1.0 / (sign + n[:, 2])
-    b = n[:, 0] * n[:, 1] * a
-    t = np.stack([1.0 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], axis=1)
-    bt = np.stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]], axis=1)
+    t = np.cross(FRAME_POLE, n)
+    lt = np.linalg.norm(t, axis=1, keepdims=True)
+    alt = np.cross(np.array([0.0, 1.0, 0.0]), n)  # n at the pole: any perpendicular will do
+    t = np.where(lt > 1e-9, t / np.where(lt > 0, lt, 1.0), alt / np.linalg.norm(alt, axis=1, keepdims=True))
+    bt = np.cross(n, t)
     ang = 2.0 * math.pi * _hash_u01(seed, np.arange(first_index, first_index + len(n)))
     c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
     t2 = c * t + s * bt

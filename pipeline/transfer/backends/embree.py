@@ -64,7 +64,7 @@ class EmbreeBackend:
         tri = scene.tri
         cr = np.cross(tri[:, 1].astype(np.float64) - tri[:, 0], tri[:, 2].astype(np.float64) - tri[:, 0])
         self.good = np.nonzero(np.linalg.norm(cr, axis=1) > 0)[0]
-        self.es = rtcore_scene.EmbreeScene()
+        self.es = rtcore_scene.EmbreeScene(robust=True)  # RTC_SCENE_FLAG_ROBUST: no misses next to the origin
         if len(self.good):
             TriangleMesh(self.es, np.ascontiguousarray(tri[self.good], np.float32))
         self.build_seconds = time.perf_counter() - t0
