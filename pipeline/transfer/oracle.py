@@ -28,12 +28,22 @@ from pipeline.transfer.rays import RAY_OFFSET, TMAX
 EDGE, TEXEL, TIE, ORIGIN, GRAZE = 1, 2, 4, 8, 16
 CAUSES = ((EDGE, "triangle edge"), (TEXEL, "alpha at texel edge"), (TIE, "coincident/crossing cards"),
           (ORIGIN, "hit next to the origin"), (GRAZE, "grazing hit"))
-EDGE_MARGIN = 1e-5  # barycentric distance to an edge that float32 may decide either way
-TEXEL_MARGIN = 1e-3  # texels: distance of an alpha lookup to a texel edge
-TIE_DT = 1e-6  # local units: two hits this close in t are one tie
-ORIGIN_T = 10 * RAY_OFFSET  # hits this close to the origin
-GRAZE_COS = 1e-4  # |cos| between ray and triangle plane normal below which a hit grazes
 BLOCK = 32768  # triangles per cull block
+
+
+@dataclass(frozen=True)
+class Margins:
+    """How close to a decision boundary a ray is fragile. The defaults are float32's reach (what
+    a backend may decide either way); a conditioning check widens them to a perturbation's."""
+
+    edge: float = 1e-5  # barycentric distance to a triangle edge
+    texel: float = 1e-3  # texels: distance of an alpha lookup to a texel edge
+    tie_dt: float = 1e-6  # local units: two hits this close in t are one tie
+    origin_t: float = 10 * RAY_OFFSET  # hits this close to the origin
+    graze_cos: float = 1e-4  # |cos| between ray and triangle normal below which a hit grazes
+
+
+FLOAT32 = Margins()
 
 
 @dataclass
@@ -103,7 +113,7 @@ def _candidates(os_: OracleScene, o: np.ndarray, d: np.ndarray):
     return np.concatenate(rays), np.concatenate(tris)
 
 
-def _texel(os_: OracleScene, k: np.ndarray, u: np.ndarray, v: np.ndarray):
+def _texel(os_: OracleScene, k: np.ndarray, u: np.ndarray, v: np.ndarray, margin: float):
     """Alpha rule of pipeline/transfer/rays.py for local triangles k at (u, v): (passes, near texel edge)."""
     fm = os_.face_mat[k]
     info = os_.mat_info[fm]
@@ -116,15 +126,28 @@ def _texel(os_: OracleScene, k: np.ndarray, u: np.ndarray, v: np.ndarray):
     x, y = fu * w, (1.0 - fv) * h
     col = np.clip(np.floor(x).astype(np.int64), 0, np.maximum(info[:, 1] - 1, 0))
     row = np.clip(np.floor(y).astype(np.int64), 0, np.maximum(info[:, 2] - 1, 0))
-    idx = np.where(tested, info[:, 0].astype(np.int64) + row * info[:, 1] + col, 0)
-    a = os_.alpha[idx].astype(np.float32) * np.float32(1.0 / 255.0)
-    passes = tested & (a < os_.mat_cutoff[fm])
-    near = tested & ((np.abs(x - np.round(x)) < TEXEL_MARGIN) | (np.abs(y - np.round(y)) < TEXEL_MARGIN)
-                     | (np.minimum(fu, 1 - fu) * w < TEXEL_MARGIN) | (np.minimum(fv, 1 - fv) * h < TEXEL_MARGIN))
+    wi, hi = info[:, 1].astype(np.int64), info[:, 2].astype(np.int64)
+
+    def cut(c, r):  # the alpha rule at texel (c, r); neighbours wrap like the uv does
+        c = np.mod(c, np.maximum(wi, 1))
+        r = np.mod(r, np.maximum(hi, 1))
+        a = os_.alpha[np.where(tested, info[:, 0].astype(np.int64) + r * wi + c, 0)].astype(np.float32)
+        return tested & (a * np.float32(1.0 / 255.0) < os_.mat_cutoff[fm])
+
+    passes = cut(col, row)
+    # fragile: within ``margin`` texels of a texel edge across which the alpha decision changes
+    fx, fy = x - np.floor(x), y - np.floor(y)
+    dc = np.where(fx < margin, -1, np.where(fx > 1 - margin, 1, 0))
+    dr = np.where(fy < margin, -1, np.where(fy > 1 - margin, 1, 0))
+    near = np.zeros(len(k), bool)
+    for sc_, sr in ((1, 0), (0, 1), (1, 1)):
+        m = tested & (((dc != 0) | (sc_ == 0)) & ((dr != 0) | (sr == 0)))
+        if m.any():
+            near[m] |= cut(col + sc_ * dc, row + sr * dr)[m] != passes[m]
     return passes, near
 
 
-def trace_point(os_: OracleScene, o: np.ndarray, d: np.ndarray, skip: np.ndarray):
+def trace_point(os_: OracleScene, o: np.ndarray, d: np.ndarray, skip: np.ndarray, margins: Margins = FLOAT32):
     """One point: origin (3,), directions (N, 3), skip rule (4,) (pipeline/transfer/rays.py) ->
     (occluded, face, t, u, v, fragile), each (N,)."""
     o = np.asarray(o, np.float32).astype(np.float64)
@@ -157,11 +180,11 @@ def trace_point(os_: OracleScene, o: np.ndarray, d: np.ndarray, skip: np.ndarray
     margin = np.minimum(np.minimum(u, v), 1.0 - u - v)
     live = (det != 0) & (t > 0) & (t < TMAX)
     on = live & (margin >= 0)
-    near_edge = live & (np.abs(margin) < EDGE_MARGIN)
+    near_edge = live & (np.abs(margin) < margins.edge)
     passes = np.zeros(len(k), bool)
     near_texel = np.zeros(len(k), bool)
     if on.any():
-        passes[on], near_texel[on] = _texel(os_, k[on], u[on], v[on])
+        passes[on], near_texel[on] = _texel(os_, k[on], u[on], v[on], margins.texel)
     opaque = on & ~passes
     # closest opaque hit per ray (smallest t, then smallest face id)
     if opaque.any():
@@ -176,28 +199,29 @@ def trace_point(os_: OracleScene, o: np.ndarray, d: np.ndarray, skip: np.ndarray
         uu[ri[best]] = u[best]
         vv[ri[best]] = v[best]
     # fragility: only what lies before (or at) the decisive hit can change the answer
-    before = live & (t <= tt[ri] + TIE_DT)
-    graze = np.abs(np.einsum("ij,ij->i", dr, os_.normal[k])) < GRAZE_COS
-    for bit, cond in ((EDGE, near_edge), (TEXEL, near_texel & on), (ORIGIN, (on | near_edge) & (t < ORIGIN_T)),
+    before = live & (t <= tt[ri] + margins.tie_dt)
+    graze = np.abs(np.einsum("ij,ij->i", dr, os_.normal[k])) < margins.graze_cos
+    for bit, cond in ((EDGE, near_edge), (TEXEL, near_texel & on), (ORIGIN, (on | near_edge) & (t < margins.origin_t)),
                       (GRAZE, (on | near_edge) & graze)):
         m = before & cond
         if m.any():
             np.bitwise_or.at(fragile, ri[m], bit)
     # ties: another hit on the ray within TIE_DT of the decisive one
     hit_t = np.where(on & before, t, np.nan)
-    near_best = on & before & (np.abs(hit_t - tt[ri]) < TIE_DT)
+    near_best = on & before & (np.abs(hit_t - tt[ri]) < margins.tie_dt)
     cnt = np.bincount(ri[near_best], minlength=n)
     fragile[cnt > 1] |= TIE
     return face >= 0, face, tt, uu, vv, fragile
 
 
-def trace(os_: OracleScene, origins: np.ndarray, dirs: np.ndarray, skip: np.ndarray) -> OracleHits:
+def trace(os_: OracleScene, origins: np.ndarray, dirs: np.ndarray, skip: np.ndarray,
+          margins: Margins = FLOAT32) -> OracleHits:
     """origins (P, 3), dirs (P, N, 3) local float32; skip (P, 4) rules (pipeline/transfer/rays.py)."""
     P, N = dirs.shape[:2]
     out = [np.zeros((P, N), bool), np.full((P, N), -1, np.int64), np.full((P, N), np.inf),
            np.zeros((P, N)), np.zeros((P, N)), np.zeros((P, N), np.int64)]
     for p in range(P):
-        res = trace_point(os_, origins[p], dirs[p], skip[p])
+        res = trace_point(os_, origins[p], dirs[p], skip[p], margins)
         for arr, r in zip(out, res):
             arr[p] = r
     return OracleHits(*out)

@@ -126,8 +126,12 @@ def tangent_frames(normals: np.ndarray, seed: int = 0, first_index: int = 0) -> 
     n = np.where(ok[:, None], n / np.where(ln > 0, ln, 1.0), np.array([0.0, 1.0, 0.0]))
     t = np.cross(FRAME_POLE, n)
     lt = np.linalg.norm(t, axis=1, keepdims=True)
-    alt = np.cross(np.array([0.0, 1.0, 0.0]), n)  # n at the pole: any perpendicular will do
-    t = np.where(lt > 1e-9, t / np.where(lt > 0, lt, 1.0), alt / np.linalg.norm(alt, axis=1, keepdims=True))
+    at_pole = lt[:, 0] <= 1e-9
+    if at_pole.any():  # n at the pole: any perpendicular will do
+        alt = np.cross(np.array([0.0, 1.0, 0.0]), n[at_pole])
+        t[at_pole] = alt
+        lt[at_pole] = np.linalg.norm(alt, axis=1, keepdims=True)
+    t = t / lt
     bt = np.cross(n, t)
     ang = 2.0 * math.pi * _hash_u01(seed, np.arange(first_index, first_index + len(n)))
     c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]

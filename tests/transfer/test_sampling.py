@@ -42,3 +42,22 @@ def test_frames_orthonormal_and_rotated_per_point():
     assert np.std(same[:, 0, 0]) > 0.3  # tangents differ between points with the same normal
     w = sampling.world_directions(f[2:4], sampling.local_sample_set(16))
     assert np.all(np.einsum("nmk,nk->nm", w, f[2:4, 2]) >= -1e-12)
+
+
+def test_tangent_frames_turn_continuously_with_the_normal():
+    """Normals a hair either side of n.z = 0 (vertical leaves and bark) get nearly the same frame:
+    the per-point sample directions must not jump under a rounding of the input. Only at the
+    pole (FRAME_POLE) may the frame turn fast."""
+    rng = np.random.default_rng(3)
+    n = rng.normal(size=(500, 3))
+    n[:, 2] = 0.0
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    eps = np.zeros_like(n)
+    eps[:, 2] = 1e-9
+    for m in (n, rng.normal(size=(500, 3))):
+        m = m / np.linalg.norm(m, axis=1, keepdims=True)
+        a = sampling.tangent_frames(m - eps, seed=4)
+        b = sampling.tangent_frames(m + eps, seed=4)
+        assert np.abs(a - b).max() < 1e-6
+    f = sampling.tangent_frames(np.array([sampling.FRAME_POLE, -sampling.FRAME_POLE]), seed=4)
+    np.testing.assert_allclose(np.einsum("nij,nkj->nik", f, f), np.broadcast_to(np.eye(3), (2, 3, 3)), atol=1e-12)

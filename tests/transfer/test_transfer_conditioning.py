@@ -10,6 +10,9 @@ import pytest
 
 from pipeline.cleanup.meshlab import cleanup_plant
 from pipeline.load.dispatch import load_plant
+from pipeline.transfer import oracle
+from pipeline.transfer import stage as transfer
+from pipeline.transfer.rays import corner_position_ids
 from pipeline.transfer.stage import TransferSettings, compute_transfer
 
 SETTINGS = TransferSettings(samples=64, bands=3, seed=7, shadowing=True, translucency=True)
@@ -54,3 +57,55 @@ def test_scale_through_files_is_exact_and_rounding_is_small(shared_plants, tmp_p
     np.testing.assert_allclose(outs["kilo"], outs["nine"], rtol=0, atol=1e-6)
     # rounding to 9 digits (~1e-9 of the size) flips only a handful of edge rays
     assert rel_rms(outs["nine"], ref) < 2e-3
+
+
+def perturbed(plant, rel, seed=0):
+    """The plant with every vertex moved by ``rel`` of its diameter in a random direction; copies
+    of one position (within the transfer's weld tolerance, pipeline/transfer/rays.py) move
+    together: a perturbation of the geometry, not a tear of the mesh."""
+    p = plant.positions.astype(np.float64)
+    lo, hi = p.min(0), p.max(0)
+    vid, _ = corner_position_ids((p - 0.5 * (lo + hi)) / (0.5 * np.linalg.norm(hi - lo)), plant.faces)
+    noise = np.random.default_rng(seed).normal(size=(int(vid.max()) + 1, 3))
+    noise /= np.linalg.norm(noise, axis=1, keepdims=True)
+    out = load_plant(plant.source)
+    out.positions = p + (noise * rel * plant.bounding_sphere_diameter())[vid]
+    return out
+
+
+def oracle_rays(plant, idx, frames=None):
+    """Oracle hits of the +n rays of vertices ``idx``; ``frames`` (P, 3, 3) replace the plant's
+    own sample frames (so two plants can be traced along the same directions)."""
+    st = TransferSettings(samples=64, seed=7)
+    sc = transfer.prepare_scene(plant, st)
+    pts = transfer.sample_points(plant, sc, st)
+    batch = transfer.point_batch(sc, pts, st, transfer.ray_sets(st))
+    if frames is not None:
+        batch.frames = frames
+    o, d = batch.hemisphere(idx, 0, batch.sets.full)
+    # fragile at the perturbation's reach: 2e-6 of the half diagonal moves a leaf card's
+    # barycentrics by ~1e-3 (a pine needle's by more) and its texels by ~0.1; margins a few times that
+    wide = oracle.Margins(edge=5e-3, texel=0.35, tie_dt=1e-5, origin_t=1e-4, graze_cos=2e-3)
+    return oracle.trace(oracle.oracle_scene(sc, sc.corners), o, d, batch.skip[idx], wide), batch.frames
+
+
+@pytest.mark.slow
+def test_a_perturbation_flips_only_rays_at_an_edge(shared_plants):
+    """Move the aspen's vertices by 1e-6 of its diameter and trace the same rays (same points,
+    same directions) with the oracle: the rays that change are few, and every one of them lies
+    within the perturbation's reach of a triangle edge, a texel edge of the alpha mask where the
+    cut changes, a tie or the origin in one of the two plants. (The directions themselves turn
+    with the vertex normal, by about the perturbation over the size of a leaf card, ~5e-4 rad
+    here; that moves far hits by texels and is the Monte Carlo estimator's own sensitivity,
+    measured in docs/transfer.md, not the rays'.)"""
+    a = cleanup_plant(load_plant(shared_plants / "aspen_small.obj"))
+    b = cleanup_plant(perturbed(load_plant(shared_plants / "aspen_small.obj"), 1e-6))
+    assert a.n_vertices == b.n_vertices
+    idx = np.sort(np.random.default_rng(1).choice(a.n_vertices, 150, replace=False))
+    ra, frames = oracle_rays(a, idx)
+    rb, _ = oracle_rays(b, idx, frames)
+    flip = ra.occluded != rb.occluded
+    assert 0.2 < ra.occluded.mean() < 0.9
+    assert flip.mean() < 0.01
+    unexplained = flip & (ra.fragile == 0) & (rb.fragile == 0)
+    assert unexplained.sum() == 0, (int(flip.sum()), int(unexplained.sum()))
