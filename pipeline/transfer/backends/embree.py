@@ -4,10 +4,11 @@ and tests; both follow the ray rules of pipeline/transfer/rays.py and are held t
 
 embreex has no filter callbacks and tnear is fixed at 0, so alpha-tested leaves and the skipped
 source faces are handled by re-casting along the *same line*: an occluded ray gets a closest-hit
-query; when that hit is a skipped face or a cut-out texel, the ray restarts at o + T d (T the
-distance reached so far, formed in float64 from the original origin, so the line does not drift)
-and the face just passed is ignored once more if it is met again at t ~ 0, until the ray escapes
-or hits something opaque. Rays are split over ``settings.threads`` threads (EmbreeScene.run
+query; the hit's t, u, v are recomputed in float64 from the original ray (the alpha lookup then
+is the oracle's); when that hit is a skipped face or a cut-out texel, a backward query from
+T + TIE_WINDOW finds a coincident card the forward query could not return, and the ray restarts
+at o + (T + TIE_WINDOW) d (formed in float64 from the original origin, so the line does not
+drift), until it escapes or hits something opaque. Rays are split over ``settings.threads`` threads (EmbreeScene.run
 releases the GIL).
 """
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pipeline.transfer.backends.base import BounceResult, DirectResult, PointBat
 from pipeline.transfer.rays import TMAX, skipped_faces
 
 MAX_RECASTS = 256
-ADVANCE = 1e-7  # local units: least step past a face met again right after it was passed
+TIE_WINDOW = 2e-6  # local units past a rejected hit searched backwards for a coincident card
 RAYS_PER_CHUNK = 2_000_000  # direct pass: rays per host chunk (the (n, N, 3) directions, (n, N, C) SH)
 BOUNCE_RAYS_PER_CHUNK = 1_000_000  # bounce pass: each ray also gathers K x C floats
 
@@ -74,9 +75,39 @@ class EmbreeBackend:
 
         return f"Embree (embreex {getattr(embreex, '__version__', '?')}), {self.settings.threads} threads"
 
+    def _hit64(self, f, o, d):
+        """t, u, v of rays (o, d) on faces f, float64 Moller-Trumbore from the *original* origin:
+        the alpha lookup and the restart distance then match the oracle's, not Embree's float32."""
+        tri = self.scene.tri[f].astype(np.float64)
+        e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+        dd = d.astype(np.float64)
+        pv = np.cross(dd, e2)
+        det = np.einsum("ij,ij->i", e1, pv)
+        inv = 1.0 / np.where(det != 0, det, 1.0)
+        sv = o.astype(np.float64) - tri[:, 0]
+        q = np.cross(sv, e1)
+        return (np.einsum("ij,ij->i", e2, q) * inv, np.einsum("ij,ij->i", sv, pv) * inv,
+                np.einsum("ij,ij->i", dd, q) * inv)
+
+    def _rejects(self, f, u, v, skip):
+        """(n,) bool: hits the ray passes through (skipped faces, cut-out texels)."""
+        out = skipped_faces(self.scene.corners, f, skip)
+        if self.alpha_test:
+            m = (f >= 0) & ~out
+            out[m] |= alpha_passes(self.scene, f[m], u[m], v[m])
+        return out
+
+    def _query(self, org, d, tfar):
+        res = self.es.run(np.ascontiguousarray(org, np.float32), np.ascontiguousarray(d, np.float32),
+                          dists=np.asarray(tfar, np.float32), output=True)
+        pid = res["primID"]
+        return np.where(pid != -1, self.good[np.maximum(pid, 0)], -1)
+
     def _trace(self, o, d, skip, closest: bool):
         """One thread's rays: occluded (n,) bool, or with closest=True (face, t, u, v) of the
-        first opaque hit (face -1 when none)."""
+        first opaque hit (face -1 when none). A rejected hit at distance T is followed by a
+        backward query from T + TIE_WINDOW (the farthest face in the window: a coincident or
+        crossing card the forward query could not return), then the ray goes on from there."""
         n = len(o)
         face = np.full(n, -1, np.int64)
         tt = np.full(n, np.float32(TMAX), np.float32)
@@ -86,6 +117,7 @@ class EmbreeBackend:
             return (face, tt, uu, vv) if closest else np.zeros(n, bool)
         o = np.ascontiguousarray(o, np.float32)
         d = np.ascontiguousarray(d, np.float32)
+        o64, d64 = o.astype(np.float64), d.astype(np.float64)
         occl = np.zeros(n, bool)
         live = np.arange(n)
         if not closest:
@@ -94,39 +126,40 @@ class EmbreeBackend:
             if not self.alpha_test and not np.any(skip >= 0):
                 occl[live] = True
                 return occl
-        reach = np.zeros(len(live))  # T: distance along the ray reached so far (float64)
-        passed = np.full(len(live), -1, np.int64)  # the face passed last
-        cur_o = o[live]
+        reach = np.zeros(len(live))  # distance along the ray reached so far (float64)
+
+        def stop(rows, f, t, u, v):
+            if closest:
+                face[rows], tt[rows], uu[rows], vv[rows] = f, t, u, v
+            else:
+                occl[rows] = True
+
         for _ in range(MAX_RECASTS):
             if not len(live):
                 break
-            res = self.es.run(cur_o, d[live], dists=(TMAX - reach).astype(np.float32), output=True)
-            pid = res["primID"]
-            hit = pid != -1
-            f = np.where(hit, self.good[np.maximum(pid, 0)], -1)
-            t = res["tfar"].astype(np.float64)
-            u = res["u"].astype(np.float32)
-            v = res["v"].astype(np.float32)
-            again_same = hit & (f == passed)
-            passes = again_same | skipped_faces(self.scene.corners, f, skip[live])
-            if self.alpha_test:
-                m = hit & ~passes
-                passes[m] |= alpha_passes(self.scene, f[m], u[m], v[m])
-            stop = hit & ~passes
-            if closest:
-                face[live[stop]] = f[stop]
-                tt[live[stop]] = (reach[stop] + t[stop]).astype(np.float32)
-                uu[live[stop]] = u[stop]
-                vv[live[stop]] = v[stop]
-            else:
-                occl[live[stop]] = True
-            if not passes.any():
+            cur = o64[live] + reach[:, None] * d64[live]
+            f = self._query(cur, d[live], TMAX - reach)
+            hit = f >= 0
+            live, reach, f = live[hit], reach[hit], f[hit]
+            t, u, v = self._hit64(f, o[live], d[live])
+            rej = self._rejects(f, u, v, skip[live])
+            stop(live[~rej], f[~rej], t[~rej], u[~rej], v[~rej])
+            live, t, f = live[rej], np.maximum(t[rej], reach[rej]), f[rej]
+            if not len(live):
                 break
-            step = np.where(again_same, np.maximum(t, ADVANCE), t)[passes]
-            reach = reach[passes] + step
-            passed = f[passes]
-            live = live[passes]
-            cur_o = (o[live].astype(np.float64) + reach[:, None] * d[live].astype(np.float64)).astype(np.float32)
+            # the window just past a rejected hit: the farthest face in it, by a backward query
+            end = t + TIE_WINDOW
+            fb = self._query(o64[live] + end[:, None] * d64[live], -d[live], np.full(len(live), TIE_WINDOW))
+            other = (fb >= 0) & (fb != f)
+            if other.any():
+                rows = np.nonzero(other)[0]
+                tb, ub, vb = self._hit64(fb[rows], o[live[rows]], d[live[rows]])
+                ok = ~self._rejects(fb[rows], ub, vb, skip[live[rows]])
+                stop(live[rows[ok]], fb[rows[ok]], tb[ok], ub[ok], vb[ok])
+                keep = np.ones(len(live), bool)
+                keep[rows[ok]] = False
+                live, end = live[keep], end[keep]
+            reach = end
         return (face, tt, uu, vv) if closest else occl
 
     def _split(self, o, d, skip, closest):
