@@ -22,8 +22,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from pipeline.cleanup.meshlab import cleanup_plant
-from pipeline.load.dispatch import load_plant
+from pipeline.cli.common import load_clean
 from pipeline.transfer import sampling
 from pipeline.transfer import stage as transfer
 from pipeline.transfer.backends.embree import EmbreeBackend
@@ -46,8 +45,7 @@ def plant_paths(spec: str) -> list[tuple[str, Path]]:
     return out
 
 
-def load(path):
-    return cleanup_plant(load_plant(path))
+load = load_clean
 
 
 def ray_set(plant, samples, max_points, seed=0):
