@@ -143,7 +143,9 @@ def _finish(raw: RawMesh, path: Path, settings: LoadSettings) -> Plant:
 
     # units and up axis
     up = (settings.up_axis or raw.up_axis or "Y").upper()
-    mpu = float(settings.meters_per_unit or raw.meters_per_unit or 1.0)
+    # explicit None checks: a file's metersPerUnit = 0 is invalid, not 'unset'
+    mpu = float(settings.meters_per_unit if settings.meters_per_unit is not None else
+                (raw.meters_per_unit if raw.meters_per_unit is not None else 1.0))
     if not (np.isfinite(mpu) and mpu > 0):
         raise InputError(f"invalid metersPerUnit {mpu!r}", path)
     if up == "Z":  # rotate -90 deg about X: (x, y, z) -> (x, z, -y), keeps handedness

@@ -1,7 +1,7 @@
 """glTF 2.0 / GLB reader on top of trimesh (never ``force='mesh'``: that re-atlases textures).
 
-The JSON is checked first: GLB header and length (truncation), and every external ``uri`` of a
-buffer or image must resolve inside the input file's folder tree and exist. Node transforms are
+The JSON is checked first: GLB header and length (truncation), then ``gltf_checks`` (every
+external ``uri`` confined to the input file's folder tree, sizes, decodable images). Node transforms are
 applied; mirrored transforms flip the winding. trimesh already flips glTF's V (top-left origin)
 into the V-up convention of ``pipeline.model``: uv (u, v) samples image row (1 - v) * H.
 """
@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.load.raw import RawMesh, pil_to_rgba, safe_path
+from pipeline.load.gltf_checks import check_document
+from pipeline.load.raw import RawMesh, pil_to_rgba
 from pipeline.model import Material
 
 
@@ -48,22 +49,11 @@ def gltf_json(path: Path, data: bytes) -> dict:
     return doc
 
 
-def _check_uris(doc: dict, path: Path) -> None:
-    root = path.parent
-    for kind in ("buffers", "images"):
-        for item in doc.get(kind, []) or []:
-            uri = item.get("uri") if isinstance(item, dict) else None
-            if uri and not uri.startswith("data:"):
-                from urllib.parse import unquote
-
-                safe_path(unquote(uri), root, root, path, what="texture" if kind == "images" else "buffer")
-
-
 def read_gltf(path: Path, data: bytes) -> RawMesh:
     import trimesh
 
     doc = gltf_json(path, data)
-    _check_uris(doc, path)
+    check_document(doc, data, path)  # uris confined, sizes, images decodable: before trimesh
     if not doc.get("meshes"):
         raise InputError("glTF file contains no meshes", path)
 

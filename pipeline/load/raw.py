@@ -3,6 +3,7 @@ resolution, texture decoding, fan triangulation. One level below ``pipeline.load
 readers and the dispatcher import it without a cycle."""
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -10,10 +11,13 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from pipeline.errors import InputError
+from pipeline.paths import confine
 from pipeline.model import Material
 
 # a texture "has real transparency" when at least this fraction of its texels are below alpha 0.5
 TRANSPARENT_FRACTION = 1e-3
+# largest texture decoded (16384^2 texels, 1 GiB as RGBA): larger headers are refused unread
+MAX_TEXTURE_PIXELS = 16384 * 16384
 
 
 @dataclass
@@ -42,32 +46,39 @@ class RawMesh:
 
 def safe_path(ref: str, base_dir: Path, root: Path, source: Path, what: str = "texture") -> Path:
     """Resolve a path ``ref`` written in a file (relative to ``base_dir``) and refuse it unless it
-    lies inside ``root`` (the input file's folder tree) and exists."""
-    ref = ref.strip().strip('"')
-    if not ref:
-        raise InputError(f"empty {what} path", source)
-    if ref.startswith("file://"):
-        ref = ref[len("file://"):]
-    candidate = Path(ref.replace("\\", "/"))
-    full = (candidate if candidate.is_absolute() else base_dir / candidate).resolve()
-    root = root.resolve()
-    if full != root and root not in full.parents:
-        raise InputError(
-            f"{what} path {ref!r} points outside the input file's folder; refused", source
-        )
-    if not full.is_file():
-        raise InputError(f"missing {what} file {ref!r}", source)
-    return full
+    lies inside ``root`` (the input file's folder tree) and is an existing regular file
+    (``pipeline.paths.confine``, the one resolver)."""
+    return confine(ref, base_dir, root, source, what)
 
 
 def read_texture(path: Path, source: Path) -> np.ndarray:
     """(H, W, 4) uint8 straight-alpha RGBA, row 0 = top. Palette PNGs with tRNS become RGBA."""
     try:
-        with Image.open(path) as img:
-            img.load()
-            return pil_to_rgba(img)
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
-        raise InputError(f"cannot read texture {path.name!r}: {exc}", source) from None
+        fh = open(path, "rb")
+    except OSError as exc:
+        raise InputError(f"cannot read texture {path.name!r}: {exc.strerror}", source) from None
+    with fh:
+        return decode_texture(fh, path.name, source)
+
+
+def decode_texture(fh, label: str, source: Path) -> np.ndarray:
+    """Decode an image from a binary file object (a confined file, or bytes embedded in a glTF)
+    to (H, W, 4) uint8 RGBA; anything unreadable, or larger than ``MAX_TEXTURE_PIXELS`` (checked
+    from the header, before decoding), is an ``InputError`` naming ``source``."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            with Image.open(fh) as img:
+                w, h = img.size
+                if w * h > MAX_TEXTURE_PIXELS:
+                    raise InputError(f"texture {label!r} is {w}x{h}, more than {MAX_TEXTURE_PIXELS} "
+                                     "pixels; refused", source)
+                img.load()
+                return pil_to_rgba(img)
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
+        raise InputError(f"texture {label!r} is too large ({exc})", source) from None
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError, EOFError) as exc:
+        raise InputError(f"cannot read texture {label!r}: {exc}", source) from None
 
 
 def pil_to_rgba(img) -> np.ndarray:

@@ -6,6 +6,10 @@ coordinates are V up like ``pipeline.model``.
 """
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +18,39 @@ from pipeline.errors import InputError
 from pipeline.load.raw import RawMesh, fan_triangulate, read_texture, safe_path
 from pipeline.model import Material
 
+# deepest chain of sublayers / references / payloads accepted
+MAX_LAYER_DEPTH = 64
+
 
 def read_usd(path: Path, data: bytes) -> RawMesh:
+    """Read a USD file (checks first, see ``_check_layer_tree``). USD's own warnings (printed by
+    the C++ library on the process's stderr) become the plant's warnings, not extra lines."""
+    captured: list[str] = []
+    with _native_stderr_into(captured):
+        raw = _read_usd(path, data)
+    raw.warnings += captured
+    return raw
+
+
+@contextlib.contextmanager
+def _native_stderr_into(lines: list[str]):
+    """Redirect file descriptor 2 (where USD's C++ diagnostics go, below Python) into a
+    temporary file while the block runs; its non-empty lines are appended to ``lines``."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text = tmp.read(1 << 16).decode("utf-8", "replace")
+            lines += ["USD: " + ln.strip()[:300] for ln in text.splitlines() if ln.strip()]
+
+
+def _read_usd(path: Path, data: bytes) -> RawMesh:
     from pxr import Sdf, Tf, Usd, UsdGeom, UsdShade
 
     if path.suffix.lower() == ".usda" and not data.lstrip().startswith(b"#usda"):
@@ -73,12 +108,16 @@ def read_usd(path: Path, data: bytes) -> RawMesh:
         pts = np.asarray(pts, np.float64).reshape(-1, 3)
         counts = np.asarray(counts, np.int64)
         idx = np.asarray(idx, np.int64)
+        if np.any(counts < 0):
+            raise InputError(f"mesh {prim.GetPath()}: negative faceVertexCounts", path)
         if counts.sum() != len(idx):
             raise InputError(f"mesh {prim.GetPath()}: faceVertexCounts do not match faceVertexIndices", path)
         if len(idx) and (idx.min() < 0 or idx.max() >= len(pts)):
             raise InputError(f"mesh {prim.GetPath()}: face index out of range", path)
         keep_poly = counts >= 3
         m4 = np.asarray(xcache.GetLocalToWorldTransform(prim), np.float64)  # row-vector convention
+        if not np.all(np.isfinite(m4)):
+            raise InputError(f"mesh {prim.GetPath()}: NaN or infinite transform", path)
         wp = pts @ m4[:3, :3] + m4[3, :3]
         corner_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
         # drop polygons with < 3 corners (points/lines) by triangulating only the rest
@@ -120,30 +159,67 @@ def read_usd(path: Path, data: bytes) -> RawMesh:
 
 
 def _check_layer_tree(path: Path) -> None:
-    """Open the root layer alone and walk its sublayers / references / payloads: every layer it
-    composes must lie inside the input file's folder tree (checked before the stage opens them)."""
+    """Open the root layer alone and walk its sublayers / references / payloads / value clips:
+    every layer it composes must lie inside the input file's folder tree and be a regular file
+    (checked before the stage opens them), and no layer may compose itself (a cycle)."""
     from pxr import Sdf, Tf
 
     root = path.parent
-    seen: set[Path] = set()
-    todo = [path.resolve()]
-    while todo:
-        layer_path = todo.pop()
-        if layer_path in seen:
-            continue
-        seen.add(layer_path)
+    done: set[Path] = set()
+
+    def visit(layer_path: Path, chain: list[Path]) -> None:
+        if layer_path in chain:
+            loop = " -> ".join(p.name for p in chain[chain.index(layer_path):] + [layer_path])
+            raise InputError(f"USD layers compose in a cycle ({loop}); refused", path)
+        if layer_path in done:
+            return
+        if len(chain) > MAX_LAYER_DEPTH:
+            raise InputError(f"USD layers nest deeper than {MAX_LAYER_DEPTH}; refused", path)
         try:
             layer = Sdf.Layer.FindOrOpen(str(layer_path))
         except Tf.ErrorException:
             raise InputError("cannot open as a USD stage (corrupt, truncated or not USD)"
-                             if layer_path == path.resolve() else f"cannot read USD layer {layer_path.name!r}",
+                             if not chain else f"cannot read USD layer {layer_path.name!r}",
                              path) from None
         if layer is None:
             raise InputError("cannot open as a USD stage (corrupt, truncated or not USD)", path)
-        for dep in layer.GetCompositionAssetDependencies():
-            if not dep:
-                continue
-            todo.append(safe_path(dep, layer_path.parent, root, path, what="USD layer"))
+        deps = [safe_path(dep, layer_path.parent, root, path, what="USD layer")
+                for dep in layer.GetCompositionAssetDependencies() if dep]
+        # value clips are not composition arcs (GetCompositionAssetDependencies omits them) but
+        # the stage opens them: every clip and clip manifest goes through the same check
+        deps += [safe_path(dep, layer_path.parent, root, path, what="USD value clip")
+                 for dep in _clip_paths(layer, path)]
+        for dep in deps:
+            visit(dep, chain + [layer_path])
+        done.add(layer_path)
+
+    visit(path.resolve(), [])
+
+
+def _clip_paths(layer, source: Path) -> list[str]:
+    """Asset paths of every value clip set (``clips`` metadata) authored in ``layer``; template
+    clips (a file-name pattern, resolved by USD on demand) cannot be checked and are refused."""
+    from pxr import Sdf
+
+    found: list[str] = []
+
+    def visit(p):
+        if not p.IsPrimPath():
+            return
+        spec = layer.GetPrimAtPath(p)
+        if spec is None or not spec.HasInfo("clips"):
+            return
+        for clip_set in dict(spec.GetInfo("clips")).values():
+            clip_set = dict(clip_set)
+            if clip_set.get("templateAssetPath"):
+                raise InputError(f"USD template value clips on {p} are not supported; refused", source)
+            for a in list(clip_set.get("assetPaths") or []) + [clip_set.get("manifestAssetPath")]:
+                ref = getattr(a, "path", a)
+                if ref:
+                    found.append(str(ref))
+
+    layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    return found
 
 
 def _st(prim, n_points, n_polys, n_corners, tri_corner, f, tri_poly, warnings) -> np.ndarray:
