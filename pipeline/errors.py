@@ -1,6 +1,7 @@
 """User-facing errors: one clear line naming the file and the problem, exit code 2."""
 from __future__ import annotations
 
+import errno
 from pathlib import Path
 
 
@@ -29,3 +30,11 @@ class InputError(PlantbakeError):
 
 class SettingsError(PlantbakeError):
     """Absurd or contradictory parameters."""
+
+
+def output_error(exc: OSError, where: str | Path) -> PlantbakeError:
+    """One-line error for an OS error while writing output: "disk full" (transient: another try
+    may find space) or the system's reason, naming the file concerned (else ``where``)."""
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return PlantbakeError("disk full", exc.filename or where, transient=True)
+    return PlantbakeError(f"cannot write output: {exc.strerror or exc}", exc.filename or where)

@@ -25,8 +25,13 @@ from pathlib import Path
 from typing import Any, Callable
 
 from pipeline import __version__
-from pipeline.errors import InputError, PlantbakeError, SettingsError
+from pipeline import signals
+from pipeline.errors import InputError, PlantbakeError, SettingsError, output_error
 from pipeline.plan.effects import QUALITY_PRESETS
+
+# an asset name must leave room in a 255-byte file name for "<name>_payload.usdc"
+MAX_NAME_BYTES = 200
+TMP_NAME_CHARS = 64
 
 STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "export", "validate")
 
@@ -282,9 +287,15 @@ class _Meter:
 
 def bake_asset(input_path: str | Path, outdir: str | Path,
                settings: JobSettings | dict | None = None,
-               progress: Progress | None = None) -> BakeResult:
+               progress: Progress | None = None, input_label: str | None = None) -> BakeResult:
     """Bake one plant file into ``outdir/<name>/`` (replacing an older asset of that name
-    atomically). On any error nothing is left behind: the temporary folder is removed."""
+    atomically). On any error nothing is left behind: the temporary folder is removed.
+
+    ``input_label``: how the asset records its input (assetInfo, manifest.json), e.g. the path
+    relative to a library folder; default the file name. With the input's SHA-256 beside it,
+    the asset names its source without recording this machine's directory layout.
+    Output errors are one-line errors: a full disk is ``PlantbakeError("disk full", transient)``,
+    any other OS error on the output a ``PlantbakeError`` naming the path."""
     t_all = time.perf_counter()
     settings = JobSettings.from_dict(settings) if not isinstance(settings, JobSettings) else settings
     input_path = Path(input_path)
@@ -293,6 +304,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise InputError("output path exists and is not a folder", outdir)
+    label = input_label or input_path.name
 
     from pipeline.export.manifest import file_sha256
     from pipeline.export.usd_asset import ExportSettings, asset_name, export_asset
@@ -306,11 +318,18 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         name = Tf.MakeValidIdentifier(name)
     except ImportError:
         pass
+    if len(name.encode()) > MAX_NAME_BYTES:
+        raise SettingsError(f"asset name is {len(name.encode())} bytes long; file names allow at most "
+                            f"{MAX_NAME_BYTES} (give a shorter --name)", input_path)
+    final = outdir / name
+    if final.exists() and not final.is_dir():
+        raise InputError("exists and is not an asset folder; refusing to replace it", final)
 
     meter = _Meter()
     costs: dict[str, StageCost] = {}
 
     def run(stage: str, fn, *args, **kwargs):
+        signals.check()  # an interrupt a library swallowed still ends the bake
         if progress:
             progress(stage, "start", {})
         meter.reset()
@@ -322,10 +341,10 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         return out
 
     created = not outdir.exists()
-    outdir.mkdir(parents=True, exist_ok=True)
-    _sweep_stale(outdir, name)
-    tmp = outdir / f".tmp-{name}-{os.getpid()}-{secrets.token_hex(4)}"
+    tmp = outdir / f".tmp-{_short(name)}-{os.getpid()}-{secrets.token_hex(4)}"
     try:
+        outdir.mkdir(parents=True, exist_ok=True)
+        _sweep_stale(outdir, name)
         from pipeline.bake import stage as bake_mod
         from pipeline.cleanup import meshlab as cleanup_mod
         from pipeline.cluster import stage as cluster_mod
@@ -336,7 +355,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         sha = file_sha256(input_path)
         plant = run("load", load_mod.load_plant, input_path, settings.stage_settings("load"))
         plant.source_sha256 = plant.source_sha256 or sha
-        plant.source = plant.source or input_path
+        plant.source = Path(label)  # recorded in the asset: relative, no machine's layout
         plant = run("cleanup", cleanup_mod.cleanup_plant, plant, settings.stage_settings("cleanup"))
         if plant.n_faces == 0:
             raise InputError("no faces left after cleanup: nothing to bake", input_path)
@@ -364,7 +383,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         for art in (transfer, cloud, baked):
             warnings += [str(w) for w in (getattr(art, "stats", {}) or {}).get("warnings", [])]
         extra = {
-            "input": {"path": str(input_path.resolve()), "sha256": sha,
+            "input": {"path": label, "sha256": sha,
                       "bytes": input_path.stat().st_size},
             "settings": settings.to_dict(),
             "scene_profile": profile.to_dict(),
@@ -393,7 +412,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         manifest = update_manifest(tmp, stages=stages, seconds_total=total,
                                    peak_rss_mb=max(c.peak_rss_mb for c in costs.values()),
                                    validation=problems, warnings=warnings)
-        final = outdir / name
+        signals.check()
         _publish(tmp, final)
     except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -402,8 +421,13 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
                 outdir.rmdir()
             except OSError:
                 pass
+        if isinstance(exc, OSError):
+            exc = output_error(exc, outdir)
+        if isinstance(exc, PlantbakeError) and exc.path and exc.path.startswith(str(tmp)):
+            # a file of the removed temporary folder: name the output folder instead
+            raise PlantbakeError(exc.message, outdir, transient=exc.transient) from None
         if isinstance(exc, (PlantbakeError, KeyboardInterrupt, SystemExit)):
-            raise
+            raise exc
         if isinstance(exc, MemoryError):
             raise PlantbakeError("out of memory during the bake", input_path, transient=True) from exc
         raise
@@ -411,12 +435,18 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
                       stages=costs, seconds=total, warnings=manifest.get("warnings", []))
 
 
+def _short(name: str) -> str:
+    """The part of an asset name used in temporary folder names (which add about 30 bytes)."""
+    return name[:TMP_NAME_CHARS]
+
+
 def _sweep_stale(outdir: Path, name: str) -> None:
     """Remove temporary folders of this asset left by bakes that were killed (their process
     id, part of the folder name, no longer runs)."""
-    for p in outdir.glob(f".tmp-{name}-*-*"):
+    prefix = f".tmp-{_short(name)}-"
+    for p in outdir.glob(f"{prefix}*-*"):
         try:
-            pid = int(p.name[len(f".tmp-{name}-"):].split("-")[0])
+            pid = int(p.name[len(prefix):].split("-")[0])
             os.kill(pid, 0)
         except ProcessLookupError:
             shutil.rmtree(p, ignore_errors=True)
@@ -428,8 +458,10 @@ def _publish(tmp: Path, final: Path) -> None:
     """Rename the finished folder into place; an older asset is renamed away first (so a
     reader sees either the old or the new asset, never a mixture), then removed."""
     old = None
+    if final.exists() and not final.is_dir():
+        raise InputError("exists and is not an asset folder; refusing to replace it", final)
     if final.exists():
-        old = final.with_name(f".old-{final.name}-{secrets.token_hex(4)}")
+        old = final.with_name(f".old-{_short(final.name)}-{secrets.token_hex(4)}")
         os.replace(final, old)
     try:
         os.replace(tmp, final)

@@ -20,6 +20,7 @@ written (half-quantised) levels.
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -66,10 +67,8 @@ def _check_chain(levels: list[np.ndarray], what: str) -> None:
 def _write_exr_chain(path: Path, levels: list[np.ndarray], names: list[str], attrs: dict) -> None:
     import OpenImageIO as oiio
 
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
-
-    def write():  # own scope: OIIO finishes the file when the ImageOutput is destroyed
-        out = oiio.ImageOutput.create(str(tmp))
+    def write(target: str):  # own scope: OIIO finishes the file when the ImageOutput is destroyed
+        out = oiio.ImageOutput.create("openexr")
         if out is None:
             raise InputError(f"cannot create EXR writer: {oiio.geterror()}", path)
         try:
@@ -83,7 +82,7 @@ def _write_exr_chain(path: Path, levels: list[np.ndarray], names: list[str], att
                 for k, v in attrs.items():
                     spec.attribute(k, v)
                 mode = "Create" if lev == 0 else "AppendMIPLevel"
-                if not out.open(str(tmp), spec, mode):
+                if not out.open(target, spec, mode):
                     raise InputError(f"cannot write level {lev}: {out.geterror()}", path)
                 if not out.write_image(np.ascontiguousarray(img, np.float16)):
                     raise InputError(f"cannot write level {lev}: {out.geterror()}", path)
@@ -92,10 +91,32 @@ def _write_exr_chain(path: Path, levels: list[np.ndarray], names: list[str], att
         finally:
             del out
 
+    _write_via_memory(path, write)
+
+
+def _write_via_memory(path: Path, write) -> None:
+    """Run ``write(target)`` (an OpenImageIO writer) into an anonymous in-memory file, then copy
+    the bytes to ``path`` atomically (beside it, then renamed).
+
+    Why: OpenEXR's writer threads deadlock when the disk fills up (a write fails inside a worker
+    and the caller waits forever). In memory a write cannot fail for lack of disk; the copy is
+    plain Python I/O, where a full disk is an ``OSError`` (ENOSPC) like everywhere else. The
+    file's bytes live in memory until copied (one texture file at a time). Without
+    ``os.memfd_create`` (not Linux) the file is written in place.
+    """
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
     try:
-        write()
+        if not hasattr(os, "memfd_create"):
+            write(str(tmp))
+        else:
+            fd = os.memfd_create(f"plantbake-{path.name}")
+            with os.fdopen(fd, "rb") as mem:
+                write(f"/proc/self/fd/{fd}")
+                mem.seek(0)
+                with open(tmp, "wb") as dst:
+                    shutil.copyfileobj(mem, dst, 1 << 20)
         if not tmp.is_file() or tmp.stat().st_size == 0:
-            raise InputError("EXR writer produced no data", path)
+            raise InputError("image writer produced no data", path)
         os.replace(tmp, path)
     finally:
         if tmp.exists():
@@ -105,27 +126,21 @@ def _write_exr_chain(path: Path, levels: list[np.ndarray], names: list[str], att
 def _write_png(path: Path, rgba: np.ndarray) -> None:
     import OpenImageIO as oiio
 
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
     data = np.round(np.clip(rgba, 0.0, 1.0) * 255.0).astype(np.uint8)
 
-    def write():
-        out = oiio.ImageOutput.create(str(tmp))
+    def write(target: str):
+        out = oiio.ImageOutput.create("png")
         try:
             h, w, c = data.shape
             spec = oiio.ImageSpec(w, h, c, "uint8")
             spec.attribute("oiio:UnassociatedAlpha", 1)  # else OIIO treats PNG alpha as premultiplied
             spec.attribute("oiio:ColorSpace", "sRGB")
-            if not (out.open(str(tmp), spec) and out.write_image(data) and out.close()):
+            if not (out.open(target, spec) and out.write_image(data) and out.close()):
                 raise InputError(f"cannot write PNG: {out.geterror()}", path)
         finally:
             del out
 
-    try:
-        write()
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    _write_via_memory(path, write)
 
 
 def write_atlas(atlas: Atlas, folder: str | Path, stem: str) -> dict[str, Path]:

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import importlib
 import sys
+from pathlib import Path
 
 import click
 
 from pipeline import __version__
-from pipeline.errors import PlantbakeError
+from pipeline import signals
+from pipeline.errors import PlantbakeError, output_error
 
 # command name -> "module:attribute" of a click.Command. The renderer and jobs own their
 # commands; this table is the one place that composes them into the CLI.
@@ -65,6 +67,7 @@ def cli():
 
 
 def main(argv: list[str] | None = None) -> None:
+    signals.install()  # SIGINT / SIGTERM / SIGHUP unwind (clean-up runs), exit 128 + signal
     try:
         cli.main(args=argv, prog_name="plantbake", standalone_mode=False)
     except click.exceptions.Abort:
@@ -76,9 +79,15 @@ def main(argv: list[str] | None = None) -> None:
     except PlantbakeError as exc:
         click.echo(f"plantbake: error: {exc.line()}", err=True)
         sys.exit(exc.exit_code)
+    except signals.Interrupted as exc:
+        click.echo(f"plantbake: interrupted ({exc})", err=True)
+        sys.exit(exc.exit_code)
     except KeyboardInterrupt:
         click.echo("plantbake: interrupted", err=True)
         sys.exit(130)
+    except OSError as exc:  # writing output (full disk, read-only mount, a file where a folder goes)
+        click.echo(f"plantbake: error: {output_error(exc, Path('.')).line()}", err=True)
+        sys.exit(2)
     sys.exit(0)
 
 

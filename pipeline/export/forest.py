@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError, SettingsError
+from pipeline.export.usd_geom import save_layer
 
 WEATHERS = ("clear", "hazy", "overcast")
 SUN_ANGLE_DEG = 0.53
@@ -265,7 +266,7 @@ def make_forest(asset_paths, out_path: str | Path, settings: ForestSettings | No
         inst.CreateScalesAttr(Vt.Vec3fArray.FromNumpy(np.repeat(s[:, None], 3, 1).astype(np.float32)))
 
         _lights(stage, settings, env, out_path)
-        layer.Save()
+        save_layer(layer, out_path)
     except BaseException:
         if tmp.exists():
             tmp.unlink()

@@ -28,6 +28,16 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
+def source_label(plant: Plant) -> str:
+    """How an asset records its input: the path as the job gave it when relative (e.g. relative
+    to the library), else only the file name (with the SHA-256 beside it, never this machine's
+    absolute directory layout)."""
+    if not plant.source:
+        return ""
+    src = Path(plant.source)
+    return src.name if src.is_absolute() else src.as_posix()
+
+
 def to_json(obj: Any) -> str:
     return json.dumps(obj, default=json_default, sort_keys=True)
 
@@ -60,7 +70,7 @@ def write_manifest(outdir: Path, name: str, plant: Plant, transfer: Transfer,
         "asset_version": ASSET_VERSION,
         "plantbake_version": __version__,
         "root_layer": f"{name}.usda",
-        "input": {"path": str(plant.source) if plant.source else None,
+        "input": {"path": source_label(plant) or None,
                   "sha256": plant.source_sha256},
         "settings": settings.to_dict(),
         "plan": plan.to_dict(),

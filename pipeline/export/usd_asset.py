@@ -36,8 +36,8 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, Vt
 from pipeline import __version__
 from pipeline.bake import texture_io
 from pipeline.errors import InputError, SettingsError
-from pipeline.export.manifest import ASSET_VERSION, to_json, write_manifest
-from pipeline.export.usd_geom import (doubles, input_name, ints, preview_surface, set_custom,
+from pipeline.export.manifest import ASSET_VERSION, source_label, to_json, write_manifest
+from pipeline.export.usd_geom import (doubles, input_name, ints, preview_surface, save_layer, set_custom,
                                       stage_metadata, triangle_mesh, unique_ident, vec2f, vec3f,
                                       write_png)
 from pipeline.model import (
@@ -157,7 +157,7 @@ def export_asset(plant: Plant, transfer: Transfer, cloud: BillboardCloud, baked:
                  plant.uvs, plant.face_material, plant_mats,
                  double_sided=bool(np.any(plant.double_sided)), coeffs=transfer.coeffs)
     _plant_attributes(orig.GetPrim(), plant, transfer)
-    stage.GetRootLayer().Save()
+    save_layer(stage.GetRootLayer(), payload_path)
 
     # ---- root layer: metadata, variants, payload
     info = {
@@ -167,7 +167,7 @@ def export_asset(plant: Plant, transfer: Transfer, cloud: BillboardCloud, baked:
         "plantbake": {
             "version": __version__,
             "inputSha256": plant.source_sha256 or "",
-            "input": str(plant.source) if plant.source else "",
+            "input": source_label(plant),
             "settings": to_json(settings.manifest_extra.get("settings", settings.to_dict())),
             "plan": to_json(plan.to_dict()),
         },
@@ -188,7 +188,7 @@ def export_asset(plant: Plant, transfer: Transfer, cloud: BillboardCloud, baked:
             # an 'over' deactivating the other level of detail (its prims are not composed)
             rstage.OverridePrim(f"/{name}/Geometry/{hide}").SetActive(False)
     vset.SetVariantSelection("billboards")
-    rstage.GetRootLayer().Save()
+    save_layer(rstage.GetRootLayer(), root_path)
 
     write_manifest(outdir, name, plant, transfer, cloud, baked, plan, settings, atlas_files)
     return root_path
@@ -358,7 +358,7 @@ def _plant_attributes(prim, plant: Plant, transfer: Transfer) -> None:
     set_custom(prim, "plantbake:plant:doubleSided", T.BoolArray,
             Vt.BoolArray(np.asarray(plant.double_sided, bool).reshape(-1).tolist()))
     set_custom(prim, "plantbake:plant:leafId", T.IntArray, ints(plant.leaf_id))
-    set_custom(prim, "plantbake:plant:source", T.String, str(plant.source) if plant.source else "")
+    set_custom(prim, "plantbake:plant:source", T.String, source_label(plant))
     set_custom(prim, "plantbake:plant:sourceSha256", T.String, plant.source_sha256 or "")
     set_custom(prim, "plantbake:plant:sourceUpAxis", T.String, plant.source_up_axis)
     set_custom(prim, "plantbake:plant:sourceMetersPerUnit", T.Double, float(plant.source_meters_per_unit))

@@ -10,6 +10,22 @@ from PIL import Image
 from pxr import Gf, Sdf, Tf, UsdGeom, UsdShade, Vt
 
 from pipeline import __version__
+from pipeline.errors import PlantbakeError
+
+
+def save_layer(layer, path: Path) -> None:
+    """``layer.Save()`` with USD's write failures as one-line errors: "disk full" (transient)
+    when the disk or quota ran out, else the reason, naming ``path``."""
+    try:
+        ok = layer.Save()
+    except Tf.ErrorException as exc:
+        text = str(exc)
+        if "No space left" in text or "quota exceeded" in text.lower():
+            raise PlantbakeError("disk full", path, transient=True) from None
+        lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+        raise PlantbakeError(f"cannot write USD layer ({(lines or ['unknown error'])[0][:200]})", path) from None
+    if not ok:
+        raise PlantbakeError("cannot write USD layer", path)
 
 
 def vec3f(a: np.ndarray):

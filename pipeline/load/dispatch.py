@@ -36,6 +36,9 @@ from pipeline.model import (
     Plant,
 )
 
+# largest |coordinate| accepted after unit conversion, metres (far beyond any plant or its offset
+# from the origin; squares and cross products of larger values overflow float64 / float32)
+MAX_COORDINATE_M = 1e9
 SUPPORTED_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".usd", ".usda", ".usdc", ".usdz")
 # suffix -> (reader module, function); .glb reads as .gltf, .usda/.usdc/.usdz as .usd
 READERS = {".obj": ("pipeline.load.obj", "read_obj"), ".gltf": ("pipeline.load.gltf", "read_gltf"),
@@ -148,6 +151,10 @@ def _finish(raw: RawMesh, path: Path, settings: LoadSettings) -> Plant:
                 (raw.meters_per_unit if raw.meters_per_unit is not None else 1.0))
     if not (np.isfinite(mpu) and mpu > 0):
         raise InputError(f"invalid metersPerUnit {mpu!r}", path)
+    biggest = float(np.abs(positions[used]).max()) * mpu  # Python float: inf, not a warning
+    if biggest > MAX_COORDINATE_M:
+        raise InputError(f"coordinates reach {biggest:.3g} m, beyond the {MAX_COORDINATE_M:g} m the "
+                         "pipeline handles (corrupt file or wrong units?)", path)
     if up == "Z":  # rotate -90 deg about X: (x, y, z) -> (x, z, -y), keeps handedness
         positions = np.stack([positions[:, 0], positions[:, 2], -positions[:, 1]], axis=1)
     elif up != "Y":

@@ -79,7 +79,8 @@ def read_gltf(path: Path, data: bytes) -> RawMesh:
         normals = geom._cache.cache.get("vertex_normals")  # as read from NORMAL, if present
         if normals is not None and not np.all(np.isfinite(normals)):
             raise InputError("NaN or infinite vertex normals (NORMAL accessor)", path)
-        v = v @ transform[:3, :3].T + transform[:3, 3]
+        with np.errstate(all="ignore"):  # NaN / Inf positions are refused by load_plant
+            v = v @ transform[:3, :3].T + transform[:3, 3]
         f = np.asarray(geom.faces, np.int64)
         if np.linalg.det(transform[:3, :3]) < 0:
             f = f[:, ::-1]

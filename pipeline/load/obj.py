@@ -176,6 +176,15 @@ def _corner_indices(f_lines: list[str], n_corners: int, path: Path):
     return v_idx, vt_idx
 
 
+def _mtl_files(lib: str, root: Path, source: Path) -> list[Path]:
+    """The material libraries of one ``mtllib`` line: several names separated by blanks (the
+    OBJ specification), or one name containing blanks when a file of that whole name exists."""
+    names = lib.split()
+    if len(names) > 1 and not (root / lib.strip()).exists():
+        return [safe_path(n, root, root, source, what="material library") for n in names]
+    return [safe_path(lib, root, root, source, what="material library")]
+
+
 def read_obj(path: Path, data: bytes) -> RawMesh:
     text = _decode(data, path)
     if "\r" in text:
@@ -251,8 +260,8 @@ def read_obj(path: Path, data: bytes) -> RawMesh:
     known: dict[str, Material] = {}
     warnings: list[str] = []
     for lib in mtllibs:
-        mtl_path = safe_path(lib, root, root, path, what="material library")
-        known.update(parse_mtl(mtl_path, root, path))
+        for mtl_path in _mtl_files(lib, root, path):
+            known.update(parse_mtl(mtl_path, root, path))
     materials: list[Material] = []
     for name in mat_names:
         if name in known:

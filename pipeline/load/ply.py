@@ -3,6 +3,7 @@ coordinates when present; a ``comment TextureFile`` image is read through the fo
 from __future__ import annotations
 
 import io
+import re
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,10 @@ def read_ply(path: Path, data: bytes) -> RawMesh:
         parts = line.split(None, 2)
         if len(parts) == 3 and parts[0] == "comment" and parts[1].lower() == "texturefile":
             texture_ref = parts[2].strip()
-    mesh = trimesh.load(io.BytesIO(data), file_type="ply", process=False)
+    # the texture comment is ours to read (through the folder check): trimesh would try to open
+    # it itself, without a resolver, and log a traceback on stderr
+    head = re.sub(rb"(?im)^comment[ \t]+texturefile\b[^\n]*\n", b"", data[:end])
+    mesh = trimesh.load(io.BytesIO(head + data[end:]), file_type="ply", process=False)
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise InputError("empty mesh: PLY has no triangles", path)
     v = np.asarray(mesh.vertices, np.float64)

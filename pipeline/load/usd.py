@@ -118,7 +118,8 @@ def _read_usd(path: Path, data: bytes) -> RawMesh:
         m4 = np.asarray(xcache.GetLocalToWorldTransform(prim), np.float64)  # row-vector convention
         if not np.all(np.isfinite(m4)):
             raise InputError(f"mesh {prim.GetPath()}: NaN or infinite transform", path)
-        wp = pts @ m4[:3, :3] + m4[3, :3]
+        with np.errstate(all="ignore"):  # NaN / Inf positions are refused by load_plant
+            wp = pts @ m4[:3, :3] + m4[3, :3]
         corner_start = np.concatenate([[0], np.cumsum(counts)[:-1]])
         # drop polygons with < 3 corners (points/lines) by triangulating only the rest
         poly_ids = np.nonzero(keep_poly)[0]
