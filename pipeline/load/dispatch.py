@@ -77,11 +77,15 @@ class LoadSettings:
         ):
             raise SettingsError(f"meters_per_unit must be a positive number, not {self.meters_per_unit!r}")
         for key, ov in self.material_overrides.items():
+            if not isinstance(ov, dict):
+                raise SettingsError(f"material override {key!r} must be a mapping, not {ov!r}")
             unknown = set(ov) - _OVERRIDE_KEYS
             if unknown:
                 raise SettingsError(
                     f"material override {key!r}: unknown keys {sorted(unknown)} (allowed: {sorted(_OVERRIDE_KEYS)})"
                 )
+            # every value checked now, before any stage runs (not when a material meets it)
+            _apply_override(Material(name=str(key), base_color=np.ones(4, np.float32)), ov)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -199,12 +203,36 @@ def apply_optical_overrides(m: Material, ov: dict) -> Material:
 
 
 def _vec(value, n: int, what: str) -> np.ndarray:
-    a = np.asarray(value, np.float32).ravel()
+    try:
+        a = np.asarray(value, np.float32).ravel()
+    except (TypeError, ValueError):
+        a = np.zeros(0, np.float32)
     if a.size == 1:
         a = np.repeat(a, n)
     if a.size != n or not np.all(np.isfinite(a)) or np.any(a < 0) or np.any(a > 1):
         raise SettingsError(f"material override {what} must be {n} numbers in [0, 1], not {value!r}")
     return a
+
+
+def _apply_override(m: Material, ov: dict) -> Material:
+    """Every key of one material override mapping applied to ``m`` (in place; values checked)."""
+    apply_optical_overrides(m, ov)
+    if "base_color" in ov:
+        m.base_color = _vec(ov["base_color"], 4, "base_color")
+    if "alpha_mode" in ov:
+        mode = str(ov["alpha_mode"]).upper()
+        if mode not in ("OPAQUE", "MASK", "BLEND"):
+            raise SettingsError(f"material override alpha_mode must be OPAQUE, MASK or BLEND, not {mode!r}")
+        m.alpha_mode = mode
+    if "alpha_cutoff" in ov:
+        m.alpha_cutoff = float(_vec(ov["alpha_cutoff"], 1, "alpha_cutoff")[0])
+    if "double_sided" in ov:
+        if not isinstance(ov["double_sided"], bool):
+            raise SettingsError(f"material override double_sided must be true or false, not {ov['double_sided']!r}")
+        m.double_sided = ov["double_sided"]
+    if "role" in ov and ov["role"] not in ("leaf", "bark"):
+        raise SettingsError(f"material override {m.name!r}: role must be 'leaf' or 'bark', not {ov['role']!r}")
+    return m
 
 
 def decide_material(m: Material, side_known: bool, settings: LoadSettings) -> Material:
@@ -230,18 +258,7 @@ def decide_material(m: Material, side_known: bool, settings: LoadSettings) -> Ma
         m.reflectance = np.array(DEFAULT_BARK_ALBEDO, np.float32)
         m.transmittance = np.zeros(3, np.float32)
     for ov in (settings.material_overrides.get(role, {}), per_name):
-        apply_optical_overrides(m, ov)
-        if "base_color" in ov:
-            m.base_color = _vec(ov["base_color"], 4, "base_color")
-        if "alpha_mode" in ov:
-            mode = str(ov["alpha_mode"]).upper()
-            if mode not in ("OPAQUE", "MASK", "BLEND"):
-                raise SettingsError(f"material override alpha_mode must be OPAQUE, MASK or BLEND, not {mode!r}")
-            m.alpha_mode = mode
-        if "alpha_cutoff" in ov:
-            m.alpha_cutoff = float(_vec(ov["alpha_cutoff"], 1, "alpha_cutoff")[0])
-        if "double_sided" in ov:
-            m.double_sided = bool(ov["double_sided"])
+        _apply_override(m, ov)
     if np.any(m.reflectance + m.transmittance > 1.0):
         raise SettingsError(f"material {m.name!r}: reflectance + transmittance exceeds 1")
     return m
