@@ -37,4 +37,7 @@ def output_error(exc: OSError, where: str | Path) -> PlantbakeError:
     may find space) or the system's reason, naming the file concerned (else ``where``)."""
     if exc.errno in (errno.ENOSPC, errno.EDQUOT):
         return PlantbakeError("disk full", exc.filename or where, transient=True)
+    if exc.errno in (errno.EEXIST, errno.ENOTDIR):
+        return PlantbakeError("cannot write output: a file stands where a folder is needed",
+                              exc.filename or where)
     return PlantbakeError(f"cannot write output: {exc.strerror or exc}", exc.filename or where)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -73,12 +74,38 @@ def _settings(kw, lod="billboards", background=True):
 
 
 def _save_png(img: np.ndarray, path: Path, alpha: bool) -> None:
+    """Write the PNG at ``path`` (a staged name from ``_Outputs``)."""
     from PIL import Image
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.png")
-    Image.fromarray(img if alpha else img[..., :3]).save(tmp)
-    tmp.replace(path)
+    Image.fromarray(img if alpha else img[..., :3]).save(path, format="PNG")
+
+
+class _Outputs:
+    """The files one command writes: each is written to a hidden name beside its target
+    (folders made, so a bad output path fails before any rendering), and all are renamed into
+    place together at the end. On any error none is left: no ``ok.png`` beside a failed
+    ``--linear badpath/x.exr``."""
+
+    def __init__(self) -> None:
+        self.staged: list[tuple[Path, Path]] = []
+
+    def stage(self, path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
+        self.staged.append((tmp, path))
+        return tmp
+
+    def __enter__(self) -> "_Outputs":
+        return self
+
+    def __exit__(self, kind, exc, tb) -> None:
+        if kind is None:
+            for tmp, final in self.staged:
+                os.replace(tmp, final)
+        else:
+            for tmp, _ in self.staged:
+                tmp.unlink(missing_ok=True)
 
 
 def _progress(msg: str, quiet: bool):
@@ -104,61 +131,82 @@ def _progress(msg: str, quiet: bool):
 def render_cmd(scene, output, lod, linear, no_background, times, frames, save_environment, material_specs,
                as_json, quiet, **kw):
     """Render an asset or forest SCENE (.usda) under daylight or an HDR environment."""
-    from renderer.camera import make_camera
-    from renderer.lights import resolve_lighting
-    from renderer.render import Renderer
-    from renderer.scene import load_scene
-    from renderer.sky_sh import write_exr
-
     st = _settings(kw, lod, not no_background)
     materials = parse_material_specs(material_specs)
+    if times:
+        info = _render_timelapse(scene, output, times, frames, materials, st, quiet, kw)
+    else:
+        with _Outputs() as outputs:
+            staged = {"png": outputs.stage(output),
+                      "linear": outputs.stage(linear) if linear else None,
+                      "environment": outputs.stage(save_environment) if save_environment else None}
+            info = _render_still(scene, lod, no_background, staged, materials, st, quiet, kw)
+        info.update({"output": str(output), "linear": linear})
+    if as_json:
+        click.echo(json.dumps(info, default=str, indent=2))
+    else:
+        click.echo(f"wrote {info.get('animation', info.get('output'))}")
+
+
+def _load(scene, materials, st, quiet, kw):
+    from renderer.camera import make_camera
+    from renderer.scene import load_scene
+
     _progress(f"loading {scene}", quiet)
     sc = load_scene(scene, materials or None)
     for p in sc.prototypes:
         for w in p.info.get("warnings", []):
             _progress(f"warning: {p.name}: {w}", quiet)
     cam = make_camera(kw["camera"], sc.plant_bounds(), st.width / st.height, kw["fov"], scene, sc.bounds())
+    return sc, cam
+
+
+def _render_timelapse(scene, output, times, frames, materials, st, quiet, kw) -> dict:
+    from renderer.lights import resolve_lighting
+    from renderer.render import Renderer
+    from renderer.timelapse import parse_times, write_timelapse
+
+    sc, cam = _load(scene, materials, st, quiet, kw)
     r = Renderer()
-    out = Path(output)
-    if times:
-        from renderer.timelapse import parse_times, write_timelapse
+    tl = parse_times(times, frames)
+    imgs = []
+    for i, t in enumerate(tl):
+        _progress(f"frame {i + 1}/{len(tl)} {t}", quiet)
+        res = r.render(sc, resolve_lighting(sc.lights, _lighting_opts(kw, time=t)), cam, st)
+        imgs.append(res.image)
+    info = write_timelapse(imgs, Path(output), tl)
+    info.update({"times": tl, "camera": cam.spec})
+    return info
 
-        tl = parse_times(times, frames)
-        imgs = []
-        for i, t in enumerate(tl):
-            _progress(f"frame {i + 1}/{len(tl)} {t}", quiet)
-            res = r.render(sc, resolve_lighting(sc.lights, _lighting_opts(kw, time=t)), cam, st)
-            imgs.append(res.image)
-        info = write_timelapse(imgs, out, tl)
-        info.update({"times": tl, "camera": cam.spec})
-    else:
-        lt = resolve_lighting(sc.lights, _lighting_opts(kw))
-        _progress(f"rendering {st.width}x{st.height} {lod}", quiet)
-        res = r.render(sc, lt, cam, st)
-        if not np.all(np.isfinite(res.linear)):
-            raise SettingsError("render produced non-finite pixels")
-        _save_png(res.image, out, alpha=no_background)
-        if linear:
-            Path(linear).parent.mkdir(parents=True, exist_ok=True)
-            write_exr(linear, res.linear)
-        if save_environment:
-            img = lt.background.copy()
-            if lt.has_sun:
-                from pipeline import daylight
 
-                d = daylight.latlong_directions(img.shape[1], img.shape[0])
-                om = daylight.latlong_solid_angles(img.shape[1], img.shape[0])
-                inside = d @ lt.sun_direction >= np.cos(np.radians(lt.sun_angle_deg / 2))
-                if not inside.any():
-                    inside = (d @ lt.sun_direction) >= (d @ lt.sun_direction).max()
-                img[inside] += (lt.sun_irradiance / om[inside].sum()).astype(np.float32)
-            write_exr(save_environment, img)
-        info = {"output": str(out), "linear": linear, "camera": cam.spec, "stats": res.stats,
-                "lighting": {k: v for k, v in lt.description.items()}}
-    if as_json:
-        click.echo(json.dumps(info, default=str, indent=2))
-    else:
-        click.echo(f"wrote {info.get('animation', info.get('output'))}")
+def _render_still(scene, lod, no_background, staged, materials, st, quiet, kw) -> dict:
+    """One frame into the staged files (``_Outputs``): PNG, optional linear EXR and sky EXR."""
+    from renderer.lights import resolve_lighting
+    from renderer.render import Renderer
+    from renderer.sky_sh import write_exr
+
+    sc, cam = _load(scene, materials, st, quiet, kw)
+    lt = resolve_lighting(sc.lights, _lighting_opts(kw))
+    _progress(f"rendering {st.width}x{st.height} {lod}", quiet)
+    res = Renderer().render(sc, lt, cam, st)
+    if not np.all(np.isfinite(res.linear)):
+        raise SettingsError("render produced non-finite pixels")
+    _save_png(res.image, staged["png"], alpha=no_background)
+    if staged["linear"]:
+        write_exr(staged["linear"], res.linear)
+    if staged["environment"]:
+        img = lt.background.copy()
+        if lt.has_sun:
+            from pipeline import daylight
+
+            d = daylight.latlong_directions(img.shape[1], img.shape[0])
+            om = daylight.latlong_solid_angles(img.shape[1], img.shape[0])
+            inside = d @ lt.sun_direction >= np.cos(np.radians(lt.sun_angle_deg / 2))
+            if not inside.any():
+                inside = (d @ lt.sun_direction) >= (d @ lt.sun_direction).max()
+            img[inside] += (lt.sun_irradiance / om[inside].sum()).astype(np.float32)
+        write_exr(staged["environment"], img)
+    return {"camera": cam.spec, "stats": res.stats, "lighting": dict(lt.description)}
 
 
 @click.command("compare")
@@ -191,7 +239,8 @@ def compare_cmd(asset, views, times, output, as_json, material_specs, quiet, **k
                        settings=st, stage_path=asset)
     out = Path(output) if output else Path(asset).with_name(Path(asset).stem + "_compare.png")
     if res.picture is not None:
-        _save_png(res.picture, out, alpha=False)
+        with _Outputs() as outputs:
+            _save_png(res.picture, outputs.stage(out), alpha=False)
     d = res.to_dict()
     d["picture"] = str(out)
     if as_json:

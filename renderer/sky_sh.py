@@ -22,9 +22,13 @@ import numpy as np
 
 from pipeline import daylight
 from pipeline import sh as _pipeline_sh
+from pipeline.bake.texture_io import write_via_memory
 from pipeline.errors import InputError, SettingsError
 
 WINDOWS = ("lanczos", "hanning", "none")
+# brightest environment radiance accepted (any real sky, the sun disk included, is far below;
+# float32 sums and products of larger values overflow to Inf and give garbage images)
+MAX_ENVIRONMENT_RADIANCE = 1e12
 DEFAULT_WINDOW = "lanczos"
 
 
@@ -224,12 +228,17 @@ def read_environment(path) -> np.ndarray:
         raise InputError("environment holds NaN or infinite values", path)
     if np.any(img < 0):
         raise InputError("environment holds negative radiance", path)
+    peak = float(img.max())
+    if peak > MAX_ENVIRONMENT_RADIANCE:
+        raise InputError(f"environment holds radiance up to {peak:.3g}, above the "
+                         f"{MAX_ENVIRONMENT_RADIANCE:g} accepted (corrupt file?)", path)
     return img
 
 
 def write_exr(path, image: np.ndarray) -> Path:
     """Write a float image (H, W, C) as a 32-bit float EXR (linear; half floats overflow at the
-    sun's radiance), atomically."""
+    sun's radiance), atomically; through memory like the atlases (``texture_io.write_via_memory``:
+    a full disk is an ``OSError``, never a hung OpenEXR writer)."""
     import OpenImageIO as oiio
 
     path = Path(path)
@@ -240,13 +249,18 @@ def write_exr(path, image: np.ndarray) -> Path:
     if c == 4:
         spec.alpha_channel = 3
     spec.attribute("compression", "zip")
-    tmp = path.with_name(path.name + ".tmp.exr")
-    out = oiio.ImageOutput.create(str(tmp))
-    if out is None or not out.open(str(tmp), spec):
-        raise InputError(f"cannot write EXR: {oiio.geterror().strip()}", path)
-    out.write_image(img)
-    out.close()
-    tmp.replace(path)
+
+    def write(target: str) -> None:
+        out = oiio.ImageOutput.create("openexr")
+        try:
+            if out is None or not out.open(target, spec):
+                raise InputError(f"cannot write EXR: {oiio.geterror().strip()}", path)
+            if not (out.write_image(img) and out.close()):
+                raise InputError(f"cannot write EXR: {out.geterror().strip()}", path)
+        finally:
+            del out
+
+    write_via_memory(path, write)
     return path
 
 
@@ -316,7 +330,11 @@ def environment_lighting(path, rotation_deg: float = 0.0, intensity: float = 1.0
     into a shadow-mapped directional sun (as common IBL pipelines do)."""
     if not np.isfinite(intensity) or intensity < 0:
         raise SettingsError(f"environment intensity {intensity} must be >= 0")
-    img = read_environment(path) * np.float32(intensity)
+    img = read_environment(path)
+    if float(img.max()) * float(intensity) > MAX_ENVIRONMENT_RADIANCE:
+        raise SettingsError(f"environment intensity {intensity:g} lifts its radiance above "
+                            f"{MAX_ENVIRONMENT_RADIANCE:g}")
+    img = img * np.float32(intensity)
     if rotation_deg:
         img = rotate_latlong(img, rotation_deg)
     sd, se = np.array([0, 1.0, 0]), np.zeros(3)

@@ -91,10 +91,10 @@ def _write_exr_chain(path: Path, levels: list[np.ndarray], names: list[str], att
         finally:
             del out
 
-    _write_via_memory(path, write)
+    write_via_memory(path, write)
 
 
-def _write_via_memory(path: Path, write) -> None:
+def write_via_memory(path: Path, write) -> None:
     """Run ``write(target)`` (an OpenImageIO writer) into an anonymous in-memory file, then copy
     the bytes to ``path`` atomically (beside it, then renamed).
 
@@ -140,7 +140,7 @@ def _write_png(path: Path, rgba: np.ndarray) -> None:
         finally:
             del out
 
-    _write_via_memory(path, write)
+    write_via_memory(path, write)
 
 
 def write_atlas(atlas: Atlas, folder: str | Path, stem: str) -> dict[str, Path]:

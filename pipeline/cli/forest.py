@@ -45,8 +45,8 @@ def forest_cmd(assets, out_path, count, area, seed, spacing, scale_jitter, time_
     settings = ForestSettings(count=count, area=area, seed=seed, min_spacing=spacing,
                               scale_jitter=scale_jitter, time=time_, date=date,
                               latitude=latitude, weather=weather, environment=environment)
-    click.echo(f"placing {count} plants on {area[0]:g} x {area[1]:g} m ...", err=True)
     path = make_forest(list(assets), out_path, settings)
+    click.echo(f"placed {count} plants on {area[0]:g} x {area[1]:g} m", err=True)
     if as_json:
         click.echo(json.dumps({"path": str(path), "count": count, "assets": list(assets),
                                "area": list(area), "seed": seed}, indent=2))

@@ -30,6 +30,8 @@ import numpy as np
 
 from pipeline.errors import InputError, SettingsError
 from pipeline.export.usd_geom import save_layer
+from pipeline.load.usd import check_layer_tree, native_stderr_into
+from pipeline.paths import inside
 
 WEATHERS = ("clear", "hazy", "overcast")
 SUN_ANGLE_DEG = 0.53
@@ -282,11 +284,19 @@ def _prototype_names(assets: list[Path]) -> list[str]:
     for a in assets:
         if not a.is_file():
             raise InputError("asset not found", a)
-        layer = Sdf.Layer.FindOrOpen(str(a))
+        check_layer_tree(a)  # its layers inside its folder, regular files, no cycle
+        try:
+            layer = Sdf.Layer.FindOrOpen(str(a))
+        except Tf.ErrorException:
+            layer = None
         if layer is None:
             raise InputError("not a readable USD layer", a)
         if not layer.defaultPrim:
             raise InputError("asset has no defaultPrim to reference", a)
+        spec = layer.GetPrimAtPath(Sdf.Path.absoluteRootPath.AppendChild(layer.defaultPrim))
+        if spec is None or "plantbake" not in dict(spec.assetInfo or {}):
+            raise InputError("not a plantbake asset (assetInfo has no 'plantbake' entry)", a)
+        _check_asset_files(a)
         base = Tf.MakeValidIdentifier(layer.defaultPrim or a.stem)
         name, i = base, 1
         while name in names:
@@ -294,6 +304,23 @@ def _prototype_names(assets: list[Path]) -> list[str]:
             i += 1
         names.append(name)
     return names
+
+
+def _check_asset_files(asset: Path) -> None:
+    """Every file the asset's layers name (payload, textures, SH atlases) exists inside the
+    asset's folder: a forest of assets with missing textures is refused, not written."""
+    from pxr import Sdf, UsdUtils
+
+    folder = asset.resolve().parent
+    with native_stderr_into([]):  # USD's own warning about the missing file: the error says it
+        _, files, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(str(asset)))
+    for u in unresolved:
+        raise InputError(f"asset file {Path(u).name!r} is missing", asset)
+    for f in files:
+        if not Path(f).is_file():
+            raise InputError(f"asset file {Path(f).name!r} is missing", asset)
+        if not inside(Path(f), folder):
+            raise InputError(f"asset file {f!r} lies outside the asset folder; refused", asset)
 
 
 def _custom(prim, name, type_name, value):

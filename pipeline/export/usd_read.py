@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import InputError
+from pipeline.load.usd import check_layer_tree
+from pipeline.paths import confine
 from pipeline.model import (
     AtlasPlacement,
     BakedTextures,
@@ -43,12 +45,24 @@ class AssetData:
 
 
 def read_asset(usda_path: str | Path) -> AssetData:
-    """Open ``<name>.usda`` (payload loaded, every lod composed) and rebuild the artifacts."""
+    """Open ``<name>.usda`` (payload loaded, every lod composed) and rebuild the artifacts.
+    Every file it names is confined to the asset folder (``pipeline.paths.confine``); a
+    tampered or corrupt asset is an ``InputError`` naming it, never a traceback."""
+    path = Path(usda_path)
+    try:
+        return _read_asset(path)
+    except InputError:
+        raise
+    except (ValueError, TypeError, KeyError, IndexError, AttributeError) as exc:
+        raise InputError(f"corrupt plantbake asset ({type(exc).__name__}: {str(exc)[:160]})", path) from None
+
+
+def _read_asset(path: Path) -> AssetData:
     from pxr import Sdf, Usd
 
-    path = Path(usda_path)
     if not path.is_file():
         raise InputError("asset not found", path)
+    check_layer_tree(path)  # every layer it composes inside its folder, no cycle, no FIFO
     try:
         layer = Sdf.Layer.FindOrOpen(str(path))
     except Exception as exc:  # Tf.ErrorException
@@ -78,16 +92,36 @@ def read_asset(usda_path: str | Path) -> AssetData:
     if not orig or not cards:
         raise InputError("asset lacks its Original/Mesh or Billboards/Cards prim", path)
 
-    materials = _read_materials(stage, name, path.parent)
+    materials = _read_materials(stage, name, path)
     plant = _read_plant(orig, materials)
     transfer = _read_transfer(orig)
-    baked = _read_baked(stage, name, cards, path.parent)
+    baked = _read_baked(stage, name, cards, path)
     cloud = _read_cloud(cards, stage.GetPrimAtPath(f"{geo}/Billboards/Bark"))
     plan = _plan_from_json(pb.get("plan", "{}"))
-    manifest_path = path.parent / "manifest.json"
-    manifest = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {}
+    manifest = _read_manifest(path.parent / "manifest.json")
     return AssetData(name=name, plant=plant, transfer=transfer, cloud=cloud, baked=baked,
                      plan=plan, manifest=manifest, path=path)
+
+
+def _read_manifest(manifest_path: Path) -> dict:
+    """The asset's manifest.json ({} when absent); corrupt or not an object: ``InputError``."""
+    if not manifest_path.exists():
+        return {}
+    try:
+        manifest = json.loads(manifest_path.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"corrupt manifest.json ({exc})", manifest_path) from None
+    except OSError as exc:
+        raise InputError(f"cannot read manifest.json ({exc.strerror})", manifest_path) from None
+    if not isinstance(manifest, dict):
+        raise InputError("corrupt manifest.json (not a JSON object)", manifest_path)
+    return manifest
+
+
+def _asset_file(folder: Path, rel: str, path: Path, what: str) -> Path:
+    """A file the asset ``path`` names (``rel``, relative to its folder), confined to the asset
+    folder: an absolute path or one leaving the folder is refused, never opened."""
+    return confine(rel, folder, folder, path, what=what, where="the asset folder")
 
 
 def _last_line(exc: Exception) -> str:
@@ -114,7 +148,7 @@ def _plan_from_json(text: str) -> EffectPlan:
     return EffectPlan(**{k: v for k, v in d.items() if k in known})
 
 
-def _read_materials(stage, name: str, folder: Path) -> list[Material]:
+def _read_materials(stage, name: str, path: Path) -> list[Material]:
     """Plant materials in their original order (plantbake:index), textures read from PNG."""
     from pxr import UsdShade
 
@@ -130,7 +164,8 @@ def _read_materials(stage, name: str, folder: Path) -> list[Material]:
         texture = None
         if val.get("hasTexture"):
             tex = UsdShade.Shader(stage.GetPrimAtPath(prim.GetPath().AppendChild("ColorTexture")))
-            texture = _read_png(folder, tex.GetInput("file").Get().path)
+            texture = _read_png(_asset_file(path.parent, tex.GetInput("file").Get().path, path,
+                                            "material texture"), path)
         found.append((int(val["index"]), Material(
             name=str(val.get("name", prim.GetName())),
             base_color=np.asarray(val.get("baseColor", (1, 1, 1, 1)), np.float32),
@@ -144,14 +179,14 @@ def _read_materials(stage, name: str, folder: Path) -> list[Material]:
     return [m for _, m in found]
 
 
-def _read_png(folder: Path, rel: str) -> np.ndarray:
-    from PIL import Image
+def _read_png(p: Path, asset: Path) -> np.ndarray:
+    from PIL import Image, UnidentifiedImageError
 
-    p = (folder / rel).resolve()
-    if not p.is_file():
-        raise InputError("texture of the asset is missing", p)
-    with Image.open(p) as im:
-        return np.asarray(im.convert("RGBA"), np.uint8).copy()
+    try:
+        with Image.open(p) as im:
+            return np.asarray(im.convert("RGBA"), np.uint8).copy()
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
+        raise InputError(f"cannot read the asset's texture {p.name!r}: {exc}", asset) from None
 
 
 def _mesh_arrays(prim):
@@ -237,7 +272,7 @@ def _read_cloud(cards, bark_prim) -> BillboardCloud:
                           stats=json.loads(_get(cards, "plantbake:cloud:stats", "{}")))
 
 
-def _read_baked(stage, name: str, cards, folder: Path) -> BakedTextures:
+def _read_baked(stage, name: str, cards, path: Path) -> BakedTextures:
     from pxr import UsdShade
 
     from pipeline.bake import texture_io
@@ -254,10 +289,7 @@ def _read_baked(stage, name: str, cards, folder: Path) -> BakedTextures:
         paths = {}
         for key in keys:
             rel = m.GetInput(f"plantbake:{_input_name(key)}").Get().path
-            p = (folder / rel).resolve()
-            if not p.is_file():
-                raise InputError("atlas texture of the asset is missing", p)
-            paths[key] = p
+            paths[key] = _asset_file(path.parent, rel, path, "atlas texture")
         atlases.append(texture_io.read_atlas(paths))
         i += 1
     pl = _np(cards, "plantbake:bake:placements", np.int64, (-1, 5))

@@ -23,17 +23,17 @@ MAX_LAYER_DEPTH = 64
 
 
 def read_usd(path: Path, data: bytes) -> RawMesh:
-    """Read a USD file (checks first, see ``_check_layer_tree``). USD's own warnings (printed by
+    """Read a USD file (checks first, see ``check_layer_tree``). USD's own warnings (printed by
     the C++ library on the process's stderr) become the plant's warnings, not extra lines."""
     captured: list[str] = []
-    with _native_stderr_into(captured):
+    with native_stderr_into(captured):
         raw = _read_usd(path, data)
     raw.warnings += captured
     return raw
 
 
 @contextlib.contextmanager
-def _native_stderr_into(lines: list[str]):
+def native_stderr_into(lines: list[str]):
     """Redirect file descriptor 2 (where USD's C++ diagnostics go, below Python) into a
     temporary file while the block runs; its non-empty lines are appended to ``lines``."""
     sys.stderr.flush()
@@ -57,7 +57,7 @@ def _read_usd(path: Path, data: bytes) -> RawMesh:
         raise InputError("not a USDA file (no '#usda' header)", path)
     if path.suffix.lower() == ".usdc" and not data.startswith(b"PXR-USDC"):
         raise InputError("not a USDC file (bad magic)", path)
-    _check_layer_tree(path)
+    check_layer_tree(path)
     try:
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
     except Tf.ErrorException:
@@ -159,7 +159,7 @@ def _read_usd(path: Path, data: bytes) -> RawMesh:
     )
 
 
-def _check_layer_tree(path: Path) -> None:
+def check_layer_tree(path: Path) -> None:
     """Open the root layer alone and walk its sublayers / references / payloads / value clips:
     every layer it composes must lie inside the input file's folder tree and be a regular file
     (checked before the stage opens them), and no layer may compose itself (a cycle)."""
