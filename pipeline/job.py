@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import collections.abc
 import dataclasses
+import importlib
 import json
 import math
 import os
@@ -27,10 +28,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from pipeline import __version__
+from pxr import Tf
+
 from pipeline import signals
 from pipeline.errors import InputError, PlantbakeError, SettingsError, output_error
-from pipeline.plan.effects import QUALITY_PRESETS
+from pipeline.limits import check_int
+from pipeline.plan.effects import FORCEABLE, QUALITY_PRESETS
 
 # an asset name must leave room in a 255-byte file name for "<name>_payload.usdc"
 MAX_NAME_BYTES = 200
@@ -47,6 +50,11 @@ _STAGE_SETTINGS = {
     "bake": ("pipeline.bake.stage", "BakeSettings"),
     "export": ("pipeline.export.usd_asset", "ExportSettings"),
 }
+
+# SH atlases at half the colour resolution in every job bake (BakeSettings.sh_scale; stage-level
+# callers keep full resolution by default): 4x smaller SH, identical images wherever the colour
+# samples mip level >= 1 (docs/benchmarks.md, willow 47 MB of textures)
+JOB_SH_SCALE = 2
 
 Progress = Callable[[str, str, dict], None]  # (stage, 'start' | 'progress' | 'done', info)
 
@@ -79,8 +87,6 @@ class JobSettings:
         self.validate()
 
     def validate(self) -> None:
-        from pipeline.plan.effects import FORCEABLE, QUALITY_PRESETS
-
         if self.quality not in QUALITY_PRESETS:
             raise SettingsError(f"unknown quality '{self.quality}' (use {', '.join(QUALITY_PRESETS)})")
         if self.scene is not None and not isinstance(self.scene, str):
@@ -107,13 +113,8 @@ class JobSettings:
     def _check_stage(self, stage: str, overrides: dict) -> None:
         """Build the stage's settings from the overrides alone and let it validate itself, so
         absurd parameters fail before any work is done."""
-        import importlib
-
         module, cls_name = _STAGE_SETTINGS[stage]
-        try:
-            cls = getattr(importlib.import_module(module), cls_name)
-        except (ImportError, AttributeError):  # stage not installed: checked when it runs
-            return
+        cls = getattr(importlib.import_module(module), cls_name)
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(overrides) - known)
         if unknown:
@@ -279,12 +280,9 @@ def _describe(t) -> str:
 
 
 def _check_force_values(force: dict) -> None:
-    limits = {"bands": (1, 8), "samples": (1, 1 << 20), "bounces": (0, 8)}
-    for key, (lo, hi) in limits.items():
+    for key in ("bands", "samples", "bounces"):
         if key in force:
-            v = force[key]
-            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                raise SettingsError(f"force.{key} must be an integer in {lo}..{hi}, got {v!r}")
+            check_int(key, force[key], f"force.{key}")
 
 
 @dataclass
@@ -373,17 +371,12 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
     label = input_label or input_path.name
 
     from pipeline.export.manifest import file_sha256
-    from pipeline.export.usd_asset import ExportSettings, asset_name, export_asset
+    from pipeline.export.usd_asset import export_asset
     from pipeline.plan.effects import DEFAULT_PROFILE, load_scene_profile
 
     profile = load_scene_profile(settings.scene) if settings.scene else DEFAULT_PROFILE
     name = settings.name or input_path.stem
-    try:
-        from pxr import Tf
-
-        name = Tf.MakeValidIdentifier(name)
-    except ImportError:
-        pass
+    name = Tf.MakeValidIdentifier(name)
     if len(name.encode()) > MAX_NAME_BYTES:
         raise SettingsError(f"asset name is {len(name.encode())} bytes long; file names allow at most "
                             f"{MAX_NAME_BYTES} (give a shorter --name)", input_path)
@@ -432,7 +425,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         transfer = run("transfer", transfer_mod.compute_transfer, plant, tsettings)
         # the preset's error bound unless the job steers the cloud itself (epsilon or count)
         steer = {} if {"epsilon", "billboards"} & set(settings.cluster) else \
-            {"epsilon": QUALITY_PRESETS[settings.quality]["epsilon"]}
+            {"epsilon": QUALITY_PRESETS[settings.quality].epsilon}
         cloud = run("cluster", cluster_mod.cluster_plant, plant, settings.stage_settings("cluster", **steer))
         bprogress = (lambda done, total: progress("bake", "progress", {"fraction": done / max(total, 1),
                                                                        "message": f"billboard {done}/{total}"})) \
@@ -443,7 +436,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
             if progress else None) if dataclasses.is_dataclass(tsettings) else tsettings
         baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud,
                     settings.stage_settings("bake", plan=plan, transfer_settings=btransfer,
-                                            sh_scale=2),  # SH at half resolution (model.Atlas)
+                                            sh_scale=JOB_SH_SCALE),
                     progress=bprogress)
         warnings = list(map(str, plant.warnings))
         for art in (transfer, cloud, baked):

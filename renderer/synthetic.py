@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.color import linear_to_srgb, srgb_to_linear
 from pipeline.model import (Atlas, AtlasPlacement, BakedTextures, Billboard, BillboardCloud,
                             Material, Plant, Transfer)
 from renderer.context import box_mips
-from renderer.sky_sh import cosine_lobe
+from pipeline.sh import clamped_cosine_coeffs
 
 
 def leaf_texture(size: int = 32, color=(60, 140, 40), shape: str = "ellipse") -> np.ndarray:
@@ -71,8 +72,8 @@ def lobe_transfer(plant: Plant, bands: int = 3, translucency: float = 0.0, visib
     vn[plant.faces[:, 0]] = fn
     vn[plant.faces[:, 1]] = fn
     vn[plant.faces[:, 2]] = fn
-    front = np.stack([cosine_lobe(n, bands) for n in vn])
-    back = np.stack([cosine_lobe(-n, bands) for n in vn])
+    front = np.stack([clamped_cosine_coeffs(n, bands) for n in vn])
+    back = np.stack([clamped_cosine_coeffs(-n, bands) for n in vn])
     s0 = front + translucency * back
     s1 = back + translucency * front
     co = np.stack([s0, s1], 1)[:, :sides]  # (V, S, C)
@@ -137,10 +138,9 @@ def bake_cards(plant: Plant, transfer: Transfer, cloud: BillboardCloud, texels: 
     # coverage-preserving alpha
     from pipeline.bake.mips import build_mip_chain
 
-    lin = np.where(color[..., :3] <= 0.04045, color[..., :3] / 12.92, ((color[..., :3] + 0.055) / 1.055) ** 2.4)
+    lin = srgb_to_linear(color[..., :3])
     alphas, _, chains = build_mip_chain(color[..., 3], [lin] + [sh[i] for i in range(s)], cutoff=0.5)
-    enc = lambda c: np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.clip(c, 0, 1) ** (1 / 2.4) - 0.055)
-    color_m = [np.concatenate([enc(c), a[..., None]], 2).astype(np.float32) for c, a in zip(chains[0], alphas)]
+    color_m = [np.concatenate([linear_to_srgb(c), a[..., None]], 2).astype(np.float32) for c, a in zip(chains[0], alphas)]
     sh_m = chains[1:]
     if levels is not None:
         color_m = color_m[:levels]
