@@ -39,6 +39,12 @@ class LazyGroup(click.Group):
 
     table: dict[str, str] = COMMANDS
 
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except signals.Interrupted as exc:  # past click, which would turn it into Abort
+            raise _SignalExit(exc) from None
+
     def list_commands(self, ctx):
         return sorted(self.table)
 
@@ -48,6 +54,15 @@ class LazyGroup(click.Group):
             return None
         module, attr = target.split(":")
         return getattr(importlib.import_module(module), attr)
+
+
+class _SignalExit(BaseException):
+    """Carries a ``signals.Interrupted`` past click (which catches KeyboardInterrupt, prints a
+    blank line and raises Abort) to ``main``, which exits with 128 + the signal."""
+
+    def __init__(self, interrupted: signals.Interrupted):
+        super().__init__(str(interrupted))
+        self.interrupted = interrupted
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -69,9 +84,10 @@ def main(argv: list[str] | None = None) -> None:
     except PlantbakeError as exc:
         click.echo(f"plantbake: error: {exc.line()}", err=True)
         sys.exit(exc.exit_code)
-    except signals.Interrupted as exc:
-        click.echo(f"plantbake: interrupted ({exc})", err=True)
-        sys.exit(exc.exit_code)
+    except (signals.Interrupted, _SignalExit) as exc:
+        interrupted = getattr(exc, "interrupted", exc)
+        click.echo(f"plantbake: interrupted ({interrupted})", err=True)
+        sys.exit(interrupted.exit_code)
     except KeyboardInterrupt:
         click.echo("plantbake: interrupted", err=True)
         sys.exit(130)

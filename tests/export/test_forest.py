@@ -27,6 +27,7 @@ def assets(tmp_path):
         x = UsdGeom.Xform.Define(stage, f"/{name}")
         stage.SetDefaultPrim(x.GetPrim())
         Usd.ModelAPI(x).SetKind("component")
+        Usd.ModelAPI(x).SetAssetInfo({"plantbake": {"version": "stand-in"}})  # forest refuses others
         UsdGeom.Cube.Define(stage, f"/{name}/Box").CreateSizeAttr(0.5)
         stage.Save()
         paths.append(p)
