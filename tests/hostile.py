@@ -16,6 +16,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from pipeline.examples.glb import glb_bytes
+from pipeline.model import Material
+
 REPO = Path(__file__).resolve().parents[1]
 CLI = [shutil.which("plantbake")] if shutil.which("plantbake") else [sys.executable, "-m", "pipeline.cli"]
 ENV = {**os.environ, "PYTHONPATH": str(REPO)}
@@ -64,41 +67,32 @@ def png_header_claiming(width: int, height: int) -> bytes:
 
 def write_glb(path: Path, positions=None, image: bytes | None = None, image_uri: str | None = None,
               patch=None) -> Path:
-    """A one-triangle GLB (positions (3, 3) float32) with an optional base-colour texture:
-    embedded ``image`` bytes (a bufferView) or an ``image_uri``. ``patch(doc)`` edits the JSON."""
-    pos = np.asarray(positions if positions is not None else [[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
-    uv = np.array([[0, 0], [1, 0], [0, 1]], np.float32)
-    idx = np.array([0, 1, 2], np.uint16)
-    blob = pos.tobytes() + uv.tobytes() + idx.tobytes() + b"\0\0"
-    views = [{"buffer": 0, "byteOffset": 0, "byteLength": 36},
-             {"buffer": 0, "byteOffset": 36, "byteLength": 24},
-             {"buffer": 0, "byteOffset": 60, "byteLength": 6}]
-    doc = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
-           "accessors": [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3",
-                          "min": [float(v) for v in pos.min(0)], "max": [float(v) for v in pos.max(0)]},
-                         {"bufferView": 1, "componentType": 5126, "count": 3, "type": "VEC2"},
-                         {"bufferView": 2, "componentType": 5123, "count": 3, "type": "SCALAR"}],
-           "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "indices": 2}]}]}
-    if image is not None or image_uri is not None:
-        if image is not None:
-            blob += image + b"\0" * (-len(image) % 4)
-            views.append({"buffer": 0, "byteOffset": 68, "byteLength": len(image)})
-            doc["images"] = [{"bufferView": 3, "mimeType": "image/png"}]
-        else:
-            doc["images"] = [{"uri": image_uri}]
-        doc["textures"] = [{"source": 0}]
-        doc["materials"] = [{"name": "leaf", "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}},
-                             "alphaMode": "MASK"}]
-        doc["meshes"][0]["primitives"][0]["material"] = 0
-    doc["bufferViews"] = views
-    doc["buffers"] = [{"byteLength": len(blob)}]
+    """A one-triangle GLB (``pipeline.examples.glb``; positions (3, 3)) with an optional textured
+    leaf material whose image is replaced by raw ``image`` bytes (corrupt ones too) or by an
+    ``image_uri``. ``patch(doc)`` edits the JSON last."""
+    pos = np.asarray(positions if positions is not None else [[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float64)
+    textured = image is not None or image_uri is not None
+    mat = Material(name="leaf", base_color=np.ones(4, np.float32), alpha_mode="MASK",
+                   texture=np.full((8, 8, 4), 200, np.uint8) if textured else None)
+    data = glb_bytes(pos, np.array([[0, 1, 2]]), np.zeros(1, np.int64), [mat],
+                     uvs=np.array([[[0, 0], [1, 0], [0, 1]]], np.float32))
+    json_len = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20:20 + json_len])
+    binary = data[20 + json_len + 8:]
+    if image is not None:  # a new buffer view at the end of the binary chunk holds the bytes
+        doc["bufferViews"].append({"buffer": 0, "byteOffset": len(binary), "byteLength": len(image)})
+        doc["images"][0]["bufferView"] = len(doc["bufferViews"]) - 1
+        binary += image + b"\0" * (-len(image) % 4)
+    elif image_uri is not None:
+        doc["images"][0] = {"uri": image_uri}
+    doc["buffers"][0]["byteLength"] = len(binary)
     if patch:
         patch(doc)
-    j = json.dumps(doc).encode()
-    j += b" " * (-len(j) % 4)
-    total = 12 + 8 + len(j) + 8 + len(blob)
-    path.write_bytes(b"glTF" + struct.pack("<II", 2, total) + struct.pack("<II", len(j), 0x4E4F534A) + j
-                     + struct.pack("<II", len(blob), 0x004E4942) + blob)
+    js = json.dumps(doc).encode()
+    js += b" " * (-len(js) % 4)
+    path.write_bytes(struct.pack("<4sII", b"glTF", 2, 28 + len(js) + len(binary))
+                     + struct.pack("<I4s", len(js), b"JSON") + js
+                     + struct.pack("<I4s", len(binary), b"BIN\x00") + binary)
     return path
 
 
