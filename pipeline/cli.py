@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "bench": "bench.cli:bench_group",
     "render": "renderer.cli:render_cmd",
     "compare": "renderer.cli:compare_cmd",
+    "reference": "renderer.pathtrace.cli:reference_cmd",
     "view": "renderer.cli:view_cmd",
     "batch": "jobs.cli:batch_cmd",
     "worker": "jobs.cli:worker_cmd",

@@ -359,12 +359,22 @@ def sky_latlong(p: SkyParameters, width: int = 256, include_sun: bool = False) -
     d = latlong_directions(width, h)
     img = sky_radiance(p, d.reshape(-1, 3)).reshape(h, width, 3)
     if include_sun and p.has_sun:
-        omega = latlong_solid_angles(width, h)
-        cos_half = np.cos(np.radians(p.sun_angle_deg / 2))
-        inside = (d @ p.sun_direction) >= cos_half
-        if not inside.any():
-            u, v = direction_to_latlong(p.sun_direction[None])[0]
-            inside = np.zeros((h, width), bool)
-            inside[min(int(v * h), h - 1), min(int(u * width), width - 1)] = True
-        img[inside] += p.sun_irradiance / omega[inside].sum()
+        img = splat_sun(img, p.sun_direction, p.sun_irradiance, p.sun_angle_deg)
+    return img.astype(np.float32)
+
+
+def splat_sun(image: np.ndarray, direction, irradiance, angle_deg: float = SUN_ANGLE_DEG) -> np.ndarray:
+    """A copy of the (H, W, 3) lat-long ``image`` with a sun disk of ``angle_deg`` toward
+    ``direction`` (3,) added to the pixels whose centres it covers (at least the one pixel it
+    falls in), their radiance raised so the disk's irradiance is ``irradiance`` (3,)."""
+    img = np.array(image, np.float64)
+    h, w = img.shape[:2]
+    sd = np.asarray(direction, np.float64)
+    d = latlong_directions(w, h)
+    inside = (d @ sd) >= np.cos(np.radians(angle_deg / 2))
+    if not inside.any():
+        u, v = direction_to_latlong(sd[None])[0]
+        inside = np.zeros((h, w), bool)
+        inside[min(int(v * h), h - 1), min(int(u * w), w - 1)] = True
+    img[inside] += np.asarray(irradiance, np.float64)[: img.shape[2]] / latlong_solid_angles(w, h)[inside].sum()
     return img.astype(np.float32)

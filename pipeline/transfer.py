@@ -50,6 +50,7 @@ import numpy as np
 
 from pipeline import sampling, sh
 from pipeline.errors import InputError, SettingsError
+from pipeline.leaf_model import alpha_cutoff, transmission_ratio
 from pipeline.model import EffectPlan, Plant, Transfer
 
 EFFECTS = ("shadowing", "translucency", "interreflection")
@@ -230,7 +231,7 @@ def prepare_scene(plant: Plant, settings: TransferSettings, build_bvh: bool = Tr
     ratio = np.zeros((nm, 3), np.float64)
     chunks, off = [], 0
     for i, m in enumerate(mats):
-        cutoff[i] = float(m.alpha_cutoff) if m.alpha_mode == "MASK" else max(float(m.alpha_cutoff), 0.5) if m.alpha_mode == "BLEND" else 0.5
+        cutoff[i] = alpha_cutoff(m)
         base = np.asarray(m.base_color, np.float64)[:3]
         tex = m.texture
         if tex is not None and tex.ndim == 3 and tex.shape[0] > 0 and tex.shape[1] > 0:
@@ -246,9 +247,7 @@ def prepare_scene(plant: Plant, settings: TransferSettings, build_bvh: bool = Tr
                 off += h * w
         else:
             albedo[i] = np.asarray(m.reflectance, np.float64)
-        if m.role == "leaf" and m.translucent and settings.translucency:
-            rho = np.maximum(np.asarray(m.reflectance, np.float64), 1e-4)
-            ratio[i] = np.clip(np.asarray(m.transmittance, np.float64) / rho, 0.0, 100.0)
+        ratio[i] = transmission_ratio(m, settings.translucency)
     albedo = np.clip(np.nan_to_num(albedo), 0.0, 1.0)
     alpha = np.concatenate(chunks) if chunks else np.zeros(16, np.uint8)
     fmat = np.asarray(plant.face_material, np.int64)

@@ -10,6 +10,7 @@ import numpy as np
 
 from pipeline.commands.options import material_option, parse_material_specs
 from pipeline.errors import SettingsError
+from renderer.pathtrace.sky import sky_with_sun
 
 
 def _size(s: str) -> tuple[int, int]:
@@ -142,17 +143,7 @@ def render_cmd(scene, output, lod, linear, no_background, times, frames, save_en
             Path(linear).parent.mkdir(parents=True, exist_ok=True)
             write_exr(linear, res.linear)
         if save_environment:
-            img = lt.background.copy()
-            if lt.has_sun:
-                from pipeline import daylight
-
-                d = daylight.latlong_directions(img.shape[1], img.shape[0])
-                om = daylight.latlong_solid_angles(img.shape[1], img.shape[0])
-                inside = d @ lt.sun_direction >= np.cos(np.radians(lt.sun_angle_deg / 2))
-                if not inside.any():
-                    inside = (d @ lt.sun_direction) >= (d @ lt.sun_direction).max()
-                img[inside] += (lt.sun_irradiance / om[inside].sum()).astype(np.float32)
-            write_exr(save_environment, img)
+            write_exr(save_environment, sky_with_sun(lt, lt.background.shape[1]))
         info = {"output": str(out), "linear": linear, "camera": cam.spec, "stats": res.stats,
                 "lighting": {k: v for k, v in lt.description.items()}}
     if as_json:
@@ -168,11 +159,20 @@ def render_cmd(scene, output, lod, linear, no_background, times, frames, save_en
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
               help="Side-by-side picture (original | billboards | FLIP error), default ASSET_compare.png.")
 @click.option("--json", "as_json", is_flag=True)
+@click.option("--reference", "reference", type=click.Choice(["self", "pathtraced"]), default="self",
+              show_default=True, help="self: billboards against the renderer's own original LoD; "
+              "pathtraced: both LoDs against a path-traced render of the original plant.")
+@click.option("--spp", type=int, default=64, show_default=True, help="Samples per pixel of each pathtraced reference.")
+@click.option("--elevations", default=None, help="Comma list of orbit elevations (pathtraced; default the camera's, 20).")
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder caching pathtraced references (per plant, sky, view, spp, seed).")
 @lighting_options
 @material_option
 @click.option("-q", "--quiet", is_flag=True)
-def compare_cmd(asset, views, times, output, as_json, material_specs, quiet, **kw):
-    """Billboards against the original mesh of ASSET: FLIP and PSNR per view and overall."""
+def compare_cmd(asset, views, times, output, as_json, reference, spp, elevations, cache_dir,
+                material_specs, quiet, **kw):
+    """Billboards against the original mesh of ASSET (or both LoDs against a path-traced
+    reference): FLIP per view and overall, over the plant's pixels."""
     from renderer.compare import compare_lods
     from renderer.lights import resolve_lighting
     from renderer.scene import load_scene
@@ -185,6 +185,15 @@ def compare_cmd(asset, views, times, output, as_json, material_specs, quiet, **k
     st = _settings(kw)
     sc = load_scene(asset, parse_material_specs(material_specs) or None)
     tl = parse_times(times, 2)
+    if reference == "pathtraced":
+        if material_specs:
+            raise SettingsError("--material with --reference pathtraced: re-bake with --material instead")
+        if kw["environment"]:
+            tl = ["environment"]
+        lights = {t: resolve_lighting(sc.lights, _lighting_opts(kw, time=None if t == "environment" else t))
+                  for t in tl}
+        _compare_pathtraced(asset, sc, lights, views, elevations, spp, cache_dir, output, as_json, quiet, st, kw)
+        return
     lights = {t: resolve_lighting(sc.lights, _lighting_opts(kw, time=t)) for t in tl}
     _progress(f"comparing {len(tl)} times x {views} views", quiet)
     res = compare_lods(sc, lights, views, kw["camera"], kw["fov"], (st.width, st.height),
@@ -201,7 +210,51 @@ def compare_cmd(asset, views, times, output, as_json, material_specs, quiet, **k
         for v in res.views:
             click.echo(f"{v['time']:>6} {v['view']:>4} {v['flip_mean']:7.4f} {v['flip_mean_plant']:11.4f} {v['psnr_db']:8.2f}")
         o = res.overall
-        click.echo(f"overall FLIP {o['flip_mean']:.4f} (plant {o['flip_mean_plant']:.4f}), PSNR {o['psnr_db']:.2f} dB; picture {out}")
+        click.echo(f"overall FLIP over the plant's pixels {o['flip_mean_plant']:.4f} (whole image "
+                   f"{o['flip_mean']:.4f}), PSNR {o['psnr_db']:.2f} dB; picture {out}")
+
+
+def _compare_pathtraced(asset, sc, lights, views, elevations, spp, cache_dir, output, as_json, quiet, st, kw):
+    from pipeline.usd_read import read_asset
+    from renderer.camera import parse_orbit
+
+    # the path tracer (Mitsuba) is a heavy optional extra: imported only in this mode
+    from renderer.pathtrace.compare import SCALES, compare_reference, orbit_views
+
+    if not 1 <= spp <= 65536:
+        raise SettingsError(f"--spp {spp} must be 1..65536")
+    cam = kw["camera"]
+    if cam and cam.startswith("/"):
+        raise SettingsError("--reference pathtraced takes orbit cameras only")
+    az0, el, dist = parse_orbit(cam) if cam else (0.0, 20.0, 1.05)
+    try:
+        els = [float(v) for v in elevations.split(",")] if elevations else [el]
+    except ValueError:
+        raise SettingsError(f"--elevations {elevations!r} is not a comma list of degrees") from None
+    cams = orbit_views(sc, views, els, az0, dist, kw["fov"], st.width / st.height)
+    _progress(f"path-traced comparison: {len(lights)} lighting(s) x {len(cams)} views, {spp} spp x 2 seeds", quiet)
+    plant = read_asset(asset).plant
+    res = compare_reference(sc, plant, lights, cams, (st.width, st.height), spp, settings=st,
+                            cache_dir=cache_dir)
+    out = Path(output) if output else Path(asset).with_name(Path(asset).stem + "_reference.png")
+    if res["picture"] is not None:
+        _save_png(res["picture"], out, alpha=False)
+    d = {k: v for k, v in res.items() if k != "picture"}
+    d["picture"] = str(out)
+    if as_json:
+        click.echo(json.dumps(d, indent=2))
+        return
+    click.echo(f"{'time':>11} {'view':>4} {'x':>2} {'lod':>10} {'FLIP':>14} {'coverage':>14} {'IoU':>14} {'luminance':>14}")
+    for v in res["views"]:
+        for f in SCALES:
+            e = v["scales"][str(f)]
+            for lod in ("original", "billboards"):
+                m = e[lod]
+                cells = [f"{m[k]:6.3f}{'' if m[k + '_resolved'] else '?'} ({m[k + '_floor']:.3f})"
+                         for k in ("flip", "coverage_ratio", "iou", "luminance_ratio")]
+                click.echo(f"{v['time']:>11} {v['view']:>4} {f:>2} {lod:>10} " + " ".join(f"{c:>14}" for c in cells))
+    click.echo("figures: value (noise floor between two reference seeds); '?' = not resolved "
+               f"(closer than 2x its floor); picture {out} (reference | original | billboards)")
 
 
 @click.command("view")

@@ -104,6 +104,7 @@ def compare_lods(scene: Scene, lightings: dict, views: int = 8, camera: str | No
     keys = ("flip_mean", "flip_mean_plant", "psnr_db", "psnr_plant_db")
     overall = {k: float(np.mean([v[k] for v in out if np.isfinite(v[k])] or [float("inf")])) for k in keys}
     overall["views"] = len(out)
+    overall["headline"] = "flip_mean_plant"  # over the pixels either LoD covers, not the whole image
     pic = np.concatenate(rows, axis=0) if rows else None
     return CompareResult(out, overall, pic, {"size": [w, h], "views": views,
                                              "times": list(lightings), "metric": "FLIP LDR (67 ppd) and PSNR on tone-mapped sRGB"})

@@ -61,7 +61,10 @@ class Prototype:
     """One asset, ready for the GPU: both levels of detail with their transfer.
 
     transfers: list of (V, S, K, C) float32 blocks referenced by MeshPart.transfer.
-    bounds: (2, 3) local bounding box; radius: bounding-sphere radius about its centre.
+    bounds: (2, 3) local bounding box of everything drawn (both LoDs); radius: its
+    bounding-sphere radius about its centre (culling, near/far). plant_box: (2, 3) box of the
+    original plant's own mesh, which cameras frame, so a view does not move with the bake
+    (None: ``bounds``).
     """
 
     name: str
@@ -74,6 +77,11 @@ class Prototype:
     transfers: list[np.ndarray]
     bounds: np.ndarray
     info: dict[str, Any] = field(default_factory=dict)
+    plant_box: np.ndarray | None = None
+
+    @property
+    def framing_bounds(self) -> np.ndarray:
+        return self.bounds if self.plant_box is None else self.plant_box
 
     @property
     def centre(self) -> np.ndarray:
@@ -112,8 +120,10 @@ class Scene:
         s = np.linalg.norm(m[:, :3, :3], axis=1).max(1)
         return c, s * p.radius
 
-    def plant_bounds(self) -> np.ndarray:
-        """(2, 3) box around every plant instance (spheres), without the ground."""
+    def plant_bounds(self, framing: bool = True) -> np.ndarray:
+        """(2, 3) box around every plant instance (spheres), without the ground. A single
+        asset: its own box, the original plant's mesh (``framing``, what cameras frame) or
+        everything drawn (``framing=False``, for near/far)."""
         lo, hi = [], []
         for i in range(len(self.prototypes)):
             if len(self.instances[i]) == 0:
@@ -121,7 +131,7 @@ class Scene:
             c, r = self.instance_spheres(i)
             if len(self.instances[i]) == 1:  # a single asset: its own box is tighter
                 m = self.instances[i][0]
-                b = self.prototypes[i].bounds
+                b = self.prototypes[i].framing_bounds if framing else self.prototypes[i].bounds
                 corners = np.array([[b[a][0], b[bb][1], b[cc][2]] for a in (0, 1) for bb in (0, 1) for cc in (0, 1)])
                 w = corners @ m[:3, :3].T + m[:3, 3]
                 lo.append(w.min(0))
@@ -134,7 +144,7 @@ class Scene:
         return np.stack([np.min(lo, 0), np.max(hi, 0)])
 
     def bounds(self) -> np.ndarray:
-        b = self.plant_bounds()
+        b = self.plant_bounds(framing=False)
         if self.ground is not None:
             b = np.stack([np.minimum(b[0], self.ground.bounds[0]), np.maximum(b[1], self.ground.bounds[1])])
         return b
@@ -235,7 +245,8 @@ def prototype_from_artifacts(plant: Plant, transfer: Transfer, cloud: BillboardC
     bounds = np.stack([allp.min(0), allp.max(0)])
     return Prototype(name or plant.name, int(transfer.bands), s, k, bbs, bb_meshes, original,
                      transfers, bounds, info={"billboards": len(cloud.billboards),
-                                              "effects": list(transfer.effects)})
+                                              "effects": list(transfer.effects)},
+                     plant_box=plant.bounds())
 
 
 def ground_prototype(positions, faces, albedo=(0.16, 0.15, 0.11), bands: int = 3,

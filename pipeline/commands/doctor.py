@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import click
 
+from pipeline import optional_extras
+
 KEY_PACKAGES = ("numpy", "scipy", "pyopencl", "pocl-binary-distribution", "trimesh", "Pillow",
                 "embreex", "OpenImageIO", "usd-core", "pymeshlab", "moderngl", "click", "huey",
                 "redis", "rectpack", "flip-evaluator")
@@ -101,6 +103,7 @@ def doctor(as_json):
         "opencl": {"devices": devices, "error": cl_error},
         "egl": {"info": egl, "error": egl_error},
         "packages": package_versions(),
+        "reference": dict(zip(("available", "detail"), optional_extras.status())),
         "ok": cl_error is None,
     }
     if as_json:
@@ -115,6 +118,8 @@ def doctor(as_json):
             click.echo(f"  {cl_error}")
         click.echo(f"EGL: {egl['renderer']} ({egl['version']})" if egl else f"EGL: {egl_error}")
         click.echo("packages: " + ", ".join(f"{k} {v or 'MISSING'}" for k, v in report["packages"].items()))
+        ref = report["reference"]
+        click.echo(f"path-traced reference (optional): {'yes' if ref['available'] else 'no'}, {ref['detail']}")
     if cl_error:
         click.echo(f"plantbake: error: {cl_error} (install pyopencl[pocl] for a CPU device)", err=True)
         raise SystemExit(1)
