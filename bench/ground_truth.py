@@ -1,0 +1,115 @@
+"""``plantbake bench ground-truth ASSET... [--sky ENV.exr] [--time 09:30]``: both LoDs of baked
+assets against the path-traced original (``compare --reference pathtraced``), as a table.
+
+Per asset and lighting (the HDR sky ``--sky`` and/or the analytic daylight at ``--time``),
+``--views`` azimuths x ``--elevations``, at ``--size`` and ``--spp`` per reference seed: the
+mean over views of FLIP (over the pixels either image covers), coverage ratio, IoU and
+luminance ratio for each LoD at full resolution and box-filtered 2x and 4x, each beside its
+noise floor (two reference seeds) and the number of views where it is resolved (>= 2x the
+floor), and the spp at which the FLIP floor would be a third of the FLIP it measures,
+assuming the floor falls as 1 / sqrt(spp) (an estimate from one spp, marked so). Also the
+reference's seconds per view. Writes JSON (``--json-out``) and a Markdown table (``--doc``).
+References are cached in ``--cache`` so a re-run after fidelity fixes renders only the LoDs.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import click
+
+from pipeline.usd_read import read_asset
+from renderer.cli import _size
+from renderer.lights import LightingOptions, resolve_lighting
+from renderer.render import RenderSettings, Renderer
+from renderer.scene import load_scene
+
+LODS = ("original", "billboards")
+
+
+def spp_for_third(spp: int, floor: float, error: float) -> float | None:
+    """spp at which a floor ~ 1/sqrt(spp) falls to error / 3 (None when error is 0)."""
+    if not error or error <= 0 or floor is None:
+        return None
+    return float(spp * (floor / (error / 3.0)) ** 2)
+
+
+def run(assets, sky, time_, views, elevations, size, spp, cache_dir) -> dict:
+    # the path tracer is a heavy optional extra: imported only when this benchmark runs
+    from renderer.pathtrace.compare import compare_reference, orbit_views
+
+    r = Renderer()
+    out = {"settings": {"sky": sky, "time": time_, "views": views, "elevations": elevations,
+                        "size": list(size), "spp": spp}, "assets": []}
+    for asset in assets:
+        sc = load_scene(asset)
+        plant = read_asset(asset).plant
+        cams = orbit_views(sc, views, elevations, aspect=size[0] / size[1])
+        lights = {}
+        if sky:
+            lights["hdr"] = resolve_lighting(sc.lights, LightingOptions(environment=sky))
+        if time_:
+            lights[f"daylight {time_}"] = resolve_lighting(sc.lights, LightingOptions(time=time_))
+        for label, lt in lights.items():
+            load0, t0 = os.getloadavg()[0], time.perf_counter()
+            res = compare_reference(sc, plant, {label: lt}, cams, size, spp, renderer=r,
+                                    settings=RenderSettings(size[0], size[1]), cache_dir=cache_dir,
+                                    picture=False)
+            secs = [v["reference_seconds"] for v in res["views"]]
+            out["assets"].append({"asset": str(asset), "plant": Path(asset).stem, "lighting": label,
+                                  "triangles": plant.n_faces, "overall": res["overall"],
+                                  "views": res["views"], "seconds": time.perf_counter() - t0,
+                                  "reference_seconds_per_view": sum(secs) / max(len(secs), 1),
+                                  "load_average": [load0, os.getloadavg()[0]]})
+    r.release()
+    return out
+
+
+def table(res: dict) -> str:
+    spp = res["settings"]["spp"]
+    rows = ["| plant | lighting | x | LoD | FLIP (floor) | coverage (floor) | IoU (floor) | "
+            "luminance (floor) | resolved FLIP / cov / IoU / lum (of views) | spp for floor < FLIP/3 |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    for a in res["assets"]:
+        n = a["overall"]["views"]
+        for f in ("1", "2", "4"):
+            for lod in LODS:
+                o = a["overall"][f][lod]
+                cells = [f"{o[k]:.3f} ({o[k + '_floor']:.3f})" for k in
+                         ("flip", "coverage_ratio", "iou", "luminance_ratio")]
+                resolved = " / ".join(str(o[f"{k}_resolved_views"]) for k in
+                                      ("flip", "coverage_ratio", "iou", "luminance_ratio"))
+                need = spp_for_third(spp, o["flip_floor"], o["flip"])
+                rows.append(f"| {a['plant']} | {a['lighting']} | {f}x | {lod} | " + " | ".join(cells)
+                            + f" | {resolved} of {n} | {'-' if need is None else f'~{need:.0f} (est.)'} |")
+    t = "\n".join(rows)
+    t += "\n\n| plant | lighting | triangles | reference s / view (2 seeds) | load average |\n|---|---|---|---|---|\n"
+    t += "\n".join(f"| {a['plant']} | {a['lighting']} | {a['triangles']:,} | "
+                   f"{a['reference_seconds_per_view']:.1f} | {a['load_average'][0]:.1f}-{a['load_average'][1]:.1f} |"
+                   for a in res["assets"])
+    return t
+
+
+@click.command("ground-truth")
+@click.argument("assets", nargs=-1, required=True, type=click.Path(dir_okay=False, exists=True))
+@click.option("--sky", type=click.Path(dir_okay=False, exists=True), default=None, help="HDR lat-long sky.")
+@click.option("--time", "time_", default="09:30", show_default=True, help="Analytic daylight time ('' for none).")
+@click.option("--views", type=int, default=4, show_default=True)
+@click.option("--elevations", default="10,30", show_default=True)
+@click.option("--size", default="256x256", show_default=True)
+@click.option("--spp", type=int, default=32, show_default=True, help="Per reference seed.")
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default="ground_truth_cache", show_default=True)
+@click.option("--json-out", type=click.Path(dir_okay=False), default=None)
+@click.option("--doc", type=click.Path(dir_okay=False), default=None, help="Write the Markdown table here.")
+def cmd(assets, sky, time_, views, elevations, size, spp, cache_dir, json_out, doc):
+    """Both LoDs of baked ASSETS against the path-traced original, with noise floors."""
+    els = [float(v) for v in elevations.split(",")]
+    res = run([Path(a) for a in assets], sky, time_ or None, views, els, _size(size), spp, cache_dir)
+    t = table(res)
+    click.echo(t)
+    if json_out:
+        Path(json_out).write_text(json.dumps(res, indent=1))
+    if doc:
+        Path(doc).write_text(t + "\n")
