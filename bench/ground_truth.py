@@ -20,7 +20,7 @@ from pathlib import Path
 
 import click
 
-from pipeline.usd_read import read_asset
+from pipeline.export.usd_read import read_asset
 from renderer.cli import _size
 from renderer.lights import LightingOptions, resolve_lighting
 from renderer.render import RenderSettings, Renderer

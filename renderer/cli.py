@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from pipeline.commands.options import material_option, parse_material_specs
+from pipeline.cli.options import material_option, parse_material_specs
 from pipeline.errors import SettingsError
 from renderer.pathtrace.sky import sky_with_sun
 
@@ -215,7 +215,7 @@ def compare_cmd(asset, views, times, output, as_json, reference, spp, elevations
 
 
 def _compare_pathtraced(asset, sc, lights, views, elevations, spp, cache_dir, output, as_json, quiet, st, kw):
-    from pipeline.usd_read import read_asset
+    from pipeline.export.usd_read import read_asset
     from renderer.camera import parse_orbit
 
     # the path tracer (Mitsuba) is a heavy optional extra: imported only in this mode

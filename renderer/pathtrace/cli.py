@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from pipeline.commands.options import material_option, parse_material_specs
+from pipeline.cli.options import material_option, parse_material_specs
 from pipeline.errors import SettingsError
 from renderer.camera import make_camera
 from renderer.cli import _lighting_opts, _progress, _save_png, _size, lighting_options

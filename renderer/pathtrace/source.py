@@ -10,7 +10,7 @@ from pipeline.cleanup import cleanup_plant
 from pipeline.errors import InputError
 from pipeline.load import LoadSettings, load_plant
 from pipeline.model import Plant
-from pipeline.usd_read import read_asset
+from pipeline.export.usd_read import read_asset
 from renderer.scene import read_lights
 
 
