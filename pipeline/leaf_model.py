@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.model import Material
-from pipeline.bake.raster import srgb_to_linear
+from pipeline.color import srgb_to_linear
 
 RHO_FLOOR = 1e-4   # reflectance floor under the ratio transmittance / reflectance
 RATIO_MAX = 100.0  # ratio ceiling

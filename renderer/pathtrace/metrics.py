@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.color import linear_to_srgb
 from renderer.compare import flip
 from renderer.render import DEFAULT_EXPOSURE
 
@@ -61,7 +62,7 @@ def tonemap_srgb(rgba: np.ndarray, exposure: float | None = None) -> np.ndarray:
     """(H, W, 3) float32 in [0, 1]: tone-mapped sRGB of premultiplied colour over black."""
     x = np.maximum(np.asarray(rgba, np.float64)[..., :3], 0) * (exposure or DEFAULT_EXPOSURE)
     m = np.clip((x * (2.51 * x + 0.03)) / (x * (2.43 * x + 0.59) + 0.14), 0, 1)
-    return np.where(m <= 0.0031308, 12.92 * m, 1.055 * m ** (1 / 2.4) - 0.055).astype(np.float32)
+    return linear_to_srgb(m).astype(np.float32)
 
 
 def image_metrics(ref: np.ndarray, test: np.ndarray, exposure: float | None = None) -> dict:
