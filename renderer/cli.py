@@ -10,6 +10,8 @@ import numpy as np
 
 from pipeline.cli.options import material_option, parse_material_specs
 from pipeline.errors import SettingsError
+from pipeline.export.usd_read import read_asset
+from renderer.camera import parse_orbit
 from renderer.pathtrace.sky import sky_with_sun
 
 
@@ -215,9 +217,6 @@ def compare_cmd(asset, views, times, output, as_json, reference, spp, elevations
 
 
 def _compare_pathtraced(asset, sc, lights, views, elevations, spp, cache_dir, output, as_json, quiet, st, kw):
-    from pipeline.export.usd_read import read_asset
-    from renderer.camera import parse_orbit
-
     # the path tracer (Mitsuba) is a heavy optional extra: imported only in this mode
     from renderer.pathtrace.compare import SCALES, compare_reference, orbit_views
 
