@@ -13,6 +13,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from bench.accuracy.pareto import pareto_front
+from bench.accuracy.report import _fmt_value
+
 
 def _plt():
     try:
@@ -26,14 +29,10 @@ def _plt():
 
 
 def _front(points):
-    from bench.accuracy import pareto_front
-
     return pareto_front(points)
 
 
 def _value_text(knob, v):
-    from bench.accuracy import _fmt_value
-
     return _fmt_value(knob, v)
 
 

@@ -1,0 +1,145 @@
+"""The sweep: knobs, their values, the baseline ``Setting`` and the presets as settings."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+
+from pipeline.errors import SettingsError
+from pipeline.plan.effects import QUALITY_PRESETS, make_plan
+
+
+KNOBS = ("samples", "bands", "epsilon", "texels", "per_texel", "bounces", "two_sided", "presets")
+
+# Values swept per knob (the baseline's own value is always included).
+SWEEP_FULL: dict[str, list] = {
+    "samples": [64, 256, 1024, 4096, 16384],
+    "bands": [2, 3, 4, 5],
+    "epsilon": [0.005, 0.01, 0.02, 0.04, 0.08],
+    "texels": [1 << 15, 1 << 17, 1 << 19, 1 << 21],
+    "per_texel": [False, True],
+    "bounces": [0, 1, 2, 3],
+    "two_sided": [True, False],
+}
+SWEEP_QUICK: dict[str, list] = {
+    "samples": [64, 256, 1024],
+    "bands": [2, 3, 4],
+    "epsilon": [0.01, 0.02, 0.04],
+    "texels": [1 << 13, 1 << 17],
+    "per_texel": [False, True],
+    "bounces": [0, 1, 2],
+    "two_sided": [True, False],
+}
+TEXELS_BASE = {"full": 1 << 18, "quick": 1 << 15}
+REFERENCE = {"full": 32768, "quick": 4096}
+REFERENCE_BANDS = 6
+REFERENCE_BOUNCES = 3
+LIGHTINGS = (("07:00 clear", "07:00", "clear"), ("12:00 clear", "12:00", "clear"),
+             ("15:00 overcast", "15:00", "overcast"))
+VIEW_AZIMUTHS = (0.0, 90.0, 180.0, 270.0)
+VIEW_ELEVATION = 20.0
+SURFACE_POINTS = 1500
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One point of the sweep. texels = target billboard texels of the bake (BakeSettings)."""
+
+    samples: int
+    bands: int
+    bounces: int
+    two_sided: bool
+    epsilon: float
+    texels: int
+    per_texel: bool
+
+    def transfer_key(self) -> tuple:
+        return (self.samples, self.bands, self.bounces, self.two_sided)
+
+    def key(self) -> tuple:
+        return dataclasses.astuple(self)
+
+    def force(self) -> dict:
+        return {"samples": self.samples, "bands": self.bands, "bounces": self.bounces,
+                "two_sided": self.two_sided, "per_texel": self.per_texel}
+
+    def label(self) -> str:
+        return (f"s{self.samples} b{self.bands} r{self.bounces} {'2s' if self.two_sided else '1s'} "
+                f"e{self.epsilon:g} t{self.texels} {'texel' if self.per_texel else 'vertex'}")
+
+
+def _knob_value(s: Setting, knob: str):
+    return {"samples": s.samples, "bands": s.bands, "epsilon": s.epsilon, "texels": s.texels,
+            "per_texel": s.per_texel, "bounces": s.bounces, "two_sided": s.two_sided}[knob]
+
+
+def sweep(baseline: Setting, mode: str, knobs: list[str], presets: dict[str, Setting]) -> list[tuple[str, Any, Setting]]:
+    """(knob, value, setting) for each knob, the others at the baseline."""
+    table = SWEEP_QUICK if mode == "quick" else SWEEP_FULL
+    out = []
+    for knob in knobs:
+        if knob == "presets":
+            out += [("presets", name, s) for name, s in presets.items()]
+            continue
+        values = list(table[knob])
+        base_v = _knob_value(baseline, knob)
+        if base_v not in values:
+            values.append(base_v)
+        values = sorted(values, key=lambda v: (float(v), str(v)))
+        for v in values:
+            out.append((knob, v, dataclasses.replace(baseline, **{knob: v})))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# measurement helpers
+
+
+
+
+def preset_settings(plant, baseline: Setting) -> dict[str, Setting]:
+    """The quality presets of pipeline.plan.effects as sweep settings (the plan's rules applied: e.g.
+    translucent leaves get >= 3 bands; per_texel as the preset says)."""
+
+    out = {}
+    for name, preset in QUALITY_PRESETS.items():
+        p = make_plan(plant, None, name, {"per_texel": bool(preset["per_texel"])})
+        out[name] = Setting(int(p.samples), int(p.bands), int(p.bounces) if p.interreflection else 0,
+                            bool(p.two_sided), baseline.epsilon, baseline.texels, bool(p.per_texel))
+    return out
+
+
+
+
+def parse_base(items) -> dict:
+    """['bounces=3', 'per_texel=true'] -> {'bounces': 3, 'per_texel': True} (Setting fields)."""
+    types = {f.name: f.type for f in dataclasses.fields(Setting)}
+    out = {}
+    for item in items or ():
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or key not in types:
+            raise SettingsError(f"--base {item!r}: use KNOB=VALUE with KNOB one of {', '.join(types)}")
+        try:
+            if types[key] in (bool, "bool"):
+                if raw.strip().lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(raw)
+                out[key] = raw.strip().lower() in ("true", "1")
+            elif types[key] in (float, "float"):
+                out[key] = float(raw)
+            else:
+                out[key] = int(raw)
+        except ValueError:
+            raise SettingsError(f"--base {item!r}: bad value for {key}") from None
+    return out
+
+
+def _parse_knobs(spec: str | None) -> list[str] | None:
+    if not spec:
+        return None
+    out = [k.strip() for k in spec.split(",") if k.strip()]
+    bad = [k for k in out if k not in KNOBS]
+    if bad:
+        raise SettingsError(f"unknown knob(s) {', '.join(bad)} (use {', '.join(KNOBS)})")
+    return out
