@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from pipeline.errors import SettingsError
+from bench.accuracy.pathtraced import DEFAULT_SPP
 from bench.accuracy.reference import _plain
 from bench.accuracy.report import table_lines
 from bench.accuracy.runner import run_bench
@@ -32,8 +33,11 @@ from bench.accuracy.settings import KNOBS, REFERENCE, TEXELS_BASE, _parse_knobs,
 @click.option("--no-plots", is_flag=True, help="Skip the PNG plots.")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Also write the JSON here.")
 @click.option("--json", "as_json", is_flag=True, help="Print the JSON report instead of the table.")
+@click.option("--pathtraced-spp", type=int, default=DEFAULT_SPP, show_default=True,
+              help="Samples per pixel (per seed) of the path-traced reference every setting is also "
+                   "measured against; 0 leaves it out.")
 def cmd(input_path, report_dir, quick, knobs, reference_samples, texels_base, base, size, views, backend,
-        no_plots, json_out, as_json):
+        no_plots, json_out, as_json, pathtraced_spp):
     """Sweep the accuracy knobs of a bake of INPUT: time, memory, size and error per setting."""
     knob_list = _parse_knobs(knobs)
     if reference_samples is not None and not 16 <= reference_samples <= 1 << 20:
@@ -42,10 +46,13 @@ def cmd(input_path, report_dir, quick, knobs, reference_samples, texels_base, ba
         raise SettingsError(f"--texels-base {texels_base} must be in 1024..16777216")
     if not 32 <= size <= 2048:
         raise SettingsError(f"--size {size} must be in 32..2048")
+    if not 0 <= pathtraced_spp <= 4096:
+        raise SettingsError(f"--pathtraced-spp {pathtraced_spp} must be in 0..4096")
     if not 1 <= views <= 16:
         raise SettingsError(f"--views {views} must be in 1..16")
     report = run_bench(Path(input_path), Path(report_dir), quick, knob_list, reference_samples, size,
-                       views, texels_base, backend, plots=not no_plots, base=parse_base(base))
+                       views, texels_base, backend, plots=not no_plots, base=parse_base(base),
+                       pathtraced_spp=pathtraced_spp)
     if json_out:
         Path(json_out).parent.mkdir(parents=True, exist_ok=True)
         Path(json_out).write_text(json.dumps(_plain(report), indent=1))

@@ -28,15 +28,17 @@ class Imaging:
         az = [VIEW_AZIMUTHS[i % len(VIEW_AZIMUTHS)] + 45.0 * (i // len(VIEW_AZIMUTHS)) for i in range(views)]
         self.cameras = [orbit_camera(bounds, a, VIEW_ELEVATION, 1.05, 40.0, 1.0, wide) for a in az]
 
-    def render_all(self, proto, lod: str) -> dict[tuple[str, int], np.ndarray]:
-        """(label, view) -> (H, W, 4) uint8 sRGB image (alpha = coverage)."""
-
+    def render_all(self, proto, lod: str, linear: bool = False) -> dict[tuple[str, int], np.ndarray]:
+        """(label, view) -> (H, W, 4) uint8 sRGB image (alpha = coverage), or with ``linear``
+        the (H, W, 4) float32 radiance premultiplied by coverage, background off (what the
+        path-traced reference is compared with)."""
         sc = single_asset_scene(proto)
-        st = RenderSettings(self.size, self.size, lod=lod)
+        st = RenderSettings(self.size, self.size, lod=lod, background=not linear)
         out = {}
         for label, lt in self.lightings.items():
             for vi, cam in enumerate(self.cameras):
-                out[(label, vi)] = self.renderer.render(sc, lt, cam, st).image
+                res = self.renderer.render(sc, lt, cam, st)
+                out[(label, vi)] = res.linear if linear else res.image
         self.renderer.release()
         return out
 

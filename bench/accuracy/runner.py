@@ -19,6 +19,7 @@ from bench.accuracy.card import translucent_card
 from bench.accuracy.imaging import Imaging, image_errors, save_picture
 from bench.accuracy.measure import PeakMeter, folder_bytes, interpolate_at, relative_rms, surface_points, timed
 from bench.accuracy.pareto import pareto_front
+from bench.accuracy.pathtraced import DEFAULT_SPP, SEEDS, PathtracedReference
 from bench.accuracy.reference import _plain, load_or_make_reference
 from bench.accuracy.report import markdown
 from bench.accuracy.settings import (KNOBS, LIGHTINGS, REFERENCE, REFERENCE_BANDS, REFERENCE_BOUNCES,
@@ -38,8 +39,9 @@ class Bench:
     """Stages of one plant with reuse across settings."""
 
     def __init__(self, plant, sha: str, report_dir: Path, imaging: Imaging, reference: dict,
-                 backend: str, log):
+                 backend: str, log, pathtraced: PathtracedReference | None = None):
         self.plant, self.sha, self.dir, self.imaging, self.ref = plant, sha, report_dir, imaging, reference
+        self.pathtraced = pathtraced
         self.backend, self.log = backend, log
         self.baseline: Setting | None = None
         self.meter = PeakMeter()
@@ -102,6 +104,10 @@ class Bench:
         t0 = time.perf_counter()
         imgs = self.imaging.render_all(prototype_from_artifacts(self.plant, tr, cl, baked), "billboards")
         img = image_errors(imgs, self.ref["images"])
+        pt = None
+        if self.pathtraced is not None:
+            proto = prototype_from_artifacts(self.plant, tr, cl, baked)
+            pt = self.pathtraced.errors(self.imaging.render_all(proto, "billboards", linear=True))
         r_s = time.perf_counter() - t0
         if s == self.baseline:
             save_picture(imgs, self.ref["images"], self.dir / "compare_baseline.png")
@@ -124,8 +130,12 @@ class Bench:
             "image_by_lighting": img["by_lighting"], "image_per_view": img["per_view"],
             "seconds_compare": r_s, "load_average": [load0, os.getloadavg()[0]],
         }
+        if pt is not None:
+            row.update({f"{k}_pathtraced": v for k, v in pt["overall"].items()})
+            row["image_pathtraced_per_view"] = pt["per_view"]
         self.rows[s.key()] = row
-        self.log(f"  {s.label():50s} {row['seconds_total']:7.1f} s  transfer {err_v:.4f}  "
+        ptxt = f"FLIP vs path tracer {row['flip_pathtraced']:.4f}  " if pt is not None else ""
+        self.log(f"  {s.label():50s} {row['seconds_total']:7.1f} s  transfer {err_v:.4f}  {ptxt}"
                  f"FLIP {row['flip']:.4f}  PSNR {row['psnr_db']:.1f} dB  {size / 1e6:.1f} MB")
         return row
 
@@ -135,9 +145,10 @@ class Bench:
 def run_bench(input_path: Path, report_dir: Path, quick: bool = False, knobs: list[str] | None = None,
               reference_samples: int | None = None, size: int = 256, views: int = 4,
               texels_base: int | None = None, backend: str = "opencl", plots: bool = True,
-              log=None, base: dict | None = None) -> dict:
-    """The whole benchmark of one plant; returns the report dict (also written to disk)."""
-
+              log=None, base: dict | None = None, pathtraced_spp: int = DEFAULT_SPP) -> dict:
+    """The whole benchmark of one plant; returns the report dict (also written to disk).
+    ``pathtraced_spp`` > 0: every setting is also measured against the path-traced original
+    (bench/accuracy/pathtraced.py) at that many samples per pixel and seed."""
     log = log or (lambda m: click.echo(m, err=True))
     mode = "quick" if quick else "full"
     # --quick leaves the presets out unless asked for: 'high' (per-texel, 4096 samples) alone
@@ -172,7 +183,9 @@ def run_bench(input_path: Path, report_dir: Path, quick: bool = False, knobs: li
     reference = load_or_make_reference(plant, plan, sha, ref_samples, imaging,
                                        report_dir / "reference", log)
     presets = preset_settings(plant, baseline)
-    bench = Bench(plant, sha, report_dir, imaging, reference, backend, log)
+    pathtraced = (PathtracedReference(plant, imaging, pathtraced_spp, report_dir / "reference" / "pathtraced", log)
+                  if pathtraced_spp > 0 else None)
+    bench = Bench(plant, sha, report_dir, imaging, reference, backend, log, pathtraced)
     bench.baseline = baseline
     entries = sweep(baseline, mode, knobs, presets)
     log(f"{len(entries)} settings, {len({s.key() for _, _, s in entries})} distinct; baseline {baseline.label()}")
@@ -203,7 +216,10 @@ def run_bench(input_path: Path, report_dir: Path, quick: bool = False, knobs: li
         "baseline": dataclasses.asdict(baseline),
         "reference": {"samples": ref_samples, "bands": REFERENCE_BANDS, "bounces": REFERENCE_BOUNCES,
                       "seed": 7, "cached": reference["cached"], "seconds": reference["meta"]["seconds"],
-                      "file": Path(reference["path"]).name},
+                      "file": Path(reference["path"]).name,
+                      "pathtraced": None if pathtraced is None else {
+                          "spp": pathtraced.spp, "seeds": list(SEEDS), "seconds": pathtraced.seconds,
+                          "renderer": "mitsuba llvm_ad_rgb (renderer/pathtrace)"}},
         "imaging": {"size": [size, size], "views": [c.spec for c in imaging.cameras],
                     "lightings": [x[0] for x in LIGHTINGS],
                     "metric": "FLIP (LDR, 67 ppd) and PSNR over the plant's pixels, tone-mapped sRGB; "

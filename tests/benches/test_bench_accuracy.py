@@ -35,11 +35,14 @@ def test_quick_writes_report_plots_and_reference(quick_report):
         assert (out / name).stat().st_size > 1000, name
         assert name in report["plots"]
     assert list((out / "reference").glob("reference-*.npz")), "reference not cached"
+    assert len(list((out / "reference" / "pathtraced").glob("*.npy"))) == 12, "path-traced references not cached"
     assert not list((out / "assets").glob("*")), "temporary exports left behind"
     assert "transfer err" in output  # the table on stdout
     for r in report["sweep"]:
         assert r["seconds_total"] > 0 and r["asset_bytes"] > 0 and r["peak_rss_mb"] > 0
         assert 0 <= r["flip"] <= 1 and np.isfinite(r["psnr_db"])
+        assert 0 < r["flip_pathtraced"] <= 1 and 0 < r["flip_floor_pathtraced"] < 1
+        assert 0 < r["coverage_ratio_pathtraced"] < 2 and len(r["image_pathtraced_per_view"]) == 6
         assert set(r["stages"]) == {"transfer", "cluster", "bake", "export"}
 
 
