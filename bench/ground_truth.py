@@ -20,7 +20,9 @@ from pathlib import Path
 
 import click
 
+from pipeline.errors import SettingsError
 from pipeline.export.usd_read import read_asset
+from pipeline.limits import check_int
 from renderer.cli import _size
 from renderer.lights import LightingOptions, resolve_lighting
 from renderer.render import RenderSettings, Renderer
@@ -105,7 +107,11 @@ def table(res: dict) -> str:
 @click.option("--doc", type=click.Path(dir_okay=False), default=None, help="Write the Markdown table here.")
 def cmd(assets, sky, time_, views, elevations, size, spp, cache_dir, json_out, doc):
     """Both LoDs of baked ASSETS against the path-traced original, with noise floors."""
-    els = [float(v) for v in elevations.split(",")]
+    check_int("spp", spp, "--spp")
+    try:
+        els = [float(v) for v in elevations.split(",")]
+    except ValueError:
+        raise SettingsError(f"--elevations {elevations!r} is not a comma list of degrees") from None
     res = run([Path(a) for a in assets], sky, time_ or None, views, els, _size(size), spp, cache_dir)
     t = table(res)
     click.echo(t)

@@ -27,6 +27,10 @@ LIMITS: dict[str, Limit] = {
     # each bounce re-gathers from every point; past a few the leaves' albedo (< 0.3) makes the
     # contribution invisible, 16 is a hard stop for absurd values
     "bounces": Limit(0, 16, "interreflection bounces"),
+    # path-traced reference (renderer/pathtrace): samples per pixel of one render, scattering
+    # events per path (leaf albedo < 0.3: past a dozen nothing is left)
+    "spp": Limit(1, 1 << 16, "path-traced samples per pixel"),
+    "path_depth": Limit(1, 64, "scattering events per path-traced path"),
 }
 
 

@@ -10,6 +10,7 @@ import numpy as np
 
 from pipeline.cli.options import material_option, parse_material_specs
 from pipeline.errors import SettingsError
+from pipeline.limits import check_int
 from pipeline.export.usd_read import read_asset
 from renderer.camera import parse_orbit
 from renderer.pathtrace.sky import sky_with_sun
@@ -220,8 +221,7 @@ def _compare_pathtraced(asset, sc, lights, views, elevations, spp, cache_dir, ou
     # the path tracer (Mitsuba) is a heavy optional extra: imported only in this mode
     from renderer.pathtrace.compare import SCALES, compare_reference, orbit_views
 
-    if not 1 <= spp <= 65536:
-        raise SettingsError(f"--spp {spp} must be 1..65536")
+    check_int("spp", spp, "--spp")
     cam = kw["camera"]
     if cam and cam.startswith("/"):
         raise SettingsError("--reference pathtraced takes orbit cameras only")

@@ -8,6 +8,7 @@ import click
 
 from pipeline.errors import SettingsError
 from bench.accuracy.pathtraced import DEFAULT_SPP
+from pipeline.limits import check_int
 from bench.accuracy.reference import _plain
 from bench.accuracy.report import table_lines
 from bench.accuracy.runner import run_bench
@@ -46,8 +47,8 @@ def cmd(input_path, report_dir, quick, knobs, reference_samples, texels_base, ba
         raise SettingsError(f"--texels-base {texels_base} must be in 1024..16777216")
     if not 32 <= size <= 2048:
         raise SettingsError(f"--size {size} must be in 32..2048")
-    if not 0 <= pathtraced_spp <= 4096:
-        raise SettingsError(f"--pathtraced-spp {pathtraced_spp} must be in 0..4096")
+    if pathtraced_spp:
+        check_int("spp", pathtraced_spp, "--pathtraced-spp")
     if not 1 <= views <= 16:
         raise SettingsError(f"--views {views} must be in 1..16")
     report = run_bench(Path(input_path), Path(report_dir), quick, knob_list, reference_samples, size,

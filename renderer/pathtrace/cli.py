@@ -7,7 +7,6 @@ from pathlib import Path
 import click
 
 from pipeline.cli.options import material_option, parse_material_specs
-from pipeline.errors import SettingsError
 from renderer.camera import make_camera
 from renderer.cli import _lighting_opts, _progress, _save_png, _size, lighting_options
 from renderer.lights import resolve_lighting
@@ -45,8 +44,6 @@ def reference_cmd(plant, output, spp, seed, max_depth, png, material_specs, as_j
     from renderer.pathtrace.render import render_reference
 
     w, h = _size(DEFAULT_SIZE if kw["size"] == "800x600" else kw["size"])
-    if max_depth is not None and not 1 <= max_depth <= 64:
-        raise SettingsError(f"--max-depth {max_depth} must be 1..64")
     pl, lights = reference_plant(plant, parse_material_specs(material_specs) or None)
     cam = make_camera(kw["camera"], pl.bounds(), w / h, kw["fov"],
                       plant if str(plant).lower().endswith((".usda", ".usd", ".usdc")) else None)

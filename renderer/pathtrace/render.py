@@ -13,13 +13,13 @@ import time
 import numpy as np
 
 from pipeline.errors import SettingsError
+from pipeline.limits import check_int
 from pipeline.model import Plant
 from renderer.camera import Camera
 from renderer.pathtrace.scene import build_scene
 from renderer.pathtrace.variant import mi
 
 LANES = 1 << 20
-MAX_SPP = 1 << 16
 
 
 def render_reference(plant: Plant, sky: np.ndarray, cam: Camera, size=(384, 384), spp: int = 64,
@@ -29,8 +29,9 @@ def render_reference(plant: Plant, sky: np.ndarray, cam: Camera, size=(384, 384)
     w, h = (int(v) for v in size)
     if not (8 <= w <= 16384 and 8 <= h <= 16384):
         raise SettingsError(f"image size {w}x{h} is outside 8..16384")
-    if not 1 <= int(spp) <= MAX_SPP:
-        raise SettingsError(f"--spp {spp} must be 1..{MAX_SPP}")
+    check_int("spp", spp, "--spp")
+    if max_depth is not None:
+        check_int("path_depth", max_depth, "--max-depth")
     t0 = time.perf_counter()
     scene, integ = build_scene(plant, sky, cam, w, h, max_depth)
     t1 = time.perf_counter()
