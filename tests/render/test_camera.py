@@ -6,6 +6,8 @@ import pytest
 
 from pipeline.errors import InputError, SettingsError
 from renderer.camera import make_camera, orbit_camera
+from renderer.scene import prototype_from_artifacts, single_asset_scene
+from renderer.synthetic import card_asset
 
 BOX = np.array([[-1.0, 0.0, -1.0], [1.0, 4.0, 1.0]])
 
@@ -75,3 +77,22 @@ def test_usd_camera_prim(tmp_path):
     assert np.allclose(_project(c, [0, 1.5, 0])[:2], 0, atol=1e-9)
     with pytest.raises(InputError):
         make_camera("/Nope", BOX, 1.0, stage_path=path)
+
+
+def test_orbit_frames_the_plant_own_box_not_the_billboards():
+    """The framing box is the original plant's mesh, whatever the bake's cards cover, so a view
+    does not move when the billboards change; near/far still enclose everything drawn."""
+    plant, tr, cloud, baked = card_asset([[0, 0, 0], [0, 0.5, 0]], [[0, 0, 1]] * 2, [[0, 1, 0]] * 2,
+                                         (1.0, 1.0))
+    box = plant.bounds()
+    cams = []
+    for grow in (1.0, 1.6):  # billboards as baked, then much larger (another epsilon)
+        c = cloud.billboards[0]
+        c.origin = c.origin - 0.5 * (grow - 1) * (c.size[0] * c.axis_u + c.size[1] * c.axis_v)
+        c.size = c.size * grow
+        sc = single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
+        assert np.allclose(sc.plant_bounds(), box)
+        assert np.all(sc.bounds()[0] <= box[0] + 1e-9) and np.all(sc.bounds()[1] >= box[1] - 1e-9)
+        cams.append(make_camera("orbit:30,20", sc.plant_bounds(), 1.0, None, None, sc.bounds()))
+    assert np.allclose(cams[0].view, cams[1].view)
+    assert np.allclose(cams[0].proj[:2], cams[1].proj[:2])
