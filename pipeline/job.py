@@ -12,6 +12,7 @@ misses memory allocated outside Python's allocator (OpenCL, Embree, OpenImageIO)
 """
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
 import importlib
 import json
@@ -21,15 +22,23 @@ import resource
 import secrets
 import shutil
 import time
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 from pxr import Tf
 
-from pipeline.errors import InputError, PlantbakeError, SettingsError
+from pipeline import signals
+from pipeline.errors import InputError, PlantbakeError, SettingsError, output_error
 from pipeline.limits import check_int
 from pipeline.plan.effects import FORCEABLE, QUALITY_PRESETS
+from pipeline.publish import publish_dir
+
+# an asset name must leave room in a 255-byte file name for "<name>_payload.usdc"
+MAX_NAME_BYTES = 200
+TMP_NAME_CHARS = 64
 
 STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "lod", "export", "validate")
 
@@ -89,6 +98,8 @@ class JobSettings:
             raise SettingsError(f"scene must be a file path, got {self.scene!r}")
         if self.name is not None and (not isinstance(self.name, str) or not self.name.strip()):
             raise SettingsError(f"name must be a non-empty string, got {self.name!r}")
+        if not isinstance(self.contact_sheet, bool):
+            raise SettingsError(f"contact_sheet must be true or false, got {self.contact_sheet!r}")
         if not isinstance(self.force, dict):
             raise SettingsError(f"force must be a mapping, got {type(self.force).__name__}")
         bad = sorted(set(self.force) - set(FORCEABLE))
@@ -113,6 +124,7 @@ class JobSettings:
         unknown = sorted(set(overrides) - known)
         if unknown:
             raise SettingsError(f"unknown {stage} settings {unknown} (known: {', '.join(sorted(known))})")
+        _check_types(stage, cls, overrides)
         try:
             obj = cls(**overrides)
             if hasattr(obj, "validate"):
@@ -212,6 +224,66 @@ def _check_plain(where: str, d: dict) -> None:
         walk(v, k)
 
 
+def _check_types(stage: str, cls, overrides: dict) -> None:
+    """Every override must have the type its settings field declares (``2.5`` for an int, a
+    string for a number, ... are SettingsErrors before any stage runs, not a failure mid-bake)."""
+    hints = typing.get_type_hints(cls)
+    for key, value in overrides.items():
+        hint = hints.get(key, Any)
+        if not _matches(value, hint):
+            raise SettingsError(f"{stage}.{key} must be {_describe(hint)}, got {value!r}")
+
+
+def _matches(v, t) -> bool:
+    """``v`` (plain JSON) fits the annotation ``t``; unknown annotations accept anything."""
+    origin, args = typing.get_origin(t), typing.get_args(t)
+    if t is Any:
+        return True
+    if t is type(None):
+        return v is None
+    if origin in (typing.Union, types.UnionType):
+        return any(_matches(v, a) for a in args)
+    if origin is typing.Literal:
+        return v in args
+    if t is bool:
+        return isinstance(v, bool)
+    if t is int:
+        return isinstance(v, int) and not isinstance(v, bool)
+    if t is float:
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+    if t is str:
+        return isinstance(v, str)
+    if origin in (tuple, list):
+        if not isinstance(v, (list, tuple)):
+            return False
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            return len(v) == len(args) and all(_matches(x, a) for x, a in zip(v, args))
+        return not args or all(_matches(x, args[0]) for x in v)
+    if origin is dict:
+        return isinstance(v, dict) and (not args or all(
+            _matches(k, args[0]) and _matches(x, args[1]) for k, x in v.items()))
+    if origin is collections.abc.Callable:
+        return callable(v)
+    return True
+
+
+def _describe(t) -> str:
+    origin, args = typing.get_origin(t), typing.get_args(t)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_describe(a) for a in args)
+    if origin is typing.Literal:
+        return "one of " + ", ".join(repr(a) for a in args)
+    names = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
+             type(None): "null"}
+    if t in names:
+        return names[t]
+    if origin in (tuple, list):
+        return "a list"
+    if origin is dict:
+        return "a mapping"
+    return str(t)
+
+
 def _check_force_values(force: dict) -> None:
     for key in ("bands", "samples", "bounces"):
         if key in force:
@@ -284,9 +356,15 @@ class _Meter:
 
 def bake_asset(input_path: str | Path, outdir: str | Path,
                settings: JobSettings | dict | None = None,
-               progress: Progress | None = None) -> BakeResult:
+               progress: Progress | None = None, input_label: str | None = None) -> BakeResult:
     """Bake one plant file into ``outdir/<name>/`` (replacing an older asset of that name
-    atomically). On any error nothing is left behind: the temporary folder is removed."""
+    atomically). On any error nothing is left behind: the temporary folder is removed.
+
+    ``input_label``: how the asset records its input (assetInfo, manifest.json), e.g. the path
+    relative to a library folder; default the file name. With the input's SHA-256 beside it,
+    the asset names its source without recording this machine's directory layout.
+    Output errors are one-line errors: a full disk is ``PlantbakeError("disk full", transient)``,
+    any other OS error on the output a ``PlantbakeError`` naming the path."""
     t_all = time.perf_counter()
     settings = JobSettings.from_dict(settings) if not isinstance(settings, JobSettings) else settings
     input_path = Path(input_path)
@@ -295,6 +373,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise InputError("output path exists and is not a folder", outdir)
+    label = input_label or input_path.name
 
     from pipeline.export.manifest import file_sha256
     from pipeline.export.usd_asset import export_asset
@@ -303,11 +382,18 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
     profile = load_scene_profile(settings.scene) if settings.scene else DEFAULT_PROFILE
     name = settings.name or input_path.stem
     name = Tf.MakeValidIdentifier(name)
+    if len(name.encode()) > MAX_NAME_BYTES:
+        raise SettingsError(f"asset name is {len(name.encode())} bytes long; file names allow at most "
+                            f"{MAX_NAME_BYTES} (give a shorter --name)", input_path)
+    final = outdir / name
+    if final.exists() and not final.is_dir():
+        raise InputError("exists and is not an asset folder; refusing to replace it", final)
 
     meter = _Meter()
     costs: dict[str, StageCost] = {}
 
     def run(stage: str, fn, *args, **kwargs):
+        signals.check()  # an interrupt a library swallowed still ends the bake
         if progress:
             progress(stage, "start", {})
         meter.reset()
@@ -319,10 +405,10 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         return out
 
     created = not outdir.exists()
-    outdir.mkdir(parents=True, exist_ok=True)
-    _sweep_stale(outdir, name)
-    tmp = outdir / f".tmp-{name}-{os.getpid()}-{secrets.token_hex(4)}"
+    tmp = outdir / f".tmp-{_short(name)}-{os.getpid()}-{secrets.token_hex(4)}"
     try:
+        outdir.mkdir(parents=True, exist_ok=True)
+        _sweep_stale(outdir, name)
         from pipeline.bake import lod_chain as lod_mod
         from pipeline.bake import stage as bake_mod
         from pipeline.cleanup import meshlab as cleanup_mod
@@ -334,7 +420,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         sha = file_sha256(input_path)
         plant = run("load", load_mod.load_plant, input_path, settings.stage_settings("load"))
         plant.source_sha256 = plant.source_sha256 or sha
-        plant.source = plant.source or input_path
+        plant.source = Path(label)  # recorded in the asset: relative, no machine's layout
         plant = run("cleanup", cleanup_mod.cleanup_plant, plant, settings.stage_settings("cleanup"))
         if plant.n_faces == 0:
             raise InputError("no faces left after cleanup: nothing to bake", input_path)
@@ -365,7 +451,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         for art in (transfer, cloud, baked):
             warnings += [str(w) for w in (getattr(art, "stats", {}) or {}).get("warnings", [])]
         extra = {
-            "input": {"path": str(input_path.resolve()), "sha256": sha,
+            "input": {"path": label, "sha256": sha,
                       "bytes": input_path.stat().st_size},
             "settings": settings.to_dict(),
             "scene_profile": profile.to_dict(),
@@ -395,8 +481,8 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         manifest = update_manifest(tmp, stages=stages, seconds_total=total,
                                    peak_rss_mb=max(c.peak_rss_mb for c in costs.values()),
                                    validation=problems, warnings=warnings)
-        final = outdir / name
-        _publish(tmp, final)
+        signals.check()
+        publish_dir(tmp, final)
     except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         if created:  # a folder this bake made and left empty goes too
@@ -404,8 +490,13 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
                 outdir.rmdir()
             except OSError:
                 pass
+        if isinstance(exc, OSError):
+            exc = output_error(exc, outdir)
+        if isinstance(exc, PlantbakeError) and exc.path and exc.path.startswith(str(tmp)):
+            # a file of the removed temporary folder: name the output folder instead
+            raise PlantbakeError(exc.message, outdir, transient=exc.transient) from None
         if isinstance(exc, (PlantbakeError, KeyboardInterrupt, SystemExit)):
-            raise
+            raise exc
         if isinstance(exc, MemoryError):
             raise PlantbakeError("out of memory during the bake", input_path, transient=True) from exc
         raise
@@ -413,31 +504,20 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
                       stages=costs, seconds=total, warnings=manifest.get("warnings", []))
 
 
+def _short(name: str) -> str:
+    """The part of an asset name used in temporary folder names (which add about 30 bytes)."""
+    return name[:TMP_NAME_CHARS]
+
+
 def _sweep_stale(outdir: Path, name: str) -> None:
     """Remove temporary folders of this asset left by bakes that were killed (their process
     id, part of the folder name, no longer runs)."""
-    for p in outdir.glob(f".tmp-{name}-*-*"):
+    prefix = f".tmp-{_short(name)}-"
+    for p in outdir.glob(f"{prefix}*-*"):
         try:
-            pid = int(p.name[len(f".tmp-{name}-"):].split("-")[0])
+            pid = int(p.name[len(prefix):].split("-")[0])
             os.kill(pid, 0)
         except ProcessLookupError:
             shutil.rmtree(p, ignore_errors=True)
         except (ValueError, PermissionError):
             pass
-
-
-def _publish(tmp: Path, final: Path) -> None:
-    """Rename the finished folder into place; an older asset is renamed away first (so a
-    reader sees either the old or the new asset, never a mixture), then removed."""
-    old = None
-    if final.exists():
-        old = final.with_name(f".old-{final.name}-{secrets.token_hex(4)}")
-        os.replace(final, old)
-    try:
-        os.replace(tmp, final)
-    except BaseException:
-        if old is not None:
-            os.replace(old, final)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)

@@ -71,11 +71,7 @@ def render_settings(kw, lod="billboards", background=True, **extra) -> RenderSet
 
 
 def save_png(img: np.ndarray, path: Path, alpha: bool) -> None:
+    """Write the PNG at ``path`` (a staged name from renderer.cli's ``_Outputs``)."""
     from PIL import Image
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.png")
-    Image.fromarray(img if alpha else img[..., :3]).save(tmp)
-    tmp.replace(path)
-
-
+    Image.fromarray(img if alpha else img[..., :3]).save(path, format="PNG")
