@@ -100,6 +100,8 @@ class JobSettings:
             raise SettingsError(f"name must be a non-empty string, got {self.name!r}")
         if not isinstance(self.contact_sheet, bool):
             raise SettingsError(f"contact_sheet must be true or false, got {self.contact_sheet!r}")
+        if not isinstance(self.lod_chain, bool):
+            raise SettingsError(f"lod_chain must be true or false, got {self.lod_chain!r}")
         if not isinstance(self.force, dict):
             raise SettingsError(f"force must be a mapping, got {type(self.force).__name__}")
         bad = sorted(set(self.force) - set(FORCEABLE))

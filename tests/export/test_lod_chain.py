@@ -12,7 +12,8 @@ import pytest
 from pipeline.bake.lod_chain import FAR_CARDS, bake_lod_chain
 from pipeline.bake.stage import BakeSettings
 from pipeline.cluster.stage import ClusterSettings
-from pipeline.export.usd_asset import ExportSettings, export_asset, validate_asset
+from pipeline.export.usd_asset import ExportSettings, export_asset
+from pipeline.export.validate import validate_asset
 from pipeline.export.usd_read import read_asset
 from pipeline.model import EffectPlan
 from renderer.synthetic import bush
