@@ -3,11 +3,13 @@
 Layout (the renderer reads exactly this; see the cross-team contracts)::
 
     /Forest                          Xform, defaultPrim, kind=assembly
-    /Forest/Ground                   Mesh, a W x D rectangle at y = 0 (+ margin), bound material
+    /Forest/Ground                   Mesh over W x D (+ margin), bound material: one quad at
+                                     y = 0, or a height-field grid (pipeline/export/terrain.py)
     /Forest/Materials/Ground         UsdPreviewSurface
-    /Forest/Plants                   UsdGeomPointInstancer (protoIndices, positions,
-                                     orientations (about +Y), scales)
-    /Forest/Plants/Prototypes/<name> Xform referencing one asset file (its defaultPrim)
+    /Forest/Plants                   Xform holding one instancer per species:
+    /Forest/Plants/<name>            UsdGeomPointInstancer (protoIndices, positions on the
+                                     ground, orientations (about +Y), scales)
+    /Forest/Plants/<name>/Prototypes/<name>  Xform referencing one asset file (its defaultPrim)
     /Forest/Lights/Sun               UsdLuxDistantLight: intensity, angle 0.53 deg, -Z axis
                                      along the sunlight (from the sun), plantbake:date/time/
                                      latitude/weather
@@ -18,6 +20,8 @@ Layout (the renderer reads exactly this; see the cross-team contracts)::
 Positions are a seeded Poisson-disk sample (Bridson 2007) of the area, so plants never stand
 closer than ``min_spacing``: when it is not given it is derived from the count and the area
 (the densest spacing that still yields ``count`` points), and thinned at random to ``count``.
+A density map (terrain.density_map) keeps each candidate with its probability first, so plants
+thin out where it is dark. Species are drawn per plant with probabilities ``weights``.
 """
 from __future__ import annotations
 
@@ -29,11 +33,13 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError, SettingsError
+from pipeline.export.terrain import density_map, height_field
 from pipeline.export.usd_geom import save_layer
 from pipeline.load.usd import check_layer_tree, native_stderr_into
 from pipeline.paths import inside
 
 WEATHERS = ("clear", "hazy", "overcast")
+DEFAULT_RELIEF = 6.0  # metres of height range of a 'noise' or image terrain
 SUN_ANGLE_DEG = 0.53
 
 
@@ -44,7 +50,11 @@ class ForestSettings:
     rotation: random rotation about +Y; scale_jitter: scales uniform in [1-j, 1+j];
     date 'YYYY-MM-DD', time 'HH:MM' (local solar), latitude degrees, weather;
     environment: HDR lat-long file for the DomeLight (EXR/HDR), else the analytic sky;
-    sun_intensity / sky_intensity: override the weather defaults.
+    sun_intensity / sky_intensity: override the weather defaults;
+    weights: relative frequency of each asset (species), default equal;
+    terrain: 'flat' (default), 'noise' (seeded fractal height field) or a grey image path,
+    relief: its height range in metres (default DEFAULT_RELIEF unless flat);
+    density: None (uniform), 'noise' (seeded clumps and clearings) or a grey image path.
     """
 
     count: int = 100
@@ -63,8 +73,22 @@ class ForestSettings:
     sky_intensity: float | None = None
     ground_margin: float = 0.1
     ground_color: tuple[float, float, float] = (0.18, 0.15, 0.10)
+    weights: tuple[float, ...] | None = None
+    terrain: str | None = None
+    relief: float | None = None
+    density: str | None = None
 
     def __post_init__(self) -> None:
+        if self.weights is not None:
+            try:
+                wts = tuple(float(x) for x in self.weights)
+            except (TypeError, ValueError):
+                raise SettingsError(f"weights must be numbers, got {self.weights!r}") from None
+            if not wts or not all(math.isfinite(x) and x >= 0 for x in wts) or sum(wts) <= 0:
+                raise SettingsError(f"weights must be non-negative with a positive sum, got {self.weights!r}")
+            self.weights = wts
+        if self.relief is not None and not (math.isfinite(float(self.relief)) and 0 <= float(self.relief) <= 1e4):
+            raise SettingsError(f"relief must be in 0..10000 metres, got {self.relief}")
         if isinstance(self.count, bool) or not isinstance(self.count, (int, np.integer)) \
                 or not 0 <= self.count <= 10_000_000:
             raise SettingsError(f"count must be an integer in 0..10000000, got {self.count!r}")
@@ -159,7 +183,7 @@ def poisson_disk(width: float, depth: float, radius: float, rng: np.random.Gener
 
 
 def scatter(count: int, area: tuple[float, float], seed: int = 0,
-            min_spacing: float | None = None) -> tuple[np.ndarray, float]:
+            min_spacing: float | None = None, density=None) -> tuple[np.ndarray, float]:
     """(count, 2) well-spaced XZ positions and the spacing used. With no spacing given, start
     at the spacing of a maximal Poisson-disk packing for ``count`` points (Bridson reaches a density of
     ~0.65/r^2) and shrink until there are enough points, then thin at random to ``count``."""
@@ -168,8 +192,12 @@ def scatter(count: int, area: tuple[float, float], seed: int = 0,
     if count == 0:
         return np.zeros((0, 2)), float(min_spacing or 0.0)
     r = float(min_spacing) if min_spacing else math.sqrt(0.6 * w * d / count)
+    if density is not None:  # fewer survive the thinning: start denser
+        r *= math.sqrt(max(float(np.mean(density(rng.uniform(-0.5, 0.5, (4096, 2)) * [w, d]))), 0.02))
     for _ in range(40):
         pts = poisson_disk(w, d, r, rng)
+        if density is not None:
+            pts = pts[rng.uniform(0, 1, len(pts)) < density(pts)]
         if len(pts) >= count:
             pick = rng.choice(len(pts), count, replace=False)
             return pts[np.sort(pick)], r
@@ -205,10 +233,22 @@ def make_forest(asset_paths, out_path: str | Path, settings: ForestSettings | No
         if env.suffix.lower() not in (".exr", ".hdr"):
             raise InputError("environment map must be an .exr or .hdr lat-long image", env)
 
-    xz, spacing = scatter(settings.count, settings.area, settings.seed, settings.min_spacing)
+    hw = settings.area[0] * (0.5 + settings.ground_margin)
+    hd = settings.area[1] * (0.5 + settings.ground_margin)
+    flat = settings.terrain in (None, "", "flat")
+    relief = 0.0 if flat else float(DEFAULT_RELIEF if settings.relief is None else settings.relief)
+    terrain = height_field(settings.terrain, relief, (hw, hd), settings.seed)
+    dens = density_map(settings.density, (settings.area[0] / 2, settings.area[1] / 2), settings.seed)
+    xz, spacing = scatter(settings.count, settings.area, settings.seed, settings.min_spacing, dens)
     rng = np.random.default_rng([settings.seed, 1])
     n = len(xz)
-    proto_idx = rng.integers(0, max(len(assets), 1), n).astype(np.int32)
+    if settings.weights is not None and len(settings.weights) != len(assets):
+        raise SettingsError(f"{len(settings.weights)} weights for {len(assets)} assets")
+    if settings.weights is None:
+        proto_idx = rng.integers(0, max(len(assets), 1), n).astype(np.int32)
+    else:
+        wts = np.asarray(settings.weights) / sum(settings.weights)
+        proto_idx = rng.choice(len(assets), n, p=wts).astype(np.int32)
     theta = rng.uniform(0.0, 2 * math.pi, n) if settings.rotation else np.zeros(n)
     j = float(settings.scale_jitter)
     s = rng.uniform(1.0 - j, 1.0 + j, n)
@@ -235,37 +275,37 @@ def make_forest(asset_paths, out_path: str | Path, settings: ForestSettings | No
         surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*settings.ground_color))
         surf.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
         gmat.CreateSurfaceOutput().ConnectToSource(surf.CreateOutput("surface", Sdf.ValueTypeNames.Token))
-        hw = settings.area[0] * (0.5 + settings.ground_margin)
-        hd = settings.area[1] * (0.5 + settings.ground_margin)
         ground = UsdGeom.Mesh.Define(stage, "/Forest/Ground")
-        gp = np.array([[-hw, 0, hd], [hw, 0, hd], [hw, 0, -hd], [-hw, 0, -hd]], np.float32)
+        gp, quads = terrain.mesh()
         ground.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(gp))
-        ground.CreateFaceVertexCountsAttr([4])
-        ground.CreateFaceVertexIndicesAttr([0, 1, 2, 3])  # counter-clockwise seen from +Y
-        ground.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(np.tile([0, 1, 0], (4, 1)).astype(np.float32)))
-        ground.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+        ground.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(quads), 4, np.int32)))
+        ground.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(quads.reshape(-1).astype(np.int32)))
         ground.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
         ground.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([gp.min(0), gp.max(0)])))
         UsdShade.MaterialBindingAPI.Apply(ground.GetPrim()).Bind(gmat)
+        if not flat:
+            _custom(ground.GetPrim(), "plantbake:terrain", Sdf.ValueTypeNames.String, str(settings.terrain))
+            _custom(ground.GetPrim(), "plantbake:relief", Sdf.ValueTypeNames.Double, relief)
 
-        # plants
-        inst = UsdGeom.PointInstancer.Define(stage, "/Forest/Plants")
-        UsdGeom.Scope.Define(stage, "/Forest/Plants/Prototypes")
-        targets = []
-        for name, asset in zip(protos, assets):
-            proto = UsdGeom.Xform.Define(stage, f"/Forest/Plants/Prototypes/{name}")
-            rel = os.path.relpath(asset.resolve(), out_path.resolve().parent)
-            proto.GetPrim().GetReferences().AddReference(Path(rel).as_posix())
-            targets.append(proto.GetPath())
-        inst.CreatePrototypesRel().SetTargets(targets)
-        inst.CreateProtoIndicesAttr(Vt.IntArray.FromNumpy(proto_idx))
+        # plants: one instancer per species, standing on the ground
         pos = np.zeros((n, 3), np.float32)
         pos[:, 0], pos[:, 2] = xz[:, 0], xz[:, 1]
-        inst.CreatePositionsAttr(Vt.Vec3fArray.FromNumpy(pos))
-        quats = [Gf.Quath(float(math.cos(t / 2)), Gf.Vec3h(0.0, float(math.sin(t / 2)), 0.0))
-                 for t in theta]
-        inst.CreateOrientationsAttr(Vt.QuathArray(quats))
-        inst.CreateScalesAttr(Vt.Vec3fArray.FromNumpy(np.repeat(s[:, None], 3, 1).astype(np.float32)))
+        pos[:, 1] = terrain.height_at(xz) if n else 0.0
+        quats = [Gf.Quath(float(math.cos(t / 2)), Gf.Vec3h(0.0, float(math.sin(t / 2)), 0.0)) for t in theta]
+        scales = np.repeat(s[:, None], 3, 1).astype(np.float32)
+        UsdGeom.Xform.Define(stage, "/Forest/Plants")
+        for k, (name, asset) in enumerate(zip(protos, assets)):
+            sel = np.nonzero(proto_idx == k)[0]
+            inst = UsdGeom.PointInstancer.Define(stage, f"/Forest/Plants/{name}")
+            UsdGeom.Scope.Define(stage, f"/Forest/Plants/{name}/Prototypes")
+            proto = UsdGeom.Xform.Define(stage, f"/Forest/Plants/{name}/Prototypes/{name}")
+            rel = os.path.relpath(asset.resolve(), out_path.resolve().parent)
+            proto.GetPrim().GetReferences().AddReference(Path(rel).as_posix())
+            inst.CreatePrototypesRel().SetTargets([proto.GetPath()])
+            inst.CreateProtoIndicesAttr(Vt.IntArray.FromNumpy(np.zeros(len(sel), np.int32)))
+            inst.CreatePositionsAttr(Vt.Vec3fArray.FromNumpy(pos[sel]))
+            inst.CreateOrientationsAttr(Vt.QuathArray([quats[i] for i in sel]))
+            inst.CreateScalesAttr(Vt.Vec3fArray.FromNumpy(scales[sel]))
 
         _lights(stage, settings, env, out_path)
         save_layer(layer, out_path)

@@ -66,17 +66,20 @@ def test_forest_layout(assets, tmp_path):
     assert root.GetPath() == "/Forest" and Usd.ModelAPI(root).GetKind() == "assembly"
     assert UsdGeom.GetStageUpAxis(stage) == "Y"
     assert stage.GetPrimAtPath("/Forest/Ground").IsA(UsdGeom.Mesh)
-    inst = UsdGeom.PointInstancer(stage.GetPrimAtPath("/Forest/Plants"))
-    targets = inst.GetPrototypesRel().GetTargets()
-    assert [t.name for t in targets] == ["oak", "pine"]
-    for t in targets:  # each prototype composes its asset
-        assert stage.GetPrimAtPath(t.AppendChild("Box")).IsValid()
-    idx = np.asarray(inst.GetProtoIndicesAttr().Get())
-    pos = np.asarray(inst.GetPositionsAttr().Get())
-    rot = inst.GetOrientationsAttr().Get()
-    scl = np.asarray(inst.GetScalesAttr().Get())
-    assert len(idx) == len(pos) == len(rot) == len(scl) == 60
-    assert set(idx.tolist()) == {0, 1}
+    pis = [UsdGeom.PointInstancer(c) for c in stage.GetPrimAtPath("/Forest/Plants").GetChildren()]
+    assert [p.GetPrim().GetName() for p in pis] == ["oak", "pine"]  # one instancer per species
+    idx, pos, rot, scl = [], [], [], []
+    for inst in pis:
+        targets = inst.GetPrototypesRel().GetTargets()
+        assert [t.name for t in targets] == [inst.GetPrim().GetName()]
+        assert stage.GetPrimAtPath(targets[0].AppendChild("Box")).IsValid()  # composes its asset
+        idx.append(np.asarray(inst.GetProtoIndicesAttr().Get()))
+        pos.append(np.asarray(inst.GetPositionsAttr().Get()))
+        rot += list(inst.GetOrientationsAttr().Get())
+        scl.append(np.asarray(inst.GetScalesAttr().Get()))
+        assert len(idx[-1]) == len(pos[-1]) == len(scl[-1]) > 0 and set(idx[-1].tolist()) == {0}
+    pos, scl = np.concatenate(pos), np.concatenate(scl)
+    assert len(pos) == len(rot) == len(scl) == 60
     assert np.all(np.abs(pos[:, 0]) <= 15) and np.all(np.abs(pos[:, 2]) <= 10) and np.all(pos[:, 1] == 0)
     d, _ = cKDTree(pos[:, [0, 2]]).query(pos[:, [0, 2]], 2)
     assert d[:, 1].min() >= root.GetAttribute("plantbake:minSpacing").Get() - 1e-5
@@ -135,8 +138,8 @@ def test_zero_instances_is_valid(tmp_path, assets):
         out = make_forest(a, tmp_path / f"empty{len(a)}.usda", ForestSettings(count=0))
         assert validate_asset(out) == []
         stage = Usd.Stage.Open(str(out))
-        inst = UsdGeom.PointInstancer(stage.GetPrimAtPath("/Forest/Plants"))
-        assert len(inst.GetPositionsAttr().Get()) == 0
+        for c in stage.GetPrimAtPath("/Forest/Plants").GetChildren():
+            assert len(UsdGeom.PointInstancer(c).GetPositionsAttr().Get()) == 0
 
 
 @pytest.mark.parametrize("kw", [dict(count=-1), dict(area=(0, 5)), dict(area=(float("nan"), 5)),
@@ -153,3 +156,55 @@ def test_bad_assets(tmp_path):
     with pytest.raises(InputError, match="not found"):
         make_forest([tmp_path / "missing.usda"], tmp_path / "f.usda", ForestSettings(count=3))
     assert not (tmp_path / "f.usda").exists()
+
+
+def test_species_weights_terrain_and_density(assets, tmp_path):
+    """Weights set the species mix; every plant stands on the ground mesh (its height is the
+    height of the triangle under it, checked against a brute-force ray cast down onto the
+    mesh); a density map empties its dark half."""
+    from PIL import Image
+
+    dens = np.zeros((16, 16), np.uint8)
+    dens[:, 8:] = 255  # plants only east of x = 0
+    Image.fromarray(dens).save(tmp_path / "density.png")
+    out = make_forest(assets, tmp_path / "hills.usda",
+                      ForestSettings(count=400, area=(40.0, 40.0), seed=2, weights=(3, 1),
+                                     terrain="noise", relief=5.0, density=str(tmp_path / "density.png")))
+    assert validate_asset(out) == []
+    stage = Usd.Stage.Open(str(out))
+    counts = {c.GetName(): len(UsdGeom.PointInstancer(c).GetPositionsAttr().Get())
+              for c in stage.GetPrimAtPath("/Forest/Plants").GetChildren()}
+    assert sum(counts.values()) == 400 and 2.3 < counts["oak"] / counts["pine"] < 3.9
+    pos = np.concatenate([np.asarray(UsdGeom.PointInstancer(c).GetPositionsAttr().Get())
+                          for c in stage.GetPrimAtPath("/Forest/Plants").GetChildren()])
+    # the density map's black half stays empty (up to the bilinear ramp between columns 7 and 8)
+    assert (pos[:, 0] > -40 / 15 / 2).all() and (pos[:, 0] > 2).mean() > 0.8
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Forest/Ground"))
+    pts = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
+    quads = np.asarray(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 4)
+    assert np.ptp(pts[:, 1]) > 2.0  # not flat
+    tris = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    a, b, c = pts[tris[:, 0]], pts[tris[:, 1]], pts[tris[:, 2]]
+    for p in pos[:25]:  # vertical ray from above: the hit height is where the plant stands
+        e1, e2 = b - a, c - a
+        dvec = np.array([0.0, -1.0, 0.0])
+        h = np.cross(dvec, e2)
+        det = (e1 * h).sum(1)
+        ok = np.abs(det) > 1e-12
+        f = np.where(ok, 1 / np.where(ok, det, 1), 0)
+        sv = np.array([p[0], 100.0, p[2]]) - a
+        u = f * (sv * h).sum(1)
+        q = np.cross(sv, e1)
+        v = f * (q @ dvec)
+        t = f * (e2 * q).sum(1)
+        hit = ok & (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9)
+        assert hit.any()
+        assert abs((100.0 - t[hit][0]) - p[1]) < 1e-4
+    normals_up = np.cross(b - a, c - a)[:, 1]
+    assert (normals_up > 0).all()  # counter-clockwise seen from above
+
+
+@pytest.mark.parametrize("kw", [dict(weights=(1, -1)), dict(weights=(0, 0)), dict(relief=-1.0)])
+def test_bad_landscape_settings(kw):
+    with pytest.raises(SettingsError):
+        ForestSettings(**kw)
