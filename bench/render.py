@@ -1,20 +1,38 @@
-"""``plantbake bench render``: frame time of a forest, billboards against original meshes.
+"""``plantbake bench render``: frame time of a forest against its instance count, for
+``billboards``, ``original`` and ``auto`` (per-instance level of detail), with memory.
 
-One run, side by side: for each instance count (default 1,000 and 10,000) a forest of one asset
-on a jittered grid with random rotations about +Y, over a ground plane, seen from above at an
-angle, under clear daylight with the sun shadow map. Frame time = shadow pass + main pass +
-tone mapping, GPU finished (glFinish), read-back excluded; the median of ``--frames`` frames
-after one warm-up frame. Triangles drawn are counted in the main pass (after frustum culling)
-and in the shadow pass. The compare error (FLIP, PSNR) of the asset's billboards against its
-original is reported beside it. On Mesa llvmpipe these are CPU timings: read the ratios.
+One run, side by side: for each instance count (default 1,000, 10,000 and 100,000) a forest of
+one asset on a jittered grid with random rotations about +Y, over a ground plane, seen across
+the forest from its edge at eye height (near plants large, far ones a few pixels: the view a
+level of detail is for; ``--view above`` keeps the old view from above at an angle), under clear
+daylight with the sun shadow map. Frame time = the passes (shadow, sky, main, tonemap) plus the
+CPU work between them ("other": LoD selection, instance uploads), GPU finished (glFinish),
+read-back excluded; the median of ``--frames`` frames after one warm-up frame per mode and
+count. Memory: the process's peak resident set (VmHWM) and the GPU buffers the renderer holds
+(vertex, index, instance and storage buffers; textures beside it). ``original`` is skipped above
+``--original-max`` instances (minutes a frame on llvmpipe). The default asset is a synthetic
+bush whose levels come from the real cluster and bake stages (renderer.synthetic.lod_bush:
+original = 60 cards subdivided 4x4, 1,920 triangles). On Mesa llvmpipe these are CPU timings:
+read the ratios.
 """
 from __future__ import annotations
 
 import json
+import resource
 from pathlib import Path
 
 import click
 import numpy as np
+
+from renderer.camera import Camera, look_at, orbit_camera, perspective
+from renderer.compare import compare_lods
+from renderer.options import parse_size
+from renderer.render import RenderSettings, Renderer
+from renderer.scene import Scene, ground_prototype, load_asset_prototype, single_asset_scene
+from renderer.sky_sh import daylight_lighting
+from renderer.synthetic import lod_bush
+
+MODES = ("billboards", "original", "auto")
 
 
 def forest_instances(count: int, spacing: float, seed: int = 0) -> np.ndarray:
@@ -34,54 +52,86 @@ def forest_instances(count: int, spacing: float, seed: int = 0) -> np.ndarray:
 
 
 def _prototype(asset: str | None):
-    from renderer.scene import load_asset_prototype, prototype_from_artifacts
-    from renderer.synthetic import bush, subdivide_cards
-
     if asset:
         return load_asset_prototype(asset), str(asset)
-    pl, tr, cl, bk = bush(60, seed=0)
-    dense, dtr = subdivide_cards(pl, tr, 4)
-    return prototype_from_artifacts(dense, dtr, cl, bk, name="dense_bush"), \
-        "synthetic bush: 60 leaf cards, original = cards subdivided 4x4 (1,920 triangles)"
+    return lod_bush(60, seed=0, subdivide=4, name="dense_bush"), \
+        "synthetic bush: 60 leaf cards, original = cards subdivided 4x4 (1,920 triangles), " \
+        "cloud of 60 cards + coarser clouds from the real cluster/bake stages"
 
 
-def run_bench(asset=None, counts=(1000, 10000), size=(640, 480), frames=3, compare_views=4,
-              progress=None) -> dict:
-    from renderer.camera import orbit_camera
-    from renderer.compare import compare_lods
-    from renderer.render import RenderSettings, Renderer
-    from renderer.scene import Scene, ground_prototype, single_asset_scene
-    from renderer.sky_sh import daylight_lighting
+def edge_camera(half: float, height: float, aspect: float, fov: float = 50.0):
+    """From the middle of the forest's south edge at ``height`` m, looking north across it."""
+    eye = np.array([0.0, height, half + 0.5])
+    target = np.array([0.0, 0.0, -half * 0.3])
+    far = 2.5 * half + 10
+    return Camera(look_at(eye, target), perspective(fov, aspect, 0.1, far), eye, 0.1, far, fov, aspect,
+                  spec=f"edge:{height:g}m")
 
+
+def _peak_rss_mb() -> float:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _texture_bytes(proto) -> int:
+    n = 0
+    for parts in [proto.billboards] + [c.billboards for c in proto.coarse]:
+        for b in parts:
+            n += sum(np.asarray(l).size for l in b.atlas.color)  # RGBA8
+            n += sum(2 * np.asarray(l).size for side in b.atlas.sh for l in side)  # RGBA16F
+    return int(n)
+
+
+def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames=2, compare_views=4,
+              progress=None, view="edge", original_max=10000, lod_pixels=None) -> dict:
     say = progress or (lambda m: None)
     proto, label = _prototype(asset)
     r = Renderer()
     lt = daylight_lighting(time="10:00")
     spacing = max(2.2 * proto.radius, 0.5)
-    rows = []
+    height = float(proto.bounds[1][1]) * 1.2 + 0.5
+    extra = {} if lod_pixels is None else {"lod_pixels": float(lod_pixels)}
+    rows, warmed = [], set()
     for n in counts:
         mats = forest_instances(n, spacing, seed=1)
         half = 0.5 * spacing * np.ceil(np.sqrt(n)) + spacing
         g = np.array([[-half, 0, -half], [half, 0, -half], [half, 0, half], [-half, 0, half]])
         ground = ground_prototype(g, np.array([[0, 2, 1], [0, 3, 2]]), bands=proto.bands)
         sc = Scene([proto], [mats], ground)
-        cam = orbit_camera(sc.plant_bounds(), 30, 35, 0.9, 40, size[0] / size[1], sc.bounds())
+        aspect = size[0] / size[1]
+        cam = edge_camera(half, height, aspect) if view == "edge" else \
+            orbit_camera(sc.plant_bounds(), 30, 35, 0.9, 40, aspect, sc.bounds())
         row = {"instances": n}
-        for lod in ("billboards", "original"):
-            st = RenderSettings(size[0], size[1], lod=lod, shadow_size=4096)
-            if n == counts[0]:  # uploads and shader compilation, once per LoD
-                say(f"{n} instances, {lod}: warm-up")
-                r.render(sc, lt, cam, st)
+        for lod in MODES:
+            if lod == "original" and n > original_max:
+                row[lod] = None
+                continue
+            st = RenderSettings(size[0], size[1], lod=lod, read_linear=False, **extra)
+            say(f"{n} instances, {lod}: warm-up")
+            r.render(sc, lt, cam, st)  # uploads, shader compilation, this count's light buffer
             times, res = [], None
-            for f in range(frames):
-                say(f"{n} instances, {lod}: frame {f + 1}/{frames}")
+            for f in range(frames if n <= 10000 else 1):
+                say(f"{n} instances, {lod}: frame {f + 1}")
                 res = r.render(sc, lt, cam, st)
                 times.append(res.stats["seconds"]["frame"])
+            sec = res.stats["seconds"]
             row[lod] = {"frame_s": float(np.median(times)), "frames_s": times,
-                        "shadow_s": res.stats["seconds"]["shadow"], "main_s": res.stats["seconds"]["main"],
+                        "shadow_s": sec["shadow"], "sky_s": sec["sky"], "main_s": sec["main"],
+                        "tonemap_s": sec["tonemap"], "other_s": sec["other"],
                         "triangles": res.stats["triangles"], "shadow_triangles": res.stats["shadow_triangles"],
-                        "instances_drawn": res.stats["instances"], "draw_calls": res.stats["draw_calls"]}
-        row["speedup"] = row["original"]["frame_s"] / row["billboards"]["frame_s"]
+                        "instances_drawn": res.stats["instances"], "draw_calls": res.stats["draw_calls"],
+                        "levels": res.stats["levels"], "fading": res.stats["lod_fading"],
+                        "gpu_buffer_mb": res.stats["gpu_buffer_bytes"] / 2 ** 20,
+                        "peak_rss_mb": _peak_rss_mb()}
+        b, o, a = row["billboards"], row["original"], row["auto"]
+        row["speedup"] = o["frame_s"] / b["frame_s"] if o else None
+        row["auto_vs_original"] = o["frame_s"] / a["frame_s"] if o else None
+        row["auto_vs_billboards"] = a["frame_s"] / b["frame_s"]
         rows.append(row)
     say("compare error of the asset")
     cmp = compare_lods(single_asset_scene(proto), {"10:00": lt}, views=compare_views, size=(256, 256),
@@ -90,41 +140,73 @@ def run_bench(asset=None, counts=(1000, 10000), size=(640, 480), frames=3, compa
         device = r.ctx.info.get("GL_RENDERER", "?")
     r.release()
     target = next((row for row in rows if row["instances"] == 10000), rows[-1])
-    return {"asset": label, "device": device, "size": list(size),
+    big = next((row for row in rows if row["instances"] == 100000), None)
+    return {"asset": label, "device": device, "size": list(size), "view": view,
             "frames": frames, "rows": rows, "compare": cmp.overall,
+            "texture_mb": _texture_bytes(proto) / 2 ** 20,
+            "lod_levels": 2 + len(proto.coarse),
             "target": {"instances": target["instances"], "speedup": target["speedup"],
-                       "goal": 10.0, "met": bool(target["speedup"] >= 10.0)},
+                       "goal": 10.0, "met": bool(target["speedup"] and target["speedup"] >= 10.0)},
+            "auto_target": {
+                "instances": target["instances"], "vs_original": target["auto_vs_original"],
+                "vs_billboards": target["auto_vs_billboards"],
+                "met": bool(target["auto_vs_original"] and target["auto_vs_original"] >= 5.0
+                            and target["auto_vs_billboards"] <= 1.5),
+                "frame_100k_s": big["auto"]["frame_s"] if big else None,
+                "met_100k": bool(big and big["auto"]["frame_s"] < 2.0)},
             "note": "llvmpipe: CPU timings on a shared 2-core machine; compare ratios within this run"}
 
 
 @click.command("render")
 @click.option("--asset", type=click.Path(dir_okay=False), default=None,
-              help="Asset .usda to instance (default: a synthetic dense bush).")
-@click.option("--counts", default="1000,10000", show_default=True, help="Instance counts.")
-@click.option("--size", default="640x480", show_default=True)
-@click.option("--frames", type=int, default=3, show_default=True, help="Timed frames per case (median).")
+              help="Asset .usda to instance (default: a synthetic dense bush with a LoD chain).")
+@click.option("--counts", default="1000,10000,100000", show_default=True, help="Instance counts.")
+@click.option("--size", default="1280x720", show_default=True)
+@click.option("--frames", type=int, default=2, show_default=True,
+              help="Timed frames per case up to 10k instances (median); one above.")
+@click.option("--view", type=click.Choice(["edge", "above"]), default="edge", show_default=True)
+@click.option("--original-max", type=int, default=10000, show_default=True,
+              help="Skip 'original' above this many instances.")
+@click.option("--lod-pixels", type=float, default=None, help="auto: switch size (default 150 px).")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Write results as JSON.")
 @click.option("-q", "--quiet", is_flag=True)
-def cmd(asset, counts, size, frames, json_out, quiet):
-    """Frame time of 1,000 / 10,000-instance forests: billboards vs original meshes."""
-    from renderer.options import parse_size as _size
-
+def cmd(asset, counts, size, frames, view, original_max, lod_pixels, json_out, quiet):
+    """Frame time of 1k / 10k / 100k-instance forests: billboards, original and auto LoD."""
     ns = tuple(int(c) for c in counts.split(",") if c.strip())
     if not ns or min(ns) < 1 or max(ns) > 200000 or not 1 <= frames <= 50:
         raise click.BadParameter("counts must be 1..200000 and frames 1..50")
-    out = run_bench(asset, ns, _size(size), frames,
-                    progress=None if quiet else (lambda m: click.echo(m, err=True)))
+    out = run_bench(asset, ns, parse_size(size), frames, view=view, original_max=original_max,
+                    lod_pixels=lod_pixels, progress=None if quiet else (lambda m: click.echo(m, err=True)))
     click.echo(f"asset: {out['asset']}\ndevice: {out['device']} ({out['note']})")
-    click.echo(f"{'instances':>9} | {'billboards ms':>13} {'tris':>10} | {'original ms':>11} {'tris':>11} | {'speedup':>7}")
+    click.echo(f"size {out['size'][0]}x{out['size'][1]}, view {view}, {out['lod_levels']} levels of detail, "
+               f"textures {out['texture_mb']:.1f} MB")
+    click.echo(f"{'instances':>9} | {'mode':>10} | {'frame ms':>9} {'shadow':>7} {'main':>7} {'other':>7} | "
+               f"{'tris':>11} | {'levels (instances)':>24} | {'GPU MB':>7} {'RSS MB':>7}")
     for row in out["rows"]:
-        b, o = row["billboards"], row["original"]
-        click.echo(f"{row['instances']:>9} | {b['frame_s'] * 1e3:13.1f} {b['triangles']:>10,} | "
-                   f"{o['frame_s'] * 1e3:11.1f} {o['triangles']:>11,} | {row['speedup']:6.1f}x")
+        for lod in MODES:
+            m = row[lod]
+            if m is None:
+                click.echo(f"{row['instances']:>9} | {lod:>10} | {'skipped':>9}")
+                continue
+            click.echo(f"{row['instances']:>9} | {lod:>10} | {m['frame_s'] * 1e3:9.1f} {m['shadow_s'] * 1e3:7.1f} "
+                       f"{m['main_s'] * 1e3:7.1f} {m['other_s'] * 1e3:7.1f} | {m['triangles']:>11,} | "
+                       f"{str(m['levels']):>24} | {m['gpu_buffer_mb']:7.1f} {m['peak_rss_mb']:7.0f}")
+        ratios = f"auto/billboards {row['auto_vs_billboards']:.2f}x"
+        if row["speedup"]:
+            ratios = f"original/billboards {row['speedup']:.1f}x, original/auto {row['auto_vs_original']:.1f}x, " + ratios
+        click.echo(f"{'':>9}   {ratios}")
     c = out["compare"]
     click.echo(f"compare (billboards vs original, {c['views']} views): FLIP {c['flip_mean']:.4f} "
                f"(plant {c['flip_mean_plant']:.4f}), PSNR {c['psnr_db']:.2f} dB")
-    t = out["target"]
-    click.echo(f"target >= 10x at {t['instances']} instances: {'met' if t['met'] else 'NOT met'} ({t['speedup']:.1f}x)")
+    t, a = out["target"], out["auto_target"]
+    if t["speedup"]:
+        click.echo(f"target >= 10x at {t['instances']} instances: {'met' if t['met'] else 'NOT met'} ({t['speedup']:.1f}x)")
+    if a["vs_original"]:
+        click.echo(f"auto at {a['instances']}: {a['vs_original']:.1f}x faster than original (goal >= 5), "
+                   f"{a['vs_billboards']:.2f}x billboards' time (goal <= 1.5): {'met' if a['met'] else 'NOT met'}")
+    if a["frame_100k_s"] is not None:
+        click.echo(f"auto at 100,000: {a['frame_100k_s']:.2f} s a frame (goal < 2 s): "
+                   f"{'met' if a['met_100k'] else 'NOT met'}")
     if json_out:
         Path(json_out).parent.mkdir(parents=True, exist_ok=True)
         Path(json_out).write_text(json.dumps(out, indent=2))

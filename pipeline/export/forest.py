@@ -10,6 +10,8 @@ Layout (the renderer reads exactly this; see the cross-team contracts)::
     /Forest/Plants/<name>            UsdGeomPointInstancer (protoIndices, positions on the
                                      ground, orientations (about +Y), scales)
     /Forest/Plants/<name>/Prototypes/<name>  Xform referencing one asset file (its defaultPrim)
+    /Forest/Cameras/Edge             UsdGeomCamera at eye height (1.7 m) over the middle of the
+                                     south edge, looking north across the plants (fov 50 deg)
     /Forest/Lights/Sun               UsdLuxDistantLight: intensity, angle 0.53 deg, -Z axis
                                      along the sunlight (from the sun), plantbake:date/time/
                                      latitude/weather
@@ -39,6 +41,8 @@ from pipeline.load.usd import check_layer_tree, native_stderr_into
 from pipeline.paths import inside
 
 WEATHERS = ("clear", "hazy", "overcast")
+EYE_HEIGHT = 1.7      # metres above the ground of the edge camera
+EDGE_FOV_DEG = 50.0
 DEFAULT_RELIEF = 6.0  # metres of height range of a 'noise' or image terrain
 SUN_ANGLE_DEG = 0.53
 
@@ -307,6 +311,7 @@ def make_forest(asset_paths, out_path: str | Path, settings: ForestSettings | No
             inst.CreateOrientationsAttr(Vt.QuathArray([quats[i] for i in sel]))
             inst.CreateScalesAttr(Vt.Vec3fArray.FromNumpy(scales[sel]))
 
+        _edge_camera(stage, settings, terrain)
         _lights(stage, settings, env, out_path)
         save_layer(layer, out_path)
     except BaseException:
@@ -315,6 +320,30 @@ def make_forest(asset_paths, out_path: str | Path, settings: ForestSettings | No
         raise
     os.replace(tmp, out_path)
     return out_path
+
+
+def _edge_camera(stage, settings: ForestSettings, terrain) -> None:
+    """The view people draw forests from: standing at the edge, looking across."""
+    from pxr import Gf, UsdGeom
+
+    w, d = settings.area
+    ground = lambda x, z: float(terrain.height_at(np.array([[x, z]]))[0])  # noqa: E731
+    eye = np.array([0.0, ground(0.0, d / 2) + EYE_HEIGHT, d / 2 * (1 + settings.ground_margin)])
+    target = np.array([0.0, ground(0.0, -d * 0.2) + EYE_HEIGHT * 0.5, -d * 0.2])
+    f = (target - eye) / np.linalg.norm(target - eye)
+    r = np.cross(f, [0.0, 1.0, 0.0])
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = r, u, -f, eye  # camera looks along its -Z
+    UsdGeom.Scope.Define(stage, "/Forest/Cameras")
+    cam = UsdGeom.Camera.Define(stage, "/Forest/Cameras/Edge")
+    cam.AddTransformOp().Set(Gf.Matrix4d(m.T.tolist()))  # Gf is row-vector: transpose
+    vert_aperture = 20.955  # mm, the USD default; focal length for a 50 degree vertical fov
+    cam.CreateVerticalApertureAttr(vert_aperture)
+    cam.CreateHorizontalApertureAttr(vert_aperture * 16 / 9)
+    cam.CreateFocalLengthAttr(vert_aperture / (2 * math.tan(math.radians(EDGE_FOV_DEG) / 2)))
+    cam.CreateClippingRangeAttr(Gf.Vec2f(0.1, float(2.5 * max(w, d) + 10)))
 
 
 def _prototype_names(assets: list[Path]) -> list[str]:

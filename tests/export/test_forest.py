@@ -185,23 +185,33 @@ def test_species_weights_terrain_and_density(assets, tmp_path):
     assert np.ptp(pts[:, 1]) > 2.0  # not flat
     tris = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
     a, b, c = pts[tris[:, 0]], pts[tris[:, 1]], pts[tris[:, 2]]
-    for p in pos[:25]:  # vertical ray from above: the hit height is where the plant stands
-        e1, e2 = b - a, c - a
-        dvec = np.array([0.0, -1.0, 0.0])
-        h = np.cross(dvec, e2)
-        det = (e1 * h).sum(1)
-        ok = np.abs(det) > 1e-12
-        f = np.where(ok, 1 / np.where(ok, det, 1), 0)
-        sv = np.array([p[0], 100.0, p[2]]) - a
-        u = f * (sv * h).sum(1)
-        q = np.cross(sv, e1)
-        v = f * (q @ dvec)
-        t = f * (e2 * q).sum(1)
-        hit = ok & (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9)
-        assert hit.any()
-        assert abs((100.0 - t[hit][0]) - p[1]) < 1e-4
+    for p in pos[:25]:  # a vertical ray from above hits the ground where the plant stands
+        assert abs(_ground_height(a, b, c, p[0], p[2]) - p[1]) < 1e-4
+    from renderer.camera import usd_camera
+
+    cam = usd_camera(out, "/Forest/Cameras/Edge", 16 / 9)  # the edge view stands on the ground
+    assert abs(cam.fov_deg - 50.0) < 0.1
+    assert abs(cam.eye[1] - _ground_height(a, b, c, cam.eye[0], min(cam.eye[2], 21.9)) - 1.7) < 0.3
     normals_up = np.cross(b - a, c - a)[:, 1]
     assert (normals_up > 0).all()  # counter-clockwise seen from above
+
+
+def _ground_height(a, b, c, x, z):
+    """Height where a vertical ray at (x, z) hits triangles (a, b, c) (Moller-Trumbore)."""
+    e1, e2 = b - a, c - a
+    dvec = np.array([0.0, -1.0, 0.0])
+    h = np.cross(dvec, e2)
+    det = (e1 * h).sum(1)
+    ok = np.abs(det) > 1e-12
+    f = np.where(ok, 1 / np.where(ok, det, 1), 0)
+    sv = np.array([x, 1000.0, z]) - a
+    u = f * (sv * h).sum(1)
+    q = np.cross(sv, e1)
+    v = f * (q @ dvec)
+    t = f * (e2 * q).sum(1)
+    hit = ok & (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9)
+    assert hit.any()
+    return 1000.0 - t[hit][0]
 
 
 @pytest.mark.parametrize("kw", [dict(weights=(1, -1)), dict(weights=(0, 0)), dict(relief=-1.0)])
