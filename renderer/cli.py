@@ -14,6 +14,7 @@ from pipeline.errors import SettingsError
 from pipeline.limits import check_int
 from pipeline.export.usd_read import read_asset
 from renderer.camera import parse_orbit
+from renderer.lod_overlay import lod_overlay as lod_overlay_image
 from renderer.options import lighting_options, lighting_opts, parse_size, render_settings, save_png
 from renderer.pathtrace.sky import sky_with_sun
 
@@ -66,6 +67,9 @@ def _progress(msg: str, quiet: bool):
                    "(coarser clouds take over further down; docs/renderer.md). Default 150.")
 @click.option("--lod-band", type=float, default=None,
               help="auto: cross-fade band, a factor (1 + band) either side of each switch (0: hard).")
+@click.option("--lod-overlay", type=click.Path(dir_okay=False), default=None,
+              help="Also write a PNG of the frame with plants tinted by level of detail (original "
+                   "green, billboards blue, coarse orange, far red).")
 @lighting_options
 @click.option("--linear", type=click.Path(dir_okay=False), default=None,
               help="Also write linear radiance as EXR (no tone mapping, alpha = coverage).")
@@ -77,7 +81,7 @@ def _progress(msg: str, quiet: bool):
 @material_option
 @click.option("--json", "as_json", is_flag=True, help="Print stats as JSON on stdout.")
 @click.option("-q", "--quiet", is_flag=True)
-def render_cmd(scene, output, lod, lod_pixels, lod_band, linear, no_background, times, frames, save_environment, material_specs,
+def render_cmd(scene, output, lod, lod_pixels, lod_band, lod_overlay, linear, no_background, times, frames, save_environment, material_specs,
                as_json, quiet, **kw):
     """Render an asset or forest SCENE (.usda) under daylight or an HDR environment."""
     lod_extra = {k: v for k, v in (("lod_pixels", lod_pixels), ("lod_band", lod_band)) if v is not None}
@@ -89,7 +93,8 @@ def render_cmd(scene, output, lod, lod_pixels, lod_band, linear, no_background, 
         with _Outputs() as outputs:
             staged = {"png": outputs.stage(output),
                       "linear": outputs.stage(linear) if linear else None,
-                      "environment": outputs.stage(save_environment) if save_environment else None}
+                      "environment": outputs.stage(save_environment) if save_environment else None,
+                      "lod_overlay": outputs.stage(lod_overlay) if lod_overlay else None}
             info = _render_still(scene, lod, no_background, staged, materials, st, quiet, kw)
         info.update({"output": str(output), "linear": linear})
     if as_json:
@@ -138,7 +143,11 @@ def _render_still(scene, lod, no_background, staged, materials, st, quiet, kw) -
     sc, cam = _load(scene, materials, st, quiet, kw)
     lt = resolve_lighting(sc.lights, _lighting_opts(kw))
     _progress(f"rendering {st.width}x{st.height} {lod}", quiet)
-    res = Renderer().render(sc, lt, cam, st)
+    r = Renderer()
+    res = r.render(sc, lt, cam, st)
+    if staged.get("lod_overlay"):
+        levels = max([2 + len(p.coarse) for p in sc.prototypes] or [2])
+        _save_png(lod_overlay_image(r, sc, lt, cam, st, levels), staged["lod_overlay"], alpha=False)
     if not np.all(np.isfinite(res.linear)):
         raise SettingsError("render produced non-finite pixels")
     _save_png(res.image, staged["png"], alpha=no_background)

@@ -61,6 +61,7 @@ class RenderSettings:
     lod_pixels: float = lodsel.DEFAULT_PIXELS  # auto: projected size (px) below which billboards take over
     lod_band: float = lodsel.BAND  # auto: cross-fade band, a factor (1 + band) either side (0: hard switch)
     read_linear: bool = True       # read the linear HDR image back (the viewer does not need it)
+    only_level: int | None = None  # main pass draws plants of this level of detail only (overlays)
 
     def validate(self) -> "RenderSettings":
         if not (8 <= self.width <= 16384 and 8 <= self.height <= 16384):
@@ -237,14 +238,16 @@ class Renderer:
         return lam
 
     @staticmethod
-    def _upload(grp: _Group, which: np.ndarray | None, stats: dict | None):
-        """Write the instances ``which`` (all when None) into each level's buffer; returns
-        [(level, n)] of the levels that received any."""
+    def _upload(grp: _Group, which: np.ndarray | None, stats: dict | None, only: int | None = None):
+        """Write the instances ``which`` (all when None) into each level's buffer (main pass,
+        with ``stats``: of level ``only`` alone when given); returns [(level, n)] of the levels
+        that received any."""
         g = grp.gpu
         sel = np.arange(len(grp.mats)) if which is None else which
         out = []
         for k, (idx, fade) in enumerate(lodsel.level_batches(grp.lam[sel], len(g.levels))):
-            if len(idx) == 0 or not g.levels[k].parts:
+            if len(idx) == 0 or not g.levels[k].parts or (stats is not None and not grp.ground
+                                                          and only not in (None, k)):
                 continue
             n = g.levels[k].upload(grp.mats[sel[idx]], sel[idx], fade)
             out.append((g.levels[k], n))
@@ -321,7 +324,7 @@ class Renderer:
                 continue
             if not grp.ground:
                 stats["instances"] += len(vis)
-            batches += [(g, grp.ssbo, lv, n) for lv, n in self._upload(grp, vis, stats)]
+            batches += [(g, grp.ssbo, lv, n) for lv, n in self._upload(grp, vis, stats, st.only_level)]
         geometry_pass(self, batches, stats)
         if samples > 1:
             ctx.copy_framebuffer(tg["resolved"], tg["ms"])

@@ -180,3 +180,20 @@ def test_dolly_through_a_transition_band(proto, contrast_proto, case):
     if case == "contrast":
         hard_cov, hard, hard_band, _ = _dolly(p, pixels, sizes, h, 0.0)
         assert hard_cov[hard_band].max() > 0.06  # measured 10 %: the pop the band removes
+
+
+def test_lod_overlay_tints_each_level(proto):
+    """Plants drawn at the cloud (blue) and at the coarse level (orange) are tinted so."""
+    from renderer.lod_overlay import TINTS, lod_overlay
+
+    sc = single_asset_scene(proto)
+    lt = daylight_lighting(time="10:00")
+    cam, _ = _camera(proto, 60.0, 64)
+    r = Renderer()
+    plant = r.render(sc, lt, cam, RenderSettings(64, 64, background=False)).image[..., 3] > 250
+    for lod_px, level in ((100.0, 1), (400.0, 2)):   # 60 px: below 100 (cloud), below 400 / 4 (coarse)
+        img = lod_overlay(r, sc, lt, cam, RenderSettings(64, 64, lod="auto", lod_pixels=lod_px), 4)
+        c = img[plant].astype(float).mean(0)
+        other = 2 if level == 1 else 1
+        assert np.dot(c, TINTS[level]) / np.linalg.norm(c) > np.dot(c, TINTS[other]) / np.linalg.norm(c), (level, c)
+    r.release()

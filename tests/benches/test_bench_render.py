@@ -1,0 +1,17 @@
+"""``plantbake bench render`` runs end to end on a tiny case and reports every mode, the pass
+times, memory and the LoD levels it drew (the figures themselves are for docs/benchmarks.md)."""
+from __future__ import annotations
+
+from bench.render import MODES, run_bench
+
+
+def test_bench_render_tiny():
+    out = run_bench(counts=(30,), size=(64, 48), frames=1, compare_views=1, original_max=30)
+    row = out["rows"][0]
+    for lod in MODES:
+        m = row[lod]
+        assert m["frame_s"] > 0 and m["triangles"] > 0 and m["peak_rss_mb"] > 0 and m["gpu_buffer_mb"] > 0
+        assert abs(m["frame_s"] - sum(m[k] for k in ("shadow_s", "sky_s", "main_s", "tonemap_s", "other_s"))) < 1e-6
+    assert out["lod_levels"] == 4 and row["billboards"]["levels"][1] == row["billboards"]["instances_drawn"]
+    assert sum(row["auto"]["levels"]) >= row["auto"]["instances_drawn"]  # band instances count twice
+    assert row["auto_vs_billboards"] > 0 and row["auto_vs_original"] > 0
