@@ -238,12 +238,18 @@ class Renderer:
         return lam
 
     @staticmethod
-    def _upload(grp: _Group, which: np.ndarray | None, stats: dict | None, only: int | None = None):
+    def _upload(grp: _Group, which: np.ndarray | None, stats: dict | None, only: int | None = None,
+                eye: np.ndarray | None = None, sun: np.ndarray | None = None):
         """Write the instances ``which`` (all when None) into each level's buffer (main pass,
-        with ``stats``: of level ``only`` alone when given); returns [(level, n)] of the levels
-        that received any."""
+        with ``stats``: of level ``only`` alone when given), nearest first to the ``eye`` (or to
+        the ``sun``, a direction) so that the depth test rejects what is hidden before it is
+        shaded; returns [(level, n)] of the levels that received any."""
         g = grp.gpu
         sel = np.arange(len(grp.mats)) if which is None else which
+        if len(sel) > 1 and (eye is not None or sun is not None):
+            pos = grp.mats[sel, :3, 3]
+            key = -(pos @ sun) if sun is not None else np.einsum("ij,ij->i", pos - eye, pos - eye)
+            sel = sel[np.argsort(key, kind="stable")]
         out = []
         for k, (idx, fade) in enumerate(lodsel.level_batches(grp.lam[sel], len(g.levels))):
             if len(idx) == 0 or not g.levels[k].parts or (stats is not None and not grp.ground
@@ -296,7 +302,7 @@ class Renderer:
         if sun_on and st.shadows:
             def casters():  # the ground receives, it casts onto nothing above it
                 return [(grp.gpu, lv, n) for grp in groups if not grp.ground
-                        for lv, n in self._upload(grp, None, None)]
+                        for lv, n in self._upload(grp, None, None, sun=np.asarray(lighting.sun_direction, float))]
 
             shadow = shadow_pass(self, scene, lighting.sun_direction, st.shadow_size, casters, stats)
         lap("shadow")
@@ -324,7 +330,8 @@ class Renderer:
                 continue
             if not grp.ground:
                 stats["instances"] += len(vis)
-            batches += [(g, grp.ssbo, lv, n) for lv, n in self._upload(grp, vis, stats, st.only_level)]
+            batches += [(g, grp.ssbo, lv, n) for lv, n in self._upload(grp, vis, stats, st.only_level,
+                                                                       eye=np.asarray(camera.eye, float))]
         geometry_pass(self, batches, stats)
         if samples > 1:
             ctx.copy_framebuffer(tg["resolved"], tg["ms"])
