@@ -61,7 +61,7 @@ class RenderSettings:
     lod_pixels: float = lodsel.DEFAULT_PIXELS  # auto: projected size (px) below which billboards take over
     lod_band: float = lodsel.BAND  # auto: cross-fade band, a factor (1 + band) either side (0: hard switch)
     read_linear: bool = True       # read the linear HDR image back (the viewer does not need it)
-    only_level: int | None = None  # main pass draws plants of this level of detail only (overlays)
+    only_level: int | None = None  # main pass draws this level's plants only, no ground (overlays)
 
     def validate(self) -> "RenderSettings":
         if not (8 <= self.width <= 16384 and 8 <= self.height <= 16384):
@@ -252,9 +252,9 @@ class Renderer:
             sel = sel[np.argsort(key, kind="stable")]
         out = []
         for k, (idx, fade) in enumerate(lodsel.level_batches(grp.lam[sel], len(g.levels))):
-            if len(idx) == 0 or not g.levels[k].parts or (stats is not None and not grp.ground
-                                                          and only not in (None, k)):
-                continue
+            if len(idx) == 0 or not g.levels[k].parts or (
+                    stats is not None and only is not None and (grp.ground or k != only)):
+                continue  # (overlays: the main pass draws one level's plants, no ground)
             n = g.levels[k].upload(grp.mats[sel[idx]], sel[idx], fade)
             out.append((g.levels[k], n))
             if stats is not None and not grp.ground:

@@ -139,8 +139,8 @@ def density_map(spec: str | None, half: tuple[float, float], seed: int):
     if spec in (None, "", "uniform"):
         return None
     if spec == "noise":
-        img = fractal_noise((129, 129), seed + 101, octaves=4, base_cells=3)
-        img = np.clip((img - 0.35) / 0.4, 0.0, 1.0)  # clearings and thickets
+        img = fractal_noise((129, 129), seed + 101, octaves=5, base_cells=2)
+        img = np.clip((img - 0.25) / 0.45, 0.0, 1.0)  # clearings and thickets
     else:
         img = read_grey(spec, "density")
     if img.max() <= 0:
