@@ -213,7 +213,9 @@ class Renderer:
         for proto, arrays in grouped.values():
             g = self._proto(proto)
             key = tuple(id(a) for a in arrays)
-            if getattr(g, "_mats_key", None) == key:
+            if len(arrays) == 1:  # a view, no copy: edits of the array show
+                mats = np.asarray(arrays[0], np.float64).reshape(-1, 4, 4)
+            elif getattr(g, "_mats_key", None) == key:
                 mats = g._mats  # the same arrays as the last frame: reuse the stacked copy
             else:
                 mats = np.concatenate([np.asarray(a, np.float64).reshape(-1, 4, 4) for a in arrays])
