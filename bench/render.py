@@ -96,7 +96,7 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
     spacing = max(2.2 * proto.radius, 0.5)
     height = float(proto.bounds[1][1]) * 1.2 + 0.5
     extra = {} if lod_pixels is None else {"lod_pixels": float(lod_pixels)}
-    rows, warmed = [], set()
+    rows = []
     for n in counts:
         mats = forest_instances(n, spacing, seed=1)
         half = 0.5 * spacing * np.ceil(np.sqrt(n)) + spacing

@@ -22,7 +22,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
-import moderngl
 import numpy as np
 
 from pipeline.errors import SettingsError

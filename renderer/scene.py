@@ -15,6 +15,7 @@ import numpy as np
 
 from pipeline.errors import InputError, SettingsError
 from pipeline.model import Atlas, BakedTextures, BillboardCloud, Plant, Transfer
+from renderer.usd_lights import read_lights, xform_matrix
 
 
 @dataclass
@@ -371,13 +372,6 @@ def load_scene(path, material_overrides: dict | None = None) -> Scene:
     return sc
 
 
-def _xform_matrix(prim) -> np.ndarray:
-    from pxr import Usd, UsdGeom
-
-    m = UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode.Default())
-    return np.array(m, np.float64).T
-
-
 def load_forest(path, material_overrides: dict | None = None) -> Scene:
     """Forest USD (contracts.md layout): PointInstancer prototypes -> assets (read once each),
     instance transforms via ComputeInstanceTransformsAtTime, /Forest/Ground, UsdLux lights."""
@@ -394,14 +388,14 @@ def load_forest(path, material_overrides: dict | None = None) -> Scene:
         targets = pi.GetPrototypesRel().GetTargets()
         xf = pi.ComputeInstanceTransformsAtTime(Usd.TimeCode.Default(), Usd.TimeCode.Default())
         mats = np.array([np.array(m, np.float64).T for m in xf]).reshape(-1, 4, 4)
-        parent = _xform_matrix(pi_prim)
+        parent = xform_matrix(pi_prim)
         mats = parent[None] @ mats if len(mats) else mats
         idx = np.asarray(pi.GetProtoIndicesAttr().Get() or [], np.int64)
         for ti, t in enumerate(targets):
             asset = _referenced_asset(stage, t, path)
             proto = load_asset_prototype(asset, material_overrides)
             # the prototype prim may carry its own transform (e.g. a unit change)
-            own = _xform_matrix(stage.GetPrimAtPath(t))
+            own = xform_matrix(stage.GetPrimAtPath(t))
             protos.append(proto)
             instances.append(mats[idx == ti] @ (np.linalg.inv(parent) @ own)[None]
                              if len(mats) else np.zeros((0, 4, 4)))
@@ -412,7 +406,7 @@ def load_forest(path, material_overrides: dict | None = None) -> Scene:
             pts = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
             counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(), np.int64)
             fidx = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), np.int64)
-            m = _xform_matrix(prim)
+            m = xform_matrix(prim)
             pts = pts @ m[:3, :3].T + m[:3, 3]
             tris, o = [], 0
             for cnt in counts:
@@ -456,52 +450,3 @@ def _referenced_asset(stage, proto_path, scene_path: Path) -> Path:
                         p = (Path(spec.layer.realPath).parent / p).resolve()
                     return p
     raise InputError(f"prototype {proto_path} references no asset file", scene_path)
-
-
-def read_lights(path) -> dict[str, Any]:
-    """UsdLux lights of a stage: {'sun': {...}, 'dome': {...}} (plantbake:* daylight attributes,
-    DistantLight direction/intensity/angle, DomeLight texture file resolved to a path)."""
-    from pxr import Usd, UsdLux
-
-    stage = Usd.Stage.Open(str(path), Usd.Stage.LoadNone)
-    out: dict[str, Any] = {}
-    for prim in stage.Traverse():
-        daylight = {}
-        for a in prim.GetAttributes():
-            n = a.GetName()
-            if n.startswith("plantbake:") and a.HasAuthoredValue():
-                v = a.Get()
-                daylight[n.split(":", 1)[1]] = v if isinstance(v, (str, int, float, bool)) else str(v)
-        if prim.IsA(UsdLux.DistantLight):
-            light = UsdLux.DistantLight(prim)
-            m = _xform_matrix(prim)
-            to_sun = m[:3, :3] @ np.array([0.0, 0.0, 1.0])  # light shines along its -Z
-            to_sun /= max(np.linalg.norm(to_sun), 1e-12)
-            out["sun"] = {
-                "direction": to_sun.tolist(),
-                "intensity": float(light.GetIntensityAttr().Get() or 0.0),
-                "exposure": float(light.GetExposureAttr().Get() or 0.0),
-                "color": [float(v) for v in (light.GetColorAttr().Get() or (1, 1, 1))],
-                "angle": float(light.GetAngleAttr().Get() or 0.53),
-                "prim": str(prim.GetPath()), "daylight": daylight,
-            }
-        elif prim.IsA(UsdLux.DomeLight):
-            light = UsdLux.DomeLight(prim)
-            tex = light.GetTextureFileAttr().Get()
-            tex_path = None
-            if tex is not None and tex.path:
-                tex_path = tex.resolvedPath or str((Path(path).parent / tex.path).resolve())
-            out["dome"] = {
-                "texture": tex_path,
-                "intensity": float(light.GetIntensityAttr().Get() or 1.0),
-                "exposure": float(light.GetExposureAttr().Get() or 0.0),
-                "prim": str(prim.GetPath()), "daylight": daylight,
-                "rotation_deg": _dome_yaw(_xform_matrix(prim)),
-            }
-    return out
-
-
-def _dome_yaw(m: np.ndarray) -> float:
-    """Rotation about +Y (degrees) of a dome light's transform."""
-    r = m[:3, :3]
-    return float(np.degrees(np.arctan2(r[0, 2], r[2, 2])))
