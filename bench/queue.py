@@ -3,8 +3,9 @@
 1. Queue overhead per job: N no-op jobs through each engine (embedded SQLite, Redis when
    ``redis-server`` is installed) and each run mode (a forked child per job, or in-process),
    against calling the no-op job directly with no queue at all. Submit cost per job too.
-2. Plants per hour: a generated library baked directly one after another, and through the
-   queue with ``--concurrency`` worker processes.
+2. Plants per hour: a generated library baked directly one after another, and by
+   ``plantbake batch LIB -o OUT`` with its default ``-j`` (or ``--concurrency``), and with -j 1.
+3. ``--kills N``: workers SIGKILLed N times during a batch (``bench.queue_kills``).
 
 Prints a table and writes JSON (``--json-out``) and a Markdown report (``--markdown-out``).
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import shutil
 import socket
 import subprocess
@@ -23,13 +25,22 @@ from pathlib import Path
 
 import click
 
+import redis
+
+from bench.queue_kills import kill_run
+from jobs.batch import plan_batch, submit_batch
+from jobs.kinds import run_kind
+from jobs.queue import open_queue
+from jobs.worker import Worker, WorkerConfig, stage_dir
+from pipeline.examples.generate import write_example
+from pipeline.job import bake_asset
+from pipeline.publish import publish_dir
+
 
 def _start_redis(workdir: Path):
     exe = shutil.which("redis-server")
     if exe is None:
         return None, None
-    import redis
-
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -59,25 +70,18 @@ def _noop_library(root: Path, n: int) -> Path:
 
 def _direct_noop(lib: Path, out: Path) -> float:
     """Seconds per job to run the no-op job with no queue (stage, sidecar, publish)."""
-    from jobs.batch import plan_batch
-    from jobs.worker import _stage_dir, publish, run_kind
-
     _, records = plan_batch(lib, out, {}, "noop")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     for rec in records:
-        stage = _stage_dir(rec)
+        stage = stage_dir(rec)
         result = run_kind(rec, stage)
-        publish(Path(result.staged), out / rec.name)
+        publish_dir(Path(result.staged), out / rec.name)
         shutil.rmtree(stage, ignore_errors=True)
     return (time.perf_counter() - t0) / len(records)
 
 
 def _queued_noop(target: str, lib: Path, out: Path, in_process: bool) -> dict:
-    from jobs.batch import submit_batch
-    from jobs.queue import open_queue
-    from jobs.worker import Worker, WorkerConfig
-
     queue = open_queue(target, create=True)
     try:
         t0 = time.perf_counter()
@@ -97,12 +101,28 @@ def _queued_noop(target: str, lib: Path, out: Path, in_process: bool) -> dict:
             "run_ms_per_job": 1e3 * run_s / n, "done": stats.done}
 
 
-def _plants_per_hour(tmp: Path, n: int, size: int, settings: dict, concurrency: int) -> dict:
-    try:
-        from pipeline.examples.generate import write_example
-        from pipeline.job import bake_asset
-    except ImportError as exc:
-        return {"unavailable": str(exc)}
+_J_LINE = re.compile(r"converting with (\d+) local worker")
+
+
+def _batch_run(lib: Path, out: Path, settings_file: Path, jobs: int | None) -> dict:
+    """`plantbake batch LIB -o OUT` (local workers; ``jobs`` None: its default -j)."""
+    cli = [sys.executable, "-m", "pipeline.cli", "batch", str(lib), "-o", str(out),
+           "--settings", str(settings_file)] + ([] if jobs is None else ["-j", str(jobs)])
+    t0 = time.perf_counter()
+    proc = subprocess.run(cli, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"batch exited {proc.returncode}: {proc.stderr[-400:]}")
+    with open_queue(out) as queue:
+        counts = queue.ledger.counts()
+    found = _J_LINE.search(proc.stderr)
+    return {"jobs": int(found.group(1)) if found else jobs, "seconds": seconds,
+            "done": counts["done"], "failed": counts["failed"],
+            "plants_per_hour": 3600 * counts["done"] / seconds}
+
+
+def _plants_per_hour(tmp: Path, n: int, size: int, settings: dict,
+                     concurrency: int | None) -> dict:
     kinds = ("broadleaf", "conifer", "shrub", "grass")
     lib = tmp / "plants"
     for i in range(n):
@@ -115,29 +135,25 @@ def _plants_per_hour(tmp: Path, n: int, size: int, settings: dict, concurrency: 
     except Exception as exc:  # noqa: BLE001 - report why, the overhead figures still stand
         return {"unavailable": f"bake failed: {type(exc).__name__}: {exc}"}
     direct_s = time.perf_counter() - t0
-    out = tmp / "queued"
-    cli = [sys.executable, "-m", "pipeline.cli"]
-    t0 = time.perf_counter()
     settings_file = tmp / "settings.json"
     settings_file.write_text(json.dumps(settings))
-    subprocess.run(cli + ["batch", str(lib), "-o", str(out), "--settings", str(settings_file)],
-                   check=True, capture_output=True)
-    subprocess.run(cli + ["worker", "--queue", str(out), "--concurrency", str(concurrency),
-                          "--burst", "--heartbeat", "2", "--lease", "10"],
-                   check=True, capture_output=True)
-    queued_s = time.perf_counter() - t0
-    from jobs.queue import open_queue
-
-    with open_queue(out) as queue:
-        counts = queue.ledger.counts()
-    return {"plants": n, "triangles": size, "settings": settings, "concurrency": concurrency,
-            "direct_s": direct_s, "queued_s": queued_s, "done": counts["done"],
-            "failed": counts["failed"],
-            "direct_plants_per_hour": 3600 * n / direct_s,
-            "queued_plants_per_hour": 3600 * counts["done"] / queued_s}
+    runs = [_batch_run(lib, tmp / "queued-default", settings_file, concurrency)]
+    if runs[0]["jobs"] != 1:
+        runs.append(_batch_run(lib, tmp / "queued-j1", settings_file, 1))
+    return {"plants": n, "triangles": size, "settings": settings,
+            "concurrency": runs[0]["jobs"], "direct_s": direct_s,
+            "queued_s": runs[0]["seconds"], "done": runs[0]["done"],
+            "failed": runs[0]["failed"], "direct_plants_per_hour": 3600 * n / direct_s,
+            "queued_plants_per_hour": runs[0]["plants_per_hour"], "runs": runs}
 
 
-_PPH_NOTE = ("A bake already uses every core (PoCL OpenCL, Embree threads), so on a 2-core machine more worker processes mostly compete with each other; a ratio below 1 is the queue's cost (per-job process, JSON messages, ledger writes, starting workers) plus that contention. Throughput grows with machines: each runs `plantbake worker --queue redis://...` against the same library and OUTDIR.")
+_PPH_NOTE = ("A bake already uses every core in its parallel stages (PoCL OpenCL, Embree "
+             "threads), so on a 2-core machine two local workers mainly overlap one plant's "
+             "serial stages (load, cleanup, cluster, export) with another's parallel ones; "
+             "a ratio below 1 is the batch's fixed cost (discovery, hashing, forking workers) "
+             "on a handful of small plants plus contention. Throughput grows with machines: "
+             "each runs `plantbake worker --queue redis://...` against the same library and "
+             "OUTDIR.")
 
 
 def _markdown(report: dict) -> str:
@@ -146,6 +162,8 @@ def _markdown(report: dict) -> str:
              f"{report['load_before']:.1f} before, {report['load_after']:.1f} after). The CPU is "
              "shared with other work while this runs: figures are noisy; compare the ratios "
              "within one run.", "",
+             "The ledger is the queue: a worker claims a job with one atomic statement "
+             "(SQLite `UPDATE ... RETURNING`, a Lua script in Redis); no broker. "
              "Modes: `job-process` (default) runs each job in a forked job process that the "
              "worker reuses for up to `--jobs-per-child` jobs and replaces when it crashes; "
              "`in-process` (`--in-process`) runs the job inside the worker with a heartbeat "
@@ -159,10 +177,9 @@ def _markdown(report: dict) -> str:
         lines.append(f"| {row['engine']} | {row['mode']} | {row['submit_ms_per_job']:.2f} | "
                      f"{row['run_ms_per_job']:.2f} | {row['run_ms_per_job'] / direct:.1f}x |")
     lines += ["", "Run ms/job: one worker process taking, claiming, running, publishing and "
-              "recording each job (ledger compare-and-set, heartbeat, JSON message). The direct "
+              "recording each job (atomic claim, heartbeat, compare-and-set). The direct "
               "call does the same staging, sidecar and atomic rename with no queue. Submit "
-              "ms/job: `plantbake batch` work per job (discovery, content hash, ledger rows, "
-              "one JSON message each).", "",
+              "ms/job: `plantbake batch` work per job (discovery, content hash, ledger rows).", "",
               "## Plants per hour (generated library)", ""]
     pph = report["plants"]
     if "unavailable" in pph:
@@ -170,13 +187,28 @@ def _markdown(report: dict) -> str:
     else:
         lines += ["| run | plants | seconds | plants/hour | ratio |", "|---|---:|---:|---:|---:|",
                   f"| bake_asset in a loop | {pph['plants']} | {pph['direct_s']:.1f} | "
-                  f"{pph['direct_plants_per_hour']:.0f} | 1.0x |",
-                  f"| queue, {pph['concurrency']} workers | {pph['done']} | "
-                  f"{pph['queued_s']:.1f} | {pph['queued_plants_per_hour']:.0f} | "
-                  f"{pph['queued_plants_per_hour'] / pph['direct_plants_per_hour']:.2f}x |", "",
-                  f"{pph['triangles']}-triangle generated plants, settings "
-                  f"`{json.dumps(pph['settings'])}`; the queued time includes `plantbake batch` "
-                  "and starting the worker processes.", "", _PPH_NOTE]
+                  f"{pph['direct_plants_per_hour']:.0f} | 1.0x |"]
+        for i, run in enumerate(pph.get("runs", [])):
+            label = f"`plantbake batch`, -j {run['jobs']}" + (" (its default)" if i == 0 else "")
+            lines.append(f"| {label} | {run['done']} | {run['seconds']:.1f} | "
+                         f"{run['plants_per_hour']:.0f} | "
+                         f"{run['plants_per_hour'] / pph['direct_plants_per_hour']:.2f}x |")
+        lines += ["", f"{pph['triangles']}-triangle generated plants, settings "
+                  f"`{json.dumps(pph['settings'])}`; a batch's time is the whole command "
+                  "(discovery, hashing, starting the local workers, per-plant lines).", "",
+                  _PPH_NOTE]
+    if report.get("kills"):
+        lines += ["", "## Workers SIGKILLed during a batch", "",
+                  "| engine | jobs | SIGKILLs | lost | published | re-runs | orphaned processes "
+                  "| stage leftovers |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+        for k in report["kills"]:
+            lines.append(f"| {k['engine']} | {k['jobs']} | {k['kills']} | {k['lost']} | "
+                         f"{k['published']} | {k['extra_attempts']} | {k['orphans']} | "
+                         f"{k['stage_leftovers']} |")
+        lines += ["", "Each SIGKILL hits a `plantbake worker -c 2` supervisor at a random "
+                  "moment (0.8-2 s after it started); its slots and job processes die with it "
+                  "(`PR_SET_PDEATHSIG`), their jobs come back when the lease (1.5 s) expires. "
+                  "Re-runs: attempts beyond one per job."]
     return "\n".join(lines) + "\n"
 
 
@@ -188,14 +220,18 @@ def _markdown(report: dict) -> str:
 @click.option("--quality", default="draft", show_default=True)
 @click.option("--settings", "settings_file", type=click.Path(exists=True, dir_okay=False),
               default=None, help="job settings JSON for the bakes (overrides --quality)")
-@click.option("--concurrency", default=2, show_default=True)
+@click.option("--concurrency", "-j", "concurrency", default=None, type=int,
+              help="local workers for the plants/hour batch (default: batch's own -j)")
 @click.option("--redis/--no-redis", "use_redis", default=True,
               help="also measure Redis (starts a private redis-server if installed)")
+@click.option("--kills", default=0, show_default=True,
+              help="also SIGKILL workers this many times during a batch (per engine) and "
+                   "count lost / doubled jobs and orphaned processes")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
 @click.option("--markdown-out", type=click.Path(dir_okay=False), default=None,
               help="write the report as Markdown (e.g. docs/benchmarks-queue.md)")
-def cmd(n_jobs, n_plants, size, quality, settings_file, concurrency, use_redis, json_out,
-        markdown_out):
+def cmd(n_jobs, n_plants, size, quality, settings_file, concurrency, use_redis, kills,
+        json_out, markdown_out):
     """Queue overhead per no-op job (SQLite vs Redis, fork vs in-process, vs a direct call)
     and plants per hour for a generated library."""
     import logging
@@ -222,12 +258,17 @@ def cmd(n_jobs, n_plants, size, quality, settings_file, concurrency, use_redis, 
                 lib = _noop_library(tmp / f"lib-{tag}", n_jobs)
                 out = tmp / f"out-{tag}"
                 if url:  # a fresh Redis database per run keeps the runs independent
-                    import redis
-
                     redis.Redis.from_url(url).flushdb()
                 row = _queued_noop(url or str(out), lib, out, in_process=(mode == "in-process"))
                 rows.append({"engine": engine, "mode": mode, **row})
                 click.echo(f"  {tag}: {row['run_ms_per_job']:.2f} ms/job", err=True)
+        kill_rows = []
+        for engine, url in (targets if kills else []):
+            click.echo(f"{kills} SIGKILLs on {engine} ...", err=True)
+            if url:
+                redis.Redis.from_url(url).flushdb()
+            kill_rows.append({"engine": engine, **kill_run(tmp / f"kills-{engine}", url,
+                                                            kills)})
         plants = {"unavailable": "skipped (--plants 0)"}
         if n_plants:
             click.echo("plants per hour ...", err=True)
@@ -243,7 +284,8 @@ def cmd(n_jobs, n_plants, size, quality, settings_file, concurrency, use_redis, 
               "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
               "date": time.strftime("%Y-%m-%d"), "load_before": load_before,
               "load_after": os.getloadavg()[0],
-              "noop": {"direct_ms_per_job": direct_ms, "rows": rows}, "plants": plants}
+              "noop": {"direct_ms_per_job": direct_ms, "rows": rows}, "plants": plants,
+              "kills": kill_rows}
     click.echo(f"{'engine':<8} {'mode':<12} {'submit ms/job':>13} {'run ms/job':>10} "
                f"{'vs direct':>9}")
     click.echo(f"{'(none)':<8} {'direct':<12} {'-':>13} {direct_ms:>10.2f} {1.0:>8.1f}x")
@@ -253,10 +295,15 @@ def cmd(n_jobs, n_plants, size, quality, settings_file, concurrency, use_redis, 
     if "unavailable" in plants:
         click.echo(f"plants/hour: {plants['unavailable']}")
     else:
-        click.echo(f"plants/hour: direct {plants['direct_plants_per_hour']:.0f}, queue with "
-                   f"{plants['concurrency']} workers {plants['queued_plants_per_hour']:.0f} "
-                   f"({plants['queued_plants_per_hour'] / plants['direct_plants_per_hour']:.2f}x)"
-                   f"; {plants['failed']} failed")
+        click.echo(f"plants/hour: direct {plants['direct_plants_per_hour']:.0f}")
+        for run in plants["runs"]:
+            click.echo(f"  batch -j {run['jobs']}: {run['plants_per_hour']:.0f} "
+                       f"({run['plants_per_hour'] / plants['direct_plants_per_hour']:.2f}x); "
+                       f"{run['failed']} failed")
+    for k in kill_rows:
+        click.echo(f"{k['engine']}: {k['kills']} SIGKILLs over {k['jobs']} jobs: {k['lost']} "
+                   f"lost, {k['published']} published, {k['extra_attempts']} re-runs, "
+                   f"{k['orphans']} orphans, {k['stage_leftovers']} stage leftovers")
     if json_out:
         Path(json_out).write_text(json.dumps(report, indent=1))
     if markdown_out:

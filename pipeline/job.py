@@ -34,6 +34,7 @@ from pipeline import signals
 from pipeline.errors import InputError, PlantbakeError, SettingsError, output_error
 from pipeline.limits import check_int
 from pipeline.plan.effects import FORCEABLE, QUALITY_PRESETS
+from pipeline.publish import publish_dir
 
 # an asset name must leave room in a 255-byte file name for "<name>_payload.usdc"
 MAX_NAME_BYTES = 200
@@ -472,7 +473,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
                                    peak_rss_mb=max(c.peak_rss_mb for c in costs.values()),
                                    validation=problems, warnings=warnings)
         signals.check()
-        _publish(tmp, final)
+        publish_dir(tmp, final)
     except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         if created:  # a folder this bake made and left empty goes too
@@ -511,22 +512,3 @@ def _sweep_stale(outdir: Path, name: str) -> None:
             shutil.rmtree(p, ignore_errors=True)
         except (ValueError, PermissionError):
             pass
-
-
-def _publish(tmp: Path, final: Path) -> None:
-    """Rename the finished folder into place; an older asset is renamed away first (so a
-    reader sees either the old or the new asset, never a mixture), then removed."""
-    old = None
-    if final.exists() and not final.is_dir():
-        raise InputError("exists and is not an asset folder; refusing to replace it", final)
-    if final.exists():
-        old = final.with_name(f".old-{_short(final.name)}-{secrets.token_hex(4)}")
-        os.replace(final, old)
-    try:
-        os.replace(tmp, final)
-    except BaseException:
-        if old is not None:
-            os.replace(old, final)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
