@@ -32,12 +32,14 @@ class SettingsError(PlantbakeError):
     """Absurd or contradictory parameters."""
 
 
-def output_error(exc: OSError, where: str | Path) -> PlantbakeError:
-    """One-line error for an OS error while writing output: "disk full" (transient: another try
-    may find space) or the system's reason, naming the file concerned (else ``where``)."""
+def output_error(exc: OSError, where: str | Path, writing: bool = True) -> PlantbakeError:
+    """One-line error for an OS error: "disk full" (transient: another try may find space), a
+    file standing where a folder is needed, or the system's reason ("cannot write output: ..."
+    when ``writing``), naming the file concerned (else ``where``)."""
+    path = exc.filename or where
     if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-        return PlantbakeError("disk full", exc.filename or where, transient=True)
-    if exc.errno in (errno.EEXIST, errno.ENOTDIR):
-        return PlantbakeError("cannot write output: a file stands where a folder is needed",
-                              exc.filename or where)
-    return PlantbakeError(f"cannot write output: {exc.strerror or exc}", exc.filename or where)
+        return PlantbakeError("disk full", path, transient=True)
+    if writing and exc.errno in (errno.EEXIST, errno.ENOTDIR):
+        return PlantbakeError("cannot write output: a file stands where a folder is needed", path)
+    reason = exc.strerror or str(exc)
+    return PlantbakeError(f"cannot write output: {reason}" if writing else reason, path)

@@ -12,7 +12,6 @@ misses memory allocated outside Python's allocator (OpenCL, Embree, OpenImageIO)
 """
 from __future__ import annotations
 
-import collections.abc
 import dataclasses
 import importlib
 import json
@@ -22,8 +21,6 @@ import resource
 import secrets
 import shutil
 import time
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -35,6 +32,7 @@ from pipeline.errors import InputError, PlantbakeError, SettingsError, output_er
 from pipeline.limits import check_int
 from pipeline.plan.effects import FORCEABLE, QUALITY_PRESETS
 from pipeline.publish import publish_dir
+from pipeline.settings_types import check_types
 
 # an asset name must leave room in a 255-byte file name for "<name>_payload.usdc"
 MAX_NAME_BYTES = 200
@@ -120,7 +118,7 @@ class JobSettings:
         unknown = sorted(set(overrides) - known)
         if unknown:
             raise SettingsError(f"unknown {stage} settings {unknown} (known: {', '.join(sorted(known))})")
-        _check_types(stage, cls, overrides)
+        check_types(stage, cls, overrides)
         try:
             obj = cls(**overrides)
             if hasattr(obj, "validate"):
@@ -218,66 +216,6 @@ def _check_plain(where: str, d: dict) -> None:
         if not isinstance(k, str):
             raise SettingsError(f"{where}: keys must be strings")
         walk(v, k)
-
-
-def _check_types(stage: str, cls, overrides: dict) -> None:
-    """Every override must have the type its settings field declares (``2.5`` for an int, a
-    string for a number, ... are SettingsErrors before any stage runs, not a failure mid-bake)."""
-    hints = typing.get_type_hints(cls)
-    for key, value in overrides.items():
-        hint = hints.get(key, Any)
-        if not _matches(value, hint):
-            raise SettingsError(f"{stage}.{key} must be {_describe(hint)}, got {value!r}")
-
-
-def _matches(v, t) -> bool:
-    """``v`` (plain JSON) fits the annotation ``t``; unknown annotations accept anything."""
-    origin, args = typing.get_origin(t), typing.get_args(t)
-    if t is Any:
-        return True
-    if t is type(None):
-        return v is None
-    if origin in (typing.Union, types.UnionType):
-        return any(_matches(v, a) for a in args)
-    if origin is typing.Literal:
-        return v in args
-    if t is bool:
-        return isinstance(v, bool)
-    if t is int:
-        return isinstance(v, int) and not isinstance(v, bool)
-    if t is float:
-        return isinstance(v, (int, float)) and not isinstance(v, bool)
-    if t is str:
-        return isinstance(v, str)
-    if origin in (tuple, list):
-        if not isinstance(v, (list, tuple)):
-            return False
-        if origin is tuple and args and args[-1] is not Ellipsis:
-            return len(v) == len(args) and all(_matches(x, a) for x, a in zip(v, args))
-        return not args or all(_matches(x, args[0]) for x in v)
-    if origin is dict:
-        return isinstance(v, dict) and (not args or all(
-            _matches(k, args[0]) and _matches(x, args[1]) for k, x in v.items()))
-    if origin is collections.abc.Callable:
-        return callable(v)
-    return True
-
-
-def _describe(t) -> str:
-    origin, args = typing.get_origin(t), typing.get_args(t)
-    if origin in (typing.Union, types.UnionType):
-        return " or ".join(_describe(a) for a in args)
-    if origin is typing.Literal:
-        return "one of " + ", ".join(repr(a) for a in args)
-    names = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
-             type(None): "null"}
-    if t in names:
-        return names[t]
-    if origin in (tuple, list):
-        return "a list"
-    if origin is dict:
-        return "a mapping"
-    return str(t)
 
 
 def _check_force_values(force: dict) -> None:

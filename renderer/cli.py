@@ -10,7 +10,7 @@ import click
 import numpy as np
 
 from pipeline.cli.options import material_option, parse_material_specs
-from pipeline.errors import SettingsError
+from pipeline.errors import SettingsError, output_error
 from pipeline.limits import check_int
 from pipeline.export.usd_read import read_asset
 from renderer.camera import parse_orbit
@@ -95,7 +95,10 @@ class _Outputs:
 
     def stage(self, path) -> Path:
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise output_error(exc, path) from None
         tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
         self.staged.append((tmp, path))
         return tmp
@@ -110,6 +113,8 @@ class _Outputs:
         else:
             for tmp, _ in self.staged:
                 tmp.unlink(missing_ok=True)
+            if isinstance(exc, OSError):  # a full disk while writing: one line, not a traceback
+                raise output_error(exc, self.staged[0][1] if self.staged else ".") from None
 
 
 def _progress(msg: str, quiet: bool):

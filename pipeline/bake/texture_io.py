@@ -102,11 +102,11 @@ def write_via_memory(path: Path, write) -> None:
     and the caller waits forever). In memory a write cannot fail for lack of disk; the copy is
     plain Python I/O, where a full disk is an ``OSError`` (ENOSPC) like everywhere else. The
     file's bytes live in memory until copied (one texture file at a time). Without
-    ``os.memfd_create`` (not Linux) the file is written in place.
+    ``os.memfd_create`` and ``/proc/self/fd`` (not Linux) the file is written in place.
     """
     tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
     try:
-        if not hasattr(os, "memfd_create"):
+        if not hasattr(os, "memfd_create") or not os.path.isdir("/proc/self/fd"):
             write(str(tmp))
         else:
             fd = os.memfd_create(f"plantbake-{path.name}")

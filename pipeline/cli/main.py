@@ -2,6 +2,7 @@
 so ``plantbake --help`` stays fast and a command pays only for what it imports."""
 from __future__ import annotations
 
+import errno
 import importlib
 import sys
 from pathlib import Path
@@ -92,8 +93,9 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         click.echo("plantbake: interrupted", err=True)
         sys.exit(130)
-    except OSError as exc:  # writing output (full disk, read-only mount, a file where a folder goes)
-        click.echo(f"plantbake: error: {output_error(exc, Path('.')).line()}", err=True)
+    except OSError as exc:  # the system refused a file (full disk, read-only mount, permissions)
+        writing = exc.errno in (errno.EEXIST, errno.ENOTDIR, errno.EROFS)  # only writes meet these
+        click.echo(f"plantbake: error: {output_error(exc, Path('.'), writing).line()}", err=True)
         sys.exit(2)
     sys.exit(0)
 

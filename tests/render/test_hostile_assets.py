@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hostile import assert_one_line_error, run_cli, tree, write_usda
+from hostile import CLI, assert_one_line_error, in_small_filesystem, run_cli, tree, write_usda
 from pipeline import paths
 from pipeline.errors import InputError
 from pipeline.export.usd_asset import ExportSettings, export_asset
@@ -150,3 +150,15 @@ def test_forest_refuses_an_asset_missing_a_texture(asset, tmp_path):
     assert tree(tmp_path) == []
     r = run_cli(["forest", asset[1], "-o", tmp_path / "f.usda", "--count", "3"], cwd=tmp_path)
     assert r.returncode == 0, r.stderr
+
+
+def test_render_to_a_full_disk_one_line_nothing_left(asset, tmp_path):
+    """5 / 15 for render: a 16 KiB tmpfs cannot hold the PNG and the linear EXR: "disk full",
+    exit 2, no file (staged ones removed), no hang in the EXR writer."""
+    root, good = asset
+    r = in_small_filesystem("16k", f'{" ".join(CLI)} render {good} -o "$FS/r.png" --linear "$FS/x.exr" '
+                            f'--size 256x256 -q 2>"$FS/../err.txt"; echo "rc=$?"; find "$FS" -mindepth 1',
+                            cwd=tmp_path, timeout=180)
+    err = (tmp_path / "err.txt").read_text()
+    assert r.stdout.split() == ["rc=2"], (r.stdout, r.stderr, err)
+    assert len(err.strip().splitlines()) == 1 and "disk full" in err and "Traceback" not in err, err
