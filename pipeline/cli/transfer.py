@@ -53,12 +53,12 @@ def transfer_cmd(input_path, output, backend, samples, bands, effects, bounces, 
                                 shadowing="shadowing" in names, translucency="translucency" in names,
                                 interreflection=ir, bounces=bounces if ir else 0, seed=seed,
                                 two_sided=not one_sided, progress=None if as_json else _progress).validate()
+    out = Path(output)
+    out.parent.mkdir(parents=True, exist_ok=True)  # a bad output path fails before the work
     plant = load_clean(input_path)
     tr = compute_transfer(plant, settings)
     stats = dict(tr.stats)
     stats["rays_per_second"] = stats["rays"] / max(stats.get("seconds_direct", 0) + stats.get("seconds_bounces", 0), 1e-9)
-    out = Path(output)
-    out.parent.mkdir(parents=True, exist_ok=True)
     # atomic: write beside, then rename (no partial output)
     fd, tmp = tempfile.mkstemp(suffix=".npz", dir=out.parent)
     os.close(fd)

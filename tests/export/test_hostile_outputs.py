@@ -66,12 +66,15 @@ def test_disk_full_one_line_nothing_left_no_hang(plant, baked, fraction):
 # ------------------------------------------------------------------ 15: output paths the OS refuses
 
 
-def test_output_under_a_regular_file(plant):
+@pytest.mark.parametrize("cmd", ["bake", "transfer"])
+def test_output_under_a_regular_file(plant, tmp_path, cmd):
     d, inp, settings = plant
-    (d / "afile").write_text("x")
-    r = run_cli(["bake", inp, "-o", d / "afile" / "out", "--settings", settings, "-q"], cwd=d)
+    (tmp_path / "afile").write_text("x")
+    args = (["bake", inp, "-o", tmp_path / "afile" / "out", "--settings", settings, "-q"] if cmd == "bake" else
+            ["transfer", inp, "-o", tmp_path / "afile" / "t.npz", "--samples", "4"])
+    r = run_cli(args, cwd=tmp_path)
     assert_one_line_error(r, "afile", "a file stands where a folder is needed")
-    assert (d / "afile").read_text() == "x"
+    assert tree(tmp_path) == ["afile"] and (tmp_path / "afile").read_text() == "x"
 
 
 def test_output_under_proc(plant):
