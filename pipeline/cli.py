@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "batch": "jobs.cli:batch_cmd",
     "worker": "jobs.cli:worker_cmd",
     "status": "jobs.cli:status_cmd",
+    "report": "jobs.report.cli:report_cmd",
 }
 
 
