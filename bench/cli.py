@@ -13,6 +13,7 @@ BENCHMARKS: dict[str, str] = {
     "render": "bench.render:cmd",
     "queue": "bench.queue:cmd",
     "accuracy": "bench.accuracy:cmd",
+    "report": "bench.report:cmd",
 }
 
 

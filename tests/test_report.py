@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from selenium.webdriver.support.ui import WebDriverWait
 
 from jobs.report import build_report
 from jobs.report.browser import headless_chromium
@@ -81,6 +82,8 @@ def test_report_in_browser(batch_out, tmp_path):
         driver.get((rep / "index.html").as_uri())
         assert driver.execute_script("return document.body.dataset.ready") == "1"
         by_css = lambda sel: driver.find_elements("css selector", sel)  # noqa: E731
+        # card bodies are filled as they come near the viewport: all three are near
+        WebDriverWait(driver, 10).until(lambda d: len(by_css("article.card[data-filled]")) == 3)
         cards = by_css("article.card")
         assert sorted(c.get_attribute("data-name") for c in cards) == sorted(PLANTS)
         assert len(by_css("article.card img[loading='lazy']")) == 3 * 8

@@ -13,7 +13,7 @@ Sources, per output folder ``OUTDIR``:
   luminance figures is accepted, a file that is not JSON is noted as a warning, never fatal.
 
 Asset record fields (one dict per asset, all plain JSON; sizes in MB are 10**6 bytes):
-``name, dir, input, input_bytes, quality, triangles_in, triangles_out, bark_triangles,
+``name`` (the folder's name), ``prim`` (the USD asset name), ``dir, input, input_bytes, quality, triangles_in, triangles_out, bark_triangles,
 billboards, atlases, atlas_sizes, texture_mb, disk_mb, seconds_total, stages {stage: seconds},
 stage_peak_mb {stage: MB}, peak_rss_mb, plan {effect: value}, reasons {effect: text},
 warnings [text], reference {flip, coverage, luminance, source} | {}, content_key``.
@@ -162,7 +162,8 @@ def asset_record(asset_dir: Path) -> dict:
                  if f"validation: {p}" not in warnings]
     ref, ref_warnings = reference_figures(asset_dir)
     return {
-        "name": str(m.get("name") or asset_dir.name),
+        "name": asset_dir.name,  # the output name: unique in OUTDIR, the ledger's key
+        "prim": str(m.get("name") or ""),
         "dir": str(asset_dir),
         "root_layer": str(m.get("root_layer") or ""),
         "input": str((m.get("input") or {}).get("path") or ""),

@@ -5,6 +5,11 @@
   "use strict";
   var R = window.PLANTBAKE_REPORT;
   if (!R) { throw new Error("report-index.js did not load"); }
+  // card bodies are filled when a card comes within 1200 px of the viewport (see card())
+  var filler = "IntersectionObserver" in window ? new IntersectionObserver(function (entries) {
+    entries.forEach(function (e) { if (e.isIntersecting) { fill(e.target); } });
+  }, {rootMargin: "1200px 0px"}) : null;
+  var byName = {};
 
   function el(tag, attrs, text) {
     var e = document.createElement(tag);
@@ -133,13 +138,23 @@
     shown.textContent = n + " of " + assets.length + " assets";
   }
 
-  // ---- one card per asset
+  // ---- one card per asset: a shell now (name, error, input), the body when it comes near the
+  // viewport, so a page of hundreds of assets builds and lays out only what is seen
   function card(a) {
     var c = el("article", {"class": "card", id: "card-" + a.name, "data-name": a.name});
     var h = el("h3"); h.appendChild(el("span", null, a.name));
     h.appendChild(el("span", {"class": "err"}, "FLIP " + fmt(a.error, 4) + (a.error_source ? " vs " + a.error_source : "")));
     c.appendChild(h);
     c.appendChild(el("div", {"class": "input"}, a.input));
+    byName[a.name] = a;
+    if (filler) { filler.observe(c); } else { fill(c); }
+    return c;
+  }
+  function fill(c) {
+    if (c.getAttribute("data-filled")) { return; }
+    c.setAttribute("data-filled", "1");
+    if (filler) { filler.unobserve(c); }
+    var a = byName[c.getAttribute("data-name")];
     var refs = a.reference_images || [];
     if (a.thumbs && a.thumbs.views.length) {
       // columns: one per view (distance, time); rows: original mesh, billboards, reference
@@ -199,9 +214,9 @@
       keys.forEach(function (k) { rl.appendChild(el("li", null, k + ": " + a.reasons[k])); });
       d.appendChild(rl); c.appendChild(d);
     }
-    return c;
   }
 
   update();
   document.body.setAttribute("data-ready", "1");
+  if (window.performance && performance.mark) { performance.mark("plantbake-report-ready"); }
 }());
