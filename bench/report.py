@@ -34,7 +34,7 @@ from jobs.ledger import JobRecord
 from jobs.queue import open_queue
 from jobs.report import build_report
 from jobs.report.browser import headless_chromium
-from pipeline.examples import generate_plant, write_plant
+from pipeline.examples.generate import generate_plant, write_plant
 from pipeline.job import bake_asset
 
 SEEDS = (("grass", 150), ("shrub", 200), ("broadleaf", 300), ("conifer", 300))

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.color import linear_to_srgb, srgb_to_linear
 from pipeline.errors import SettingsError
 from renderer.camera import Camera, look_at, orthographic
 from renderer.context import MipTexture, box_mips, create_context
@@ -162,21 +163,12 @@ _MESH_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2), ("vi
 _BB_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2)])
 
 
-def _srgb_decode(c):
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-def _srgb_encode(c):
-    c = np.clip(c, 0.0, 1.0)
-    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
-
-
 def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
                      cutoff: float = 0.5) -> list[np.ndarray]:
     """Mip chain of a source material texture (original LoD), made on the CPU like the bake's:
     for cut-out textures colour averaged in linear space weighted by coverage, empty texels
     push-pull filled (no bleeding of the colour under transparent texels) and coverage-preserving
-    alpha (pipeline.mips); plain box filtering otherwise or for non-power-of-two sizes."""
+    alpha (pipeline.bake.mips); plain box filtering otherwise or for non-power-of-two sizes."""
     if texture is None:
         return [np.full((1, 1, 4), 255, np.uint8)]
     t = np.asarray(texture)
@@ -188,10 +180,10 @@ def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
     h, w = f.shape[:2]
     pot = (h & (h - 1)) == 0 and (w & (w - 1)) == 0
     if alpha_test and pot:
-        from pipeline.mips import build_mip_chain
+        from pipeline.bake.mips import build_mip_chain
 
-        alphas, _, (rgb,) = build_mip_chain(f[..., 3], [_srgb_decode(f[..., :3])], cutoff=cutoff)
-        return srgb_uint8([np.concatenate([_srgb_encode(c), a[..., None]], 2) for c, a in zip(rgb, alphas)])
+        alphas, _, (rgb,) = build_mip_chain(f[..., 3], [srgb_to_linear(f[..., :3])], cutoff=cutoff)
+        return srgb_uint8([np.concatenate([linear_to_srgb(c), a[..., None]], 2) for c, a in zip(rgb, alphas)])
     return srgb_uint8(box_mips(f))
 
 

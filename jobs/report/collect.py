@@ -5,9 +5,9 @@ Sources, per output folder ``OUTDIR``:
 - the job ledger (the embedded queue ``OUTDIR/.plantbake/queue.sqlite``, or a Redis queue
   named by URL): for every output name the job of the newest batch decides whether the input
   is done, failed (with its one-line reason) or still pending;
-- every asset folder ``OUTDIR/<name>/`` holding a ``manifest.json`` (pipeline.export): stage
-  seconds and peak memory, triangle counts, billboards, texture bytes, the effect plan and its
-  reasons, warnings. Folders baked without a batch (``plantbake bake -o OUTDIR``) count too;
+- every asset folder ``OUTDIR/<name>/`` holding a ``manifest.json``
+  (pipeline.export.manifest): stage seconds and peak memory, triangle counts, billboards,
+  texture bytes, the effect plan and its reasons, warnings. Folders baked without a batch (``plantbake bake -o OUTDIR``) count too;
 - optional image-error figures beside an asset against a reference (``compare.json`` and
   kin, see ``reference_figures``), read tolerantly: any file layout that names FLIP, coverage or
   luminance figures is accepted, a file that is not JSON is noted as a warning, never fatal.
