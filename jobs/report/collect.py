@@ -237,7 +237,12 @@ def collect(outdir: str | Path, queue_url: str | None = None) -> dict:
     assets, failed, pending = [], [], []
     for d in asset_dirs:
         job = by_name.get(d.name)  # a failed newest job leaves an older asset: both are shown
-        rec = asset_record(d)
+        try:
+            rec = asset_record(d)
+        except InputError:
+            if not (d / MANIFEST).exists():  # replaced by a re-bake publishing right now
+                continue
+            raise
         rec["job"] = {k: job[k] for k in ("job_id", "batch_id", "cached", "attempts")} if job else None
         assets.append(rec)
     have = {d.name for d in asset_dirs}

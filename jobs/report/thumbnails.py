@@ -92,13 +92,31 @@ def _save_jpeg(img: np.ndarray, path: Path, quality: int) -> None:
     tmp.replace(path)
 
 
-def render_views(renderer: Renderer, usda: Path, out: Path, settings: ThumbnailSettings) -> dict:
+def _lightings(scene_lights: dict, times, cache: dict | None) -> dict:
+    """{time: Lighting} for the asset's own lights (usually none: the daylight model). The sky's
+    SH projection is over half of an asset's thumbnail time, and every asset without lights of
+    its own shares it, so ``cache`` keeps one per (lights, time)."""
+    out = {}
+    for t in times:
+        key = (json.dumps(scene_lights, sort_keys=True, default=str), t)
+        if cache is None or key not in cache:
+            lt = resolve_lighting(scene_lights, LightingOptions(time=t))
+            if cache is None:
+                out[t] = lt
+                continue
+            cache[key] = lt
+        out[t] = cache[key]
+    return out
+
+
+def render_views(renderer: Renderer, usda: Path, out: Path, settings: ThumbnailSettings,
+                 lighting_cache: dict | None = None) -> dict:
     """Render every (distance, time, lod) of one asset into ``out``; returns views.json's data:
     {"views": [{distance, time, original, billboards, flip, flip_plant, coverage_ratio}],
-    "flip": mean flip_plant, "coverage_ratio": mean ratio}."""
+    "flip": mean flip_plant, "coverage_ratio": mean ratio}. ``lighting_cache``: see _lightings."""
     sc = load_scene(usda)
     s = settings.size
-    lights = {t: resolve_lighting(sc.lights, LightingOptions(time=t)) for t in settings.times}
+    lights = _lightings(sc.lights, settings.times, lighting_cache)
     out.mkdir(parents=True, exist_ok=True)
     views = []
     for label, dist, t in settings.views():
@@ -137,6 +155,7 @@ class Thumbnailer:
         self.render = render
         self.progress = progress
         self._renderer: Renderer | None = None
+        self._lightings: dict = {}
         self.counts = {"rendered": 0, "cached": 0, "skipped": 0, "failed": 0}
 
     def close(self) -> None:
@@ -158,7 +177,7 @@ class Thumbnailer:
         try:
             shutil.rmtree(asset_dir / CACHE_DIRNAME, ignore_errors=True)  # other keys: stale
             data = render_views(self._renderer, asset_dir / rec["root_layer"], folder,
-                                self.settings)
+                                self.settings, self._lightings)
             tmp = folder / (VIEWS_FILE + ".tmp")
             tmp.write_text(json.dumps(data, indent=1))
             tmp.replace(folder / VIEWS_FILE)

@@ -160,3 +160,7 @@ def test_report_cli_bad_input(batch_out, tmp_path):
     assert "manifest.json" in r.stderr and not (tmp_path / "r2").exists()
     r = _cli("report", batch_out, "-o", tmp_path / "r3", "--json", "--size", SIZE)
     assert json.loads(r.stdout)["failed"] == 1 and (tmp_path / "r3" / "index.html").is_file()
+    r = _cli("report", batch_out, "-o", tmp_path / "r3", "--size", SIZE)  # progress on stderr
+    assert [line.split(":")[0] for line in r.stderr.splitlines()] == \
+        ["thumbnails 1/3", "thumbnails 2/3", "thumbnails 3/3"] and "(cached)" in r.stderr
+    assert "3 asset(s), 1 failed" in r.stdout
