@@ -13,13 +13,13 @@ BENCHMARKS: dict[str, str] = {
     "render": "bench.render:cmd",
     "queue": "bench.queue:cmd",
     "accuracy": "bench.accuracy:cmd",
+    "ground-truth": "bench.ground_truth:cmd",
     "report": "bench.report:cmd",
 }
 
 
 class _LazyBench(LazyGroup):
     table = BENCHMARKS
-    kind = "benchmark"
 
 
 @click.group(cls=_LazyBench, name="bench")

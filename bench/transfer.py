@@ -22,6 +22,12 @@ from pathlib import Path
 import click
 import numpy as np
 
+from pipeline.cli.common import load_clean
+from pipeline.transfer import sampling
+from pipeline.transfer import stage as transfer
+from pipeline.transfer.backends.embree import EmbreeBackend
+from pipeline.transfer.backends.opencl import OpenCLBackend
+
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "plants"
 DEFAULT_PLANTS = ["pine_medium.obj", "sapling_weeping_willow.glb"]
 
@@ -39,57 +45,41 @@ def plant_paths(spec: str) -> list[tuple[str, Path]]:
     return out
 
 
-def load(path):
-    from pipeline.load.dispatch import load_plant
-
-    plant = load_plant(path)
-    try:
-        from pipeline.cleanup.meshlab import cleanup_plant
-
-        plant = cleanup_plant(plant)
-    except ImportError:
-        pass
-    return plant
+load = load_clean
 
 
 def ray_set(plant, samples, max_points, seed=0):
-    """Scene + (origins, dirs) in the local frame: the transfer's rays at a subset of points."""
-    from pipeline.transfer import sampling
-    from pipeline.transfer import stage as transfer
-    from pipeline.transfer.backends import embree as transfer_embree
-
+    """Scene + (origins, dirs, skip rules) in the local frame: the transfer's own rays (about +n)
+    at a subset of its sample points, with their source exclusion (pipeline/transfer/rays.py)."""
     st = transfer.TransferSettings(samples=samples, seed=seed)
     sc = transfer.prepare_scene(plant, st)
     pts = transfer.sample_points(plant, sc, st)
     rng = np.random.default_rng(seed)
     idx = np.sort(rng.choice(len(pts.pos), min(max_points, len(pts.pos)), replace=False))
-    ld = sampling.local_sample_set(samples, seed)
-    fr = sampling.tangent_frames(pts.normal, seed)
-    lpos = sc.to_local(pts.pos).astype(np.float32)
-    o, d, _ = transfer_embree._chunk_rays(sc, lpos, fr, idx, ld, 0)
-    return sc, o, d
+    batch = transfer.point_batch(sc, pts, st, transfer.RaySets(sampling.local_sample_set(samples, seed),
+                                                                sampling.local_sample_set(samples, seed)))
+    o, d = batch.hemisphere(idx, 0, batch.sets.full)
+    n = d.shape[1]
+    return sc, np.repeat(o, n, axis=0), d.reshape(-1, 3), np.repeat(batch.skip[idx], n, axis=0)
 
 
-def time_rays(sc, o, d, alpha: bool, repeats: int = 3):
-    """Same rays through both backends, interleaved ``repeats`` times; best of each."""
-    from pipeline.transfer.backends import embree as transfer_embree
-    from pipeline.transfer.backends import opencl as transfer_opencl
-
-    had = bool(getattr(sc, "_has_alpha", sc.any_alpha))
-    sc.any_alpha = alpha and had
-    sc._cl_buffers = None  # the packets carry the alpha-tested flag
-    transfer_opencl.occlusion_rays(sc, o[:256], d[:256])  # compile + warm
+def time_rays(sc, o, d, skip, alpha: bool, repeats: int = 3):
+    """Same rays through both backends, interleaved ``repeats`` times; best of each. With
+    alpha=False both backends are built without the alpha test (opaque rays)."""
+    st = transfer.TransferSettings(threads=2)
+    cl = OpenCLBackend(sc, st, alpha_test=alpha)
+    em = EmbreeBackend(sc, st, alpha_test=alpha)
+    cl.occluded(o[:256], d[:256], skip[:256])  # compile + warm
     cl_t, cl_c, em_t, em_c = [], [], [], []
     for _ in range(repeats):
         c0, t0 = time.process_time(), time.perf_counter()
-        occ_cl = transfer_opencl.occlusion_rays(sc, o, d)
+        occ_cl = cl.occluded(o, d, skip)
         cl_t.append(time.perf_counter() - t0)
         cl_c.append(time.process_time() - c0)
         c0, t0 = time.process_time(), time.perf_counter()
-        occ_em = transfer_embree.trace(sc, o, d, None, threads=2)
+        occ_em = em.occluded(o, d, skip)
         em_t.append(time.perf_counter() - t0)
         em_c.append(time.process_time() - c0)
-    sc._cl_buffers = None
     n = len(o)
     return {"rays": n, "opencl_mrays_s": n / min(cl_t) / 1e6, "embree_mrays_s": n / min(em_t) / 1e6,
             "ratio_opencl_over_embree": min(em_t) / min(cl_t),
@@ -99,8 +89,7 @@ def time_rays(sc, o, d, alpha: bool, repeats: int = 3):
 
 
 def whole_transfer(plant, backend, samples, bands=3):
-    from pipeline.transfer.stage import TransferSettings, compute_transfer
-
+    TransferSettings, compute_transfer = transfer.TransferSettings, transfer.compute_transfer
     t0 = time.perf_counter()
     load0 = os.getloadavg()[0]
     tr = compute_transfer(plant, TransferSettings(backend=backend, samples=samples, bands=bands,
@@ -138,13 +127,11 @@ def cmd(plants, samples, points, whole, whole_samples, scaling, json_out):
     for name, path in plant_paths(plants):
         click.echo(f"{name}: loading", err=True)
         plant = load(path)
-        sc, o, d = ray_set(plant, samples, points)
-        sc._has_alpha = sc.any_alpha
+        sc, o, d, skip = ray_set(plant, samples, points)
         entry = {"triangles": plant.n_faces, "vertices": plant.n_vertices}
-        if sc._has_alpha:
-            entry["alpha_rays"] = time_rays(sc, o, d, alpha=True)
-        entry["opaque_rays"] = time_rays(sc, o, d, alpha=False)
-        sc.any_alpha = sc._has_alpha
+        if sc.any_alpha:
+            entry["alpha_rays"] = time_rays(sc, o, d, skip, alpha=True)
+        entry["opaque_rays"] = time_rays(sc, o, d, skip, alpha=False)
         if whole:
             click.echo(f"{name}: whole transfer, {whole_samples} samples", err=True)
             entry["whole_opencl"] = whole_transfer(plant, "opencl", whole_samples)

@@ -91,6 +91,7 @@ _FIGURE_KEYS = {
     "flip": ("flip_mean_plant", "flip_plant", "flip_mean", "mean_flip", "flip"),
     "coverage": ("coverage_ratio", "coverage", "coverage_billboards"),
     "luminance": ("luminance_ratio", "luminance", "luminance_covered", "luminance_billboards"),
+    "flip_floor": ("flip_floor", "flip_noise_floor"),  # the reference's own noise (two seeds)
 }
 _PREFER = ("billboard", "overall", "summary", "mean", "pathtraced", "reference")
 _AVOID = ("original", "mesh", "noise", "floor", "seed")
@@ -111,7 +112,7 @@ def _pick(flat: list[tuple[tuple, float]], names: tuple[str, ...]) -> tuple[str,
 
 
 def reference_figures(asset_dir: Path) -> tuple[dict, list[str]]:
-    """({flip, coverage, luminance, source, keys}, warnings) from the first figures file
+    """({flip, coverage, luminance, flip_floor, source, keys}, warnings) from the first file
     beside the asset; ({}, []) when there is none. Unknown layouts give what could be found."""
     candidates = [asset_dir / n for n in REFERENCE_FILES]
     candidates += sorted(p for p in asset_dir.glob(REFERENCE_GLOB) if p not in candidates)

@@ -31,7 +31,7 @@ def _cli(*args, check=True, cwd=None):
 @pytest.fixture(scope="module")
 def batch_out(tmp_path_factory):
     """OUTDIR of a finished batch: three good plants, one corrupt OBJ; the tree carries a
-    compare.json against a path-traced reference in a layout of its own."""
+    compare.json against a path-traced reference."""
     root = tmp_path_factory.mktemp("report")
     lib, out = root / "lib", root / "out"
     lib.mkdir()
@@ -39,15 +39,14 @@ def batch_out(tmp_path_factory):
         _cli("example", kind, "-o", lib / f"{name}.obj", "--size", size)
     (lib / "broken.obj").write_text("v 1 2 x\nf 1 2 9\n")
     (root / "settings.json").write_text(json.dumps(TINY))
-    _cli("batch", lib, "-o", out, "--settings", root / "settings.json")
-    _cli("worker", "--queue", out, "--burst", "--in-process")
-    (out / "tree" / "compare.json").write_text(json.dumps({
-        "reference": "pathtraced",
-        "noise_floor": {"flip_mean": 0.03},
-        "lods": {"original": {"flip_mean": 0.41, "coverage_ratio": 0.9},
-                 "billboards": {"flip_mean": 0.93, "coverage_ratio": 0.55,
-                                "luminance_ratio": 0.71}},
-        "views": [{"flip_mean": 0.99}]}))
+    done = _cli("batch", lib, "-o", out, "--settings", root / "settings.json", "-j", "1",
+                check=False)
+    assert done.returncode == 1, done.stderr  # local workers; exit 1: the corrupt file failed
+    # the real path-traced comparison (Mitsuba, the `reference` extra), tiny: its JSON beside
+    # the asset as compare.json; it writes tree_reference.png beside the asset itself
+    ref = _cli("compare", out / "tree" / "tree.usda", "--reference", "pathtraced", "--views", "1",
+               "--times", "12:00", "--size", "64x64", "--spp", "8", "--json", "-q")
+    (out / "tree" / "compare.json").write_text(ref.stdout)
     return out
 
 
@@ -72,7 +71,11 @@ def test_report_in_browser(batch_out, tmp_path):
     assert summary["thumbnails"]["rendered"] + summary["thumbnails"]["cached"] == 3
     index = json.loads((rep / "index.json").read_text())
     errors = {a["name"]: a["error"] for a in index["assets"]}
-    assert errors["tree"] == 0.93 and index["assets"][0]["name"] == "tree"  # the reference's
+    truth = json.loads((batch_out / "tree" / "compare.json").read_text())["overall"]["1"]["billboards"]
+    tree = next(a for a in index["assets"] if a["name"] == "tree")
+    assert errors["tree"] == truth["flip"] and tree["error_source"] == "pathtraced"
+    assert tree["reference"]["luminance"] == truth["luminance_ratio"]
+    assert tree["reference_images"] == ["thumbs/tree/tree_reference.png"]
     assert all(a["error_source"] == "mesh" and 0 < a["error"] < 1
                for a in index["assets"] if a["name"] != "tree")
     worst_first = sorted(errors, key=lambda n: -errors[n])
@@ -86,10 +89,13 @@ def test_report_in_browser(batch_out, tmp_path):
         WebDriverWait(driver, 10).until(lambda d: len(by_css("article.card[data-filled]")) == 3)
         cards = by_css("article.card")
         assert sorted(c.get_attribute("data-name") for c in cards) == sorted(PLANTS)
-        assert len(by_css("article.card img[loading='lazy']")) == 3 * 8
-        tree = driver.find_element("id", "card-tree").text
-        assert "0.9300" in tree and "pathtraced" in tree and "luminance 0.710" in tree
-        assert "effect plan" in tree and "peak memory" in tree
+        assert len(by_css("article.card img[loading='lazy']")) == 3 * 8 + 1  # + the reference
+        card = driver.find_element("id", "card-tree")
+        text = card.text
+        assert f"FLIP {truth['flip']:.4f} (noise floor {truth['flip_floor']:.3f})" in text
+        assert "vs pathtraced" in text and f"luminance {truth['luminance_ratio']:.3f}" in text
+        assert "effect plan" in text and "peak memory" in text
+        assert len(card.find_elements("css selector", ".refs img")) == 1
         failed = by_css("#failed tr.failed-row")
         assert [r.get_attribute("data-name") for r in failed] == ["broken"]
         assert "broken.obj" in failed[0].text and "vertex 1" in failed[0].text

@@ -4,7 +4,7 @@ import pytest
 
 from pipeline import sh
 
-from pipeline.transfer.backends import opencl as transfer_opencl
+from pipeline.transfer.backends.opencl import OpenCLBackend
 from pipeline.model import Material, Plant
 from pipeline.transfer.stage import TransferSettings, compute_transfer, prepare_scene, sample_points
 
@@ -92,11 +92,11 @@ def test_kernels_are_built_only_with_the_effects_asked_for():
     sc = prepare_scene(opaque, s)
     pts = sample_points(opaque, sc, s)
     assert not pts.back.any()
-    d = transfer_opencl.defines(sc, s, bool(pts.back.any()))
+    d = OpenCLBackend(sc, s).variant(bool(pts.back.any()))
     assert not d["PB_ALPHA_TEST"] and not d["PB_BACK"]
     alpha = cards_plant(5, seed=8)
     sc2 = prepare_scene(alpha, s)
-    assert transfer_opencl.defines(sc2, s, True)["PB_ALPHA_TEST"]
+    assert OpenCLBackend(sc2, s).variant(True)["PB_ALPHA_TEST"]
     # rays: one hemisphere per point when nothing needs the back
     tr = compute_transfer(opaque, s)
     assert tr.stats["rays"] == 16 * tr.stats["points"]

@@ -189,7 +189,8 @@
     function fig(k, v) { dl.appendChild(el("dt", null, k)); dl.appendChild(el("dd", null, v)); }
     var ref = a.reference || {};
     if (ref.source) {
-      fig("vs " + (ref.against || "reference"), "FLIP " + fmt(ref.flip, 4) + ", coverage " + fmt(ref.coverage, 3) +
+      fig("vs " + (ref.against || "reference"), "FLIP " + fmt(ref.flip, 4) +
+          (ref.flip_floor !== undefined ? " (noise floor " + fmt(ref.flip_floor, 3) + ")" : "") + ", coverage " + fmt(ref.coverage, 3) +
           ", luminance " + fmt(ref.luminance, 3) + " (" + ref.source + ")");
     }
     if (a.lod) { fig("billboards vs mesh", "FLIP " + fmt(a.lod.flip, 4) + ", coverage \u00d7" + fmt(a.lod.coverage_ratio, 3)); }
