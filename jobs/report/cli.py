@@ -10,8 +10,9 @@ from jobs.report.build import build_report
 from jobs.report.thumbnails import MAX_SIZE, MIN_SIZE, ThumbnailSettings
 
 
-def _progress_printer(quiet: bool):
-    """One line per asset on a pipe or log; one updating line on a terminal."""
+def progress_printer(quiet: bool):
+    """``build_report``'s progress callback for a command line (batch reuses it): one line per
+    asset on a pipe or log, one updating line on a terminal; None when quiet."""
     if quiet:
         return None
     tty = sys.stderr.isatty()
@@ -48,7 +49,7 @@ def report_cmd(outdir, report_dir, size, no_render, queue_url, as_json, quiet):
     assets that changed.
     """
     summary = build_report(outdir, report_dir, size=size, render=not no_render,
-                           queue_url=queue_url, progress=_progress_printer(quiet or as_json))
+                           queue_url=queue_url, progress=progress_printer(quiet or as_json))
     if as_json:
         click.echo(json.dumps(summary, indent=1))
     else:
