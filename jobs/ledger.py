@@ -203,6 +203,15 @@ class Ledger:
     def close(self) -> None:
         pass
 
+    def forget_workers(self, older_than_s: float, now: float | None = None) -> int:
+        """Drop the records of workers not seen for ``older_than_s`` (killed, host gone)."""
+        now = time.time() if now is None else now
+        gone = [w["worker"] for w in self.workers()
+                if now - float(w.get("seen_at") or 0) > older_than_s]
+        for wid in gone:
+            self.drop_worker(wid)
+        return len(gone)
+
     # ---- batches ------------------------------------------------------------------------
     def add_batch(self, batch_id: str, library: str, outdir: str,
                   records: list[JobRecord]) -> None:

@@ -41,6 +41,8 @@ log = logging.getLogger("plantbake.jobs.worker")
 BAKE_MODULES = ("pipeline.job", "pipeline.load.dispatch", "pipeline.cleanup.meshlab",
                 "pipeline.plan.effects", "pipeline.transfer.stage", "pipeline.cluster.stage",
                 "pipeline.bake.stage", "pipeline.export.usd_asset")
+#: a worker record not renewed for this long is dropped (status shows it "lost" before that)
+WORKER_FORGET_S = 3600.0
 #: times a supervisor replaces a slot that was killed before it gives up
 MAX_RESPAWNS = 10
 
@@ -268,6 +270,7 @@ class Worker:
                     if now >= next_maintenance:
                         for job_id, what in self.queue.ledger.reap():
                             log.warning("job %s: lease expired, %s", job_id, what)
+                        self.queue.ledger.forget_workers(WORKER_FORGET_S)
                         self._register()
                         next_maintenance = now + min(cfg.heartbeat_s, 2.0)
                     rec = self._claim()

@@ -137,6 +137,16 @@ def test_claims_race_without_duplicates(ledger, tmp_path):
     assert ledger.counts("b1")["running"] == 40
 
 
+def test_worker_records(ledger):
+    ledger.put_worker("h:1", {"host": "h", "seen_at": time.time(), "job_id": ""})
+    ledger.put_worker("h:2", {"host": "h", "seen_at": time.time() - 7200, "job_id": ""})
+    assert [w["worker"] for w in ledger.workers()] == ["h:1", "h:2"]
+    assert ledger.forget_workers(3600) == 1
+    assert [w["worker"] for w in ledger.workers()] == ["h:1"]
+    ledger.drop_worker("h:1")
+    assert ledger.workers() == []
+
+
 def test_damaged_rows_are_reported_not_raised(ledger):
     ledger.add_batch("b1", "/lib", "/out", [_rec(0), _rec(1)])
     if isinstance(ledger, SqliteLedger):
