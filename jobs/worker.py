@@ -23,6 +23,7 @@ import os
 import shutil
 import signal
 import socket
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -157,12 +158,27 @@ class Worker:
         self._info.update(changes, seen_at=time.time())
         self.queue.ledger.put_worker(self.worker_id, self._info)
 
-    def _preload(self, kind: str) -> None:
+    def _preload(self, kind: str, renew) -> None:
         """Import a kind's modules in the slot once, so each forked job starts warm (imports
-        only: no OpenCL context or thread may exist in the slot before a fork)."""
-        if kind == "bake" and kind not in self._preloaded:
+        only: no OpenCL context may exist in the slot before a fork). That can take longer
+        than a short lease on a busy machine, so a helper thread renews the lease meanwhile;
+        it has ended before the job process is forked."""
+        if kind != "bake" or kind in self._preloaded:
+            return
+        done = threading.Event()
+
+        def beat():
+            while not done.wait(self.config.heartbeat_s):
+                renew()
+
+        thread = threading.Thread(target=beat, name="preload-heartbeat", daemon=True)
+        thread.start()
+        try:
             for module in BAKE_MODULES:
                 importlib.import_module(module)
+        finally:
+            done.set()
+            thread.join()
         self._preloaded.add(kind)
 
     def _refuse(self, rec: JobRecord, reason: str) -> str:
@@ -199,7 +215,7 @@ class Worker:
 
         log.info("job %s (%s): attempt %d/%d", rec.job_id, rec.name, rec.attempts,
                  rec.max_attempts)
-        self._preload(rec.kind)
+        self._preload(rec.kind, renew)
         t0 = time.monotonic()
         stage = stage_dir(rec)
         try:

@@ -188,3 +188,44 @@ def test_ctrl_c_on_batch_gives_the_jobs_back(tmp_path):
     (b,) = status_json(str(out))["batches"]
     assert [(j["state"], j["attempts"]) for j in b["jobs"]] == [("queued", 0)] * 2
     assert [p for p in out.iterdir() if not p.name.startswith(".")] == []
+
+
+def test_first_bake_of_a_slot_keeps_its_lease_while_importing(tmp_path, monkeypatch):
+    """A slot imports the bake modules (seconds on a busy machine) before its first bake: the
+    lease must be renewed meanwhile, or another slot reaps the job and it runs twice. Here
+    the import is made slow (a module that sleeps 2 s on import, lease 1 s) while a second
+    "slot" reaps every 0.1 s."""
+    import threading
+
+    import jobs.worker as worker_mod
+    from jobs.batch import submit_batch
+    from jobs.queue import open_queue
+    from jobs.worker import Worker, WorkerConfig
+
+    (tmp_path / "slow_bake_import.py").write_text("import time\ntime.sleep(2)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(worker_mod, "BAKE_MODULES", ("slow_bake_import",))
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    plantbake("example", "grass", "-o", lib / "g.obj", "--size", "300")
+    out = tmp_path / "out"
+    with open_queue(out, create=True) as queue:
+        submit_batch(queue, lib, out, json.loads(tiny_settings(tmp_path).read_text()))
+        reaped, stop = [], threading.Event()
+
+        def reaper():
+            with open_queue(out) as other:
+                while not stop.wait(0.1):
+                    reaped.extend(other.ledger.reap())
+
+        thread = threading.Thread(target=reaper)
+        thread.start()
+        try:
+            w = Worker(queue, WorkerConfig(lease_s=1.0, heartbeat_s=0.2, exit_when_idle=True))
+            stats = w.run()
+        finally:
+            stop.set()
+            thread.join()
+        (rec,) = queue.ledger.jobs()
+    assert reaped == [] and stats.lost_lease == 0
+    assert (rec.state, rec.attempts) == ("done", 1), rec
