@@ -250,7 +250,8 @@ def plan_batch(library: str | Path, outdir: str | Path, settings: dict, kind: st
     for i, path in enumerate(paths):
         rec = JobRecord(job_id=f"{batch_id}.{i:05d}", batch_id=batch_id, kind=kind,
                         input_path=str(path), outdir=str(outdir), name=names[path],
-                        settings=canon, content_hash="0" * 64, max_attempts=max_attempts)
+                        settings=canon, content_hash="0" * 64, max_attempts=max_attempts,
+                        label=path.relative_to(library).as_posix())
         records.append(rec)
         try:
             files = input_files(path)

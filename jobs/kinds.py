@@ -135,8 +135,9 @@ def _result_to_dict(result) -> dict:
 
 def _kind_bake(rec: JobRecord, stage: Path, progress: Progress) -> tuple[Path, dict]:
     # the asset (root prim, file stem) is named like its output folder: unique per input
+    # the asset records its input relative to the library (no machine's directory layout)
     result = bake_asset(rec.input_path, stage, {**rec.settings, "name": rec.name},
-                        progress=BakeProgress(progress))
+                        progress=BakeProgress(progress), input_label=rec.label or None)
     published = [p for p in stage.iterdir() if p.is_dir() and not p.name.startswith(".")]
     if len(published) != 1:
         raise RuntimeError(f"bake_asset published {len(published)} folders, expected one")

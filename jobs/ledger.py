@@ -59,6 +59,7 @@ class JobRecord:
     name: str
     settings: dict
     content_hash: str
+    label: str = ""                # the input as assets record it: its path in the library
     state: str = "queued"
     attempts: int = 0
     max_attempts: int = 3

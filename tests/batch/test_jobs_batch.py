@@ -63,6 +63,8 @@ def test_batch_alone_converts_a_library(tmp_path):
         else:
             assert output_is_valid(Path(j["output"])), j
             assert (Path(j["output"]) / f"{j['name']}.usda").is_file()
+            manifest = json.loads((Path(j["output"]) / "manifest.json").read_text())
+            assert manifest["input"]["path"] == Path(j["input"]).relative_to(lib).as_posix()
     published = sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
     assert published == sorted(j["name"] for j in batch["jobs"] if j["state"] == "done")
     stamps = _asset_stamps(out)
