@@ -200,7 +200,8 @@ def test_asset_records_the_input_relative_with_its_hash(plant, baked):
     manifest = json.loads((asset / "manifest.json").read_text())
     assert manifest["input"]["path"] == "g.obj"
     assert len(manifest["input"]["sha256"]) == 64
-    info = Usd.Stage.Open(str(asset / "g.usda")).GetDefaultPrim().GetAssetInfo()["plantbake"]
+    stage = Usd.Stage.Open(str(asset / "g.usda"))  # held: a prim of a freed stage is expired
+    info = stage.GetDefaultPrim().GetAssetInfo()["plantbake"]
     assert info["input"] == "g.obj" and info["inputSha256"] == manifest["input"]["sha256"]
     for f in asset.rglob("*"):
         if f.suffix in (".usda", ".json", ".usdc"):
