@@ -4,11 +4,14 @@ from __future__ import annotations
 import json
 import logging
 import sys
-import time
 
 import click
 
+from pipeline.errors import PlantbakeError
+
 from jobs.batch import load_settings, submit_batch
+from jobs.report.build import build_report
+from jobs.report.cli import progress_printer
 from jobs.payload import KINDS
 from jobs.progress import follow_batch, status_lines, status_report, watch_status
 from jobs.queue import open_queue, queue_errors
@@ -80,16 +83,19 @@ def _free_memory_mb(records) -> int:
               help="only queue the jobs (farms: workers elsewhere run them)")
 @click.option("--wait", is_flag=True,
               help="with workers elsewhere: show progress until the batch has ended")
+@click.option("--no-report", is_flag=True,
+              help="do not build the HTML library report (OUTDIR/report) when the batch ends")
 @click.option("--json", "as_json", is_flag=True, help="print the batch as JSON")
 def batch_cmd(library_dir, outdir, queue_url, settings_file, sets, quality, kind, max_attempts,
-              n_jobs, memory_gb, no_work, wait, as_json):
+              n_jobs, memory_gb, no_work, wait, no_report, as_json):
     """Convert every plant file found (recursively) in LIBRARY_DIR into OUTDIR/<name>/.
 
     On the embedded queue (the default) this runs local workers and exits 0 when every
     plant converted, 1 when any failed. Files already converted with the same input,
     settings and plantbake version are not recomputed. `--no-work` only queues; with a
     Redis queue, workers on any number of machines run `plantbake worker --queue ...`, and
-    `--wait` shows progress until the batch has ended (exit 1 if any job failed).
+    `--wait` shows progress until the batch has ended (exit 1 if any job failed). When a
+    bake batch ends here, the browsable report is built in OUTDIR/report (`--no-report`: not).
     """
     redactor = _setup_logging(queue_url, "WARNING")  # per-plant lines say what happens
     settings = load_settings(settings_file)
@@ -109,6 +115,8 @@ def batch_cmd(library_dir, outdir, queue_url, settings_file, sets, quality, kind
                                              max_attempts, notes)
             code = _run_batch(queue, target, batch_id, records, notes, redactor, as_json,
                               n_jobs, memory_mb, no_work, wait, outdir)
+            if code is not None and kind == "bake" and not no_report:
+                _build_report(outdir, queue_url, redactor, quiet=as_json)
     finally:
         queue.close()
     if code:
@@ -136,7 +144,7 @@ def _run_batch(queue, target, batch_id, records, notes, redactor, as_json, n_job
         worker_target = queue.display_url if queue.engine == "redis" else outdir
         click.echo(redactor(f"run workers: plantbake worker --queue {worker_target}"),
                    err=True)
-        return 0
+        return None  # nothing ended here: no report
     workers = None
     if local and todo:
         n, why = default_jobs([r.mem_mb for r in todo], memory_mb)
@@ -160,6 +168,17 @@ def _run_batch(queue, target, batch_id, records, notes, redactor, as_json, n_job
             workers.join()
     _print_summary(queue, batch_id, redactor)
     return 1 if counts["failed"] or counts["queued"] or counts["running"] else 0
+
+
+def _build_report(outdir, queue_url, redactor, quiet: bool) -> None:
+    """The library report at the end of a batch; a failure to build it is one warning line and
+    never changes the batch's exit code."""
+    try:
+        info = build_report(outdir, queue_url=queue_url, progress=progress_printer(quiet))
+    except PlantbakeError as exc:
+        click.echo(redactor(f"plantbake: warning: no report: {exc.line()}"), err=True)
+        return
+    click.echo(f"report: {info['report']}", err=True)
 
 
 def _print_summary(queue, batch_id, redactor):

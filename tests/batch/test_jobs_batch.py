@@ -34,7 +34,7 @@ def _six_plant_library(root: Path) -> Path:
 
 def _asset_stamps(out: Path) -> dict[str, tuple]:
     return {p.name: (p.stat().st_ino, (p / "plantbake-job.json").read_text())
-            for p in out.iterdir() if not p.name.startswith(".")}
+            for p in out.iterdir() if not p.name.startswith(".") and p.name != "report"}
 
 
 def test_batch_alone_converts_a_library(tmp_path):
@@ -65,8 +65,13 @@ def test_batch_alone_converts_a_library(tmp_path):
             assert (Path(j["output"]) / f"{j['name']}.usda").is_file()
             manifest = json.loads((Path(j["output"]) / "manifest.json").read_text())
             assert manifest["input"]["path"] == Path(j["input"]).relative_to(lib).as_posix()
-    published = sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
+    published = sorted(p.name for p in out.iterdir() if not p.name.startswith(".") and p.name != "report")
     assert published == sorted(j["name"] for j in batch["jobs"] if j["state"] == "done")
+    # the library report is built when the batch ends: one card per asset, both failures
+    index = (out / "report" / "report-index.js").read_text()
+    assert (out / "report" / "index.html").is_file() and "report:" in first.stderr
+    assert all(j["name"] in index for j in batch["jobs"] if j["state"] == "done")
+    assert "truncated.glb" in index and "garbage.obj" in index
     stamps = _asset_stamps(out)
 
     again = plantbake("batch", lib, "-o", out, "--settings", settings, "--json",
