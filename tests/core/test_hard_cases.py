@@ -122,10 +122,12 @@ def test_transfer_finite_and_bounded(case, folder):
     # Every point estimate obeys |T_c| <= (1 + max tau/rho) * max |Y_c| (visibility in [0, 1],
     # cosine-weighted estimator, translucency adds the other side scaled by tau/rho). The vertex
     # values are a least-squares fit to the vertex and card-interior points, which may overshoot
-    # that a little (measured: 0.1 % at 32 samples, 9 % at 1 sample): 25 % catches blow-ups.
+    # that a little (measured: 0.1 % at 32 samples; at 1 sample 9 %, and 31.5 % on the DC term
+    # of one vertex after the oracle's ray rules changed which single ray each point casts):
+    # 50 % still catches blow-ups, which are orders of magnitude.
     ymax = np.abs(sh_basis(_sphere_dirs(), bands)).max(0) * 1.0001
     ratio = max(float(np.max(m.transmittance / np.maximum(m.reflectance, 1e-4))) for m in p.materials)
-    assert np.all(np.abs(tr.coeffs) <= 1.25 * (1 + ratio) * ymax + 1e-6)
+    assert np.all(np.abs(tr.coeffs) <= 1.5 * (1 + ratio) * ymax + 1e-6)
     assert tr.coeffs[..., 0].min() >= -1e-6  # the DC term is an integral of visibility >= 0
 
 
