@@ -61,7 +61,7 @@ def _free_memory_mb(records) -> int:
 
 @click.command("batch")
 @click.argument("library_dir", type=click.Path(exists=True, file_okay=False))
-@click.option("-o", "--outdir", required=True, type=click.Path(file_okay=False),
+@click.option("-o", "--output", "--outdir", "outdir", required=True, type=click.Path(file_okay=False),
               help="where the assets go (OUTDIR/<name>/), one folder per input")
 @click.option("--queue", "queue_url", default=None,
               help=QUEUE_HELP + "; default: the embedded queue in OUTDIR")
