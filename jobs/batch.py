@@ -27,6 +27,7 @@ from pipeline.errors import InputError, PlantbakeError, SettingsError
 from pipeline.job import JobSettings
 from pipeline.load.obj import map_filename
 from pipeline.load.raw import safe_path
+from pipeline.settings_file import read_settings_file
 
 #: written into every published output folder: what produced it (the idempotency check)
 SIDECAR = OUTPUT_SIDECAR
@@ -37,21 +38,7 @@ def load_settings(path: str | Path | None) -> dict:
     if path is None:
         return {}
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SettingsError(f"cannot read settings file ({getattr(exc, 'strerror', exc)})",
-                            path) from None
-    try:
-        if path.suffix.lower() == ".toml":
-            import tomllib  # stdlib, only needed for TOML settings
-
-            data = tomllib.loads(text)
-        else:
-            data = json.loads(text)
-    except ValueError as exc:
-        raise SettingsError(f"settings file is not valid {path.suffix or 'JSON'}: {exc}",
-                            path) from None
+    data = read_settings_file(path)
     try:
         return validate_settings(data)
     except PayloadError as exc:

@@ -30,6 +30,7 @@ from pxr import Tf
 from pipeline import signals
 from pipeline.errors import InputError, PlantbakeError, SettingsError, output_error
 from pipeline.limits import check_int
+from pipeline.settings_file import read_settings_file
 from pipeline.plan.effects import FORCEABLE, QUALITY_PRESETS
 from pipeline.publish import publish_dir
 from pipeline.settings_types import check_types
@@ -149,13 +150,9 @@ class JobSettings:
 
     @classmethod
     def from_file(cls, path: str | Path) -> "JobSettings":
+        """Settings from a JSON or TOML file (``pipeline.settings_file``)."""
         path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise InputError("settings file not found", path) from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise InputError(f"not a valid JSON settings file ({exc})", path) from None
+        data = read_settings_file(path)
         try:
             return cls.from_dict(data)
         except SettingsError as exc:
