@@ -87,12 +87,28 @@ def test_generated_plants_agree_with_the_oracle(tmp_path, kind, suffix):
     assert_agree(check(plant, 120))
 
 
-@pytest.mark.parametrize("name", ["aspen_small.obj"])
-def test_whole_transfer_of_both_backends_agrees(shared_plants, name):
-    """Both backends' whole transfer at 64 samples with shadowing, translucency and one bounce:
-    relative RMS <= 1e-3 (before the common ray rules: 1.4e-2 on the aspen)."""
-    plant = cleanup_plant(load_plant(shared_plants / name))
+def whole_transfers(plant):
     kw = dict(samples=SAMPLES, bands=3, seed=7, shadowing=True, translucency=True, interreflection=True, bounces=1)
     a = transfer.compute_transfer(plant, transfer.TransferSettings(backend="opencl", **kw)).coeffs
     b = transfer.compute_transfer(plant, transfer.TransferSettings(backend="embree", **kw)).coeffs
+    return a, b
+
+
+WHOLE = ["aspen_small.obj", "flower_bushes.glb"] + [pytest.param(n, marks=pytest.mark.slow) for n in
+                                                    ("pine_medium.obj", "oak_medium.obj", "bush_1.obj")]
+
+
+@pytest.mark.parametrize("name", WHOLE)
+def test_whole_transfer_of_both_backends_agrees(shared_plants, name):
+    """Both backends' whole transfer at 64 samples with shadowing, translucency and one bounce:
+    relative RMS <= 1e-3 (before the common ray rules: 1.4e-2 on the aspen, 3.9e-2 on the pine).
+    The willow (180k vertices) is left to the ray-for-ray test: its whole pair takes minutes."""
+    a, b = whole_transfers(cleanup_plant(load_plant(shared_plants / name)))
+    assert rel_rms(a, b) <= 1e-3
+
+
+@pytest.mark.parametrize("kind,suffix", [("conifer", ".obj"), ("broadleaf", ".glb")])
+def test_whole_transfer_of_generated_plants_agrees(tmp_path, kind, suffix):
+    plant = cleanup_plant(load_plant(write_example(kind, tmp_path / f"{kind}{suffix}", seed=2, size=6000)))
+    a, b = whole_transfers(plant)
     assert rel_rms(a, b) <= 1e-3
