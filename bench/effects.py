@@ -20,6 +20,7 @@ from pathlib import Path
 import click
 
 from bench.transfer import load, plant_paths
+from pipeline.transfer.stage import TransferSettings, compute_transfer
 
 # effect -> (settings with the effect on, the same settings with it off)
 EFFECTS = {
@@ -41,8 +42,6 @@ def _own_work(effect: str, stats: dict, rays_off_baseline: int | None = None) ->
 
 
 def _time(plant, settings, repeats):
-    from pipeline.transfer.stage import compute_transfer
-
     best, tr = None, None
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -61,8 +60,6 @@ def _time(plant, settings, repeats):
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
 def cmd(plants, samples, bands, repeats, backend, json_out):
     """Transfer seconds with each effect on and off, and what a switched-off effect still costs."""
-    from pipeline.transfer.stage import TransferSettings, compute_transfer
-
     report = {"samples": samples, "bands": bands, "backend": backend, "repeats": repeats,
               "plants": {}}
     rows = []

@@ -23,6 +23,8 @@ import click
 import numpy as np
 
 from pipeline.cli.common import load_clean
+from pipeline.examples.generate import generate_plant
+from pipeline.transfer.backends import opencl_runtime as opencl
 from pipeline.transfer import sampling
 from pipeline.transfer import stage as transfer
 from pipeline.transfer.backends.embree import EmbreeBackend
@@ -117,8 +119,6 @@ def peak_rss_mb():
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
 def cmd(plants, samples, points, whole, whole_samples, scaling, json_out):
     """OpenCL vs Embree on the same rays (alpha-tested and opaque), both using 2 cores."""
-    from pipeline.transfer.backends import opencl_runtime as opencl
-
     os.environ.setdefault("OMP_NUM_THREADS", "2")
     report = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                           "device": opencl.device_name(), "load_1min_start": os.getloadavg()[0]},
@@ -144,20 +144,15 @@ def cmd(plants, samples, points, whole, whole_samples, scaling, json_out):
                 rows.append((name, kind, e["rays"], e["opencl_mrays_s"], e["embree_mrays_s"], e["ratio_opencl_over_embree"],
                              e["ratio_cpu"], e["load_1min"]))
     if scaling:
-        try:
-            from pipeline.examples.generate import generate_plant
-        except ImportError:
-            generate_plant = None
-        if generate_plant is not None:
-            for size in (5000, 20000, 80000):
-                click.echo(f"scaling: broadleaf {size} triangles", err=True)
-                plant = generate_plant("broadleaf", seed=0, size=size)
-                r = whole_transfer(plant, "opencl", 128)
-                report["scaling"][f"triangles_{plant.n_faces}"] = r
-            plant = generate_plant("broadleaf", seed=0, size=20000)
-            for s in (64, 256, 1024):
-                click.echo(f"scaling: {s} samples", err=True)
-                report["scaling"][f"samples_{s}"] = whole_transfer(plant, "opencl", s)
+        for size in (5000, 20000, 80000):
+            click.echo(f"scaling: broadleaf {size} triangles", err=True)
+            plant = generate_plant("broadleaf", seed=0, size=size)
+            r = whole_transfer(plant, "opencl", 128)
+            report["scaling"][f"triangles_{plant.n_faces}"] = r
+        plant = generate_plant("broadleaf", seed=0, size=20000)
+        for s in (64, 256, 1024):
+            click.echo(f"scaling: {s} samples", err=True)
+            report["scaling"][f"samples_{s}"] = whole_transfer(plant, "opencl", s)
     report["peak_rss_mb"] = peak_rss_mb()
     click.echo(f"{'plant':30s} {'rays':10s} {'n':>9s} {'OpenCL Mr/s':>12s} {'Embree Mr/s':>12s} {'CL/Embree':>10s}"
                f" {'(CPU s)':>8s} {'load':>5s}")

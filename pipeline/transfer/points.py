@@ -1,0 +1,198 @@
+"""Sample points of the transfer: every vertex, plus barycentric lattice points on large leaf
+triangles, with their normals, source-exclusion rules and translucency ratios; and the least
+squares fit that turns point values back into vertex values (pipeline/transfer/stage.py's module
+docstring says what is estimated at them).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from pipeline.model import Plant
+
+if TYPE_CHECKING:  # annotations only: stage imports this module
+    from pipeline.transfer.stage import Scene, TransferSettings
+
+
+def two_sided_faces(plant: Plant, two_sided: bool = True) -> np.ndarray:
+    """(F,) bool: faces with a back-side transfer: double-sided *leaf* faces. Bark is opaque
+    and its back is inside the branch, so it is one-sided even when flagged double-sided (the
+    willow's glTF marks every material doubleSided)."""
+    if not two_sided:
+        return np.zeros(plant.n_faces, bool)
+    return np.asarray(plant.double_sided, bool) & plant.is_leaf_face()
+
+
+
+
+@dataclass
+class SamplePoints:
+    """pos (P, 3) world, normal (P, 3) unit, src (P,) the face the point's rays skip (-1 none),
+    skip_vertex (P,) the welded vertex whose one-ring they skip (-1 none), ratio (P, 3) tau/rho,
+    back (P,) bool cast the -n hemisphere. The first n_vertices rows are the vertices; the rest
+    are extra points with ``extra_face`` (E,) and barycentric ``extra_bary`` (E, 3)."""
+
+    pos: np.ndarray
+    normal: np.ndarray
+    src: np.ndarray
+    ratio: np.ndarray
+    back: np.ndarray
+    n_vertices: int
+    extra_face: np.ndarray
+    extra_bary: np.ndarray
+    used: np.ndarray  # (V,) bool vertex belongs to some face
+    skip_vertex: np.ndarray | None = None  # (P, 2) welded vertex pair (pipeline/transfer/rays.py), -1 none
+
+    def skip(self) -> np.ndarray:
+        """(P, 4) int32 source exclusion rules of the points' rays (pipeline/transfer/rays.py)."""
+        out = np.full((len(self.src), 4), -1, np.int32)
+        out[:, 0] = self.src
+        if self.skip_vertex is not None:
+            out[:, 1:3] = self.skip_vertex
+        return out
+
+
+def _scatter_add(faces: np.ndarray, per_face: np.ndarray, v: int) -> np.ndarray:
+    """(V, ...) sums of per-face values (F, ...) over each vertex's faces (np.bincount)."""
+    idx = faces.ravel()
+    flat = np.repeat(per_face.reshape(len(faces), -1), 3, axis=0)
+    out = np.stack([np.bincount(idx, flat[:, j], v) for j in range(flat.shape[1])], axis=1)
+    return out.reshape((v,) + per_face.shape[1:])
+
+
+def vertex_normals(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
+    """(V, 3) unit normals (area-weighted face normals; leaf cards share the card normal) and
+    (V,) the largest adjacent face (-1 for unused vertices)."""
+    v = plant.n_vertices
+    faces = np.asarray(plant.faces, np.int64)
+    fn = plant.face_normals()
+    area = plant.face_areas()
+    wn = fn * area[:, None]
+    # leaf cards: area-weighted normal of the whole card
+    leaf = np.asarray(plant.leaf_id, np.int64)
+    on_card = leaf >= 0
+    if on_card.any():
+        nid = int(leaf.max()) + 1
+        card_n = np.stack([np.bincount(leaf[on_card], wn[on_card, k], nid) for k in range(3)], axis=1)
+        ln = np.linalg.norm(card_n, axis=1, keepdims=True)
+        card_n = np.divide(card_n, ln, out=np.zeros_like(card_n), where=ln > 0)
+        wn = wn.copy()
+        wn[on_card] = card_n[leaf[on_card]] * area[on_card, None]
+    acc = _scatter_add(faces, wn, v)
+    ln = np.linalg.norm(acc, axis=1, keepdims=True)
+    # largest adjacent face per vertex
+    corner_v = faces.ravel()
+    corner_f = np.repeat(np.arange(len(faces)), 3)
+    order = np.lexsort((area[corner_f], corner_v))
+    best = np.full(v, -1, np.int64)
+    best[corner_v[order]] = corner_f[order]  # last (largest area) wins
+    fallback = np.where(best[:, None] >= 0, fn[np.maximum(best, 0)], np.array([0.0, 1.0, 0.0]))
+    fb_ok = np.linalg.norm(fallback, axis=1, keepdims=True) > 0.5
+    fallback = np.where(fb_ok, fallback, np.array([0.0, 1.0, 0.0]))
+    n = np.where(ln > 1e-12 * max(float(area.max(initial=0.0)), 1e-300), acc / np.where(ln > 0, ln, 1.0), fallback)
+    return n, best
+
+
+def sample_points(plant: Plant, scene: Scene, settings: TransferSettings) -> SamplePoints:
+    faces = np.asarray(plant.faces, np.int64)
+    fmat = np.asarray(plant.face_material, np.int64)
+    v = plant.n_vertices
+    vn, best = vertex_normals(plant)
+    used = best >= 0
+    face_ratio = scene.ratio[fmat]  # (F, 3)
+    face_back = two_sided_faces(plant, settings.two_sided) | np.any(face_ratio > 0, axis=1)
+    # per-vertex ratio: area-weighted over adjacent faces
+    w = scene.face_area
+    sums = _scatter_add(faces, np.concatenate([face_ratio * w[:, None], w[:, None], face_back[:, None]], axis=1), v)
+    rat, wsum, back_v = sums[:, :3], sums[:, 3], sums[:, 4] > 0
+    rat = np.divide(rat, wsum[:, None], out=np.zeros_like(rat), where=wsum[:, None] > 0)
+    pos = [plant.positions]
+    nrm = [vn]
+    src = [np.full(v, -1, np.int64)]  # a vertex's rays skip its one-ring, not one face
+    skipv = [np.stack([np.where(used, scene.vertex_id, -1), np.full(v, -1)], axis=1)]
+    ratio = [rat]
+    back = [back_v]
+    ef = np.zeros(0, np.int64)
+    eb = np.zeros((0, 3))
+    if settings.extra_points:
+        ef, eb = extra_point_layout(plant, scene, settings)
+        if len(ef):
+            p = plant.positions[faces[ef]]
+            pos.append(np.einsum("ek,ekd->ed", eb, p))
+            # card normal: the same normal the card's vertices use (average of corner normals)
+            cn = np.einsum("ek,ekd->ed", eb, vn[faces[ef]])
+            ln = np.linalg.norm(cn, axis=1, keepdims=True)
+            cn = np.where(ln > 1e-12, cn / np.where(ln > 0, ln, 1), scene.face_normal[ef])
+            nrm.append(cn)
+            src.append(ef)
+            skipv.append(_edge_rule(scene.corners[ef], eb))
+            ratio.append(face_ratio[ef])
+            back.append(face_back[ef])
+    return SamplePoints(np.concatenate(pos), np.concatenate(nrm), np.concatenate(src).astype(np.int64),
+                        np.concatenate(ratio), np.concatenate(back), v, ef, eb, used,
+                        np.concatenate(skipv).astype(np.int64))
+
+
+def _edge_rule(corners: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """(E, 2) welded vertex pair of the edge each extra point lies on ((-1, -1) inside the face):
+    its rays then ignore both faces of that edge (pipeline/transfer/rays.py)."""
+    out = np.full((len(bary), 2), -1, np.int64)
+    zero = bary <= 0
+    on_edge = zero.sum(1) == 1
+    k = np.argmax(zero, axis=1)
+    for j in range(3):
+        m = on_edge & (k == j)
+        out[m, 0] = corners[m, (j + 1) % 3]
+        out[m, 1] = corners[m, (j + 2) % 3]
+    return out
+
+
+def extra_point_layout(plant: Plant, scene: Scene, settings: TransferSettings):
+    """Extra points on large leaf triangles: (E,) face ids and (E, 3) barycentrics."""
+    leaf = plant.is_leaf_face()
+    area = scene.face_area
+    if not leaf.any():
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    spacing = settings.extra_spacing * max(plant.bounding_sphere_diameter(), 1e-300)
+    cap = max(int(settings.extra_max_ratio * plant.n_vertices), 64)
+    for _ in range(20):
+        g = np.where(leaf, np.ceil(np.sqrt(area) / spacing), 1).astype(np.int64)
+        g = np.clip(g, 1, 4)
+        # points of a g-subdivision minus 3 corners: (g+1)(g+2)/2 - 3
+        n_extra = np.where(g > 1, (g + 1) * (g + 2) // 2 - 3, 0)
+        if n_extra.sum() <= cap:
+            break
+        spacing *= 1.5
+    faces_out, bary_out = [], []
+    for gg in (2, 3, 4):
+        sel = np.nonzero(g == gg)[0]
+        if not len(sel):
+            continue
+        lat = [(i, j) for i in range(gg + 1) for j in range(gg + 1 - i)]
+        lat = [(i, j) for i, j in lat if not ((i == 0 and j == 0) or (i == gg and j == 0) or (i == 0 and j == gg))]
+        b = np.array([[1 - (i + j) / gg, i / gg, j / gg] for i, j in lat])
+        faces_out.append(np.repeat(sel, len(b)))
+        bary_out.append(np.tile(b, (len(sel), 1)))
+    if not faces_out:
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    return np.concatenate(faces_out), np.concatenate(bary_out)
+
+
+def fit_vertices(values: np.ndarray, pts: SamplePoints, faces: np.ndarray) -> np.ndarray:
+    """Least squares vertex values from vertex + extra point values (module docstring)."""
+    nv = pts.n_vertices
+    if len(pts.extra_face) == 0:
+        return values[:nv]
+    e = len(pts.extra_face)
+    rows = np.repeat(np.arange(e), 3)
+    cols = np.asarray(faces, np.int64)[pts.extra_face].ravel()
+    wmat = sp.csr_matrix((pts.extra_bary.ravel(), (rows, cols)), shape=(e, nv))
+    normal = (sp.identity(nv, format="csr") + wmat.T @ wmat).tocsc()
+    flat = values.reshape(len(values), -1).astype(np.float64)
+    rhs = flat[:nv] + wmat.T @ flat[nv:]
+    sol = spla.splu(normal).solve(rhs)
+    return sol.reshape((nv,) + values.shape[1:])
