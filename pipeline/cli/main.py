@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import importlib
 import sys
+from pathlib import Path
 
 import click
 
 from pipeline import __version__
-from pipeline.errors import PlantbakeError
+from pipeline import signals
+from pipeline.errors import PlantbakeError, output_error
 
 # command name -> "module:attribute" of a click.Command. The renderer and jobs own their
 # commands; this table is the one place that composes them into the CLI.
@@ -24,6 +26,7 @@ COMMANDS: dict[str, str] = {
     "bench": "bench.cli:bench_group",
     "render": "renderer.cli:render_cmd",
     "compare": "renderer.cli:compare_cmd",
+    "reference": "renderer.pathtrace.cli:reference_cmd",
     "view": "renderer.cli:view_cmd",
     "batch": "jobs.cli:batch_cmd",
     "worker": "jobs.cli:worker_cmd",
@@ -37,6 +40,12 @@ class LazyGroup(click.Group):
 
     table: dict[str, str] = COMMANDS
 
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except signals.Interrupted as exc:  # past click, which would turn it into Abort
+            raise _SignalExit(exc) from None
+
     def list_commands(self, ctx):
         return sorted(self.table)
 
@@ -48,6 +57,15 @@ class LazyGroup(click.Group):
         return getattr(importlib.import_module(module), attr)
 
 
+class _SignalExit(BaseException):
+    """Carries a ``signals.Interrupted`` past click (which catches KeyboardInterrupt, prints a
+    blank line and raises Abort) to ``main``, which exits with 128 + the signal."""
+
+    def __init__(self, interrupted: signals.Interrupted):
+        super().__init__(str(interrupted))
+        self.interrupted = interrupted
+
+
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="plantbake")
 def cli():
@@ -55,6 +73,7 @@ def cli():
 
 
 def main(argv: list[str] | None = None) -> None:
+    signals.install()  # SIGINT / SIGTERM / SIGHUP unwind (clean-up runs), exit 128 + signal
     try:
         cli.main(args=argv, prog_name="plantbake", standalone_mode=False)
     except click.exceptions.Abort:
@@ -66,9 +85,16 @@ def main(argv: list[str] | None = None) -> None:
     except PlantbakeError as exc:
         click.echo(f"plantbake: error: {exc.line()}", err=True)
         sys.exit(exc.exit_code)
+    except (signals.Interrupted, _SignalExit) as exc:
+        interrupted = getattr(exc, "interrupted", exc)
+        click.echo(f"plantbake: interrupted ({interrupted})", err=True)
+        sys.exit(interrupted.exit_code)
     except KeyboardInterrupt:
         click.echo("plantbake: interrupted", err=True)
         sys.exit(130)
+    except OSError as exc:  # writing output (full disk, read-only mount, a file where a folder goes)
+        click.echo(f"plantbake: error: {output_error(exc, Path('.')).line()}", err=True)
+        sys.exit(2)
     sys.exit(0)
 
 
