@@ -17,6 +17,7 @@ import pytest
 import hardcases as H
 from pipeline.errors import InputError
 from pipeline.sh import sh_basis
+from pipeline.transfer.stage import TransferSettings, prepare_scene
 
 STAGE_ORDER = ("raw", "plant", "transfer", "cloud", "baked", "usda")
 STAGE_NAME = {"raw": "load", "plant": "cleanup", "transfer": "transfer", "cloud": "cluster",
@@ -123,9 +124,14 @@ def test_transfer_finite_and_bounded(case, folder):
     # cosine-weighted estimator, translucency adds the other side scaled by tau/rho). The vertex
     # values are a least-squares fit to the vertex and card-interior points, which may overshoot
     # that a little (measured: 0.1 % at 32 samples, 9 % at 1 sample): 25 % catches blow-ups.
+    # Each bounce adds at most albedo * (1 + tau/rho) times the previous bound (gathered light
+    # of both sides), so with K bounces the bound grows by sum_k (albedo (1 + tau/rho))^k.
     ymax = np.abs(sh_basis(_sphere_dirs(), bands)).max(0) * 1.0001
     ratio = max(float(np.max(m.transmittance / np.maximum(m.reflectance, 1e-4))) for m in p.materials)
-    assert np.all(np.abs(tr.coeffs) <= 1.25 * (1 + ratio) * ymax + 1e-6)
+    nb = int(out.plan.bounces) if "interreflection" in tr.effects else 0
+    amax = float(prepare_scene(p, TransferSettings()).albedo.max())
+    grow = sum((amax * (1 + ratio)) ** k for k in range(nb + 1))
+    assert np.all(np.abs(tr.coeffs) <= 1.25 * (1 + ratio) * ymax * grow + 1e-6)
     assert tr.coeffs[..., 0].min() >= -1e-6  # the DC term is an integral of visibility >= 0
 
 
