@@ -10,6 +10,7 @@ BENCHMARKS: dict[str, str] = {
     "cluster": "bench.cluster:cmd",
     "bake": "bench.bake:cmd",
     "effects": "bench.effects:cmd",
+    "oracle": "bench.oracle:cmd",
     "render": "bench.render:cmd",
     "queue": "bench.queue:cmd",
     "accuracy": "bench.accuracy:cmd",
