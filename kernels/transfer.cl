@@ -29,7 +29,7 @@
 // sample_directions forms it on the host: no contraction into fma, each operation rounded once,
 // division by the correctly rounded sqrt, so the host's rays (Embree, oracle) are these rays.
 inline float3 sample_dir(float3 s, float3 t, float3 b, float3 n) {
-#pragma clang fp contract(off)
+#pragma OPENCL FP_CONTRACT OFF
     float3 d = s.x * t + s.y * b;
     d = d + s.z * n;
     float l2 = d.x * d.x + d.y * d.y;

@@ -7,7 +7,9 @@ import pytest
 from pipeline.cleanup.meshlab import cleanup_plant
 from pipeline.examples.generate import write_example
 from pipeline.load.dispatch import load_plant
-from pipeline.transfer import oracle
+from pipeline.transfer import oracle, sampling
+from pipeline.transfer.backends import opencl_runtime as cl_rt
+from pipeline.transfer.backends.base import sample_directions
 from pipeline.transfer import stage as transfer
 from pipeline.transfer.backends.embree import EmbreeBackend
 from pipeline.transfer.backends.opencl import OpenCLBackend
@@ -112,3 +114,23 @@ def test_whole_transfer_of_generated_plants_agrees(tmp_path, kind, suffix):
     plant = cleanup_plant(load_plant(write_example(kind, tmp_path / f"{kind}{suffix}", seed=2, size=6000)))
     a, b = whole_transfers(plant)
     assert rel_rms(a, b) <= 1e-3
+
+
+def test_kernel_directions_are_the_host_directions_bit_for_bit():
+    """kernels/transfer.cl sample_dir (FP_CONTRACT OFF, division by the sqrt) forms the same
+    float32 directions as base.sample_directions, so the oracle and Embree trace the kernels' rays
+    (without the pragma PoCL fuses multiply-adds and ~75 % differ in the last bit)."""
+    rng = np.random.default_rng(0)
+    P, N = 500, 64
+    fr = sampling.tangent_frames(rng.normal(size=(P, 3)), 3).astype(np.float32)
+    ls = sampling.local_sample_set(N, 3).astype(np.float32)
+    f4 = np.zeros((P, 3, 4), np.float32)
+    f4[:, :, :3] = fr
+    s4 = np.zeros((N, 4), np.float32)
+    s4[:, :3] = ls
+    _, queue = cl_rt.context_queue()
+    out = cl_rt.empty(P * N * 16)
+    cl_rt.program({}).sample_dirs(queue, (P * N,), None, cl_rt.to_device(f4), cl_rt.to_device(s4),
+                                  np.int32(P), np.int32(N), out)
+    got = cl_rt.read(out, np.float32, (P, N, 4))[..., :3]
+    np.testing.assert_array_equal(got, sample_directions(fr, ls))
