@@ -364,7 +364,7 @@ def load_scene(path, material_overrides: dict | None = None) -> Scene:
     if stage is None:
         raise InputError("cannot open USD", path)
     inst = [p for p in stage.TraverseAll() if p.IsA(UsdGeom.PointInstancer)]
-    if inst:
+    if inst or _is_assembly(stage):  # a forest of no species has no instancer
         return load_forest(path, material_overrides)
     proto = load_asset_prototype(path, material_overrides)
     sc = single_asset_scene(proto, path)
@@ -380,7 +380,7 @@ def load_forest(path, material_overrides: dict | None = None) -> Scene:
     path = Path(path)
     stage = Usd.Stage.Open(str(path))
     pis = [p for p in stage.Traverse() if p.IsA(UsdGeom.PointInstancer)]
-    if not pis:
+    if not pis and not _is_assembly(stage):
         raise InputError("no UsdGeomPointInstancer in the scene", path)
     protos, instances = [], []
     for pi_prim in pis:
@@ -419,6 +419,14 @@ def load_forest(path, material_overrides: dict | None = None) -> Scene:
             break
     return Scene(protos, instances, ground, read_lights(path), path,
                  info={"prototypes": [p.name for p in protos]})
+
+
+def _is_assembly(stage) -> bool:
+    """The stage's default prim is an assembly (a forest scene, with or without plants)."""
+    from pxr import Usd
+
+    root = stage.GetDefaultPrim()
+    return bool(root) and Usd.ModelAPI(root).GetKind() == "assembly"
 
 
 def _ground_albedo(prim) -> tuple[float, float, float]:
