@@ -241,3 +241,27 @@ def test_reference_command(tmp_path):
     r = subprocess.run([sys.executable, "-m", "pipeline.cli", "reference", str(tmp_path / "nope.obj"),
                         "-o", str(out)], capture_output=True, text=True)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_integrator_matches_mitsubas_path_integrator_where_they_must_agree():
+    """With the visible colour equal to the bounce reflectance (camera tint 1), no cut-outs and
+    no transmission, the reference integrator is plain path tracing: it must agree with
+    Mitsuba's own ``path`` integrator on two cards lit by a sky with a small bright sun
+    (next-event estimation, MIS and interreflection all exercised)."""
+    from renderer.pathtrace.scene import build_scene
+    from renderer.pathtrace.variant import mi
+
+    p = card(colour=188, reflectance=ALBEDO_188, centres=((0, 0, 0), (0.6, 0, -0.6)), size=1.5)
+    p.positions[4:] = (p.positions[4:] - [0.6, 0, -0.6]) @ np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]]) + [0.6, 0, -0.6]
+    sky = daylight.splat_sun(sky_of(lambda d: np.repeat(0.5 + 0.5 * np.maximum(d[..., 1:2], 0), 3, -1), 1024),
+                             np.array([0.5, 0.6, 0.62]) / np.linalg.norm([0.5, 0.6, 0.62]), [20.0] * 3, 2.0)
+    cam = view(p, 20, 15, 1.1)
+    scene, integ = build_scene(p, sky, cam, 32, 32)
+    mine = np.asarray(mi.render(scene, integrator=integ, spp=256, seed=3))
+    ref = np.asarray(mi.render(scene, integrator=mi.load_dict({"type": "path", "max_depth": 13}), spp=256, seed=4))
+    cov = mine[..., 3] > 0.999
+    assert cov.sum() > 100
+    a, b = mine[..., :3][cov], ref[..., :3][cov]
+    d = (a - b).ravel()  # per-pixel difference: the scene's own variation cancels, noise stays
+    se = float(d.std() / np.sqrt(d.size))
+    assert abs(d.mean()) < 4 * se + 0.005 * b.mean(), (a.mean(), b.mean(), se)
