@@ -7,7 +7,7 @@ mean over views of FLIP (over the pixels either image covers), coverage ratio, I
 luminance ratio for each LoD at full resolution and box-filtered 2x and 4x, each beside its
 noise floor (two reference seeds) and the number of views where it is resolved (>= 2x the
 floor), and the spp at which the FLIP floor would be a third of the FLIP it measures,
-assuming the floor falls as 1 / sqrt(spp) (an estimate from one spp, marked so). Also the
+assuming the floor falls as spp^-FLOOR_EXPONENT (measured; an estimate, marked so). Also the
 reference's seconds per view. Writes JSON (``--json-out``) and a Markdown table (``--doc``).
 References are cached in ``--cache`` so a re-run after fidelity fixes renders only the LoDs.
 """
@@ -31,11 +31,17 @@ from renderer.scene import load_scene
 LODS = ("original", "billboards")
 
 
+# How the FLIP noise floor falls with samples: floor ~ spp^-FLOOR_EXPONENT, measured on the
+# aspen at 256 x 256 (one view, HDR sky): 0.217 / 0.136 / 0.082 at 8 / 32 / 128 spp per seed,
+# i.e. a factor 1.6 per 4x spp, not the 2 of 1/sqrt(spp) (FLIP is not linear in the noise).
+FLOOR_EXPONENT = 0.35
+
+
 def spp_for_third(spp: int, floor: float, error: float) -> float | None:
-    """spp at which a floor ~ 1/sqrt(spp) falls to error / 3 (None when error is 0)."""
+    """spp at which a floor ~ spp^-FLOOR_EXPONENT falls to error / 3 (None when error is 0)."""
     if not error or error <= 0 or floor is None:
         return None
-    return float(spp * (floor / (error / 3.0)) ** 2)
+    return float(spp * (floor / (error / 3.0)) ** (1.0 / FLOOR_EXPONENT))
 
 
 def run(assets, sky, time_, views, elevations, size, spp, cache_dir) -> dict:
@@ -95,7 +101,7 @@ def table(res: dict) -> str:
 
 
 @click.command("ground-truth")
-@click.argument("assets", nargs=-1, required=True, type=click.Path(dir_okay=False, exists=True))
+@click.argument("assets", nargs=-1, type=click.Path(dir_okay=False, exists=True))
 @click.option("--sky", type=click.Path(dir_okay=False, exists=True), default=None, help="HDR lat-long sky.")
 @click.option("--time", "time_", default="09:30", show_default=True, help="Analytic daylight time ('' for none).")
 @click.option("--views", type=int, default=4, show_default=True)
@@ -105,14 +111,27 @@ def table(res: dict) -> str:
 @click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default="ground_truth_cache", show_default=True)
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
 @click.option("--doc", type=click.Path(dir_okay=False), default=None, help="Write the Markdown table here.")
-def cmd(assets, sky, time_, views, elevations, size, spp, cache_dir, json_out, doc):
+@click.option("--from-json", "from_json", multiple=True, type=click.Path(dir_okay=False, exists=True),
+              help="Tabulate earlier --json-out files (repeatable; merged) instead of rendering.")
+def cmd(assets, sky, time_, views, elevations, size, spp, cache_dir, json_out, doc, from_json):
     """Both LoDs of baked ASSETS against the path-traced original, with noise floors."""
+    if from_json:
+        runs = [json.loads(Path(f).read_text()) for f in from_json]
+        res = {"settings": runs[0]["settings"], "assets": [a for r in runs for a in r["assets"]]}
+        _write(res, json_out, doc)
+        return
+    if not assets:
+        raise SettingsError("give ASSET files to measure, or --from-json")
     check_int("spp", spp, "--spp")
     try:
         els = [float(v) for v in elevations.split(",")]
     except ValueError:
         raise SettingsError(f"--elevations {elevations!r} is not a comma list of degrees") from None
     res = run([Path(a) for a in assets], sky, time_ or None, views, els, _size(size), spp, cache_dir)
+    _write(res, json_out, doc)
+
+
+def _write(res: dict, json_out, doc) -> None:
     t = table(res)
     click.echo(t)
     if json_out:
