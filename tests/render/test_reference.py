@@ -3,20 +3,31 @@ plantbake's own renderer where both are exact. Tiny images, few samples: every t
 multiple of the standard error measured from the pixels themselves."""
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
+from click.testing import CliRunner
+from PIL import Image
 
 from pipeline import daylight
+from pipeline.cli.main import cli
 from pipeline.errors import SettingsError
+from pipeline.export.usd_asset import ExportSettings, export_asset
+from pipeline.model import EffectPlan
 from renderer.camera import orbit_camera
 from renderer.render import RenderSettings, Renderer
 from renderer.scene import prototype_from_artifacts, single_asset_scene
 from renderer.sky_sh import SKY_BANDS, Lighting, project_latlong
-from renderer.synthetic import card_asset, card_plant, leaf_texture
+from renderer.synthetic import bush, card_asset, card_plant, leaf_texture
 
 pytest.importorskip("mitsuba")  # the [reference] extra is part of the test install (README)
 from renderer.pathtrace.metrics import box_downsample, image_metrics, with_floor  # noqa: E402
 from renderer.pathtrace.render import render_reference  # noqa: E402
+from renderer.pathtrace.scene import build_scene  # noqa: E402
+from renderer.pathtrace.variant import mi  # noqa: E402
 from renderer.pathtrace.sky import sky_with_sun  # noqa: E402
 
 SIZE = (24, 24)
@@ -224,9 +235,6 @@ def test_texture_and_image_orientation_match_the_renderer(gl):
 def test_reference_command(tmp_path):
     """plantbake reference on a one-card OBJ writes a premultiplied EXR; a missing plant is one
     error line and exit 2."""
-    import subprocess
-    import sys
-
     obj = tmp_path / "card.obj"
     obj.write_text("v -1 0 0\nv 1 0 0\nv 1 2 0\nv -1 2 0\nf 1 2 3 4\n")
     out = tmp_path / "ref.exr"
@@ -234,8 +242,6 @@ def test_reference_command(tmp_path):
                         "--size", "16x16", "--spp", "4", "--time", "09:30", "--json", "-q"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    import json
-
     info = json.loads(r.stdout)
     assert out.is_file() and 0 < info["coverage"] < 1 and info["stats"]["spp"] == 4
     r = subprocess.run([sys.executable, "-m", "pipeline.cli", "reference", str(tmp_path / "nope.obj"),
@@ -248,9 +254,6 @@ def test_integrator_matches_mitsubas_path_integrator_where_they_must_agree():
     no transmission, the reference integrator is plain path tracing: it must agree with
     Mitsuba's own ``path`` integrator on two cards lit by a sky with a small bright sun
     (next-event estimation, MIS and interreflection all exercised)."""
-    from renderer.pathtrace.scene import build_scene
-    from renderer.pathtrace.variant import mi
-
     p = card(colour=188, reflectance=ALBEDO_188, centres=((0, 0, 0), (0.6, 0, -0.6)), size=1.5)
     p.positions[4:] = (p.positions[4:] - [0.6, 0, -0.6]) @ np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0]]) + [0.6, 0, -0.6]
     sky = daylight.splat_sun(sky_of(lambda d: np.repeat(0.5 + 0.5 * np.maximum(d[..., 1:2], 0), 3, -1), 1024),
@@ -265,3 +268,27 @@ def test_integrator_matches_mitsubas_path_integrator_where_they_must_agree():
     d = (a - b).ravel()  # per-pixel difference: the scene's own variation cancels, noise stays
     se = float(d.std() / np.sqrt(d.size))
     assert abs(d.mean()) < 4 * se + 0.005 * b.mean(), (a.mean(), b.mean(), se)
+
+
+@pytest.mark.slow
+def test_compare_pathtraced_cli_json(tmp_path):
+    """compare --reference pathtraced --json: per view and scale both LoDs with their floor,
+    cached references reused on a second run (no rendering time), the picture three wide."""
+    usda = export_asset(*bush(16, seed=10), EffectPlan(), ExportSettings(name="b"), tmp_path / "b")
+    args = ["compare", str(usda), "--reference", "pathtraced", "--views", "2", "--times", "10:00",
+            "--elevations", "10,40", "--size", "32x32", "--spp", "4", "--cache", str(tmp_path / "c"),
+            "-o", str(tmp_path / "p.png"), "--json", "-q"]
+    r = CliRunner().invoke(cli, args)
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output)
+    assert d["reference"] == "pathtraced" and len(d["views"]) == 4
+    v = d["views"][0]
+    assert set(v["scales"]) == {"1", "2", "4"} and v["reference_seconds"] > 0
+    for lod in ("original", "billboards"):
+        m = v["scales"]["1"][lod]
+        assert 0 <= m["flip"] <= 1 and m["flip_floor"] > 0 and isinstance(m["flip_resolved"], bool)
+        assert 0 < m["coverage_ratio"] < 3 and 0 < m["iou"] <= 1
+    assert d["overall"]["views"] == 4 and "flip" in d["overall"]["1"]["billboards"]
+    r2 = CliRunner().invoke(cli, args)
+    assert r2.exit_code == 0 and all(x["reference_seconds"] == 0 for x in json.loads(r2.output)["views"])
+    assert Image.open(tmp_path / "p.png").size == (3 * 32, 4 * 32)
