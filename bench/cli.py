@@ -14,6 +14,7 @@ BENCHMARKS: dict[str, str] = {
     "queue": "bench.queue:cmd",
     "accuracy": "bench.accuracy:cmd",
     "ground-truth": "bench.ground_truth:cmd",
+    "report": "bench.report:cmd",
 }
 
 
