@@ -7,7 +7,9 @@ import pytest
 from pipeline.cleanup.meshlab import cleanup_plant
 from pipeline.examples.generate import write_example
 from pipeline.load.dispatch import load_plant
-from pipeline.transfer import oracle
+from pipeline.transfer import oracle, sampling
+from pipeline.transfer.backends import opencl_runtime as cl_rt
+from pipeline.transfer.backends.base import sample_directions
 from pipeline.transfer import stage as transfer
 from pipeline.transfer.backends.embree import EmbreeBackend
 from pipeline.transfer.backends.opencl import OpenCLBackend
@@ -87,12 +89,48 @@ def test_generated_plants_agree_with_the_oracle(tmp_path, kind, suffix):
     assert_agree(check(plant, 120))
 
 
-@pytest.mark.parametrize("name", ["aspen_small.obj"])
-def test_whole_transfer_of_both_backends_agrees(shared_plants, name):
-    """Both backends' whole transfer at 64 samples with shadowing, translucency and one bounce:
-    relative RMS <= 1e-3 (before the common ray rules: 1.4e-2 on the aspen)."""
-    plant = cleanup_plant(load_plant(shared_plants / name))
+def whole_transfers(plant):
     kw = dict(samples=SAMPLES, bands=3, seed=7, shadowing=True, translucency=True, interreflection=True, bounces=1)
     a = transfer.compute_transfer(plant, transfer.TransferSettings(backend="opencl", **kw)).coeffs
     b = transfer.compute_transfer(plant, transfer.TransferSettings(backend="embree", **kw)).coeffs
+    return a, b
+
+
+WHOLE = ["aspen_small.obj", "flower_bushes.glb"] + [pytest.param(n, marks=pytest.mark.slow) for n in
+                                                    ("pine_medium.obj", "oak_medium.obj", "bush_1.obj")]
+
+
+@pytest.mark.parametrize("name", WHOLE)
+def test_whole_transfer_of_both_backends_agrees(shared_plants, name):
+    """Both backends' whole transfer at 64 samples with shadowing, translucency and one bounce:
+    relative RMS <= 1e-3 (before the common ray rules: 1.4e-2 on the aspen, 3.9e-2 on the pine).
+    The willow (180k vertices) is left to the ray-for-ray test: its whole pair takes minutes."""
+    a, b = whole_transfers(cleanup_plant(load_plant(shared_plants / name)))
     assert rel_rms(a, b) <= 1e-3
+
+
+@pytest.mark.parametrize("kind,suffix", [("conifer", ".obj"), ("broadleaf", ".glb")])
+def test_whole_transfer_of_generated_plants_agrees(tmp_path, kind, suffix):
+    plant = cleanup_plant(load_plant(write_example(kind, tmp_path / f"{kind}{suffix}", seed=2, size=6000)))
+    a, b = whole_transfers(plant)
+    assert rel_rms(a, b) <= 1e-3
+
+
+def test_kernel_directions_are_the_host_directions_bit_for_bit():
+    """kernels/transfer.cl sample_dir (FP_CONTRACT OFF, division by the sqrt) forms the same
+    float32 directions as base.sample_directions, so the oracle and Embree trace the kernels' rays
+    (without the pragma PoCL fuses multiply-adds and ~75 % differ in the last bit)."""
+    rng = np.random.default_rng(0)
+    P, N = 500, 64
+    fr = sampling.tangent_frames(rng.normal(size=(P, 3)), 3).astype(np.float32)
+    ls = sampling.local_sample_set(N, 3).astype(np.float32)
+    f4 = np.zeros((P, 3, 4), np.float32)
+    f4[:, :, :3] = fr
+    s4 = np.zeros((N, 4), np.float32)
+    s4[:, :3] = ls
+    _, queue = cl_rt.context_queue()
+    out = cl_rt.empty(P * N * 16)
+    cl_rt.program({}).sample_dirs(queue, (P * N,), None, cl_rt.to_device(f4), cl_rt.to_device(s4),
+                                  np.int32(P), np.int32(N), out)
+    got = cl_rt.read(out, np.float32, (P, N, 4))[..., :3]
+    np.testing.assert_array_equal(got, sample_directions(fr, ls))
