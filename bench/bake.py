@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import click
+from pipeline.examples.generate import write_example
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_PLANTS = REPO.parent / "shared" / "plants"
@@ -134,8 +135,6 @@ def cmd(plants_dir, only, generated_size, generated_kind, quality, timeout, json
         work = Path(keep) if keep else Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
         if generated_size > 0:
-            from pipeline.examples.generate import write_example
-
             gen = work / "inputs" / f"generated_{generated_kind}_{generated_size // 1000}k.glb"
             gen.parent.mkdir(parents=True, exist_ok=True)
             click.echo(f"generating {gen.name} ...", err=True)

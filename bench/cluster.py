@@ -27,6 +27,7 @@ ANCHORS = {
 
 
 def _run(plant, eps, method, bark="auto"):
+    # imported when the command runs: keeps `plantbake --help` fast
     from pipeline.cluster.stage import ClusterSettings, cluster_plant
 
     t0, c0 = time.perf_counter(), time.process_time()
@@ -52,6 +53,7 @@ def _run(plant, eps, method, bark="auto"):
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Write results as JSON.")
 def cmd(plants, epsilons, methods, sizes, kmeans_max_elements, json_out):
     """Billboard count, error and time: greedy vs kmeans on real plants, and growth with faces."""
+    # imported when the command runs: keeps `plantbake --help` fast
     from pipeline.cli.common import load_clean
 
     eps_list = [float(e) for e in epsilons.split(",") if e]
@@ -80,6 +82,7 @@ def cmd(plants, epsilons, methods, sizes, kmeans_max_elements, json_out):
             rows.append(row)
 
     growth = []
+    # imported when the command runs: keeps `plantbake --help` fast
     from pipeline.examples.generate import generate_plant
 
     for size in [int(s) for s in sizes.split(",") if s]:

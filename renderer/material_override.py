@@ -26,6 +26,7 @@ import numpy as np
 from pipeline.color import linear_to_srgb, srgb_to_linear
 from pipeline.errors import SettingsError
 from pipeline.model import Atlas, BakedTextures, BillboardCloud, Material, Plant, Transfer
+from pipeline.load.dispatch import apply_optical_overrides
 
 ILL_CONDITIONED = 0.05  # |1 - r^2| below this: the front and back transfer are nearly equal
 _REBAKE = "re-bake with --material instead"
@@ -54,8 +55,6 @@ def remix_ratio(front: np.ndarray, back: np.ndarray, r_old, r_new) -> tuple[np.n
 def overridden_material(m: Material, overrides: dict[str, dict[str, Any]]) -> Material:
     """A copy of ``m`` with the role-wide, then per-name reflectance/transmittance/albedo
     overrides applied (same rules as pipeline.load.dispatch)."""
-    from pipeline.load.dispatch import apply_optical_overrides
-
     out = dataclasses.replace(m, reflectance=np.array(m.reflectance, np.float32),
                               transmittance=np.array(m.transmittance, np.float32),
                               base_color=np.array(m.base_color, np.float32))

@@ -17,6 +17,7 @@ class _StageProgress:
     percentage lines for the long stages."""
 
     def __init__(self, quiet: bool = False):
+        # imported when the command runs: keeps `plantbake --help` fast
         from pipeline.job import STAGES
 
         self.stages = STAGES
@@ -83,6 +84,7 @@ def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, b
              effects, material_specs, contact_sheet, as_json, quiet, **force_flags):
     """Bake INPUT (OBJ, glTF/GLB, USD, PLY plant) into a relightable billboard-cloud USD asset:
     load, clean up, plan, transfer, cluster, bake textures, export, validate."""
+    # imported when the command runs: keeps `plantbake --help` fast
     from pipeline.errors import SettingsError
     from pipeline.job import JobSettings, bake_asset
 

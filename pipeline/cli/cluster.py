@@ -49,6 +49,7 @@ def cloud_summary(cloud, input_path=None) -> dict:
 def cluster_cmd(input_path, epsilon, billboards, bark, bark_triangles, method, texels_per_meter,
                 seed, as_json):
     """Cluster INPUT into a billboard cloud and print billboards, triangles and errors."""
+    # imported when the command runs: keeps `plantbake --help` fast
     from pipeline.cluster.stage import DEFAULT_EPSILON, ClusterSettings, cluster_plant
 
     if epsilon is not None and billboards is not None:

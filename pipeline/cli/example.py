@@ -23,6 +23,7 @@ def example(kind, output, seed, size, as_json):
     import json
     import time
 
+    # imported when the command runs: keeps `plantbake --help` fast
     from pipeline.errors import SettingsError
     from pipeline.examples.generate import generate_plant, write_plant
 

@@ -8,6 +8,7 @@ def describe(path: str, clean: bool = True) -> dict:
     """JSON-able description of a plant file (load, then cleanup unless ``clean`` is False)."""
     import numpy as np
 
+    # imported when the command runs: keeps `plantbake --help` fast
     from pipeline.cleanup.meshlab import cleanup_plant
     from pipeline.load.dispatch import load_plant, material_summary
 

@@ -19,6 +19,7 @@ from pipeline.cli.options import force_options, parse_force
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 def plan_cmd(input_path, scene, quality, as_json, **force_flags):
     """Print which effects a bake of INPUT simulates, and why."""
+    # imported when the command runs: keeps `plantbake --help` fast
     from pipeline.cleanup.meshlab import cleanup_plant
     from pipeline.load.dispatch import load_plant
     from pipeline.plan.effects import DEFAULT_PROFILE, format_plan, load_scene_profile, make_plan

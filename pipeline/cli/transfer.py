@@ -38,6 +38,7 @@ def transfer_cmd(input_path, output, backend, samples, bands, effects, bounces, 
     """Compute the SH transfer of INPUT (OBJ/glTF/...) and write it to OUT.npz."""
     import numpy as np
 
+    # imported when the command runs: keeps `plantbake --help` fast
     from pipeline.transfer.stage import EFFECTS, TransferSettings, compute_transfer
 
     names = [e.strip() for e in effects.split(",") if e.strip()]

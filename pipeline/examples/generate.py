@@ -28,6 +28,7 @@ from pipeline.examples.glb import float_bits, glb_bytes, png_bytes, unique_rows
 from pipeline.color import srgb_to_linear
 from pipeline.errors import SettingsError
 from pipeline.model import Material, Plant
+from pipeline.load.dispatch import LoadSettings, decide_material
 
 KINDS = ("broadleaf", "conifer", "shrub", "grass")
 DEFAULT_SIZE = {"broadleaf": 20000, "conifer": 20000, "shrub": 10000, "grass": 4000}
@@ -179,8 +180,6 @@ def _leaf_points(br: Branches, n: int, s_lo: float, rng):
 
 
 def _materials(kind: str, seed: int) -> list[Material]:
-    from pipeline.load.dispatch import LoadSettings, decide_material
-
     if kind == "conifer":
         tex, name = leaf_texture.needle_spray(seed), "needles"
     elif kind == "grass":

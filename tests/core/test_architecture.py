@@ -105,6 +105,16 @@ def test_pipeline_never_imports_renderer_jobs_or_bench():
     assert not bad, "\n".join(bad)
 
 
+def _explained(lines: list[str], line: int) -> bool:
+    """A comment on the import's line, or on the line above the block of imports it is in."""
+    if "#" in lines[line - 1]:
+        return True
+    i = line - 2
+    while i >= 0 and lines[i].strip().startswith(("from ", "import ")) and "#" not in lines[i]:
+        i -= 1
+    return i >= 0 and ("#" in lines[i] and lines[i].strip().startswith(("#", "from ", "import ")))
+
+
 def test_function_local_project_imports_say_why():
     """A local import of a project module is allowed only with a comment on its line or the line
     above saying why (an optional heavy library behind it, a forked child that must not hold one)."""
@@ -112,8 +122,7 @@ def test_function_local_project_imports_say_why():
     for m, p in MODULES.items():
         lines = p.read_text().splitlines()
         for d, line, _ in project_imports(p, local=True):
-            here, above = lines[line - 1], lines[line - 2] if line >= 2 else ""
-            if "#" not in here and not above.strip().startswith("#"):
+            if not _explained(lines, line):
                 bad.append(f"{p.relative_to(REPO)}:{line} imports {d} inside a function")
     assert not bad, f"{len(bad)} unexplained local imports:\n" + "\n".join(bad)
 
@@ -134,3 +143,7 @@ def test_the_checks_see_a_cycle_and_a_local_import(tmp_path):
     a.write_text("import pipeline.model\n\ndef f():\n    import pipeline.errors\n")
     assert [d for d, _, _ in project_imports(a, local=False)] == ["pipeline.model"]
     assert [d for d, _, _ in project_imports(a, local=True)] == ["pipeline.errors"]
+    lines = a.read_text().splitlines()
+    assert not _explained(lines, 4)
+    assert _explained(["def f():", "    # why", "    import x", "    import y"], 4)
+    assert not _explained(["def f():", "    y = 1", "    import y"], 3)
