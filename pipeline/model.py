@@ -61,6 +61,29 @@ class Material:
     def translucent(self) -> bool:
         return bool(np.any(np.asarray(self.transmittance) > 0.0))
 
+    def alpha_at(self, uv: np.ndarray) -> np.ndarray:
+        """(N,) float32 alpha the alpha test uses (nearest texel x base alpha) at (N, 2) UVs."""
+        a = np.full(len(uv), float(self.base_color[3]), np.float32)
+        if self.texture is not None and self.texture.ndim == 3 and self.texture.shape[2] >= 4:
+            a *= texel_lookup(self.texture, uv)[:, 3].astype(np.float32) / 255.0
+        return a
+
+    def opaque_at(self, uv: np.ndarray) -> np.ndarray:
+        """(N,) bool: a fragment at these UVs passes the alpha test (always, if not alpha-tested)."""
+        if not self.alpha_tested:
+            return np.ones(len(uv), bool)
+        return self.alpha_at(uv) >= float(self.alpha_cutoff)
+
+
+def texel_lookup(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Nearest texel of an (H, W, C) uint8 texture (row 0 = top) at (N, 2) UVs, V up, repeat."""
+    th, tw = texture.shape[:2]
+    u = uv[:, 0] - np.floor(uv[:, 0])
+    v = uv[:, 1] - np.floor(uv[:, 1])
+    col = np.minimum((u * tw).astype(np.int64), tw - 1)
+    row = np.minimum(((1.0 - v) * th).astype(np.int64), th - 1)
+    return texture[row, col]
+
 
 @dataclass
 class Plant:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.bake.mips import build_mip_chain, coverage_fraction_levels
 from pipeline.errors import SettingsError
 from renderer.camera import Camera, look_at, orthographic
 from renderer.context import MipTexture, box_mips, create_context
@@ -188,11 +189,27 @@ def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
     h, w = f.shape[:2]
     pot = (h & (h - 1)) == 0 and (w & (w - 1)) == 0
     if alpha_test and pot:
-        from pipeline.bake.mips import build_mip_chain
-
-        alphas, _, (rgb,) = build_mip_chain(f[..., 3], [_srgb_decode(f[..., :3])], cutoff=cutoff)
-        return srgb_uint8([np.concatenate([_srgb_encode(c), a[..., None]], 2) for c, a in zip(rgb, alphas)])
+        _, _, (rgb,) = build_mip_chain(f[..., 3], [_srgb_decode(f[..., :3])], cutoff=cutoff)
+        # alpha: level 0 the texture's, coarser levels covered fractions (coverage_alpha)
+        lv = [np.concatenate([_srgb_encode(c), np.ones(c.shape[:2] + (1,), np.float32)], 2) for c in rgb]
+        lv[0][..., 3] = f[..., 3]
+        return srgb_uint8(coverage_alpha(lv, cutoff))
     return srgb_uint8(box_mips(f))
+
+
+def coverage_alpha(levels: list[np.ndarray], cutoff: float, mask0: bool = False) -> list[np.ndarray]:
+    """Colour levels (H_l, W_l, 4) float with the alpha of levels >= 1 replaced by the fraction of
+    each texel's footprint that a hard cut of level 0 covers (pipeline.bake.mips.
+    coverage_fraction_levels): the shaders test them stochastically per sample (alpha.glsl), so
+    coverage holds at any distance. ``mask0``: level 0's alpha becomes that cut itself (0 or 1;
+    billboard atlases, whose level 0 decides thin strands texel by texel: sampled near 1:1 its
+    bilinear mask is the covered fraction too)."""
+    fr = coverage_fraction_levels(np.asarray(levels[0], np.float32)[..., 3], cutoff, len(levels))
+    if mask0:
+        fr[0] = (fr[0] >= np.float32(cutoff)).astype(np.float32)
+    else:
+        fr[0] = np.asarray(levels[0], np.float32)[..., 3]
+    return [np.concatenate([np.asarray(c, np.float32)[..., :3], a[..., None]], 2) for c, a in zip(levels, fr)]
 
 
 class _PartGPU:
@@ -212,10 +229,12 @@ class _ProtoGPU:
         for bp in proto.billboards:
             v = np.zeros(len(bp.positions), _BB_DTYPE)
             v["p"], v["n"], v["uv"] = bp.positions, bp.normals, bp.uvs
-            tex = {"color": MipTexture(srgb_uint8(bp.atlas.color), array=False, srgb=True),
+            cut = float(bp.atlas.coverage_threshold)
+            tex = {"color": MipTexture(srgb_uint8(coverage_alpha(bp.atlas.color, cut, True)), array=False, srgb=True),
                    "sh": MipTexture(packed_sh_levels(bp.atlas.sh), array=True)}
             if bp.atlas.color_back is not None:
-                tex["color_back"] = MipTexture(srgb_uint8(bp.atlas.color_back), array=False, srgb=True)
+                tex["color_back"] = MipTexture(srgb_uint8(coverage_alpha(bp.atlas.color_back, cut, True)),
+                                               array=False, srgb=True)
             self.billboards.append(_PartGPU(ctx.buffer(v.tobytes()), ctx.buffer(bp.indices.astype("u4").tobytes()),
                                             tex, bp.triangles, bp))
         self.meshes = {}
@@ -224,7 +243,9 @@ class _ProtoGPU:
             for mp in parts:
                 v = np.zeros(len(mp.positions), _MESH_DTYPE)
                 v["p"], v["n"], v["uv"], v["vid"] = mp.positions, mp.normals, mp.uvs, mp.vertex_ids
-                tex = {"color": MipTexture(_material_levels(mp.texture, mp.alpha_test, mp.cutoff),
+                # the cut tests texture x base alpha: the texture's fractions are of that cut
+                cut = min(float(mp.cutoff) / max(float(mp.base_color[3]), 1e-6), 1.0)
+                tex = {"color": MipTexture(_material_levels(mp.texture, mp.alpha_test, cut),
                                            array=False, srgb=True)}
                 lst.append(_PartGPU(ctx.buffer(v.tobytes()), None, tex, mp.triangles, mp))
             self.meshes[key] = lst
@@ -273,8 +294,8 @@ class Renderer:
         self._shadow = None
         self._env = None
         self._env_src = None
-        self._white_depth = c.depth_texture((1, 1), data=np.ones(1, np.float32).tobytes())
-        self._white_depth.compare_func = "<="
+        # no shadow pass: one texel "nearest caster at depth 1, id -1" (everything lit)
+        self._white_depth = c.texture((1, 1), 2, np.array([1.0, -1.0], np.float32).tobytes(), dtype="f4")
 
     # -- resources ------------------------------------------------------------------------
     def _proto(self, proto: Prototype, capacity: int) -> _ProtoGPU:
@@ -323,19 +344,20 @@ class Renderer:
         return t
 
     def _shadow_target(self, size):
+        """Shadow map: depth buffer + RG32F (depth, caster id) that the shaders read (common.glsl)."""
         if self._shadow is not None and self._shadow[0] == size:
             return self._shadow[1], self._shadow[2]
         if self._shadow is not None:
-            self._shadow[1].release()
-            self._shadow[2].release()
-        tex = self.ctx.depth_texture((size, size))
-        tex.compare_func = "<="
+            for o in self._shadow[1:]:
+                o.release()
+        tex = self.ctx.texture((size, size), 2, dtype="f4")
         tex.repeat_x = tex.repeat_y = False
         import moderngl
 
-        tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
-        fbo = self.ctx.framebuffer(depth_attachment=tex)
-        self._shadow = (size, tex, fbo)
+        tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        depth = self.ctx.depth_renderbuffer((size, size))
+        fbo = self.ctx.framebuffer([tex], depth)
+        self._shadow = (size, tex, fbo, depth)
         return tex, fbo
 
     def _environment(self, lighting: Lighting):
@@ -466,7 +488,11 @@ class Renderer:
         for d in draws:
             d.append(self._light_ssbo(d[0], lighting, d[1], st.sun_mode))
 
-        # shadow pass: every instance, alpha tested, current LoD
+        # shadow pass: every instance, alpha tested, current LoD; caster ids are
+        # caster_base[draw] + instance (exact in float32 below 2**24 instances in all)
+        caster_base = np.concatenate([[0], np.cumsum([len(d[1]) for d in draws])[:-1]]).astype(float)
+        if len(draws) and caster_base[-1] + len(draws[-1][1]) >= 2 ** 24:
+            raise SettingsError("more than 2**24 plant instances in one scene")
         lightvp = np.eye(4)
         shadow_tex = self._white_depth
         texel = 1.0
@@ -476,14 +502,15 @@ class Renderer:
             lightvp, texel, drange = self.light_matrix(scene, lighting.sun_direction, st.shadow_size)
             shadow_tex, sfbo = self._shadow_target(st.shadow_size)
             sfbo.use()
-            sfbo.clear(depth=1.0)
+            sfbo.clear(1.0, -1.0, 0.0, 0.0, depth=1.0)
             ctx.enable(moderngl.DEPTH_TEST)
             ctx.disable(moderngl.CULL_FACE)
             self._set(self.p_shadow, "u_lightvp", mat_bytes(lightvp))
             self._set(self.p_shadow, "u_color", 0)
-            for g, mats, _ in draws:
+            for (g, mats, _), base in zip(draws, caster_base):
                 if g.proto.name == "ground" and g.proto is scene.ground:
                     continue  # the ground receives, it casts onto nothing above it
+                self._set(self.p_shadow, "u_caster_base", base)
                 self._upload_instances(g, mats, np.arange(len(mats)))
                 n = len(mats)
                 if lod == "billboards":
@@ -537,11 +564,14 @@ class Renderer:
             self._set(prog, "u_sun_dir", tuple(float(v) for v in lighting.sun_direction))
             self._set(prog, "u_normal_offset", float(1.5 * texel))
             self._set(prog, "u_depth_bias", float(min(0.5 * texel / max(drange, 1e-9), 0.01)))
-            self._set(prog, "u_shadow_texel", 1.0 / st.shadow_size)
             self._set(prog, "u_color", 0)
             self._set(prog, "u_color_back", 1)
             self._set(prog, "u_sh", 2)
-        for g, mats, ssbo in draws:
+        for (g, mats, ssbo), base in zip(draws, caster_base):
+            # the plant's own leaves are left out of its shadow where its transfer holds them
+            own = "shadowing" in g.proto.info.get("effects", ())
+            for prog in (self.p_billboard, self.p_mesh):
+                self._set(prog, "u_self_base", float(base) if own else -1e9)
             if st.cull:
                 c = mats[:, :3, :3] @ g.proto.centre + mats[:, :3, 3]
                 r = np.linalg.norm(mats[:, :3, :3], axis=1).max(1) * g.proto.radius

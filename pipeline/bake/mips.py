@@ -11,7 +11,14 @@ Three fixes for the three failure modes of filtering cut-out textures (NOTES.md,
   next to leaves. Known texels keep their values exactly.
 * ``coverage_preserving_scale``: Castano 2010. Averaged alpha loses alpha-test coverage (thin
   leaves vanish at distance); per level we find the alpha scale that keeps the fraction of texels
-  passing the cutoff equal to level 0's, solved exactly from the sorted alphas.
+  passing the cutoff equal to level 0's, solved exactly from the sorted alphas. With
+  ``preserve_area`` level 0 is fixed too (``area_preserving_alpha``): a strand thinner than a texel
+  (coverage 0.3 along a row of texels) fails a fixed cutoff before any mip is made.
+* ``coverage_fraction_levels``: the alpha the renderer samples itself (renderer/render.py): level 0
+  as is, every coarser level the box mean of level 0's alpha-test mask, i.e. the fraction of the
+  texel's footprint that a hard cut of level 0 covers. A stochastic per-sample test on that
+  fraction keeps coverage at any distance, even where a whole leaf falls inside one texel (a
+  fixed cutoff on a 1x1 level keeps all or nothing).
 
 Images are (H, W, C) float32, coverage/alpha (H, W) float32 in [0, 1]. Odd sizes round up (the
 last row/column is averaged with an empty partner); power-of-two sizes halve exactly.
@@ -205,13 +212,15 @@ def build_mip_chain(
     cutoff: float = 0.5,
     fallbacks: list[np.ndarray | None] | None = None,
     target_coverage: float | None = None,
+    preserve_area: bool = False,
 ) -> tuple[list[np.ndarray], list[np.ndarray], list[list[np.ndarray]]]:
     """Full treatment of one image: levels 0..levels-1 (None: down to 1x1).
 
     coverage0: (H, W) level-0 coverage (also level 0's alpha). layers0: (H, W, C_i) images.
     Every level's layers are push-pull filled under zero coverage; every level's alpha is the
     box-filtered coverage rescaled to keep ``target_coverage`` (default: level 0's alpha-test
-    coverage) passing ``cutoff``.
+    coverage; with ``preserve_area`` level 0's alpha is ``area_preserving_alpha`` and the target
+    what it passes) passing ``cutoff``.
     Returns (alpha per level, unscaled coverage per level, per layer a list of levels).
     """
     fallbacks = fallbacks or [None] * len(layers0)
@@ -238,9 +247,64 @@ def build_mip_chain(
             cov, layers = downsample(cov, layers)
         known = cov > 0
         covs.append(cov)
-        s = 1.0 if lev == 0 else coverage_preserving_scale(cov, target_coverage, cutoff)
-        alphas.append(scale_alpha(cov, s))
+        if lev == 0:
+            alphas.append(area_preserving_alpha(cov, cutoff) if preserve_area else cov)
+            if preserve_area:  # the coarser levels keep what level 0 passes
+                target_coverage = alpha_test_coverage(alphas[0], cutoff)
+        else:
+            alphas.append(scale_alpha(cov, coverage_preserving_scale(cov, target_coverage, cutoff)))
         for ch, x, fill in zip(chains, layers, fills):
             np.copyto(fill[lev], x, where=known[..., None])
             ch.append(fill[lev])
     return alphas, covs, chains
+
+
+# 8x8 Bayer matrix: ordered-dither thresholds (i + 0.5) / 64 in (0, 1), every 8x8 tile uniform.
+_B2 = np.array([[0, 2], [3, 1]])
+_B4 = np.block([[4 * _B2, 4 * _B2 + 2], [4 * _B2 + 3, 4 * _B2 + 1]])
+BAYER8 = ((np.block([[4 * _B4, 4 * _B4 + 2], [4 * _B4 + 3, 4 * _B4 + 1]]) + 0.5) / 64.0).astype(np.float32)
+
+
+def area_preserving_alpha(coverage: np.ndarray, cutoff: float) -> np.ndarray:
+    """Level-0 alpha (H, W) whose alpha test covers what ``coverage`` (H, W) covers in area.
+
+    A fixed cut keeps a texel when its coverage reaches the cutoff: right on the straight edge of a
+    resolved leaf (an edge texel below the cutoff is balanced by one above), wrong for anything
+    thinner than a texel (a strand of coverage 0.3 vanishes). Here the pass/fail decision is made
+    by error diffusion along each row (the error carried to the next texel, rows side by side in
+    one vector), with the threshold jittered by an 8x8 ordered-dither matrix so that neighbouring
+    rows do not lock into the same pattern: every row passes as many texels as it covers in area
+    (to within one texel), a leaf's clean edge stays where the cut puts it. Empty texels never
+    pass, fully covered ones always do. Alpha: the coverage where the decision agrees with the
+    fixed cut; 1 for a texel below the cutoff that passes (magnified, the bilinear cut around a
+    lone texel then covers about one texel); cutoff - 2/255 for one above it that fails. float32.
+    """
+    cov = np.asarray(coverage, np.float32)
+    h, w = cov.shape
+    jitter = (np.tile(BAYER8, (h // 8 + 1, w // 8 + 1))[:h, :w] - np.float32(0.5)) * np.float32(0.5)
+    passed = np.zeros((h, w), bool)
+    err = np.zeros(h, np.float32)
+    for x in range(w):
+        c = cov[:, x]
+        v = c + err
+        ok = (c >= 1.0) | ((c > 0.0) & (v >= cutoff + jitter[:, x]))
+        passed[:, x] = ok
+        err = np.clip(np.where(c > 0.0, v - ok, err), -1.0, 1.0)
+    out = cov.copy()
+    out[passed & (cov < cutoff)] = np.float32(1.0)
+    out[~passed & (cov >= cutoff)] = np.float32(max(cutoff - 2.0 / 255.0, 0.0))
+    return out
+
+
+def coverage_fraction_levels(alpha0: np.ndarray, cutoff: float, levels: int) -> list[np.ndarray]:
+    """(H, W) level-0 alpha -> ``levels`` alpha images: level 0 unchanged, level l the fraction of
+    its 2^l x 2^l footprint where level 0 passes ``cutoff`` (box means of the mask, ceil halving
+    like every chain here). float32 in [0, 1]."""
+    a0 = np.asarray(alpha0, np.float32)
+    out = [a0]
+    cov = (a0 >= np.float32(cutoff)).astype(np.float32)
+    for _ in range(1, levels):
+        h, w = cov.shape
+        cov = box_sum(cov) * np.float32(1.0 / _child_count(h, w))
+        out.append(cov)
+    return out

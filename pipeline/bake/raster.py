@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.model import Billboard, Material, Plant
+from pipeline.model import Billboard, Material, Plant, texel_lookup
 
 # sRGB transfer function as lookup for 8-bit texture values.
 SRGB_TO_LINEAR_LUT = np.where(
@@ -82,22 +82,12 @@ class SampleBuffer:
     bary: np.ndarray
 
 
-def _texel_lookup(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Nearest-texel RGBA uint8 of an (H, W, 4) texture (row 0 = top) at (N, 2) UVs, V up, repeat."""
-    th, tw = texture.shape[:2]
-    u = uv[:, 0] - np.floor(uv[:, 0])
-    v = uv[:, 1] - np.floor(uv[:, 1])
-    col = np.minimum((u * tw).astype(np.int64), tw - 1)
-    row = np.minimum(((1.0 - v) * th).astype(np.int64), th - 1)
-    return texture[row, col]
+_texel_lookup = texel_lookup
 
 
 def material_alpha(mat: Material, uv: np.ndarray) -> np.ndarray:
     """(N,) float32 alpha used by the alpha test (texture alpha times base alpha)."""
-    a = np.full(len(uv), float(mat.base_color[3]), np.float32)
-    if mat.texture is not None and mat.texture.shape[2] >= 4:
-        a *= _texel_lookup(mat.texture, uv)[:, 3].astype(np.float32) / 255.0
-    return a
+    return mat.alpha_at(uv)
 
 
 def sample_material(mat: Material, uv: np.ndarray) -> np.ndarray:
@@ -118,9 +108,7 @@ def sample_material(mat: Material, uv: np.ndarray) -> np.ndarray:
 
 def passes_alpha_test(mat: Material, uv: np.ndarray) -> np.ndarray:
     """(N,) bool: fragment is opaque (non-alpha-tested materials always are)."""
-    if not mat.alpha_tested:
-        return np.ones(len(uv), bool)
-    return material_alpha(mat, uv) >= float(mat.alpha_cutoff)
+    return mat.opaque_at(uv)
 
 
 def project_faces(plant: Plant, bb: Billboard, faces: np.ndarray, grid: CellGrid):

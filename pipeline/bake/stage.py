@@ -5,7 +5,8 @@ Per billboard (pipeline/raster.py for the rasteriser and its overlap rule):
 
 * **alpha** = supersampled coverage of the opaque (alpha-test passing) surface: the fraction of the
   ``supersample x supersample`` samples of a texel that hit a leaf (leaf texture alpha test x
-  coverage). The same for both sides.
+  coverage), rescaled per billboard (``preserve_area``) so that the texels passing the cutoff
+  cover as much as the surface does. The same for both sides.
 * **colour** (``Atlas.color``, front view) = mean over the covered samples of the nearest-to-front
   surface's colour (leaf/bark texture via the faces' per-corner UVs, nearest texel, times the
   material base colour), averaged in linear light, stored sRGB with straight alpha.
@@ -71,6 +72,9 @@ class BakeSettings:
     mip_levels: levels built per billboard with the gutter guarantee (gutter = 2**mip_levels).
     full_chain: continue the chain atlas-wide down to 1x1.
     alpha_cutoff: the alpha-test cutoff the coverage-preserving alpha is built for.
+    preserve_area: level 0's alpha rescaled per billboard (pipeline.bake.mips) so that as many
+        texels pass the cutoff as the opaque surface covers in area (thin strands survive the
+        atlas); False keeps level 0 = the raw supersampled coverage.
     per_texel: compute transfer per texel with ``pipeline.transfer.transfer_at_points``
         (``transfer_settings`` is passed through; None derives one from the Transfer).
     back_color: "auto" | "always" | "never" -- whether ``Atlas.color_back`` is kept.
@@ -87,6 +91,7 @@ class BakeSettings:
     mip_levels: int = 5
     full_chain: bool = True
     alpha_cutoff: float = 0.5
+    preserve_area: bool = True
     per_texel: bool = False
     # 2: the SH chains start at the colour's level 1 (half resolution). SH transfer is smooth
     # (low-frequency light) while colour carries leaf edges, and the SH atlases (2 sides x K*C
@@ -434,7 +439,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
 
         ch_, cw_ = grid.cell_h, grid.cell_w
         alphas, covs, chains = build_mip_chain(cov0.reshape(ch_, cw_), [stack.reshape(ch_, cw_, n_ch)],
-                                               L, cutoff, [fallback])
+                                               L, cutoff, [fallback], preserve_area=settings.preserve_area)
         t0 = timer.add("mips", t0)
 
         dst = atl[a]

@@ -8,7 +8,7 @@ in vec4 i_m2;
 in vec4 i_m3;
 in uint i_index;
 uniform mat4 u_viewproj;
-out vec2 v_uv;
+centroid out vec2 v_uv;
 out vec3 v_world;
 out vec3 v_nworld;
 flat out int v_inst;
