@@ -29,7 +29,11 @@ Wächter-Binder offset along the normal of the side they leave and the source tr
 degenerate faces are left out of the BVH; zero normals fall back to the largest adjacent face or
 +Y; every output is finite.
 
-Sample points: every vertex (normal = area-weighted geometric normal of its faces; for vertices on
+Sample points (``point_layout="covered"``, the default): on alpha-tested leaf faces, points where
+the texture passes the alpha test, the vertices of such faces not cast but fitted to them
+(pipeline/transfer/points.py), so the interpolated transfer is that of the leaf, not of the card's
+transparent corners; elsewhere the vertices, as below. ``point_layout="lattice"`` (the layout
+before): every vertex (normal = area-weighted geometric normal of its faces; for vertices on
 a leaf card the card's area-weighted normal), plus, on leaf triangles larger than
 ``(extra_spacing * diameter)^2``, the points of a g-fold barycentric subdivision
 (g = ceil(sqrt(area) / spacing), at most 4) excluding the corners, at most
@@ -50,7 +54,7 @@ import numpy as np
 
 from pipeline import sh
 
-from pipeline.transfer import sampling
+from pipeline.transfer import points, sampling
 from pipeline.errors import InputError, SettingsError
 from pipeline.leaf_model import alpha_cutoff, transmission_ratio
 from pipeline.model import EffectPlan, Plant, Transfer
@@ -91,6 +95,9 @@ class TransferSettings:
     seed: int = 0
     sampling: str = "stratified"
     extra_points: bool = True
+    # "covered": leaf-card points where the texture passes the alpha test, their vertices fitted
+    # (pipeline/transfer/points.py); "lattice": the vertices plus a subdivision of large cards
+    point_layout: str = "covered"
     extra_spacing: float = 0.05
     extra_max_ratio: float = 0.5
     chunk_points: int = 8192
@@ -138,6 +145,8 @@ class TransferSettings:
             raise SettingsError(f"bounces must be >= 0, not {self.bounces}")
         if self.sampling not in ("stratified", "hammersley", "uniform"):
             raise SettingsError(f"unknown sampling {self.sampling!r}")
+        if self.point_layout not in ("covered", "lattice"):
+            raise SettingsError(f"point_layout must be covered or lattice, not {self.point_layout!r}")
         if not (self.extra_spacing > 0 and math.isfinite(self.extra_spacing)):
             raise SettingsError("extra_spacing must be a positive number")
         if self.chunk_points < 1:
@@ -284,6 +293,9 @@ class SamplePoints:
     extra_face: np.ndarray
     extra_bary: np.ndarray
     used: np.ndarray  # (V,) bool vertex belongs to some face
+    # covered layout (pipeline/transfer/points.py): (E,) fit weights, (V,) vertices not cast
+    extra_weight: np.ndarray | None = None
+    skip: np.ndarray | None = None
 
 
 def _scatter_add(faces: np.ndarray, per_face: np.ndarray, v: int) -> np.ndarray:
@@ -347,21 +359,25 @@ def sample_points(plant: Plant, scene: Scene, settings: TransferSettings) -> Sam
     back = [back_v]
     ef = np.zeros(0, np.int64)
     eb = np.zeros((0, 3))
-    if settings.extra_points:
+    ew = skip = None
+    if settings.extra_points and settings.point_layout == "covered":
+        lay = points.covered_layout(plant, scene.face_area, len(extra_point_layout(plant, scene, settings)[0]))
+        ef, eb, ew, skip = lay.face, lay.bary, lay.weight, lay.skip
+    elif settings.extra_points:
         ef, eb = extra_point_layout(plant, scene, settings)
-        if len(ef):
-            p = plant.positions[faces[ef]]
-            pos.append(np.einsum("ek,ekd->ed", eb, p))
-            # card normal: the same normal the card's vertices use (average of corner normals)
-            cn = np.einsum("ek,ekd->ed", eb, vn[faces[ef]])
-            ln = np.linalg.norm(cn, axis=1, keepdims=True)
-            cn = np.where(ln > 1e-12, cn / np.where(ln > 0, ln, 1), scene.face_normal[ef])
-            nrm.append(cn)
-            src.append(ef)
-            ratio.append(face_ratio[ef])
-            back.append(face_back[ef])
+    if len(ef):
+        p = plant.positions[faces[ef]]
+        pos.append(np.einsum("ek,ekd->ed", eb, p))
+        # card normal: the same normal the card's vertices use (average of corner normals)
+        cn = np.einsum("ek,ekd->ed", eb, vn[faces[ef]])
+        ln = np.linalg.norm(cn, axis=1, keepdims=True)
+        cn = np.where(ln > 1e-12, cn / np.where(ln > 0, ln, 1), scene.face_normal[ef])
+        nrm.append(cn)
+        src.append(ef)
+        ratio.append(face_ratio[ef])
+        back.append(face_back[ef])
     return SamplePoints(np.concatenate(pos), np.concatenate(nrm), np.concatenate(src).astype(np.int64),
-                        np.concatenate(ratio), np.concatenate(back), v, ef, eb, used)
+                        np.concatenate(ratio), np.concatenate(back), v, ef, eb, used, ew, skip)
 
 
 def extra_point_layout(plant: Plant, scene: Scene, settings: TransferSettings):
@@ -398,6 +414,8 @@ def extra_point_layout(plant: Plant, scene: Scene, settings: TransferSettings):
 def fit_vertices(values: np.ndarray, pts: SamplePoints, faces: np.ndarray) -> np.ndarray:
     """Least squares vertex values from vertex + extra point values (module docstring)."""
     nv = pts.n_vertices
+    if pts.skip is not None:
+        return points.fit_covered(values, nv, faces, pts.extra_face, pts.extra_bary, pts.extra_weight, pts.skip)
     if len(pts.extra_face) == 0:
         return values[:nv]
     import scipy.sparse as sp
@@ -495,38 +513,43 @@ def _estimate(plant: Plant, scene: Scene, pts: SamplePoints, settings: TransferS
     bands = int(settings.bands)
     c = bands * bands
     P = len(pts.pos)
+    # rows that cast rays (a covered layout skips leaf vertices: pipeline/transfer/points.py)
+    ci = np.arange(P) if pts.skip is None else np.nonzero(np.concatenate(
+        [~pts.skip, np.ones(P - pts.n_vertices, bool)]))[0]
+    Pc = len(ci)
+    src = pts.src[ci]
     local_dirs = ray_sets(settings)
-    frames = sampling.tangent_frames(pts.normal, settings.seed)
-    order = _morton_order(scene.to_local(pts.pos))
-    lpos = scene.to_local(pts.pos).astype(np.float32)
-    flags = point_flags(pts.back)
+    frames = sampling.tangent_frames(pts.normal[ci], settings.seed)
+    order = _morton_order(scene.to_local(pts.pos[ci]))
+    lpos = scene.to_local(pts.pos[ci]).astype(np.float32)
+    flags = point_flags(pts.back[ci])
     K = _channels(settings, scene, pts)
     backend = _backend(settings)
     t0 = time.perf_counter()
     rays = 0
     if settings.shadowing:
-        a, b, vis = backend.direct(scene, lpos, frames, flags, pts.src, local_dirs, order, settings)
+        a, b, vis = backend.direct(scene, lpos, frames, flags, src, local_dirs, order, settings)
         rays += local_dirs.rays(flags)
         stats["seconds_kernel"] = float(getattr(backend.direct, "last_kernel_seconds", 0.0))
         # Monte Carlo standard error (i.i.d. bound; stratification does better) of the DC term
         per = local_dirs.per_hemisphere(flags).astype(np.float64)
         frac = vis[:, 0] / per
         se = np.sqrt(np.maximum(frac * (1 - frac), 0) / per)
-        mean_vis = float(frac.mean()) if P else 0.0
+        mean_vis = float(frac.mean()) if Pc else 0.0
         stats["visible_fraction"] = mean_vis
-        stats["standard_error_dc"] = float(np.sqrt(np.mean(se ** 2)) * sh.sh_basis(np.array([0, 0, 1.0]), 1)[0]) if P else 0.0
-        stats["standard_error_relative"] = float(np.sqrt(np.mean(se ** 2)) / max(mean_vis, 1e-12)) if P else 0.0
+        stats["standard_error_dc"] = float(np.sqrt(np.mean(se ** 2)) * sh.sh_basis(np.array([0, 0, 1.0]), 1)[0]) if Pc else 0.0
+        stats["standard_error_relative"] = float(np.sqrt(np.mean(se ** 2)) / max(mean_vis, 1e-12)) if Pc else 0.0
     else:
-        a = sh.clamped_cosine_coeffs(pts.normal, bands)
-        b = np.where(pts.back[:, None], sh.clamped_cosine_coeffs(-pts.normal, bands), 0.0)
+        a = sh.clamped_cosine_coeffs(pts.normal[ci], bands)
+        b = np.where(pts.back[ci, None], sh.clamped_cosine_coeffs(-pts.normal[ci], bands), 0.0)
         stats["standard_error_dc"] = 0.0
         stats["standard_error_relative"] = 0.0
-    r = pts.ratio[:, :K] if K == 3 else pts.ratio[:, :1]
+    r = pts.ratio[ci, :K] if K == 3 else pts.ratio[ci, :1]
     a = a.astype(np.float64)
     b = b.astype(np.float64)
-    direct = np.empty((P, 2, K, c))
-    direct[:, 0] = a[:, None, :] + r[:, :, None] * b[:, None, :]
-    direct[:, 1] = b[:, None, :] + r[:, :, None] * a[:, None, :]
+    direct = np.zeros((P, 2, K, c))  # rows that cast nothing stay 0 (the fit ignores them)
+    direct[ci, 0] = a[:, None, :] + r[:, :, None] * b[:, None, :]
+    direct[ci, 1] = b[:, None, :] + r[:, :, None] * a[:, None, :]
     stats["seconds_direct"] = time.perf_counter() - t0
     total = direct
     nb = settings.bounce_count
@@ -537,12 +560,12 @@ def _estimate(plant: Plant, scene: Scene, pts: SamplePoints, settings: TransferS
         gather_dirs = bounce_ray_sets(settings)
         for bounce in range(nb):
             prev_v = fit_vertices(total, pts, faces).astype(np.float32)
-            ia, ib = backend.bounce(scene, lpos, frames, flags, pts.src, gather_dirs, order,
+            ia, ib = backend.bounce(scene, lpos, frames, flags, src, gather_dirs, order,
                                     settings, prev_v, K)
             rays += gather_dirs.rays(flags)
             total = direct.copy()
-            total[:, 0] += ia + r[:, :, None] * ib
-            total[:, 1] += ib + r[:, :, None] * ia
+            total[ci, 0] += ia + r[:, :, None] * ib
+            total[ci, 1] += ib + r[:, :, None] * ia
             if settings.progress:
                 settings.progress((bounce + 1) / nb, f"bounce {bounce + 1}/{nb}")
         del vert
@@ -583,7 +606,9 @@ def compute_transfer(plant: Plant, settings: TransferSettings | None = None) -> 
     S = _sides(plant, settings)
     coeffs = _finite32(coeffs[:, :S])
     total = time.perf_counter() - t0
-    stats.update(_common_stats(scene, settings, total, len(pts.pos), len(pts.extra_face)))
+    n_cast = int(len(pts.pos) - (0 if pts.skip is None else pts.skip.sum()))
+    stats.update(_common_stats(scene, settings, total, n_cast, len(pts.extra_face)))
+    stats["vertices_fitted_only"] = len(pts.pos) - n_cast  # covered layout: leaf vertices not cast
     # CPU seconds of this process (all kernel threads): on a shared machine the wall time
     # depends on the load, this much less (idle 2-core estimate ~ seconds_cpu / 2)
     stats["seconds_cpu"] = time.process_time() - c0

@@ -1,8 +1,8 @@
 // Alpha-cut coverage that survives distance (billboard, mesh and shadow fragment shaders).
 // Texture convention (renderer/render.py coverage_alpha): level 0 holds the cut-out's alpha; every
 // coarser level holds the FRACTION of its footprint that a hard cut of level 0 covers. At level 0
-// and magnified the cut is hard, its edge anti-aliased over the pixel (alpha-to-coverage with a
-// sharpened alpha); from level 1 on the fraction is the probability that a sample is covered,
+// and magnified the cut is hard (at the pixel centre); from level 1 on the fraction is the
+// probability that a sample is covered (blended in between levels 0 and 1),
 // tested against a per-sample hash (hashed alpha testing, Wyman & McGuire 2017), decorrelated per
 // pixel, primitive and instance so that overlapping leaves do not share their holes.
 
@@ -14,11 +14,14 @@ uint pb_hash(uvec4 v) {  // PCG 4D (Jarzynski & Olano 2020), first component
     return v.x ^ v.y ^ v.z ^ v.w;
 }
 
-// Expected covered fraction of this pixel's samples. a: the alpha the cut tests (texture alpha x
-// any factor); frac: the texture's own sampled alpha (a covered fraction from level 1 on);
-// lod: textureQueryLod().y (negative when magnified).
+// Expected covered fraction of this pixel's samples. a: the LEVEL-0 alpha the cut tests
+// (textureLod(t, uv, 0).a x any factor: a trilinear fetch at lod > 0 already blends in level 1's
+// fractions, which a cut would lose); frac: the texture's trilinear alpha (a covered fraction
+// from level 1 on); lod: textureQueryLod().y (negative when magnified).
 float cover_fraction(float a, float frac, float cutoff, float lod) {
-    float hard = clamp((a - cutoff) / max(fwidth(a), 1e-4) + 0.5, 0.0, 1.0);
+    // the hard cut at the pixel centre, as the path tracer cuts the bilinear texture (a ramp over
+    // fwidth(a), "sharpened alpha to coverage", loses up to 13 % of one-texel strands)
+    float hard = a >= cutoff ? 1.0 : 0.0;
     return mix(hard, frac, clamp(lod, 0.0, 1.0));
 }
 

@@ -16,11 +16,12 @@ out vec4 frag;
 void main() {
     bool back = !gl_FrontFacing;
     vec4 c = (u_has_back && back) ? texture(u_color_back, v_uv) : texture(u_color, v_uv);
+    float a0 = (u_has_back && back) ? textureLod(u_color_back, v_uv, 0.0).a : textureLod(u_color, v_uv, 0.0).a;
     // level 0 is the atlas's alpha-test mask (render.py coverage_alpha): its bilinear value is the
     // covered fraction from 1:1 on; magnified 2x and more a hard cut of it at MASK_CUT (a lone
     // texel's bilinear cut at 0.42 covers 0.88 texel, at 0.5 only 0.61; an edge moves 0.08 texel)
     float lod = textureQueryLod(u_color, v_uv).y + 1.0;
-    if (!cover_samples(cover_fraction(c.a, c.a, MASK_CUT, lod), v_inst)) discard;
+    if (!cover_samples(cover_fraction(a0, c.a, MASK_CUT, lod), v_inst)) discard;
     int side = (u_sides == 2 && back) ? 1 : 0;
     vec3 sky = vec3(0.0), sun = vec3(0.0);
     int base = v_inst * 6 * u_nl;

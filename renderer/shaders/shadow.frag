@@ -14,7 +14,8 @@ out vec2 frag;
 void main() {
     vec4 t = texture(u_color, v_uv);
     float lod = textureQueryLod(u_color, v_uv).y;
-    float p = u_alpha_test ? cover_fraction(t.a * u_alpha_scale, t.a, u_cutoff, lod) : 1.0;
+    float a0 = textureLod(u_color, v_uv, 0.0).a * u_alpha_scale;
+    float p = u_alpha_test ? cover_fraction(a0, t.a, u_cutoff, lod) : 1.0;
     if (!cover_samples(p, v_inst)) discard;
     frag = vec2(gl_FragCoord.z, u_caster_base + float(v_inst));
 }

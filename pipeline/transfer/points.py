@@ -1,0 +1,143 @@
+"""Where the transfer is sampled on leaf cards: inside the part of each card that is leaf.
+
+Per-vertex transfer is interpolated over each face (the bake's SH atlases and the renderer's
+original level of detail both do so with the face's barycentrics). On an alpha-cut leaf card the
+corners lie *outside* the leaf, in the transparent part of the card, often out in the open at the
+crown's edge or against the twig: values sampled there and interpolated over the card are biased
+for the part the camera actually sees (a generated broadleaf came out 26 % too bright on covered
+pixels). Here the sample points of a leaf face are placed where its texture passes the alpha test,
+and the vertex values are *fitted* to them, so that what the bake interpolates matches the
+transfer of the covered surface, area-weighted:
+
+    min_x  sum_e w_e |sum_k b_ek x_{f_e,k} - t_e|^2  +  sum_v u_v |x_v - t_v|^2
+           + LAMBDA sum_{v skipped} |x_v - mean of t_e on v's faces|^2
+
+e: covered points (face f_e, barycentrics b_e, weight w_e = the covered area it stands for,
+normalised to mean 1); v: vertices. A vertex all of whose faces are leaf faces with covered points
+is *not* sampled at all (u_v = 0; the LAMBDA term keeps the system well posed where a face's
+points are nearly collinear): its rays go to the covered points instead, so the ray count stays
+that of the per-vertex layout (``budget`` = as many points as vertices skipped, plus the old
+large-card allowance). Every other vertex (bark, leaf/bark junctions, fully transparent cards)
+is sampled as before (u_v = 1).
+
+Candidates per leaf face: the centroids of a CANDIDATE_GRID-fold subdivision (equal areas); the
+covered ones (``Material.opaque_at`` at their UVs, the alpha test the rays and the bake use) are
+kept, k_f of them (k_f proportional to the covered area, 1..MAX_PER_FACE) taken evenly along the
+lattice order so they spread over the leaf.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.model import Plant
+
+CANDIDATE_GRID = 4  # 16 equal-area candidate points per leaf face
+MAX_PER_FACE = 16
+LAMBDA = 1.0  # pull of a skipped vertex toward its faces' point mean, as much as one point: with
+# 1-2 points per face (willow) and few samples a weaker pull lets noise swing the fit negative
+
+
+@dataclass
+class CoveredLayout:
+    """face (E,) int64, bary (E, 3) float64 barycentrics, weight (E,) float64 (mean 1);
+    skip (V,) bool vertices that cast no rays (their value is fitted from the points)."""
+
+    face: np.ndarray
+    bary: np.ndarray
+    weight: np.ndarray
+    skip: np.ndarray
+
+
+def _candidates(g: int) -> np.ndarray:
+    """(g*g, 3) barycentric centroids of the g-fold subdivision of a triangle, lattice order."""
+    out = []
+    for i in range(g):
+        for j in range(g - i):
+            out.append(((i + 1 / 3) / g, (j + 1 / 3) / g))  # upright sub-triangle
+            if i + j < g - 1:
+                out.append(((i + 2 / 3) / g, (j + 2 / 3) / g))  # inverted one
+    b12 = np.asarray(out, np.float64)
+    return np.column_stack([1 - b12.sum(1), b12])
+
+
+def covered_layout(plant: Plant, face_area: np.ndarray, extra_budget: int = 0) -> CoveredLayout:
+    """Covered sample points on the alpha-tested leaf faces of ``plant`` (module docstring).
+
+    face_area: (F,) face areas (any unit). extra_budget: points allowed beyond the vertices
+    skipped. Faces that are not alpha-tested leaves get none.
+    """
+    nv, nf = plant.n_vertices, plant.n_faces
+    faces = np.asarray(plant.faces, np.int64)
+    fmat = np.asarray(plant.face_material, np.int64)
+    leaf = plant.is_leaf_face()
+    cand = _candidates(CANDIDATE_GRID)
+    nc = len(cand)
+    covered = np.zeros((nf, nc), bool)
+    for mi, m in enumerate(plant.materials):
+        sel = np.nonzero(leaf & (fmat == mi))[0]
+        if not len(sel):
+            continue
+        if not m.alpha_tested:  # an opaque leaf is covered everywhere
+            covered[sel] = True
+            continue
+        uv = np.einsum("ck,fkd->fcd", cand, np.asarray(plant.uvs, np.float64)[sel]).reshape(-1, 2)
+        covered[sel] = m.opaque_at(uv).reshape(len(sel), nc)
+    n_cov = covered.sum(1)
+    has = n_cov > 0
+    # vertices whose every face is a leaf face with covered candidates cast no rays
+    bad = np.zeros(nv, bool)
+    np.logical_or.at(bad, faces[~has].ravel(), True)
+    used = np.zeros(nv, bool)
+    used[faces.ravel()] = True
+    skip = used & ~bad
+    if not has.any():
+        return CoveredLayout(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), skip)
+    area = np.asarray(face_area, np.float64) * n_cov / nc  # covered area per face
+    budget = int(skip.sum()) + int(extra_budget)
+    share = area[has] / max(float(area[has].sum()), 1e-300)
+    k = np.clip(np.rint(budget * share), 1, MAX_PER_FACE).astype(np.int64)
+    k = np.minimum(k, n_cov[has])
+    fid = np.nonzero(has)[0]
+    out_f, out_b, out_w = [], [], []
+    for kk in np.unique(k):
+        for nn in np.unique(n_cov[fid[k == kk]]):
+            grp = fid[(k == kk) & (n_cov[fid] == nn)]
+            # the covered candidates of each face in lattice order, kk of them evenly spaced
+            ranks = ((np.arange(kk) + 0.5) * nn / kk).astype(np.int64)
+            order = np.argsort(~covered[grp], axis=1, kind="stable")[:, :nn]  # covered first
+            pick = order[:, ranks]  # (G, kk) candidate index
+            out_f.append(np.repeat(grp, kk))
+            out_b.append(cand[pick.ravel()])
+            out_w.append(np.repeat(area[grp] / kk, kk))
+    w = np.concatenate(out_w)
+    w = w / max(float(w.mean()), 1e-300)
+    return CoveredLayout(np.concatenate(out_f), np.concatenate(out_b), w, skip)
+
+
+def fit_covered(values: np.ndarray, n_vertices: int, faces: np.ndarray, extra_face: np.ndarray,
+                extra_bary: np.ndarray, extra_weight: np.ndarray, skip: np.ndarray) -> np.ndarray:
+    """Vertex values (V, ...) from the sample values ``values`` (V + E, ...) by the weighted least
+    squares of the module docstring; rows of skipped vertices in ``values`` are ignored."""
+    import scipy.sparse as sp  # heavy: only when a covered layout is fitted
+    import scipy.sparse.linalg as spla
+
+    nv, e = n_vertices, len(extra_face)
+    if e == 0:  # no covered point, so no vertex was skipped (covered_layout)
+        return values[:nv]
+    flat = values.reshape(len(values), -1).astype(np.float64)
+    rows = np.repeat(np.arange(e), 3)
+    cols = np.asarray(faces, np.int64)[extra_face].ravel()
+    wmat = sp.csr_matrix((np.asarray(extra_bary, np.float64).ravel(), (rows, cols)), shape=(e, nv))
+    we = sp.diags(np.asarray(extra_weight, np.float64))
+    # the mean of the points on each skipped vertex's faces (area weights), its prior
+    inc = sp.csr_matrix((np.repeat(np.asarray(extra_weight, np.float64), 3), (cols, rows)), shape=(nv, e))
+    deg = np.asarray(inc.sum(1)).ravel()
+    prior = (inc @ flat[nv:]) / np.maximum(deg, 1e-300)[:, None]
+    u = np.where(skip, 0.0, 1.0)
+    lam = np.where(skip, LAMBDA, 0.0)
+    normal = (sp.diags(u + lam) + wmat.T @ we @ wmat).tocsc()
+    rhs = u[:, None] * flat[:nv] + lam[:, None] * prior + wmat.T @ (we @ flat[nv:])
+    sol = spla.splu(normal).solve(rhs)
+    return sol.reshape((nv,) + values.shape[1:])

@@ -1,0 +1,84 @@
+"""Covered transfer points (pipeline/transfer/points.py): a large alpha-cut leaf card under a small
+occluder. Oracle: the transfer computed at covered points themselves (``transfer_at_points``, the
+bake's per-texel mode), area-averaged over the leaf, against the per-vertex transfer interpolated
+there the way the bake interpolates it."""
+import numpy as np
+import pytest
+
+from pipeline.model import Material, Plant
+from pipeline.transfer.points import covered_layout
+from pipeline.transfer.stage import TransferSettings, compute_transfer, transfer_at_points
+from renderer.synthetic import leaf_texture
+
+
+def occluded_card() -> Plant:
+    """A 2 x 2 m leaf card (ellipse leaf, corners transparent) facing +Y at y = 0, and an opaque
+    0.8 m bark square 0.25 m above its centre (both windings)."""
+    p = np.array([[-1, 0, -1], [1, 0, -1], [1, 0, 1], [-1, 0, 1],
+                  [-.4, .25, -.4], [.4, .25, -.4], [.4, .25, .4], [-.4, .25, .4]], float)
+    f = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [4, 6, 5], [4, 7, 6]], np.int32)
+    uv = np.array([[[0, 1], [1, 0], [1, 1]], [[0, 1], [0, 0], [1, 0]]] + [[[0, 0]] * 3] * 4, np.float32)
+    leaf = Material("leaf", texture=leaf_texture(64), alpha_mode="MASK", role="leaf", double_sided=True,
+                    reflectance=np.array([0.1, 0.2, 0.05], np.float32),
+                    transmittance=np.array([0.05, 0.15, 0.02], np.float32))
+    plant = Plant("card", p, f, uv, np.array([0, 0, 1, 1, 1, 1], np.int32), [leaf, Material("bark")])
+    plant.leaf_id = np.array([0, 0, -1, -1, -1, -1], np.int32)
+    return plant
+
+
+def covered_samples(plant, n, seed=0):
+    """n uniform points (face, barycentrics) on the leaf faces where the alpha test passes."""
+    rng = np.random.default_rng(seed)
+    fs, bs = [], []
+    for fi in (0, 1):
+        r = rng.random((20 * n, 2))
+        r[r.sum(1) > 1] = 1 - r[r.sum(1) > 1]
+        b = np.column_stack([1 - r.sum(1), r])
+        ok = plant.materials[0].opaque_at(np.einsum("nj,jd->nd", b, plant.uvs[fi]))
+        fs.append(np.full(ok.sum(), fi))
+        bs.append(b[ok])
+    f, b = np.concatenate(fs), np.concatenate(bs)
+    sel = rng.choice(len(f), n, replace=False)
+    return f[sel], b[sel]
+
+
+@pytest.fixture(scope="module")
+def card_and_reference():
+    plant = occluded_card()
+    f, b = covered_samples(plant, 300)
+    pos = np.einsum("nj,njd->nd", b, plant.positions[plant.faces[f]])
+    s = TransferSettings(samples=2048, interreflection=False, bounces=0)
+    ref = transfer_at_points(plant, pos, np.tile([0.0, 1.0, 0.0], (len(pos), 1)), s, faces=f)
+    return plant, f, b, ref
+
+
+def _ratio(plant, f, b, ref, layout):
+    tr = compute_transfer(plant, TransferSettings(samples=1024, interreflection=False, point_layout=layout))
+    interp = np.einsum("nj,njskc->nskc", b, tr.coeffs[plant.faces[f]])
+    return interp[:, 0, :, 0].mean(0) / ref[:, 0, :, 0].mean(0), tr  # front side, DC, per channel
+
+
+def test_covered_points_match_the_per_texel_reference(card_and_reference):
+    plant, f, b, ref = card_and_reference
+    ratio, tr = _ratio(plant, f, b, ref, "covered")
+    assert np.all(np.abs(ratio - 1) < 0.03), ratio
+    # and no more rays than the corner layout: the 4 leaf vertices are fitted, not cast
+    assert tr.stats["vertices_fitted_only"] == 4
+    assert tr.stats["points"] <= plant.n_vertices + 32
+
+
+def test_corner_samples_are_biased_here(card_and_reference):
+    # the same oracle sees the old layout's bias (card corners out of the occluder's shadow)
+    plant, f, b, ref = card_and_reference
+    ratio, _ = _ratio(plant, f, b, ref, "lattice")
+    assert np.all(ratio > 1.05), ratio
+
+
+def test_covered_points_lie_on_the_leaf():
+    plant = occluded_card()
+    lay = covered_layout(plant, plant.face_areas())
+    assert len(lay.face) > 0 and set(np.unique(lay.face)) <= {0, 1}
+    uv = np.einsum("nj,njd->nd", lay.bary, plant.uvs[lay.face])
+    assert plant.materials[0].opaque_at(uv).all()
+    assert lay.skip[:4].all() and not lay.skip[4:].any()
+    assert abs(lay.weight.mean() - 1) < 1e-9 and np.all(lay.weight > 0)
