@@ -14,7 +14,7 @@ import numpy as np
 from pipeline.model import (Atlas, AtlasPlacement, BakedTextures, Billboard, BillboardCloud,
                             Material, Plant, Transfer)
 from renderer.context import box_mips
-from renderer.sky_sh import cosine_lobe
+from renderer.sky_sh import Lighting, constant_lighting, cosine_lobe
 
 
 def leaf_texture(size: int = 32, color=(60, 140, 40), shape: str = "ellipse") -> np.ndarray:
@@ -199,3 +199,13 @@ def subdivide_cards(plant: Plant, transfer: Transfer, n: int) -> tuple[Plant, Tr
                   np.zeros(len(faces), np.int32), plant.materials)
     return dense, Transfer(coeffs.astype(np.float32), transfer.bands, transfer.effects, 0,
                            backend="analytic")
+
+
+def sun_lighting(direction, sun: float = 100.0, sky: float = 0.5) -> Lighting:
+    """A constant sky of radiance ``sky`` plus a sun of perpendicular irradiance ``sun`` (klux
+    units of the renderer) from ``direction`` (3,), normalised."""
+    lt = constant_lighting(sky)
+    d = np.asarray(direction, float)
+    lt.sun_direction = d / np.linalg.norm(d)
+    lt.sun_irradiance = np.full(3, float(sun))
+    return lt

@@ -6,23 +6,14 @@ coverage the path tracer sees for cards that do not overlap in the view."""
 import numpy as np
 import pytest
 
+from pipeline import daylight
 from pipeline.bake.mips import area_preserving_alpha, coverage_fraction_levels
 from pipeline.bake.stage import BakeSettings, bake_textures
 from renderer.camera import Camera, look_at, orbit_camera, perspective
-from renderer.render import RenderSettings, Renderer
+from renderer.render import RenderSettings
 from renderer.scene import Scene, prototype_from_artifacts, single_asset_scene
 from renderer.sky_sh import constant_lighting
-from renderer.synthetic import card_cloud, card_plant, leaf_texture, lobe_transfer
-
-LUMA = np.array([0.2126, 0.7152, 0.0722])
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    r = Renderer()
-    yield r
-    r.release()
-
+from renderer.synthetic import card_cloud, card_plant, leaf_texture, lobe_transfer, sun_lighting
 
 def strand_texture(n=256, strands=24, seed=1):
     """Thin strands: 1-texel lines at random positions and slopes (needles, willow strands)."""
@@ -80,14 +71,6 @@ def test_area_preserving_alpha_passes_what_a_strand_covers():
     assert abs(fr[3].mean() - (a >= 0.5).mean()) < 1e-6
 
 
-def _sun(direction, sun=100.0, sky=0.2):
-    lt = constant_lighting(sky)
-    d = np.asarray(direction, float)
-    lt.sun_direction = d / np.linalg.norm(d)
-    lt.sun_irradiance = np.full(3, sun)
-    return lt
-
-
 @pytest.mark.parametrize("lod", ["billboards", "original"])
 def test_own_leaves_do_not_shadow_twice_but_a_neighbour_does(renderer, lod):
     # one plant = a receiver card and an occluder card 1 m above it; the transfer says it holds
@@ -107,14 +90,14 @@ def test_own_leaves_do_not_shadow_twice_but_a_neighbour_does(renderer, lod):
         t.effects = ["shadowing"]
         c = card_cloud(p)
         protos.append(prototype_from_artifacts(p, t, c, bake_textures(p, t, c, BakeSettings(texels_per_meter=32))))
-    lt = _sun([0.05, 1, 0.02])
+    lt = sun_lighting([0.05, 1, 0.02], sky=0.2)
     cam = Camera(look_at([0, 0.5, 0.0001], [0, -1, 0]), perspective(60, 1, 0.05, 10), np.array([0, 0.5, 0]),
                  0.05, 10, 60, 1)
     st = RenderSettings(96, 96, lod=lod, background=False)
     own = renderer.render(Scene([one], [np.eye(4)[None]]), lt, cam, st)
     other = renderer.render(Scene(protos, [np.eye(4)[None]] * 2), lt, cam, st)
     alone = renderer.render(Scene([protos[0]], [np.eye(4)[None]]), lt, cam, st)
-    lum = lambda r: float((r.linear[..., :3][r.linear[..., 3] > 0.99] @ LUMA).mean())
+    lum = lambda r: float((r.linear[..., :3][r.linear[..., 3] > 0.99] @ daylight._RGB_LUMA).mean())
     assert own.stats["shadow_pass"] and other.stats["shadow_pass"]
     assert abs(lum(own) - lum(alone)) < 0.02 * lum(alone), (lum(own), lum(alone))
     assert lum(other) < 0.3 * lum(alone), (lum(other), lum(alone))

@@ -10,7 +10,7 @@ from renderer.render import RenderSettings, Renderer, packed_light, instance_rot
 from renderer.scene import Scene, prototype_from_artifacts, single_asset_scene
 from renderer.sky_sh import (Lighting, constant_lighting, daylight_lighting, rotate_sh,
                              sh_basis)
-from renderer.synthetic import bush, card_asset, leaf_texture
+from renderer.synthetic import bush, card_asset, leaf_texture, sun_lighting
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 
@@ -64,14 +64,6 @@ def test_noon_brighter_than_seven(renderer, lod):
     # June at 48N: the sun is already at 27 deg at 07:00 (83 vs 103 klux), so the margin is modest
     assert _plant_luma(noon) > 1.08 * _plant_luma(seven)
     assert np.all(np.isfinite(noon.linear)) and np.all(np.isfinite(seven.linear))
-
-
-def sun_lighting(direction, sun=100.0, sky=0.5):
-    lt = constant_lighting(sky)
-    d = np.asarray(direction, float)
-    lt.sun_direction = d / np.linalg.norm(d)
-    lt.sun_irradiance = np.full(3, sun)
-    return lt
 
 
 @pytest.mark.parametrize("lod", ["billboards", "original"])
