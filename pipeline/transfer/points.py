@@ -23,7 +23,9 @@ is sampled as before (u_v = 1).
 Candidates per leaf face: the centroids of a CANDIDATE_GRID-fold subdivision (equal areas); the
 covered ones (``Material.opaque_at`` at their UVs, the alpha test the rays and the bake use) are
 kept, k_f of them (k_f proportional to the covered area, 1..MAX_PER_FACE) taken evenly along the
-lattice order so they spread over the leaf.
+lattice order so they spread over the leaf. Points that turn out enclosed (almost no light on
+either side: a needle card's base inside its branch, measured on a generated conifer) get weight 0
+in the fit: nobody sees them, and their darkness would spread over the visible part of the face.
 """
 from __future__ import annotations
 
@@ -37,6 +39,7 @@ CANDIDATE_GRID = 4  # 16 equal-area candidate points per leaf face
 MAX_PER_FACE = 16
 LAMBDA = 1.0  # pull of a skipped vertex toward its faces' point mean, as much as one point: with
 # 1-2 points per face (willow) and few samples a weaker pull lets noise swing the fit negative
+ENCLOSED = 0.02  # a point with less than this fraction of the median light is inside geometry
 
 
 @dataclass
@@ -127,6 +130,10 @@ def fit_covered(values: np.ndarray, n_vertices: int, faces: np.ndarray, extra_fa
     if e == 0:  # no covered point, so no vertex was skipped (covered_layout)
         return values[:nv]
     flat = values.reshape(len(values), -1).astype(np.float64)
+    # points buried inside other geometry (a needle card's base inside its branch: no ray gets
+    # out, so no light either side) are never seen: they would only darken the visible rest
+    light = np.abs(flat[nv:]).sum(1)
+    extra_weight = np.where(light > ENCLOSED * np.median(light), extra_weight, 0.0)
     rows = np.repeat(np.arange(e), 3)
     cols = np.asarray(faces, np.int64)[extra_face].ravel()
     wmat = sp.csr_matrix((np.asarray(extra_bary, np.float64).ravel(), (rows, cols)), shape=(e, nv))
