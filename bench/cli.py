@@ -13,12 +13,12 @@ BENCHMARKS: dict[str, str] = {
     "render": "bench.render:cmd",
     "queue": "bench.queue:cmd",
     "accuracy": "bench.accuracy:cmd",
+    "ground-truth": "bench.ground_truth:cmd",
 }
 
 
 class _LazyBench(LazyGroup):
     table = BENCHMARKS
-    kind = "benchmark"
 
 
 @click.group(cls=_LazyBench, name="bench")

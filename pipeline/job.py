@@ -12,7 +12,9 @@ misses memory allocated outside Python's allocator (OpenCL, Embree, OpenImageIO)
 """
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
+import importlib
 import json
 import math
 import os
@@ -20,13 +22,23 @@ import resource
 import secrets
 import shutil
 import time
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from pipeline import __version__
-from pipeline.errors import InputError, PlantbakeError, SettingsError
-from pipeline.plan.effects import QUALITY_PRESETS
+from pxr import Tf
+
+from pipeline import signals
+from pipeline.errors import InputError, PlantbakeError, SettingsError, output_error
+from pipeline.limits import check_int
+from pipeline.plan.effects import FORCEABLE, QUALITY_PRESETS
+from pipeline.publish import publish_dir
+
+# an asset name must leave room in a 255-byte file name for "<name>_payload.usdc"
+MAX_NAME_BYTES = 200
+TMP_NAME_CHARS = 64
 
 STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "export", "validate")
 
@@ -39,6 +51,11 @@ _STAGE_SETTINGS = {
     "bake": ("pipeline.bake.stage", "BakeSettings"),
     "export": ("pipeline.export.usd_asset", "ExportSettings"),
 }
+
+# SH atlases at half the colour resolution in every job bake (BakeSettings.sh_scale; stage-level
+# callers keep full resolution by default): 4x smaller SH, identical images wherever the colour
+# samples mip level >= 1 (docs/benchmarks.md, willow 47 MB of textures)
+JOB_SH_SCALE = 2
 
 Progress = Callable[[str, str, dict], None]  # (stage, 'start' | 'progress' | 'done', info)
 
@@ -71,14 +88,14 @@ class JobSettings:
         self.validate()
 
     def validate(self) -> None:
-        from pipeline.plan.effects import FORCEABLE, QUALITY_PRESETS
-
         if self.quality not in QUALITY_PRESETS:
             raise SettingsError(f"unknown quality '{self.quality}' (use {', '.join(QUALITY_PRESETS)})")
         if self.scene is not None and not isinstance(self.scene, str):
             raise SettingsError(f"scene must be a file path, got {self.scene!r}")
         if self.name is not None and (not isinstance(self.name, str) or not self.name.strip()):
             raise SettingsError(f"name must be a non-empty string, got {self.name!r}")
+        if not isinstance(self.contact_sheet, bool):
+            raise SettingsError(f"contact_sheet must be true or false, got {self.contact_sheet!r}")
         if not isinstance(self.force, dict):
             raise SettingsError(f"force must be a mapping, got {type(self.force).__name__}")
         bad = sorted(set(self.force) - set(FORCEABLE))
@@ -97,17 +114,13 @@ class JobSettings:
     def _check_stage(self, stage: str, overrides: dict) -> None:
         """Build the stage's settings from the overrides alone and let it validate itself, so
         absurd parameters fail before any work is done."""
-        import importlib
-
         module, cls_name = _STAGE_SETTINGS[stage]
-        try:
-            cls = getattr(importlib.import_module(module), cls_name)
-        except (ImportError, AttributeError):  # stage not installed: checked when it runs
-            return
+        cls = getattr(importlib.import_module(module), cls_name)
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(overrides) - known)
         if unknown:
             raise SettingsError(f"unknown {stage} settings {unknown} (known: {', '.join(sorted(known))})")
+        _check_types(stage, cls, overrides)
         try:
             obj = cls(**overrides)
             if hasattr(obj, "validate"):
@@ -207,13 +220,70 @@ def _check_plain(where: str, d: dict) -> None:
         walk(v, k)
 
 
+def _check_types(stage: str, cls, overrides: dict) -> None:
+    """Every override must have the type its settings field declares (``2.5`` for an int, a
+    string for a number, ... are SettingsErrors before any stage runs, not a failure mid-bake)."""
+    hints = typing.get_type_hints(cls)
+    for key, value in overrides.items():
+        hint = hints.get(key, Any)
+        if not _matches(value, hint):
+            raise SettingsError(f"{stage}.{key} must be {_describe(hint)}, got {value!r}")
+
+
+def _matches(v, t) -> bool:
+    """``v`` (plain JSON) fits the annotation ``t``; unknown annotations accept anything."""
+    origin, args = typing.get_origin(t), typing.get_args(t)
+    if t is Any:
+        return True
+    if t is type(None):
+        return v is None
+    if origin in (typing.Union, types.UnionType):
+        return any(_matches(v, a) for a in args)
+    if origin is typing.Literal:
+        return v in args
+    if t is bool:
+        return isinstance(v, bool)
+    if t is int:
+        return isinstance(v, int) and not isinstance(v, bool)
+    if t is float:
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+    if t is str:
+        return isinstance(v, str)
+    if origin in (tuple, list):
+        if not isinstance(v, (list, tuple)):
+            return False
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            return len(v) == len(args) and all(_matches(x, a) for x, a in zip(v, args))
+        return not args or all(_matches(x, args[0]) for x in v)
+    if origin is dict:
+        return isinstance(v, dict) and (not args or all(
+            _matches(k, args[0]) and _matches(x, args[1]) for k, x in v.items()))
+    if origin is collections.abc.Callable:
+        return callable(v)
+    return True
+
+
+def _describe(t) -> str:
+    origin, args = typing.get_origin(t), typing.get_args(t)
+    if origin in (typing.Union, types.UnionType):
+        return " or ".join(_describe(a) for a in args)
+    if origin is typing.Literal:
+        return "one of " + ", ".join(repr(a) for a in args)
+    names = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
+             type(None): "null"}
+    if t in names:
+        return names[t]
+    if origin in (tuple, list):
+        return "a list"
+    if origin is dict:
+        return "a mapping"
+    return str(t)
+
+
 def _check_force_values(force: dict) -> None:
-    limits = {"bands": (1, 8), "samples": (1, 1 << 20), "bounces": (0, 8)}
-    for key, (lo, hi) in limits.items():
+    for key in ("bands", "samples", "bounces"):
         if key in force:
-            v = force[key]
-            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-                raise SettingsError(f"force.{key} must be an integer in {lo}..{hi}, got {v!r}")
+            check_int(key, force[key], f"force.{key}")
 
 
 @dataclass
@@ -282,9 +352,15 @@ class _Meter:
 
 def bake_asset(input_path: str | Path, outdir: str | Path,
                settings: JobSettings | dict | None = None,
-               progress: Progress | None = None) -> BakeResult:
+               progress: Progress | None = None, input_label: str | None = None) -> BakeResult:
     """Bake one plant file into ``outdir/<name>/`` (replacing an older asset of that name
-    atomically). On any error nothing is left behind: the temporary folder is removed."""
+    atomically). On any error nothing is left behind: the temporary folder is removed.
+
+    ``input_label``: how the asset records its input (assetInfo, manifest.json), e.g. the path
+    relative to a library folder; default the file name. With the input's SHA-256 beside it,
+    the asset names its source without recording this machine's directory layout.
+    Output errors are one-line errors: a full disk is ``PlantbakeError("disk full", transient)``,
+    any other OS error on the output a ``PlantbakeError`` naming the path."""
     t_all = time.perf_counter()
     settings = JobSettings.from_dict(settings) if not isinstance(settings, JobSettings) else settings
     input_path = Path(input_path)
@@ -293,23 +369,27 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
     outdir = Path(outdir)
     if outdir.exists() and not outdir.is_dir():
         raise InputError("output path exists and is not a folder", outdir)
+    label = input_label or input_path.name
 
-    from pipeline.export.usd_asset import ExportSettings, asset_name, export_asset, file_sha256
+    from pipeline.export.manifest import file_sha256
+    from pipeline.export.usd_asset import export_asset
     from pipeline.plan.effects import DEFAULT_PROFILE, load_scene_profile
 
     profile = load_scene_profile(settings.scene) if settings.scene else DEFAULT_PROFILE
     name = settings.name or input_path.stem
-    try:
-        from pxr import Tf
-
-        name = Tf.MakeValidIdentifier(name)
-    except ImportError:
-        pass
+    name = Tf.MakeValidIdentifier(name)
+    if len(name.encode()) > MAX_NAME_BYTES:
+        raise SettingsError(f"asset name is {len(name.encode())} bytes long; file names allow at most "
+                            f"{MAX_NAME_BYTES} (give a shorter --name)", input_path)
+    final = outdir / name
+    if final.exists() and not final.is_dir():
+        raise InputError("exists and is not an asset folder; refusing to replace it", final)
 
     meter = _Meter()
     costs: dict[str, StageCost] = {}
 
     def run(stage: str, fn, *args, **kwargs):
+        signals.check()  # an interrupt a library swallowed still ends the bake
         if progress:
             progress(stage, "start", {})
         meter.reset()
@@ -321,10 +401,10 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         return out
 
     created = not outdir.exists()
-    outdir.mkdir(parents=True, exist_ok=True)
-    _sweep_stale(outdir, name)
-    tmp = outdir / f".tmp-{name}-{os.getpid()}-{secrets.token_hex(4)}"
+    tmp = outdir / f".tmp-{_short(name)}-{os.getpid()}-{secrets.token_hex(4)}"
     try:
+        outdir.mkdir(parents=True, exist_ok=True)
+        _sweep_stale(outdir, name)
         from pipeline.bake import stage as bake_mod
         from pipeline.cleanup import meshlab as cleanup_mod
         from pipeline.cluster import stage as cluster_mod
@@ -335,7 +415,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         sha = file_sha256(input_path)
         plant = run("load", load_mod.load_plant, input_path, settings.stage_settings("load"))
         plant.source_sha256 = plant.source_sha256 or sha
-        plant.source = plant.source or input_path
+        plant.source = Path(label)  # recorded in the asset: relative, no machine's layout
         plant = run("cleanup", cleanup_mod.cleanup_plant, plant, settings.stage_settings("cleanup"))
         if plant.n_faces == 0:
             raise InputError("no faces left after cleanup: nothing to bake", input_path)
@@ -346,7 +426,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         transfer = run("transfer", transfer_mod.compute_transfer, plant, tsettings)
         # the preset's error bound unless the job steers the cloud itself (epsilon or count)
         steer = {} if {"epsilon", "billboards"} & set(settings.cluster) else \
-            {"epsilon": QUALITY_PRESETS[settings.quality]["epsilon"]}
+            {"epsilon": QUALITY_PRESETS[settings.quality].epsilon}
         cloud = run("cluster", cluster_mod.cluster_plant, plant, settings.stage_settings("cluster", **steer))
         bprogress = (lambda done, total: progress("bake", "progress", {"fraction": done / max(total, 1),
                                                                        "message": f"billboard {done}/{total}"})) \
@@ -357,13 +437,13 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
             if progress else None) if dataclasses.is_dataclass(tsettings) else tsettings
         baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud,
                     settings.stage_settings("bake", plan=plan, transfer_settings=btransfer,
-                                            sh_scale=2),  # SH at half resolution (model.Atlas)
+                                            sh_scale=JOB_SH_SCALE),
                     progress=bprogress)
         warnings = list(map(str, plant.warnings))
         for art in (transfer, cloud, baked):
             warnings += [str(w) for w in (getattr(art, "stats", {}) or {}).get("warnings", [])]
         extra = {
-            "input": {"path": str(input_path.resolve()), "sha256": sha,
+            "input": {"path": label, "sha256": sha,
                       "bytes": input_path.stat().st_size},
             "settings": settings.to_dict(),
             "scene_profile": profile.to_dict(),
@@ -375,13 +455,13 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
             esettings.name = name
         esettings.manifest_extra = {**extra, **(esettings.manifest_extra or {})}
         usda = run("export", export_asset, plant, transfer, cloud, baked, plan, esettings, tmp)
-        from pipeline.export.usd_asset import validate_asset
+        from pipeline.export.validate import validate_asset
 
         problems = run("validate", validate_asset, usda)
         warnings += [f"validation: {p}" for p in problems]
         stages = {k: dataclasses.asdict(v) for k, v in costs.items()}
         total = round(time.perf_counter() - t_all, 3)
-        from pipeline.export.usd_asset import update_manifest
+        from pipeline.export.manifest import update_manifest
 
         if settings.contact_sheet:
             from pipeline.bake.contact_sheet import write_contact_sheet
@@ -392,8 +472,8 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         manifest = update_manifest(tmp, stages=stages, seconds_total=total,
                                    peak_rss_mb=max(c.peak_rss_mb for c in costs.values()),
                                    validation=problems, warnings=warnings)
-        final = outdir / name
-        _publish(tmp, final)
+        signals.check()
+        publish_dir(tmp, final)
     except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         if created:  # a folder this bake made and left empty goes too
@@ -401,8 +481,13 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
                 outdir.rmdir()
             except OSError:
                 pass
+        if isinstance(exc, OSError):
+            exc = output_error(exc, outdir)
+        if isinstance(exc, PlantbakeError) and exc.path and exc.path.startswith(str(tmp)):
+            # a file of the removed temporary folder: name the output folder instead
+            raise PlantbakeError(exc.message, outdir, transient=exc.transient) from None
         if isinstance(exc, (PlantbakeError, KeyboardInterrupt, SystemExit)):
-            raise
+            raise exc
         if isinstance(exc, MemoryError):
             raise PlantbakeError("out of memory during the bake", input_path, transient=True) from exc
         raise
@@ -410,31 +495,20 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
                       stages=costs, seconds=total, warnings=manifest.get("warnings", []))
 
 
+def _short(name: str) -> str:
+    """The part of an asset name used in temporary folder names (which add about 30 bytes)."""
+    return name[:TMP_NAME_CHARS]
+
+
 def _sweep_stale(outdir: Path, name: str) -> None:
     """Remove temporary folders of this asset left by bakes that were killed (their process
     id, part of the folder name, no longer runs)."""
-    for p in outdir.glob(f".tmp-{name}-*-*"):
+    prefix = f".tmp-{_short(name)}-"
+    for p in outdir.glob(f"{prefix}*-*"):
         try:
-            pid = int(p.name[len(f".tmp-{name}-"):].split("-")[0])
+            pid = int(p.name[len(prefix):].split("-")[0])
             os.kill(pid, 0)
         except ProcessLookupError:
             shutil.rmtree(p, ignore_errors=True)
         except (ValueError, PermissionError):
             pass
-
-
-def _publish(tmp: Path, final: Path) -> None:
-    """Rename the finished folder into place; an older asset is renamed away first (so a
-    reader sees either the old or the new asset, never a mixture), then removed."""
-    old = None
-    if final.exists():
-        old = final.with_name(f".old-{final.name}-{secrets.token_hex(4)}")
-        os.replace(final, old)
-    try:
-        os.replace(tmp, final)
-    except BaseException:
-        if old is not None:
-            os.replace(old, final)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -10,6 +11,9 @@ import numpy as np
 
 from pipeline.cli.options import material_option, parse_material_specs
 from pipeline.errors import SettingsError
+from pipeline.limits import check_int
+from pipeline.export.usd_read import read_asset
+from renderer.camera import parse_orbit
 from renderer.pathtrace.sky import sky_with_sun
 
 
@@ -74,12 +78,38 @@ def _settings(kw, lod="billboards", background=True):
 
 
 def _save_png(img: np.ndarray, path: Path, alpha: bool) -> None:
+    """Write the PNG at ``path`` (a staged name from ``_Outputs``)."""
     from PIL import Image
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.png")
-    Image.fromarray(img if alpha else img[..., :3]).save(tmp)
-    tmp.replace(path)
+    Image.fromarray(img if alpha else img[..., :3]).save(path, format="PNG")
+
+
+class _Outputs:
+    """The files one command writes: each is written to a hidden name beside its target
+    (folders made, so a bad output path fails before any rendering), and all are renamed into
+    place together at the end. On any error none is left: no ``ok.png`` beside a failed
+    ``--linear badpath/x.exr``."""
+
+    def __init__(self) -> None:
+        self.staged: list[tuple[Path, Path]] = []
+
+    def stage(self, path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
+        self.staged.append((tmp, path))
+        return tmp
+
+    def __enter__(self) -> "_Outputs":
+        return self
+
+    def __exit__(self, kind, exc, tb) -> None:
+        if kind is None:
+            for tmp, final in self.staged:
+                os.replace(tmp, final)
+        else:
+            for tmp, _ in self.staged:
+                tmp.unlink(missing_ok=True)
 
 
 def _progress(msg: str, quiet: bool):
@@ -105,51 +135,72 @@ def _progress(msg: str, quiet: bool):
 def render_cmd(scene, output, lod, linear, no_background, times, frames, save_environment, material_specs,
                as_json, quiet, **kw):
     """Render an asset or forest SCENE (.usda) under daylight or an HDR environment."""
-    from renderer.camera import make_camera
-    from renderer.lights import resolve_lighting
-    from renderer.render import Renderer
-    from renderer.scene import load_scene
-    from renderer.sky_sh import write_exr
-
     st = _settings(kw, lod, not no_background)
     materials = parse_material_specs(material_specs)
+    if times:
+        info = _render_timelapse(scene, output, times, frames, materials, st, quiet, kw)
+    else:
+        with _Outputs() as outputs:
+            staged = {"png": outputs.stage(output),
+                      "linear": outputs.stage(linear) if linear else None,
+                      "environment": outputs.stage(save_environment) if save_environment else None}
+            info = _render_still(scene, lod, no_background, staged, materials, st, quiet, kw)
+        info.update({"output": str(output), "linear": linear})
+    if as_json:
+        click.echo(json.dumps(info, default=str, indent=2))
+    else:
+        click.echo(f"wrote {info.get('animation', info.get('output'))}")
+
+
+def _load(scene, materials, st, quiet, kw):
+    from renderer.camera import make_camera
+    from renderer.scene import load_scene
+
     _progress(f"loading {scene}", quiet)
     sc = load_scene(scene, materials or None)
     for p in sc.prototypes:
         for w in p.info.get("warnings", []):
             _progress(f"warning: {p.name}: {w}", quiet)
     cam = make_camera(kw["camera"], sc.plant_bounds(), st.width / st.height, kw["fov"], scene, sc.bounds())
-    r = Renderer()
-    out = Path(output)
-    if times:
-        from renderer.timelapse import parse_times, write_timelapse
+    return sc, cam
 
-        tl = parse_times(times, frames)
-        imgs = []
-        for i, t in enumerate(tl):
-            _progress(f"frame {i + 1}/{len(tl)} {t}", quiet)
-            res = r.render(sc, resolve_lighting(sc.lights, _lighting_opts(kw, time=t)), cam, st)
-            imgs.append(res.image)
-        info = write_timelapse(imgs, out, tl)
-        info.update({"times": tl, "camera": cam.spec})
-    else:
-        lt = resolve_lighting(sc.lights, _lighting_opts(kw))
-        _progress(f"rendering {st.width}x{st.height} {lod}", quiet)
-        res = r.render(sc, lt, cam, st)
-        if not np.all(np.isfinite(res.linear)):
-            raise SettingsError("render produced non-finite pixels")
-        _save_png(res.image, out, alpha=no_background)
-        if linear:
-            Path(linear).parent.mkdir(parents=True, exist_ok=True)
-            write_exr(linear, res.linear)
-        if save_environment:
-            write_exr(save_environment, sky_with_sun(lt, lt.background.shape[1]))
-        info = {"output": str(out), "linear": linear, "camera": cam.spec, "stats": res.stats,
-                "lighting": {k: v for k, v in lt.description.items()}}
-    if as_json:
-        click.echo(json.dumps(info, default=str, indent=2))
-    else:
-        click.echo(f"wrote {info.get('animation', info.get('output'))}")
+
+def _render_timelapse(scene, output, times, frames, materials, st, quiet, kw) -> dict:
+    from renderer.lights import resolve_lighting
+    from renderer.render import Renderer
+    from renderer.timelapse import parse_times, write_timelapse
+
+    sc, cam = _load(scene, materials, st, quiet, kw)
+    r = Renderer()
+    tl = parse_times(times, frames)
+    imgs = []
+    for i, t in enumerate(tl):
+        _progress(f"frame {i + 1}/{len(tl)} {t}", quiet)
+        res = r.render(sc, resolve_lighting(sc.lights, _lighting_opts(kw, time=t)), cam, st)
+        imgs.append(res.image)
+    info = write_timelapse(imgs, Path(output), tl)
+    info.update({"times": tl, "camera": cam.spec})
+    return info
+
+
+def _render_still(scene, lod, no_background, staged, materials, st, quiet, kw) -> dict:
+    """One frame into the staged files (``_Outputs``): PNG, optional linear EXR and sky EXR."""
+    from renderer.lights import resolve_lighting
+    from renderer.render import Renderer
+    from renderer.sky_sh import write_exr
+
+    sc, cam = _load(scene, materials, st, quiet, kw)
+    lt = resolve_lighting(sc.lights, _lighting_opts(kw))
+    _progress(f"rendering {st.width}x{st.height} {lod}", quiet)
+    res = Renderer().render(sc, lt, cam, st)
+    if not np.all(np.isfinite(res.linear)):
+        raise SettingsError("render produced non-finite pixels")
+    _save_png(res.image, staged["png"], alpha=no_background)
+    if staged["linear"]:
+        write_exr(staged["linear"], res.linear)
+    if staged["environment"]:
+        write_exr(staged["environment"], sky_with_sun(lt, lt.background.shape[1]))
+    return {"camera": cam.spec, "stats": res.stats, "lighting": dict(lt.description)}
 
 
 @click.command("compare")
@@ -200,7 +251,8 @@ def compare_cmd(asset, views, times, output, as_json, reference, spp, elevations
                        settings=st, stage_path=asset)
     out = Path(output) if output else Path(asset).with_name(Path(asset).stem + "_compare.png")
     if res.picture is not None:
-        _save_png(res.picture, out, alpha=False)
+        with _Outputs() as outputs:
+            _save_png(res.picture, outputs.stage(out), alpha=False)
     d = res.to_dict()
     d["picture"] = str(out)
     if as_json:
@@ -215,14 +267,10 @@ def compare_cmd(asset, views, times, output, as_json, reference, spp, elevations
 
 
 def _compare_pathtraced(asset, sc, lights, views, elevations, spp, cache_dir, output, as_json, quiet, st, kw):
-    from pipeline.export.usd_read import read_asset
-    from renderer.camera import parse_orbit
-
     # the path tracer (Mitsuba) is a heavy optional extra: imported only in this mode
     from renderer.pathtrace.compare import SCALES, compare_reference, orbit_views
 
-    if not 1 <= spp <= 65536:
-        raise SettingsError(f"--spp {spp} must be 1..65536")
+    check_int("spp", spp, "--spp")
     cam = kw["camera"]
     if cam and cam.startswith("/"):
         raise SettingsError("--reference pathtraced takes orbit cameras only")

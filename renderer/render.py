@@ -22,11 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.bake.mips import build_mip_chain, coverage_fraction_levels
+from pipeline.color import linear_to_srgb, srgb_to_linear
 from pipeline.errors import SettingsError
 from renderer.camera import Camera, look_at, orthographic
 from renderer.context import MipTexture, box_mips, create_context
 from renderer.scene import BillboardPart, MeshPart, Prototype, Scene
-from renderer.sky_sh import Lighting, sh_basis, sh_rotation
+from pipeline.sh import sh_basis, sh_rotation
+from renderer.sky_sh import Lighting
 
 SHADERS = Path(__file__).with_name("shaders")
 LODS = ("billboards", "original")
@@ -163,15 +165,6 @@ _MESH_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2), ("vi
 _BB_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2)])
 
 
-def _srgb_decode(c):
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-def _srgb_encode(c):
-    c = np.clip(c, 0.0, 1.0)
-    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
-
-
 def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
                      cutoff: float = 0.5) -> list[np.ndarray]:
     """Mip chain of a source material texture (original LoD), made on the CPU like the bake's:
@@ -189,9 +182,9 @@ def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
     h, w = f.shape[:2]
     pot = (h & (h - 1)) == 0 and (w & (w - 1)) == 0
     if alpha_test and pot:
-        _, _, (rgb,) = build_mip_chain(f[..., 3], [_srgb_decode(f[..., :3])], cutoff=cutoff)
+        _, _, (rgb,) = build_mip_chain(f[..., 3], [srgb_to_linear(f[..., :3])], cutoff=cutoff)
         # alpha: level 0 the texture's, coarser levels covered fractions (coverage_alpha)
-        lv = [np.concatenate([_srgb_encode(c), np.ones(c.shape[:2] + (1,), np.float32)], 2) for c in rgb]
+        lv = [np.concatenate([linear_to_srgb(c), np.ones(c.shape[:2] + (1,), np.float32)], 2) for c in rgb]
         lv[0][..., 3] = f[..., 3]
         return srgb_uint8(coverage_alpha(lv, cutoff))
     return srgb_uint8(box_mips(f))

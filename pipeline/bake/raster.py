@@ -25,29 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pipeline.color import SRGB_TO_LINEAR_LUT
 from pipeline.model import Billboard, Material, Plant, texel_lookup
 
-# sRGB transfer function as lookup for 8-bit texture values.
-SRGB_TO_LINEAR_LUT = np.where(
-    np.arange(256) / 255.0 <= 0.04045,
-    np.arange(256) / 255.0 / 12.92,
-    ((np.arange(256) / 255.0 + 0.055) / 1.055) ** 2.4,
-).astype(np.float32)
-
-
-def srgb_to_linear(x: np.ndarray) -> np.ndarray:
-    """sRGB-encoded [0, 1] -> linear, float32, any shape."""
-    x = np.clip(np.asarray(x, np.float32), 0.0, 1.0)
-    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4).astype(np.float32)
-
-
-def linear_to_srgb(x: np.ndarray) -> np.ndarray:
-    """Linear [0, 1] -> sRGB-encoded [0, 1], float32, any shape."""
-    x = np.clip(np.asarray(x, np.float32), np.float32(0.0), np.float32(1.0))
-    out = np.power(x, np.float32(1 / 2.4)) * np.float32(1.055) - np.float32(0.055)
-    low = x <= np.float32(0.0031308)
-    out[low] = x[low] * np.float32(12.92)
-    return out
 
 
 @dataclass
@@ -104,11 +84,6 @@ def sample_material(mat: Material, uv: np.ndarray) -> np.ndarray:
         if nc in (2, 4):
             out[:, 3] *= texel[:, nc - 1].astype(np.float32) / 255.0
     return out
-
-
-def passes_alpha_test(mat: Material, uv: np.ndarray) -> np.ndarray:
-    """(N,) bool: fragment is opaque (non-alpha-tested materials always are)."""
-    return mat.opaque_at(uv)
 
 
 def project_faces(plant: Plant, bb: Billboard, faces: np.ndarray, grid: CellGrid):

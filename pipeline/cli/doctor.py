@@ -6,7 +6,7 @@ import click
 from pipeline import optional_extras
 
 KEY_PACKAGES = ("numpy", "scipy", "pyopencl", "pocl-binary-distribution", "trimesh", "Pillow",
-                "embreex", "OpenImageIO", "usd-core", "pymeshlab", "moderngl", "click", "huey",
+                "embreex", "OpenImageIO", "usd-core", "pymeshlab", "moderngl", "click",
                 "redis", "rectpack", "flip-evaluator")
 
 

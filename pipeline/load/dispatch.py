@@ -1,7 +1,8 @@
 """Load stage: a plant file (OBJ+MTL, glTF/GLB, PLY, USD) -> one raw ``Plant``.
 
 Entry point ``load_plant(path, settings) -> Plant``. The per-format readers live in
-``load_obj``, ``load_gltf``, ``load_ply`` and ``load_usd``; each returns a ``RawMesh`` in the
+``pipeline.load.obj``, ``.gltf``, ``.ply`` and ``.usd``; each returns a ``RawMesh``
+(``pipeline.load.raw``, with the helpers the readers share) in the
 file's own frame, and this module validates it, normalises it to Y up and metres, decides the
 leaf/bark role of every material and applies the user's material overrides.
 
@@ -18,6 +19,7 @@ folder tree is refused (``InputError``); nothing outside is ever opened.
 from __future__ import annotations
 
 import hashlib
+import importlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import InputError, SettingsError
+from pipeline.load.raw import RawMesh, has_real_transparency
 from pipeline.model import (
     DEFAULT_BARK_ALBEDO,
     DEFAULT_LEAF_REFLECTANCE,
@@ -33,9 +36,14 @@ from pipeline.model import (
     Plant,
 )
 
+# largest |coordinate| accepted after unit conversion, metres (far beyond any plant or its offset
+# from the origin; squares and cross products of larger values overflow float64 / float32)
+MAX_COORDINATE_M = 1e9
 SUPPORTED_SUFFIXES = (".obj", ".gltf", ".glb", ".ply", ".usd", ".usda", ".usdc", ".usdz")
+# suffix -> (reader module, function); .glb reads as .gltf, .usda/.usdc/.usdz as .usd
+READERS = {".obj": ("pipeline.load.obj", "read_obj"), ".gltf": ("pipeline.load.gltf", "read_gltf"),
+           ".ply": ("pipeline.load.ply", "read_ply"), ".usd": ("pipeline.load.usd", "read_usd")}
 # A texture has "real transparency" when at least this fraction of its texels is below 50 % alpha.
-TRANSPARENT_FRACTION = 1e-3
 _OVERRIDE_KEYS = {
     "role", "reflectance", "transmittance", "albedo", "alpha_mode", "alpha_cutoff",
     "double_sided", "base_color",
@@ -69,105 +77,15 @@ class LoadSettings:
         ):
             raise SettingsError(f"meters_per_unit must be a positive number, not {self.meters_per_unit!r}")
         for key, ov in self.material_overrides.items():
+            if not isinstance(ov, dict):
+                raise SettingsError(f"material override {key!r} must be a mapping, not {ov!r}")
             unknown = set(ov) - _OVERRIDE_KEYS
             if unknown:
                 raise SettingsError(
                     f"material override {key!r}: unknown keys {sorted(unknown)} (allowed: {sorted(_OVERRIDE_KEYS)})"
                 )
-
-
-@dataclass
-class RawMesh:
-    """What a format reader returns, in the file's own frame and units.
-
-    positions (V,3) float64, faces (F,3) int64, uvs (F,3,2) float32 V-up, face_material (F,) int,
-    materials: Material objects with texture / alpha / double-sided set but role not yet decided.
-    side_known[i]: the file states double-sidedness for material i (glTF, USD) or not (OBJ, PLY).
-    """
-
-    positions: np.ndarray
-    faces: np.ndarray
-    uvs: np.ndarray
-    face_material: np.ndarray
-    materials: list[Material]
-    side_known: list[bool]
-    up_axis: str = "Y"
-    meters_per_unit: float = 1.0
-    warnings: list[str] = field(default_factory=list)
-
-
-# ---------------------------------------------------------------------------------------------
-# shared helpers for the readers
-
-
-def safe_path(ref: str, base_dir: Path, root: Path, source: Path, what: str = "texture") -> Path:
-    """Resolve a path ``ref`` written in a file (relative to ``base_dir``) and refuse it unless it
-    lies inside ``root`` (the input file's folder tree) and exists."""
-    ref = ref.strip().strip('"')
-    if not ref:
-        raise InputError(f"empty {what} path", source)
-    if ref.startswith("file://"):
-        ref = ref[len("file://"):]
-    candidate = Path(ref.replace("\\", "/"))
-    full = (candidate if candidate.is_absolute() else base_dir / candidate).resolve()
-    root = root.resolve()
-    if full != root and root not in full.parents:
-        raise InputError(
-            f"{what} path {ref!r} points outside the input file's folder; refused", source
-        )
-    if not full.is_file():
-        raise InputError(f"missing {what} file {ref!r}", source)
-    return full
-
-
-def read_texture(path: Path, source: Path) -> np.ndarray:
-    """(H, W, 4) uint8 straight-alpha RGBA, row 0 = top. Palette PNGs with tRNS become RGBA."""
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(path) as img:
-            img.load()
-            return pil_to_rgba(img)
-    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as exc:
-        raise InputError(f"cannot read texture {path.name!r}: {exc}", source) from None
-
-
-def pil_to_rgba(img) -> np.ndarray:
-    """PIL image -> (H, W, 4) uint8. 16-bit and float images are scaled to 8 bit first."""
-    if img.mode in ("I;16", "I;16B", "I;16L", "I"):
-        a = np.asarray(img, dtype=np.float64)
-        a = np.clip(a / (65535.0 if a.max() > 255 else 255.0) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        from PIL import Image
-
-        img = Image.fromarray(a, "L")
-    elif img.mode == "F":
-        a = np.clip(np.asarray(img) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        from PIL import Image
-
-        img = Image.fromarray(a, "L")
-    if img.mode == "P" and "transparency" in img.info:
-        img = img.convert("PA")  # keeps tRNS as alpha on the way to RGBA
-    return np.ascontiguousarray(np.asarray(img.convert("RGBA"), dtype=np.uint8))
-
-
-def has_real_transparency(texture: np.ndarray | None) -> bool:
-    if texture is None:
-        return False
-    alpha = texture[..., 3]
-    return float(np.count_nonzero(alpha < 128)) >= TRANSPARENT_FRACTION * alpha.size
-
-
-def fan_triangulate(counts: np.ndarray) -> np.ndarray:
-    """Polygons with ``counts[p]`` corners stored consecutively -> (T, 3) corner indices of a
-    fan triangulation (0, i, i+1). Polygons with fewer than 3 corners must be rejected before."""
-    counts = np.asarray(counts, np.int64)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    ntri = counts - 2
-    poly = np.repeat(np.arange(len(counts)), ntri)
-    tri_start = np.concatenate([[0], np.cumsum(ntri)[:-1]])
-    i = np.arange(int(ntri.sum())) - np.repeat(tri_start, ntri) + 1
-    s = starts[poly]
-    return np.stack([s, s + i, s + i + 1], axis=1)
+            # every value checked now, before any stage runs (not when a material meets it)
+            _apply_override(Material(name=str(key), base_color=np.ones(4, np.float32)), ov)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -192,14 +110,10 @@ def load_plant(path: str | Path, settings: LoadSettings | None = None) -> Plant:
     if len(data) == 0:
         raise InputError("empty file", path)
 
-    if suffix == ".obj":
-        from pipeline.load.obj import read_obj as reader
-    elif suffix in (".gltf", ".glb"):
-        from pipeline.load.gltf import read_gltf as reader
-    elif suffix == ".ply":
-        from pipeline.load.ply import read_ply as reader
-    else:
-        from pipeline.load.usd import read_usd as reader
+    # Readers are imported on first use: each pulls in a heavy library (trimesh, pxr) that the
+    # other formats do not need.
+    module, func = READERS[".gltf" if suffix == ".glb" else suffix if suffix in READERS else ".usd"]
+    reader = getattr(importlib.import_module(module), func)
     try:
         raw = reader(path, data)
     except InputError:
@@ -236,9 +150,15 @@ def _finish(raw: RawMesh, path: Path, settings: LoadSettings) -> Plant:
 
     # units and up axis
     up = (settings.up_axis or raw.up_axis or "Y").upper()
-    mpu = float(settings.meters_per_unit or raw.meters_per_unit or 1.0)
+    # explicit None checks: a file's metersPerUnit = 0 is invalid, not 'unset'
+    mpu = float(settings.meters_per_unit if settings.meters_per_unit is not None else
+                (raw.meters_per_unit if raw.meters_per_unit is not None else 1.0))
     if not (np.isfinite(mpu) and mpu > 0):
         raise InputError(f"invalid metersPerUnit {mpu!r}", path)
+    biggest = float(np.abs(positions[used]).max()) * mpu  # Python float: inf, not a warning
+    if biggest > MAX_COORDINATE_M:
+        raise InputError(f"coordinates reach {biggest:.3g} m, beyond the {MAX_COORDINATE_M:g} m the "
+                         "pipeline handles (corrupt file or wrong units?)", path)
     if up == "Z":  # rotate -90 deg about X: (x, y, z) -> (x, z, -y), keeps handedness
         positions = np.stack([positions[:, 0], positions[:, 2], -positions[:, 1]], axis=1)
     elif up != "Y":
@@ -247,7 +167,7 @@ def _finish(raw: RawMesh, path: Path, settings: LoadSettings) -> Plant:
         positions = positions * mpu
 
     # unreferenced vertices stay (cleanup removes and reports them); unused materials go
-    materials = [_decide_material(m, known, settings) for m, known in zip(raw.materials, raw.side_known)]
+    materials = [decide_material(m, known, settings) for m, known in zip(raw.materials, raw.side_known)]
     used_mat = np.unique(face_material)
     remap = np.full(len(materials), -1, np.int64)
     remap[used_mat] = np.arange(len(used_mat))
@@ -283,7 +203,10 @@ def apply_optical_overrides(m: Material, ov: dict) -> Material:
 
 
 def _vec(value, n: int, what: str) -> np.ndarray:
-    a = np.asarray(value, np.float32).ravel()
+    try:
+        a = np.asarray(value, np.float32).ravel()
+    except (TypeError, ValueError):
+        a = np.zeros(0, np.float32)
     if a.size == 1:
         a = np.repeat(a, n)
     if a.size != n or not np.all(np.isfinite(a)) or np.any(a < 0) or np.any(a > 1):
@@ -291,7 +214,28 @@ def _vec(value, n: int, what: str) -> np.ndarray:
     return a
 
 
-def _decide_material(m: Material, side_known: bool, settings: LoadSettings) -> Material:
+def _apply_override(m: Material, ov: dict) -> Material:
+    """Every key of one material override mapping applied to ``m`` (in place; values checked)."""
+    apply_optical_overrides(m, ov)
+    if "base_color" in ov:
+        m.base_color = _vec(ov["base_color"], 4, "base_color")
+    if "alpha_mode" in ov:
+        mode = str(ov["alpha_mode"]).upper()
+        if mode not in ("OPAQUE", "MASK", "BLEND"):
+            raise SettingsError(f"material override alpha_mode must be OPAQUE, MASK or BLEND, not {mode!r}")
+        m.alpha_mode = mode
+    if "alpha_cutoff" in ov:
+        m.alpha_cutoff = float(_vec(ov["alpha_cutoff"], 1, "alpha_cutoff")[0])
+    if "double_sided" in ov:
+        if not isinstance(ov["double_sided"], bool):
+            raise SettingsError(f"material override double_sided must be true or false, not {ov['double_sided']!r}")
+        m.double_sided = ov["double_sided"]
+    if "role" in ov and ov["role"] not in ("leaf", "bark"):
+        raise SettingsError(f"material override {m.name!r}: role must be 'leaf' or 'bark', not {ov['role']!r}")
+    return m
+
+
+def decide_material(m: Material, side_known: bool, settings: LoadSettings) -> Material:
     """Decide role, optical defaults and overrides of one material (in place, returned)."""
     per_name = settings.material_overrides.get(m.name, {})
     name = m.name.lower()
@@ -314,18 +258,7 @@ def _decide_material(m: Material, side_known: bool, settings: LoadSettings) -> M
         m.reflectance = np.array(DEFAULT_BARK_ALBEDO, np.float32)
         m.transmittance = np.zeros(3, np.float32)
     for ov in (settings.material_overrides.get(role, {}), per_name):
-        apply_optical_overrides(m, ov)
-        if "base_color" in ov:
-            m.base_color = _vec(ov["base_color"], 4, "base_color")
-        if "alpha_mode" in ov:
-            mode = str(ov["alpha_mode"]).upper()
-            if mode not in ("OPAQUE", "MASK", "BLEND"):
-                raise SettingsError(f"material override alpha_mode must be OPAQUE, MASK or BLEND, not {mode!r}")
-            m.alpha_mode = mode
-        if "alpha_cutoff" in ov:
-            m.alpha_cutoff = float(_vec(ov["alpha_cutoff"], 1, "alpha_cutoff")[0])
-        if "double_sided" in ov:
-            m.double_sided = bool(ov["double_sided"])
+        _apply_override(m, ov)
     if np.any(m.reflectance + m.transmittance > 1.0):
         raise SettingsError(f"material {m.name!r}: reflectance + transmittance exceeds 1")
     return m

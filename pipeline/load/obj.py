@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.load.dispatch import RawMesh, fan_triangulate, read_texture, safe_path
+from pipeline.load.raw import RawMesh, fan_triangulate, read_texture, safe_path
 from pipeline.model import Material
 
 # MTL texture-map options and how many arguments each takes
@@ -59,7 +59,8 @@ def _floats(lines: list[str], width: int, path: Path, what: str) -> np.ndarray:
         raise InputError(f"bad number in {what} data ({exc})", path) from None
 
 
-def _map_filename(rest: str) -> str:
+def map_filename(rest: str) -> str:
+    """The file name of a ``map_*`` statement: what follows the options, spaces kept."""
     tokens = rest.split()
     i = 0
     while i < len(tokens) and tokens[i].startswith("-") and tokens[i].lower() in _MAP_OPTIONS:
@@ -89,7 +90,7 @@ def parse_mtl(mtl_path: Path, root: Path, source: Path) -> dict[str, Material]:
             except ValueError:
                 raise InputError(f"bad number in {mtl_path.name}: {line[:80]!r}", source) from None
         elif key in ("map_kd", "map_d"):
-            cur[key] = _map_filename(rest)
+            cur[key] = map_filename(rest)
 
     materials: dict[str, Material] = {}
     cache: dict[Path, np.ndarray] = {}
@@ -176,6 +177,15 @@ def _corner_indices(f_lines: list[str], n_corners: int, path: Path):
     return v_idx, vt_idx
 
 
+def _mtl_files(lib: str, root: Path, source: Path) -> list[Path]:
+    """The material libraries of one ``mtllib`` line: several names separated by blanks (the
+    OBJ specification), or one name containing blanks when a file of that whole name exists."""
+    names = lib.split()
+    if len(names) > 1 and not (root / lib.strip()).exists():
+        return [safe_path(n, root, root, source, what="material library") for n in names]
+    return [safe_path(lib, root, root, source, what="material library")]
+
+
 def read_obj(path: Path, data: bytes) -> RawMesh:
     text = _decode(data, path)
     if "\r" in text:
@@ -251,8 +261,8 @@ def read_obj(path: Path, data: bytes) -> RawMesh:
     known: dict[str, Material] = {}
     warnings: list[str] = []
     for lib in mtllibs:
-        mtl_path = safe_path(lib, root, root, path, what="material library")
-        known.update(parse_mtl(mtl_path, root, path))
+        for mtl_path in _mtl_files(lib, root, path):
+            known.update(parse_mtl(mtl_path, root, path))
     materials: list[Material] = []
     for name in mat_names:
         if name in known:

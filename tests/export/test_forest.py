@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 
 from pipeline.daylight import sun_direction
 from pipeline.errors import InputError, SettingsError
-from pipeline.export.usd_asset import validate_asset
+from pipeline.export.validate import validate_asset
 from pipeline.export.forest import ForestSettings, make_forest, poisson_disk, scatter
 
 
@@ -27,6 +27,7 @@ def assets(tmp_path):
         x = UsdGeom.Xform.Define(stage, f"/{name}")
         stage.SetDefaultPrim(x.GetPrim())
         Usd.ModelAPI(x).SetKind("component")
+        Usd.ModelAPI(x).SetAssetInfo({"plantbake": {"version": "stand-in"}})  # forest refuses others
         UsdGeom.Cube.Define(stage, f"/{name}/Box").CreateSizeAttr(0.5)
         stage.Save()
         paths.append(p)

@@ -6,7 +6,7 @@ from pipeline.transfer import bvh
 
 from pipeline.transfer import stage as transfer
 
-from pipeline.transfer.backends import opencl as transfer_opencl
+from pipeline.transfer.backends.opencl import OpenCLBackend
 from pipeline.model import Material, Plant
 
 
@@ -81,7 +81,7 @@ def test_opencl_occlusion_matches_brute_force():
     o = rng.random((3000, 3)) * 2 - 1
     d = rng.normal(size=(3000, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    got = transfer_opencl.occlusion_rays(sc, o.astype(np.float32), d.astype(np.float32))
+    got = OpenCLBackend(sc, transfer.TransferSettings()).occluded(o.astype(np.float32), d.astype(np.float32))
     ref = brute_occluded(sc.tri.astype(np.float64), o, d)
     assert 0.1 < ref.mean() < 0.9
     assert (got != ref).sum() <= 3  # only rays grazing an edge may differ
@@ -107,13 +107,36 @@ def cards(n, seed=0):
     return np.concatenate([quad[:, [0, 1, 2]], quad[:, [0, 2, 3]]])
 
 
-def test_binned_sah_tree_is_better_than_morton():
+def test_binned_sah_tree_beats_a_median_split_tree():
+    """The SAH tree's expected node visits against a leaf-size-1 sanity bound: opening the
+    8 largest children per level keeps the cost within a few node visits per level."""
     tri = cards(4000)
-    binned = bvh.build_wide_bvh(tri, method="binned")
-    morton = bvh.build_wide_bvh(tri, method="morton")
-    assert sah_node_cost(binned) < sah_node_cost(morton)
-    with pytest.raises(ValueError):
-        bvh.build_wide_bvh(tri, method="octree")
+    b = bvh.build_wide_bvh(tri)
+    assert sah_node_cost(b) < 4.0 * b.depth
+
+
+def test_traversal_stack_overflow_is_detected_not_dropped():
+    """PB_STACK = bvh.traversal_stack_size(depth) holds every traversal (closest hits through a
+    dense soup agree with brute force); built for a tree of one level it cannot, and the kernels
+    flag the overflow so the backend raises instead of silently dropping nodes."""
+    tri = soup(3000, seed=9, spread=0.3)
+    f = np.arange(9000).reshape(3000, 3).astype(np.int32)
+    plant = Plant("s", tri.reshape(-1, 3), f, np.zeros((3000, 3, 2), np.float32), np.zeros(3000, np.int32),
+                  [Material("m")])
+    sc = transfer.prepare_scene(plant, transfer.TransferSettings())
+    be = OpenCLBackend(sc, transfer.TransferSettings())
+    assert be.bvh.depth >= 3
+    rng = np.random.default_rng(3)
+    o = (rng.random((4000, 3)) * 2 - 1).astype(np.float32)
+    d = rng.normal(size=(4000, 3))
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    got = be.occluded(o, d)
+    ref = brute_occluded(sc.tri.astype(np.float64), o.astype(np.float64), d.astype(np.float64))
+    assert (got != ref).sum() <= 3
+    be.closest(o, d)
+    be.bvh.depth = 1
+    with pytest.raises(RuntimeError, match="stack overflow"):
+        be.closest(o, d)
 
 
 def test_kernel_layout_packets_hold_every_triangle_once():
@@ -141,7 +164,7 @@ def test_opencl_closest_hit_matches_brute_force():
     o = (rng.random((2000, 3)) * 2 - 1).astype(np.float32)
     d = rng.normal(size=(2000, 3))
     d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
-    face, t, u, v = transfer_opencl.closest_rays(sc, o, d)
+    face, t, u, v = OpenCLBackend(sc, transfer.TransferSettings()).closest(o, d)
     tl = sc.tri.astype(np.float64)
     v0, e1, e2 = tl[:, 0], tl[:, 1] - tl[:, 0], tl[:, 2] - tl[:, 0]
     ref = np.full(2000, -1)
