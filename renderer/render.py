@@ -46,6 +46,9 @@ class RenderSettings:
     msaa: int = 4
     shadow_size: int = 2048
     shadows: bool = True
+    # True: a plant's own leaves stay in its shadow map even where its transfer holds its
+    # self-shadowing (the old double attenuation; docs/renderer.md, for comparisons)
+    self_shadow_map: bool = False
     sun_mode: str = "transfer"
     background: bool = True
     sun_disk: bool = True
@@ -562,7 +565,7 @@ class Renderer:
             self._set(prog, "u_sh", 2)
         for (g, mats, ssbo), base in zip(draws, caster_base):
             # the plant's own leaves are left out of its shadow where its transfer holds them
-            own = "shadowing" in g.proto.info.get("effects", ())
+            own = "shadowing" in g.proto.info.get("effects", ()) and not st.self_shadow_map
             for prog in (self.p_billboard, self.p_mesh):
                 self._set(prog, "u_self_base", float(base) if own else -1e9)
             if st.cull:

@@ -101,3 +101,6 @@ def test_own_leaves_do_not_shadow_twice_but_a_neighbour_does(renderer, lod):
     assert own.stats["shadow_pass"] and other.stats["shadow_pass"]
     assert abs(lum(own) - lum(alone)) < 0.02 * lum(alone), (lum(own), lum(alone))
     assert lum(other) < 0.3 * lum(alone), (lum(other), lum(alone))
+    old = renderer.render(Scene([one], [np.eye(4)[None]]), lt, cam,
+                          RenderSettings(96, 96, lod=lod, background=False, self_shadow_map=True))
+    assert lum(old) < 0.3 * lum(alone), (lum(old), lum(alone))  # the double attenuation, on request
