@@ -1,150 +1,221 @@
-"""Where the transfer is sampled on leaf cards: inside the part of each card that is leaf.
-
-Per-vertex transfer is interpolated over each face (the bake's SH atlases and the renderer's
-original level of detail both do so with the face's barycentrics). On an alpha-cut leaf card the
-corners lie *outside* the leaf, in the transparent part of the card, often out in the open at the
-crown's edge or against the twig: values sampled there and interpolated over the card are biased
-for the part the camera actually sees (a generated broadleaf came out 26 % too bright on covered
-pixels). Here the sample points of a leaf face are placed where its texture passes the alpha test,
-and the vertex values are *fitted* to them, so that what the bake interpolates matches the
-transfer of the covered surface, area-weighted:
-
-    min_x  sum_e w_e |sum_k b_ek x_{f_e,k} - t_e|^2  +  sum_v u_v |x_v - t_v|^2
-           + LAMBDA sum_{v skipped} |x_v - mean of t_e on v's faces|^2
-
-e: covered points (face f_e, barycentrics b_e, weight w_e = the covered area it stands for,
-normalised to mean 1); v: vertices. A vertex all of whose faces are leaf faces with covered points
-is *not* sampled at all (u_v = 0; the LAMBDA term keeps the system well posed where a face's
-points are nearly collinear): its rays go to the covered points instead, so the ray count stays
-that of the per-vertex layout (``budget`` = as many points as vertices skipped, plus the old
-large-card allowance). Every other vertex (bark, leaf/bark junctions, fully transparent cards)
-is sampled as before (u_v = 1).
-
-Candidates per leaf face: the centroids of a CANDIDATE_GRID-fold subdivision (equal areas); the
-covered ones (``Material.opaque_at`` at their UVs, the alpha test the rays and the bake use) are
-kept, k_f of them (k_f proportional to the covered area, 1..MAX_PER_FACE) taken evenly along the
-lattice order so they spread over the leaf. Points that turn out enclosed (almost no light on
-either side: a needle card's base inside its branch, measured on a generated conifer) get weight 0
-in the fit: nobody sees them, and their darkness would spread over the visible part of the face.
+"""Sample points of the transfer: every vertex, plus barycentric lattice points on large leaf
+triangles, with their normals, source-exclusion rules and translucency ratios; and the least
+squares fit that turns point values back into vertex values (pipeline/transfer/stage.py's module
+docstring says what is estimated at them).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from pipeline.model import Plant
+from pipeline.transfer import covered
 
-CANDIDATE_GRID = 4  # 16 equal-area candidate points per leaf face
-MAX_PER_FACE = 16
-LAMBDA = 1.0  # pull of a skipped vertex toward its faces' point mean, as much as one point: with
-# 1-2 points per face (willow) and few samples a weaker pull lets noise swing the fit negative
-ENCLOSED = 0.02  # a point with less than this fraction of the median light is inside geometry
+if TYPE_CHECKING:  # annotations only: stage imports this module
+    from pipeline.transfer.stage import Scene, TransferSettings
+
+
+def two_sided_faces(plant: Plant, two_sided: bool = True) -> np.ndarray:
+    """(F,) bool: faces with a back-side transfer: double-sided *leaf* faces. Bark is opaque
+    and its back is inside the branch, so it is one-sided even when flagged double-sided (the
+    willow's glTF marks every material doubleSided)."""
+    if not two_sided:
+        return np.zeros(plant.n_faces, bool)
+    return np.asarray(plant.double_sided, bool) & plant.is_leaf_face()
+
+
 
 
 @dataclass
-class CoveredLayout:
-    """face (E,) int64, bary (E, 3) float64 barycentrics, weight (E,) float64 (mean 1);
-    skip (V,) bool vertices that cast no rays (their value is fitted from the points)."""
+class SamplePoints:
+    """pos (P, 3) world, normal (P, 3) unit, src (P,) the face the point's rays skip (-1 none),
+    skip_vertex (P,) the welded vertex whose one-ring they skip (-1 none), ratio (P, 3) tau/rho,
+    back (P,) bool cast the -n hemisphere. The first n_vertices rows are the vertices; the rest
+    are extra points with ``extra_face`` (E,) and barycentric ``extra_bary`` (E, 3)."""
 
-    face: np.ndarray
-    bary: np.ndarray
-    weight: np.ndarray
-    skip: np.ndarray
+    pos: np.ndarray
+    normal: np.ndarray
+    src: np.ndarray
+    ratio: np.ndarray
+    back: np.ndarray
+    n_vertices: int
+    extra_face: np.ndarray
+    extra_bary: np.ndarray
+    used: np.ndarray  # (V,) bool vertex belongs to some face
+    skip_vertex: np.ndarray | None = None  # (P, 2) welded vertex pair (pipeline/transfer/rays.py), -1 none
+    # covered layout (pipeline/transfer/covered.py): (E,) fit weights, (V,) vertices fitted, not cast
+    extra_weight: np.ndarray | None = None
+    fitted_only: np.ndarray | None = None
+
+    def cast_rows(self) -> np.ndarray:
+        """Indices of the points that cast rays (all but the ``fitted_only`` vertices)."""
+        if self.fitted_only is None:
+            return np.arange(len(self.pos))
+        return np.nonzero(np.concatenate([~self.fitted_only, np.ones(len(self.pos) - self.n_vertices, bool)]))[0]
+
+    def rows(self, idx: np.ndarray) -> "SamplePoints":
+        """The points ``idx`` alone (what the backends see: no vertex rows, no fit layout)."""
+        return SamplePoints(self.pos[idx], self.normal[idx], self.src[idx], self.ratio[idx], self.back[idx], 0,
+                            np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, bool),
+                            None if self.skip_vertex is None else self.skip_vertex[idx])
+
+    def skip(self) -> np.ndarray:
+        """(P, 4) int32 source exclusion rules of the points' rays (pipeline/transfer/rays.py)."""
+        out = np.full((len(self.src), 4), -1, np.int32)
+        out[:, 0] = self.src
+        if self.skip_vertex is not None:
+            out[:, 1:3] = self.skip_vertex
+        return out
 
 
-def _candidates(g: int) -> np.ndarray:
-    """(g*g, 3) barycentric centroids of the g-fold subdivision of a triangle, lattice order."""
-    out = []
-    for i in range(g):
-        for j in range(g - i):
-            out.append(((i + 1 / 3) / g, (j + 1 / 3) / g))  # upright sub-triangle
-            if i + j < g - 1:
-                out.append(((i + 2 / 3) / g, (j + 2 / 3) / g))  # inverted one
-    b12 = np.asarray(out, np.float64)
-    return np.column_stack([1 - b12.sum(1), b12])
+def _scatter_add(faces: np.ndarray, per_face: np.ndarray, v: int) -> np.ndarray:
+    """(V, ...) sums of per-face values (F, ...) over each vertex's faces (np.bincount)."""
+    idx = faces.ravel()
+    flat = np.repeat(per_face.reshape(len(faces), -1), 3, axis=0)
+    out = np.stack([np.bincount(idx, flat[:, j], v) for j in range(flat.shape[1])], axis=1)
+    return out.reshape((v,) + per_face.shape[1:])
 
 
-def covered_layout(plant: Plant, face_area: np.ndarray, extra_budget: int = 0) -> CoveredLayout:
-    """Covered sample points on the alpha-tested leaf faces of ``plant`` (module docstring).
+def vertex_normals(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
+    """(V, 3) unit normals (area-weighted face normals; leaf cards share the card normal) and
+    (V,) the largest adjacent face (-1 for unused vertices)."""
+    v = plant.n_vertices
+    faces = np.asarray(plant.faces, np.int64)
+    fn = plant.face_normals()
+    area = plant.face_areas()
+    wn = fn * area[:, None]
+    # leaf cards: area-weighted normal of the whole card
+    leaf = np.asarray(plant.leaf_id, np.int64)
+    on_card = leaf >= 0
+    if on_card.any():
+        nid = int(leaf.max()) + 1
+        card_n = np.stack([np.bincount(leaf[on_card], wn[on_card, k], nid) for k in range(3)], axis=1)
+        ln = np.linalg.norm(card_n, axis=1, keepdims=True)
+        card_n = np.divide(card_n, ln, out=np.zeros_like(card_n), where=ln > 0)
+        wn = wn.copy()
+        wn[on_card] = card_n[leaf[on_card]] * area[on_card, None]
+    acc = _scatter_add(faces, wn, v)
+    ln = np.linalg.norm(acc, axis=1, keepdims=True)
+    # largest adjacent face per vertex
+    corner_v = faces.ravel()
+    corner_f = np.repeat(np.arange(len(faces)), 3)
+    order = np.lexsort((area[corner_f], corner_v))
+    best = np.full(v, -1, np.int64)
+    best[corner_v[order]] = corner_f[order]  # last (largest area) wins
+    fallback = np.where(best[:, None] >= 0, fn[np.maximum(best, 0)], np.array([0.0, 1.0, 0.0]))
+    fb_ok = np.linalg.norm(fallback, axis=1, keepdims=True) > 0.5
+    fallback = np.where(fb_ok, fallback, np.array([0.0, 1.0, 0.0]))
+    n = np.where(ln > 1e-12 * max(float(area.max(initial=0.0)), 1e-300), acc / np.where(ln > 0, ln, 1.0), fallback)
+    return n, best
 
-    face_area: (F,) face areas (any unit). extra_budget: points allowed beyond the vertices
-    skipped. Faces that are not alpha-tested leaves get none.
-    """
-    nv, nf = plant.n_vertices, plant.n_faces
+
+def sample_points(plant: Plant, scene: Scene, settings: TransferSettings) -> SamplePoints:
     faces = np.asarray(plant.faces, np.int64)
     fmat = np.asarray(plant.face_material, np.int64)
+    v = plant.n_vertices
+    vn, best = vertex_normals(plant)
+    used = best >= 0
+    face_ratio = scene.ratio[fmat]  # (F, 3)
+    face_back = two_sided_faces(plant, settings.two_sided) | np.any(face_ratio > 0, axis=1)
+    # per-vertex ratio: area-weighted over adjacent faces
+    w = scene.face_area
+    sums = _scatter_add(faces, np.concatenate([face_ratio * w[:, None], w[:, None], face_back[:, None]], axis=1), v)
+    rat, wsum, back_v = sums[:, :3], sums[:, 3], sums[:, 4] > 0
+    rat = np.divide(rat, wsum[:, None], out=np.zeros_like(rat), where=wsum[:, None] > 0)
+    pos = [plant.positions]
+    nrm = [vn]
+    src = [np.full(v, -1, np.int64)]  # a vertex's rays skip its one-ring, not one face
+    skipv = [np.stack([np.where(used, scene.vertex_id, -1), np.full(v, -1)], axis=1)]
+    ratio = [rat]
+    back = [back_v]
+    ef = np.zeros(0, np.int64)
+    eb = np.zeros((0, 3))
+    ew = fitted = None
+    if settings.extra_points and settings.point_layout == "covered":
+        lay = covered.covered_layout(plant, scene.face_area, len(extra_point_layout(plant, scene, settings)[0]))
+        ef, eb, ew, fitted = lay.face, lay.bary, lay.weight, lay.skip
+    elif settings.extra_points:
+        ef, eb = extra_point_layout(plant, scene, settings)
+    if len(ef):
+        p = plant.positions[faces[ef]]
+        pos.append(np.einsum("ek,ekd->ed", eb, p))
+        # card normal: the same normal the card's vertices use (average of corner normals)
+        cn = np.einsum("ek,ekd->ed", eb, vn[faces[ef]])
+        ln = np.linalg.norm(cn, axis=1, keepdims=True)
+        cn = np.where(ln > 1e-12, cn / np.where(ln > 0, ln, 1), scene.face_normal[ef])
+        nrm.append(cn)
+        src.append(ef)
+        skipv.append(_edge_rule(scene.corners[ef], eb))
+        ratio.append(face_ratio[ef])
+        back.append(face_back[ef])
+    return SamplePoints(np.concatenate(pos), np.concatenate(nrm), np.concatenate(src).astype(np.int64),
+                        np.concatenate(ratio), np.concatenate(back), v, ef, eb, used,
+                        np.concatenate(skipv).astype(np.int64), ew, fitted)
+
+
+def _edge_rule(corners: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """(E, 2) welded vertex pair of the edge each extra point lies on ((-1, -1) inside the face):
+    its rays then ignore both faces of that edge (pipeline/transfer/rays.py)."""
+    out = np.full((len(bary), 2), -1, np.int64)
+    zero = bary <= 0
+    on_edge = zero.sum(1) == 1
+    k = np.argmax(zero, axis=1)
+    for j in range(3):
+        m = on_edge & (k == j)
+        out[m, 0] = corners[m, (j + 1) % 3]
+        out[m, 1] = corners[m, (j + 2) % 3]
+    return out
+
+
+def extra_point_layout(plant: Plant, scene: Scene, settings: TransferSettings):
+    """Extra points on large leaf triangles: (E,) face ids and (E, 3) barycentrics."""
     leaf = plant.is_leaf_face()
-    cand = _candidates(CANDIDATE_GRID)
-    nc = len(cand)
-    covered = np.zeros((nf, nc), bool)
-    for mi, m in enumerate(plant.materials):
-        sel = np.nonzero(leaf & (fmat == mi))[0]
+    area = scene.face_area
+    if not leaf.any():
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    spacing = settings.extra_spacing * max(plant.bounding_sphere_diameter(), 1e-300)
+    cap = max(int(settings.extra_max_ratio * plant.n_vertices), 64)
+    for _ in range(20):
+        g = np.where(leaf, np.ceil(np.sqrt(area) / spacing), 1).astype(np.int64)
+        g = np.clip(g, 1, 4)
+        # points of a g-subdivision minus 3 corners: (g+1)(g+2)/2 - 3
+        n_extra = np.where(g > 1, (g + 1) * (g + 2) // 2 - 3, 0)
+        if n_extra.sum() <= cap:
+            break
+        spacing *= 1.5
+    faces_out, bary_out = [], []
+    for gg in (2, 3, 4):
+        sel = np.nonzero(g == gg)[0]
         if not len(sel):
             continue
-        if not m.alpha_tested:  # an opaque leaf is covered everywhere
-            covered[sel] = True
-            continue
-        uv = np.einsum("ck,fkd->fcd", cand, np.asarray(plant.uvs, np.float64)[sel]).reshape(-1, 2)
-        covered[sel] = m.opaque_at(uv).reshape(len(sel), nc)
-    n_cov = covered.sum(1)
-    has = n_cov > 0
-    # vertices whose every face is a leaf face with covered candidates cast no rays
-    bad = np.zeros(nv, bool)
-    np.logical_or.at(bad, faces[~has].ravel(), True)
-    used = np.zeros(nv, bool)
-    used[faces.ravel()] = True
-    skip = used & ~bad
-    if not has.any():
-        return CoveredLayout(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), skip)
-    area = np.asarray(face_area, np.float64) * n_cov / nc  # covered area per face
-    budget = int(skip.sum()) + int(extra_budget)
-    share = area[has] / max(float(area[has].sum()), 1e-300)
-    k = np.clip(np.rint(budget * share), 1, MAX_PER_FACE).astype(np.int64)
-    k = np.minimum(k, n_cov[has])
-    fid = np.nonzero(has)[0]
-    out_f, out_b, out_w = [], [], []
-    for kk in np.unique(k):
-        for nn in np.unique(n_cov[fid[k == kk]]):
-            grp = fid[(k == kk) & (n_cov[fid] == nn)]
-            # the covered candidates of each face in lattice order, kk of them evenly spaced
-            ranks = ((np.arange(kk) + 0.5) * nn / kk).astype(np.int64)
-            order = np.argsort(~covered[grp], axis=1, kind="stable")[:, :nn]  # covered first
-            pick = order[:, ranks]  # (G, kk) candidate index
-            out_f.append(np.repeat(grp, kk))
-            out_b.append(cand[pick.ravel()])
-            out_w.append(np.repeat(area[grp] / kk, kk))
-    w = np.concatenate(out_w)
-    w = w / max(float(w.mean()), 1e-300)
-    return CoveredLayout(np.concatenate(out_f), np.concatenate(out_b), w, skip)
+        lat = [(i, j) for i in range(gg + 1) for j in range(gg + 1 - i)]
+        lat = [(i, j) for i, j in lat if not ((i == 0 and j == 0) or (i == gg and j == 0) or (i == 0 and j == gg))]
+        b = np.array([[1 - (i + j) / gg, i / gg, j / gg] for i, j in lat])
+        faces_out.append(np.repeat(sel, len(b)))
+        bary_out.append(np.tile(b, (len(sel), 1)))
+    if not faces_out:
+        return np.zeros(0, np.int64), np.zeros((0, 3))
+    return np.concatenate(faces_out), np.concatenate(bary_out)
 
 
-def fit_covered(values: np.ndarray, n_vertices: int, faces: np.ndarray, extra_face: np.ndarray,
-                extra_bary: np.ndarray, extra_weight: np.ndarray, skip: np.ndarray) -> np.ndarray:
-    """Vertex values (V, ...) from the sample values ``values`` (V + E, ...) by the weighted least
-    squares of the module docstring; rows of skipped vertices in ``values`` are ignored."""
-    import scipy.sparse as sp  # heavy: only when a covered layout is fitted
-    import scipy.sparse.linalg as spla
-
-    nv, e = n_vertices, len(extra_face)
-    if e == 0:  # no covered point, so no vertex was skipped (covered_layout)
+def fit_vertices(values: np.ndarray, pts: SamplePoints, faces: np.ndarray) -> np.ndarray:
+    """Least squares vertex values from vertex + extra point values (module docstring)."""
+    nv = pts.n_vertices
+    if pts.fitted_only is not None:
+        return covered.fit_covered(values, nv, faces, pts.extra_face, pts.extra_bary, pts.extra_weight,
+                                   pts.fitted_only)
+    if len(pts.extra_face) == 0:
         return values[:nv]
-    flat = values.reshape(len(values), -1).astype(np.float64)
-    # points buried inside other geometry (a needle card's base inside its branch: no ray gets
-    # out, so no light either side) are never seen: they would only darken the visible rest
-    light = np.abs(flat[nv:]).sum(1)
-    extra_weight = np.where(light > ENCLOSED * np.median(light), extra_weight, 0.0)
+    e = len(pts.extra_face)
     rows = np.repeat(np.arange(e), 3)
-    cols = np.asarray(faces, np.int64)[extra_face].ravel()
-    wmat = sp.csr_matrix((np.asarray(extra_bary, np.float64).ravel(), (rows, cols)), shape=(e, nv))
-    we = sp.diags(np.asarray(extra_weight, np.float64))
-    # the mean of the points on each skipped vertex's faces (area weights), its prior
-    inc = sp.csr_matrix((np.repeat(np.asarray(extra_weight, np.float64), 3), (cols, rows)), shape=(nv, e))
-    deg = np.asarray(inc.sum(1)).ravel()
-    prior = (inc @ flat[nv:]) / np.maximum(deg, 1e-300)[:, None]
-    u = np.where(skip, 0.0, 1.0)
-    lam = np.where(skip, LAMBDA, 0.0)
-    normal = (sp.diags(u + lam) + wmat.T @ we @ wmat).tocsc()
-    rhs = u[:, None] * flat[:nv] + lam[:, None] * prior + wmat.T @ (we @ flat[nv:])
+    cols = np.asarray(faces, np.int64)[pts.extra_face].ravel()
+    wmat = sp.csr_matrix((pts.extra_bary.ravel(), (rows, cols)), shape=(e, nv))
+    normal = (sp.identity(nv, format="csr") + wmat.T @ wmat).tocsc()
+    flat = values.reshape(len(values), -1).astype(np.float64)
+    rhs = flat[:nv] + wmat.T @ flat[nv:]
     sol = spla.splu(normal).solve(rhs)
     return sol.reshape((nv,) + values.shape[1:])

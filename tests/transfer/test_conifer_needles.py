@@ -10,7 +10,7 @@ from pipeline import sh
 from pipeline.cleanup.meshlab import cleanup_plant
 from pipeline.examples.generate import write_example
 from pipeline.load.dispatch import load_plant
-from pipeline.transfer.points import covered_layout
+from pipeline.transfer.covered import covered_layout
 from pipeline.transfer.stage import TransferSettings, compute_transfer, transfer_at_points
 
 

@@ -1,4 +1,4 @@
-"""Covered transfer points (pipeline/transfer/points.py): a large alpha-cut leaf card under a small
+"""Covered transfer points (pipeline/transfer/covered.py): a large alpha-cut leaf card under a small
 occluder. Oracle: the transfer computed at covered points themselves (``transfer_at_points``, the
 bake's per-texel mode), area-averaged over the leaf, against the per-vertex transfer interpolated
 there the way the bake interpolates it."""
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from pipeline.model import Material, Plant
-from pipeline.transfer.points import covered_layout
+from pipeline.transfer.covered import covered_layout
 from pipeline.transfer.stage import TransferSettings, compute_transfer, transfer_at_points
 from renderer.synthetic import leaf_texture
 
