@@ -6,9 +6,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline.cleanup.meshlab import cleanup_plant
+from pipeline.cleanup import cleanup_plant
 from pipeline.errors import InputError
-from pipeline.load.dispatch import LoadSettings, load_plant
+from pipeline.load import LoadSettings, load_plant
 from pipeline.model import Plant
 from pipeline.export.usd_read import read_asset
 from renderer.scene import read_lights
