@@ -11,6 +11,11 @@ Lsun = E Y(w_sun) is the sun projected into SH (the shadow attenuates the whole 
 
 The sky SH and the sun are rotated per instance into the plant's local frame (SH rotation) on
 the CPU and read by the shaders from a storage buffer. One instanced draw per prototype part.
+vis leaves out the receiver's own plant where its transfer holds self-shadowing (caster ids in
+the shadow map); cut-out coverage: docs/renderer.md and shaders/alpha.glsl.
+
+Over 500 lines: the passes share the GPU resources of one Renderer; helper "forest" is splitting
+the passes out of this module.
 """
 from __future__ import annotations
 

@@ -32,6 +32,10 @@ bounding-box diagonal); or, by default, the density that gives the billboards ``
 texels in total (2**20, about 1K x 1K, so a typical tree lands in one 1K-2K atlas with its
 gutters; the accuracy reports show 2**17 -> 2**21 changing image error by < 0.01 FLIP at 256 px
 while the asset grows ~9x, and the SH atlases dominate the asset size).
+
+Over 500 lines: the settings, the one bake loop (its per-billboard steps share the layout, the
+atlas buffers and the timers) and the stats stay together; the per-texel path is the part to
+move out next.
 """
 from __future__ import annotations
 
