@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.color import SRGB_TO_LINEAR_LUT
-from pipeline.model import Billboard, Material, Plant
+from pipeline.model import Billboard, Material, Plant, texel_lookup
 
 
 
@@ -62,22 +62,12 @@ class SampleBuffer:
     bary: np.ndarray
 
 
-def _texel_lookup(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Nearest-texel RGBA uint8 of an (H, W, 4) texture (row 0 = top) at (N, 2) UVs, V up, repeat."""
-    th, tw = texture.shape[:2]
-    u = uv[:, 0] - np.floor(uv[:, 0])
-    v = uv[:, 1] - np.floor(uv[:, 1])
-    col = np.minimum((u * tw).astype(np.int64), tw - 1)
-    row = np.minimum(((1.0 - v) * th).astype(np.int64), th - 1)
-    return texture[row, col]
+_texel_lookup = texel_lookup
 
 
 def material_alpha(mat: Material, uv: np.ndarray) -> np.ndarray:
     """(N,) float32 alpha used by the alpha test (texture alpha times base alpha)."""
-    a = np.full(len(uv), float(mat.base_color[3]), np.float32)
-    if mat.texture is not None and mat.texture.shape[2] >= 4:
-        a *= _texel_lookup(mat.texture, uv)[:, 3].astype(np.float32) / 255.0
-    return a
+    return mat.alpha_at(uv)
 
 
 def sample_material(mat: Material, uv: np.ndarray) -> np.ndarray:

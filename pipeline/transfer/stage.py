@@ -31,7 +31,11 @@ rule) and is held ray for ray to the brute-force oracle of pipeline/transfer/ora
 are left out of the BVH; zero normals fall back to the largest adjacent face or +Y; every output
 is finite. Backends implement the protocol of pipeline/transfer/backends/base.py (docs/transfer.md).
 
-Sample points: every vertex (normal = area-weighted geometric normal of its faces; for vertices on
+Sample points (``point_layout="covered"``, the default): on leaf faces, points where the texture
+passes the alpha test; the vertices of such faces are not cast but fitted to them
+(pipeline/transfer/covered.py), so the interpolated transfer is that of the leaf, not of the card's
+transparent corners; elsewhere the vertices, as below. ``point_layout="lattice"`` (the layout
+before): every vertex (normal = area-weighted geometric normal of its faces; for vertices on
 a leaf card the card's area-weighted normal), plus, on leaf triangles larger than
 ``(extra_spacing * diameter)^2``, the points of a g-fold barycentric subdivision
 (g = ceil(sqrt(area) / spacing), at most 4) excluding the corners, at most
@@ -106,6 +110,9 @@ class TransferSettings:
     seed: int = 0
     sampling: str = "stratified"
     extra_points: bool = True
+    # "covered": leaf-card points where the texture passes the alpha test, their vertices fitted
+    # (pipeline/transfer/covered.py); "lattice": the vertices plus a subdivision of large cards
+    point_layout: str = "covered"
     extra_spacing: float = 0.05
     extra_max_ratio: float = 0.5
     chunk_points: int = 8192
@@ -148,6 +155,8 @@ class TransferSettings:
         check_int("bounces", int(self.bounces))
         if self.sampling not in ("stratified", "hammersley", "uniform"):
             raise SettingsError(f"unknown sampling {self.sampling!r}")
+        if self.point_layout not in ("covered", "lattice"):
+            raise SettingsError(f"point_layout must be covered or lattice, not {self.point_layout!r}")
         if not (self.extra_spacing > 0 and math.isfinite(self.extra_spacing)):
             raise SettingsError("extra_spacing must be a positive number")
         if self.chunk_points < 1:
@@ -322,8 +331,12 @@ def _estimate(plant: Plant, scene: Scene, backend, pts: SamplePoints, settings: 
     bands = int(settings.bands)
     c = bands * bands
     P = len(pts.pos)
+    # the rows that cast rays (a covered layout fits leaf vertices instead: pipeline/transfer/covered.py)
+    ci = pts.cast_rows()
+    sub = pts if len(ci) == P else pts.rows(ci)
+    Pc = len(ci)
     local_dirs = ray_sets(settings)
-    batch = point_batch(scene, pts, settings, local_dirs)
+    batch = point_batch(scene, sub, settings, local_dirs)
     flags = batch.flags
     K = _channels(settings, pts)
     t0 = time.perf_counter()
@@ -337,21 +350,21 @@ def _estimate(plant: Plant, scene: Scene, backend, pts: SamplePoints, settings: 
         per = local_dirs.per_hemisphere(flags).astype(np.float64)
         frac = vis[:, 0] / per
         se = np.sqrt(np.maximum(frac * (1 - frac), 0) / per)
-        mean_vis = float(frac.mean()) if P else 0.0
+        mean_vis = float(frac.mean()) if Pc else 0.0
         stats["visible_fraction"] = mean_vis
-        stats["standard_error_dc"] = float(np.sqrt(np.mean(se ** 2)) * sh.sh_basis(np.array([0, 0, 1.0]), 1)[0]) if P else 0.0
-        stats["standard_error_relative"] = float(np.sqrt(np.mean(se ** 2)) / max(mean_vis, 1e-12)) if P else 0.0
+        stats["standard_error_dc"] = float(np.sqrt(np.mean(se ** 2)) * sh.sh_basis(np.array([0, 0, 1.0]), 1)[0]) if Pc else 0.0
+        stats["standard_error_relative"] = float(np.sqrt(np.mean(se ** 2)) / max(mean_vis, 1e-12)) if Pc else 0.0
     else:
-        a = sh.clamped_cosine_coeffs(pts.normal, bands)
-        b = np.where(pts.back[:, None], sh.clamped_cosine_coeffs(-pts.normal, bands), 0.0)
+        a = sh.clamped_cosine_coeffs(sub.normal, bands)
+        b = np.where(sub.back[:, None], sh.clamped_cosine_coeffs(-sub.normal, bands), 0.0)
         stats["standard_error_dc"] = 0.0
         stats["standard_error_relative"] = 0.0
-    r = pts.ratio[:, :K] if K == 3 else pts.ratio[:, :1]
+    r = sub.ratio[:, :K] if K == 3 else sub.ratio[:, :1]
     a = a.astype(np.float64)
     b = b.astype(np.float64)
-    direct = np.empty((P, 2, K, c))
-    direct[:, 0] = a[:, None, :] + r[:, :, None] * b[:, None, :]
-    direct[:, 1] = b[:, None, :] + r[:, :, None] * a[:, None, :]
+    direct = np.zeros((P, 2, K, c))  # rows that cast nothing stay 0 (the fit ignores them)
+    direct[ci, 0] = a[:, None, :] + r[:, :, None] * b[:, None, :]
+    direct[ci, 1] = b[:, None, :] + r[:, :, None] * a[:, None, :]
     stats["seconds_direct"] = time.perf_counter() - t0
     total = direct
     nb = settings.bounce_count
@@ -365,8 +378,8 @@ def _estimate(plant: Plant, scene: Scene, backend, pts: SamplePoints, settings: 
             ia, ib = g.ia, g.ib
             rays += gather.sets.rays(flags)
             total = direct.copy()
-            total[:, 0] += ia + r[:, :, None] * ib
-            total[:, 1] += ib + r[:, :, None] * ia
+            total[ci, 0] += ia + r[:, :, None] * ib
+            total[ci, 1] += ib + r[:, :, None] * ia
             if settings.progress:
                 settings.progress((bounce + 1) / nb, f"bounce {bounce + 1}/{nb}")
         stats["seconds_bounces"] = time.perf_counter() - t1
@@ -397,7 +410,9 @@ def compute_transfer(plant: Plant, settings: TransferSettings | None = None) -> 
     S = _sides(plant, settings)
     coeffs = _finite32(coeffs[:, :S])
     total = time.perf_counter() - t0
-    stats.update(_common_stats(scene, backend, settings, total, len(pts.pos), len(pts.extra_face)))
+    n_cast = len(pts.cast_rows())
+    stats.update(_common_stats(scene, backend, settings, total, n_cast, len(pts.extra_face)))
+    stats["vertices_fitted_only"] = len(pts.pos) - n_cast  # covered layout: leaf vertices not cast
     # CPU seconds of this process (all kernel threads): on a shared machine the wall time
     # depends on the load, this much less (idle 2-core estimate ~ seconds_cpu / 2)
     stats["seconds_cpu"] = time.process_time() - c0
