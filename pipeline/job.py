@@ -167,7 +167,6 @@ class JobSettings:
     def stage_settings(self, stage: str, **defaults: Any):
         """The settings dataclass of a stage: ``defaults`` (derived from the plan), then this
         job's overrides. Unknown keys and values the class rejects are SettingsErrors."""
-        import importlib
 
         module, cls_name = _STAGE_SETTINGS[stage]
         cls = getattr(importlib.import_module(module), cls_name)
@@ -312,8 +311,12 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         raise InputError("output path exists and is not a folder", outdir)
     label = input_label or input_path.name
 
-    from pipeline.export.manifest import file_sha256
+    # the stages load when a bake runs, so importing pipeline.job (JobSettings, for batch
+    # submission and the CLI) stays cheap
+    from pipeline.bake.contact_sheet import write_contact_sheet
+    from pipeline.export.manifest import file_sha256, update_manifest
     from pipeline.export.usd_asset import export_asset
+    from pipeline.export.validate import validate_asset
     from pipeline.plan.effects import DEFAULT_PROFILE, load_scene_profile
 
     profile = load_scene_profile(settings.scene) if settings.scene else DEFAULT_PROFILE
@@ -402,17 +405,11 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         esettings.manifest_extra = {**extra, **(esettings.manifest_extra or {})}
         usda = run("export", export_asset, plant, transfer, cloud, baked, plan, esettings, tmp,
                    lod_chain=chain)
-        from pipeline.export.validate import validate_asset
-
         problems = run("validate", validate_asset, usda)
         warnings += [f"validation: {p}" for p in problems]
         stages = {k: dataclasses.asdict(v) for k, v in costs.items()}
         total = round(time.perf_counter() - t_all, 3)
-        from pipeline.export.manifest import update_manifest
-
         if settings.contact_sheet:
-            from pipeline.bake.contact_sheet import write_contact_sheet
-
             # the atlas per mip level: colour, alpha, SH bands (a render comparison of the two
             # levels of detail is `plantbake compare`'s picture: pipeline never imports renderer)
             write_contact_sheet(baked, tmp / "contact_sheet.png")

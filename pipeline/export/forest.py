@@ -39,6 +39,7 @@ from pipeline.export.terrain import density_map, height_field
 from pipeline.export.usd_geom import save_layer
 from pipeline.load.usd import check_layer_tree, native_stderr_into
 from pipeline.paths import inside
+from pipeline.daylight import sky_parameters
 
 WEATHERS = ("clear", "hazy", "overcast")
 EYE_HEIGHT = 1.7      # metres above the ground of the edge camera
@@ -402,8 +403,6 @@ def _lights(stage, settings: ForestSettings, env: Path | None, out_path: Path) -
     perpendicular to its rays (colour = its normalised linear RGB), the dome's a scale on the
     model's (or the texture's) radiance."""
     from pxr import Gf, Sdf, UsdGeom, UsdLux
-
-    from pipeline.daylight import sky_parameters
 
     UsdGeom.Scope.Define(stage, "/Forest/Lights")
     params = sky_parameters(date=settings.date, time=settings.time, latitude=settings.latitude,

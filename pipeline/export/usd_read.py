@@ -28,6 +28,8 @@ from pipeline.model import (
     Plant,
     Transfer,
 )
+from pipeline.bake import texture_io
+from pipeline.export.usd_geom import input_name as _input_name
 
 
 @dataclass
@@ -286,9 +288,6 @@ def _read_cloud(cards, bark_prim) -> BillboardCloud:
 
 def _read_baked(stage, name: str, cards, path: Path, prefix: str = "") -> BakedTextures:
     from pxr import UsdShade
-
-    from pipeline.bake import texture_io
-    from pipeline.export.usd_geom import input_name as _input_name
 
     atlases = []
     i = 0
