@@ -18,8 +18,8 @@ from pipeline.color import linear_to_srgb, srgb_to_linear
 from pipeline.model import (Atlas, AtlasPlacement, BakedTextures, Billboard, BillboardCloud,
                             Material, Plant, Transfer)
 from pipeline.sh import clamped_cosine_coeffs
-from renderer.context import box_mips
 from renderer.scene import prototype_from_artifacts
+from renderer.sky_sh import Lighting, constant_lighting
 
 
 def leaf_texture(size: int = 32, color=(60, 140, 40), shape: str = "ellipse") -> np.ndarray:
@@ -218,3 +218,13 @@ def lod_bush(n_cards: int = 60, seed: int = 0, subdivide: int = 0, name: str | N
         dense = prototype_from_artifacts(orig, otr, cl, bk)
         proto.original_meshes, proto.transfers[0] = dense.original_meshes, dense.transfers[0]
     return proto
+
+
+def sun_lighting(direction, sun: float = 100.0, sky: float = 0.5) -> Lighting:
+    """A constant sky of radiance ``sky`` plus a sun of perpendicular irradiance ``sun`` (klux
+    units of the renderer) from ``direction`` (3,), normalised."""
+    lt = constant_lighting(sky)
+    d = np.asarray(direction, float)
+    lt.sun_direction = d / np.linalg.norm(d)
+    lt.sun_irradiance = np.full(3, float(sun))
+    return lt

@@ -13,6 +13,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from pipeline.model import Plant
+from pipeline.transfer import covered
 
 if TYPE_CHECKING:  # annotations only: stage imports this module
     from pipeline.transfer.stage import Scene, TransferSettings
@@ -46,6 +47,21 @@ class SamplePoints:
     extra_bary: np.ndarray
     used: np.ndarray  # (V,) bool vertex belongs to some face
     skip_vertex: np.ndarray | None = None  # (P, 2) welded vertex pair (pipeline/transfer/rays.py), -1 none
+    # covered layout (pipeline/transfer/covered.py): (E,) fit weights, (V,) vertices fitted, not cast
+    extra_weight: np.ndarray | None = None
+    fitted_only: np.ndarray | None = None
+
+    def cast_rows(self) -> np.ndarray:
+        """Indices of the points that cast rays (all but the ``fitted_only`` vertices)."""
+        if self.fitted_only is None:
+            return np.arange(len(self.pos))
+        return np.nonzero(np.concatenate([~self.fitted_only, np.ones(len(self.pos) - self.n_vertices, bool)]))[0]
+
+    def rows(self, idx: np.ndarray) -> "SamplePoints":
+        """The points ``idx`` alone (what the backends see: no vertex rows, no fit layout)."""
+        return SamplePoints(self.pos[idx], self.normal[idx], self.src[idx], self.ratio[idx], self.back[idx], 0,
+                            np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, bool),
+                            None if self.skip_vertex is None else self.skip_vertex[idx])
 
     def skip(self) -> np.ndarray:
         """(P, 4) int32 source exclusion rules of the points' rays (pipeline/transfer/rays.py)."""
@@ -118,23 +134,27 @@ def sample_points(plant: Plant, scene: Scene, settings: TransferSettings) -> Sam
     back = [back_v]
     ef = np.zeros(0, np.int64)
     eb = np.zeros((0, 3))
-    if settings.extra_points:
+    ew = fitted = None
+    if settings.extra_points and settings.point_layout == "covered":
+        lay = covered.covered_layout(plant, scene.face_area, len(extra_point_layout(plant, scene, settings)[0]))
+        ef, eb, ew, fitted = lay.face, lay.bary, lay.weight, lay.skip
+    elif settings.extra_points:
         ef, eb = extra_point_layout(plant, scene, settings)
-        if len(ef):
-            p = plant.positions[faces[ef]]
-            pos.append(np.einsum("ek,ekd->ed", eb, p))
-            # card normal: the same normal the card's vertices use (average of corner normals)
-            cn = np.einsum("ek,ekd->ed", eb, vn[faces[ef]])
-            ln = np.linalg.norm(cn, axis=1, keepdims=True)
-            cn = np.where(ln > 1e-12, cn / np.where(ln > 0, ln, 1), scene.face_normal[ef])
-            nrm.append(cn)
-            src.append(ef)
-            skipv.append(_edge_rule(scene.corners[ef], eb))
-            ratio.append(face_ratio[ef])
-            back.append(face_back[ef])
+    if len(ef):
+        p = plant.positions[faces[ef]]
+        pos.append(np.einsum("ek,ekd->ed", eb, p))
+        # card normal: the same normal the card's vertices use (average of corner normals)
+        cn = np.einsum("ek,ekd->ed", eb, vn[faces[ef]])
+        ln = np.linalg.norm(cn, axis=1, keepdims=True)
+        cn = np.where(ln > 1e-12, cn / np.where(ln > 0, ln, 1), scene.face_normal[ef])
+        nrm.append(cn)
+        src.append(ef)
+        skipv.append(_edge_rule(scene.corners[ef], eb))
+        ratio.append(face_ratio[ef])
+        back.append(face_back[ef])
     return SamplePoints(np.concatenate(pos), np.concatenate(nrm), np.concatenate(src).astype(np.int64),
                         np.concatenate(ratio), np.concatenate(back), v, ef, eb, used,
-                        np.concatenate(skipv).astype(np.int64))
+                        np.concatenate(skipv).astype(np.int64), ew, fitted)
 
 
 def _edge_rule(corners: np.ndarray, bary: np.ndarray) -> np.ndarray:
@@ -185,6 +205,9 @@ def extra_point_layout(plant: Plant, scene: Scene, settings: TransferSettings):
 def fit_vertices(values: np.ndarray, pts: SamplePoints, faces: np.ndarray) -> np.ndarray:
     """Least squares vertex values from vertex + extra point values (module docstring)."""
     nv = pts.n_vertices
+    if pts.fitted_only is not None:
+        return covered.fit_covered(values, nv, faces, pts.extra_face, pts.extra_bary, pts.extra_weight,
+                                   pts.fitted_only)
     if len(pts.extra_face) == 0:
         return values[:nv]
     e = len(pts.extra_face)
