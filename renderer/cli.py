@@ -109,6 +109,7 @@ def render_cmd(scene, output, lod, lod_pixels, lod_band, lod_overlay, linear, no
 
 
 def _load(scene, materials, st, quiet, kw):
+    # imported when the command runs: keeps `plantbake --help` fast
     from renderer.camera import make_camera
     from renderer.scene import load_scene
 
@@ -122,6 +123,7 @@ def _load(scene, materials, st, quiet, kw):
 
 
 def _render_timelapse(scene, output, times, frames, materials, st, quiet, kw) -> dict:
+    # imported when the command runs: keeps `plantbake --help` fast
     from renderer.lights import resolve_lighting
     from renderer.render import Renderer
     from renderer.timelapse import parse_times, write_timelapse
@@ -141,6 +143,7 @@ def _render_timelapse(scene, output, times, frames, materials, st, quiet, kw) ->
 
 def _render_still(scene, lod, no_background, staged, materials, st, quiet, kw) -> dict:
     """One frame into the staged files (``_Outputs``): PNG, optional linear EXR and sky EXR."""
+    # imported when the command runs: keeps `plantbake --help` fast
     from renderer.lights import resolve_lighting
     from renderer.render import Renderer
     from renderer.sky_sh import write_exr
@@ -184,6 +187,7 @@ def compare_cmd(asset, views, times, output, as_json, reference, spp, elevations
                 material_specs, quiet, **kw):
     """Billboards against the original mesh of ASSET (or both LoDs against a path-traced
     reference): FLIP per view and overall, over the plant's pixels."""
+    # imported when the command runs: keeps `plantbake --help` fast
     from renderer.compare import compare_lods
     from renderer.lights import resolve_lighting
     from renderer.scene import load_scene
@@ -272,12 +276,14 @@ def _compare_pathtraced(asset, sc, lights, views, elevations, spp, cache_dir, ou
 def view_cmd(scene, log, **kw):
     """Interactive window (needs a display): arrows orbit, +/- zoom, [ ] time of day,
     w weather, l level of detail (billboards, original, auto), s sun mode, q quit."""
+    # imported when the command runs: keeps `plantbake --help` fast
     from renderer.context import has_display
 
     if not has_display():
         click.echo("plantbake: error: view needs a display (DISPLAY / WAYLAND_DISPLAY unset); "
                    "use 'plantbake render' headless", err=True)
         sys.exit(2)
+    # imported when the command runs: keeps `plantbake --help` fast
     from renderer.viewer import run_viewer
 
     run_viewer(scene, kw, log)

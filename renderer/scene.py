@@ -16,6 +16,9 @@ import numpy as np
 from pipeline.errors import InputError, SettingsError
 from pipeline.model import Atlas, BakedTextures, BillboardCloud, Plant, Transfer
 from renderer.usd_lights import read_lights, xform_matrix
+from pipeline.sh import clamped_cosine_coeffs
+from pipeline.export.usd_read import read_asset
+from renderer.material_override import apply_material_overrides
 
 
 @dataclass
@@ -298,8 +301,6 @@ def prototype_from_artifacts(plant: Plant, transfer: Transfer, cloud: BillboardC
 def ground_prototype(positions, faces, albedo=(0.16, 0.15, 0.11), bands: int = 3,
                      name: str = "ground") -> Prototype:
     """A ground mesh lit as an unoccluded diffuse surface (cosine-lobe transfer per vertex)."""
-    from pipeline.sh import clamped_cosine_coeffs
-
     p = np.asarray(positions, np.float64)
     f = np.asarray(faces, np.int64)
     vn = np.zeros_like(p)
@@ -327,8 +328,6 @@ def load_asset_prototype(path, material_overrides: dict | None = None) -> Protot
     """Prototype of an asset USD via ``pipeline.usd_read.read_asset``; ``material_overrides``
     (LoadSettings.material_overrides format) are remixed into its transfer
     (renderer.material_override)."""
-    from pipeline.export.usd_read import read_asset
-
     a = read_asset(path)
     plant, transfer, cloud, baked = a.plant, a.transfer, a.cloud, a.baked
     info = {}
@@ -336,8 +335,6 @@ def load_asset_prototype(path, material_overrides: dict | None = None) -> Protot
     if material_overrides:
         # the coarser clouds carry the unmixed materials: the remixed asset draws without them
         coarse = []
-        from renderer.material_override import apply_material_overrides
-
         try:
             plant, transfer, cloud, baked, info = apply_material_overrides(
                 plant, transfer, cloud, baked, material_overrides)

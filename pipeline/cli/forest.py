@@ -60,6 +60,7 @@ def forest_cmd(assets, out_path, count, area, seed, spacing, scale_jitter, time_
     """Instance baked plant assets (species, one PointInstancer each, mixed by --weights) over a
     ground, flat or hilly (--terrain), where a --density map lets them grow (Poisson-disk
     spacing, random rotation about up, scale jitter), lit by a UsdLux sun and sky."""
+    # imported when the command runs: keeps `plantbake --help` fast
     from pipeline.export.forest import ForestSettings, make_forest
 
     settings = ForestSettings(count=count, area=area, seed=seed, min_spacing=spacing,
