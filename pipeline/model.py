@@ -158,6 +158,12 @@ class Plant:
         return roles[self.face_material]
 
 
+def effect_names(shadowing: bool, translucency: bool, interreflection: bool) -> list[str]:
+    """The effects switched on, by name, in the one order every report and asset uses."""
+    return [n for n, on in (("shadowing", shadowing), ("translucency", translucency),
+                            ("interreflection", interreflection)) if on]
+
+
 @dataclass
 class EffectPlan:
     """What a bake simulates, each decision with its reason (see pipeline/plan.py)."""
@@ -175,14 +181,7 @@ class EffectPlan:
     forced: list[str] = field(default_factory=list)
 
     def effects(self) -> list[str]:
-        out = []
-        if self.shadowing:
-            out.append("shadowing")
-        if self.translucency:
-            out.append("translucency")
-        if self.interreflection and self.bounces > 0:
-            out.append("interreflection")
-        return out
+        return effect_names(self.shadowing, self.translucency, self.interreflection and self.bounces > 0)
 
     def to_dict(self) -> dict[str, Any]:
         from dataclasses import asdict

@@ -36,7 +36,7 @@ import numpy as np
 
 from pipeline.errors import InputError, SettingsError
 from pipeline.export.terrain import density_map, height_field
-from pipeline.export.usd_geom import save_layer
+from pipeline.export.usd_geom import save_layer, unique_ident
 from pipeline.load.usd import check_layer_tree, native_stderr_into
 from pipeline.paths import inside
 from pipeline.daylight import sky_parameters
@@ -351,6 +351,7 @@ def _prototype_names(assets: list[Path]) -> list[str]:
     from pxr import Sdf, Tf
 
     names: list[str] = []
+    used: set[str] = set()  # unique_ident fills it
     for a in assets:
         if not a.is_file():
             raise InputError("asset not found", a)
@@ -367,12 +368,7 @@ def _prototype_names(assets: list[Path]) -> list[str]:
         if spec is None or "plantbake" not in dict(spec.assetInfo or {}):
             raise InputError("not a plantbake asset (assetInfo has no 'plantbake' entry)", a)
         _check_asset_files(a)
-        base = Tf.MakeValidIdentifier(layer.defaultPrim or a.stem)
-        name, i = base, 1
-        while name in names:
-            name = f"{base}_{i}"
-            i += 1
-        names.append(name)
+        names.append(unique_ident(layer.defaultPrim or a.stem, used, prefix=""))
     return names
 
 

@@ -60,7 +60,7 @@ from pipeline.color import SRGB_TO_LINEAR_LUT64
 from pipeline.errors import InputError, SettingsError
 from pipeline.leaf_model import alpha_cutoff, transmission_ratio
 from pipeline.limits import check_int
-from pipeline.model import EffectPlan, Plant, Transfer
+from pipeline.model import EffectPlan, Plant, Transfer, effect_names
 from pipeline.transfer.backends.base import PointBatch, RaySets
 from pipeline.transfer.backends.embree import EmbreeBackend
 from pipeline.transfer.backends.opencl import OpenCLBackend
@@ -138,14 +138,7 @@ class TransferSettings:
         return int(self.bounces) if self.interreflection else 0
 
     def effects(self) -> list[str]:
-        out = []
-        if self.shadowing:
-            out.append("shadowing")
-        if self.translucency:
-            out.append("translucency")
-        if self.bounce_count > 0:
-            out.append("interreflection")
-        return out
+        return effect_names(self.shadowing, self.translucency, self.bounce_count > 0)
 
     def validate(self) -> "TransferSettings":
         if self.backend not in BACKENDS:
