@@ -138,7 +138,8 @@ def test_status_shows_workers_progress_eta_and_watch(tmp_path):
 
         (busy,) = wait_until(a_worker_with_progress, 60, 0.2, "a worker past 20 %")
         assert busy["name"].startswith("plant") and busy["stage"] == "sleep"
-        assert busy["eta_s"] is not None and 0 < busy["eta_s"] < 3
+        # a 3 s job past 20 %: at most ~2.4 s to go, plus heartbeat and polling lag on a busy machine
+        assert busy["eta_s"] is not None and 0 < busy["eta_s"] < 6
         assert busy["host"] and busy["pid"]
         text = plantbake("status", "--queue", out).stdout
         assert "workers (1):" in text and "ETA" in text
@@ -197,25 +198,34 @@ def test_ctrl_c_on_batch_gives_the_jobs_back(tmp_path):
     assert [p for p in out.iterdir() if not p.name.startswith(".")] == []
 
 
-def test_first_bake_of_a_slot_keeps_its_lease_while_importing(tmp_path, monkeypatch):
+def test_first_bake_of_a_slot_keeps_its_lease_while_importing(tmp_path):
     """A slot imports the bake modules (seconds on a busy machine) before its first bake: the
     lease must be renewed meanwhile, or another slot reaps the job and it runs twice. Here
     the import is made slow (a module that sleeps 2 s on import, lease 1 s) while a second
-    "slot" reaps every 0.1 s."""
+    "slot" reaps every 0.1 s. The worker runs in a fresh process: its job child is forked, and
+    a fork of this test process (which other tests gave an OpenCL context) would hang in PoCL."""
+    import subprocess
+    import sys
     import threading
 
-    import jobs.worker as worker_mod
     from jobs.batch import submit_batch
     from jobs.queue import open_queue
-    from jobs.worker import Worker, WorkerConfig
 
     (tmp_path / "slow_bake_import.py").write_text("import time\ntime.sleep(2)\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(worker_mod, "BAKE_MODULES", ("slow_bake_import",))
     lib = tmp_path / "lib"
     lib.mkdir()
     plantbake("example", "grass", "-o", lib / "g.obj", "--size", "300")
     out = tmp_path / "out"
+    script = (
+        "import json, sys\n"
+        f"sys.path.insert(0, {str(tmp_path)!r})\n"
+        "import jobs.worker as worker_mod\n"
+        "worker_mod.BAKE_MODULES = ('slow_bake_import',)\n"
+        "from jobs.queue import open_queue\n"
+        "from jobs.worker import Worker, WorkerConfig\n"
+        f"with open_queue({str(out)!r}) as q:\n"
+        "    stats = Worker(q, WorkerConfig(lease_s=1.0, heartbeat_s=0.2, exit_when_idle=True)).run()\n"
+        "print(json.dumps({'lost_lease': stats.lost_lease}))\n")
     with open_queue(out, create=True) as queue:
         submit_batch(queue, lib, out, json.loads(tiny_settings(tmp_path).read_text()))
         reaped, stop = [], threading.Event()
@@ -228,11 +238,13 @@ def test_first_bake_of_a_slot_keeps_its_lease_while_importing(tmp_path, monkeypa
         thread = threading.Thread(target=reaper)
         thread.start()
         try:
-            w = Worker(queue, WorkerConfig(lease_s=1.0, heartbeat_s=0.2, exit_when_idle=True))
-            stats = w.run()
+            proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                                  timeout=300)
         finally:
             stop.set()
             thread.join()
         (rec,) = queue.ledger.jobs()
-    assert reaped == [] and stats.lost_lease == 0
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    stats = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert reaped == [] and stats["lost_lease"] == 0
     assert (rec.state, rec.attempts) == ("done", 1), rec
