@@ -19,3 +19,13 @@ def shared_plants() -> Path:
     if not SHARED_PLANTS.is_dir():
         pytest.skip("../shared/plants is absent")
     return SHARED_PLANTS
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    """One headless GL renderer per test module (imported here only when a test asks for it)."""
+    from renderer.render import Renderer
+
+    r = Renderer()
+    yield r
+    r.release()

@@ -24,15 +24,6 @@ STAGE_NAME = {"raw": "load", "plant": "cleanup", "transfer": "transfer", "cloud"
 
 
 @pytest.fixture(scope="module")
-def renderer():
-    from renderer.render import Renderer
-
-    r = Renderer()
-    yield r
-    r.release()
-
-
-@pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     return tmp_path_factory.mktemp("hard_cases")
 

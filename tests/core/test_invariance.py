@@ -170,15 +170,6 @@ def test_shadowed_relit_values_rotation_invariant_within_noise(seed, tmp_path):
     assert rel(b, a) < 2.0 * noise + 1e-4, (rel(b, a), noise)
 
 
-@pytest.fixture(scope="module")
-def renderer():
-    from renderer.render import Renderer
-
-    r = Renderer()
-    yield r
-    r.release()
-
-
 def test_rendered_instance_rotated_with_lighting_and_camera_looks_the_same(reference, renderer):
     """The renderer rotates the sky SH and the sun into each instance's frame: an instance
     rotated by R, lit by the rotated sky and sun and seen by the rotated camera, must give the

@@ -4,21 +4,13 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pytest
 from click.testing import CliRunner
 
 from renderer.compare import compare_lods, flip, psnr
-from renderer.render import RenderSettings, Renderer
+from renderer.render import RenderSettings
 from renderer.scene import prototype_from_artifacts, single_asset_scene
 from renderer.sky_sh import daylight_lighting
 from renderer.synthetic import bush
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    r = Renderer()
-    yield r
-    r.release()
 
 
 def test_metrics():

@@ -11,20 +11,13 @@ from pipeline import daylight
 from pipeline.errors import InputError
 from renderer.camera import orbit_camera
 from renderer.lights import LightingOptions, resolve_lighting
-from renderer.render import RenderSettings, Renderer
+from renderer.render import RenderSettings
 from renderer.scene import prototype_from_artifacts, single_asset_scene
 from renderer.sky_exr import measured_sky, write_sky_exr
 from renderer.sky_sh import daylight_lighting, environment_lighting, read_environment, write_exr
 from renderer.synthetic import bush, card_asset, leaf_texture
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    r = Renderer()
-    yield r
-    r.release()
 
 
 @pytest.fixture(scope="module")

@@ -6,20 +6,13 @@ import pytest
 
 from pipeline.model import Atlas, AtlasPlacement, BakedTextures
 from renderer.camera import Camera, look_at, orbit_camera, perspective
-from renderer.render import RenderSettings, Renderer, packed_light, instance_rotations
+from renderer.render import RenderSettings, packed_light, instance_rotations
 from renderer.scene import Scene, prototype_from_artifacts, single_asset_scene
 from pipeline.sh import rotate_sh, sh_basis
 from renderer.sky_sh import Lighting, constant_lighting, daylight_lighting
 from renderer.synthetic import bush, card_asset, leaf_texture, sun_lighting
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    r = Renderer()
-    yield r
-    r.release()
 
 
 def card_proto(bands=3, shape="square", color=(255, 255, 255), translucency=0.0, **kw):
