@@ -76,7 +76,7 @@ def frustum_visible(centres: np.ndarray, radii: np.ndarray, planes: np.ndarray) 
     """(N,) bool: spheres touching the frustum (planes (6, 4) inward, normalised)."""
     if len(centres) == 0:
         return np.zeros(0, bool)
-    dist = centres @ planes[:, :3].T + planes[:, 3]
+    dist = np.einsum("nj,kj->nk", centres, planes[:, :3]) + planes[:, 3]  # einsum: no BLAS threads
     return np.all(dist >= -radii[:, None], axis=1)
 
 

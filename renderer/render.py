@@ -32,10 +32,10 @@ from renderer.gpu import ProtoGPU, load_source
 from renderer.packing import (frustum_visible, instance_rotations, mat_bytes, packed_layers,  # noqa: F401
                               packed_light, packed_sh_levels, packed_transfer, srgb_uint8)
 from renderer.passes.geometry import frame_uniforms, geometry_pass
-from renderer.passes.shadow import ShadowMap, light_matrix, shadow_pass
+from renderer.passes.shadow import LOOKUP_TEXELS, ShadowMap, light_matrix, shadow_pass, shadow_reaches_view
 from renderer.passes.sky import sky_pass
 from renderer.passes.tonemap import read_back, tonemap_pass
-from renderer.scene import Prototype, Scene
+from renderer.scene import Prototype, Scene, bounding_spheres
 from renderer.sky_sh import Lighting
 
 LODS = ("billboards", "original", "auto")
@@ -111,6 +111,7 @@ class _Group:
     ground: bool
     ssbo: object = None       # per-instance light buffer
     lam: np.ndarray | None = None  # (N,) LoD level coordinates
+    spheres: tuple | None = None   # ((N, 3) centres, (N,) radii): Renderer._spheres
 
 
 class Renderer:
@@ -162,7 +163,7 @@ class Renderer:
                 o.release()
         t = {}
         if samples > 1:
-            t["ms_color"] = c.renderbuffer((w, h), 4, samples=samples, dtype="f4")
+            t["ms_color"] = c.texture((w, h), 4, samples=samples, dtype="f4")  # tone-mapped from directly
             t["ms_depth"] = c.depth_renderbuffer((w, h), samples=samples)
             t["ms"] = c.framebuffer([t["ms_color"]], t["ms_depth"])
         t["hdr"] = c.texture((w, h), 4, dtype="f4")
@@ -222,6 +223,14 @@ class Renderer:
             out.append(_Group(g, mats, key, proto is scene.ground))
         return out
 
+    @staticmethod
+    def _spheres(grp: _Group) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) world centres and (N,) radii (m) of the group's bounding spheres (computed
+        once per frame)."""
+        if grp.spheres is None:
+            grp.spheres = bounding_spheres(grp.gpu.proto, grp.mats)
+        return grp.spheres
+
     def _levels(self, grp: _Group, camera: Camera, st: RenderSettings) -> np.ndarray:
         """(N,) level coordinate of every instance (renderer.lod)."""
         n, g = len(grp.mats), grp.gpu
@@ -229,9 +238,7 @@ class Renderer:
             return np.zeros(n)
         if st.lod == "billboards":
             return np.ones(n)
-        m = grp.mats
-        c = m[:, :3, :3] @ g.proto.centre + m[:, :3, 3]
-        rad = np.linalg.norm(m[:, :3, :3], axis=1).max(1) * g.proto.radius
+        c, rad = self._spheres(grp)
         held = g.lod_held if g.lod_key == grp.key else None
         lam, g.lod_held = lodsel.instance_levels(c, rad, camera.eye, camera.fov_deg, st.height,
                                                  g.proto.level_errors, st.lod_pixels, held, band=st.lod_band)
@@ -249,7 +256,7 @@ class Renderer:
         sel = np.arange(len(grp.mats)) if which is None else which
         if len(sel) > 1 and (eye is not None or sun is not None):
             pos = grp.mats[sel, :3, 3]
-            key = -(pos @ sun) if sun is not None else np.einsum("ij,ij->i", pos - eye, pos - eye)
+            key = -np.einsum("ij,j->i", pos, sun) if sun is not None else np.einsum("ij,ij->i", pos - eye, pos - eye)
             sel = sel[np.argsort(key, kind="stable")]
         out = []
         for k, (idx, fade) in enumerate(lodsel.level_batches(grp.lam[sel], len(g.levels))):
@@ -292,7 +299,7 @@ class Renderer:
         seconds["upload"] = time.perf_counter() - clock[0]  # part of "other"
         n_levels = max([len(grp.gpu.levels) for grp in groups] or [2])
         stats = {"lod": st.lod, "instances": 0, "instances_total": 0, "triangles": 0,
-                 "shadow_triangles": 0, "draw_calls": 0, "shadow_pass": False,
+                 "shadow_triangles": 0, "shadow_casters": 0, "draw_calls": 0, "shadow_pass": False,
                  "levels": [0] * n_levels, "lod_fading": 0}
         for grp in groups:
             grp.ssbo = self._light_ssbo(grp, lighting, st.sun_mode)
@@ -300,10 +307,23 @@ class Renderer:
         lap("other")
 
         shadow = ShadowMap(self._white_depth, np.eye(4))
+        planes = camera.frustum_planes()
         if sun_on and st.shadows:
-            def casters():  # the ground receives, it casts onto nothing above it
-                return [(grp.gpu, lv, n) for grp in groups if not grp.ground
-                        for lv, n in self._upload(grp, None, None, sun=np.asarray(lighting.sun_direction, float))]
+            sun = np.asarray(lighting.sun_direction, float)
+            floor_y = float(scene.bounds()[0][1])
+
+            def casters(texel):  # the ground receives, it casts onto nothing above it
+                out = []
+                for grp in groups:
+                    if grp.ground:
+                        continue
+                    which = None
+                    if st.cull:  # only casters whose shadow can reach what the camera sees
+                        c, r = self._spheres(grp)
+                        which = np.nonzero(shadow_reaches_view(c, r + LOOKUP_TEXELS * texel, sun, floor_y, planes))[0]
+                    stats["shadow_casters"] += len(grp.mats) if which is None else len(which)
+                    out += [(grp.gpu, lv, n) for lv, n in self._upload(grp, which, None, sun=sun)]
+                return out
 
             shadow = shadow_pass(self, scene, lighting.sun_direction, st.shadow_size, casters, stats)
         lap("shadow")
@@ -312,18 +332,12 @@ class Renderer:
         target.use()
         ctx.viewport = (0, 0, w, h)
         target.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        sky_pass(self, lighting, camera, st.sun_disk, st.background)
-        lap("sky")
-
         frame_uniforms(self, camera, lighting, shadow, sun_mode, st.shadow_size)
-        planes = camera.frustum_planes()
         batches = []
         for grp in groups:
             mats, g = grp.mats, grp.gpu
             if st.cull:
-                c = mats[:, :3, :3] @ g.proto.centre + mats[:, :3, 3]
-                r = np.linalg.norm(mats[:, :3, :3], axis=1).max(1) * g.proto.radius
-                vis = np.nonzero(frustum_visible(c, r, planes))[0]
+                vis = np.nonzero(frustum_visible(*self._spheres(grp), planes))[0]
             else:
                 vis = np.arange(len(mats))
             stats["instances_total"] += len(mats)
@@ -334,11 +348,11 @@ class Renderer:
             batches += [(g, grp.ssbo, lv, n) for lv, n in self._upload(grp, vis, stats, st.only_level,
                                                                        eye=np.asarray(camera.eye, float))]
         geometry_pass(self, batches, stats)
-        if samples > 1:
-            ctx.copy_framebuffer(tg["resolved"], tg["ms"])
         lap("main")
+        sky_pass(self, lighting, camera, st.sun_disk, st.background)  # behind the geometry
+        lap("sky")
 
-        tonemap_pass(self, tg, st.exposure, st.tonemap)
+        tonemap_pass(self, tg, st.exposure, st.tonemap, samples, resolve=st.read_linear)
         lap("tonemap")
         img, lin = read_back(tg, w, h, st.read_linear)
         lap("readback")

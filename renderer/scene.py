@@ -144,11 +144,7 @@ class Scene:
 
     def instance_spheres(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """(N, 3) world centres and (N,) radii of prototype i's instances."""
-        p = self.prototypes[i]
-        m = self.instances[i]
-        c = m[:, :3, :3] @ p.centre + m[:, :3, 3]
-        s = np.linalg.norm(m[:, :3, :3], axis=1).max(1)
-        return c, s * p.radius
+        return bounding_spheres(self.prototypes[i], self.instances[i])
 
     def plant_bounds(self, framing: bool = True) -> np.ndarray:
         """(2, 3) box around every plant instance (spheres), without the ground. A single
@@ -178,6 +174,14 @@ class Scene:
         if self.ground is not None:
             b = np.stack([np.minimum(b[0], self.ground.bounds[0]), np.maximum(b[1], self.ground.bounds[1])])
         return b
+
+
+def bounding_spheres(proto: Prototype, mats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) world centres and (N,) radii (m) of the bounding spheres of instances (N, 4, 4)
+    local -> world of ``proto`` (einsum, not matmul: no BLAS thread pool woken every frame)."""
+    m = np.asarray(mats, np.float64).reshape(-1, 4, 4)
+    c = np.einsum("nij,j->ni", m[:, :3, :3], np.asarray(proto.centre, np.float64)) + m[:, :3, 3]
+    return c, np.linalg.norm(m[:, :3, :3], axis=1).max(1) * proto.radius
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,6 +1,7 @@
-"""The sun shadow map: an orthographic depth map of every plant instance, alpha tested, each
+"""The sun shadow map: an orthographic depth map of the plant instances, alpha tested, each
 instance at the level(s) of detail the main pass draws it with (cross-fade masks included, so
-the shadow fades with the plant)."""
+the shadow fades with the plant). Casters whose shadow cannot reach the view are not drawn
+(shadow_reaches_view): the map over everything seen is the same as with every caster."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -39,7 +40,7 @@ def light_matrix(scene, sun_dir: np.ndarray, size: int):
     centre = 0.5 * ((cs - rs[:, None]).min(0) + (cs + rs[:, None]).max(0))
     extent = float(np.max(np.linalg.norm(cs - centre, axis=1) + rs))
     view = look_at(centre + s * extent * 2.0, centre)
-    lc = cs @ view[:3, :3].T + view[:3, 3]
+    lc = np.einsum("nj,kj->nk", cs, view[:3, :3]) + view[:3, 3]
     lo = (lc[:, :2] - rs[:, None]).min(0)
     hi = (lc[:, :2] + rs[:, None]).max(0)
     znear = max(float((-lc[:, 2] - rs).min()) - 0.01 * extent, 1e-3)
@@ -50,6 +51,34 @@ def light_matrix(scene, sun_dir: np.ndarray, size: int):
     proj = orthographic(lo[0], hi[0], lo[1], hi[1], znear, zfar)
     texel = float(max(hi - lo)) / size
     return proj @ view, texel, zfar - znear
+
+
+# A visible point reads the map up to this many texels away from its own light-space position:
+# the normal offset (1.5 texel x (0.5 + slope) <= 2.25), the 3x3 taps (1 texel) and their
+# bilinear footprint (1 texel), plus the half diagonal of a rasterised texel (0.71); rounded up.
+LOOKUP_TEXELS = 6.0
+
+
+def shadow_reaches_view(centres: np.ndarray, radii: np.ndarray, sun_dir: np.ndarray, floor_y: float,
+                        planes: np.ndarray) -> np.ndarray:
+    """(N,) bool: casters (spheres: centres (N, 3), radii (N,), metres) whose shadow volume
+    touches the view frustum (planes (6, 4) inward, normalised). The volume is the sphere swept
+    away from the sun (``sun_dir`` (3,), toward the sun) down to ``floor_y``, the lowest receiver:
+    a capsule, kept unless both its ends lie more than its radius outside one plane. Callers pad
+    the radii by the shadow lookup's reach (LOOKUP_TEXELS texels) so that the test is exact."""
+    c = np.asarray(centres, np.float64).reshape(-1, 3)
+    r = np.asarray(radii, np.float64).reshape(-1)
+    s = np.asarray(sun_dir, np.float64)
+    s = s / np.linalg.norm(s)
+    if len(c) == 0:
+        return np.zeros(0, bool)
+    if s[1] <= 1e-3:  # sun at the horizon: shadows reach anywhere
+        return np.ones(len(c), bool)
+    t = np.maximum(c[:, 1] - floor_y + r, 0.0) / s[1]
+    end = c - t[:, None] * s
+    d0 = np.einsum("nj,kj->nk", c, planes[:, :3]) + planes[:, 3]
+    d1 = np.einsum("nj,kj->nk", end, planes[:, :3]) + planes[:, 3]
+    return np.all(np.maximum(d0, d1) >= -r[:, None], axis=1)
 
 
 def shadow_target(r, size: int):
@@ -87,8 +116,8 @@ def draw_casters(r, batches, stats: dict) -> None:
 
 
 def shadow_pass(r, scene, sun_direction, size: int, upload, stats: dict) -> ShadowMap:
-    """Render the shadow map; ``upload()`` writes the casters' instances and returns the
-    batches to draw (see draw_casters)."""
+    """Render the shadow map; ``upload(texel)`` (texel: the world size of a map texel, m) writes
+    the casters' instances and returns the batches to draw (see draw_casters)."""
     lightvp, texel, drange = light_matrix(scene, sun_direction, size)
     tex, fbo = shadow_target(r, size)
     fbo.use()
@@ -97,6 +126,6 @@ def shadow_pass(r, scene, sun_direction, size: int, upload, stats: dict) -> Shad
     r.ctx.disable(moderngl.CULL_FACE)
     r.set_uniform(r.p_shadow, "u_lightvp", mat_bytes(lightvp))
     r.set_uniform(r.p_shadow, "u_color", 0)
-    draw_casters(r, upload(), stats)
+    draw_casters(r, upload(texel), stats)
     stats["shadow_pass"] = True
     return ShadowMap(tex, lightvp, texel, drange)

@@ -1,5 +1,6 @@
 """The sky background: the lighting's lat-long radiance map (uploaded once per lighting) and
-the sun disk, drawn behind everything with a full-screen triangle."""
+the sun disk, drawn behind everything with a full-screen triangle at the far plane after the
+geometry, depth-tested (<=), so only the samples nothing covers are shaded."""
 from __future__ import annotations
 
 import moderngl
@@ -23,8 +24,10 @@ def environment_texture(r, lighting):
 
 
 def sky_pass(r, lighting, camera, sun_disk: bool, background: bool) -> None:
-    """Fill the bound target with the sky seen through ``camera`` (no depth test)."""
-    r.ctx.disable(moderngl.DEPTH_TEST)
+    """Fill the samples of the bound target that are still at the far plane (depth 1, as
+    cleared) with the sky seen through ``camera``."""
+    r.ctx.enable(moderngl.DEPTH_TEST)
+    r.ctx.depth_func = "<="
     environment_texture(r, lighting).use(4)
     ps = r.p_sky
     r.set_uniform(ps, "u_inv_viewproj", mat_bytes(np.linalg.inv(camera.viewproj)))
@@ -37,3 +40,4 @@ def sky_pass(r, lighting, camera, sun_disk: bool, background: bool) -> None:
     r.set_uniform(ps, "u_sun_cos", float(np.cos(half)))
     r.set_uniform(ps, "u_scale", 1.0 if background else 0.0)
     r.vao_full.render(moderngl.TRIANGLES, vertices=3)
+    r.ctx.depth_func = "<"
