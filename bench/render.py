@@ -8,7 +8,8 @@ level of detail is for; ``--view above`` keeps the old view from above at an ang
 daylight with the sun shadow map. Frame time = the passes (shadow, sky, main, tonemap) plus the
 CPU work between them ("other": LoD selection, instance uploads), GPU finished (glFinish),
 read-back excluded; the median of ``--frames`` frames after one warm-up frame per mode and
-count. Memory: the process's peak resident set (VmHWM) and the GPU buffers the renderer holds
+count. CPU: the process's CPU time over the timed frame (every llvmpipe thread; on a shared
+machine the steadier figure of the work a frame takes; wall >= CPU / cores). Memory: the process's peak resident set (VmHWM) and the GPU buffers the renderer holds
 (vertex, index, instance and storage buffers; textures beside it). ``original`` is skipped above
 ``--original-max`` instances (minutes a frame on llvmpipe). The default asset is a synthetic
 bush whose levels come from the real cluster and bake stages (renderer.synthetic.lod_bush:
@@ -18,7 +19,9 @@ read the ratios.
 from __future__ import annotations
 
 import json
+import os
 import resource
+import time
 from pathlib import Path
 
 import click
@@ -90,6 +93,7 @@ def _texture_bytes(proto) -> int:
 def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames=2, compare_views=4,
               progress=None, view="edge", original_max=10000, lod_pixels=None) -> dict:
     say = progress or (lambda m: None)
+    load_start = os.getloadavg()[0]
     proto, label = _prototype(asset)
     r = Renderer()
     lt = daylight_lighting(time="10:00")
@@ -114,18 +118,22 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
             st = RenderSettings(size[0], size[1], lod=lod, read_linear=False, **extra)
             say(f"{n} instances, {lod}: warm-up")
             r.render(sc, lt, cam, st)  # uploads, shader compilation, this count's light buffer
-            times, res = [], None
+            times, cpus, res = [], [], None
             for f in range(frames if n <= 10000 else 1):
                 say(f"{n} instances, {lod}: frame {f + 1}")
+                c0 = time.process_time()
                 res = r.render(sc, lt, cam, st)
+                cpus.append(time.process_time() - c0)
                 times.append(res.stats["seconds"]["frame"])
             sec = res.stats["seconds"]
             row[lod] = {"frame_s": float(np.median(times)), "frames_s": times,
+                        "cpu_s": float(np.median(cpus)), "load_avg": os.getloadavg()[0],
                         "shadow_s": sec["shadow"], "sky_s": sec["sky"], "main_s": sec["main"],
                         "tonemap_s": sec["tonemap"], "other_s": sec["other"],
                         "triangles": res.stats["triangles"], "shadow_triangles": res.stats["shadow_triangles"],
                         "instances_drawn": res.stats["instances"], "draw_calls": res.stats["draw_calls"],
                         "levels": res.stats["levels"], "fading": res.stats["lod_fading"],
+                        "shadow_casters": res.stats["shadow_casters"],
                         "gpu_buffer_mb": res.stats["gpu_buffer_bytes"] / 2 ** 20,
                         "peak_rss_mb": _peak_rss_mb()}
         b, o, a = row["billboards"], row["original"], row["auto"]
@@ -142,6 +150,7 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
     target = next((row for row in rows if row["instances"] == 10000), rows[-1])
     big = next((row for row in rows if row["instances"] == 100000), None)
     return {"asset": label, "device": device, "size": list(size), "view": view,
+            "load_avg": [load_start, os.getloadavg()[0]],
             "frames": frames, "rows": rows, "compare": cmp.overall,
             "texture_mb": _texture_bytes(proto) / 2 ** 20,
             "lod_levels": 2 + len(proto.coarse),
@@ -180,7 +189,8 @@ def cmd(asset, counts, size, frames, view, original_max, lod_pixels, json_out, q
     click.echo(f"asset: {out['asset']}\ndevice: {out['device']} ({out['note']})")
     click.echo(f"size {out['size'][0]}x{out['size'][1]}, view {view}, {out['lod_levels']} levels of detail, "
                f"textures {out['texture_mb']:.1f} MB")
-    click.echo(f"{'instances':>9} | {'mode':>10} | {'frame ms':>9} {'shadow':>7} {'main':>7} {'other':>7} | "
+    click.echo(f"load average (1 min) {out['load_avg'][0]:.1f} at the start, {out['load_avg'][1]:.1f} at the end")
+    click.echo(f"{'instances':>9} | {'mode':>10} | {'frame ms':>9} {'cpu ms':>7} {'shadow':>7} {'main':>7} {'other':>7} | "
                f"{'tris':>11} | {'levels (instances)':>24} | {'GPU MB':>7} {'RSS MB':>7}")
     for row in out["rows"]:
         for lod in MODES:
@@ -188,7 +198,7 @@ def cmd(asset, counts, size, frames, view, original_max, lod_pixels, json_out, q
             if m is None:
                 click.echo(f"{row['instances']:>9} | {lod:>10} | {'skipped':>9}")
                 continue
-            click.echo(f"{row['instances']:>9} | {lod:>10} | {m['frame_s'] * 1e3:9.1f} {m['shadow_s'] * 1e3:7.1f} "
+            click.echo(f"{row['instances']:>9} | {lod:>10} | {m['frame_s'] * 1e3:9.1f} {m['cpu_s'] * 1e3:7.0f} {m['shadow_s'] * 1e3:7.1f} "
                        f"{m['main_s'] * 1e3:7.1f} {m['other_s'] * 1e3:7.1f} | {m['triangles']:>11,} | "
                        f"{str(m['levels']):>24} | {m['gpu_buffer_mb']:7.1f} {m['peak_rss_mb']:7.0f}")
         ratios = f"auto/billboards {row['auto_vs_billboards']:.2f}x"

@@ -11,7 +11,9 @@ def test_bench_render_tiny():
     for lod in MODES:
         m = row[lod]
         assert m["frame_s"] > 0 and m["triangles"] > 0 and m["peak_rss_mb"] > 0 and m["gpu_buffer_mb"] > 0
+        assert m["cpu_s"] > 0 and 0 < m["shadow_casters"] <= 30
         assert abs(m["frame_s"] - sum(m[k] for k in ("shadow_s", "sky_s", "main_s", "tonemap_s", "other_s"))) < 1e-6
     assert out["lod_levels"] == 4 and row["billboards"]["levels"][1] == row["billboards"]["instances_drawn"]
     assert sum(row["auto"]["levels"]) >= row["auto"]["instances_drawn"]  # band instances count twice
     assert row["auto_vs_billboards"] > 0 and row["auto_vs_original"] > 0
+    assert len(out["load_avg"]) == 2
