@@ -1,5 +1,6 @@
 """``plantbake bench bake``: per-stage seconds and peak memory of ``plantbake bake`` at one quality
-(default: 'default') for every plant in ../shared/plants and a generated 500k-triangle plant.
+(default: 'default') for every plant in the plant library (``--library`` or $PLANTBAKE_LIBRARY,
+bench/library.py) and a generated 500k-triangle plant.
 
 Each plant is baked by a fresh ``plantbake bake`` process (``python -m pipeline.cli.main``), so its
 peak memory is its own: the figure is that process's ru_maxrss (os.wait4), beside the
@@ -19,12 +20,11 @@ import time
 from pathlib import Path
 
 import click
+from bench.library import library_dir, library_option, library_plants
 from pipeline.examples.generate import write_example
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_PLANTS = REPO.parent / "shared" / "plants"
 STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "export", "validate")
-PLANT_SUFFIXES = (".obj", ".glb", ".gltf", ".usd", ".usda", ".usdc", ".ply")
 
 
 def _bake(path: Path, outdir: Path, quality: str, timeout: float, extra: list[str]) -> dict:
@@ -95,8 +95,9 @@ def _memory_table(rows: list[dict]) -> list[str]:
 
 
 @click.command(name="bake")
-@click.option("--plants", "plants_dir", type=click.Path(file_okay=False), default=str(SHARED_PLANTS),
-              show_default=True, help="Folder of real plants to bake.")
+@library_option
+@click.option("--plants", "plants_dir", type=click.Path(file_okay=False), default=None,
+              help="Same as --library (the folder of real plants to bake).")
 @click.option("--only", multiple=True, help="Bake only plants whose file name contains this.")
 @click.option("--generated-size", type=int, default=500_000, show_default=True,
               help="Triangles of the generated plant (0: none).")
@@ -112,7 +113,7 @@ def _memory_table(rows: list[dict]) -> list[str]:
               help="Rebuild the table and report from an earlier --json-out instead of baking.")
 @click.option("--keep", type=click.Path(file_okay=False), default=None,
               help="Keep the baked assets in this folder (default: a temporary folder).")
-def cmd(plants_dir, only, generated_size, generated_kind, quality, timeout, json_out, doc, bake_args, from_json, keep):
+def cmd(library, plants_dir, only, generated_size, generated_kind, quality, timeout, json_out, doc, bake_args, from_json, keep):
     """Per-stage seconds and peak memory of `plantbake bake` for real and generated plants."""
     if from_json:
         report = json.loads(Path(from_json).read_text())
@@ -126,9 +127,7 @@ def cmd(plants_dir, only, generated_size, generated_kind, quality, timeout, json
         if doc:
             _write_doc(Path(doc), report, lines)
         return
-    plants_dir = Path(plants_dir)
-    inputs = sorted(p for p in plants_dir.iterdir() if p.suffix.lower() in PLANT_SUFFIXES) \
-        if plants_dir.is_dir() else []
+    inputs = library_plants(library_dir(plants_dir or library))
     if only:
         inputs = [p for p in inputs if any(o in p.name for o in only)]
     with tempfile.TemporaryDirectory(prefix="bench-bake-") as tmp:

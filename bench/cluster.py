@@ -1,6 +1,6 @@
 """``plantbake bench cluster``: billboard count, error and time of the two plane searches.
 
-For each plant of ../shared/plants at three epsilon (fraction of the diameter): billboards,
+For each plant (real ones from the plant library, bench/library.py, or generated) at three epsilon (fraction of the diameter): billboards,
 max / mean error, triangles out, texture area and seconds for ``greedy`` (Décoret-style) and
 ``kmeans`` (Huang-style), side by side with their ratios and the published anchors (Lacewell et
 al. 2006: 20,610-triangle spruce -> 78 billboards at eps 0.04; Fuhrmann et al. 2005: 15-50
@@ -15,9 +15,10 @@ from pathlib import Path
 
 import click
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "plants"
-PLANT_FILES = ["aspen_small.obj", "oak_medium.obj", "bush_1.obj", "pine_medium.obj",
-               "flower_bushes.glb", "sapling_weeping_willow.glb"]
+from bench.library import default_plants, library_dir, library_option, plant_paths
+
+PLANT_FILES = "aspen_small.obj,oak_medium.obj,bush_1.obj,pine_medium.obj,flower_bushes.glb,sapling_weeping_willow.glb"
+GENERATED = "generated:broadleaf,generated:conifer,generated:shrub,generated:grass"
 ANCHORS = {
     "lacewell_2006": {"triangles": 20610, "epsilon": 0.04, "billboards": 78,
                       "note": "spruce, stochastic search, two 2K^2 textures"},
@@ -42,8 +43,10 @@ def _run(plant, eps, method, bark="auto"):
 
 
 @click.command(name="cluster")
-@click.option("--plants", default=",".join(PLANT_FILES), show_default=True,
-              help="Comma-separated files of ../shared/plants.")
+@click.option("--plants", default=None,
+              help=f"Comma list of plants (bench/library.py; default {PLANT_FILES} with a library, "
+                   f"else {GENERATED}).")
+@library_option
 @click.option("--epsilons", default="0.01,0.02,0.04", show_default=True)
 @click.option("--methods", default="greedy,kmeans", show_default=True)
 @click.option("--sizes", default="10000,40000,150000", show_default=True,
@@ -51,7 +54,7 @@ def _run(plant, eps, method, bark="auto"):
 @click.option("--kmeans-max-elements", type=int, default=40000, show_default=True,
               help="Skip kmeans where the plant has more elements than this (it is O(E*K)).")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Write results as JSON.")
-def cmd(plants, epsilons, methods, sizes, kmeans_max_elements, json_out):
+def cmd(plants, library, epsilons, methods, sizes, kmeans_max_elements, json_out):
     """Billboard count, error and time: greedy vs kmeans on real plants, and growth with faces."""
     # imported when the command runs: keeps `plantbake --help` fast
     from pipeline.cli.common import load_clean
@@ -59,11 +62,8 @@ def cmd(plants, epsilons, methods, sizes, kmeans_max_elements, json_out):
     eps_list = [float(e) for e in epsilons.split(",") if e]
     method_list = [m for m in methods.split(",") if m]
     rows = []
-    for name in [p for p in plants.split(",") if p]:
-        path = SHARED / name
-        if not path.exists():
-            click.echo(f"skip {name}: not found in {SHARED}", err=True)
-            continue
+    lib = library_dir(library)
+    for name, path in plant_paths(plants or default_plants(lib, PLANT_FILES, GENERATED), lib):
         plant = load_clean(path)
         for eps in eps_list:
             row = {"plant": name, "triangles": plant.n_faces, "epsilon": eps}

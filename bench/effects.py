@@ -19,7 +19,8 @@ from pathlib import Path
 
 import click
 
-from bench.transfer import load, plant_paths
+from bench.library import default_plants, library_dir, library_option, plant_paths
+from bench.transfer import load
 from pipeline.transfer.stage import TransferSettings, compute_transfer
 
 # effect -> (settings with the effect on, the same settings with it off)
@@ -52,18 +53,23 @@ def _time(plant, settings, repeats):
 
 
 @click.command(name="effects")
-@click.option("--plants", default="aspen_small.obj,pine_medium.obj", show_default=True)
+@click.option("--plants", default=None,
+              help="Comma list of plants (bench/library.py; default aspen_small.obj,pine_medium.obj "
+                   "with a library, else generated:broadleaf,generated:conifer).")
+@library_option
 @click.option("--samples", type=int, default=256, show_default=True)
 @click.option("--bands", type=int, default=3, show_default=True)
 @click.option("--repeats", type=int, default=3, show_default=True)
 @click.option("--backend", type=click.Choice(["opencl", "embree"]), default="opencl", show_default=True)
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
-def cmd(plants, samples, bands, repeats, backend, json_out):
+def cmd(plants, library, samples, bands, repeats, backend, json_out):
     """Transfer seconds with each effect on and off, and what a switched-off effect still costs."""
     report = {"samples": samples, "bands": bands, "backend": backend, "repeats": repeats,
               "plants": {}}
     rows = []
-    for name, path in plant_paths(plants):
+    lib = library_dir(library)
+    spec = plants or default_plants(lib, "aspen_small.obj,pine_medium.obj", "generated:broadleaf,generated:conifer")
+    for name, path in plant_paths(spec, lib):
         plant = load(path)
         compute_transfer(plant, TransferSettings(samples=4, bands=bands, backend=backend))  # warm
         res = {}

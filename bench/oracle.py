@@ -15,13 +15,15 @@ from pathlib import Path
 import click
 import numpy as np
 
-from bench.transfer import load, plant_paths
+from bench.library import default_plants, library_dir, library_option, plant_paths
+from bench.transfer import load
 from pipeline.transfer import oracle
 from pipeline.transfer import stage as transfer
 from pipeline.transfer.backends.embree import EmbreeBackend
 from pipeline.transfer.backends.opencl import OpenCLBackend
 
 DEFAULT_PLANTS = "aspen_small.obj,pine_medium.obj,oak_medium.obj,bush_1.obj,flower_bushes.glb,sapling_weeping_willow.glb"
+DEFAULT_GENERATED = "generated:conifer,generated:broadleaf,generated:grass"
 
 
 def rel_rms(a: np.ndarray, b: np.ndarray) -> float:
@@ -29,17 +31,20 @@ def rel_rms(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @click.command(name="oracle")
-@click.option("--plants", default=DEFAULT_PLANTS, show_default=True,
-              help="Comma list of files in ../shared/plants (or paths).")
+@click.option("--plants", default=None,
+              help=f"Comma list of plants (bench/library.py; default {DEFAULT_PLANTS} with a library, "
+                   f"else {DEFAULT_GENERATED}).")
+@library_option
 @click.option("--points", type=int, default=200, show_default=True, help="Sample points per plant.")
 @click.option("--samples", type=int, default=64, show_default=True)
 @click.option("--seed", type=int, default=7, show_default=True)
 @click.option("--whole/--no-whole", default=False, help="Also the whole transfer of both backends.")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
-def cmd(plants, points, samples, seed, whole, json_out):
+def cmd(plants, library, points, samples, seed, whole, json_out):
     """OpenCL and Embree against the brute-force oracle, ray for ray, with named causes."""
     report = {"points": points, "samples": samples, "seed": seed, "plants": {}}
-    for name, path in plant_paths(plants):
+    lib = library_dir(library)
+    for name, path in plant_paths(plants or default_plants(lib, DEFAULT_PLANTS, DEFAULT_GENERATED), lib):
         click.echo(f"{name}: oracle", err=True)
         plant = load(path)
         st = transfer.TransferSettings(samples=samples, seed=seed)

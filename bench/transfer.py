@@ -22,6 +22,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from bench.library import default_plants, library_dir, library_option, plant_paths
 from pipeline.cli.common import load_clean
 from pipeline.examples.generate import generate_plant
 from pipeline.transfer.backends import opencl_runtime as opencl
@@ -30,21 +31,8 @@ from pipeline.transfer import stage as transfer
 from pipeline.transfer.backends.embree import EmbreeBackend
 from pipeline.transfer.backends.opencl import OpenCLBackend
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "plants"
-DEFAULT_PLANTS = ["pine_medium.obj", "sapling_weeping_willow.glb"]
-
-
-def plant_paths(spec: str) -> list[tuple[str, Path]]:
-    """Comma-separated plant names or paths -> (name, path), names looked up in ../shared/plants;
-    missing ones are reported on stderr and left out."""
-    out = []
-    for name in [p.strip() for p in spec.split(",") if p.strip()]:
-        path = Path(name) if Path(name).exists() else SHARED / name
-        if path.exists():
-            out.append((name, path))
-        else:
-            click.echo(f"skip {name}: not found", err=True)
-    return out
+DEFAULT_PLANTS = "pine_medium.obj,sapling_weeping_willow.glb"
+DEFAULT_GENERATED = "generated:conifer,generated:broadleaf"
 
 
 load = load_clean
@@ -109,22 +97,25 @@ def peak_rss_mb():
 
 
 @click.command(name="transfer")
-@click.option("--plants", default=",".join(DEFAULT_PLANTS), show_default=True,
-              help="Comma list of files in ../shared/plants (or paths).")
+@click.option("--plants", default=None,
+              help=f"Comma list of plants (bench/library.py; default {DEFAULT_PLANTS} with a library, "
+                   f"else {DEFAULT_GENERATED}).")
+@library_option
 @click.option("--samples", type=int, default=256, show_default=True, help="Rays per point for the ray tests.")
 @click.option("--points", type=int, default=2000, show_default=True, help="Points per plant for the ray tests.")
 @click.option("--whole/--no-whole", default=False, help="Also time the whole transfer with both backends.")
 @click.option("--whole-samples", type=int, default=1024, show_default=True)
 @click.option("--scaling/--no-scaling", default=True, help="Growth with triangle count and samples.")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
-def cmd(plants, samples, points, whole, whole_samples, scaling, json_out):
+def cmd(plants, library, samples, points, whole, whole_samples, scaling, json_out):
     """OpenCL vs Embree on the same rays (alpha-tested and opaque), both using 2 cores."""
     os.environ.setdefault("OMP_NUM_THREADS", "2")
     report = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                           "device": opencl.device_name(), "load_1min_start": os.getloadavg()[0]},
               "plants": {}, "scaling": {}}
     rows = []
-    for name, path in plant_paths(plants):
+    lib = library_dir(library)
+    for name, path in plant_paths(plants or default_plants(lib, DEFAULT_PLANTS, DEFAULT_GENERATED), lib):
         click.echo(f"{name}: loading", err=True)
         plant = load(path)
         sc, o, d, skip = ray_set(plant, samples, points)

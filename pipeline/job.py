@@ -51,11 +51,6 @@ _STAGE_SETTINGS = {
     "export": ("pipeline.export.usd_asset", "ExportSettings"),
 }
 
-# SH atlases at half the colour resolution in every job bake (BakeSettings.sh_scale; stage-level
-# callers keep full resolution by default): 4x smaller SH, identical images wherever the colour
-# samples mip level >= 1 (docs/benchmarks.md, willow 47 MB of textures)
-JOB_SH_SCALE = 2
-
 Progress = Callable[[str, str, dict], None]  # (stage, 'start' | 'progress' | 'done', info)
 
 
@@ -382,8 +377,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         btransfer = dataclasses.replace(tsettings, progress=(
             lambda frac, msg: progress("bake", "progress", {"fraction": frac, "message": f"per-texel transfer: {msg}"}))
             if progress else None) if dataclasses.is_dataclass(tsettings) else tsettings
-        bsettings = settings.stage_settings("bake", plan=plan, transfer_settings=btransfer,
-                                            sh_scale=JOB_SH_SCALE)
+        bsettings = settings.stage_settings("bake", plan=plan, transfer_settings=btransfer)
         baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud, bsettings, progress=bprogress)
         # the coarser clouds for far plants, from the same transfer ([] when not wanted)
         chain = run("lod", lod_mod.bake_lod_chain, plant, transfer, cloud, csettings, bsettings) \

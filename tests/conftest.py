@@ -1,6 +1,8 @@
-"""Shared fixtures. Tests that need ../shared/plants use ``shared_plants`` and skip when absent."""
+"""Shared fixtures. Tests that need the real test plants (``$PLANTBAKE_LIBRARY``, else ../shared/plants
+beside the checkout) use ``shared_plants`` and skip when absent."""
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -11,13 +13,13 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_PLANTS = REPO.parent / "shared" / "plants"
+SHARED_PLANTS = Path(os.environ.get("PLANTBAKE_LIBRARY") or REPO.parent / "shared" / "plants")
 
 
 @pytest.fixture(scope="session")
 def shared_plants() -> Path:
     if not SHARED_PLANTS.is_dir():
-        pytest.skip("../shared/plants is absent")
+        pytest.skip(f"{SHARED_PLANTS} is absent")
     return SHARED_PLANTS
 
 

@@ -98,11 +98,13 @@ class BakeSettings:
     alpha_cutoff: float = 0.5
     preserve_area: bool = True
     per_texel: bool = False
-    # 2: the SH chains start at the colour's level 1 (half resolution). SH transfer is smooth
-    # (low-frequency light) while colour carries leaf edges, and the SH atlases (2 sides x K*C
-    # half channels) are most of an asset's bytes: half resolution cuts them 4x. The gutter
-    # and the mips are the colour's, so the same (u, v) samples both.
-    sh_scale: int = 1
+    # 2 (the default): the SH chains start at the colour's level 1 (half resolution). SH transfer
+    # is smooth (low-frequency light) while colour carries leaf edges, and the SH atlases (2 sides
+    # x K*C half channels) are most of an asset's bytes: half resolution cuts them 4x, with
+    # identical images wherever the colour samples mip level >= 1 (docs/benchmarks.md: the
+    # willow's textures 47 MB). The gutter and the mips are the colour's, so the same (u, v)
+    # samples both. 1: SH at the colour's full resolution.
+    sh_scale: int = 2
     transfer_settings: Any = None
     back_color: Literal["auto", "always", "never"] = "auto"
     max_fragments: int = 1 << 21

@@ -5,11 +5,18 @@ import numpy as np
 import pytest
 
 from pipeline.bake.atlas import rects_overlap_or_touch
-from pipeline.bake.stage import BakeSettings, bake_textures
+from pipeline.bake.stage import BakeSettings as _BakeSettings, bake_textures
 from pipeline.errors import InputError, SettingsError
 from pipeline.bake.mips import alpha_test_coverage
 from pipeline.model import Billboard, BillboardCloud, Material, Plant, Transfer
 from pipeline.color import SRGB_TO_LINEAR_LUT, linear_to_srgb
+
+
+def BakeSettings(**kw) -> _BakeSettings:
+    """These tests hold colour and SH texel for texel, so they bake SH at the colour's resolution
+    (sh_scale=1); the default half-resolution SH is tested in test_sh_half_resolution.py."""
+    return _BakeSettings(**{"sh_scale": 1, **kw})
+
 
 # ---------------------------------------------------------------------------------------------
 # Small hand-made inputs (shared with the other bake tests)

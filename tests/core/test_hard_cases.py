@@ -152,8 +152,9 @@ def test_bake_finite_at_every_level(case, folder):
             assert col.min() >= 0 and col.max() <= 1, lev
             if atlas.color_back is not None:
                 assert finite(atlas.color_back[lev])
-            for side in atlas.sh:
-                assert finite(side[lev]), lev
+        for side in atlas.sh:                        # SH chains start at level 1 (sh_scale 2)
+            for lev, img in enumerate(side):
+                assert finite(img), lev
 
 
 @pytest.mark.parametrize("case", H.BAKE_CASES, ids=ids(H.BAKE_CASES))
@@ -274,7 +275,7 @@ def test_transparent_leaves_vanish_everywhere(folder, renderer):
     opaque = _get("opaque_leaf_texture", folder)
     assert _leaf_alpha(out) == 0.0
     for atlas in out.baked.atlases:
-        assert all(finite(side[lev]) for side in atlas.sh for lev in range(atlas.levels))
+        assert all(finite(img) for side in atlas.sh for img in side)
     lt = H.lighting_for(None)
     cov = [H.render_asset(renderer, out.usda, lt, lod).linear[..., 3].mean() for lod in ("billboards", "original")]
     cov_opaque = H.render_asset(renderer, opaque.usda, lt, "original").linear[..., 3].mean()

@@ -1,0 +1,50 @@
+"""The benches' plant resolution (bench/library.py): no bench needs a plant library to run."""
+from __future__ import annotations
+
+import click
+import pytest
+from click.testing import CliRunner
+
+from bench import library
+from bench.cli import bench_group as bench
+from pipeline.load.dispatch import load_plant
+
+
+def test_generated_plant_is_written_once_and_loads(tmp_path):
+    p = library.generated_plant("generated:grass:2000", cache=tmp_path)
+    assert p.exists() and p.suffix == ".glb"
+    mtime = p.stat().st_mtime_ns
+    assert library.generated_plant("generated:grass:2000", cache=tmp_path) == p
+    assert p.stat().st_mtime_ns == mtime                      # cached, not rewritten
+    assert load_plant(p).n_faces > 0
+
+
+def test_names_resolve_in_the_library_and_missing_ones_are_reported(tmp_path, capsys):
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    real = library.generated_plant("generated:grass:2000", cache=tmp_path)
+    (lib / "a.glb").write_bytes(real.read_bytes())
+    got = library.plant_paths("a.glb,nope.obj", lib)
+    assert got == [("a.glb", lib / "a.glb")]
+    assert "skip nope.obj: not found in" in capsys.readouterr().err
+    assert library.plant_paths("a.glb", None) == []             # no library: names mean nothing
+    assert library.library_plants(lib) == [lib / "a.glb"]
+    assert library.library_plants(None) == []
+
+
+def test_defaults_follow_the_library():
+    assert library.default_plants(None, "x.obj", "generated:grass") == "generated:grass"
+    assert library.default_plants(object(), "x.obj", "generated:grass") == "x.obj"
+
+
+def test_bad_specs_are_usage_errors(tmp_path):
+    with pytest.raises(click.UsageError, match="unknown generated kind"):
+        library.generated_plant("generated:cactus", cache=tmp_path)
+    with pytest.raises(click.UsageError, match="plant library folder not found"):
+        library.library_dir(str(tmp_path / "missing"))
+
+
+def test_a_missing_library_is_one_line_exit_2(tmp_path):
+    res = CliRunner().invoke(bench, ["cluster", "--library", str(tmp_path / "missing"), "--sizes", ""])
+    assert res.exit_code == 2
+    assert "plant library folder not found" in res.output
