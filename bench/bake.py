@@ -27,12 +27,15 @@ REPO = Path(__file__).resolve().parents[1]
 STAGES = ("load", "cleanup", "plan", "transfer", "cluster", "bake", "export", "validate")
 
 
-def _bake(path: Path, outdir: Path, quality: str, timeout: float, extra: list[str]) -> dict:
+def _bake(path: Path, outdir: Path, quality: str, timeout: float, extra: list[str],
+          checkout: Path | None = None) -> dict:
+    """One `plantbake bake` process; ``checkout``: run that source tree's code instead (PYTHONPATH)."""
     cmd = [sys.executable, "-m", "pipeline.cli", "bake", str(path), "-o", str(outdir),
            "--quality", quality, "--json", "-q", *extra]
+    env = dict(os.environ, PYTHONPATH=str(checkout)) if checkout else None
     t0 = time.perf_counter()
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
-        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True)
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True, env=env, cwd=checkout)
         deadline = t0 + timeout
         while True:
             pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
@@ -113,7 +116,16 @@ def _memory_table(rows: list[dict]) -> list[str]:
               help="Rebuild the table and report from an earlier --json-out instead of baking.")
 @click.option("--keep", type=click.Path(file_okay=False), default=None,
               help="Keep the baked assets in this folder (default: a temporary folder).")
-def cmd(library, plants_dir, only, generated_size, generated_kind, quality, timeout, json_out, doc, bake_args, from_json, keep):
+@click.option("--against", type=click.Path(file_okay=False, exists=True), default=None,
+              help="Another source checkout (e.g. a `git worktree` of an older commit): bake every "
+                   "plant with both trees, alternating, and print per-stage ratios.")
+@click.option("--against-bake-args", default=None,
+              help="With --against: the other tree's `plantbake bake` flags (default: --bake-args), "
+                   "e.g. a settings file that the older tree understands.")
+@click.option("--repeats", type=int, default=2, show_default=True,
+              help="With --against: bakes per tree and plant (the fastest of each is compared).")
+def cmd(library, plants_dir, only, generated_size, generated_kind, quality, timeout, json_out, doc, bake_args,
+        from_json, keep, against, against_bake_args, repeats):
     """Per-stage seconds and peak memory of `plantbake bake` for real and generated plants."""
     if from_json:
         report = json.loads(Path(from_json).read_text())
@@ -139,6 +151,11 @@ def cmd(library, plants_dir, only, generated_size, generated_kind, quality, time
             click.echo(f"generating {gen.name} ...", err=True)
             write_example(generated_kind, gen, seed=0, size=generated_size)
             inputs.append(gen)
+        if against:
+            other_args = shlex.split(bake_args if against_bake_args is None else against_bake_args)
+            _compare(inputs, work, quality, timeout, shlex.split(bake_args), Path(against).resolve(),
+                     repeats, json_out, other_args)
+            return
         rows = []
         for p in inputs:
             click.echo(f"baking {p.name} (quality {quality}) ...", err=True)
@@ -155,6 +172,46 @@ def cmd(library, plants_dir, only, generated_size, generated_kind, quality, time
         Path(json_out).write_text(json.dumps(report, indent=2))
     if doc:
         _write_doc(Path(doc), report, lines)
+
+
+def _compare(inputs: list[Path], work: Path, quality: str, timeout: float, extra: list[str], other: Path,
+             repeats: int, json_out: str | None, other_extra: list[str]) -> None:
+    """Each plant baked ``repeats`` times by this tree and by ``other``, alternating (so a change
+    of load hits both alike); the fastest bake of each is compared stage by stage."""
+    out = []
+    for p in inputs:
+        best: dict[str, dict] = {}
+        for i in range(repeats):
+            for side, tree, args in (("this", None, extra), ("against", other, other_extra)):
+                click.echo(f"baking {p.name} with {tree or REPO} (round {i + 1}) ...", err=True)
+                row = _bake(p.resolve(), (work / side / str(i)).resolve(), quality, timeout, args, tree)
+                if row["exit_code"] != 0:
+                    raise click.ClickException(f"{p}: bake with {tree or REPO} failed: {row.get('error')}")
+                row["load_1min"] = os.getloadavg()[0]
+                if side not in best or row["seconds_total"] < best[side]["seconds_total"]:
+                    best[side] = row
+        a, b = best["this"], best["against"]
+        stages = [k for k in STAGES if k in a["stages"] or k in b["stages"]]
+        stages += sorted(set(a["stages"]) - set(stages))
+        cmp = {k: {"this_s": a["stages"].get(k, {}).get("seconds"), "against_s": b["stages"].get(k, {}).get("seconds")}
+               for k in stages}
+        cmp["total"] = {"this_s": a["seconds_total"], "against_s": b["seconds_total"]}
+        for v in cmp.values():
+            v["ratio"] = (v["this_s"] / v["against_s"]) if v["this_s"] is not None and v["against_s"] else None
+        out.append({"plant": p.name, "stages": cmp, "peak_mb": {"this": a["max_rss_mb"], "against": b["max_rss_mb"]},
+                    "billboards": {"this": a["statistics"]["billboards"], "against": b["statistics"]["billboards"]},
+                    "load_1min": [a["load_1min"], b["load_1min"]]})
+        click.echo(f"\n{p.name}: this tree ({REPO}) against {other}, fastest of {repeats} each")
+        click.echo("| stage | this s | against s | ratio |\n|---|---|---|---|")
+        for k, v in cmp.items():
+            f = (lambda x: "-" if x is None else f"{x:.2f}")
+            click.echo(f"| {k} | {f(v['this_s'])} | {f(v['against_s'])} | {f(v['ratio'])} |")
+        click.echo(f"peak MB {a['max_rss_mb']:.0f} / {b['max_rss_mb']:.0f}; billboards "
+                   f"{a['statistics']['billboards']} / {b['statistics']['billboards']}")
+    if json_out:
+        Path(json_out).write_text(json.dumps({"benchmark": "bake --against", "quality": quality, "against": str(other),
+                                              "bake_args": extra, "against_bake_args": other_extra,
+                                              "repeats": repeats, "rows": out}, indent=2))
 
 
 def _write_doc(path: Path, report: dict, lines: list[str]) -> None:
