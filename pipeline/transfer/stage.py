@@ -56,9 +56,8 @@ import numpy as np
 
 from pipeline import sh
 from pipeline.transfer import sampling
-from pipeline.color import SRGB_TO_LINEAR_LUT64
 from pipeline.errors import InputError, SettingsError
-from pipeline.leaf_model import alpha_cutoff, transmission_ratio
+from pipeline.leaf_model import alpha_cutoff, bounce_albedo, transmission_ratio
 from pipeline.limits import check_int
 from pipeline.model import EffectPlan, Plant, Transfer, effect_names
 from pipeline.transfer.backends.base import PointBatch, RaySets
@@ -169,7 +168,7 @@ class Scene:
 
     centre (3,), scale: local = (world - centre) / scale. tri (F, 3, 3) float32 local vertices.
     face_normal (F, 3) float64 unit (world orientation). mat_alpha_offset/w/h/tested/cutoff per
-    material; alpha (n,) uint8 packed masks. albedo (M, 3) linear; ratio (M, 3) tau/rho.
+    material; alpha (n,) uint8 packed masks. albedo (M, 3) linear bounce albedo (leaf_model.bounce_albedo: the reflectance); ratio (M, 3) tau/rho.
     face_back (F,) bool: the back of the face reflects/transmits light (bounces).
     vertex_id (V,) and corners (F, 3) int32: welded vertex ids by local position (source exclusion,
     pipeline/transfer/rays.py). The backends (pipeline/transfer/backends/base.py) own everything they build from it.
@@ -233,21 +232,17 @@ def prepare_scene(plant: Plant, settings: TransferSettings) -> Scene:
     chunks, off = [], 0
     for i, m in enumerate(mats):
         cutoff[i] = alpha_cutoff(m)
-        base = np.asarray(m.base_color, np.float64)[:3]
         tex = m.texture
         if tex is not None and tex.ndim == 3 and tex.shape[0] > 0 and tex.shape[1] > 0:
             h, w = tex.shape[:2]
             a = tex[..., 3] if tex.shape[2] >= 4 else np.full((h, w), 255, np.uint8)
-            rgb = SRGB_TO_LINEAR_LUT64[np.asarray(tex[..., :3], np.uint8).reshape(-1, 3)]
-            keep = (a.ravel() / 255.0 >= cutoff[i]) if m.alpha_tested else np.ones(h * w, bool)
-            mean = rgb[keep].mean(0) if keep.any() else rgb.mean(0)
-            albedo[i] = mean * base
             if m.alpha_tested:
                 mat_info[i] = (off, w, h, 1)
                 chunks.append(np.ascontiguousarray(a, np.uint8).ravel())
                 off += h * w
-        else:
-            albedo[i] = np.asarray(m.reflectance, np.float64)
+        # light scattered onward uses the bounce albedo of the leaf model (the material's
+        # reflectance), not the visible colour: the texture is what the camera sees
+        albedo[i] = bounce_albedo(m)[0]
         ratio[i] = transmission_ratio(m, settings.translucency)
     albedo = np.clip(np.nan_to_num(albedo), 0.0, 1.0)
     alpha = np.concatenate(chunks) if chunks else np.zeros(16, np.uint8)
