@@ -26,8 +26,8 @@ _VAO_LAYOUT = {  # kind -> (vertex format and names, instance format and names)
     "bb": (("3f 3f 2f", "a_pos", "a_normal", "a_uv"), ("4f 4f 4f 4f 1u 1f /i", *_INAMES, "i_index", "i_fade")),
     "mesh": (("3f 3f 2f 1u", "a_pos", "a_normal", "a_uv", "a_vid"),
              ("4f 4f 4f 4f 1u 1f /i", *_INAMES, "i_index", "i_fade")),
-    "bb_shadow": (("3f 12x 2f", "a_pos", "a_uv"), ("4f 4f 4f 4f 4x 1f /i", *_INAMES, "i_fade")),
-    "mesh_shadow": (("3f 12x 2f 4x", "a_pos", "a_uv"), ("4f 4f 4f 4f 4x 1f /i", *_INAMES, "i_fade")),
+    "bb_shadow": (("3f 12x 2f", "a_pos", "a_uv"), ("4f 4f 4f 4f 1u 1f /i", *_INAMES, "i_index", "i_fade")),
+    "mesh_shadow": (("3f 12x 2f 4x", "a_pos", "a_uv"), ("4f 4f 4f 4f 1u 1f /i", *_INAMES, "i_index", "i_fade")),
 }
 
 

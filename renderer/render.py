@@ -32,7 +32,7 @@ from renderer.gpu import ProtoGPU, load_source
 from renderer.packing import (frustum_visible, instance_rotations, mat_bytes, packed_layers,  # noqa: F401
                               packed_light, packed_sh_levels, packed_transfer, srgb_uint8)
 from renderer.passes.geometry import frame_uniforms, geometry_pass
-from renderer.passes.shadow import ShadowMap, light_matrix, shadow_pass
+from renderer.passes.shadow import MAX_CASTERS, ShadowMap, empty_shadow_texture, light_matrix, shadow_pass
 from renderer.passes.sky import sky_pass
 from renderer.passes.tonemap import read_back, tonemap_pass
 from renderer.scene import Prototype, Scene
@@ -111,6 +111,7 @@ class _Group:
     ground: bool
     ssbo: object = None       # per-instance light buffer
     lam: np.ndarray | None = None  # (N,) LoD level coordinates
+    caster_base: int = 0      # shadow-map caster id of instance 0 (passes/shadow.py)
 
 
 class Renderer:
@@ -132,8 +133,7 @@ class Renderer:
         self._shadow = None
         self._env = None
         self._env_src = None
-        self._white_depth = c.depth_texture((1, 1), data=np.ones(1, np.float32).tobytes())
-        self._white_depth.compare_func = "<="
+        self._white_depth = empty_shadow_texture(c)
 
     # -- resources ------------------------------------------------------------------------
     def _proto(self, proto: Prototype) -> ProtoGPU:
@@ -294,15 +294,21 @@ class Renderer:
         stats = {"lod": st.lod, "instances": 0, "instances_total": 0, "triangles": 0,
                  "shadow_triangles": 0, "draw_calls": 0, "shadow_pass": False,
                  "levels": [0] * n_levels, "lod_fading": 0}
+        caster_end = 0
         for grp in groups:
             grp.ssbo = self._light_ssbo(grp, lighting, st.sun_mode)
             grp.lam = self._levels(grp, camera, st)
+            # caster ids: a base per prototype + the instance's index (exact in float32)
+            grp.caster_base = caster_end
+            caster_end += 0 if grp.ground else len(grp.mats)
+        if caster_end >= MAX_CASTERS:
+            raise SettingsError(f"{caster_end} plant instances in one scene: at most {MAX_CASTERS - 1}")
         lap("other")
 
         shadow = ShadowMap(self._white_depth, np.eye(4))
         if sun_on and st.shadows:
             def casters():  # the ground receives, it casts onto nothing above it
-                return [(grp.gpu, lv, n) for grp in groups if not grp.ground
+                return [(grp.gpu, lv, n, grp.caster_base) for grp in groups if not grp.ground
                         for lv, n in self._upload(grp, None, None, sun=np.asarray(lighting.sun_direction, float))]
 
             shadow = shadow_pass(self, scene, lighting.sun_direction, st.shadow_size, casters, stats)
@@ -331,8 +337,10 @@ class Renderer:
                 continue
             if not grp.ground:
                 stats["instances"] += len(vis)
-            batches += [(g, grp.ssbo, lv, n) for lv, n in self._upload(grp, vis, stats, st.only_level,
-                                                                       eye=np.asarray(camera.eye, float))]
+            # the plant's own leaves are left out of its sun shadow where its transfer holds them
+            own = grp.caster_base if not grp.ground and "shadowing" in g.proto.info.get("effects", ()) else None
+            batches += [(g, grp.ssbo, lv, n, own) for lv, n in self._upload(grp, vis, stats, st.only_level,
+                                                                            eye=np.asarray(camera.eye, float))]
         geometry_pass(self, batches, stats)
         if samples > 1:
             ctx.copy_framebuffer(tg["resolved"], tg["ms"])

@@ -7,6 +7,10 @@ import moderngl
 
 from renderer.packing import mat_bytes
 
+# u_self_base of draws whose own plant's shadow counts: below every caster id (ids are >= 0,
+# exact in float32 below 2**24 instances), so no texel's caster is "itself"
+NOT_SELF = -1.0e9
+
 
 def frame_uniforms(r, camera, lighting, shadow, sun_mode: int, shadow_size: int) -> None:
     """Camera, sun and shadow-map uniforms of both surface programs."""
@@ -20,7 +24,6 @@ def frame_uniforms(r, camera, lighting, shadow, sun_mode: int, shadow_size: int)
         r.set_uniform(prog, "u_sun_dir", tuple(float(v) for v in lighting.sun_direction))
         r.set_uniform(prog, "u_normal_offset", float(1.5 * shadow.texel))
         r.set_uniform(prog, "u_depth_bias", float(min(0.5 * shadow.texel / max(shadow.depth_range, 1e-9), 0.01)))
-        r.set_uniform(prog, "u_shadow_texel", 1.0 / shadow_size)
         r.set_uniform(prog, "u_color", 0)
         r.set_uniform(prog, "u_color_back", 1)
         r.set_uniform(prog, "u_sh", 2)
@@ -52,9 +55,13 @@ def draw_level(r, g, lv, n: int, stats: dict) -> None:
 
 
 def geometry_pass(r, batches, stats: dict) -> None:
-    """Depth-tested draw of (ProtoGPU, light buffer, level, instance count) batches."""
+    """Depth-tested draw of (ProtoGPU, light buffer, level, instance count, own caster-id base)
+    batches; the base is None where the plant's own shadow counts (its transfer lacks it, or the
+    ground)."""
     r.ctx.enable(moderngl.DEPTH_TEST)
     r.ctx.disable(moderngl.CULL_FACE)
-    for g, ssbo, lv, n in batches:
+    for g, ssbo, lv, n, self_base in batches:
         ssbo.bind_to_storage_buffer(0)
+        for prog in (r.p_billboard, r.p_mesh):
+            r.set_uniform(prog, "u_self_base", NOT_SELF if self_base is None else float(self_base))
         draw_level(r, g, lv, n, stats)

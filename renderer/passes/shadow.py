@@ -1,6 +1,9 @@
 """The sun shadow map: an orthographic depth map of every plant instance, alpha tested, each
 instance at the level(s) of detail the main pass draws it with (cross-fade masks included, so
-the shadow fades with the plant)."""
+the shadow fades with the plant). Each texel also holds the id of its nearest caster (the
+caster-id base of its prototype + the instance's index), so that a receiver leaves its own plant
+out: the plant's self-shadowing is in its transfer already, and counting it again here attenuated
+direct sun inside a crown twice (docs/renderer.md)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -14,7 +17,7 @@ from renderer.packing import mat_bytes
 
 @dataclass
 class ShadowMap:
-    """texture: depth texture (compare mode); lightvp: (4, 4) light view-projection; texel: world
+    """texture: RG32F (depth of the nearest caster, its id); lightvp: (4, 4) light view-projection; texel: world
     size of a texel (m); depth_range: far - near of the light frustum (m)."""
 
     texture: object
@@ -52,26 +55,39 @@ def light_matrix(scene, sun_dir: np.ndarray, size: int):
     return proj @ view, texel, zfar - znear
 
 
+# caster ids are float32 in the map: exact integers below 2**24
+MAX_CASTERS = 1 << 24
+# texel value where nothing casts: depth 1 (the far plane), caster id -1 (no instance)
+NO_CASTER = (1.0, -1.0)
+
+
+def empty_shadow_texture(ctx):
+    """1 x 1 RG32F shadow map with nothing in it (no shadow pass: everything lit)."""
+    return ctx.texture((1, 1), 2, np.array(NO_CASTER, np.float32).tobytes(), dtype="f4")
+
+
 def shadow_target(r, size: int):
-    """(depth texture, framebuffer) of ``size``^2, cached on the renderer."""
+    """(RG32F texture, framebuffer with a depth buffer) of ``size``^2, cached on the renderer."""
     if r._shadow is not None and r._shadow[0] == size:
         return r._shadow[1], r._shadow[2]
     if r._shadow is not None:
-        r._shadow[1].release()
-        r._shadow[2].release()
-    tex = r.ctx.depth_texture((size, size))
-    tex.compare_func = "<="
+        for o in r._shadow[1:]:
+            o.release()
+    tex = r.ctx.texture((size, size), 2, dtype="f4")
     tex.repeat_x = tex.repeat_y = False
-    tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
-    fbo = r.ctx.framebuffer(depth_attachment=tex)
-    r._shadow = (size, tex, fbo)
+    tex.filter = (moderngl.NEAREST, moderngl.NEAREST)  # the shaders filter the comparisons
+    depth = r.ctx.depth_renderbuffer((size, size))
+    fbo = r.ctx.framebuffer([tex], depth)
+    r._shadow = (size, tex, fbo, depth)
     return tex, fbo
 
 
 def draw_casters(r, batches, stats: dict) -> None:
-    """Depth of every (ProtoGPU, level, instance count) batch (instances already uploaded)."""
+    """Depth and caster id of every (ProtoGPU, level, instance count, caster-id base) batch
+    (instances already uploaded)."""
     ps = r.p_shadow
-    for g, lv, n in batches:
+    for g, lv, n, base in batches:
+        r.set_uniform(ps, "u_caster_base", float(base))
         for p in lv.parts:
             p.textures["color"].use(0)
             if p.kind == "bb":
@@ -92,7 +108,7 @@ def shadow_pass(r, scene, sun_direction, size: int, upload, stats: dict) -> Shad
     lightvp, texel, drange = light_matrix(scene, sun_direction, size)
     tex, fbo = shadow_target(r, size)
     fbo.use()
-    fbo.clear(depth=1.0)
+    fbo.clear(*NO_CASTER, 0.0, 0.0, depth=1.0)
     r.ctx.enable(moderngl.DEPTH_TEST)
     r.ctx.disable(moderngl.CULL_FACE)
     r.set_uniform(r.p_shadow, "u_lightvp", mat_bytes(lightvp))

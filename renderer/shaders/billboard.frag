@@ -24,6 +24,6 @@ void main() {
     for (int j = 0; j < u_nl; ++j)
         accumulate(base, texture(u_sh, vec3(v_uv, float(side * u_nl + j))), j, sky, sun);
     vec3 n = back ? -v_nworld : v_nworld;
-    float vis = shadow_visibility(v_world, n);
+    float vis = shadow_visibility(v_world, n, v_inst);
     frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);
 }

@@ -7,12 +7,12 @@ layout(std430, binding = 0) readonly buffer InstanceLight { vec4 light[]; };
 
 uniform int u_nl;
 uniform int u_sun_mode;          // 0: no sun, 1: transfer x shadow map, 2: paper (shadow x SH)
-uniform sampler2DShadow u_shadow;
+uniform sampler2D u_shadow;       // RG32F: depth of the nearest caster, its id (shadow.frag)
+uniform float u_self_base;        // this draw's caster-id base; its own plant's id is skipped
 uniform mat4 u_lightvp;
 uniform vec3 u_sun_dir;          // world, to the sun
 uniform float u_normal_offset;   // metres
 uniform float u_depth_bias;      // light NDC depth units [0,1]
-uniform float u_shadow_texel;    // 1 / shadow map size
 
 void accumulate(int base, vec4 t, int j, inout vec3 sky, inout vec3 sun) {
     sky += vec3(dot(t, light[base + j]), dot(t, light[base + u_nl + j]),
@@ -21,7 +21,10 @@ void accumulate(int base, vec4 t, int j, inout vec3 sky, inout vec3 sun) {
                 dot(t, light[base + 5 * u_nl + j]));
 }
 
-float shadow_visibility(vec3 world, vec3 n) {
+// Fraction of the sun reaching ``world``: 4x4 PCF over the shadow map (bilinear weights, the
+// footprint of 3x3 bilinear compare taps), counting texels whose nearest caster is this plant
+// itself (id u_self_base + inst) as lit: its self-shadowing is in its transfer already.
+float shadow_visibility(vec3 world, vec3 n, int inst) {
     if (u_sun_mode == 0) return 1.0;
     // offset toward the side facing the sun (two-sided leaves), proportional to the slope
     float ndl = dot(n, u_sun_dir);
@@ -31,10 +34,21 @@ float shadow_visibility(vec3 world, vec3 n) {
     vec4 lp = u_lightvp * vec4(p, 1.0);
     vec3 q = lp.xyz / lp.w * 0.5 + 0.5;
     if (q.x <= 0.0 || q.x >= 1.0 || q.y <= 0.0 || q.y >= 1.0 || q.z >= 1.0) return 1.0;
+    ivec2 size = textureSize(u_shadow, 0);
+    vec2 t = q.xy * vec2(size) - 0.5;
+    vec2 i0 = floor(t);
+    vec2 f = t - i0;
+    vec4 wx = vec4(1.0 - f.x, 1.0, 1.0, f.x);
+    vec4 wy = vec4(1.0 - f.y, 1.0, 1.0, f.y);
+    float own = u_self_base + float(inst);
+    float ref = q.z - u_depth_bias;
     float s = 0.0;
-    for (int dy = -1; dy <= 1; ++dy)
-        for (int dx = -1; dx <= 1; ++dx)   // 3x3 bilinear compare taps = 4x4 PCF footprint
-            s += texture(u_shadow, vec3(q.xy + vec2(dx, dy) * u_shadow_texel, q.z - u_depth_bias));
+    for (int dy = 0; dy < 4; ++dy)
+        for (int dx = 0; dx < 4; ++dx) {
+            ivec2 c = clamp(ivec2(i0) + ivec2(dx - 1, dy - 1), ivec2(0), size - 1);
+            vec2 d = texelFetch(u_shadow, c, 0).xy;
+            s += wx[dx] * wy[dy] * ((ref <= d.x || d.y == own) ? 1.0 : 0.0);
+        }
     return s / 9.0;
 }
 

@@ -9,6 +9,7 @@ in vec3 v_sky0;
 in vec3 v_sun0;
 in vec3 v_sky1;
 in vec3 v_sun1;
+flat in int v_inst;
 uniform sampler2D u_color;        // material texture (SRGB8_ALPHA8) or 1x1 white
 uniform vec4 u_base_color;        // linear factor
 uniform bool u_alpha_test;
@@ -22,6 +23,6 @@ void main() {
     vec3 sky = back ? v_sky1 : v_sky0;
     vec3 sun = back ? v_sun1 : v_sun0;
     vec3 n = back ? -v_nworld : v_nworld;
-    float vis = shadow_visibility(v_world, n);
+    float vis = shadow_visibility(v_world, n, v_inst);
     frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);
 }
