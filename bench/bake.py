@@ -60,7 +60,7 @@ def _bake(path: Path, outdir: Path, quality: str, timeout: float, extra: list[st
         return row
     result = json.loads(stdout)
     manifest = json.loads((Path(result["asset_dir"]) / "manifest.json").read_text())
-    row.update(stages=manifest["stages"], statistics=manifest["statistics"],
+    row.update(asset_dir=result["asset_dir"], stages=manifest["stages"], statistics=manifest["statistics"],
                validation=manifest.get("validation", []), seconds_total=manifest.get("seconds_total"),
                memory_method=manifest.get("memory_method"))
     # the job resets the kernel's high-water mark before each stage (clear_refs), which also
@@ -174,6 +174,11 @@ def cmd(library, plants_dir, only, generated_size, generated_kind, quality, time
         _write_doc(Path(doc), report, lines)
 
 
+def _asset_bytes(row: dict) -> int:
+    """Bytes of the asset folder a bake wrote (every file under it)."""
+    return sum(f.stat().st_size for f in Path(row["asset_dir"]).rglob("*") if f.is_file())
+
+
 def _compare(inputs: list[Path], work: Path, quality: str, timeout: float, extra: list[str], other: Path,
              repeats: int, json_out: str | None, other_extra: list[str]) -> None:
     """Each plant baked ``repeats`` times by this tree and by ``other``, alternating (so a change
@@ -198,7 +203,9 @@ def _compare(inputs: list[Path], work: Path, quality: str, timeout: float, extra
         cmp["total"] = {"this_s": a["seconds_total"], "against_s": b["seconds_total"]}
         for v in cmp.values():
             v["ratio"] = (v["this_s"] / v["against_s"]) if v["this_s"] is not None and v["against_s"] else None
+        size = {k: _asset_bytes(r) for k, r in (("this", a), ("against", b))}
         out.append({"plant": p.name, "stages": cmp, "peak_mb": {"this": a["max_rss_mb"], "against": b["max_rss_mb"]},
+                    "asset_bytes": size,
                     "billboards": {"this": a["statistics"]["billboards"], "against": b["statistics"]["billboards"]},
                     "load_1min": [a["load_1min"], b["load_1min"]]})
         click.echo(f"\n{p.name}: this tree ({REPO}) against {other}, fastest of {repeats} each")
@@ -206,7 +213,8 @@ def _compare(inputs: list[Path], work: Path, quality: str, timeout: float, extra
         for k, v in cmp.items():
             f = (lambda x: "-" if x is None else f"{x:.2f}")
             click.echo(f"| {k} | {f(v['this_s'])} | {f(v['against_s'])} | {f(v['ratio'])} |")
-        click.echo(f"peak MB {a['max_rss_mb']:.0f} / {b['max_rss_mb']:.0f}; billboards "
+        click.echo(f"asset MB {size['this'] / 1e6:.1f} / {size['against'] / 1e6:.1f}; "
+                   f"peak MB {a['max_rss_mb']:.0f} / {b['max_rss_mb']:.0f}; billboards "
                    f"{a['statistics']['billboards']} / {b['statistics']['billboards']}")
     if json_out:
         Path(json_out).write_text(json.dumps({"benchmark": "bake --against", "quality": quality, "against": str(other),

@@ -1,6 +1,9 @@
 """The benches' plant resolution (bench/library.py): no bench needs a plant library to run."""
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import click
 import pytest
 from click.testing import CliRunner
@@ -48,3 +51,22 @@ def test_a_missing_library_is_one_line_exit_2(tmp_path):
     res = CliRunner().invoke(bench, ["cluster", "--library", str(tmp_path / "missing"), "--sizes", ""])
     assert res.exit_code == 2
     assert "plant library folder not found" in res.output
+
+
+def test_bench_bake_against_another_checkout_compares_stage_by_stage(tmp_path):
+    """`bench bake --against DIR`: the same plant baked by both trees (here the same tree twice),
+    per-stage seconds side by side; the assets agree where the code does."""
+    repo = Path(__file__).resolve().parents[2]
+    out = tmp_path / "cmp.json"
+    res = CliRunner().invoke(bench, ["bake", "--generated-size", "600", "--generated-kind", "grass",
+                                     "--quality", "draft", "--against", str(repo), "--repeats", "1",
+                                     "--doc", "", "--json-out", str(out)])
+    assert res.exit_code == 0, res.output
+    rows = json.loads(out.read_text())["rows"]
+    assert len(rows) == 1
+    r = rows[0]
+    assert r["billboards"]["this"] == r["billboards"]["against"] > 0
+    # (the manifests differ in their timings by a few bytes)
+    assert abs(r["asset_bytes"]["this"] - r["asset_bytes"]["against"]) < 1e-3 * r["asset_bytes"]["this"]
+    assert r["stages"]["total"]["this_s"] > 0 and r["stages"]["total"]["ratio"] > 0
+    assert "| transfer |" in res.output
