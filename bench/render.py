@@ -90,8 +90,37 @@ def _texture_bytes(proto) -> int:
     return int(n)
 
 
+def _cpu_frame(r, sc, lt, cam, st) -> tuple[float, dict]:
+    """(process CPU seconds, stats) of one frame after a warm-up frame."""
+    r.render(sc, lt, cam, st)
+    c0 = time.process_time()
+    res = r.render(sc, lt, cam, st)
+    return time.process_time() - c0, res.stats
+
+
+def level_breakdown(r, sc, lt, cam, size, n_levels: int, extra: dict) -> list[dict]:
+    """Where an ``auto`` frame's work goes: CPU seconds of the frame without shadows drawing
+    one level's instances alone (``only_level``; no ground), with MSAA 4x and without, then the
+    whole frame without the shadow pass and with it. CPU time, not wall time: steady on a shared
+    machine."""
+    cases = [(f"level {k}", {"only_level": k, "shadows": False}) for k in range(n_levels)]
+    cases = [("nothing (sky, tone map, LoD selection)", {"only_level": n_levels, "shadows": False})] + cases
+    cases += [("all levels + ground", {"shadows": False}), ("all + shadow pass", {})]
+    out = []
+    for name, kw in cases:
+        row = {"case": name}
+        for msaa in (4, 0):
+            st = RenderSettings(size[0], size[1], lod="auto", read_linear=False, msaa=msaa, **kw, **extra)
+            cpu, stats = _cpu_frame(r, sc, lt, cam, st)
+            row[f"cpu_s_msaa{msaa}"] = cpu
+            row["triangles"] = stats["triangles"]
+            row["shadow_triangles"] = stats["shadow_triangles"]
+        out.append(row)
+    return out
+
+
 def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames=2, compare_views=4,
-              progress=None, view="edge", original_max=10000, lod_pixels=None) -> dict:
+              progress=None, view="edge", original_max=10000, lod_pixels=None, breakdown=False) -> dict:
     say = progress or (lambda m: None)
     load_start = os.getloadavg()[0]
     proto, label = _prototype(asset)
@@ -141,6 +170,9 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
         row["auto_vs_original"] = o["frame_s"] / a["frame_s"] if o else None
         row["auto_vs_billboards"] = a["frame_s"] / b["frame_s"]
         rows.append(row)
+        if breakdown and n == max(counts):
+            say(f"{n} instances, auto: breakdown by level")
+            breakdown = {"instances": n, "cases": level_breakdown(r, sc, lt, cam, size, 2 + len(proto.coarse), extra)}
     say("compare error of the asset")
     cmp = compare_lods(single_asset_scene(proto), {"10:00": lt}, views=compare_views, size=(256, 256),
                        renderer=r, picture=False)
@@ -151,6 +183,7 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
     big = next((row for row in rows if row["instances"] == 100000), None)
     return {"asset": label, "device": device, "size": list(size), "view": view,
             "load_avg": [load_start, os.getloadavg()[0]],
+            "breakdown": breakdown or None,
             "frames": frames, "rows": rows, "compare": cmp.overall,
             "texture_mb": _texture_bytes(proto) / 2 ** 20,
             "lod_levels": 2 + len(proto.coarse),
@@ -177,15 +210,17 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
 @click.option("--original-max", type=int, default=10000, show_default=True,
               help="Skip 'original' above this many instances.")
 @click.option("--lod-pixels", type=float, default=None, help="auto: switch size (default 150 px).")
+@click.option("--breakdown", is_flag=True,
+              help="Also split the largest count's auto frame by level, MSAA on and off (CPU time).")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Write results as JSON.")
 @click.option("-q", "--quiet", is_flag=True)
-def cmd(asset, counts, size, frames, view, original_max, lod_pixels, json_out, quiet):
+def cmd(asset, counts, size, frames, view, original_max, lod_pixels, breakdown, json_out, quiet):
     """Frame time of 1k / 10k / 100k-instance forests: billboards, original and auto LoD."""
     ns = tuple(int(c) for c in counts.split(",") if c.strip())
     if not ns or min(ns) < 1 or max(ns) > 200000 or not 1 <= frames <= 50:
         raise click.BadParameter("counts must be 1..200000 and frames 1..50")
     out = run_bench(asset, ns, parse_size(size), frames, view=view, original_max=original_max,
-                    lod_pixels=lod_pixels, progress=None if quiet else (lambda m: click.echo(m, err=True)))
+                    lod_pixels=lod_pixels, breakdown=breakdown, progress=None if quiet else (lambda m: click.echo(m, err=True)))
     click.echo(f"asset: {out['asset']}\ndevice: {out['device']} ({out['note']})")
     click.echo(f"size {out['size'][0]}x{out['size'][1]}, view {view}, {out['lod_levels']} levels of detail, "
                f"textures {out['texture_mb']:.1f} MB")
@@ -217,6 +252,13 @@ def cmd(asset, counts, size, frames, view, original_max, lod_pixels, json_out, q
     if a["frame_100k_s"] is not None:
         click.echo(f"auto at 100,000: {a['frame_100k_s']:.2f} s a frame (goal < 2 s): "
                    f"{'met' if a['met_100k'] else 'NOT met'}")
+    if out["breakdown"]:
+        click.echo(f"auto at {out['breakdown']['instances']:,}, by level (CPU ms of a frame; levels alone, "
+                   f"no shadow pass, no ground):")
+        click.echo(f"{'case':>40} | {'MSAA 4x':>8} {'no MSAA':>8} | {'triangles':>10}")
+        for c in out["breakdown"]["cases"]:
+            tris = c["triangles"] + c["shadow_triangles"]
+            click.echo(f"{c['case']:>40} | {c['cpu_s_msaa4'] * 1e3:8.0f} {c['cpu_s_msaa0'] * 1e3:8.0f} | {tris:>10,}")
     if json_out:
         Path(json_out).parent.mkdir(parents=True, exist_ok=True)
         Path(json_out).write_text(json.dumps(out, indent=2))

@@ -6,7 +6,7 @@ from bench.render import MODES, run_bench
 
 
 def test_bench_render_tiny():
-    out = run_bench(counts=(30,), size=(64, 48), frames=1, compare_views=1, original_max=30)
+    out = run_bench(counts=(30,), size=(64, 48), frames=1, compare_views=1, original_max=30, breakdown=True)
     row = out["rows"][0]
     for lod in MODES:
         m = row[lod]
@@ -17,3 +17,9 @@ def test_bench_render_tiny():
     assert sum(row["auto"]["levels"]) >= row["auto"]["instances_drawn"]  # band instances count twice
     assert row["auto_vs_billboards"] > 0 and row["auto_vs_original"] > 0
     assert len(out["load_avg"]) == 2
+    cases = {c["case"]: c for c in out["breakdown"]["cases"]}
+    levels = [c for name, c in cases.items() if name.startswith("level ")]
+    assert len(levels) == 4 and cases["nothing (sky, tone map, LoD selection)"]["triangles"] == 0
+    # the levels drawn alone add up to the whole frame (less the ground's two triangles)
+    assert sum(c["triangles"] for c in levels) == cases["all levels + ground"]["triangles"] - 2
+    assert cases["all + shadow pass"]["shadow_triangles"] > 0 and all(c["cpu_s_msaa4"] > 0 for c in levels)
