@@ -11,6 +11,7 @@ BENCHMARKS: dict[str, str] = {
     "bake": "bench.bake:cmd",
     "effects": "bench.effects:cmd",
     "oracle": "bench.oracle:cmd",
+    "conditioning": "bench.conditioning:cmd",
     "render": "bench.render:cmd",
     "queue": "bench.queue:cmd",
     "accuracy": "bench.accuracy:cmd",

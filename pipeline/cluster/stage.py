@@ -24,7 +24,7 @@ the only randomness (k-means seeding) comes from ``settings.seed``, no threads.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -109,8 +109,13 @@ def cluster_plant(plant: Plant, settings: ClusterSettings | None = None) -> Bill
     _check_plant(plant)
     diameter = plant.bounding_sphere_diameter()
     lo, hi = plant.bounds()
-    center = 0.5 * (lo + hi)
+    origin = 0.5 * (lo + hi)
     groups = _leaf_groups(plant)
+    # The plane search (float32 extents, rho bins) runs in plant-centred coordinates, so a plant
+    # far from the origin (translated by 1e4 m) is clustered as the same plant at the origin;
+    # the billboards are moved back at the end.
+    world, plant = plant, replace(plant, positions=np.asarray(plant.positions, np.float64) - origin)
+    center = np.zeros(3)
 
     if settings.billboards is None:
         eps_rel = float(settings.epsilon)
@@ -122,9 +127,10 @@ def cluster_plant(plant: Plant, settings: ClusterSettings | None = None) -> Bill
     t_planes = time.perf_counter() - t0
 
     billboards, errors_face = _assemble(plant, planes, el, bb_faces, settings.coverage_resolution)
+    billboards = [_moved(b, origin) for b in billboards]
     bark_mesh = None
     if len(bark_faces):
-        bark_mesh = simplify_bark(plant, bark_faces, int(settings.bark_triangles))
+        bark_mesh = simplify_bark(world, bark_faces, int(settings.bark_triangles))
     t_total = time.perf_counter() - t0
 
     eps_abs = eps_rel * diameter
@@ -355,6 +361,11 @@ def _assemble(plant, planes, el, bb_faces, resolution):
                              size=size, faces=faces.astype(np.int32), max_error=float(dist.max()),
                              coverage=coverage))
     return out, err_face
+
+
+def _moved(b: Billboard, shift: np.ndarray) -> Billboard:
+    """The billboard translated by ``shift`` (3,) m (plant-centred -> world coordinates)."""
+    return replace(b, origin=b.origin + shift, offset=float(b.offset + np.dot(b.normal, shift)))
 
 
 def _plane_basis(n):

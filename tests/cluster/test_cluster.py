@@ -341,3 +341,26 @@ def test_bark_mesh_independent_of_face_order():
     a, b = cluster_plant(plant, s).bark_mesh, cluster_plant(shuffled, s).bark_mesh
     assert len(a.faces) <= 200
     assert np.array_equal(a.positions, b.positions) and np.array_equal(a.faces, b.faces)
+
+
+
+@pytest.mark.shared_plants
+def test_translated_plant_gives_the_same_cloud_moved(shared_plants):
+    """The plane search runs in plant-centred coordinates: the aspen translated by 1e4 m (exactly,
+    in float64) gives the same billboards carrying the same faces, moved by the translation (in
+    world coordinates its float32 extents lost ~1e-3 m and the greedy found 77 billboards, not
+    81). Not every plant is this stable: the greedy's choices can turn on rounding-level ties
+    (docs/transfer.md, conditioning)."""
+    from pipeline.cli.common import load_clean
+
+    plant = load_clean(shared_plants / "aspen_small.obj")
+    shift = np.array([1e4, 1e4, -1e4])
+    moved = load_clean(shared_plants / "aspen_small.obj")
+    moved.positions = moved.positions + shift
+    a, b = cluster_plant(plant), cluster_plant(moved)
+    assert len(a.billboards) == len(b.billboards)
+    for x, y in zip(a.billboards, b.billboards):
+        assert np.array_equal(x.faces, y.faces)
+        np.testing.assert_allclose(y.origin - shift, x.origin, atol=1e-6)
+        np.testing.assert_allclose(y.normal, x.normal, atol=1e-9)
+        assert y.offset == pytest.approx(x.offset + float(np.dot(x.normal, shift)), abs=1e-6)

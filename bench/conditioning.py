@@ -1,0 +1,172 @@
+"""``plantbake bench conditioning``: the transfer and the billboard count through rounded files.
+
+Per plant: the loaded plant is moved (rewritten unchanged, scaled by 1e-3 and 1e3, translated by
+(1e4, 1e4, -1e4), every welded position moved by 1e-6 of the diameter in a random direction),
+written as OBJ with 9 significant digits and as glTF (float32), loaded and cleaned again, and its
+transfer (OpenCL, 64 samples, 3 bands, seed 7, shadowing + translucency + 1 bounce) compared with
+the original's as relative RMS over all coefficients, sqrt(mean((a - b)^2)) / sqrt(mean(b^2));
+the billboard count is ``cluster_plant``'s with default settings. For scale, the same transfer
+with the next seed (the Monte Carlo noise). When the cleanup welds a rounded file into another
+vertex count, each original vertex is compared with the nearest moved one (marked ~). Counts and ratios, not timings:
+the load does not change them (docs/transfer.md "Conditioning through files").
+"""
+from __future__ import annotations
+
+import json
+import re
+import tempfile
+from pathlib import Path
+
+import click
+import numpy as np
+from scipy.spatial import cKDTree
+
+from bench.transfer import plant_paths
+from pipeline.cli.common import load_clean
+from pipeline.cleanup import cleanup_plant
+from pipeline.cluster.stage import cluster_plant
+from pipeline.examples.generate import write_plant
+from pipeline.load import load_plant
+from pipeline.model import Plant
+from pipeline.transfer.rays import corner_position_ids
+from pipeline.transfer.stage import TransferSettings, compute_transfer
+
+OBJ_DIGITS = 9
+TRANSLATION = np.array([1e4, 1e4, -1e4])
+PERTURBATION = 1e-6  # of the bounding-sphere diameter
+MOVES = ("unchanged", "scale 1e-3", "scale 1e3", "translate 1e4", "perturb 1e-6")
+_V_LINE = re.compile(r"^v\s+(\S+)\s+(\S+)\s+(\S+)(.*)$")
+
+
+def settings(samples: int = 64, seed: int = 7) -> TransferSettings:
+    return TransferSettings(backend="opencl", samples=samples, bands=3, seed=seed, shadowing=True,
+                            translucency=True, interreflection=True, bounces=1)
+
+
+def rel_rms(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b ** 2)))
+
+
+def perturbation(plant: Plant, rel: float, seed: int = 0) -> np.ndarray:
+    """(V, 3) displacement of ``rel`` of the diameter in a random direction per welded position
+    (copies of one position, within the transfer's weld tolerance, move together: a perturbation
+    of the geometry, not a tear of the mesh)."""
+    p = plant.positions.astype(np.float64)
+    lo, hi = p.min(0), p.max(0)
+    vid, _ = corner_position_ids((p - 0.5 * (lo + hi)) / (0.5 * np.linalg.norm(hi - lo)), plant.faces)
+    noise = np.random.default_rng(seed).normal(size=(int(vid.max()) + 1, 3))
+    noise /= np.linalg.norm(noise, axis=1, keepdims=True)
+    return (noise * rel * plant.bounding_sphere_diameter())[vid]
+
+
+def moved_positions(plant: Plant, move: str) -> np.ndarray:
+    p = plant.positions.astype(np.float64)
+    if move == "scale 1e-3":
+        return p * 1e-3
+    if move == "scale 1e3":
+        return p * 1e3
+    if move == "translate 1e4":
+        return p + TRANSLATION
+    if move == "perturb 1e-6":
+        return p + perturbation(plant, PERTURBATION)
+    return p
+
+
+def undo_move(positions: np.ndarray, plant: Plant, move: str) -> np.ndarray:
+    """Positions of a moved plant taken back to the original's coordinates (the perturbation is
+    left in: it is below any vertex spacing)."""
+    p = np.asarray(positions, np.float64)
+    if move == "scale 1e-3":
+        return p / 1e-3
+    if move == "scale 1e3":
+        return p / 1e3
+    if move == "translate 1e4":
+        return p - TRANSLATION
+    return p
+
+
+def round_obj_positions(path: Path, digits: int = OBJ_DIGITS) -> None:
+    """Rewrite the ``v`` lines of an OBJ with ``digits`` significant digits."""
+    out = []
+    for line in path.read_text().splitlines():
+        m = _V_LINE.match(line)
+        if m:
+            xyz = tuple(float(m.group(i)) for i in (1, 2, 3))
+            line = "v " + " ".join(f"%.{digits}g" % c for c in xyz) + m.group(4)
+        out.append(line)
+    path.write_text("\n".join(out) + "\n")
+
+
+def through_file(plant: Plant, positions: np.ndarray, suffix: str, folder: Path) -> Plant:
+    """The plant with ``positions``, written as OBJ (9 digits) or GLB, loaded and cleaned."""
+    moved = load_plant(plant.source)
+    moved.positions = positions
+    path = write_plant(moved, folder / f"moved{suffix}")
+    if suffix == ".obj":
+        round_obj_positions(path)
+    return cleanup_plant(load_plant(path))
+
+
+def measure(path: Path, moves=MOVES, formats=(".obj", ".glb"), samples: int = 64) -> dict:
+    st = settings(samples)
+    ref_plant = load_clean(path)
+    ref = compute_transfer(ref_plant, st).coeffs
+    # the Monte Carlo noise for scale: the same plant with the next seed
+    noise = rel_rms(compute_transfer(ref_plant, settings(samples, st.seed + 1)).coeffs, ref)
+    out = {"billboards": len(cluster_plant(ref_plant).billboards), "seed_noise": noise, "moves": {}}
+    click.echo(f"  seed {st.seed} vs {st.seed + 1}: relative RMS {noise:.2e}", err=True)
+    raw = load_plant(path)
+    with tempfile.TemporaryDirectory() as tmp:
+        for move in moves:
+            row = {}
+            for suffix in formats:
+                folder = Path(tmp) / f"{len(out['moves'])}{suffix[1:]}"
+                folder.mkdir()
+                plant = through_file(raw, moved_positions(raw, move), suffix, folder)
+                cell = {"billboards": len(cluster_plant(plant).billboards)}
+                coeffs = compute_transfer(plant, st).coeffs
+                if plant.n_vertices == ref_plant.n_vertices:
+                    cell["relative_rms"] = rel_rms(coeffs, ref)
+                else:  # the cleanup welded the rounded file differently: compare nearest vertices
+                    back = undo_move(plant.positions, raw, move)
+                    near = cKDTree(back).query(ref_plant.positions)[1]
+                    cell["relative_rms"] = None
+                    cell["relative_rms_nearest"] = rel_rms(coeffs[near], ref)
+                    cell["vertices"] = plant.n_vertices
+                row[suffix[1:]] = cell
+                click.echo(f"  {move:14s} {suffix[1:]}: {cell}", err=True)
+            out["moves"][move] = row
+    return out
+
+
+@click.command(name="conditioning")
+@click.option("--plants", default="aspen_small.obj", show_default=True,
+              help="Comma list of files in ../shared/plants (or paths).")
+@click.option("--moves", default=",".join(MOVES), show_default=True, help="Comma list of moves.")
+@click.option("--formats", default="obj,glb", show_default=True)
+@click.option("--samples", type=int, default=64, show_default=True)
+@click.option("--json-out", type=click.Path(dir_okay=False), default=None)
+def cmd(plants, moves, formats, samples, json_out):
+    """Relative RMS of the transfer and billboard counts through rounded, moved files."""
+    mv = [m.strip() for m in moves.split(",") if m.strip()]
+    bad = set(mv) - set(MOVES)
+    if bad:
+        raise click.BadParameter(f"unknown move(s) {sorted(bad)}; choose from {MOVES}")
+    fm = tuple("." + f.strip().lstrip(".") for f in formats.split(",") if f.strip())
+    report = {"samples": samples, "plants": {}}
+    for name, path in plant_paths(plants):
+        click.echo(f"{name}:", err=True)
+        report["plants"][name] = measure(path, mv, fm, samples)
+    click.echo(f"{'plant':22s} {'move':14s} " + " ".join(f"{f[1:] + ' rel RMS':>13s} {'bb':>4s}" for f in fm))
+    for name, e in report["plants"].items():
+        for move, row in e["moves"].items():
+            cells = []
+            for f in fm:
+                c = row[f[1:]]
+                r = f"{c['relative_rms']:.2e}" if c["relative_rms"] is not None else f"~{c['relative_rms_nearest']:.2e}"
+                cells.append(f"{r:>13s} {c['billboards']:>4d}")
+            click.echo(f"{Path(name).name:22s} {move:14s} " + " ".join(cells))
+        click.echo(f"{Path(name).name:22s} original: {e['billboards']} billboards; seed-to-seed noise {e['seed_noise']:.2e}"
+                   " (~: vertices welded differently, nearest vertices compared)")
+    if json_out:
+        Path(json_out).write_text(json.dumps(report, indent=2))
