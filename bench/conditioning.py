@@ -6,7 +6,8 @@ written as OBJ with 9 significant digits and as glTF (float32), loaded and clean
 transfer (OpenCL, 64 samples, 3 bands, seed 7, shadowing + translucency + 1 bounce) compared with
 the original's as relative RMS over all coefficients, sqrt(mean((a - b)^2)) / sqrt(mean(b^2));
 the billboard count is ``cluster_plant``'s with default settings. For scale, the same transfer
-with the next seed (the Monte Carlo noise). When the cleanup welds a rounded file into another
+with the next seed (the Monte Carlo noise), and each moved file also against the unchanged rewrite
+in the same format (so what the writer and loader change cancels). When the cleanup welds a rounded file into another
 vertex count, each original vertex is compared with the nearest moved one (marked ~). Counts and ratios, not timings:
 the load does not change them (docs/transfer.md "Conditioning through files").
 """
@@ -85,6 +86,16 @@ def undo_move(positions: np.ndarray, plant: Plant, move: str) -> np.ndarray:
     return p
 
 
+def compare(plant: Plant, coeffs: np.ndarray, ref_plant: Plant, ref: np.ndarray, raw: Plant, move: str) -> dict:
+    """relative_rms of ``coeffs`` against ``ref`` vertex for vertex, or, when the cleanup welded the
+    rounded file into another vertex count, relative_rms_nearest over the nearest vertices."""
+    if plant.n_vertices == ref_plant.n_vertices:
+        return {"relative_rms": rel_rms(coeffs, ref)}
+    back = undo_move(plant.positions, raw, move)
+    near = cKDTree(back).query(ref_plant.positions)[1]
+    return {"relative_rms": None, "relative_rms_nearest": rel_rms(coeffs[near], ref), "vertices": plant.n_vertices}
+
+
 def round_obj_positions(path: Path, digits: int = OBJ_DIGITS) -> None:
     """Rewrite the ``v`` lines of an OBJ with ``digits`` significant digits."""
     out = []
@@ -116,6 +127,7 @@ def measure(path: Path, moves=MOVES, formats=(".obj", ".glb"), samples: int = 64
     out = {"billboards": len(cluster_plant(ref_plant).billboards), "seed_noise": noise, "moves": {}}
     click.echo(f"  seed {st.seed} vs {st.seed + 1}: relative RMS {noise:.2e}", err=True)
     raw = load_plant(path)
+    rewritten = {}  # per format: the unchanged rewrite (plant, transfer)
     with tempfile.TemporaryDirectory() as tmp:
         for move in moves:
             row = {}
@@ -125,18 +137,27 @@ def measure(path: Path, moves=MOVES, formats=(".obj", ".glb"), samples: int = 64
                 plant = through_file(raw, moved_positions(raw, move), suffix, folder)
                 cell = {"billboards": len(cluster_plant(plant).billboards)}
                 coeffs = compute_transfer(plant, st).coeffs
-                if plant.n_vertices == ref_plant.n_vertices:
-                    cell["relative_rms"] = rel_rms(coeffs, ref)
-                else:  # the cleanup welded the rounded file differently: compare nearest vertices
-                    back = undo_move(plant.positions, raw, move)
-                    near = cKDTree(back).query(ref_plant.positions)[1]
-                    cell["relative_rms"] = None
-                    cell["relative_rms_nearest"] = rel_rms(coeffs[near], ref)
-                    cell["vertices"] = plant.n_vertices
+                if move == "unchanged":
+                    rewritten[suffix] = (plant, coeffs)
+                cell.update(compare(plant, coeffs, ref_plant, ref, raw, move))
+                if suffix in rewritten and move != "unchanged":
+                    # against the unchanged rewrite of the same format: what the writer and
+                    # loader change (materials, welding, the 9-digit rounding) cancels
+                    base_plant, base = rewritten[suffix]
+                    cell.update({k + "_vs_rewrite": v for k, v in
+                                 compare(plant, coeffs, base_plant, base, raw, move).items()})
                 row[suffix[1:]] = cell
                 click.echo(f"  {move:14s} {suffix[1:]}: {cell}", err=True)
             out["moves"][move] = row
     return out
+
+
+def _fmt(cell: dict, tail: str) -> str:
+    r = cell.get("relative_rms" + tail)
+    if r is not None:
+        return f"{r:.2e}"
+    near = cell.get("relative_rms_nearest" + tail)
+    return "-" if near is None else f"~{near:.2e}"
 
 
 @click.command(name="conditioning")
@@ -157,14 +178,14 @@ def cmd(plants, moves, formats, samples, json_out):
     for name, path in plant_paths(plants):
         click.echo(f"{name}:", err=True)
         report["plants"][name] = measure(path, mv, fm, samples)
-    click.echo(f"{'plant':22s} {'move':14s} " + " ".join(f"{f[1:] + ' rel RMS':>13s} {'bb':>4s}" for f in fm))
+    click.echo(f"{'plant':22s} {'move':14s} " + " ".join(f"{f[1:] + ' vs original':>16s} {'vs rewrite':>10s} {'bb':>4s}"
+                                                        for f in fm))
     for name, e in report["plants"].items():
         for move, row in e["moves"].items():
             cells = []
             for f in fm:
                 c = row[f[1:]]
-                r = f"{c['relative_rms']:.2e}" if c["relative_rms"] is not None else f"~{c['relative_rms_nearest']:.2e}"
-                cells.append(f"{r:>13s} {c['billboards']:>4d}")
+                cells.append(f"{_fmt(c, ''):>16s} {_fmt(c, '_vs_rewrite'):>10s} {c['billboards']:>4d}")
             click.echo(f"{Path(name).name:22s} {move:14s} " + " ".join(cells))
         click.echo(f"{Path(name).name:22s} original: {e['billboards']} billboards; seed-to-seed noise {e['seed_noise']:.2e}"
                    " (~: vertices welded differently, nearest vertices compared)")

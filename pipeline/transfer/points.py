@@ -15,6 +15,9 @@ import scipy.sparse.linalg as spla
 from pipeline.model import Plant
 from pipeline.transfer import covered
 
+CARD_NORMAL_MIN_RATIO = 0.5  # |sum a n| / sum a below this: the card has no normal of its own
+NORMAL_CANCEL_RATIO = 1e-3  # a vertex's |sum a n| / sum a below this: its faces cancel
+
 if TYPE_CHECKING:  # annotations only: stage imports this module
     from pipeline.transfer.stage import Scene, TransferSettings
 
@@ -80,6 +83,25 @@ def _scatter_add(faces: np.ndarray, per_face: np.ndarray, v: int) -> np.ndarray:
     return out.reshape((v,) + per_face.shape[1:])
 
 
+def plant_card_normal_defined(plant: Plant) -> np.ndarray:
+    """(F,) bool: the face lies on a leaf card whose area-weighted normal is well defined, i.e.
+    |sum_f a_f n_f| >= CARD_NORMAL_MIN_RATIO * sum_f a_f over the card. A card of faces of both
+    orientations (the flower bushes have cards of reversed pairs that cleanup does not merge)
+    sums to ~0, and the direction of that sum is rounding noise: a 1e-7 rescaling of the input
+    turned such points' normals by up to 180 degrees. Those faces use their own normals."""
+    leaf = np.asarray(plant.leaf_id, np.int64)
+    on_card = leaf >= 0
+    if not on_card.any():
+        return on_card
+    nid = int(leaf.max()) + 1
+    area = plant.face_areas()
+    wn = plant.face_normals() * area[:, None]
+    card_n = np.stack([np.bincount(leaf[on_card], wn[on_card, k], nid) for k in range(3)], axis=1)
+    card_a = np.bincount(leaf[on_card], area[on_card], nid)
+    ok = np.linalg.norm(card_n, axis=1) >= CARD_NORMAL_MIN_RATIO * card_a
+    return on_card & ok[np.maximum(leaf, 0)]
+
+
 def vertex_normals(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
     """(V, 3) unit normals (area-weighted face normals; leaf cards share the card normal) and
     (V,) the largest adjacent face (-1 for unused vertices)."""
@@ -88,9 +110,9 @@ def vertex_normals(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
     fn = plant.face_normals()
     area = plant.face_areas()
     wn = fn * area[:, None]
-    # leaf cards: area-weighted normal of the whole card
+    # leaf cards: area-weighted normal of the whole card (where it is well defined)
     leaf = np.asarray(plant.leaf_id, np.int64)
-    on_card = leaf >= 0
+    on_card = plant_card_normal_defined(plant)
     if on_card.any():
         nid = int(leaf.max()) + 1
         card_n = np.stack([np.bincount(leaf[on_card], wn[on_card, k], nid) for k in range(3)], axis=1)
@@ -100,6 +122,7 @@ def vertex_normals(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
         wn[on_card] = card_n[leaf[on_card]] * area[on_card, None]
     acc = _scatter_add(faces, wn, v)
     ln = np.linalg.norm(acc, axis=1, keepdims=True)
+    adjacent_area = _scatter_add(faces, area[:, None], v)
     # largest adjacent face per vertex
     corner_v = faces.ravel()
     corner_f = np.repeat(np.arange(len(faces)), 3)
@@ -109,7 +132,10 @@ def vertex_normals(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
     fallback = np.where(best[:, None] >= 0, fn[np.maximum(best, 0)], np.array([0.0, 1.0, 0.0]))
     fb_ok = np.linalg.norm(fallback, axis=1, keepdims=True) > 0.5
     fallback = np.where(fb_ok, fallback, np.array([0.0, 1.0, 0.0]))
-    n = np.where(ln > 1e-12 * max(float(area.max(initial=0.0)), 1e-300), acc / np.where(ln > 0, ln, 1.0), fallback)
+    # a sum that (nearly) cancels (faces of opposite orientation meeting at the vertex) has a
+    # direction set by rounding: the largest adjacent face instead
+    strong = ln > np.maximum(NORMAL_CANCEL_RATIO * adjacent_area, 1e-12 * max(float(area.max(initial=0.0)), 1e-300))
+    n = np.where(strong, acc / np.where(ln > 0, ln, 1.0), fallback)
     return n, best
 
 
@@ -143,10 +169,12 @@ def sample_points(plant: Plant, scene: Scene, settings: TransferSettings) -> Sam
     if len(ef):
         p = plant.positions[faces[ef]]
         pos.append(np.einsum("ek,ekd->ed", eb, p))
-        # card normal: the same normal the card's vertices use (average of corner normals)
+        # card normal: the same normal the card's vertices use (average of corner normals); on
+        # a card without a well-defined normal the face's own
         cn = np.einsum("ek,ekd->ed", eb, vn[faces[ef]])
         ln = np.linalg.norm(cn, axis=1, keepdims=True)
-        cn = np.where(ln > 1e-12, cn / np.where(ln > 0, ln, 1), scene.face_normal[ef])
+        own = ~plant_card_normal_defined(plant)[ef, None] | (ln <= 1e-12)
+        cn = np.where(own, scene.face_normal[ef], cn / np.where(ln > 0, ln, 1))
         nrm.append(cn)
         src.append(ef)
         skipv.append(_edge_rule(scene.corners[ef], eb))

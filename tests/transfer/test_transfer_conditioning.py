@@ -10,6 +10,7 @@ import pytest
 
 from pipeline.cleanup.meshlab import cleanup_plant
 from pipeline.load.dispatch import load_plant
+from pipeline.model import Material, Plant
 from pipeline.transfer import oracle
 from pipeline.transfer import stage as transfer
 from pipeline.transfer.rays import corner_position_ids
@@ -109,3 +110,38 @@ def test_a_perturbation_flips_only_rays_at_an_edge(shared_plants):
     assert flip.mean() < 0.01
     unexplained = flip & (ra.fragile == 0) & (rb.fragile == 0)
     assert unexplained.sum() == 0, (int(flip.sum()), int(unexplained.sum()))
+
+
+def folded_card(scale=1.0) -> Plant:
+    """A leaf card of two quads of opposite orientation side by side (its area-weighted normal sums
+    to zero, as five cards of the flower bushes do) and an opaque square above, scaled by ``scale``."""
+    p = np.array([[-.7, 0, -.3], [.1, 0, -.3], [.1, 0, .9], [-.7, 0, .9], [.9, 0, -.3], [.9, 0, .9],
+                  [-.4, .3, -.4], [.4, .3, -.4], [.4, .3, .4], [-.4, .3, .4]], float) * scale
+    # awkward coordinates: the two halves' areas round differently, the sum is rounding noise
+    f = np.array([[0, 2, 1], [0, 3, 2], [1, 5, 2], [1, 4, 5], [6, 7, 8], [6, 8, 9], [6, 8, 7], [6, 9, 8]], np.int32)
+    uv = np.zeros((len(f), 3, 2), np.float32)
+    leaf = Material("leaf", role="leaf", double_sided=True, reflectance=np.array([0.1, 0.2, 0.05], np.float32),
+                    transmittance=np.array([0.05, 0.15, 0.02], np.float32))
+    plant = Plant("folded", p, f, uv, np.array([0, 0, 0, 0, 1, 1, 1, 1], np.int32), [leaf, Material("bark")])
+    plant.leaf_id = np.array([0, 0, 0, 0, -1, -1, -1, -1], np.int32)
+    return plant
+
+
+def test_a_card_without_a_normal_gives_its_points_their_faces_normals():
+    """The points of a card whose faces' normals cancel take their faces' own normals, so a
+    rescaling by 1 + 1e-7 (a float32 rounding) leaves them where they were. (The card's summed
+    normal is rounding noise: with it the flower bushes' points turned by up to 180 degrees and a
+    glTF rewritten at 1e3 scale moved the transfer by 5.9e-2 relative RMS; measured in
+    docs/transfer.md.)"""
+    st = TransferSettings(samples=64, seed=7, extra_spacing=0.2)
+    normals = []
+    for scale in (1.0, 1.0 + 1e-7):
+        plant = folded_card(scale)
+        sc = transfer.prepare_scene(plant, st)
+        pts = transfer.sample_points(plant, sc, st)
+        normals.append(pts.normal / np.linalg.norm(pts.normal, axis=1, keepdims=True))
+        fn = plant.face_normals()
+    on_leaf = np.nonzero(np.isin(pts.src, [0, 1, 2, 3]))[0]
+    assert len(on_leaf) >= 4
+    np.testing.assert_allclose(normals[1], normals[0], atol=1e-6)
+    np.testing.assert_allclose(normals[0][on_leaf], fn[pts.src[on_leaf]], atol=1e-9)
