@@ -22,7 +22,7 @@ import click
 import numpy as np
 from scipy.spatial import cKDTree
 
-from bench.transfer import plant_paths
+from bench.library import default_plants, library_dir, library_option, plant_paths
 from pipeline.cli.common import load_clean
 from pipeline.cleanup import cleanup_plant
 from pipeline.cluster.stage import cluster_plant
@@ -35,6 +35,8 @@ from pipeline.transfer.stage import TransferSettings, compute_transfer
 OBJ_DIGITS = 9
 TRANSLATION = np.array([1e4, 1e4, -1e4])
 PERTURBATION = 1e-6  # of the bounding-sphere diameter
+DEFAULT_PLANTS = "aspen_small.obj"
+DEFAULT_GENERATED = "generated:broadleaf:6000"
 MOVES = ("unchanged", "scale 1e-3", "scale 1e3", "translate 1e4", "perturb 1e-6")
 _V_LINE = re.compile(r"^v\s+(\S+)\s+(\S+)\s+(\S+)(.*)$")
 
@@ -161,13 +163,15 @@ def _fmt(cell: dict, tail: str) -> str:
 
 
 @click.command(name="conditioning")
-@click.option("--plants", default="aspen_small.obj", show_default=True,
-              help="Comma list of files in ../shared/plants (or paths).")
+@click.option("--plants", default=None,
+              help=f"Comma list of plants (bench/library.py; default {DEFAULT_PLANTS} with a library, "
+                   f"else {DEFAULT_GENERATED}).")
+@library_option
 @click.option("--moves", default=",".join(MOVES), show_default=True, help="Comma list of moves.")
 @click.option("--formats", default="obj,glb", show_default=True)
 @click.option("--samples", type=int, default=64, show_default=True)
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
-def cmd(plants, moves, formats, samples, json_out):
+def cmd(plants, library, moves, formats, samples, json_out):
     """Relative RMS of the transfer and billboard counts through rounded, moved files."""
     mv = [m.strip() for m in moves.split(",") if m.strip()]
     bad = set(mv) - set(MOVES)
@@ -175,7 +179,8 @@ def cmd(plants, moves, formats, samples, json_out):
         raise click.BadParameter(f"unknown move(s) {sorted(bad)}; choose from {MOVES}")
     fm = tuple("." + f.strip().lstrip(".") for f in formats.split(",") if f.strip())
     report = {"samples": samples, "plants": {}}
-    for name, path in plant_paths(plants):
+    lib = library_dir(library)
+    for name, path in plant_paths(plants or default_plants(lib, DEFAULT_PLANTS, DEFAULT_GENERATED), lib):
         click.echo(f"{name}:", err=True)
         report["plants"][name] = measure(path, mv, fm, samples)
     click.echo(f"{'plant':22s} {'move':14s} " + " ".join(f"{f[1:] + ' vs original':>16s} {'vs rewrite':>10s} {'bb':>4s}"
