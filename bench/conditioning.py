@@ -8,7 +8,9 @@ the original's as relative RMS over all coefficients, sqrt(mean((a - b)^2)) / sq
 the billboard count is ``cluster_plant``'s with default settings. For scale, the same transfer
 with the next seed (the Monte Carlo noise), and each moved file also against the unchanged rewrite
 in the same format (so what the writer and loader change cancels). When the cleanup welds a rounded file into another
-vertex count, each original vertex is compared with the nearest moved one (marked ~). Counts and ratios, not timings:
+vertex count, each original vertex is compared with the nearest moved one (marked ~). With
+``--flips``: the direct pass's rays of the plant and of the plant moved by 1e-6 (same points), how
+many change direction or occlusion, and each flip's cause by the oracle. Counts and ratios, not timings:
 the load does not change them (docs/transfer.md "Conditioning through files").
 """
 from __future__ import annotations
@@ -29,6 +31,8 @@ from pipeline.cluster.stage import cluster_plant
 from pipeline.examples.generate import write_plant
 from pipeline.load import load_plant
 from pipeline.model import Plant
+from pipeline.transfer import oracle
+from pipeline.transfer import stage as transfer
 from pipeline.transfer.rays import corner_position_ids
 from pipeline.transfer.stage import TransferSettings, compute_transfer
 
@@ -96,6 +100,53 @@ def compare(plant: Plant, coeffs: np.ndarray, ref_plant: Plant, ref: np.ndarray,
     back = undo_move(plant.positions, raw, move)
     near = cKDTree(back).query(ref_plant.positions)[1]
     return {"relative_rms": None, "relative_rms_nearest": rel_rms(coeffs[near], ref), "vertices": plant.n_vertices}
+
+
+def direct_rays(plant: Plant, st: TransferSettings):
+    """Every ray of the direct pass (local frame): scene, origins, directions, skip, OpenCL occlusion."""
+    sc = transfer.prepare_scene(plant, st)
+    pts = transfer.sample_points(plant, sc, st)
+    batch = transfer.point_batch(sc, pts.rows(pts.cast_rows()), st, transfer.ray_sets(st))
+    o_, d_, s_ = [], [], []
+    for hemi, sel, local in batch.groups(np.arange(len(batch))):
+        o, d = batch.hemisphere(sel, hemi, local)
+        n = d.shape[1]
+        o_.append(np.repeat(o, n, 0))
+        d_.append(d.reshape(-1, 3))
+        s_.append(np.repeat(batch.skip[sel], n, 0))
+    o, d, skip = (np.concatenate(x) for x in (o_, d_, s_))
+    return sc, o, d, skip, transfer.make_backend(sc, st).occluded(o, d, skip)
+
+
+def ray_flips(path: Path, rel: float = PERTURBATION, samples: int = 64) -> dict | None:
+    """The direct pass of the plant and of the plant moved by ``rel`` of its diameter (before
+    cleanup, same points): rays whose direction changed, rays whose occlusion flipped, and each
+    flip's cause by the oracle at the move's margins in either plant (None when the cleanup gives
+    the two plants different vertex counts)."""
+    st = settings(samples)
+    a = load_clean(path)
+    raw = load_plant(path)
+    raw.positions = raw.positions + perturbation(raw, rel)
+    b = cleanup_plant(raw)
+    if a.n_vertices != b.n_vertices:
+        return None
+    ra, rb = direct_rays(a, st), direct_rays(b, st)
+    if len(ra[1]) != len(rb[1]):
+        return None
+    same = np.all(ra[2] == rb[2], axis=1)
+    fi = np.flatnonzero(ra[4] != rb[4])
+    fragile = np.zeros(len(fi), np.int64)
+    for sc, o, d, skip, _ in (ra, rb):
+        hits = oracle.trace(oracle.oracle_scene(sc, sc.corners), o[fi], d[fi][:, None, :], skip[fi],
+                            oracle.PERTURBATION_1E6)
+        fragile |= np.asarray(hits.fragile).ravel()
+    causes: dict[str, int] = {}
+    for name, kept in zip(oracle.name_causes(fragile), same[fi]):
+        key = ("alpha at texel edge" if "alpha" in name else "triangle edge" if "triangle edge" in name else name)
+        key += "" if kept else " (direction changed)"
+        causes[key] = causes.get(key, 0) + 1
+    return {"rays": int(len(same)), "directions_changed": int((~same).sum()), "flips": int(len(fi)),
+            "flips_same_direction": int(same[fi].sum()), "causes": causes}
 
 
 def round_obj_positions(path: Path, digits: int = OBJ_DIGITS) -> None:
@@ -170,8 +221,10 @@ def _fmt(cell: dict, tail: str) -> str:
 @click.option("--moves", default=",".join(MOVES), show_default=True, help="Comma list of moves.")
 @click.option("--formats", default="obj,glb", show_default=True)
 @click.option("--samples", type=int, default=64, show_default=True)
+@click.option("--flips/--no-flips", default=False,
+              help="Also the direct pass's rays under the 1e-6 move (in memory), each flip's cause.")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
-def cmd(plants, library, moves, formats, samples, json_out):
+def cmd(plants, library, moves, formats, samples, flips, json_out):
     """Relative RMS of the transfer and billboard counts through rounded, moved files."""
     mv = [m.strip() for m in moves.split(",") if m.strip()]
     bad = set(mv) - set(MOVES)
@@ -183,6 +236,9 @@ def cmd(plants, library, moves, formats, samples, json_out):
     for name, path in plant_paths(plants or default_plants(lib, DEFAULT_PLANTS, DEFAULT_GENERATED), lib):
         click.echo(f"{name}:", err=True)
         report["plants"][name] = measure(path, mv, fm, samples)
+        if flips:
+            report["plants"][name]["ray_flips"] = ray_flips(path, PERTURBATION, samples)
+            click.echo(f"  ray flips under the 1e-6 move: {report['plants'][name]['ray_flips']}", err=True)
     click.echo(f"{'plant':22s} {'move':14s} " + " ".join(f"{f[1:] + ' vs original':>16s} {'vs rewrite':>10s} {'bb':>4s}"
                                                         for f in fm))
     for name, e in report["plants"].items():

@@ -19,7 +19,10 @@ smallest tolerance whose cloud has <= K billboards; ``kmeans`` runs k-planes wit
 reports the error it reaches.
 
 Determinism: elements are processed in a canonical geometric order (``planes.build_elements``),
-the only randomness (k-means seeding) comes from ``settings.seed``, no threads.
+the only randomness (k-means seeding) comes from ``settings.seed``, no threads. The search runs
+in plant-centred coordinates (bounds centre at the origin; the billboards are moved back), so an
+exact translation does not change the cloud; a rounding of the coordinates still can (the greedy's
+choices are discrete: docs/transfer.md, conditioning).
 """
 from __future__ import annotations
 

@@ -44,6 +44,9 @@ class Margins:
 
 
 FLOAT32 = Margins()
+# A move of ~1e-6 of the diameter (2e-6 of the half diagonal) shifts a leaf card's barycentrics by
+# ~1e-3 (a pine needle's by more) and its texels by ~0.1: margins a few times that
+PERTURBATION_1E6 = Margins(edge=5e-3, texel=0.35, tie_dt=1e-5, origin_t=1e-4, graze_cos=2e-3)
 
 
 @dataclass

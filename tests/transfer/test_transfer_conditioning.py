@@ -84,10 +84,9 @@ def oracle_rays(plant, idx, frames=None):
     if frames is not None:
         batch.frames = frames
     o, d = batch.hemisphere(idx, 0, batch.sets.full)
-    # fragile at the perturbation's reach: 2e-6 of the half diagonal moves a leaf card's
-    # barycentrics by ~1e-3 (a pine needle's by more) and its texels by ~0.1; margins a few times that
-    wide = oracle.Margins(edge=5e-3, texel=0.35, tie_dt=1e-5, origin_t=1e-4, graze_cos=2e-3)
-    return oracle.trace(oracle.oracle_scene(sc, sc.corners), o, d, batch.skip[idx], wide), batch.frames
+    # fragile at the perturbation's reach
+    return (oracle.trace(oracle.oracle_scene(sc, sc.corners), o, d, batch.skip[idx], oracle.PERTURBATION_1E6),
+            batch.frames)
 
 
 @pytest.mark.slow
