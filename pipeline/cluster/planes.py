@@ -37,6 +37,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# Elements in the density grid before it is subsampled (greedy_planes). 50,000 keeps every plant
+# up to ~100k triangles on the full grid, where the cloud does not turn on rounding (the pine,
+# 14,688 elements, gave 40, 43 and 42 billboards for scales 1, 1 + 1e-9 and 1 - 1e-9 with a
+# 12,000 subset); the willow (122,856) is subsampled, its plane search 7 s instead of 16.5 s.
+GRID_ELEMENTS = 50_000
+
 # Chunk size (vertex x direction products) so that projection matrices stay small in memory.
 _CHUNK = 1 << 22
 
@@ -282,14 +288,17 @@ def projected_weight(el: Elements, floor: float = 0.05):
 
 def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
                   directions: int = 250, penalty: float = 1.0, refits: int = 3,
-                  grid_elements: int = 12000, max_planes: int | None = None):
+                  grid_elements: int = GRID_ELEMENTS, max_planes: int | None = None):
     """Décoret-style greedy in discretised plane space. Returns list of (normal, member elems).
 
     eps: absolute tolerance (m). center/radius: bounding sphere (rho range).
     grid_elements: at most this many elements populate the density grid (an evenly spaced
     subset in canonical order); the grid only proposes candidate planes, membership is always
     decided exactly over all remaining elements, and the grid is rebuilt from the remaining
-    elements once most of its sample is used up. Keeps the cost O(E) for large plants.
+    elements once most of its sample is used up. Keeps the cost O(E) for large plants. The
+    subset depends on the canonical order, and elements that tie in it up to rounding (crossed
+    cards share centroid, area and spread) swap under any rounding of the input, so above
+    ``grid_elements`` the cloud can change with the last bits of the coordinates.
     max_planes: stop as soon as more planes than this are needed (the count search only needs
     to know that); the partial list is returned.
     """

@@ -364,3 +364,21 @@ def test_translated_plant_gives_the_same_cloud_moved(shared_plants):
         np.testing.assert_allclose(y.origin - shift, x.origin, atol=1e-6)
         np.testing.assert_allclose(y.normal, x.normal, atol=1e-9)
         assert y.offset == pytest.approx(x.offset + float(np.dot(x.normal, shift)), abs=1e-6)
+
+
+@pytest.mark.shared_plants
+def test_rounding_of_the_coordinates_leaves_the_cloud_alone(shared_plants):
+    """The pine rescaled by 1 + 1e-9 (a 9-digit rewrite rounds about so) gives the same billboards
+    carrying the same faces. Its crossed needle cards tie in the canonical element order up to
+    rounding, so a density grid of a subset in that order (12,000 of its 14,688 elements) changed
+    with the rounding: 40 billboards, 43 after the rescale."""
+    from pipeline.cli.common import load_clean
+
+    plant = load_clean(shared_plants / "pine_medium.obj")
+    scaled = load_clean(shared_plants / "pine_medium.obj")
+    scaled.positions = scaled.positions * (1 + 1e-9)
+    a, b = cluster_plant(plant), cluster_plant(scaled)
+    assert len(a.billboards) == len(b.billboards)
+    for x, y in zip(a.billboards, b.billboards):
+        assert np.array_equal(x.faces, y.faces)
+        np.testing.assert_allclose(y.normal, x.normal, atol=1e-6)
