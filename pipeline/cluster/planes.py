@@ -37,11 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# Elements in the density grid before it is subsampled (greedy_planes). 50,000 keeps every plant
-# up to ~100k triangles on the full grid, where the cloud does not turn on rounding (the pine,
-# 14,688 elements, gave 40, 43 and 42 billboards for scales 1, 1 + 1e-9 and 1 - 1e-9 with a
-# 12,000 subset); the willow (122,856) is subsampled, its plane search 7 s instead of 16.5 s.
-GRID_ELEMENTS = 50_000
+GRID_ELEMENTS = 50_000  # greedy's density grid subsampled above this: clouds turn on rounding there
 
 # Chunk size (vertex x direction products) so that projection matrices stay small in memory.
 _CHUNK = 1 << 22
@@ -295,10 +291,7 @@ def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
     grid_elements: at most this many elements populate the density grid (an evenly spaced
     subset in canonical order); the grid only proposes candidate planes, membership is always
     decided exactly over all remaining elements, and the grid is rebuilt from the remaining
-    elements once most of its sample is used up. Keeps the cost O(E) for large plants. The
-    subset depends on the canonical order, and elements that tie in it up to rounding (crossed
-    cards share centroid, area and spread) swap under any rounding of the input, so above
-    ``grid_elements`` the cloud can change with the last bits of the coordinates.
+    elements once most of its sample is used up. Keeps the cost O(E) for large plants.
     max_planes: stop as soon as more planes than this are needed (the count search only needs
     to know that); the partial list is returned.
     """
