@@ -37,6 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+GRID_ELEMENTS = 50_000  # greedy's density grid subsampled above this: clouds turn on rounding there
+
 # Chunk size (vertex x direction products) so that projection matrices stay small in memory.
 _CHUNK = 1 << 22
 
@@ -282,7 +284,7 @@ def projected_weight(el: Elements, floor: float = 0.05):
 
 def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
                   directions: int = 250, penalty: float = 1.0, refits: int = 3,
-                  grid_elements: int = 12000, max_planes: int | None = None):
+                  grid_elements: int = GRID_ELEMENTS, max_planes: int | None = None):
     """Décoret-style greedy in discretised plane space. Returns list of (normal, member elems).
 
     eps: absolute tolerance (m). center/radius: bounding sphere (rho range).
