@@ -135,7 +135,11 @@ def test_cluster_assigns_every_face_once_within_the_bound(case, folder):
         assert np.all(b.size > 0) and abs(np.linalg.norm(b.normal) - 1) < 1e-9
         # independent check of the error bound: vertex distances to the plane
         d = np.abs(p.positions[p.faces[b.faces]].reshape(-1, 3) @ b.normal - b.offset).max()
-        assert d <= b.max_error * (1 + 1e-9) + 1e-12 * p.bounding_sphere_diameter()
+        # the cluster measures in plant-centred coordinates; recomputed in world coordinates,
+        # far from the origin, the float64 rounding of |x| (not of the diameter) is the slack
+        slack = 1e-12 * p.bounding_sphere_diameter() + 64 * np.finfo(float).eps * (
+            np.abs(p.positions).max() + abs(b.offset))
+        assert d <= b.max_error * (1 + 1e-9) + slack
         if i not in cloud.stats["oversize"]:
             assert d <= eps * (1 + 1e-9), (i, d, eps)
 
