@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.bake.mips import build_mip_chain
+from pipeline.bake.mips import build_mip_chain, coverage_fraction_levels
 from pipeline.color import linear_to_srgb, srgb_to_linear
 from renderer.context import MipTexture, box_mips
 from renderer.packing import packed_layers, packed_sh_levels, packed_transfer, srgb_uint8
@@ -21,6 +21,10 @@ SHADERS = Path(__file__).with_name("shaders")
 INST_DTYPE = np.dtype([("m", "<f4", 16), ("i", "<u4"), ("f", "<f4")])
 _MESH_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2), ("vid", "<u4")])
 _BB_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2)])
+# Billboard atlases are uploaded with level 0 as their alpha-test mask (coverage_alpha); the
+# shaders cut that mask's bilinear value here when magnified: a lone texel's bilinear cut at 0.42
+# covers 0.88 texel (at 0.5 only 0.61), a straight edge moves by 0.08 texel.
+ATLAS_MASK_CUT = 0.42
 _INAMES = ("i_m0", "i_m1", "i_m2", "i_m3")
 _VAO_LAYOUT = {  # kind -> (vertex format and names, instance format and names)
     "bb": (("3f 3f 2f", "a_pos", "a_normal", "a_uv"), ("4f 4f 4f 4f 1u 1f /i", *_INAMES, "i_index", "i_fade")),
@@ -54,9 +58,32 @@ def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
     h, w = f.shape[:2]
     pot = (h & (h - 1)) == 0 and (w & (w - 1)) == 0
     if alpha_test and pot:
-        alphas, _, (rgb,) = build_mip_chain(f[..., 3], [srgb_to_linear(f[..., :3])], cutoff=cutoff)
-        return srgb_uint8([np.concatenate([linear_to_srgb(c), a[..., None]], 2) for c, a in zip(rgb, alphas)])
+        _, _, (rgb,) = build_mip_chain(f[..., 3], [srgb_to_linear(f[..., :3])], cutoff=cutoff)
+        # alpha: level 0 the texture's own, coarser levels covered fractions (coverage_alpha)
+        lv = [np.concatenate([linear_to_srgb(c), np.ones(c.shape[:2] + (1,), np.float32)], 2) for c in rgb]
+        lv[0][..., 3] = f[..., 3]
+        return srgb_uint8(coverage_alpha(lv, cutoff))
     return srgb_uint8(box_mips(f))
+
+
+def coverage_alpha(levels: list[np.ndarray], cutoff: float, mask0: bool = False) -> list[np.ndarray]:
+    """Colour levels (H_l, W_l, 4) in [0, 1] with the alpha of levels >= 1 replaced by the fraction
+    of each texel's footprint that a hard cut of level 0 at ``cutoff`` covers
+    (pipeline.bake.mips.coverage_fraction_levels): the shaders test it per MSAA sample against a
+    hashed threshold (shaders/alpha.glsl), so coverage holds at any distance. ``mask0``: level 0's
+    alpha becomes that cut itself, 0 or 1 (billboard atlases, whose level 0 the bake already
+    decided texel by texel: sampled near 1:1 its bilinear value is the covered fraction too, and
+    magnified it is cut at ATLAS_MASK_CUT). float32 levels, the colour untouched."""
+    fr = coverage_fraction_levels(np.asarray(levels[0], np.float32)[..., 3], cutoff, len(levels))
+    if mask0:
+        fr[0] = (fr[0] >= np.float32(cutoff)).astype(np.float32)
+    return [np.concatenate([np.asarray(c, np.float32)[..., :3], a[..., None]], 2) for c, a in zip(levels, fr)]
+
+
+def alpha_cut(part) -> float:
+    """The cutoff a mesh part's cut applies to its texture's own alpha: the shaders test
+    texture alpha x base alpha >= cutoff, so the texture's covered fractions are of this cut."""
+    return min(float(part.cutoff) / max(float(part.base_color[3]), 1e-6), 1.0)
 
 
 class PartGPU:
@@ -67,15 +94,18 @@ class PartGPU:
         if kind == "bb":
             v = np.zeros(len(part.positions), _BB_DTYPE)
             v["p"], v["n"], v["uv"] = part.positions, part.normals, part.uvs
-            self.textures = {"color": MipTexture(srgb_uint8(part.atlas.color), array=False, srgb=True),
+            cut = float(part.atlas.coverage_threshold)
+            self.textures = {"color": MipTexture(srgb_uint8(coverage_alpha(part.atlas.color, cut, True)),
+                                                 array=False, srgb=True),
                              "sh": MipTexture(packed_sh_levels(part.atlas.sh), array=True)}
             if part.atlas.color_back is not None:
-                self.textures["color_back"] = MipTexture(srgb_uint8(part.atlas.color_back), array=False, srgb=True)
+                self.textures["color_back"] = MipTexture(srgb_uint8(coverage_alpha(part.atlas.color_back, cut, True)),
+                                                         array=False, srgb=True)
             self.ibo = ctx.buffer(part.indices.astype("u4").tobytes())
         else:
             v = np.zeros(len(part.positions), _MESH_DTYPE)
             v["p"], v["n"], v["uv"], v["vid"] = part.positions, part.normals, part.uvs, part.vertex_ids
-            self.textures = {"color": MipTexture(_material_levels(part.texture, part.alpha_test, part.cutoff),
+            self.textures = {"color": MipTexture(_material_levels(part.texture, part.alpha_test, alpha_cut(part)),
                                                  array=False, srgb=True)}
             self.ibo = None
         self.vbo = ctx.buffer(v.tobytes())

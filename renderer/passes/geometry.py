@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import moderngl
 
+from renderer.gpu import ATLAS_MASK_CUT
 from renderer.packing import mat_bytes
 
 
@@ -36,7 +37,7 @@ def draw_level(r, g, lv, n: int, stats: dict) -> None:
             if back is not None:
                 back.use(1)
             r.set_uniform(prog, "u_has_back", back is not None)
-            r.set_uniform(prog, "u_cutoff", float(p.part.atlas.coverage_threshold))
+            r.set_uniform(prog, "u_cutoff", ATLAS_MASK_CUT)  # level 0 uploaded as its cut mask
         else:
             prog = r.p_mesh
             g.ssbo_transfer[p.part.transfer].bind_to_storage_buffer(1)

@@ -9,6 +9,7 @@ import moderngl
 import numpy as np
 
 from renderer.camera import look_at, orthographic
+from renderer.gpu import ATLAS_MASK_CUT
 from renderer.packing import mat_bytes
 
 
@@ -74,13 +75,14 @@ def draw_casters(r, batches, stats: dict) -> None:
     for g, lv, n in batches:
         for p in lv.parts:
             p.textures["color"].use(0)
-            if p.kind == "bb":
-                alpha_test, cutoff, scale = True, p.part.atlas.coverage_threshold, 1.0
+            if p.kind == "bb":  # level 0 uploaded as its cut mask (gpu.coverage_alpha)
+                alpha_test, cutoff, scale, shift = True, ATLAS_MASK_CUT, 1.0, 1.0
             else:
-                alpha_test, cutoff, scale = p.part.alpha_test, p.part.cutoff, p.part.base_color[3]
+                alpha_test, cutoff, scale, shift = p.part.alpha_test, p.part.cutoff, p.part.base_color[3], 0.0
             r.set_uniform(ps, "u_alpha_test", bool(alpha_test))
             r.set_uniform(ps, "u_cutoff", float(cutoff))
             r.set_uniform(ps, "u_alpha_scale", float(scale))
+            r.set_uniform(ps, "u_lod_shift", shift)
             kind = "bb_shadow" if p.kind == "bb" else "mesh_shadow"
             p.vao(r.ctx, kind, ps, lv.inst).render(moderngl.TRIANGLES, instances=n)
             stats["shadow_triangles"] += p.n_tri * n

@@ -1,8 +1,9 @@
 #version 430
 #include "common.glsl"
 #include "lod.glsl"
+#include "alpha.glsl"
 flat in float v_fade;
-in vec2 v_uv;
+centroid in vec2 v_uv;
 in vec3 v_world;
 in vec3 v_nworld;
 flat in int v_inst;
@@ -11,13 +12,18 @@ uniform sampler2D u_color_back;
 uniform bool u_has_back;
 uniform sampler2DArray u_sh;      // RGBA16F layers: side * u_nl + j
 uniform int u_sides;
-uniform float u_cutoff;
+uniform float u_cutoff;          // cut of the level-0 mask when magnified (gpu.py ATLAS_MASK_CUT)
 out vec4 frag;
 void main() {
     if (lod_masked(v_fade)) discard;
     bool back = !gl_FrontFacing;
-    vec4 c = (u_has_back && back) ? texture(u_color_back, v_uv) : texture(u_color, v_uv);
-    if (c.a < u_cutoff) discard;
+    bool use_back = u_has_back && back;
+    vec4 c = use_back ? texture(u_color_back, v_uv) : texture(u_color, v_uv);
+    float a0 = use_back ? textureLod(u_color_back, v_uv, 0.0).a : textureLod(u_color, v_uv, 0.0).a;
+    // level 0 is the atlas's alpha-test mask (gpu.py coverage_alpha): its bilinear value is the
+    // covered fraction from 1:1 on (lod + 1 >= 1), magnified 2x and more it is cut hard
+    float lod = textureQueryLod(u_color, v_uv).y + 1.0;
+    if (!cover_samples(cover_fraction(a0, c.a, u_cutoff, lod), v_inst)) discard;
     int side = (u_sides == 2 && back) ? 1 : 0;
     vec3 sky = vec3(0.0), sun = vec3(0.0);
     int base = v_inst * 6 * u_nl;

@@ -9,7 +9,7 @@ in vec4 i_m3;
 in float i_fade;              // level-of-detail cross-fade (lod.glsl)
 in uint i_index;
 uniform mat4 u_viewproj;
-out vec2 v_uv;
+centroid out vec2 v_uv;
 out vec3 v_world;
 out vec3 v_nworld;
 flat out int v_inst;

@@ -1,23 +1,30 @@
 #version 430
 #include "common.glsl"
 #include "lod.glsl"
+#include "alpha.glsl"
 flat in float v_fade;
-in vec2 v_uv;
+centroid in vec2 v_uv;
 in vec3 v_world;
 in vec3 v_nworld;
 in vec3 v_sky0;
 in vec3 v_sun0;
 in vec3 v_sky1;
 in vec3 v_sun1;
+flat in int v_inst;
 uniform sampler2D u_color;        // material texture (SRGB8_ALPHA8) or 1x1 white
 uniform vec4 u_base_color;        // linear factor
 uniform bool u_alpha_test;
-uniform float u_cutoff;
+uniform float u_cutoff;          // on texture alpha x base alpha
 out vec4 frag;
 void main() {
     if (lod_masked(v_fade)) discard;
-    vec4 c = texture(u_color, v_uv) * u_base_color;
-    if (u_alpha_test && c.a < u_cutoff) discard;
+    vec4 t = texture(u_color, v_uv);
+    vec4 c = t * u_base_color;
+    // coarse levels hold covered fractions of the cut (gpu.py coverage_alpha); every fragment
+    // kept writes gl_SampleMask (cover_samples), opaque ones all of it
+    float a0 = textureLod(u_color, v_uv, 0.0).a * u_base_color.a;
+    float p = u_alpha_test ? cover_fraction(a0, t.a, u_cutoff, textureQueryLod(u_color, v_uv).y) : 1.0;
+    if (!cover_samples(p, v_inst)) discard;
     bool back = !gl_FrontFacing;
     vec3 sky = back ? v_sky1 : v_sky0;
     vec3 sun = back ? v_sun1 : v_sun0;

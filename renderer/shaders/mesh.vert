@@ -15,7 +15,7 @@ in float i_fade;              // level-of-detail cross-fade (lod.glsl)
 in uint i_index;
 uniform mat4 u_viewproj;
 uniform int u_sides;
-out vec2 v_uv;
+centroid out vec2 v_uv;
 out vec3 v_world;
 out vec3 v_nworld;
 out vec3 v_sky0;
@@ -23,6 +23,7 @@ out vec3 v_sun0;
 out vec3 v_sky1;
 out vec3 v_sun1;
 flat out float v_fade;
+flat out int v_inst;
 void main() {
     v_fade = i_fade;
     mat4 m = mat4(i_m0, i_m1, i_m2, i_m3);
@@ -30,6 +31,7 @@ void main() {
     v_world = w.xyz;
     v_nworld = normalize(mat3(m) * a_normal);
     v_uv = a_uv;
+    v_inst = int(i_index);
     int base = int(i_index) * 6 * u_nl;
     int v0 = int(a_vid) * u_sides * u_nl;
     vec3 sky0 = vec3(0.0), sun0 = vec3(0.0), sky1 = vec3(0.0), sun1 = vec3(0.0);

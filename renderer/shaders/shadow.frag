@@ -1,13 +1,21 @@
 #version 430
-// Alpha-tested depth: leaves cast leaf-shaped shadows, not card-shaped ones.
+// Alpha-tested depth: leaves cast leaf-shaped shadows, not card-shaped ones, with the same
+// covered fractions as the main pass (alpha.glsl; one sample per texel here: a hashed cut).
 #include "lod.glsl"
+#include "alpha.glsl"
 flat in float v_fade;
 in vec2 v_uv;
+flat in int v_inst;
 uniform sampler2D u_color;
 uniform bool u_alpha_test;
 uniform float u_cutoff;
 uniform float u_alpha_scale;
+uniform float u_lod_shift;        // 1 for billboard atlases (level 0 a mask, billboard.frag), else 0
 void main() {
     if (lod_masked(v_fade)) discard;
-    if (u_alpha_test && texture(u_color, v_uv).a * u_alpha_scale < u_cutoff) discard;
+    float frac = texture(u_color, v_uv).a;
+    float a0 = textureLod(u_color, v_uv, 0.0).a * u_alpha_scale;
+    float lod = textureQueryLod(u_color, v_uv).y + u_lod_shift;
+    float p = u_alpha_test ? cover_fraction(a0, frac, u_cutoff, lod) : 1.0;
+    if (!cover_samples(p, v_inst)) discard;
 }

@@ -9,9 +9,11 @@ in float i_fade;              // level-of-detail cross-fade (lod.glsl)
 uniform mat4 u_lightvp;
 out vec2 v_uv;
 flat out float v_fade;
+flat out int v_inst;
 void main() {
     v_fade = i_fade;
     mat4 m = mat4(i_m0, i_m1, i_m2, i_m3);
     v_uv = a_uv;
+    v_inst = gl_InstanceID;
     gl_Position = u_lightvp * (m * vec4(a_pos, 1.0));
 }

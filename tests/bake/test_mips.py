@@ -7,8 +7,10 @@ from hypothesis import given, settings, strategies as st
 
 from pipeline.bake.mips import (
     alpha_test_coverage,
+    area_preserving_alpha,
     box_sum,
     build_mip_chain,
+    coverage_fraction_levels,
     coverage_preserving_scale,
     downsample,
     push_pull,
@@ -149,3 +151,21 @@ def test_mip_chain_all_empty_and_tiny():
         assert np.all(a == 0) and np.allclose(c, [1, 2, 3])
     alphas, _, (chain,) = build_mip_chain(np.ones((1, 1), np.float32), [np.ones((1, 1, 1), np.float32)])
     assert len(alphas) == 1 and alphas[0][0, 0] == 1
+
+
+def test_area_preserving_alpha_passes_what_a_strand_covers():
+    # a field of strands 0.3 texel wide: a fixed cut passes nothing, the level-0 alpha as much as covered
+    cov = np.zeros((64, 64), np.float32)
+    cov[:, ::4] = 0.3
+    a = area_preserving_alpha(cov, 0.5)
+    assert (cov >= 0.5).mean() == 0.0
+    assert abs((a >= 0.5).mean() - cov.mean()) < 1.0 / 64
+    # a resolved leaf: interior and outside untouched, the pass count its area to a texel or two
+    y, x = np.mgrid[0:64, 0:64] + 0.5
+    disc = np.clip(20.5 - np.hypot(x - 32, y - 32), 0, 1).astype(np.float32)
+    d = area_preserving_alpha(disc, 0.5)
+    assert np.array_equal(d[(disc == 0) | (disc == 1)], disc[(disc == 0) | (disc == 1)])
+    assert abs(int((d >= 0.5).sum()) - float(disc.sum())) <= 2
+    fr = coverage_fraction_levels(a, 0.5, 4)
+    assert [f.shape for f in fr] == [(64, 64), (32, 32), (16, 16), (8, 8)]
+    assert abs(fr[3].mean() - (a >= 0.5).mean()) < 1e-6

@@ -1,0 +1,46 @@
+// Alpha-cut coverage that survives distance (billboard, mesh and shadow fragment shaders).
+// Texture convention (renderer/gpu.py coverage_alpha): level 0 holds the cut-out's alpha; every
+// coarser level holds the FRACTION of its footprint that a hard cut of level 0 covers. At level 0
+// and magnified the cut is hard (at the pixel centre); from level 1 on the fraction is the
+// probability that a sample is covered (blended in between levels 0 and 1),
+// tested against a per-sample hash (hashed alpha testing, Wyman & McGuire 2017), decorrelated per
+// pixel, primitive and instance so that overlapping leaves do not share their holes.
+
+uint pb_hash(uvec4 v) {  // PCG 4D (Jarzynski & Olano 2020), first component
+    v = v * 1664525u + 1013904223u;
+    v.x += v.y * v.w; v.y += v.z * v.x; v.z += v.x * v.y; v.w += v.y * v.z;
+    v ^= v >> 16u;
+    v.x += v.y * v.w; v.y += v.z * v.x; v.z += v.x * v.y; v.w += v.y * v.z;
+    return v.x ^ v.y ^ v.z ^ v.w;
+}
+
+// Expected covered fraction of this pixel's samples. a: the LEVEL-0 alpha the cut tests
+// (textureLod(t, uv, 0).a x any factor: a trilinear fetch at lod > 0 already blends in level 1's
+// fractions, which a cut would lose); frac: the texture's trilinear alpha (a covered fraction
+// from level 1 on); lod: textureQueryLod().y (negative when magnified).
+float cover_fraction(float a, float frac, float cutoff, float lod) {
+    // the hard cut at the pixel centre, as the path tracer cuts the bilinear texture (a ramp over
+    // fwidth(a), "sharpened alpha to coverage", loses up to 13 % of one-texel strands)
+    float hard = a >= cutoff ? 1.0 : 0.0;
+    return mix(hard, frac, clamp(lod, 0.0, 1.0));
+}
+
+uint cover_hash(int inst) {
+    return pb_hash(uvec4(uvec2(gl_FragCoord.xy), uint(gl_PrimitiveID), uint(inst)));
+}
+
+// Samples kept of gl_NumSamples for a covered fraction p: false = discard the fragment. Writes
+// gl_SampleMask (n = floor(p * N + u) of the samples, rotated by the hash). A shader that uses
+// this must call it for EVERY fragment it keeps (p = 1 for opaque ones): the mask of an
+// invocation that does not write gl_SampleMask is undefined.
+bool cover_samples(float p, int inst) {
+    uint h = cover_hash(inst);
+    int ns = max(gl_NumSamples, 1);
+    int n = int(floor(p * float(ns) + float(h & 0xffffu) / 65536.0));
+    if (n <= 0) return false;
+    uint full = (1u << uint(ns)) - 1u;  // ns <= 16 here (MSAA 4x by default)
+    uint m = (1u << uint(min(n, ns))) - 1u;
+    uint r = (h >> 16u) % uint(ns);
+    gl_SampleMask[0] = int(n >= ns ? full : ((m << r) | (m >> (uint(ns) - r))) & full);
+    return true;
+}

@@ -1,0 +1,71 @@
+"""Coverage of alpha-cut leaves that survives distance, in both levels of detail (real GL).
+
+Oracle: the projected area of each card (its 4 corners through the camera's matrix) times the
+fraction of its full-resolution texture that passes the alpha test, i.e. the coverage a path
+tracer cutting the full-resolution texture sees when the cards do not overlap in the view."""
+import numpy as np
+
+from pipeline.bake.stage import BakeSettings, bake_textures
+from renderer.camera import orbit_camera
+from renderer.gpu import coverage_alpha
+from renderer.render import RenderSettings
+from renderer.scene import prototype_from_artifacts, single_asset_scene
+from renderer.sky_sh import constant_lighting
+from renderer.synthetic import card_cloud, card_plant, lobe_transfer
+
+
+def strand_texture(n=256, strands=24, seed=1):
+    """Thin strands: 1-texel lines at random positions and slopes (needles, willow strands)."""
+    rng = np.random.default_rng(seed)
+    img = np.zeros((n, n, 4), np.uint8)
+    img[..., :3] = (60, 140, 40)
+    y = np.arange(n)
+    for _ in range(strands):
+        x = np.floor(rng.uniform(0, n) + rng.uniform(-0.5, 0.5) * y).astype(int) % n
+        img[y, x, 3] = 255
+    return img
+
+
+def _projected_area(cam, corners, w, h):
+    """Pixel area of a planar quad (4, 3) in front of the camera (shoelace in screen space)."""
+    p = np.concatenate([corners, np.ones((4, 1))], 1) @ cam.viewproj.T
+    x, y = (p[:, 0] / p[:, 3]) * 0.5 * w, (p[:, 1] / p[:, 3]) * 0.5 * h
+    return 0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1)))
+
+
+def test_thin_strands_keep_their_coverage_at_four_distances(renderer):
+    tex = strand_texture()
+    frac = float((tex[..., 3] >= 128).mean())
+    cs = [[(i - 1.5) * 1.1, (j - 1.5) * 1.1, 0.0] for i in range(4) for j in range(4)]
+    plant = card_plant(cs, [[0, 0, 1]] * 16, [[0, 1, 0]] * 16, (1.0, 1.0), texture=tex)
+    tr = lobe_transfer(plant, 3)
+    cloud = card_cloud(plant)
+    # 40 texels per card: a strand is 0.16 texel wide in the atlas, far under a fixed 0.5 cut
+    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=40))
+    sc = single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
+    w = 1024
+    got = {}
+    for dist in (1.0, 2.0, 4.0, 8.0):  # the strands 4 px .. 0.5 px wide on screen
+        cam = orbit_camera(sc.bounds(), 0, 0, dist * 1.05, 40, 1.0)
+        want = frac * sum(_projected_area(cam, plant.positions[4 * i:4 * i + 4], w, w) for i in range(16))
+        for lod in ("original", "billboards"):
+            res = renderer.render(sc, constant_lighting(1.0), cam, RenderSettings(w, w, lod=lod, background=False))
+            got[dist, lod] = float(res.linear[..., 3].sum()) / want
+    assert all(0.97 <= r <= 1.06 for r in got.values()), got
+
+
+def test_uploaded_levels_carry_the_covered_fraction_of_level_zeros_cut():
+    # 8x8 level 0 with a 1-texel strand at alpha 0.6 (passes 0.5) and one at 0.4 (fails)
+    a0 = np.zeros((8, 8), np.float32)
+    a0[:, 2], a0[:, 5] = 0.6, 0.4
+    levels = [np.dstack([np.full((s, s, 3), 0.3, np.float32), a]) for s, a in
+              ((8, a0), (4, np.full((4, 4), 0.1, np.float32)), (2, np.zeros((2, 2), np.float32)),
+               (1, np.zeros((1, 1), np.float32)))]
+    out = coverage_alpha(levels, 0.5)
+    assert np.array_equal(out[0][..., 3], a0)  # level 0 keeps the texture's alpha
+    for lv in out[1:]:
+        assert abs(float(lv[..., 3].mean()) - 1 / 8) < 1e-6  # one column of 8 passes
+        assert np.all(lv[..., :3] == np.float32(0.3))
+    assert float(out[3][0, 0, 3]) == 0.125  # even the 1x1 level: a fixed cut there keeps all or nothing
+    mask = coverage_alpha(levels, 0.5, mask0=True)
+    assert set(np.unique(mask[0][..., 3])) == {0.0, 1.0} and mask[0][:, 2, 3].all() and not mask[0][:, 5, 3].any()
