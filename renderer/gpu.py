@@ -10,6 +10,7 @@ import re
 from pathlib import Path
 
 import numpy as np
+from PIL import Image, ImageDraw
 
 from pipeline.bake.mips import build_mip_chain, coverage_fraction_levels
 from pipeline.color import linear_to_srgb, srgb_to_linear
@@ -41,12 +42,32 @@ def load_source(name: str) -> str:
     return re.sub(r'#include "([^"]+)"', lambda m: (SHADERS / m.group(1)).read_text(), src)
 
 
+def uv_island_mask(uvs: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
+    """(H, W) bool: the texels that a part's triangles map (row 0 = top, v up), each triangle's
+    UV outline drawn conservatively (Pillow's polygon fill + outline); None when the UVs leave
+    [0, 1] (a tiled texture: every texel is inside) or cover the whole texture. uvs (3T, 2) per
+    corner, size (W, H) texels. See pipeline.bake.mips.coverage_fraction_levels ``inside``."""
+    uv = np.asarray(uvs, np.float64).reshape(-1, 3, 2)
+    if len(uv) == 0 or uv.min() < -1e-6 or uv.max() > 1 + 1e-6:
+        return None
+    w, h = size
+    px = np.stack([uv[..., 0] * w, (1.0 - uv[..., 1]) * h], -1)
+    img = Image.new("1", (w, h), 0)
+    draw = ImageDraw.Draw(img)
+    for tri in np.unique(np.round(px, 2).reshape(-1, 6), axis=0):
+        draw.polygon([tuple(p) for p in tri.reshape(3, 2) - 0.5], fill=1, outline=1)
+    mask = np.asarray(img, bool)
+    return None if mask.all() else mask
+
+
 def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
-                     cutoff: float = 0.5) -> list[np.ndarray]:
+                     cutoff: float = 0.5, inside: np.ndarray | None = None) -> list[np.ndarray]:
     """Mip chain of a source material texture (original LoD), made on the CPU like the bake's:
     for cut-out textures colour averaged in linear space weighted by coverage, empty texels
-    push-pull filled (no bleeding of the colour under transparent texels) and coverage-preserving
-    alpha (pipeline.bake.mips); plain box filtering otherwise or for non-power-of-two sizes."""
+    push-pull filled (no bleeding of the colour under transparent texels), the alpha of levels
+    >= 1 a covered fraction (coverage_alpha), both over the texels ``inside`` the part's UV
+    islands (uv_island_mask; None: all); plain box filtering otherwise or for non-power-of-two
+    sizes."""
     if texture is None:
         return [np.full((1, 1, 4), 255, np.uint8)]
     t = np.asarray(texture)
@@ -58,23 +79,26 @@ def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
     h, w = f.shape[:2]
     pot = (h & (h - 1)) == 0 and (w & (w - 1)) == 0
     if alpha_test and pot:
-        _, _, (rgb,) = build_mip_chain(f[..., 3], [srgb_to_linear(f[..., :3])], cutoff=cutoff)
+        a = f[..., 3] if inside is None else f[..., 3] * inside
+        _, _, (rgb,) = build_mip_chain(a, [srgb_to_linear(f[..., :3])], cutoff=cutoff)
         # alpha: level 0 the texture's own, coarser levels covered fractions (coverage_alpha)
         lv = [np.concatenate([linear_to_srgb(c), np.ones(c.shape[:2] + (1,), np.float32)], 2) for c in rgb]
         lv[0][..., 3] = f[..., 3]
-        return srgb_uint8(coverage_alpha(lv, cutoff))
+        return srgb_uint8(coverage_alpha(lv, cutoff, inside=inside))
     return srgb_uint8(box_mips(f))
 
 
-def coverage_alpha(levels: list[np.ndarray], cutoff: float, mask0: bool = False) -> list[np.ndarray]:
+def coverage_alpha(levels: list[np.ndarray], cutoff: float, mask0: bool = False,
+                   inside: np.ndarray | None = None) -> list[np.ndarray]:
     """Colour levels (H_l, W_l, 4) in [0, 1] with the alpha of levels >= 1 replaced by the fraction
     of each texel's footprint that a hard cut of level 0 at ``cutoff`` covers
     (pipeline.bake.mips.coverage_fraction_levels): the shaders test it per MSAA sample against a
     hashed threshold (shaders/alpha.glsl), so coverage holds at any distance. ``mask0``: level 0's
     alpha becomes that cut itself, 0 or 1 (billboard atlases, whose level 0 the bake already
     decided texel by texel: sampled near 1:1 its bilinear value is the covered fraction too, and
-    magnified it is cut at ATLAS_MASK_CUT). float32 levels, the colour untouched."""
-    fr = coverage_fraction_levels(np.asarray(levels[0], np.float32)[..., 3], cutoff, len(levels))
+    magnified it is cut at ATLAS_MASK_CUT). ``inside``: see coverage_fraction_levels. float32
+    levels, the colour untouched."""
+    fr = coverage_fraction_levels(np.asarray(levels[0], np.float32)[..., 3], cutoff, len(levels), inside)
     if mask0:
         fr[0] = (fr[0] >= np.float32(cutoff)).astype(np.float32)
     return [np.concatenate([np.asarray(c, np.float32)[..., :3], a[..., None]], 2) for c, a in zip(levels, fr)]
@@ -84,6 +108,12 @@ def alpha_cut(part) -> float:
     """The cutoff a mesh part's cut applies to its texture's own alpha: the shaders test
     texture alpha x base alpha >= cutoff, so the texture's covered fractions are of this cut."""
     return min(float(part.cutoff) / max(float(part.base_color[3]), 1e-6), 1.0)
+
+
+def _island_mask(part) -> np.ndarray | None:
+    if not part.alpha_test or part.texture is None:
+        return None
+    return uv_island_mask(part.uvs, part.texture.shape[1::-1])
 
 
 class PartGPU:
@@ -105,8 +135,8 @@ class PartGPU:
         else:
             v = np.zeros(len(part.positions), _MESH_DTYPE)
             v["p"], v["n"], v["uv"], v["vid"] = part.positions, part.normals, part.uvs, part.vertex_ids
-            self.textures = {"color": MipTexture(_material_levels(part.texture, part.alpha_test, alpha_cut(part)),
-                                                 array=False, srgb=True)}
+            levels = _material_levels(part.texture, part.alpha_test, alpha_cut(part), _island_mask(part))
+            self.textures = {"color": MipTexture(levels, array=False, srgb=True)}
             self.ibo = None
         self.vbo = ctx.buffer(v.tobytes())
         self.n_tri = part.triangles

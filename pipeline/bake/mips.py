@@ -297,15 +297,33 @@ def area_preserving_alpha(coverage: np.ndarray, cutoff: float) -> np.ndarray:
     return out
 
 
-def coverage_fraction_levels(alpha0: np.ndarray, cutoff: float, levels: int) -> list[np.ndarray]:
+def coverage_fraction_levels(alpha0: np.ndarray, cutoff: float, levels: int,
+                             inside: np.ndarray | None = None) -> list[np.ndarray]:
     """(H, W) level-0 alpha -> ``levels`` alpha images: level 0 unchanged, level l the fraction of
     its 2^l x 2^l footprint where level 0 passes ``cutoff`` (box means of the mask, ceil halving
-    like every chain here). float32 in [0, 1]."""
+    like every chain here). float32 in [0, 1].
+
+    ``inside`` (H, W) bool: the texels the surface maps (its UV islands); the fraction is then
+    counted over the inside texels of each footprint only, and a coarse texel with none of them
+    is push-pull filled from its neighbours (bilinear filtering next to an island reads it). A
+    leaf mapping a strip of a texture keeps the strip's coverage at any distance instead of
+    averaging in what lies around the strip."""
     a0 = np.asarray(alpha0, np.float32)
     out = [a0]
     cov = (a0 >= np.float32(cutoff)).astype(np.float32)
+    if inside is None:
+        for _ in range(1, levels):
+            h, w = cov.shape
+            cov = box_sum(cov) * np.float32(1.0 / _child_count(h, w))
+            out.append(cov)
+        return out
+    den = np.asarray(inside, bool).astype(np.float32)
+    num = cov * den
     for _ in range(1, levels):
-        h, w = cov.shape
-        cov = box_sum(cov) * np.float32(1.0 / _child_count(h, w))
-        out.append(cov)
+        num, den = box_sum(num), box_sum(den)  # counts over the footprint (exact below 2**24)
+        known = den > 0
+        frac = num / np.maximum(den, np.float32(1.0))
+        if not known.all():
+            frac = push_pull(frac[..., None], known)[..., 0]
+        out.append(frac.astype(np.float32))
     return out

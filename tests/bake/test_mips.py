@@ -169,3 +169,21 @@ def test_area_preserving_alpha_passes_what_a_strand_covers():
     fr = coverage_fraction_levels(a, 0.5, 4)
     assert [f.shape for f in fr] == [(64, 64), (32, 32), (16, 16), (8, 8)]
     assert abs(fr[3].mean() - (a >= 0.5).mean()) < 1e-6
+
+
+def test_coverage_fractions_counted_inside_the_islands():
+    # a strip (columns 8..15 of 32) half covered, full rows of cut texels outside it: counted over
+    # the strip only, every level (down to 1x1) holds the strip's 0.5, not the 0.66 of the image
+    a = np.zeros((32, 32), np.float32)
+    a[::2, 8:16] = 1.0
+    a[:, :8] = a[:, 16:] = np.where(np.arange(32)[:, None] % 3 == 0, 1.0, 0.0)
+    inside = np.zeros((32, 32), bool)
+    inside[:, 8:16] = True
+    fr = coverage_fraction_levels(a, 0.5, 6, inside)
+    assert np.array_equal(fr[0], a)
+    for lv in fr[1:]:
+        assert np.all(np.isfinite(lv)) and lv.min() >= 0 and lv.max() <= 1
+    assert fr[5].shape == (1, 1) and abs(float(fr[5][0, 0]) - 0.5) < 1e-6
+    assert abs(float(fr[3][:, 1].mean()) - 0.5) < 1e-6  # the 4x4-texel blocks of the strip
+    plain = coverage_fraction_levels(a, 0.5, 6)
+    assert abs(float(plain[5][0, 0]) - float((a >= 0.5).mean())) < 1e-6

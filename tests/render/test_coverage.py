@@ -54,6 +54,36 @@ def test_thin_strands_keep_their_coverage_at_four_distances(renderer):
     assert all(0.97 <= r <= 1.06 for r in got.values()), got
 
 
+def test_leaves_mapping_a_strip_of_their_texture_keep_their_coverage(renderer):
+    # the willow's case: each leaf maps u in [0.4, 0.6] of a texture that holds strands there and
+    # little around it; coarse mip texels reach past the strip unless the chain stops inside it
+    n = 512
+    tex = strand_texture(n, 160, seed=3)
+    lo, hi = int(0.4 * n), int(0.6 * n)
+    tex[:, :lo, 3] = 0
+    tex[:, hi:, 3] = 0
+    tex[::7, :lo, 3] = 255  # a few sparse rows outside the strip: what the coarse levels would mix in
+    frac = float((tex[:, lo:hi, 3] >= 128).mean())
+    k = 12
+    jit = np.random.default_rng(4).uniform(-0.04, 0.04, (k * k, 2))  # no two cards on the same pixel phase
+    cs = [[(i - (k - 1) / 2) * 1.1 + jit[k * i + j, 0], (j - (k - 1) / 2) * 1.1 + jit[k * i + j, 1], 0.0]
+          for i in range(k) for j in range(k)]
+    plant = card_plant(cs, [[0, 0, 1]] * k * k, [[0, 1, 0]] * k * k, (1.0, 1.0), texture=tex)
+    plant.uvs[..., 0] = 0.4 + 0.2 * plant.uvs[..., 0]
+    tr = lobe_transfer(plant, 3)
+    cloud = card_cloud(plant)
+    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=40))
+    sc = single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
+    w = 384
+    got = {}
+    for dist in (1.0, 4.0, 8.0):  # each card 19, 4.7, 2.4 px: a pixel spans 27 .. 210 texels in v
+        cam = orbit_camera(sc.bounds(), 0, 0, dist * 1.05, 40, 1.0)
+        want = frac * sum(_projected_area(cam, plant.positions[4 * i:4 * i + 4], w, w) for i in range(k * k))
+        res = renderer.render(sc, constant_lighting(1.0), cam, RenderSettings(w, w, lod="original", background=False))
+        got[dist] = float(res.linear[..., 3].sum()) / want
+    assert all(0.97 <= r <= 1.06 for r in got.values()), got
+
+
 def test_uploaded_levels_carry_the_covered_fraction_of_level_zeros_cut():
     # 8x8 level 0 with a 1-texel strand at alpha 0.6 (passes 0.5) and one at 0.4 (fails)
     a0 = np.zeros((8, 8), np.float32)
