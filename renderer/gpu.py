@@ -10,7 +10,6 @@ import re
 from pathlib import Path
 
 import numpy as np
-from PIL import Image, ImageDraw
 
 from pipeline.bake.mips import build_mip_chain, coverage_fraction_levels
 from pipeline.color import linear_to_srgb, srgb_to_linear
@@ -43,20 +42,28 @@ def load_source(name: str) -> str:
 
 
 def uv_island_mask(uvs: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
-    """(H, W) bool: the texels that a part's triangles map (row 0 = top, v up), each triangle's
-    UV outline drawn conservatively (Pillow's polygon fill + outline); None when the UVs leave
-    [0, 1] (a tiled texture: every texel is inside) or cover the whole texture. uvs (3T, 2) per
-    corner, size (W, H) texels. See pipeline.bake.mips.coverage_fraction_levels ``inside``."""
+    """(H, W) bool: the texels that a part's triangles map (row 0 = top, v up): those whose
+    centre lies in a triangle (edge functions at the centres, per distinct UV triangle over its
+    bounding box), plus the texel under each corner so that no sliver maps nothing. None when
+    the UVs leave [0, 1] (a tiled texture: every texel is inside) or cover the whole texture.
+    uvs (3T, 2) per corner, size (W, H) texels. See pipeline.bake.mips.coverage_fraction_levels
+    ``inside``."""
     uv = np.asarray(uvs, np.float64).reshape(-1, 3, 2)
     if len(uv) == 0 or uv.min() < -1e-6 or uv.max() > 1 + 1e-6:
         return None
     w, h = size
-    px = np.stack([uv[..., 0] * w, (1.0 - uv[..., 1]) * h], -1)
-    img = Image.new("1", (w, h), 0)
-    draw = ImageDraw.Draw(img)
-    for tri in np.unique(np.round(px, 2).reshape(-1, 6), axis=0):
-        draw.polygon([tuple(p) for p in tri.reshape(3, 2) - 0.5], fill=1, outline=1)
-    mask = np.asarray(img, bool)
+    px = np.stack([uv[..., 0] * w, (1.0 - uv[..., 1]) * h], -1)  # texel units, y down
+    mask = np.zeros((h, w), bool)
+    for tri in np.unique(np.round(px, 3).reshape(-1, 6), axis=0).reshape(-1, 3, 2):
+        x0, y0 = np.floor(tri.min(0)).astype(int)
+        x1, y1 = np.minimum(np.ceil(tri.max(0)).astype(int), (w, h))
+        cx, cy = np.meshgrid(np.arange(x0, x1) + 0.5, np.arange(y0, y1) + 0.5)
+        e = [(b[0] - a[0]) * (cy - a[1]) - (b[1] - a[1]) * (cx - a[0])
+             for a, b in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0]))]
+        inside = (np.minimum(np.minimum(e[0], e[1]), e[2]) >= 0) | (np.maximum(np.maximum(e[0], e[1]), e[2]) <= 0)
+        mask[y0:y1, x0:x1] |= inside
+        c = np.minimum(tri.astype(int), (w - 1, h - 1))
+        mask[c[:, 1], c[:, 0]] = True
     return None if mask.all() else mask
 
 
@@ -125,12 +132,14 @@ class PartGPU:
             v = np.zeros(len(part.positions), _BB_DTYPE)
             v["p"], v["n"], v["uv"] = part.positions, part.normals, part.uvs
             cut = float(part.atlas.coverage_threshold)
-            self.textures = {"color": MipTexture(srgb_uint8(coverage_alpha(part.atlas.color, cut, True)),
+            # the quads' cells, gutters and free space out: what a far billboard's fraction counts
+            inside = uv_island_mask(part.uvs[part.indices], part.atlas.color[0].shape[1::-1])
+            self.textures = {"color": MipTexture(srgb_uint8(coverage_alpha(part.atlas.color, cut, True, inside)),
                                                  array=False, srgb=True),
                              "sh": MipTexture(packed_sh_levels(part.atlas.sh), array=True)}
             if part.atlas.color_back is not None:
-                self.textures["color_back"] = MipTexture(srgb_uint8(coverage_alpha(part.atlas.color_back, cut, True)),
-                                                         array=False, srgb=True)
+                back = coverage_alpha(part.atlas.color_back, cut, True, inside)
+                self.textures["color_back"] = MipTexture(srgb_uint8(back), array=False, srgb=True)
             self.ibo = ctx.buffer(part.indices.astype("u4").tobytes())
         else:
             v = np.zeros(len(part.positions), _MESH_DTYPE)

@@ -33,54 +33,59 @@ def _projected_area(cam, corners, w, h):
     return 0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1)))
 
 
+def _coverage_ratios(renderer, tex, frac, centres, w, dists, u_range=(0.0, 1.0), ups=None):
+    """{(distance, lod): rendered coverage / oracle} of 1 m cards at ``centres`` facing +Z (their
+    ``ups`` in the XY plane, default +Y) that map u in ``u_range`` of ``tex`` (``frac``: the cut
+    fraction of that part of it)."""
+    m = len(centres)
+    ups = [[0, 1, 0]] * m if ups is None else ups
+    plant = card_plant(centres, [[0, 0, 1]] * m, ups, (1.0, 1.0), texture=tex)
+    plant.uvs[..., 0] = u_range[0] + (u_range[1] - u_range[0]) * plant.uvs[..., 0]
+    tr = lobe_transfer(plant, 3)
+    cloud = card_cloud(plant)
+    # 40 texels per card: a 1-texel strand of a 256^2 texture is 0.16 texel wide in the atlas
+    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=40))
+    sc = single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
+    got = {}
+    for dist in dists:
+        cam = orbit_camera(sc.bounds(), 0, 0, dist * 1.05, 40, 1.0)
+        want = frac * sum(_projected_area(cam, plant.positions[4 * i:4 * i + 4], w, w) for i in range(m))
+        for lod in ("original", "billboards"):
+            res = renderer.render(sc, constant_lighting(1.0), cam, RenderSettings(w, w, lod=lod, background=False))
+            got[dist, lod] = round(float(res.linear[..., 3].sum()) / want, 4)
+    return got
+
+
 def test_thin_strands_keep_their_coverage_at_four_distances(renderer):
     tex = strand_texture()
     frac = float((tex[..., 3] >= 128).mean())
     cs = [[(i - 1.5) * 1.1, (j - 1.5) * 1.1, 0.0] for i in range(4) for j in range(4)]
-    plant = card_plant(cs, [[0, 0, 1]] * 16, [[0, 1, 0]] * 16, (1.0, 1.0), texture=tex)
-    tr = lobe_transfer(plant, 3)
-    cloud = card_cloud(plant)
-    # 40 texels per card: a strand is 0.16 texel wide in the atlas, far under a fixed 0.5 cut
-    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=40))
-    sc = single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
-    w = 1024
-    got = {}
-    for dist in (1.0, 2.0, 4.0, 8.0):  # the strands 4 px .. 0.5 px wide on screen
-        cam = orbit_camera(sc.bounds(), 0, 0, dist * 1.05, 40, 1.0)
-        want = frac * sum(_projected_area(cam, plant.positions[4 * i:4 * i + 4], w, w) for i in range(16))
-        for lod in ("original", "billboards"):
-            res = renderer.render(sc, constant_lighting(1.0), cam, RenderSettings(w, w, lod=lod, background=False))
-            got[dist, lod] = float(res.linear[..., 3].sum()) / want
+    # each card 151, 75, 38, 19 px wide: a strand 0.59 .. 0.07 px, an atlas texel 3.8 .. 0.47 px
+    got = _coverage_ratios(renderer, tex, frac, cs, 1024, (1.0, 2.0, 4.0, 8.0))
     assert all(0.97 <= r <= 1.06 for r in got.values()), got
 
 
 def test_leaves_mapping_a_strip_of_their_texture_keep_their_coverage(renderer):
     # the willow's case: each leaf maps u in [0.4, 0.6] of a texture that holds strands there and
-    # little around it; coarse mip texels reach past the strip unless the chain stops inside it
+    # a few rows around it, which the coarse levels' footprints reach; billboard atlas cells sit
+    # in empty gutters the same way (without gpu.uv_island_mask: original LoD 0.88 / 0.59 / 0.47,
+    # billboards 0.97 / 0.78 / 0.56)
     n = 512
     tex = strand_texture(n, 160, seed=3)
     lo, hi = int(0.4 * n), int(0.6 * n)
     tex[:, :lo, 3] = 0
     tex[:, hi:, 3] = 0
-    tex[::7, :lo, 3] = 255  # a few sparse rows outside the strip: what the coarse levels would mix in
+    tex[::7, :lo, 3] = 255
     frac = float((tex[:, lo:hi, 3] >= 128).mean())
     k = 12
-    jit = np.random.default_rng(4).uniform(-0.04, 0.04, (k * k, 2))  # no two cards on the same pixel phase
-    cs = [[(i - (k - 1) / 2) * 1.1 + jit[k * i + j, 0], (j - (k - 1) / 2) * 1.1 + jit[k * i + j, 1], 0.0]
+    rng = np.random.default_rng(4)
+    # cards turned at random in their plane and jittered: no lattice beating against the pixels
+    cs = [[(i - (k - 1) / 2) * 1.5 + rng.uniform(-0.03, 0.03), (j - (k - 1) / 2) * 1.5 + rng.uniform(-0.03, 0.03), 0.0]
           for i in range(k) for j in range(k)]
-    plant = card_plant(cs, [[0, 0, 1]] * k * k, [[0, 1, 0]] * k * k, (1.0, 1.0), texture=tex)
-    plant.uvs[..., 0] = 0.4 + 0.2 * plant.uvs[..., 0]
-    tr = lobe_transfer(plant, 3)
-    cloud = card_cloud(plant)
-    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=40))
-    sc = single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
-    w = 384
-    got = {}
-    for dist in (1.0, 4.0, 8.0):  # each card 19, 4.7, 2.4 px: a pixel spans 27 .. 210 texels in v
-        cam = orbit_camera(sc.bounds(), 0, 0, dist * 1.05, 40, 1.0)
-        want = frac * sum(_projected_area(cam, plant.positions[4 * i:4 * i + 4], w, w) for i in range(k * k))
-        res = renderer.render(sc, constant_lighting(1.0), cam, RenderSettings(w, w, lod="original", background=False))
-        got[dist] = float(res.linear[..., 3].sum()) / want
+    a = rng.uniform(0, 2 * np.pi, k * k)
+    ups = np.stack([np.cos(a), np.sin(a), np.zeros(k * k)], 1)
+    # each card 14, 3.5, 1.7 px: a pixel spans 37 .. 290 texels along v, the strip is 102 wide
+    got = _coverage_ratios(renderer, tex, frac, cs, 384, (1.0, 4.0, 8.0), (0.4, 0.6), ups)
     assert all(0.97 <= r <= 1.06 for r in got.values()), got
 
 
