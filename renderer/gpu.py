@@ -60,8 +60,8 @@ def uv_island_mask(uvs: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
         cx, cy = np.meshgrid(np.arange(x0, x1) + 0.5, np.arange(y0, y1) + 0.5)
         e = [(b[0] - a[0]) * (cy - a[1]) - (b[1] - a[1]) * (cx - a[0])
              for a, b in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0]))]
-        inside = (np.minimum(np.minimum(e[0], e[1]), e[2]) >= 0) | (np.maximum(np.maximum(e[0], e[1]), e[2]) <= 0)
-        mask[y0:y1, x0:x1] |= inside
+        e = np.stack(e)
+        mask[y0:y1, x0:x1] |= (e.min(0) >= 0) | (e.max(0) <= 0)  # either winding
         c = np.minimum(tri.astype(int), (w - 1, h - 1))
         mask[c[:, 1], c[:, 0]] = True
     return None if mask.all() else mask
@@ -134,8 +134,8 @@ class PartGPU:
             cut = float(part.atlas.coverage_threshold)
             # the quads' cells, gutters and free space out: what a far billboard's fraction counts
             inside = uv_island_mask(part.uvs[part.indices], part.atlas.color[0].shape[1::-1])
-            self.textures = {"color": MipTexture(srgb_uint8(coverage_alpha(part.atlas.color, cut, True, inside)),
-                                                 array=False, srgb=True),
+            front = coverage_alpha(part.atlas.color, cut, True, inside)
+            self.textures = {"color": MipTexture(srgb_uint8(front), array=False, srgb=True),
                              "sh": MipTexture(packed_sh_levels(part.atlas.sh), array=True)}
             if part.atlas.color_back is not None:
                 back = coverage_alpha(part.atlas.color_back, cut, True, inside)

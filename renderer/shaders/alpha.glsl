@@ -14,19 +14,29 @@ uint pb_hash(uvec4 v) {  // PCG 4D (Jarzynski & Olano 2020), first component
     return v.x ^ v.y ^ v.z ^ v.w;
 }
 
-// Expected covered fraction of this pixel's samples. a: the LEVEL-0 alpha the cut tests
-// (textureLod(t, uv, 0).a x any factor: a trilinear fetch at lod > 0 already blends in level 1's
-// fractions, which a cut would lose); frac: the texture's trilinear alpha (a covered fraction
-// from level 1 on); lod: textureQueryLod().y (negative when magnified).
-float cover_fraction(float a, float frac, float cutoff, float lod) {
-    // the hard cut at the pixel centre, as the path tracer cuts the bilinear texture (a ramp over
-    // fwidth(a), "sharpened alpha to coverage", loses up to 13 % of one-texel strands)
-    float hard = a >= cutoff ? 1.0 : 0.0;
+// The hard cut of the LEVEL-0 alpha (x scale) at the pixel centre, as the path tracer cuts the
+// bilinear texture (a trilinear fetch at lod > 0 already blends in level 1's fractions, which a
+// cut would lose; a ramp over fwidth, "sharpened alpha to coverage", loses up to 13 % of
+// one-texel strands). Read only where cover_fraction uses it (lod < 1): one fetch less far away.
+float level0_cut(sampler2D t, vec2 uv, float scale, float cutoff, float lod) {
+    if (lod >= 1.0) return 0.0;
+    return textureLod(t, uv, 0.0).a * scale >= cutoff ? 1.0 : 0.0;
+}
+
+// Expected covered fraction of this pixel's samples. hard: level0_cut; frac: the texture's
+// trilinear alpha (a covered fraction from level 1 on); lod: textureQueryLod().y (negative when
+// magnified): the hard cut up to level 0, the fraction from level 1 on, blended in between.
+float cover_fraction(float hard, float frac, float lod) {
     return mix(hard, frac, clamp(lod, 0.0, 1.0));
 }
 
 uint cover_hash(int inst) {
     return pb_hash(uvec4(uvec2(gl_FragCoord.xy), uint(gl_PrimitiveID), uint(inst)));
+}
+
+// One sample (the shadow map): keep the fragment with probability p, no gl_SampleMask.
+bool cover_one(float p, int inst) {
+    return float(cover_hash(inst) & 0xffffu) / 65536.0 < p;
 }
 
 // Samples kept of gl_NumSamples for a covered fraction p: false = discard the fragment. Writes

@@ -22,8 +22,9 @@ void main() {
     vec4 c = t * u_base_color;
     // coarse levels hold covered fractions of the cut (gpu.py coverage_alpha); every fragment
     // kept writes gl_SampleMask (cover_samples), opaque ones all of it
-    float a0 = textureLod(u_color, v_uv, 0.0).a * u_base_color.a;
-    float p = u_alpha_test ? cover_fraction(a0, t.a, u_cutoff, textureQueryLod(u_color, v_uv).y) : 1.0;
+    float lod = textureQueryLod(u_color, v_uv).y;
+    float hard = u_alpha_test ? level0_cut(u_color, v_uv, u_base_color.a, u_cutoff, lod) : 1.0;
+    float p = u_alpha_test ? cover_fraction(hard, t.a, lod) : 1.0;
     if (!cover_samples(p, v_inst)) discard;
     bool back = !gl_FrontFacing;
     vec3 sky = back ? v_sky1 : v_sky0;

@@ -1,6 +1,7 @@
 #version 430
 // Alpha-tested depth: leaves cast leaf-shaped shadows, not card-shaped ones, with the same
-// covered fractions as the main pass (alpha.glsl; one sample per texel here: a hashed cut).
+// covered fractions as the main pass (alpha.glsl; one sample per texel here: a hashed cut,
+// no gl_SampleMask).
 #include "lod.glsl"
 #include "alpha.glsl"
 flat in float v_fade;
@@ -13,9 +14,8 @@ uniform float u_alpha_scale;
 uniform float u_lod_shift;        // 1 for billboard atlases (level 0 a mask, billboard.frag), else 0
 void main() {
     if (lod_masked(v_fade)) discard;
-    float frac = texture(u_color, v_uv).a;
-    float a0 = textureLod(u_color, v_uv, 0.0).a * u_alpha_scale;
+    if (!u_alpha_test) return;
     float lod = textureQueryLod(u_color, v_uv).y + u_lod_shift;
-    float p = u_alpha_test ? cover_fraction(a0, frac, u_cutoff, lod) : 1.0;
-    if (!cover_samples(p, v_inst)) discard;
+    float hard = level0_cut(u_color, v_uv, u_alpha_scale, u_cutoff, lod);
+    if (!cover_one(cover_fraction(hard, texture(u_color, v_uv).a, lod), v_inst)) discard;
 }

@@ -51,7 +51,8 @@ def _coverage_ratios(renderer, tex, frac, centres, w, dists, u_range=(0.0, 1.0),
         cam = orbit_camera(sc.bounds(), 0, 0, dist * 1.05, 40, 1.0)
         want = frac * sum(_projected_area(cam, plant.positions[4 * i:4 * i + 4], w, w) for i in range(m))
         for lod in ("original", "billboards"):
-            res = renderer.render(sc, constant_lighting(1.0), cam, RenderSettings(w, w, lod=lod, background=False))
+            st = RenderSettings(w, w, lod=lod, background=False)
+            res = renderer.render(sc, constant_lighting(1.0), cam, st)
             got[dist, lod] = round(float(res.linear[..., 3].sum()) / want, 4)
     return got
 
@@ -80,8 +81,8 @@ def test_leaves_mapping_a_strip_of_their_texture_keep_their_coverage(renderer):
     k = 12
     rng = np.random.default_rng(4)
     # cards turned at random in their plane and jittered: no lattice beating against the pixels
-    cs = [[(i - (k - 1) / 2) * 1.5 + rng.uniform(-0.03, 0.03), (j - (k - 1) / 2) * 1.5 + rng.uniform(-0.03, 0.03), 0.0]
-          for i in range(k) for j in range(k)]
+    grid = (np.arange(k) - (k - 1) / 2) * 1.5
+    cs = [[x + rng.uniform(-0.03, 0.03), y + rng.uniform(-0.03, 0.03), 0.0] for x in grid for y in grid]
     a = rng.uniform(0, 2 * np.pi, k * k)
     ups = np.stack([np.cos(a), np.sin(a), np.zeros(k * k)], 1)
     # each card 14, 3.5, 1.7 px: a pixel spans 37 .. 290 texels along v, the strip is 102 wide
@@ -103,4 +104,5 @@ def test_uploaded_levels_carry_the_covered_fraction_of_level_zeros_cut():
         assert np.all(lv[..., :3] == np.float32(0.3))
     assert float(out[3][0, 0, 3]) == 0.125  # even the 1x1 level: a fixed cut there keeps all or nothing
     mask = coverage_alpha(levels, 0.5, mask0=True)
-    assert set(np.unique(mask[0][..., 3])) == {0.0, 1.0} and mask[0][:, 2, 3].all() and not mask[0][:, 5, 3].any()
+    assert set(np.unique(mask[0][..., 3])) == {0.0, 1.0}
+    assert mask[0][:, 2, 3].all() and not mask[0][:, 5, 3].any()
