@@ -30,6 +30,6 @@ void main() {
     vec3 sky = back ? v_sky1 : v_sky0;
     vec3 sun = back ? v_sun1 : v_sun0;
     vec3 n = back ? -v_nworld : v_nworld;
-    float vis = shadow_visibility(v_world, n);
+    float vis = shadow_visibility(v_world, n, v_inst);
     frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);
 }
