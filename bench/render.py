@@ -8,7 +8,8 @@ level of detail is for; ``--view above`` keeps the old view from above at an ang
 daylight with the sun shadow map. Frame time = the passes (shadow, sky, main, tonemap) plus the
 CPU work between them ("other": LoD selection, instance uploads), GPU finished (glFinish),
 read-back excluded; the median of ``--frames`` frames after one warm-up frame per mode and
-count. Memory: the process's peak resident set (VmHWM) and the GPU buffers the renderer holds
+count. CPU: the process's CPU time over the timed frame (every llvmpipe thread; on a shared
+machine the steadier figure of the work a frame takes; wall >= CPU / cores). Memory: the process's peak resident set (VmHWM) and the GPU buffers the renderer holds
 (vertex, index, instance and storage buffers; textures beside it). ``original`` is skipped above
 ``--original-max`` instances (minutes a frame on llvmpipe). The default asset is a synthetic
 bush whose levels come from the real cluster and bake stages (renderer.synthetic.lod_bush:
@@ -18,7 +19,9 @@ read the ratios.
 from __future__ import annotations
 
 import json
+import os
 import resource
+import time
 from pathlib import Path
 
 import click
@@ -87,9 +90,39 @@ def _texture_bytes(proto) -> int:
     return int(n)
 
 
+def _cpu_frame(r, sc, lt, cam, st) -> tuple[float, dict]:
+    """(process CPU seconds, stats) of one frame after a warm-up frame."""
+    r.render(sc, lt, cam, st)
+    c0 = time.process_time()
+    res = r.render(sc, lt, cam, st)
+    return time.process_time() - c0, res.stats
+
+
+def level_breakdown(r, sc, lt, cam, size, n_levels: int, extra: dict) -> list[dict]:
+    """Where an ``auto`` frame's work goes: CPU seconds of the frame without shadows drawing
+    one level's instances alone (``only_level``; no ground), with MSAA 4x and without, then the
+    whole frame without the shadow pass and with it. CPU time, not wall time: steady on a shared
+    machine."""
+    cases = [(f"level {k}", {"only_level": k, "shadows": False}) for k in range(n_levels)]
+    cases = [("nothing (sky, tone map, LoD selection)", {"only_level": n_levels, "shadows": False})] + cases
+    cases += [("all levels + ground", {"shadows": False}), ("all + shadow pass", {})]
+    out = []
+    for name, kw in cases:
+        row = {"case": name}
+        for msaa in (4, 0):
+            st = RenderSettings(size[0], size[1], lod="auto", read_linear=False, msaa=msaa, **kw, **extra)
+            cpu, stats = _cpu_frame(r, sc, lt, cam, st)
+            row[f"cpu_s_msaa{msaa}"] = cpu
+            row["triangles"] = stats["triangles"]
+            row["shadow_triangles"] = stats["shadow_triangles"]
+        out.append(row)
+    return out
+
+
 def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames=2, compare_views=4,
-              progress=None, view="edge", original_max=10000, lod_pixels=None) -> dict:
+              progress=None, view="edge", original_max=10000, lod_pixels=None, breakdown=False) -> dict:
     say = progress or (lambda m: None)
+    load_start = os.getloadavg()[0]
     proto, label = _prototype(asset)
     r = Renderer()
     lt = daylight_lighting(time="10:00")
@@ -114,18 +147,22 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
             st = RenderSettings(size[0], size[1], lod=lod, read_linear=False, **extra)
             say(f"{n} instances, {lod}: warm-up")
             r.render(sc, lt, cam, st)  # uploads, shader compilation, this count's light buffer
-            times, res = [], None
+            times, cpus, res = [], [], None
             for f in range(frames if n <= 10000 else 1):
                 say(f"{n} instances, {lod}: frame {f + 1}")
+                c0 = time.process_time()
                 res = r.render(sc, lt, cam, st)
+                cpus.append(time.process_time() - c0)
                 times.append(res.stats["seconds"]["frame"])
             sec = res.stats["seconds"]
             row[lod] = {"frame_s": float(np.median(times)), "frames_s": times,
+                        "cpu_s": float(np.median(cpus)), "load_avg": os.getloadavg()[0],
                         "shadow_s": sec["shadow"], "sky_s": sec["sky"], "main_s": sec["main"],
                         "tonemap_s": sec["tonemap"], "other_s": sec["other"],
                         "triangles": res.stats["triangles"], "shadow_triangles": res.stats["shadow_triangles"],
                         "instances_drawn": res.stats["instances"], "draw_calls": res.stats["draw_calls"],
                         "levels": res.stats["levels"], "fading": res.stats["lod_fading"],
+                        "shadow_casters": res.stats["shadow_casters"],
                         "gpu_buffer_mb": res.stats["gpu_buffer_bytes"] / 2 ** 20,
                         "peak_rss_mb": _peak_rss_mb()}
         b, o, a = row["billboards"], row["original"], row["auto"]
@@ -133,6 +170,9 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
         row["auto_vs_original"] = o["frame_s"] / a["frame_s"] if o else None
         row["auto_vs_billboards"] = a["frame_s"] / b["frame_s"]
         rows.append(row)
+        if breakdown and n == max(counts):
+            say(f"{n} instances, auto: breakdown by level")
+            breakdown = {"instances": n, "cases": level_breakdown(r, sc, lt, cam, size, 2 + len(proto.coarse), extra)}
     say("compare error of the asset")
     cmp = compare_lods(single_asset_scene(proto), {"10:00": lt}, views=compare_views, size=(256, 256),
                        renderer=r, picture=False)
@@ -142,6 +182,8 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
     target = next((row for row in rows if row["instances"] == 10000), rows[-1])
     big = next((row for row in rows if row["instances"] == 100000), None)
     return {"asset": label, "device": device, "size": list(size), "view": view,
+            "load_avg": [load_start, os.getloadavg()[0]],
+            "breakdown": breakdown or None,
             "frames": frames, "rows": rows, "compare": cmp.overall,
             "texture_mb": _texture_bytes(proto) / 2 ** 20,
             "lod_levels": 2 + len(proto.coarse),
@@ -168,19 +210,22 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
 @click.option("--original-max", type=int, default=10000, show_default=True,
               help="Skip 'original' above this many instances.")
 @click.option("--lod-pixels", type=float, default=None, help="auto: switch size (default 150 px).")
+@click.option("--breakdown", is_flag=True,
+              help="Also split the largest count's auto frame by level, MSAA on and off (CPU time).")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Write results as JSON.")
 @click.option("-q", "--quiet", is_flag=True)
-def cmd(asset, counts, size, frames, view, original_max, lod_pixels, json_out, quiet):
+def cmd(asset, counts, size, frames, view, original_max, lod_pixels, breakdown, json_out, quiet):
     """Frame time of 1k / 10k / 100k-instance forests: billboards, original and auto LoD."""
     ns = tuple(int(c) for c in counts.split(",") if c.strip())
     if not ns or min(ns) < 1 or max(ns) > 200000 or not 1 <= frames <= 50:
         raise click.BadParameter("counts must be 1..200000 and frames 1..50")
     out = run_bench(asset, ns, parse_size(size), frames, view=view, original_max=original_max,
-                    lod_pixels=lod_pixels, progress=None if quiet else (lambda m: click.echo(m, err=True)))
+                    lod_pixels=lod_pixels, breakdown=breakdown, progress=None if quiet else (lambda m: click.echo(m, err=True)))
     click.echo(f"asset: {out['asset']}\ndevice: {out['device']} ({out['note']})")
     click.echo(f"size {out['size'][0]}x{out['size'][1]}, view {view}, {out['lod_levels']} levels of detail, "
                f"textures {out['texture_mb']:.1f} MB")
-    click.echo(f"{'instances':>9} | {'mode':>10} | {'frame ms':>9} {'shadow':>7} {'main':>7} {'other':>7} | "
+    click.echo(f"load average (1 min) {out['load_avg'][0]:.1f} at the start, {out['load_avg'][1]:.1f} at the end")
+    click.echo(f"{'instances':>9} | {'mode':>10} | {'frame ms':>9} {'cpu ms':>7} {'shadow':>7} {'main':>7} {'other':>7} | "
                f"{'tris':>11} | {'levels (instances)':>24} | {'GPU MB':>7} {'RSS MB':>7}")
     for row in out["rows"]:
         for lod in MODES:
@@ -188,7 +233,7 @@ def cmd(asset, counts, size, frames, view, original_max, lod_pixels, json_out, q
             if m is None:
                 click.echo(f"{row['instances']:>9} | {lod:>10} | {'skipped':>9}")
                 continue
-            click.echo(f"{row['instances']:>9} | {lod:>10} | {m['frame_s'] * 1e3:9.1f} {m['shadow_s'] * 1e3:7.1f} "
+            click.echo(f"{row['instances']:>9} | {lod:>10} | {m['frame_s'] * 1e3:9.1f} {m['cpu_s'] * 1e3:7.0f} {m['shadow_s'] * 1e3:7.1f} "
                        f"{m['main_s'] * 1e3:7.1f} {m['other_s'] * 1e3:7.1f} | {m['triangles']:>11,} | "
                        f"{str(m['levels']):>24} | {m['gpu_buffer_mb']:7.1f} {m['peak_rss_mb']:7.0f}")
         ratios = f"auto/billboards {row['auto_vs_billboards']:.2f}x"
@@ -207,6 +252,13 @@ def cmd(asset, counts, size, frames, view, original_max, lod_pixels, json_out, q
     if a["frame_100k_s"] is not None:
         click.echo(f"auto at 100,000: {a['frame_100k_s']:.2f} s a frame (goal < 2 s): "
                    f"{'met' if a['met_100k'] else 'NOT met'}")
+    if out["breakdown"]:
+        click.echo(f"auto at {out['breakdown']['instances']:,}, by level (CPU ms of a frame; levels alone, "
+                   f"no shadow pass, no ground):")
+        click.echo(f"{'case':>40} | {'MSAA 4x':>8} {'no MSAA':>8} | {'triangles':>10}")
+        for c in out["breakdown"]["cases"]:
+            tris = c["triangles"] + c["shadow_triangles"]
+            click.echo(f"{c['case']:>40} | {c['cpu_s_msaa4'] * 1e3:8.0f} {c['cpu_s_msaa0'] * 1e3:8.0f} | {tris:>10,}")
     if json_out:
         Path(json_out).parent.mkdir(parents=True, exist_ok=True)
         Path(json_out).write_text(json.dumps(out, indent=2))
