@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.bake.mips import build_mip_chain
+from pipeline.bake.mips import build_mip_chain, coverage_fraction_levels
 from pipeline.color import linear_to_srgb, srgb_to_linear
 from renderer.context import MipTexture, box_mips
 from renderer.packing import packed_layers, packed_sh_levels, packed_transfer, srgb_uint8
@@ -21,6 +21,10 @@ SHADERS = Path(__file__).with_name("shaders")
 INST_DTYPE = np.dtype([("m", "<f4", 16), ("i", "<u4"), ("f", "<f4")])
 _MESH_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2), ("vid", "<u4")])
 _BB_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2)])
+# Billboard atlases are uploaded with level 0 as their alpha-test mask (coverage_alpha); the
+# shaders cut that mask's bilinear value here when magnified: a lone texel's bilinear cut at 0.42
+# covers 0.88 texel (at 0.5 only 0.61), a straight edge moves by 0.08 texel.
+ATLAS_MASK_CUT = 0.42
 _INAMES = ("i_m0", "i_m1", "i_m2", "i_m3")
 _VAO_LAYOUT = {  # kind -> (vertex format and names, instance format and names)
     "bb": (("3f 3f 2f", "a_pos", "a_normal", "a_uv"), ("4f 4f 4f 4f 1u 1f /i", *_INAMES, "i_index", "i_fade")),
@@ -37,12 +41,40 @@ def load_source(name: str) -> str:
     return re.sub(r'#include "([^"]+)"', lambda m: (SHADERS / m.group(1)).read_text(), src)
 
 
+def uv_island_mask(uvs: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
+    """(H, W) bool: the texels that a part's triangles map (row 0 = top, v up): those whose
+    centre lies in a triangle (edge functions at the centres, per distinct UV triangle over its
+    bounding box), plus the texel under each corner so that no sliver maps nothing. None when
+    the UVs leave [0, 1] (a tiled texture: every texel is inside) or cover the whole texture.
+    uvs (3T, 2) per corner, size (W, H) texels. See pipeline.bake.mips.coverage_fraction_levels
+    ``inside``."""
+    uv = np.asarray(uvs, np.float64).reshape(-1, 3, 2)
+    if len(uv) == 0 or uv.min() < -1e-6 or uv.max() > 1 + 1e-6:
+        return None
+    w, h = size
+    px = np.stack([uv[..., 0] * w, (1.0 - uv[..., 1]) * h], -1)  # texel units, y down
+    mask = np.zeros((h, w), bool)
+    for tri in np.unique(np.round(px, 3).reshape(-1, 6), axis=0).reshape(-1, 3, 2):
+        x0, y0 = np.floor(tri.min(0)).astype(int)
+        x1, y1 = np.minimum(np.ceil(tri.max(0)).astype(int), (w, h))
+        cx, cy = np.meshgrid(np.arange(x0, x1) + 0.5, np.arange(y0, y1) + 0.5)
+        e = [(b[0] - a[0]) * (cy - a[1]) - (b[1] - a[1]) * (cx - a[0])
+             for a, b in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0]))]
+        e = np.stack(e)
+        mask[y0:y1, x0:x1] |= (e.min(0) >= 0) | (e.max(0) <= 0)  # either winding
+        c = np.minimum(tri.astype(int), (w - 1, h - 1))
+        mask[c[:, 1], c[:, 0]] = True
+    return None if mask.all() else mask
+
+
 def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
-                     cutoff: float = 0.5) -> list[np.ndarray]:
+                     cutoff: float = 0.5, inside: np.ndarray | None = None) -> list[np.ndarray]:
     """Mip chain of a source material texture (original LoD), made on the CPU like the bake's:
     for cut-out textures colour averaged in linear space weighted by coverage, empty texels
-    push-pull filled (no bleeding of the colour under transparent texels) and coverage-preserving
-    alpha (pipeline.bake.mips); plain box filtering otherwise or for non-power-of-two sizes."""
+    push-pull filled (no bleeding of the colour under transparent texels), the alpha of levels
+    >= 1 a covered fraction (coverage_alpha), both over the texels ``inside`` the part's UV
+    islands (uv_island_mask; None: all); plain box filtering otherwise or for non-power-of-two
+    sizes."""
     if texture is None:
         return [np.full((1, 1, 4), 255, np.uint8)]
     t = np.asarray(texture)
@@ -54,9 +86,41 @@ def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
     h, w = f.shape[:2]
     pot = (h & (h - 1)) == 0 and (w & (w - 1)) == 0
     if alpha_test and pot:
-        alphas, _, (rgb,) = build_mip_chain(f[..., 3], [srgb_to_linear(f[..., :3])], cutoff=cutoff)
-        return srgb_uint8([np.concatenate([linear_to_srgb(c), a[..., None]], 2) for c, a in zip(rgb, alphas)])
+        a = f[..., 3] if inside is None else f[..., 3] * inside
+        _, _, (rgb,) = build_mip_chain(a, [srgb_to_linear(f[..., :3])], cutoff=cutoff)
+        # alpha: level 0 the texture's own, coarser levels covered fractions (coverage_alpha)
+        lv = [np.concatenate([linear_to_srgb(c), np.ones(c.shape[:2] + (1,), np.float32)], 2) for c in rgb]
+        lv[0][..., 3] = f[..., 3]
+        return srgb_uint8(coverage_alpha(lv, cutoff, inside=inside))
     return srgb_uint8(box_mips(f))
+
+
+def coverage_alpha(levels: list[np.ndarray], cutoff: float, mask0: bool = False,
+                   inside: np.ndarray | None = None) -> list[np.ndarray]:
+    """Colour levels (H_l, W_l, 4) in [0, 1] with the alpha of levels >= 1 replaced by the fraction
+    of each texel's footprint that a hard cut of level 0 at ``cutoff`` covers
+    (pipeline.bake.mips.coverage_fraction_levels): the shaders test it per MSAA sample against a
+    hashed threshold (shaders/alpha.glsl), so coverage holds at any distance. ``mask0``: level 0's
+    alpha becomes that cut itself, 0 or 1 (billboard atlases, whose level 0 the bake already
+    decided texel by texel: sampled near 1:1 its bilinear value is the covered fraction too, and
+    magnified it is cut at ATLAS_MASK_CUT). ``inside``: see coverage_fraction_levels. float32
+    levels, the colour untouched."""
+    fr = coverage_fraction_levels(np.asarray(levels[0], np.float32)[..., 3], cutoff, len(levels), inside)
+    if mask0:
+        fr[0] = (fr[0] >= np.float32(cutoff)).astype(np.float32)
+    return [np.concatenate([np.asarray(c, np.float32)[..., :3], a[..., None]], 2) for c, a in zip(levels, fr)]
+
+
+def alpha_cut(part) -> float:
+    """The cutoff a mesh part's cut applies to its texture's own alpha: the shaders test
+    texture alpha x base alpha >= cutoff, so the texture's covered fractions are of this cut."""
+    return min(float(part.cutoff) / max(float(part.base_color[3]), 1e-6), 1.0)
+
+
+def _island_mask(part) -> np.ndarray | None:
+    if not part.alpha_test or part.texture is None:
+        return None
+    return uv_island_mask(part.uvs, part.texture.shape[1::-1])
 
 
 class PartGPU:
@@ -67,16 +131,21 @@ class PartGPU:
         if kind == "bb":
             v = np.zeros(len(part.positions), _BB_DTYPE)
             v["p"], v["n"], v["uv"] = part.positions, part.normals, part.uvs
-            self.textures = {"color": MipTexture(srgb_uint8(part.atlas.color), array=False, srgb=True),
+            cut = float(part.atlas.coverage_threshold)
+            # the quads' cells, gutters and free space out: what a far billboard's fraction counts
+            inside = uv_island_mask(part.uvs[part.indices], part.atlas.color[0].shape[1::-1])
+            front = coverage_alpha(part.atlas.color, cut, True, inside)
+            self.textures = {"color": MipTexture(srgb_uint8(front), array=False, srgb=True),
                              "sh": MipTexture(packed_sh_levels(part.atlas.sh), array=True)}
             if part.atlas.color_back is not None:
-                self.textures["color_back"] = MipTexture(srgb_uint8(part.atlas.color_back), array=False, srgb=True)
+                back = coverage_alpha(part.atlas.color_back, cut, True, inside)
+                self.textures["color_back"] = MipTexture(srgb_uint8(back), array=False, srgb=True)
             self.ibo = ctx.buffer(part.indices.astype("u4").tobytes())
         else:
             v = np.zeros(len(part.positions), _MESH_DTYPE)
             v["p"], v["n"], v["uv"], v["vid"] = part.positions, part.normals, part.uvs, part.vertex_ids
-            self.textures = {"color": MipTexture(_material_levels(part.texture, part.alpha_test, part.cutoff),
-                                                 array=False, srgb=True)}
+            levels = _material_levels(part.texture, part.alpha_test, alpha_cut(part), _island_mask(part))
+            self.textures = {"color": MipTexture(levels, array=False, srgb=True)}
             self.ibo = None
         self.vbo = ctx.buffer(v.tobytes())
         self.n_tri = part.triangles

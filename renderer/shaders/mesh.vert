@@ -15,7 +15,7 @@ in float i_fade;              // level-of-detail cross-fade (lod.glsl)
 in uint i_index;
 uniform mat4 u_viewproj;
 uniform int u_sides;
-out vec2 v_uv;
+centroid out vec2 v_uv;
 out vec3 v_world;
 out vec3 v_nworld;
 out vec3 v_sky0;

@@ -7,8 +7,10 @@ from hypothesis import given, settings, strategies as st
 
 from pipeline.bake.mips import (
     alpha_test_coverage,
+    area_preserving_alpha,
     box_sum,
     build_mip_chain,
+    coverage_fraction_levels,
     coverage_preserving_scale,
     downsample,
     push_pull,
@@ -149,3 +151,39 @@ def test_mip_chain_all_empty_and_tiny():
         assert np.all(a == 0) and np.allclose(c, [1, 2, 3])
     alphas, _, (chain,) = build_mip_chain(np.ones((1, 1), np.float32), [np.ones((1, 1, 1), np.float32)])
     assert len(alphas) == 1 and alphas[0][0, 0] == 1
+
+
+def test_area_preserving_alpha_passes_what_a_strand_covers():
+    # a field of strands 0.3 texel wide: a fixed cut passes nothing, the level-0 alpha as much as covered
+    cov = np.zeros((64, 64), np.float32)
+    cov[:, ::4] = 0.3
+    a = area_preserving_alpha(cov, 0.5)
+    assert (cov >= 0.5).mean() == 0.0
+    assert abs((a >= 0.5).mean() - cov.mean()) < 1.0 / 64
+    # a resolved leaf: interior and outside untouched, the pass count its area to a texel or two
+    y, x = np.mgrid[0:64, 0:64] + 0.5
+    disc = np.clip(20.5 - np.hypot(x - 32, y - 32), 0, 1).astype(np.float32)
+    d = area_preserving_alpha(disc, 0.5)
+    assert np.array_equal(d[(disc == 0) | (disc == 1)], disc[(disc == 0) | (disc == 1)])
+    assert abs(int((d >= 0.5).sum()) - float(disc.sum())) <= 2
+    fr = coverage_fraction_levels(a, 0.5, 4)
+    assert [f.shape for f in fr] == [(64, 64), (32, 32), (16, 16), (8, 8)]
+    assert abs(fr[3].mean() - (a >= 0.5).mean()) < 1e-6
+
+
+def test_coverage_fractions_counted_inside_the_islands():
+    # a strip (columns 8..15 of 32) half covered, full rows of cut texels outside it: counted over
+    # the strip only, every level (down to 1x1) holds the strip's 0.5, not the 0.66 of the image
+    a = np.zeros((32, 32), np.float32)
+    a[::2, 8:16] = 1.0
+    a[:, :8] = a[:, 16:] = np.where(np.arange(32)[:, None] % 3 == 0, 1.0, 0.0)
+    inside = np.zeros((32, 32), bool)
+    inside[:, 8:16] = True
+    fr = coverage_fraction_levels(a, 0.5, 6, inside)
+    assert np.array_equal(fr[0], a)
+    for lv in fr[1:]:
+        assert np.all(np.isfinite(lv)) and lv.min() >= 0 and lv.max() <= 1
+    assert fr[5].shape == (1, 1) and abs(float(fr[5][0, 0]) - 0.5) < 1e-6
+    assert abs(float(fr[3][:, 1].mean()) - 0.5) < 1e-6  # the 4x4-texel blocks of the strip
+    plain = coverage_fraction_levels(a, 0.5, 6)
+    assert abs(float(plain[5][0, 0]) - float((a >= 0.5).mean())) < 1e-6

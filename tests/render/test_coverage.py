@@ -1,0 +1,108 @@
+"""Coverage of alpha-cut leaves that survives distance, in both levels of detail (real GL).
+
+Oracle: the projected area of each card (its 4 corners through the camera's matrix) times the
+fraction of its full-resolution texture that passes the alpha test, i.e. the coverage a path
+tracer cutting the full-resolution texture sees when the cards do not overlap in the view."""
+import numpy as np
+
+from pipeline.bake.stage import BakeSettings, bake_textures
+from renderer.camera import orbit_camera
+from renderer.gpu import coverage_alpha
+from renderer.render import RenderSettings
+from renderer.scene import prototype_from_artifacts, single_asset_scene
+from renderer.sky_sh import constant_lighting
+from renderer.synthetic import card_cloud, card_plant, lobe_transfer
+
+
+def strand_texture(n=256, strands=24, seed=1):
+    """Thin strands: 1-texel lines at random positions and slopes (needles, willow strands)."""
+    rng = np.random.default_rng(seed)
+    img = np.zeros((n, n, 4), np.uint8)
+    img[..., :3] = (60, 140, 40)
+    y = np.arange(n)
+    for _ in range(strands):
+        x = np.floor(rng.uniform(0, n) + rng.uniform(-0.5, 0.5) * y).astype(int) % n
+        img[y, x, 3] = 255
+    return img
+
+
+def _projected_area(cam, corners, w, h):
+    """Pixel area of a planar quad (4, 3) in front of the camera (shoelace in screen space)."""
+    p = np.concatenate([corners, np.ones((4, 1))], 1) @ cam.viewproj.T
+    x, y = (p[:, 0] / p[:, 3]) * 0.5 * w, (p[:, 1] / p[:, 3]) * 0.5 * h
+    return 0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1)))
+
+
+def _coverage_ratios(renderer, tex, frac, centres, w, dists, u_range=(0.0, 1.0), ups=None):
+    """{(distance, lod): rendered coverage / oracle} of 1 m cards at ``centres`` facing +Z (their
+    ``ups`` in the XY plane, default +Y) that map u in ``u_range`` of ``tex`` (``frac``: the cut
+    fraction of that part of it)."""
+    m = len(centres)
+    ups = [[0, 1, 0]] * m if ups is None else ups
+    plant = card_plant(centres, [[0, 0, 1]] * m, ups, (1.0, 1.0), texture=tex)
+    plant.uvs[..., 0] = u_range[0] + (u_range[1] - u_range[0]) * plant.uvs[..., 0]
+    tr = lobe_transfer(plant, 3)
+    cloud = card_cloud(plant)
+    # 40 texels per card: a 1-texel strand of a 256^2 texture is 0.16 texel wide in the atlas
+    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=40))
+    sc = single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
+    got = {}
+    for dist in dists:
+        cam = orbit_camera(sc.bounds(), 0, 0, dist * 1.05, 40, 1.0)
+        want = frac * sum(_projected_area(cam, plant.positions[4 * i:4 * i + 4], w, w) for i in range(m))
+        for lod in ("original", "billboards"):
+            st = RenderSettings(w, w, lod=lod, background=False)
+            res = renderer.render(sc, constant_lighting(1.0), cam, st)
+            got[dist, lod] = round(float(res.linear[..., 3].sum()) / want, 4)
+    return got
+
+
+def test_thin_strands_keep_their_coverage_at_four_distances(renderer):
+    tex = strand_texture()
+    frac = float((tex[..., 3] >= 128).mean())
+    cs = [[(i - 1.5) * 1.1, (j - 1.5) * 1.1, 0.0] for i in range(4) for j in range(4)]
+    # each card 151, 75, 38, 19 px wide: a strand 0.59 .. 0.07 px, an atlas texel 3.8 .. 0.47 px
+    got = _coverage_ratios(renderer, tex, frac, cs, 1024, (1.0, 2.0, 4.0, 8.0))
+    assert all(0.97 <= r <= 1.06 for r in got.values()), got
+
+
+def test_leaves_mapping_a_strip_of_their_texture_keep_their_coverage(renderer):
+    # the willow's case: each leaf maps u in [0.4, 0.6] of a texture that holds strands there and
+    # a few rows around it, which the coarse levels' footprints reach; billboard atlas cells sit
+    # in empty gutters the same way (without gpu.uv_island_mask: original LoD 0.88 / 0.59 / 0.47,
+    # billboards 0.97 / 0.78 / 0.56)
+    n = 512
+    tex = strand_texture(n, 160, seed=3)
+    lo, hi = int(0.4 * n), int(0.6 * n)
+    tex[:, :lo, 3] = 0
+    tex[:, hi:, 3] = 0
+    tex[::7, :lo, 3] = 255
+    frac = float((tex[:, lo:hi, 3] >= 128).mean())
+    k = 12
+    rng = np.random.default_rng(4)
+    # cards turned at random in their plane and jittered: no lattice beating against the pixels
+    grid = (np.arange(k) - (k - 1) / 2) * 1.5
+    cs = [[x + rng.uniform(-0.03, 0.03), y + rng.uniform(-0.03, 0.03), 0.0] for x in grid for y in grid]
+    a = rng.uniform(0, 2 * np.pi, k * k)
+    ups = np.stack([np.cos(a), np.sin(a), np.zeros(k * k)], 1)
+    # each card 14, 3.5, 1.7 px: a pixel spans 37 .. 290 texels along v, the strip is 102 wide
+    got = _coverage_ratios(renderer, tex, frac, cs, 384, (1.0, 4.0, 8.0), (0.4, 0.6), ups)
+    assert all(0.97 <= r <= 1.06 for r in got.values()), got
+
+
+def test_uploaded_levels_carry_the_covered_fraction_of_level_zeros_cut():
+    # 8x8 level 0 with a 1-texel strand at alpha 0.6 (passes 0.5) and one at 0.4 (fails)
+    a0 = np.zeros((8, 8), np.float32)
+    a0[:, 2], a0[:, 5] = 0.6, 0.4
+    levels = [np.dstack([np.full((s, s, 3), 0.3, np.float32), a]) for s, a in
+              ((8, a0), (4, np.full((4, 4), 0.1, np.float32)), (2, np.zeros((2, 2), np.float32)),
+               (1, np.zeros((1, 1), np.float32)))]
+    out = coverage_alpha(levels, 0.5)
+    assert np.array_equal(out[0][..., 3], a0)  # level 0 keeps the texture's alpha
+    for lv in out[1:]:
+        assert abs(float(lv[..., 3].mean()) - 1 / 8) < 1e-6  # one column of 8 passes
+        assert np.all(lv[..., :3] == np.float32(0.3))
+    assert float(out[3][0, 0, 3]) == 0.125  # even the 1x1 level: a fixed cut there keeps all or nothing
+    mask = coverage_alpha(levels, 0.5, mask0=True)
+    assert set(np.unique(mask[0][..., 3])) == {0.0, 1.0}
+    assert mask[0][:, 2, 3].all() and not mask[0][:, 5, 3].any()
