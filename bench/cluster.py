@@ -15,7 +15,7 @@ from pathlib import Path
 
 import click
 
-from bench.library import default_plants, library_dir, library_option, plant_paths
+from bench.library import default_plants, library_dir, plant_paths, plants_options
 
 PLANT_FILES = "aspen_small.obj,oak_medium.obj,bush_1.obj,pine_medium.obj,flower_bushes.glb,sapling_weeping_willow.glb"
 GENERATED = "generated:broadleaf,generated:conifer,generated:shrub,generated:grass"
@@ -43,10 +43,7 @@ def _run(plant, eps, method, bark="auto"):
 
 
 @click.command(name="cluster")
-@click.option("--plants", default=None,
-              help=f"Comma list of plants (bench/library.py; default {PLANT_FILES} with a library, "
-                   f"else {GENERATED}).")
-@library_option
+@plants_options(PLANT_FILES, GENERATED)
 @click.option("--epsilons", default="0.01,0.02,0.04", show_default=True)
 @click.option("--methods", default="greedy,kmeans", show_default=True)
 @click.option("--sizes", default="10000,40000,150000", show_default=True,

@@ -19,11 +19,13 @@ from pathlib import Path
 
 import click
 
-from bench.library import default_plants, library_dir, library_option, plant_paths
+from bench.library import default_plants, library_dir, plant_paths, plants_options
 from bench.transfer import load
 from pipeline.transfer.stage import TransferSettings, compute_transfer
 
 # effect -> (settings with the effect on, the same settings with it off)
+DEFAULT_PLANTS = "aspen_small.obj,pine_medium.obj"
+DEFAULT_GENERATED = "generated:broadleaf,generated:conifer"
 EFFECTS = {
     "shadowing": (dict(shadowing=True, translucency=True), dict(shadowing=False, translucency=True)),
     "translucency": (dict(shadowing=True, translucency=True, two_sided=False),
@@ -53,10 +55,7 @@ def _time(plant, settings, repeats):
 
 
 @click.command(name="effects")
-@click.option("--plants", default=None,
-              help="Comma list of plants (bench/library.py; default aspen_small.obj,pine_medium.obj "
-                   "with a library, else generated:broadleaf,generated:conifer).")
-@library_option
+@plants_options(DEFAULT_PLANTS, DEFAULT_GENERATED)
 @click.option("--samples", type=int, default=256, show_default=True)
 @click.option("--bands", type=int, default=3, show_default=True)
 @click.option("--repeats", type=int, default=3, show_default=True)
@@ -68,7 +67,7 @@ def cmd(plants, library, samples, bands, repeats, backend, json_out):
               "plants": {}}
     rows = []
     lib = library_dir(library)
-    spec = plants or default_plants(lib, "aspen_small.obj,pine_medium.obj", "generated:broadleaf,generated:conifer")
+    spec = plants or default_plants(lib, DEFAULT_PLANTS, DEFAULT_GENERATED)
     for name, path in plant_paths(spec, lib):
         plant = load(path)
         compute_transfer(plant, TransferSettings(samples=4, bands=bands, backend=backend))  # warm

@@ -33,6 +33,17 @@ def library_option(f):
                              "without one the bench runs on generated plants).")(f)
 
 
+def plants_options(real: str, generated: str):
+    """``--plants`` (a comma list; default ``real`` with a library, ``generated`` without) and
+    ``--library`` of a bench command."""
+    def deco(f):
+        f = library_option(f)
+        return click.option("--plants", default=None,
+                            help=f"Comma list of plants (bench/library.py; default {real} with a library, "
+                                 f"else {generated}).")(f)
+    return deco
+
+
 def library_dir(library: str | None) -> Path | None:
     """The library folder, or None when none is given; a given folder that is missing is an error."""
     if not library:

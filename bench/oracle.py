@@ -15,7 +15,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from bench.library import default_plants, library_dir, library_option, plant_paths
+from bench.library import default_plants, library_dir, plant_paths, plants_options
 from bench.transfer import load
 from pipeline.transfer import oracle
 from pipeline.transfer import stage as transfer
@@ -31,10 +31,7 @@ def rel_rms(a: np.ndarray, b: np.ndarray) -> float:
 
 
 @click.command(name="oracle")
-@click.option("--plants", default=None,
-              help=f"Comma list of plants (bench/library.py; default {DEFAULT_PLANTS} with a library, "
-                   f"else {DEFAULT_GENERATED}).")
-@library_option
+@plants_options(DEFAULT_PLANTS, DEFAULT_GENERATED)
 @click.option("--points", type=int, default=200, show_default=True, help="Sample points per plant.")
 @click.option("--samples", type=int, default=64, show_default=True)
 @click.option("--seed", type=int, default=7, show_default=True)

@@ -22,7 +22,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from bench.library import default_plants, library_dir, library_option, plant_paths
+from bench.library import default_plants, library_dir, plant_paths, plants_options
 from pipeline.cli.common import load_clean
 from pipeline.examples.generate import generate_plant
 from pipeline.transfer.backends import opencl_runtime as opencl
@@ -97,10 +97,7 @@ def peak_rss_mb():
 
 
 @click.command(name="transfer")
-@click.option("--plants", default=None,
-              help=f"Comma list of plants (bench/library.py; default {DEFAULT_PLANTS} with a library, "
-                   f"else {DEFAULT_GENERATED}).")
-@library_option
+@plants_options(DEFAULT_PLANTS, DEFAULT_GENERATED)
 @click.option("--samples", type=int, default=256, show_default=True, help="Rays per point for the ray tests.")
 @click.option("--points", type=int, default=2000, show_default=True, help="Points per plant for the ray tests.")
 @click.option("--whole/--no-whole", default=False, help="Also time the whole transfer with both backends.")
