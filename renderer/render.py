@@ -339,7 +339,7 @@ class Renderer:
         target.use()
         ctx.viewport = (0, 0, w, h)
         target.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        frame_uniforms(self, camera, lighting, shadow, sun_mode, st.shadow_size)
+        frame_uniforms(self, camera, lighting, shadow, sun_mode)
         batches = []
         for grp in groups:
             mats, g = grp.mats, grp.gpu

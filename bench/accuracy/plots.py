@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from bench.accuracy.pareto import pareto_front
+from bench.accuracy.pareto import image_error, image_error_name, pareto_front
 from bench.accuracy.report import _fmt_value
 
 
@@ -28,29 +28,22 @@ def _plt():
     return plt
 
 
-def _front(points):
-    return pareto_front(points)
-
-
-def _value_text(knob, v):
-    return _fmt_value(knob, v)
-
-
 def plot_knob(plt, knob: str, rows: list[dict], path: Path) -> Path:
     t = [r["seconds_total"] for r in rows]
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for ax, key, name in ((axes[0], "flip", "image error: FLIP over the plant"),
-                          (axes[1], "transfer_rel_rms_points", "transfer error at leaf points (rel. RMS)")):
-        e = [r[key] for r in rows]
+    flip = [image_error(r) for r in rows]
+    for ax, e, name, log in ((axes[0], flip, image_error_name(rows), False),
+                             (axes[1], [r["transfer_rel_rms_points"] for r in rows],
+                              "transfer error at leaf points (rel. RMS)", True)):
         ax.plot(t, e, "o", color="#4c72b0", ms=6, label="settings")
-        front = _front(list(zip(t, [r["flip"] for r in rows])))
+        front = pareto_front(list(zip(t, flip)))
         ax.plot([t[i] for i in front], [e[i] for i in front], "s--", color="#dd8452", mfc="none", ms=11,
                 label="Pareto front (time vs FLIP)")
         for r, x, y in zip(rows, t, e):
-            lab = _value_text(knob, r["value"]) + (" (base)" if r.get("baseline") else "")
+            lab = _fmt_value(knob, r["value"]) + (" (base)" if r.get("baseline") else "")
             ax.annotate(lab, (x, y), textcoords="offset points", xytext=(5, 5), fontsize=8)
         ax.set_xscale("log")
-        if key != "flip" and min(e) > 0:
+        if log and min(e) > 0:
             ax.set_yscale("log")
         ax.set_xlabel("seconds (transfer + cluster + bake + export)")
         ax.set_ylabel(name)
@@ -70,7 +63,7 @@ def plot_overview(plt, report: dict, path: Path) -> Path:
         if r["label"] in seen:
             continue
         seen.add(r["label"])
-        pts.append((r["seconds_total"], r["flip"]))
+        pts.append((r["seconds_total"], image_error(r)))
         labels.append(r["label"])
         knobs.append(r["knob"])
     fig, ax = plt.subplots(figsize=(9, 5.5))
@@ -80,18 +73,18 @@ def plot_overview(plt, report: dict, path: Path) -> Path:
         if sel:
             ax.plot([pts[j][0] for j in sel], [pts[j][1] for j in sel], "o", color=colours[i % len(colours)],
                     label=f"{k} sweep", alpha=0.8)
-    front = _front(pts)
+    front = pareto_front(pts)
     ax.plot([pts[i][0] for i in front], [pts[i][1] for i in front], "k--", lw=1, label="Pareto front")
     for i in front:
         ax.annotate(labels[i], pts[i], textcoords="offset points", xytext=(4, -10), fontsize=6.5)
     for r in rows:
         if r["knob"] == "presets":
-            ax.plot(r["seconds_total"], r["flip"], "*", ms=16, color="#c44e52", mec="k")
-            ax.annotate(f"--quality {r['value']}", (r["seconds_total"], r["flip"]), textcoords="offset points",
+            ax.plot(r["seconds_total"], image_error(r), "*", ms=16, color="#c44e52", mec="k")
+            ax.annotate(f"--quality {r['value']}", (r["seconds_total"], image_error(r)), textcoords="offset points",
                         xytext=(6, 6), fontsize=9, weight="bold")
     ax.set_xscale("log")
     ax.set_xlabel("seconds per bake (transfer + cluster + bake + export)")
-    ax.set_ylabel("image error: FLIP over the plant (lower is better)")
+    ax.set_ylabel(f"image error: {image_error_name(rows)} (lower is better)")
     ax.set_title(f"What accuracy costs: {report['plant']['name']} ({report['plant']['triangles']:,} triangles)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, loc="upper right")

@@ -67,8 +67,8 @@ def markdown(report: dict) -> str:
          "a sky of that many bands sees: Monte Carlo noise, missing bounces or sides), err at points = "
          "the same at random leaf points where the bake uses it (interpolated from the vertices, or "
          "computed per texel), err incl. missing bands = against all 6 reference bands (the truncated "
-         "bands count as error: the L2 error of the transfer function on the sphere), FLIP vs path tracer = the billboards against the mean of two path-traced renders of the original plant (renderer/pathtrace), over the pixels either covers, with the noise floor between the two seeds in brackets, coverage = sum of alpha against the path tracer's; FLIP/PSNR (self) = image error over the plant's pixels against the original LoD lit with the reference transfer, front = on the Pareto front "
-         "(time vs FLIP) of its knob, load = load average when the setting started.", "",
+         "bands count as error: the L2 error of the transfer function on the sphere), FLIP vs path tracer = the billboards against the mean of two path-traced renders of the original plant (renderer/pathtrace), over the pixels either covers, with the noise floor between the two seeds in brackets, coverage = sum of alpha against the path tracer's; FLIP/PSNR (self) = image error over the plant's pixels against the original LoD lit with the reference transfer, front = on the Pareto front (time vs FLIP against the path tracer where measured, else the self-reference) "
+         "of its knob, load = load average when the setting started.", "",
          f"Load and cleanup once: {report['once']['load']['seconds']:.1f} s + "
          f"{report['once']['cleanup']['seconds']:.1f} s.", ""]
     L += table_lines(report)
@@ -78,13 +78,13 @@ def markdown(report: dict) -> str:
     if (report.get("pictures") or []):
         L += ["Baseline, one row per lighting and view: original mesh with the reference transfer | "
               "billboards | FLIP error (white = 1):", "", "![compare_baseline.png](compare_baseline.png)", ""]
-    L += ["## Per-lighting image error (FLIP over the plant)", ""]
+    L += ["## Per-lighting image error (FLIP over the plant, against the renderer's original LoD)", ""]
     labels = report["imaging"]["lightings"]
     L += ["| knob | value | " + " | ".join(labels) + " |", "|---|---|" + "---|" * len(labels)]
     for r in report["sweep"]:
         L.append(f"| {r['knob']} | {_fmt_value(r['knob'], r['value'])} | " +
                  " | ".join(f"{r['image_by_lighting'][lab]['flip_plant']:.4f}" for lab in labels) + " |")
-    L += ["", "## Pareto fronts (time vs FLIP)", ""]
+    L += ["", f"## Pareto fronts (time vs {report['pareto'].get('error', 'FLIP')})", ""]
     for k, vals in report["pareto"]["per_knob"].items():
         L.append(f"- {k}: {', '.join(_fmt_value(k, v) for v in vals)}")
     L.append(f"- all settings: {'; '.join(report['pareto']['all'])}")

@@ -18,7 +18,7 @@ from bench.accuracy import plots as accuracy_plots
 from bench.accuracy.card import translucent_card
 from bench.accuracy.imaging import Imaging, image_errors, save_picture
 from bench.accuracy.measure import PeakMeter, folder_bytes, interpolate_at, relative_rms, surface_points, timed
-from bench.accuracy.pareto import pareto_front
+from bench.accuracy.pareto import image_error, image_error_name, pareto_front
 from bench.accuracy.pathtraced import DEFAULT_SPP, SEEDS, PathtracedReference
 from bench.accuracy.reference import _plain, load_or_make_reference
 from bench.accuracy.report import markdown
@@ -198,10 +198,10 @@ def run_bench(input_path: Path, report_dir: Path, quick: bool = False, knobs: li
     by_knob: dict[str, list[dict]] = {}
     for r in sweep_rows:
         by_knob.setdefault(r["knob"], []).append(r)
-    fronts = {k: [rows[i]["value"] for i in pareto_front([(r["seconds_total"], r["flip"]) for r in rows])]
+    fronts = {k: [rows[i]["value"] for i in pareto_front([(r["seconds_total"], image_error(r)) for r in rows])]
               for k, rows in by_knob.items()}
     distinct = list(bench.rows.values())
-    gfront = pareto_front([(r["seconds_total"], r["flip"]) for r in distinct])
+    gfront = pareto_front([(r["seconds_total"], image_error(r)) for r in distinct])
     report = {
         "plant": {"input": str(input_path), "name": input_path.name, "sha256": sha,
                   "triangles": plant.n_faces, "vertices": plant.n_vertices,
@@ -227,7 +227,8 @@ def run_bench(input_path: Path, report_dir: Path, quick: bool = False, knobs: li
         "quality_presets": {k: dict(v) for k, v in QUALITY_PRESETS.items()},
         "presets": {k: dataclasses.asdict(v) for k, v in presets.items()},
         "sweep": sweep_rows,
-        "pareto": {"per_knob": fronts, "all": [distinct[i]["label"] for i in gfront]},
+        "pareto": {"per_knob": fronts, "all": [distinct[i]["label"] for i in gfront],
+                   "error": image_error_name(distinct)},
         "translucent_card": card,
         "seconds_bench": time.perf_counter() - t_all,
     }

@@ -13,7 +13,7 @@ from renderer.packing import mat_bytes
 NOT_SELF = -1.0e9
 
 
-def frame_uniforms(r, camera, lighting, shadow, sun_mode: int, shadow_size: int) -> None:
+def frame_uniforms(r, camera, lighting, shadow, sun_mode: int) -> None:
     """Camera, sun and shadow-map uniforms of both surface programs."""
     vp = mat_bytes(camera.viewproj)
     shadow.texture.use(3)

@@ -119,3 +119,19 @@ def test_rerun_uses_cached_reference(quick_report):
     rep = json.loads((out / "report.json").read_text())
     assert rep["reference"]["cached"] is True
     assert {r["knob"] for r in rep["sweep"]} == {"samples"}
+
+
+def test_settings_are_ranked_by_the_path_traced_error_where_it_was_measured():
+    from bench.accuracy.pareto import image_error, image_error_name
+
+    self_only = {"flip": 0.2}
+    both = {"flip": 0.2, "flip_pathtraced": 0.4}
+    assert image_error(self_only) == 0.2 and image_error(both) == 0.4
+    assert "path-traced" in image_error_name([both, both])
+    assert "original LoD" in image_error_name([both, self_only])
+    # the self-reference alone would put the cheaper setting on the front; the path tracer does not
+    rows = [{"flip": 0.30, "flip_pathtraced": 0.50}, {"flip": 0.35, "flip_pathtraced": 0.40}]
+    pts = [(1.0, image_error(rows[0])), (2.0, image_error(rows[1]))]
+    assert pareto_front(pts) == [0, 1]
+    pts_self = [(1.0, 0.30), (2.0, 0.35)]
+    assert pareto_front(pts_self) == [0]

@@ -127,6 +127,12 @@ class TransferBackend(Protocol):
         ...
 
 
+def backend_alpha_test(scene, alpha_test: bool | None) -> bool:
+    """Whether a backend tests alpha: ``None`` follows the scene (any alpha-tested material), and
+    an explicit True still needs an alpha-tested material to test against."""
+    return scene.any_alpha if alpha_test is None else bool(alpha_test) and scene.any_alpha
+
+
 def no_skip(n: int) -> np.ndarray:
     """(n, 4) int32 of -1: rays that ignore nothing (pipeline/transfer/rays.py source exclusion)."""
     return np.full((n, 4), -1, np.int32)

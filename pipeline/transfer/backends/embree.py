@@ -19,7 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 from pipeline import sh
-from pipeline.transfer.backends.base import BounceResult, DirectResult, PointBatch, gather_hits, no_skip
+from pipeline.transfer.backends.base import BounceResult, DirectResult, PointBatch, backend_alpha_test, gather_hits, no_skip
 from pipeline.transfer.rays import TMAX, skipped_faces
 
 MAX_RECASTS = 256
@@ -60,7 +60,7 @@ class EmbreeBackend:
 
         self.scene = scene
         self.settings = settings
-        self.alpha_test = scene.any_alpha if alpha_test is None else bool(alpha_test) and scene.any_alpha
+        self.alpha_test = backend_alpha_test(scene, alpha_test)
         t0 = time.perf_counter()
         tri = scene.tri
         cr = np.cross(tri[:, 1].astype(np.float64) - tri[:, 0], tri[:, 2].astype(np.float64) - tri[:, 0])

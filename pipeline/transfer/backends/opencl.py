@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from pipeline.transfer.backends import opencl_runtime as opencl
-from pipeline.transfer.backends.base import BounceResult, DirectResult, PointBatch, no_skip
+from pipeline.transfer.backends.base import BounceResult, DirectResult, PointBatch, backend_alpha_test, no_skip
 from pipeline.transfer.bvh import build_wide_bvh, kernel_layout, traversal_stack_size
 from pipeline.transfer.rays import TMAX
 
@@ -42,7 +42,7 @@ class OpenCLBackend:
     def __init__(self, scene, settings, alpha_test: bool | None = None):
         self.scene = scene
         self.settings = settings
-        self.alpha_test = scene.any_alpha if alpha_test is None else bool(alpha_test) and scene.any_alpha
+        self.alpha_test = backend_alpha_test(scene, alpha_test)
         t0 = time.perf_counter()
         self.bvh = build_wide_bvh(scene.tri, leaf_size=LEAF_SIZE)
         self.build_seconds = time.perf_counter() - t0
