@@ -250,7 +250,8 @@ def centred_plane(el: Elements, members: np.ndarray, n: np.ndarray):
 def refine_plane(el, remaining, w_fn, n, eps, members, refits=3):
     """Least-squares refits of a plane: PCA over the members, exact rho sweep over remaining.
 
-    Keeps a refit only while it carries more weight. Returns (n, members).
+    Keeps a refit only while it carries more weight. An element of weight 0 (``w_fn``: outside
+    the angle bound, projected_weight) is never a member. Returns (n, members).
     """
     best_w = w_fn(n)[members].sum() if len(members) else 0.0
     for _ in range(refits):
@@ -265,7 +266,7 @@ def refine_plane(el, remaining, w_fn, n, eps, members, refits=3):
         rho2, _ = best_offset(lo[:, 0], hi[:, 0], w2, eps)
         if not np.isfinite(rho2):
             break
-        m2 = np.flatnonzero(valid_mask(lo[:, 0], hi[:, 0], rho2, eps))
+        m2 = np.flatnonzero(valid_mask(lo[:, 0], hi[:, 0], rho2, eps) & (w2 > 0))
         tot = w2[m2].sum()
         if tot <= best_w * (1 + 1e-9) or len(m2) == 0:
             break
@@ -273,21 +274,29 @@ def refine_plane(el, remaining, w_fn, n, eps, members, refits=3):
     return n, members
 
 
-def projected_weight(el: Elements, floor: float = 0.05):
-    """Weight function n -> (E,) area * (floor + (1-floor)|n_e . n|) (Décoret's projected area)."""
+def projected_weight(el: Elements, floor: float = 0.05, min_cos: float = 0.0):
+    """Weight function n -> (E,) area * (floor + (1-floor)|n_e . n|) (Décoret's projected area),
+    0 for the elements whose normal is further than the angle bound from n (|n_e . n| < min_cos):
+    those a plane may not carry."""
 
     def w(n):
-        return el.area * (floor + (1 - floor) * np.abs(el.normal @ n))
+        c = np.abs(el.normal @ n)
+        return np.where(c >= min_cos, el.area * (floor + (1 - floor) * c), 0.0)
 
     return w
 
 
 def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
                   directions: int = 250, penalty: float = 1.0, refits: int = 3,
-                  grid_elements: int = GRID_ELEMENTS, max_planes: int | None = None):
+                  grid_elements: int = GRID_ELEMENTS, max_planes: int | None = None,
+                  max_angle: float = 90.0):
     """Décoret-style greedy in discretised plane space. Returns list of (normal, member elems).
 
     eps: absolute tolerance (m). center/radius: bounding sphere (rho range).
+    max_angle: degrees; a plane carries only elements whose normal is within this angle of its
+    own (90: Décoret's distance bound alone). A face projected onto a plane at angle t keeps
+    cos t of its area, and seen from a random direction cos t of its coverage on average
+    (docs/accuracy/ground-truth.md, "Billboard coverage").
     grid_elements: at most this many elements populate the density grid (an evenly spaced
     subset in canonical order); the grid only proposes candidate planes, membership is always
     decided exactly over all remaining elements, and the grid is rebuilt from the remaining
@@ -303,7 +312,8 @@ def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
     n_rho = int(np.ceil(2 * radius / d_rho)) + 2
     n_cell = n_dir * (n_rho + 1)
     diff = np.zeros(n_cell)
-    cosw = projected_weight(el)
+    min_cos = float(np.cos(np.radians(max_angle))) if max_angle < 90.0 else 0.0
+    cosw = projected_weight(el, min_cos=min_cos)
     dirs32 = dirs.astype(np.float32)
     base = (np.arange(n_dir) * (n_rho + 1))[None, :]
     e_d = np.float32(eps / d_rho)
@@ -316,6 +326,7 @@ def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
             sub = idx[s:s + step]
             lo, hi = element_extents(el, dirs32, sub, np.float32)
             w = np.abs(el.normal[sub].astype(np.float32) @ dirs32.T)
+            w = np.where(w >= np.float32(min_cos), w, np.float32(np.nan))  # NaN: outside the angle
             w *= np.float32(0.95)
             w += np.float32(0.05)
             w *= el.area[sub, None].astype(np.float32)
@@ -330,7 +341,7 @@ def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
                 b1 = np.floor(x_lo + reach)
                 np.clip(b1, -1, n_rho - 1, out=b1)
                 b1 += 1
-                wt = np.where(b1 > b0, w * np.float32(scale), np.float32(0)).ravel()
+                wt = np.where((b1 > b0) & ~np.isnan(w), w * np.float32(scale), np.float32(0)).ravel()
                 i0 = (b0.astype(np.int64) + base).ravel()
                 i1 = (np.maximum(b1, b0).astype(np.int64) + base).ravel()
                 diff[:] += np.bincount(i0, wt, minlength=n_cell)
@@ -363,16 +374,17 @@ def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
             n = dirs[j]
             rho = float(rho0[j]) + (b + 0.5) * d_rho
             lo, hi = element_extents(el, n[None], remaining)
-            members = np.flatnonzero(valid_mask(lo[:, 0], hi[:, 0], rho, eps))
+            members = np.flatnonzero(valid_mask(lo[:, 0], hi[:, 0], rho, eps) & (cosw(n)[remaining] > 0))
         if len(members) == 0:
             # Nothing dense left: seed from the largest remaining element's own plane.
             seed = remaining[int(np.argmax(el.area[remaining]))]
             n = el.normal[seed] if np.linalg.norm(el.normal[seed]) > 0.5 else \
                 fit_plane(el.verts[el.ptr[seed]:el.ptr[seed + 1]])[0]
             lo, hi = element_extents(el, n[None], remaining)
-            rho, _ = best_offset(lo[:, 0], hi[:, 0], cosw(n)[remaining], eps)
+            w_seed = cosw(n)[remaining]
+            rho, _ = best_offset(lo[:, 0], hi[:, 0], w_seed, eps)
             if np.isfinite(rho):
-                members = np.flatnonzero(valid_mask(lo[:, 0], hi[:, 0], rho, eps))
+                members = np.flatnonzero(valid_mask(lo[:, 0], hi[:, 0], rho, eps) & (w_seed > 0))
             if len(members) == 0:  # the seed fits no plane within eps: its own billboard
                 members = np.flatnonzero(remaining == seed)
                 one = Elements(el.verts[el.ptr[seed]:el.ptr[seed + 1]], np.array([0, el.ptr[seed + 1] - el.ptr[seed]]),

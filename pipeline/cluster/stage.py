@@ -64,6 +64,9 @@ class ClusterSettings:
     method: 'greedy' (Décoret plane-space greedy) or 'kmeans' (Huang k-means over planes).
     directions: normal directions of the greedy's discretised plane space (hemisphere).
     penalty: Décoret's miss-penalty weight (0 disables it).
+    max_angle: degrees (greedy): a plane carries only elements whose normal lies within this
+        angle of its own; 90 disables the bound (Décoret's distance bound alone). Not applied
+        with ``billboards`` (a count: the count decides).
     coverage_resolution: longer side, in pixels, of the mask used to estimate coverage.
     seed: RNG seed (k-means seeding).
     """
@@ -77,6 +80,7 @@ class ClusterSettings:
     method: Method = "greedy"
     directions: int = 250
     penalty: float = 1.0
+    max_angle: float = 45.0
     coverage_resolution: int = 128
     seed: int = 0
 
@@ -99,6 +103,8 @@ class ClusterSettings:
             raise SettingsError(f"directions must be in [3, 20000], got {self.directions}")
         if not (np.isfinite(self.penalty) and self.penalty >= 0):
             raise SettingsError(f"penalty must be >= 0, got {self.penalty}")
+        if not (np.isfinite(self.max_angle) and 5.0 <= self.max_angle <= 90.0):
+            raise SettingsError(f"max_angle must be in [5, 90] degrees, got {self.max_angle}")
         if not (4 <= int(self.coverage_resolution) <= 4096):
             raise SettingsError(f"coverage_resolution must be in [4, 4096], got {self.coverage_resolution}")
 
@@ -255,14 +261,16 @@ def _solve(plant, groups, settings, eps_rel, diameter, center, radius_cache=None
     if settings.method == "greedy":
         planes = pl.greedy_planes(el, eps_abs, center, 0.5 * diameter,
                                   directions=int(settings.directions), penalty=float(settings.penalty),
-                                  max_planes=max_planes)
+                                  max_planes=max_planes, max_angle=float(settings.max_angle))
     else:
         planes = pl.kmeans_planes(el, eps_abs, seed=int(settings.seed))
     return planes, el, bb, bark_faces
 
 
 def _solve_for_count(plant, groups, settings, diameter, center):
-    """Smallest eps whose cloud has <= K billboards (greedy: log bisection; kmeans: k-planes)."""
+    """Smallest eps whose cloud has <= K billboards (greedy: log bisection; kmeans: k-planes).
+    The count decides alone: no angle bound (a handful of cards cannot honour one)."""
+    settings = replace(settings, max_angle=90.0)
     k = int(settings.billboards)
     if settings.method == "kmeans":
         # Bark classification needs an eps: use the default bound for it.

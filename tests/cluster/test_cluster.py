@@ -133,6 +133,32 @@ def test_smaller_epsilon_needs_more_billboards():
     assert counts[0] < counts[1]
 
 
+def _worst_angle(plant, cloud) -> float:
+    """Largest angle (degrees) between a carried face's normal and its billboard's plane."""
+    fn = plant.face_normals()
+    c = min(float(np.abs(fn[b.faces] @ b.normal).min()) for b in cloud.billboards)
+    return float(np.degrees(np.arccos(min(c, 1.0))))
+
+
+@pytest.mark.parametrize("angle", [30.0, 45.0])
+def test_planes_carry_only_cards_within_the_angle_bound(angle):
+    plant = card_plant(250)
+    cloud = cluster_plant(plant, ClusterSettings(epsilon=0.04, max_angle=angle))
+    check_cloud(plant, cloud, 0.04)
+    assert _worst_angle(plant, cloud) <= angle + 1e-6
+    # Decoret's distance bound alone flattens cards seen edge-on onto the planes: the angle
+    # bound is what holds them, at the price of more planes
+    loose = cluster_plant(plant, ClusterSettings(epsilon=0.04, max_angle=90.0))
+    assert _worst_angle(plant, loose) > 60.0
+    assert len(loose.billboards) < len(cloud.billboards)
+
+
+def test_a_count_target_ignores_the_angle_bound():
+    # 3 cards cannot be 3 planes within 10 degrees of 300 random cards: the count decides
+    cloud = cluster_plant(card_plant(300, seed=5), ClusterSettings(billboards=3, max_angle=10.0))
+    assert len(cloud.billboards) <= 3
+
+
 def test_generated_plant():
     from pipeline.examples.generate import generate_plant
 
@@ -282,7 +308,8 @@ def test_leaf_cards_found_without_leaf_ids():
 def test_bad_input_and_settings():
     plant = card_plant(10)
     for bad in (dict(epsilon=0.0), dict(epsilon=float("nan")), dict(epsilon=2.0), dict(billboards=0),
-                dict(bark="tree"), dict(method="magic"), dict(texels_per_meter=-1)):
+                dict(bark="tree"), dict(method="magic"), dict(texels_per_meter=-1), dict(max_angle=2.0),
+                dict(max_angle=float("nan"))):
         with pytest.raises(SettingsError):
             cluster_plant(plant, ClusterSettings(**bad))
     nan = card_plant(10)
