@@ -4,8 +4,12 @@ Oracle: the projected area of each card (its 4 corners through the camera's matr
 fraction of its full-resolution texture that passes the alpha test, i.e. the coverage a path
 tracer cutting the full-resolution texture sees when the cards do not overlap in the view."""
 import numpy as np
+import pytest
 
 from pipeline.bake.stage import BakeSettings, bake_textures
+from pipeline.cleanup.meshlab import CleanupSettings, cleanup_plant
+from pipeline.cluster.stage import ClusterSettings, cluster_plant
+from pipeline.load.dispatch import LoadSettings, load_plant
 from renderer.camera import orbit_camera
 from renderer.gpu import coverage_alpha
 from renderer.render import RenderSettings
@@ -106,3 +110,34 @@ def test_uploaded_levels_carry_the_covered_fraction_of_level_zeros_cut():
     mask = coverage_alpha(levels, 0.5, mask0=True)
     assert set(np.unique(mask[0][..., 3])) == {0.0, 1.0}
     assert mask[0][:, 2, 3].all() and not mask[0][:, 5, 3].any()
+
+
+
+def _lod_ratios(renderer, plant, cloud, w=384):
+    """{(azimuth, distance): billboards / original coverage (alpha summed)} of one plant."""
+    tr = lobe_transfer(plant, 2)
+    baked = bake_textures(plant, tr, cloud, BakeSettings())
+    sc = single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
+    got = {}
+    for az in (0.0, 90.0):
+        for dist in (1.0, 2.0, 4.0, 8.0):
+            cam = orbit_camera(sc.bounds(), az, 10.0, dist * 1.05, 40, 1.0)
+            cov = {}
+            for lod in ("original", "billboards"):
+                res = renderer.render(sc, constant_lighting(1.0), cam, RenderSettings(w, w, lod=lod, background=False))
+                cov[lod] = float(res.linear[..., 3].sum())
+            got[az, dist] = round(cov["billboards"] / cov["original"], 4)
+    return got
+
+
+@pytest.mark.slow
+def test_a_needle_plant_keeps_its_coverage_through_the_pipeline(renderer, shared_plants):
+    # the shared pine's needle cards, clustered with the defaults (pipeline.cluster) and baked,
+    # seen from two sides at 4 distances: billboards against the original LoD, which the
+    # projected-area oracle above checks (and the path tracer, docs/accuracy/ground-truth.md)
+    plant = cleanup_plant(load_plant(shared_plants / "pine_medium.obj", LoadSettings()), CleanupSettings())
+    got = _lod_ratios(renderer, plant, cluster_plant(plant, ClusterSettings()))
+    assert all(0.97 <= r <= 1.08 for r in got.values()), got
+    # Decoret's distance bound alone flattens the needles seen edge-on onto their planes
+    flat = _lod_ratios(renderer, plant, cluster_plant(plant, ClusterSettings(max_angle=90.0)))
+    assert min(flat.values()) < 0.85, flat
