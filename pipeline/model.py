@@ -30,6 +30,10 @@ Role = Literal["leaf", "bark"]
 DEFAULT_LEAF_REFLECTANCE = (0.05, 0.13, 0.03)
 DEFAULT_LEAF_TRANSMITTANCE = (0.04, 0.14, 0.02)
 DEFAULT_BARK_ALBEDO = (0.20, 0.15, 0.10)
+# SH coefficients kept of the interreflected transfer (bands 0 and 1): light that bounced is
+# smooth in the sun's direction (Transfer.bounce, Atlas.sun)
+BOUNCE_COEFFS = 4
+SUN_CHANNELS = 6  # Atlas.sun: normal (3) + translucency ratio (3) before the bounce terms
 
 
 @dataclass
@@ -201,6 +205,11 @@ class Transfer:
     i.e. the transfer already contains the 1/pi of the diffuse BRDF, the cosine, visibility,
     translucency (scaled by transmittance/reflectance) and interreflection, but not the albedo
     shown by the colour texture.
+    bounce: (V, S, K, BOUNCE_COEFFS) float32 or None: the interreflected part of ``coeffs`` (what
+        the last bounce gathered), in its first BOUNCE_COEFFS = 4 coefficients (bands 0 and 1,
+        zero where the transfer has fewer). None without interreflection. The renderer shades
+        the direct sun itself (exact cosine, shadow map) and adds E * bounce(w_sun) for the sun's
+        light that reached the point off other leaves (docs/renderer.md, "The sun").
     stats: rays cast, seconds per phase, rays/s, device, standard error estimate, ...
     """
 
@@ -211,6 +220,7 @@ class Transfer:
     seed: int = 0
     backend: str = "opencl"
     stats: dict[str, Any] = field(default_factory=dict)
+    bounce: np.ndarray | None = None
 
     @property
     def sides(self) -> int:
@@ -307,12 +317,18 @@ class Atlas:
         colour's from level len(color) - len(sh) on: 0 (full resolution) or 1 (half: the bake's
         default through the job, SH being smooth); the same (u, v) samples both.
     coverage_threshold: the alpha-test cutoff the alpha mips were built for.
+    sun: per side a list of levels (the SH chain's), each (H_l, W_l, SUN_CHANNELS + K*BOUNCE_COEFFS)
+        float32: the mean unit normal of the surface seen from that side (asset frame, pointing
+        to the viewer's half-space; 3), its translucency ratio tau/rho per RGB channel (3), then
+        the interreflected transfer (Transfer.bounce, channel k-major). None when the bake had
+        no sun data (assets before it: the renderer falls back to T(w_sun)).
     """
 
     color: list[np.ndarray]
     sh: list[list[np.ndarray]]
     coverage_threshold: float = 0.5
     color_back: list[np.ndarray] | None = None  # only when the back's colour differs
+    sun: list[list[np.ndarray]] | None = None
 
     @property
     def size(self) -> tuple[int, int]:

@@ -14,7 +14,7 @@ import numpy as np
 from pipeline.bake.mips import build_mip_chain, coverage_fraction_levels
 from pipeline.color import linear_to_srgb, srgb_to_linear
 from renderer.context import MipTexture, box_mips
-from renderer.packing import packed_layers, packed_sh_levels, packed_transfer, srgb_uint8
+from renderer.packing import packed_bounce, packed_layers, packed_sh_levels, packed_sun_levels, packed_transfer, srgb_uint8
 from renderer.scene import Prototype
 
 SHADERS = Path(__file__).with_name("shaders")
@@ -137,6 +137,8 @@ class PartGPU:
             front = coverage_alpha(part.atlas.color, cut, True, inside)
             self.textures = {"color": MipTexture(srgb_uint8(front), array=False, srgb=True),
                              "sh": MipTexture(packed_sh_levels(part.atlas.sh), array=True)}
+            if part.atlas.sun is not None:
+                self.textures["sun"] = MipTexture(packed_sun_levels(part.atlas.sun), array=True)
             if part.atlas.color_back is not None:
                 back = coverage_alpha(part.atlas.color_back, cut, True, inside)
                 self.textures["color_back"] = MipTexture(srgb_uint8(back), array=False, srgb=True)
@@ -220,6 +222,8 @@ class ProtoGPU:
         self.proto = proto
         self.nl = packed_layers(proto.channels, proto.bands)
         self.ssbo_transfer = [ctx.buffer(packed_transfer(t).tobytes()) for t in proto.transfers]
+        bounces = proto.bounces or [None] * len(proto.transfers)
+        self.ssbo_bounce = [ctx.buffer(packed_bounce(b, t).tobytes()) for t, b in zip(proto.transfers, bounces)]
         self.levels = [LevelGPU(ctx, [], proto.original_meshes),
                        LevelGPU(ctx, proto.billboards, proto.billboard_meshes)]
         self.levels += [LevelGPU(ctx, c.billboards, c.meshes) for c in proto.coarse]
@@ -231,14 +235,14 @@ class ProtoGPU:
     def release(self):
         for lv in self.levels:
             lv.release()
-        for b in self.ssbo_transfer:
+        for b in self.ssbo_transfer + self.ssbo_bounce:
             b.release()
         if self.ssbo_light is not None:
             self.ssbo_light.release()
 
     def bytes(self) -> int:
         """GPU memory of its buffers (textures excluded), bytes."""
-        n = sum(b.size for b in self.ssbo_transfer) + (self.ssbo_light.size if self.ssbo_light else 0)
+        n = sum(b.size for b in self.ssbo_transfer + self.ssbo_bounce) + (self.ssbo_light.size if self.ssbo_light else 0)
         for lv in self.levels:
             n += (lv.inst.size if lv.inst is not None else 0) + sum(p.vbo.size for p in lv.parts)
             n += sum(p.ibo.size for p in lv.parts if p.ibo is not None)

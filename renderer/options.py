@@ -9,7 +9,7 @@ import numpy as np
 
 from pipeline.errors import SettingsError
 from renderer.lights import LightingOptions
-from renderer.render import DEFAULT_EXPOSURE, RenderSettings
+from renderer.render import DEFAULT_EXPOSURE, SUN_MODES, RenderSettings
 
 
 def parse_size(s: str) -> tuple[int, int]:
@@ -43,9 +43,11 @@ def lighting_options(f):
         click.option("--fov", type=float, default=None, help="Vertical field of view, degrees (default 40)."),
         click.option("--size", default="800x600", show_default=True, help="Image size WxH."),
         click.option("--exposure", type=float, default=None, help="Exposure (1/(kcd/m^2)), default 0.08."),
-        click.option("--sun-mode", type=click.Choice(["transfer", "paper"]), default="transfer",
-                     help="Sun term: transfer in the sun direction x shadow map, or the paper's "
-                          "simpler rule (shadow attenuates the SH term)."),
+        click.option("--sun-mode", type=click.Choice(list(SUN_MODES)), default="direct", show_default=True,
+                     help="Sun term: direct (the exact direct sun x a shadow map of every plant, "
+                          "plus the transfer's bounce part), transfer (the SH transfer in the sun "
+                          "direction x a shadow map without the plant itself), or paper (the shadow "
+                          "attenuates the whole SH term)."),
         click.option("--shadow-size", type=int, default=2048, show_default=True),
     ]
     for o in reversed(opts):

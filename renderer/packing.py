@@ -2,12 +2,14 @@
 shaders read them, and frustum culling of instance spheres.
 
 Shapes: transfer (V, S, K, C) -> (V*S*NL, 4) float32; per-instance light (N, 6*NL, 4) float32;
-SH atlas levels (S*NL, H, W, 4) float32; NL = ceil(K*C / 4) vec4 per side.
+SH atlas levels (S*NL, H, W, 4) float32; NL = ceil(K*C / 4) vec4 per side; sun atlas levels
+(S*(2+K), H, W, 4); bounce (V*S*K, 4).
 """
 from __future__ import annotations
 
 import numpy as np
 
+from pipeline.model import BOUNCE_COEFFS, SUN_CHANNELS
 from pipeline.sh import sh_basis, sh_rotation
 from renderer.sky_sh import Lighting
 
@@ -66,6 +68,34 @@ def packed_sh_levels(atlas_sh: list[list[np.ndarray]]) -> list[np.ndarray]:
             a[s, :, :, :kc] = atlas_sh[s][lv]
         out.append(a.reshape(sides, h, w, nl, 4).transpose(0, 3, 1, 2, 4).reshape(sides * nl, h, w, 4))
     return out
+
+
+def packed_sun_levels(atlas_sun: list[list[np.ndarray]]) -> list[np.ndarray]:
+    """Per mip level (S*(2+K), H, W, 4) float32 layers from Atlas.sun[side][level]
+    (H, W, SUN_CHANNELS + K*BOUNCE_COEFFS): per side the normal (xyz), the ratio (rgb), then one
+    layer of BOUNCE_COEFFS coefficients per channel k."""
+    sides = len(atlas_sun)
+    out = []
+    for lv in range(len(atlas_sun[0])):
+        h, w, n = atlas_sun[0][lv].shape
+        k = (n - SUN_CHANNELS) // BOUNCE_COEFFS
+        a = np.zeros((sides, 2 + k, h, w, 4), np.float32)
+        for s in range(sides):
+            src = atlas_sun[s][lv]
+            a[s, 0, ..., :3] = src[..., 0:3]
+            a[s, 1, ..., :3] = src[..., 3:6]
+            a[s, 2:] = src[..., SUN_CHANNELS:].reshape(h, w, k, BOUNCE_COEFFS).transpose(2, 0, 1, 3)
+        out.append(a.reshape(sides * (2 + k), h, w, 4))
+    return out
+
+
+def packed_bounce(bounce: np.ndarray | None, like: np.ndarray) -> np.ndarray:
+    """(V*S*K, 4) float32 bounce part (V, S, K, BOUNCE_COEFFS) for the mesh storage buffer
+    (row (v*S + s)*K + k); zeros shaped after the transfer ``like`` (V, S, K, C) when None."""
+    if bounce is None:
+        v, s, k, _ = like.shape
+        return np.zeros((v * s * k, BOUNCE_COEFFS), np.float32)
+    return np.ascontiguousarray(np.asarray(bounce, np.float32).reshape(-1, BOUNCE_COEFFS))
 
 
 def srgb_uint8(levels: list[np.ndarray]) -> list[np.ndarray]:

@@ -31,7 +31,7 @@ from renderer.context import create_context
 from renderer.gpu import ProtoGPU, load_source
 from renderer.packing import (frustum_visible, instance_rotations, mat_bytes, packed_layers,  # noqa: F401
                               packed_light, packed_sh_levels, packed_transfer, srgb_uint8)
-from renderer.passes.geometry import frame_uniforms, geometry_pass
+from renderer.passes.geometry import SUN_MODE_IDS, draw_sun_mode, frame_uniforms, geometry_pass
 from renderer.passes.shadow import (LOOKUP_TEXELS, MAX_CASTERS, ShadowMap, empty_shadow_texture, light_matrix,
                                     shadow_pass, shadow_reaches_view)
 from renderer.passes.sky import sky_pass
@@ -40,7 +40,7 @@ from renderer.scene import Prototype, Scene, bounding_spheres
 from renderer.sky_sh import Lighting
 
 LODS = ("billboards", "original", "auto")
-SUN_MODES = ("transfer", "paper")
+SUN_MODES = ("direct", "transfer", "paper")
 DEFAULT_EXPOSURE = 0.08  # 1 / (kcd/m^2): a mid-grey leaf at noon lands mid-curve
 
 
@@ -54,7 +54,7 @@ class RenderSettings:
     msaa: int = 4
     shadow_size: int = 2048
     shadows: bool = True
-    sun_mode: str = "transfer"
+    sun_mode: str = "direct"
     background: bool = True
     sun_disk: bool = True
     cull: bool = True
@@ -295,7 +295,7 @@ class Renderer:
         samples = min(st.msaa, ctx.max_samples) if st.msaa > 1 else 0
         tg = self._render_targets(w, h, samples)
         sun_on = lighting.has_sun
-        sun_mode = 0 if not sun_on else (2 if st.sun_mode == "paper" else 1)
+        sun_mode = SUN_MODE_IDS[st.sun_mode] if sun_on else SUN_MODE_IDS["none"]
         groups = self._groups(scene)  # uploads prototypes met for the first time
         seconds["upload"] = time.perf_counter() - clock[0]  # part of "other"
         n_levels = max([len(grp.gpu.levels) for grp in groups] or [2])
@@ -353,10 +353,13 @@ class Renderer:
             if not grp.ground:
                 stats["instances"] += len(vis)
             # the plant's own leaves are left out of its sun shadow where its transfer holds them
-            own = grp.caster_base if not grp.ground and "shadowing" in g.proto.info.get("effects", ()) else None
+            # (modes transfer and paper; the direct mode's sun has no visibility of its own)
+            own_in_transfer = draw_sun_mode(sun_mode, g.proto) != SUN_MODE_IDS["direct"] \
+                and "shadowing" in g.proto.info.get("effects", ())
+            own = grp.caster_base if not grp.ground and own_in_transfer else None
             batches += [(g, grp.ssbo, lv, n, own) for lv, n in self._upload(grp, vis, stats, st.only_level,
                                                                             eye=np.asarray(camera.eye, float))]
-        geometry_pass(self, batches, stats)
+        geometry_pass(self, batches, stats, sun_mode)
         lap("main")
         sky_pass(self, lighting, camera, st.sun_disk, st.background)  # behind the geometry
         lap("sky")

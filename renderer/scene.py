@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import InputError, SettingsError
-from pipeline.model import Atlas, BakedTextures, BillboardCloud, Plant, Transfer
+from pipeline.leaf_model import transmission_ratio
+from pipeline.model import BOUNCE_COEFFS, Atlas, BakedTextures, BillboardCloud, Plant, Transfer
 from renderer.usd_lights import read_lights, xform_matrix
 from pipeline.sh import clamped_cosine_coeffs
 from pipeline.export.usd_read import read_asset
@@ -27,7 +28,9 @@ class MeshPart:
 
     positions/normals (3T, 3) float32 (normals: geometric face normal), uvs (3T, 2) float32
     (GL convention, v up), vertex_ids (3T,) uint32 rows of the prototype's transfer block
-    ``transfer``; texture (H, W, 4) uint8 sRGB straight alpha or None; base_color (4,) linear.
+    ``transfer``; texture (H, W, 4) uint8 sRGB straight alpha or None; base_color (4,) linear;
+    ratio (3,) the material's translucency tau/rho (0 for bark or without translucency), for the
+    direct sun the shaders compute themselves.
     """
 
     positions: np.ndarray
@@ -39,6 +42,7 @@ class MeshPart:
     base_color: np.ndarray
     alpha_test: bool
     cutoff: float
+    ratio: np.ndarray = field(default_factory=lambda: np.zeros(3, np.float32))
 
     @property
     def triangles(self) -> int:
@@ -79,7 +83,11 @@ class CoarseLevel:
 class Prototype:
     """One asset, ready for the GPU: its levels of detail with their transfer.
 
-    transfers: list of (V, S, K, C) float32 blocks referenced by MeshPart.transfer.
+    transfers: list of (V, S, K, C) float32 blocks referenced by MeshPart.transfer; bounces: the
+    same blocks' interreflected part (V, S, K, BOUNCE_COEFFS) (Transfer.bounce; None: none).
+    sun_split: the asset carries what the shaders need to shade the direct sun themselves
+    (bounce parts where it has interreflection, Atlas.sun in every atlas); False for assets
+    baked before it, which fall back to the transfer's T(w_sun) (docs/renderer.md, "The sun").
     bounds: (2, 3) local bounding box of everything drawn (every LoD); radius: its
     bounding-sphere radius about its centre (culling, near/far, LoD sizes). plant_box: (2, 3)
     box of the original plant's own mesh, which cameras frame, so a view does not move with the
@@ -101,6 +109,8 @@ class Prototype:
     plant_box: np.ndarray | None = None
     coarse: list[CoarseLevel] = field(default_factory=list)
     billboard_error: float = 0.0
+    bounces: list[np.ndarray | None] = field(default_factory=list)
+    sun_split: bool = False
 
     @property
     def framing_bounds(self) -> np.ndarray:
@@ -188,8 +198,10 @@ def bounding_spheres(proto: Prototype, mats: np.ndarray) -> tuple[np.ndarray, np
 # artifacts -> prototype
 # --------------------------------------------------------------------------------------------
 
-def _mesh_parts(positions, faces, uvs, face_material, materials, transfer_index, keep=None):
-    """MeshParts (one per material) of triangles ``keep`` (indices into faces)."""
+def _mesh_parts(positions, faces, uvs, face_material, materials, transfer_index, keep=None,
+                translucency: bool = True):
+    """MeshParts (one per material) of triangles ``keep`` (indices into faces); ``translucency``:
+    whether the transfer has it (the parts' ratio)."""
     faces = np.asarray(faces)
     if keep is None:
         keep = np.arange(len(faces))
@@ -217,6 +229,7 @@ def _mesh_parts(positions, faces, uvs, face_material, materials, transfer_index,
             base_color=np.ones(4, np.float32) if mat is None else np.asarray(mat.base_color, np.float32),
             alpha_test=bool(mat is not None and mat.alpha_tested),
             cutoff=0.5 if mat is None else float(mat.alpha_cutoff),
+            ratio=np.zeros(3, np.float32) if mat is None else transmission_ratio(mat, translucency).astype(np.float32),
         ))
     return parts
 
@@ -252,17 +265,19 @@ def cloud_error(cloud: BillboardCloud) -> float:
     return max((float(b.max_error) for b in cloud.billboards), default=0.0)
 
 
-def _cloud_meshes(plant: Plant, cloud: BillboardCloud, transfers: list[np.ndarray]) -> list[MeshPart]:
+def _cloud_meshes(plant: Plant, cloud: BillboardCloud, transfers: list[np.ndarray],
+                  bounces: list[np.ndarray | None], translucency: bool) -> list[MeshPart]:
     """Bark of a cloud as meshes: its simplified bark mesh with its own transfer (appended to
-    ``transfers``) when present, else the plant's bark faces (transfer block 0)."""
+    ``transfers``, no bounce part) when present, else the plant's bark faces (transfer block 0)."""
     bm = cloud.bark_mesh
     if bm is not None and len(bm.faces) and bm.coeffs is not None:
         transfers.append(np.asarray(bm.coeffs, np.float32))
+        bounces.append(None)
         return _mesh_parts(bm.positions, bm.faces, bm.uvs, bm.face_material, plant.materials,
-                           len(transfers) - 1)
+                           len(transfers) - 1, translucency=translucency)
     if len(cloud.bark_faces):
         return _mesh_parts(plant.positions, plant.faces, plant.uvs, plant.face_material,
-                           plant.materials, 0, keep=cloud.bark_faces)
+                           plant.materials, 0, keep=cloud.bark_faces, translucency=translucency)
     return []
 
 
@@ -280,18 +295,26 @@ def prototype_from_artifacts(plant: Plant, transfer: Transfer, cloud: BillboardC
         raise InputError("transfer holds NaN or infinite coefficients")
     _, s, k, c = tc.shape
     transfers = [tc]
+    tb = None if transfer.bounce is None else np.asarray(transfer.bounce, np.float32)
+    if tb is not None and tb.shape != (plant.n_vertices, s, k, BOUNCE_COEFFS):
+        raise InputError(f"transfer bounce has shape {tb.shape}, expected ({plant.n_vertices}, {s}, {k}, {BOUNCE_COEFFS})")
+    bounces = [tb]
+    tl = "translucency" in transfer.effects
     original = _mesh_parts(plant.positions, plant.faces, plant.uvs, plant.face_material,
-                           plant.materials, 0)
-    bb_meshes = _cloud_meshes(plant, cloud, transfers)
+                           plant.materials, 0, translucency=tl)
+    bb_meshes = _cloud_meshes(plant, cloud, transfers, bounces, tl)
     bbs = billboard_parts(cloud, baked)
     levels = []
     for i, (ccloud, cbaked) in enumerate(coarse or []):
-        levels.append(CoarseLevel(billboard_parts(ccloud, cbaked), _cloud_meshes(plant, ccloud, transfers),
+        levels.append(CoarseLevel(billboard_parts(ccloud, cbaked), _cloud_meshes(plant, ccloud, transfers, bounces, tl),
                                   cloud_error(ccloud), f"coarse{i + 1}"))
     for part in bbs + [b for lv in levels for b in lv.billboards]:
         for side in part.atlas.sh:
             if side[0].shape[2] != k * c:
                 raise InputError(f"SH atlas has {side[0].shape[2]} channels, transfer has K*C = {k * c}")
+    # the sun's own data: a bounce part wherever light bounced, the sun atlas in every atlas
+    has_bounce = tb is not None or "interreflection" not in transfer.effects
+    sun_split = has_bounce and all(b.atlas.sun is not None for b in bbs + [b for lv in levels for b in lv.billboards])
     pts = [plant.positions] + [b.positions for b in bbs] + [b.positions for lv in levels for b in lv.billboards]
     allp = np.concatenate([np.asarray(p, np.float64).reshape(-1, 3) for p in pts])
     bounds = np.stack([allp.min(0), allp.max(0)])
@@ -299,7 +322,8 @@ def prototype_from_artifacts(plant: Plant, transfer: Transfer, cloud: BillboardC
                      transfers, bounds, info={"billboards": len(cloud.billboards),
                                               "effects": list(transfer.effects),
                                               "coarse_billboards": [len(c.billboards) for c, _ in coarse or []]},
-                     plant_box=plant.bounds(), coarse=levels, billboard_error=cloud_error(cloud))
+                     plant_box=plant.bounds(), coarse=levels, billboard_error=cloud_error(cloud),
+                     bounces=bounces, sun_split=sun_split)
 
 
 def ground_prototype(positions, faces, albedo=(0.16, 0.15, 0.11), bands: int = 3,
@@ -317,7 +341,7 @@ def ground_prototype(positions, faces, albedo=(0.16, 0.15, 0.11), bands: int = 3
     part = _mesh_parts(p, f, uvs, np.zeros(len(f), np.int32), None, 0)[0]
     part.base_color = np.array([*albedo, 1.0], np.float32)
     return Prototype(name, bands, 1, 1, [], [part], [part], [coeffs],
-                     np.stack([p.min(0), p.max(0)]))
+                     np.stack([p.min(0), p.max(0)]), bounces=[None], sun_split=True)
 
 
 def single_asset_scene(proto: Prototype, path=None) -> Scene:

@@ -24,7 +24,7 @@ from pipeline.daylight import parse_time
 from renderer.camera import orbit_camera
 from renderer.lights import resolve_lighting
 from renderer.options import lighting_opts, render_settings
-from renderer.render import LODS, Renderer
+from renderer.render import LODS, SUN_MODES, Renderer
 from renderer.scene import load_scene
 
 WEATHERS = ("clear", "hazy", "overcast")
@@ -109,7 +109,7 @@ class Viewer:
         elif k == "l":
             s["lod"] = LODS[(LODS.index(s["lod"]) + 1) % len(LODS)]
         elif k == "s":
-            s["sun_mode"] = "paper" if s["sun_mode"] == "transfer" else "transfer"
+            s["sun_mode"] = SUN_MODES[(SUN_MODES.index(s["sun_mode"]) + 1) % len(SUN_MODES)]
         else:
             return
         self.draw()

@@ -18,6 +18,12 @@ Per billboard (pipeline/raster.py for the rasteriser and its overlap rule):
   ``pipeline.transfer.transfer_at_points`` at the texel's surface point on the original face.
   Side 0 is the billboard's front view, side 1 its back view. A face whose normal points away
   from the viewer shows its back transfer (transfer side 1), otherwise its front (side 0).
+* **sun** (``Atlas.sun[side]``, same chain as the SH) = what the renderer needs to shade the
+  direct sun itself (docs/renderer.md, "The sun"): the mean normal of the surface seen (turned
+  to the viewer's side for two-sided transfer), its translucency ratio tau/rho, and the
+  interreflected transfer ``transfer.bounce`` interpolated like the SH (also with
+  ``per_texel``: light that bounced is smooth over a leaf), each averaged over the covered
+  samples.
 
 Mips (pipeline/mips.py): levels 0..mip_levels-1 are built per billboard cell (coverage-weighted
 averages, push-pull filling under alpha 0, Castano coverage-preserving alpha per billboard); the
@@ -56,7 +62,9 @@ from pipeline.bake.mips import (
     push_pull,
     scale_alpha,
 )
-from pipeline.model import Atlas, AtlasPlacement, BakedTextures, Billboard, BillboardCloud, Plant, Transfer
+from pipeline.leaf_model import transmission_ratio
+from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, Atlas, AtlasPlacement, BakedTextures, Billboard,
+                            BillboardCloud, Plant, Transfer)
 from pipeline.bake.raster import CellGrid, SampleBuffer, rasterize_billboard, sample_material
 from pipeline.color import linear_to_srgb
 from pipeline.transfer.stage import TransferSettings, transfer_at_points
@@ -293,6 +301,28 @@ def resolve_sh(plant, bb, coeffs_flat, buf, sides, view, rounds=None, face_norma
     return np.where(total[:, None] > 0, acc / np.maximum(total, 1)[:, None], 0.0).astype(np.float32)
 
 
+def resolve_sun_surface(plant: Plant, bb: Billboard, buf: SampleBuffer, sides: int, view: int, rounds,
+                        face_normals: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+    """(T, 6) float32 per texel: mean normal of the surface seen from ``view`` (two-sided
+    transfer: turned to the viewer's half-space; one-sided: the face's own) and the mean
+    translucency ratio ``ratio`` (M, 3) of its materials, over the covered samples."""
+    t = buf.face.shape[0]
+    acc = np.zeros((t, SUN_CHANNELS), np.float64)
+    total = np.zeros(t, np.int64)
+    toward = np.asarray(bb.normal, np.float64) * (1.0 if view == 0 else -1.0)
+    for rows, face, _, _, cnt in rounds:
+        n = face_normals[face].astype(np.float64)
+        if sides == 2:
+            n = np.where((n @ toward >= 0.0)[:, None], n, -n)
+        acc[rows, :3] += n * cnt[:, None]
+        acc[rows, 3:] += ratio[plant.face_material[face]] * cnt[:, None]
+        total[rows] += cnt
+    out = acc / np.maximum(total, 1)[:, None]
+    ln = np.linalg.norm(out[:, :3], axis=1, keepdims=True)
+    out[:, :3] = np.divide(out[:, :3], ln, out=np.zeros_like(out[:, :3]), where=ln > 0)
+    return out.astype(np.float32)
+
+
 def _per_texel_transfer(plant, transfer, bb, buf, views, settings, rounds, face_normals=None):
     """Per-texel transfer at each covered texel's representative surface point.
 
@@ -357,10 +387,19 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     ss = settings.supersample
     cutoff = settings.alpha_cutoff
     need_back = S == 2 or settings.back_color != "never"
-    # One stacked image per cell and level: [rgb front | rgb back | SH side 0 | SH side 1].
+    # the sun's data: normal + ratio, then the interreflected part (zero without interreflection)
+    KB = K * BOUNCE_COEFFS
+    bounce = transfer.bounce if transfer.bounce is not None else np.zeros((len(transfer.coeffs), S, K, BOUNCE_COEFFS))
+    bounce_flat = np.ascontiguousarray(np.asarray(bounce).reshape(len(transfer.coeffs), S, KB), np.float32)
+    ratio = np.stack([transmission_ratio(m, "translucency" in transfer.effects) for m in plant.materials]) \
+        if plant.materials else np.zeros((1, 3))
+    NS = SUN_CHANNELS + KB
+    # One stacked image per cell and level: [rgb front | rgb back | SH side 0 | SH side 1 |
+    # sun side 0 | sun side 1].
     c_rgb_b = 3 if need_back else 0
     c_sh = 3 + c_rgb_b
-    n_ch = c_sh + S * KC
+    c_sun = c_sh + S * KC
+    n_ch = c_sun + S * NS
     grey = np.full(3, EMPTY_LINEAR_GREY, np.float32)
 
     tpm = texel_density(plant, cloud, settings)
@@ -374,6 +413,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     groups = {"rgb": slice(0, c_sh)}
     for v in range(S):
         groups[f"sh{v}"] = slice(c_sh + v * KC, c_sh + (v + 1) * KC)
+    for v in range(S):
+        groups[f"sun{v}"] = slice(c_sun + v * NS, c_sun + (v + 1) * NS)
     atl = []
     for (aw, ah) in atlas_sizes:
         dims = [(max(1, ah >> lev), max(1, aw >> lev)) for lev in range(L)]
@@ -426,9 +467,19 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                 vals[:, c_sh + v * KC:c_sh + (v + 1) * KC] = resolve_sh(
                     plant, bb, coeffs_flat, bufs[v], S, v, rounds[v], face_normals)
             t0 = timer.add("resolve_sh", t0)
+        for v in range(S):
+            o = c_sun + v * NS
+            vals[:, o:o + SUN_CHANNELS] = resolve_sun_surface(plant, bb, bufs[v], S, v, rounds[v], face_normals, ratio)
+            vals[:, o + SUN_CHANNELS:o + NS] = resolve_sh(plant, bb, bounce_flat, bufs[v], S, v, rounds[v], face_normals)
+        t0 = timer.add("resolve_sun", t0)
         vsel = plant.faces[np.asarray(bb.faces, np.int64)].ravel() if len(bb.faces) else slice(None)
+        fsel = np.asarray(bb.faces, np.int64) if len(bb.faces) else slice(None)
         for v in range(S):
             fallback[c_sh + v * KC:c_sh + (v + 1) * KC] = coeffs_flat[vsel, v].mean(0)
+            o = c_sun + v * NS
+            fallback[o:o + 3] = np.asarray(bb.normal, np.float32) * (1.0 if v == 0 else -1.0)
+            fallback[o + 3:o + SUN_CHANNELS] = ratio[plant.face_material[fsel]].mean(0)
+            fallback[o + SUN_CHANNELS:o + NS] = bounce_flat[vsel, v].mean(0)
         del front, back, bufs, rounds
         stack = np.zeros((grid.texels, n_ch), np.float32)
         stack[texels] = vals
@@ -493,8 +544,9 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             color_back = [np.concatenate([linear_to_srgb(c[..., 3:6]), al[..., None]], -1) for c, al in zip(rgb, alpha)]
         drop = 1 if settings.sh_scale == 2 and len(lv["img"]["sh0"]) > 1 else 0
         sh = [lv["img"][f"sh{v}"][drop:] for v in range(S)]
+        sun = [lv["img"][f"sun{v}"][drop:] for v in range(S)]
         del lv["img"]
-        atlases.append(Atlas(color=color, sh=sh, coverage_threshold=cutoff, color_back=color_back))
+        atlases.append(Atlas(color=color, sh=sh, coverage_threshold=cutoff, color_back=color_back, sun=sun))
         t0 = timer.add("encode", t0)
 
     total_s = time.perf_counter() - t_start

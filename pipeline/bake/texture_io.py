@@ -11,6 +11,9 @@ Files written by ``write_atlas(atlas, folder, stem)`` (keys of the returned dict
 * ``color_back`` / ``color_back_png``: the same for ``Atlas.color_back`` when present.
 * ``sh_front`` / ``sh_back``: every level, half-float EXR with K*C channels named ``sh.<k>.<c>``
   (channel k*C + c, k = colour channel, c = SH index l*l+l+m), signed linear values.
+* ``sun_front`` / ``sun_back``: ``Atlas.sun``, the SH chain's levels, half-float EXR with channels
+  ``normal.x/y/z`` (asset frame), ``ratio.r/g/b`` (translucency tau/rho) and K*4
+  ``bounce.<k>.<c>`` (the interreflected transfer, bands 0-1).
 
 EXR mip-mapped files always hold a full chain down to 1x1, so the atlas must have one
 (``BakeSettings.full_chain``, the default); half floats keep ~3 significant digits, enough for SH
@@ -26,8 +29,11 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.model import Atlas
+from pipeline.model import BOUNCE_COEFFS, SUN_CHANNELS, Atlas
 
+SUN_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the SH chain's); channels normal.x/y/z "
+                "(unit normal of the surface seen, asset frame), ratio.r/g/b (translucency tau/rho), "
+                "bounce.<k>.<c> (interreflected SH transfer, bands 0-1)")
 SH_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (full chain); channels sh.<k>.<c> = "
                "channel k*C + c, linear SH transfer (signed), dilated under empty texels")
 COLOR_ENCODING = "half-float OpenEXR RGBA, sRGB-encoded colour, straight alpha, explicit mip levels"
@@ -48,6 +54,15 @@ def split_channels(kc: int) -> tuple[int, int]:
 def sh_channel_names(kc: int) -> list[str]:
     k, c = split_channels(kc)
     return [f"sh.{i}.{j}" for i in range(k) for j in range(c)]
+
+
+def sun_channel_names(n: int) -> list[str]:
+    """Names of the ``n`` = SUN_CHANNELS + K*BOUNCE_COEFFS channels of an Atlas.sun level."""
+    kb = n - SUN_CHANNELS
+    if kb not in (BOUNCE_COEFFS, 3 * BOUNCE_COEFFS):
+        raise ValueError(f"{n} sun channels is not {SUN_CHANNELS} + K*{BOUNCE_COEFFS} with K in (1, 3)")
+    return (["normal.x", "normal.y", "normal.z", "ratio.r", "ratio.g", "ratio.b"]
+            + [f"bounce.{i}.{j}" for i in range(kb // BOUNCE_COEFFS) for j in range(BOUNCE_COEFFS)])
 
 
 def _check_chain(levels: list[np.ndarray], what: str) -> None:
@@ -180,6 +195,15 @@ def write_atlas(atlas: Atlas, folder: str | Path, stem: str) -> dict[str, Path]:
             "plantbake:coverageThreshold": float(atlas.coverage_threshold),
         })
         paths[key] = exr
+    for side, chain in enumerate(atlas.sun or []):
+        key = ("sun_front", "sun_back")[side]
+        _check_chain(chain, key)
+        exr = folder / f"{stem}_{key}.exr"
+        _write_exr_chain(exr, chain, sun_channel_names(chain[0].shape[2]), {
+            "plantbake:encoding": SUN_ENCODING,
+            "plantbake:side": side,
+        })
+        paths[key] = exr
     return paths
 
 
@@ -218,9 +242,23 @@ def read_levels(path: str | Path) -> tuple[list[np.ndarray], dict]:
     return levels, meta
 
 
+def in_written_order(levels: list[np.ndarray], meta: dict, names: list[str], path: Path) -> list[np.ndarray]:
+    """The levels' channels in the order ``names`` was written in. OpenEXR stores channels sorted
+    by name, so a file written as sh.0.0 .. sh.0.9, sh.0.10 .. reads back as sh.0.0, sh.0.1,
+    sh.0.10, ..: the order is taken from the names, never from the file."""
+    got = list(meta.get("channelnames", []))
+    if sorted(got) != sorted(names):
+        raise InputError(f"channels {got[:4]}... are not the expected {names[:4]}...", path)
+    if got == names:
+        return levels
+    order = np.array([got.index(n) for n in names])
+    return [np.ascontiguousarray(lv[..., order]) for lv in levels]
+
+
 def read_atlas(paths: dict) -> Atlas:
     """Read what ``write_atlas`` wrote (keys ``color``, optional ``color_back``, ``sh_front``,
-    optional ``sh_back``) back into an Atlas with exactly the stored levels."""
+    optional ``sh_back``, optional ``sun_front`` / ``sun_back``) back into an Atlas with exactly
+    the stored levels."""
     paths = {str(k): Path(v) for k, v in paths.items()}
     if "color" not in paths:
         raise InputError("atlas has no colour texture (key 'color')", next(iter(paths.values()), None))
@@ -232,11 +270,29 @@ def read_atlas(paths: dict) -> Atlas:
     for key in ("sh_front", "sh_back"):
         if key not in paths:
             break
-        chain, _ = read_levels(paths[key])
+        chain, meta_sh = read_levels(paths[key])
+        try:
+            names = sh_channel_names(chain[0].shape[2])
+        except ValueError as e:
+            raise InputError(str(e), paths[key]) from None
+        chain = in_written_order(chain, meta_sh, names, paths[key])
         # the SH chain is the colour's from level 0 (full) or level 1 (half resolution) on
         drop = len(color) - len(chain)
         if drop not in (0, 1) or chain[0].shape[:2] != color[drop].shape[:2]:
             raise InputError(f"{key} levels do not match the colour texture's", paths[key])
         sh.append(chain)
+    sun = []
+    for key, sh_chain in zip(("sun_front", "sun_back"), sh):
+        if key not in paths:
+            break
+        chain, meta_sun = read_levels(paths[key])
+        if len(chain) != len(sh_chain) or chain[0].shape[:2] != sh_chain[0].shape[:2]:
+            raise InputError(f"{key} levels do not match the SH texture's", paths[key])
+        try:
+            names = sun_channel_names(chain[0].shape[2])
+        except ValueError as e:
+            raise InputError(str(e), paths[key]) from None
+        sun.append(in_written_order(chain, meta_sun, names, paths[key]))
     threshold = float(meta.get("plantbake:coverageThreshold", 0.5))
-    return Atlas(color=color, sh=sh, coverage_threshold=threshold, color_back=color_back)
+    return Atlas(color=color, sh=sh, coverage_threshold=threshold, color_back=color_back,
+                 sun=sun if len(sun) == len(sh) and sun else None)

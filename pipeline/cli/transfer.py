@@ -23,7 +23,8 @@ def _progress(frac: float, what: str) -> None:
 @click.command(name="transfer")
 @click.argument("input_path", metavar="INPUT", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", "output", required=True, type=click.Path(dir_okay=False),
-              help="Output .npz (coeffs (V,S,K,C) float32, bands, effects, stats).")
+              help="Output .npz (coeffs (V,S,K,C) float32, bands, effects, stats; bounce (V,S,K,4) "
+                   "with interreflection).")
 @click.option("--backend", type=click.Choice(["opencl", "embree"]), default="opencl", show_default=True)
 @click.option("--samples", type=int, default=1024, show_default=True, help="Rays per sample point in all (two-sided leaves: half about +n, half about -n).")
 @click.option("--bands", type=int, default=3, show_default=True, help="SH bands (2 = 4 coefficients).")
@@ -64,8 +65,9 @@ def transfer_cmd(input_path, output, backend, samples, bands, effects, bounces, 
     fd, tmp = tempfile.mkstemp(suffix=".npz", dir=out.parent)
     os.close(fd)
     try:
+        extra = {} if tr.bounce is None else {"bounce": tr.bounce}
         np.savez_compressed(tmp, coeffs=tr.coeffs, bands=tr.bands, samples=tr.samples, seed=tr.seed,
-                            effects=np.array(tr.effects), backend=tr.backend, stats=json.dumps(stats))
+                            effects=np.array(tr.effects), backend=tr.backend, stats=json.dumps(stats), **extra)
         os.replace(tmp, out)
     finally:
         if os.path.exists(tmp):

@@ -53,6 +53,7 @@ PLANT_WARNINGS = attr("plant", "warnings")
 
 # transfer
 TRANSFER_BACKEND = attr("transfer", "backend")
+TRANSFER_BOUNCE_SHAPE = attr("transfer", "bounceShape")
 TRANSFER_BANDS = attr("transfer", "bands")
 TRANSFER_CHANNEL_ORDER = attr("transfer", "channelOrder")
 TRANSFER_EFFECTS = attr("transfer", "effects")

@@ -144,7 +144,8 @@ def export_asset(plant: Plant, transfer: Transfer, cloud: BillboardCloud, baked:
     UsdGeom.Scope.Define(stage, f"/{name}/Geometry/Original")
     orig = triangle_mesh(stage, f"/{name}/Geometry/Original/Mesh", plant.positions, plant.faces,
                  plant.uvs, plant.face_material, plant_mats,
-                 double_sided=bool(np.any(plant.double_sided)), coeffs=transfer.coeffs)
+                 double_sided=bool(np.any(plant.double_sided)), coeffs=transfer.coeffs,
+                 bounce=transfer.bounce)
     _plant_attributes(orig.GetPrim(), plant, transfer)
     save_layer(stage.GetRootLayer(), payload_path)
 

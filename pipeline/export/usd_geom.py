@@ -108,7 +108,7 @@ def preview_surface(stage, mat_path: str, *, color_file: str | None, base_color:
 
 
 def triangle_mesh(stage, path: str, positions, faces, uvs, face_material, materials_usd, *,
-          double_sided: bool, coeffs: np.ndarray | None):
+          double_sided: bool, coeffs: np.ndarray | None, bounce: np.ndarray | None = None):
     """A triangle Mesh with faceVarying st, per-material GeomSubsets and transfer primvars."""
     mesh = UsdGeom.Mesh.Define(stage, path)
     positions = np.asarray(positions)
@@ -125,7 +125,7 @@ def triangle_mesh(stage, path: str, positions, faces, uvs, face_material, materi
     pv = UsdGeom.PrimvarsAPI(mesh)
     st = pv.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
     st.Set(vec2f(np.asarray(uvs, np.float32).reshape(-1, 2)))
-    transfer_primvars(mesh.GetPrim(), coeffs)
+    transfer_primvars(mesh.GetPrim(), coeffs, bounce)
     face_material = np.asarray(face_material, np.int32).reshape(-1)
     binding = UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim())
     used = np.unique(face_material) if len(face_material) else np.zeros(0, np.int32)
@@ -145,10 +145,18 @@ def triangle_mesh(stage, path: str, positions, faces, uvs, face_material, materi
     return mesh
 
 
-def transfer_primvars(prim, coeffs: np.ndarray | None) -> None:
-    """coeffs (V, S, K, C) -> primvars:plantbake:transferFront / Back, vertex, elementSize K*C."""
+def transfer_primvars(prim, coeffs: np.ndarray | None, bounce: np.ndarray | None = None) -> None:
+    """coeffs (V, S, K, C) -> primvars:plantbake:transferFront / Back, vertex, elementSize K*C;
+    bounce (V, S, K, B) (Transfer.bounce) -> primvars:plantbake:bounceFront / Back, K*B."""
     if coeffs is None:
         return
+    if bounce is not None:
+        b = np.asarray(bounce, np.float32)
+        pvb = UsdGeom.PrimvarsAPI(prim)
+        for side, label in zip(range(b.shape[1]), ("bounceFront", "bounceBack")):
+            pvb.CreatePrimvar(schema.attr(label), Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex,
+                              b.shape[2] * b.shape[3]).Set(floats(b[:, side]))
+        set_custom(prim, schema.TRANSFER_BOUNCE_SHAPE, Sdf.ValueTypeNames.IntArray, ints(np.array(b.shape)))
     coeffs = np.asarray(coeffs, np.float32)
     v, s, k, c = coeffs.shape
     pv = UsdGeom.PrimvarsAPI(prim)

@@ -221,18 +221,25 @@ def _mesh_arrays(prim):
     return points, faces, uvs, face_material
 
 
-def _read_coeffs(prim) -> np.ndarray | None:
+def _read_coeffs(prim, shape_attr: str = schema.TRANSFER_SHAPE,
+                 labels: tuple[str, str] = ("transferFront", "transferBack")) -> np.ndarray | None:
+    """(V, S, K, C) per-vertex primvars written by usd_geom.transfer_primvars (None when absent);
+    the bounce part with ``schema.TRANSFER_BOUNCE_SHAPE`` and the bounce labels."""
     from pxr import UsdGeom
 
-    shape = _np(prim, schema.TRANSFER_SHAPE, np.int64)
+    shape = _np(prim, shape_attr, np.int64)
     if shape.size != 4:
         return None
     v, s, k, c = (int(x) for x in shape)
     pv = UsdGeom.PrimvarsAPI(prim)
     sides = []
-    for label in ("transferFront", "transferBack")[:s]:
+    for label in labels[:s]:
         sides.append(np.asarray(pv.GetPrimvar(schema.attr(label)).Get(), np.float32).reshape(v, k, c))
     return np.stack(sides, axis=1)
+
+
+def _read_bounce(prim) -> np.ndarray | None:
+    return _read_coeffs(prim, schema.TRANSFER_BOUNCE_SHAPE, ("bounceFront", "bounceBack"))
 
 
 def _read_plant(prim, materials: list[Material]) -> Plant:
@@ -261,7 +268,7 @@ def _read_transfer(prim) -> Transfer:
                     samples=int(_get(prim, schema.TRANSFER_SAMPLES, 0)),
                     seed=int(_get(prim, schema.TRANSFER_SEED, 0)),
                     backend=str(_get(prim, schema.TRANSFER_BACKEND, "")),
-                    stats=json.loads(_get(prim, schema.TRANSFER_STATS, "{}")))
+                    stats=json.loads(_get(prim, schema.TRANSFER_STATS, "{}")), bounce=_read_bounce(prim))
 
 
 def _read_cloud(cards, bark_prim) -> BillboardCloud:

@@ -59,7 +59,7 @@ from pipeline.transfer import sampling
 from pipeline.errors import InputError, SettingsError
 from pipeline.leaf_model import alpha_cutoff, bounce_albedo, transmission_ratio
 from pipeline.limits import check_int
-from pipeline.model import EffectPlan, Plant, Transfer, effect_names
+from pipeline.model import BOUNCE_COEFFS, EffectPlan, Plant, Transfer, effect_names
 from pipeline.transfer.backends.base import PointBatch, RaySets
 from pipeline.transfer.backends.embree import EmbreeBackend
 from pipeline.transfer.backends.opencl import OpenCLBackend
@@ -73,7 +73,7 @@ BOUNCE_SAMPLES_DIVISOR = 8  # gather rays per point: samples // 8 ...
 MIN_BOUNCE_SAMPLES = 64  # ... but at least this many (or samples, when fewer)
 BOUNCE_SEED_OFFSET = 7919  # the gathers' sample sets: seed + this (a prime), independent of the direct set
 __all__ = ["TMAX", "RaySets", "SamplePoints", "TransferSettings", "compute_transfer", "fit_vertices",
-           "sample_points", "transfer_at_points", "two_sided_faces", "vertex_normals"]
+           "sample_points", "transfer_at_points", "two_sided_faces", "vertex_normals", "bounce_part"]
 
 
 @dataclass
@@ -314,8 +314,9 @@ def point_flags(back: np.ndarray) -> np.ndarray:
 
 
 def _estimate(plant: Plant, scene: Scene, backend, pts: SamplePoints, settings: TransferSettings,
-              stats: dict) -> tuple[np.ndarray, int]:
-    """(P, 2, K, C) float64 transfer (both sides) at the sample points, and K."""
+              stats: dict) -> tuple[np.ndarray, int, np.ndarray]:
+    """(P, 2, K, C) float64 transfer (both sides) at the sample points, K, and its direct part
+    (P, 2, K, C) (total - direct = what the bounces gathered)."""
     bands = int(settings.bands)
     c = bands * bands
     P = len(pts.pos)
@@ -372,7 +373,7 @@ def _estimate(plant: Plant, scene: Scene, backend, pts: SamplePoints, settings: 
                 settings.progress((bounce + 1) / nb, f"bounce {bounce + 1}/{nb}")
         stats["seconds_bounces"] = time.perf_counter() - t1
     stats["rays"] = rays
-    return total, K
+    return total, K, direct
 
 
 def _sides(plant: Plant, settings: TransferSettings) -> int:
@@ -392,10 +393,16 @@ def compute_transfer(plant: Plant, settings: TransferSettings | None = None) -> 
     scene = prepare_scene(plant, settings)
     backend = make_backend(scene, settings)
     pts = sample_points(plant, scene, settings)
-    values, K = _estimate(plant, scene, backend, pts, settings, stats)
+    values, K, direct = _estimate(plant, scene, backend, pts, settings, stats)
     coeffs = fit_vertices(values, pts, plant.faces)
     coeffs[~pts.used] = 0.0
     S = _sides(plant, settings)
+    bounce = None
+    if settings.bounce_count > 0:
+        # the fit is linear: fit(total) - fit(direct) = fit(what the bounces gathered)
+        gathered = coeffs - fit_vertices(direct, pts, plant.faces)
+        gathered[~pts.used] = 0.0
+        bounce = _finite32(bounce_part(gathered[:, :S]))
     coeffs = _finite32(coeffs[:, :S])
     total = time.perf_counter() - t0
     n_cast = len(pts.cast_rows())
@@ -406,7 +413,16 @@ def compute_transfer(plant: Plant, settings: TransferSettings | None = None) -> 
     stats["seconds_cpu"] = time.process_time() - c0
     return Transfer(coeffs=coeffs, bands=int(settings.bands), effects=settings.effects(),
                     samples=int(settings.samples), seed=int(settings.seed), backend=settings.backend,
-                    stats=stats)
+                    stats=stats, bounce=bounce)
+
+
+def bounce_part(coeffs: np.ndarray) -> np.ndarray:
+    """(..., C) SH -> (..., BOUNCE_COEFFS): its first bands (0 and 1), zero padded (model.py)."""
+    c = np.asarray(coeffs)
+    out = np.zeros(c.shape[:-1] + (BOUNCE_COEFFS,), c.dtype)
+    n = min(BOUNCE_COEFFS, c.shape[-1])
+    out[..., :n] = c[..., :n]
+    return out
 
 
 def _common_stats(scene: Scene, backend, settings: TransferSettings, total: float, n_points: int,
@@ -459,7 +475,7 @@ def transfer_at_points(plant: Plant, points: np.ndarray, normals: np.ndarray,
         if prev is None or prev.coeffs.shape[0] != plant.n_vertices:
             prev = compute_transfer(plant, replace(settings, bounces=settings.bounce_count - 1,
                                                    interreflection=settings.bounce_count > 1, extra_points=True))
-        values, _ = _estimate(plant, scene, backend, pts, replace(settings, interreflection=False, bounces=0), stats)
+        values, _, _ = _estimate(plant, scene, backend, pts, replace(settings, interreflection=False, bounces=0), stats)
         values = np.broadcast_to(values, values.shape[:2] + (3,) + values.shape[3:]).copy() if values.shape[2] == 1 else values
         pc = prev.coeffs.astype(np.float32)
         if pc.shape[2] == 1:
@@ -473,7 +489,7 @@ def transfer_at_points(plant: Plant, points: np.ndarray, normals: np.ndarray,
         values[:, 0] += g.ia + r[:, :, None] * g.ib
         values[:, 1] += g.ib + r[:, :, None] * g.ia
     else:
-        values, K = _estimate(plant, scene, backend, pts, settings, stats)
+        values, K, _ = _estimate(plant, scene, backend, pts, settings, stats)
         k_full = _channels(settings, full)
         if k_full == 3 and K == 1:
             values = np.repeat(values, 3, axis=2)

@@ -13,6 +13,18 @@ from renderer.packing import mat_bytes
 NOT_SELF = -1.0e9
 
 
+# u_sun_mode values (shaders/common.glsl)
+SUN_MODE_IDS = {"none": 0, "transfer": 1, "paper": 2, "direct": 3}
+
+
+def draw_sun_mode(frame_mode: int, proto) -> int:
+    """The mode a prototype is drawn with: ``direct`` needs the asset's sun data
+    (Prototype.sun_split); assets baked before it fall back to ``transfer``."""
+    if frame_mode == SUN_MODE_IDS["direct"] and not proto.sun_split:
+        return SUN_MODE_IDS["transfer"]
+    return frame_mode
+
+
 def frame_uniforms(r, camera, lighting, shadow, sun_mode: int) -> None:
     """Camera, sun and shadow-map uniforms of both surface programs."""
     vp = mat_bytes(camera.viewproj)
@@ -23,19 +35,25 @@ def frame_uniforms(r, camera, lighting, shadow, sun_mode: int) -> None:
         r.set_uniform(prog, "u_shadow", 3)
         r.set_uniform(prog, "u_sun_mode", sun_mode)
         r.set_uniform(prog, "u_sun_dir", tuple(float(v) for v in lighting.sun_direction))
+        r.set_uniform(prog, "u_sun_e", tuple(float(v) for v in lighting.sun_irradiance))
         r.set_uniform(prog, "u_normal_offset", float(1.5 * shadow.texel))
         r.set_uniform(prog, "u_depth_bias", float(min(0.5 * shadow.texel / max(shadow.depth_range, 1e-9), 0.01)))
         r.set_uniform(prog, "u_color", 0)
         r.set_uniform(prog, "u_color_back", 1)
         r.set_uniform(prog, "u_sh", 2)
+        r.set_uniform(prog, "u_sun", 4)
 
 
-def draw_level(r, g, lv, n: int, stats: dict) -> None:
-    """Draw ``n`` uploaded instances of one level ``lv`` of prototype ``g``."""
+def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1) -> None:
+    """Draw ``n`` uploaded instances of one level ``lv`` of prototype ``g``; ``sun_mode`` its
+    u_sun_mode (draw_sun_mode)."""
     for p in lv.parts:
         if p.kind == "bb":
             prog = r.p_billboard
             p.textures["sh"].use(2)
+            sun = p.textures.get("sun")
+            if sun is not None:
+                sun.use(4)
             back = p.textures.get("color_back")
             if back is not None:
                 back.use(1)
@@ -44,10 +62,14 @@ def draw_level(r, g, lv, n: int, stats: dict) -> None:
         else:
             prog = r.p_mesh
             g.ssbo_transfer[p.part.transfer].bind_to_storage_buffer(1)
+            g.ssbo_bounce[p.part.transfer].bind_to_storage_buffer(2)
+            r.set_uniform(prog, "u_ratio", tuple(float(v) for v in p.part.ratio))
             r.set_uniform(prog, "u_base_color", tuple(float(v) for v in p.part.base_color))
             r.set_uniform(prog, "u_alpha_test", bool(p.part.alpha_test))
             r.set_uniform(prog, "u_cutoff", float(p.part.cutoff))
         r.set_uniform(prog, "u_nl", g.nl)
+        r.set_uniform(prog, "u_kb", g.proto.channels)
+        r.set_uniform(prog, "u_sun_mode", sun_mode)
         r.set_uniform(prog, "u_sides", g.proto.sides)
         p.textures["color"].use(0)
         p.vao(r.ctx, p.kind, prog, lv.inst).render(moderngl.TRIANGLES, instances=n)
@@ -55,14 +77,15 @@ def draw_level(r, g, lv, n: int, stats: dict) -> None:
         stats["draw_calls"] += 1
 
 
-def geometry_pass(r, batches, stats: dict) -> None:
+def geometry_pass(r, batches, stats: dict, sun_mode: int = 1) -> None:
     """Depth-tested draw of (ProtoGPU, light buffer, level, instance count, own caster-id base)
-    batches; the base is None where the plant's own shadow counts (its transfer lacks it, or the
-    ground)."""
+    batches; the base is None where the plant's own shadow counts (its transfer lacks it, the
+    ground, or the direct sun mode, whose transfer part holds no sun visibility).
+    ``sun_mode``: the frame's u_sun_mode (SUN_MODE_IDS)."""
     r.ctx.enable(moderngl.DEPTH_TEST)
     r.ctx.disable(moderngl.CULL_FACE)
     for g, ssbo, lv, n, self_base in batches:
         ssbo.bind_to_storage_buffer(0)
         for prog in (r.p_billboard, r.p_mesh):
             r.set_uniform(prog, "u_self_base", NOT_SELF if self_base is None else float(self_base))
-        draw_level(r, g, lv, n, stats)
+        draw_level(r, g, lv, n, stats, draw_sun_mode(sun_mode, g.proto))

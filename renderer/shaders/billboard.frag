@@ -7,11 +7,13 @@ centroid in vec2 v_uv;
 in vec3 v_world;
 in vec3 v_nworld;
 flat in int v_inst;
+flat in vec3 v_sun_local;
 uniform sampler2D u_color;        // SRGB8_ALPHA8: returns linear colour
 uniform sampler2D u_color_back;
 uniform bool u_has_back;
 uniform sampler2DArray u_sh;      // RGBA16F layers: side * u_nl + j
 uniform int u_sides;
+uniform sampler2DArray u_sun;     // RGBA16F layers side * (2 + K) + j: normal, ratio, bounce k
 uniform float u_cutoff;          // cut of the level-0 mask when magnified (gpu.py ATLAS_MASK_CUT)
 out vec4 frag;
 void main() {
@@ -32,5 +34,18 @@ void main() {
         accumulate(base, texture(u_sh, vec3(v_uv, float(side * u_nl + j))), j, sky, sun);
     vec3 n = back ? -v_nworld : v_nworld;
     float vis = shadow_visibility(v_world, n, v_inst);
-    frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);
+    if (u_sun_mode == 3) {
+        float l0 = float(side * (2 + u_kb));
+        vec3 ns = texture(u_sun, vec3(v_uv, l0)).xyz;
+        float ln = length(ns);
+        ns = ln > 1e-6 ? ns / ln : (back ? -1.0 : 1.0) * vec3(0.0, 0.0, 1.0);
+        vec3 r = texture(u_sun, vec3(v_uv, l0 + 1.0)).xyz;
+        vec4 y = sh_bands01(v_sun_local);
+        vec3 bounce = sun_bounce(texture(u_sun, vec3(v_uv, l0 + 2.0)),
+                                 texture(u_sun, vec3(v_uv, l0 + 2.0 + float(min(1, u_kb - 1)))),
+                                 texture(u_sun, vec3(v_uv, l0 + 2.0 + float(min(2, u_kb - 1)))), y);
+        frag = vec4(c.rgb * combine_direct(sky, sun_direct(ns, v_sun_local, r), bounce, vis), 1.0);
+    } else {
+        frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);
+    }
 }

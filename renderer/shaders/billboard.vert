@@ -9,6 +9,8 @@ in vec4 i_m3;
 in float i_fade;              // level-of-detail cross-fade (lod.glsl)
 in uint i_index;
 uniform mat4 u_viewproj;
+uniform vec3 u_sun_dir;          // world, to the sun
+flat out vec3 v_sun_local;       // the same in the asset's frame (the sun atlas's normals)
 centroid out vec2 v_uv;
 out vec3 v_world;
 out vec3 v_nworld;
@@ -20,6 +22,7 @@ void main() {
     vec4 w = m * vec4(a_pos, 1.0);
     v_world = w.xyz;
     v_nworld = normalize(mat3(m) * a_normal);
+    v_sun_local = normalize(transpose(mat3(m)) * u_sun_dir);
     v_uv = a_uv;
     v_inst = int(i_index);
     gl_Position = u_viewproj * w;

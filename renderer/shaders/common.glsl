@@ -6,7 +6,11 @@
 layout(std430, binding = 0) readonly buffer InstanceLight { vec4 light[]; };
 
 uniform int u_nl;
-uniform int u_sun_mode;          // 0: no sun, 1: transfer x shadow map, 2: paper (shadow x SH)
+uniform int u_sun_mode;          // 0: no sun, 1: transfer x shadow map, 2: paper (shadow x SH),
+                                 // 3: direct sun here x shadow map + the transfer's bounce part
+uniform vec3 u_sun_e;            // sun irradiance per channel (mode 3; the light buffer has it
+                                 // inside its sun vectors for modes 1 and 2)
+uniform int u_kb;                // channels K of the bounce part (1 or 3)
 uniform sampler2D u_shadow;       // RG32F: depth of the nearest caster, its id (shadow.frag)
 uniform float u_self_base;        // this draw's caster-id base; its own plant's id is skipped
 uniform mat4 u_lightvp;
@@ -55,4 +59,29 @@ float shadow_visibility(vec3 world, vec3 n, int inst) {
 vec3 combine(vec3 sky, vec3 sun, float vis) {
     if (u_sun_mode == 2) return max(sky + sun, vec3(0.0)) * vis;
     return max(sky, vec3(0.0)) + vis * max(sun, vec3(0.0));
+}
+
+// Mode 3 (docs/renderer.md, "The sun"). The direct sun on a diffuse leaf side of normal n (unit,
+// on the viewer's side) and translucency ratio r = tau/rho: the transfer's direct term without
+// SH, E (max(0, n.s) + r max(0, -n.s)) / pi; its visibility is the shadow map's, which holds
+// every plant including this one.
+vec3 sun_direct(vec3 n, vec3 s, vec3 r) {
+    float c = dot(n, s);
+    return u_sun_e * (max(c, 0.0) + r * max(-c, 0.0)) * 0.31830988618;
+}
+
+// Bands 0-1 of the real SH basis of pipeline/sh.py (Y00, Y1-1 ~ y, Y10 ~ z, Y11 ~ x) at the
+// unit direction d: what the bounce part (Transfer.bounce, 4 coefficients) is evaluated with.
+vec4 sh_bands01(vec3 d) {
+    return vec4(0.28209479177, 0.48860251190 * d.y, 0.48860251190 * d.z, 0.48860251190 * d.x);
+}
+
+// E * bounce(w_sun) from one channel layer each (K = u_kb: 1 grey or 3)
+vec3 sun_bounce(vec4 b0, vec4 b1, vec4 b2, vec4 y) {
+    if (u_kb == 1) return u_sun_e * dot(b0, y);
+    return u_sun_e * vec3(dot(b0, y), dot(b1, y), dot(b2, y));
+}
+
+vec3 combine_direct(vec3 sky, vec3 direct, vec3 bounce, float vis) {
+    return max(sky, vec3(0.0)) + vis * direct + max(bounce, vec3(0.0));
 }

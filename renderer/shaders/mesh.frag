@@ -15,6 +15,8 @@ uniform sampler2D u_color;        // material texture (SRGB8_ALPHA8) or 1x1 whit
 uniform vec4 u_base_color;        // linear factor
 uniform bool u_alpha_test;
 uniform float u_cutoff;          // on texture alpha x base alpha
+uniform vec3 u_ratio;
+uniform int u_sides;            // the material's translucency tau/rho (mode 3)
 out vec4 frag;
 void main() {
     if (lod_masked(v_fade)) discard;
@@ -31,5 +33,10 @@ void main() {
     vec3 sun = back ? v_sun1 : v_sun0;
     vec3 n = back ? -v_nworld : v_nworld;
     float vis = shadow_visibility(v_world, n, v_inst);
-    frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);
+    if (u_sun_mode == 3) {
+        vec3 direct = sun_direct(u_sides == 2 ? n : v_nworld, u_sun_dir, u_ratio);
+        frag = vec4(c.rgb * combine_direct(sky, direct, sun, vis), 1.0);
+    } else {
+        frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);
+    }
 }

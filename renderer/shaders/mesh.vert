@@ -3,6 +3,7 @@
 // coefficients, so they are formed per vertex and interpolated; the clamp is per fragment.
 #include "common.glsl"
 layout(std430, binding = 1) readonly buffer Transfer { vec4 tr[]; };
+layout(std430, binding = 2) readonly buffer Bounce { vec4 bn[]; };  // (v*S + s)*K + k (mode 3)
 in vec3 a_pos;
 in vec3 a_normal;
 in vec2 a_uv;
@@ -38,6 +39,13 @@ void main() {
     for (int j = 0; j < u_nl; ++j) {
         accumulate(base, tr[v0 + j], j, sky0, sun0);
         if (u_sides == 2) accumulate(base, tr[v0 + u_nl + j], j, sky1, sun1);
+    }
+    if (u_sun_mode == 3) {  // the sun terms are the bounce part alone: the direct sun is per fragment
+        vec4 y = sh_bands01(normalize(transpose(mat3(m)) * u_sun_dir));
+        int b0 = int(a_vid) * u_sides * u_kb;
+        int k1 = min(1, u_kb - 1), k2 = min(2, u_kb - 1);
+        sun0 = sun_bounce(bn[b0], bn[b0 + k1], bn[b0 + k2], y);
+        if (u_sides == 2) sun1 = sun_bounce(bn[b0 + u_kb], bn[b0 + u_kb + k1], bn[b0 + u_kb + k2], y);
     }
     if (u_sides == 1) { sky1 = sky0; sun1 = sun0; }
     v_sky0 = sky0; v_sun0 = sun0; v_sky1 = sky1; v_sun1 = sun1;

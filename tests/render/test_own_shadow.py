@@ -1,6 +1,8 @@
-"""The sun shadow map leaves a plant's own leaves out where its transfer holds self-shadowing
-(passes/shadow.py caster ids), so direct sun inside a crown is not attenuated twice; another
-plant's leaves, and the plant's own where its transfer lacks shadowing, still cast."""
+"""Sun mode ``transfer``: the sun shadow map leaves a plant's own leaves out where its transfer
+holds self-shadowing (passes/shadow.py caster ids), so direct sun inside a crown is not
+attenuated twice; another plant's leaves, and the plant's own where its transfer lacks
+shadowing, still cast. Sun mode ``direct`` (the default): the sun term has no visibility of its
+own, so every plant's leaves cast, its own included."""
 import numpy as np
 import pytest
 
@@ -48,7 +50,7 @@ def _lum(res):
 @pytest.mark.parametrize("lod", ["billboards", "original"])
 def test_own_leaves_do_not_shadow_twice_but_a_neighbour_does(renderer, view, lod):
     lt, cam = view
-    st = RenderSettings(96, 96, lod=lod, background=False)
+    st = RenderSettings(96, 96, lod=lod, background=False, sun_mode="transfer")
     one = _proto([[0, 0, 0], [0, 1, 0]], ["shadowing"])             # receiver + its own occluder
     low, high = _proto([[0, 0, 0]], ["shadowing"]), _proto([[0, 1, 0]], ["shadowing"])
     own = renderer.render(Scene([one], [np.eye(4)[None]]), lt, cam, st)
@@ -57,6 +59,19 @@ def test_own_leaves_do_not_shadow_twice_but_a_neighbour_does(renderer, view, lod
     assert own.stats["shadow_pass"] and other.stats["shadow_pass"]
     assert abs(_lum(own) - _lum(alone)) < 0.02 * _lum(alone), (_lum(own), _lum(alone))
     assert _lum(other) < 0.3 * _lum(alone), (_lum(other), _lum(alone))
+
+
+@pytest.mark.parametrize("lod", ["billboards", "original"])
+def test_direct_sun_own_leaves_shadow_like_a_neighbours(renderer, view, lod):
+    lt, cam = view
+    st = RenderSettings(96, 96, lod=lod, background=False, sun_mode="direct")
+    one = _proto([[0, 0, 0], [0, 1, 0]], ["shadowing"])
+    low, high = _proto([[0, 0, 0]], ["shadowing"]), _proto([[0, 1, 0]], ["shadowing"])
+    own = renderer.render(Scene([one], [np.eye(4)[None]]), lt, cam, st)
+    other = renderer.render(Scene([low, high], [np.eye(4)[None]] * 2), lt, cam, st)
+    alone = renderer.render(Scene([low], [np.eye(4)[None]]), lt, cam, st)
+    assert _lum(own) < 0.3 * _lum(alone), (_lum(own), _lum(alone))
+    assert abs(_lum(own) - _lum(other)) < 0.05 * _lum(alone), (_lum(own), _lum(other))
 
 
 def test_two_instances_of_one_plant_shadow_each_other(renderer, view):
