@@ -33,7 +33,7 @@ DEFAULT_BARK_ALBEDO = (0.20, 0.15, 0.10)
 # SH coefficients kept of the interreflected transfer (bands 0 and 1): light that bounced is
 # smooth in the sun's direction (Transfer.bounce, Atlas.sun)
 BOUNCE_COEFFS = 4
-SUN_CHANNELS = 6  # Atlas.sun: normal (3) + translucency ratio (3) before the bounce terms
+SUN_CHANNELS = 6  # Atlas.sun: normal (3) + translucency ratio (3)
 
 
 @dataclass
@@ -317,11 +317,14 @@ class Atlas:
         colour's from level len(color) - len(sh) on: 0 (full resolution) or 1 (half: the bake's
         default through the job, SH being smooth); the same (u, v) samples both.
     coverage_threshold: the alpha-test cutoff the alpha mips were built for.
-    sun: per side a list of levels (the SH chain's), each (H_l, W_l, SUN_CHANNELS + K*BOUNCE_COEFFS)
-        float32: the mean unit normal of the surface seen from that side (asset frame, pointing
-        to the viewer's half-space; 3), its translucency ratio tau/rho per RGB channel (3), then
-        the interreflected transfer (Transfer.bounce, channel k-major). None when the bake had
-        no sun data (assets before it: the renderer falls back to T(w_sun)).
+    sun: per side a list of levels (the SH chain's), each (H_l, W_l, SUN_CHANNELS) float32: the
+        mean unit normal of the surface seen from that side (asset frame, pointing to the
+        viewer's half-space; 3) and its translucency ratio tau/rho per RGB channel (3).
+    bounce: per side a list of levels, each (H_l, W_l, K*BOUNCE_COEFFS) float32: the
+        interreflected transfer (Transfer.bounce, channel k-major), the SH chain from its level 1
+        on (half the SH's resolution: light that bounced is smooth over the crown; the SH chain
+        itself when it has one level). sun and bounce are None when the bake had no sun data
+        (assets before it: the renderer falls back to T(w_sun)).
     """
 
     color: list[np.ndarray]
@@ -329,6 +332,7 @@ class Atlas:
     coverage_threshold: float = 0.5
     color_back: list[np.ndarray] | None = None  # only when the back's colour differs
     sun: list[list[np.ndarray]] | None = None
+    bounce: list[list[np.ndarray]] | None = None
 
     @property
     def size(self) -> tuple[int, int]:

@@ -3,7 +3,7 @@ shaders read them, and frustum culling of instance spheres.
 
 Shapes: transfer (V, S, K, C) -> (V*S*NL, 4) float32; per-instance light (N, 6*NL, 4) float32;
 SH atlas levels (S*NL, H, W, 4) float32; NL = ceil(K*C / 4) vec4 per side; sun atlas levels
-(S*(2+K), H, W, 4); bounce (V*S*K, 4).
+(S*2, H, W, 4), bounce atlas levels (S*K, H, W, 4); bounce (V*S*K, 4).
 """
 from __future__ import annotations
 
@@ -71,21 +71,31 @@ def packed_sh_levels(atlas_sh: list[list[np.ndarray]]) -> list[np.ndarray]:
 
 
 def packed_sun_levels(atlas_sun: list[list[np.ndarray]]) -> list[np.ndarray]:
-    """Per mip level (S*(2+K), H, W, 4) float32 layers from Atlas.sun[side][level]
-    (H, W, SUN_CHANNELS + K*BOUNCE_COEFFS): per side the normal (xyz), the ratio (rgb), then one
-    layer of BOUNCE_COEFFS coefficients per channel k."""
+    """Per mip level (S*2, H, W, 4) float32 layers from Atlas.sun[side][level] (H, W,
+    SUN_CHANNELS): per side the normal (xyz), then the ratio (rgb)."""
     sides = len(atlas_sun)
     out = []
     for lv in range(len(atlas_sun[0])):
-        h, w, n = atlas_sun[0][lv].shape
-        k = (n - SUN_CHANNELS) // BOUNCE_COEFFS
-        a = np.zeros((sides, 2 + k, h, w, 4), np.float32)
+        h, w, _ = atlas_sun[0][lv].shape
+        a = np.zeros((sides, 2, h, w, 4), np.float32)
         for s in range(sides):
-            src = atlas_sun[s][lv]
-            a[s, 0, ..., :3] = src[..., 0:3]
-            a[s, 1, ..., :3] = src[..., 3:6]
-            a[s, 2:] = src[..., SUN_CHANNELS:].reshape(h, w, k, BOUNCE_COEFFS).transpose(2, 0, 1, 3)
-        out.append(a.reshape(sides * (2 + k), h, w, 4))
+            a[s, 0, ..., :3] = atlas_sun[s][lv][..., 0:3]
+            a[s, 1, ..., :3] = atlas_sun[s][lv][..., 3:SUN_CHANNELS]
+        out.append(a.reshape(sides * 2, h, w, 4))
+    return out
+
+
+def packed_bounce_levels(atlas_bounce: list[list[np.ndarray]]) -> list[np.ndarray]:
+    """Per mip level (S*K, H, W, 4) float32 layers from Atlas.bounce[side][level]
+    (H, W, K*BOUNCE_COEFFS): one layer of BOUNCE_COEFFS coefficients per side and channel."""
+    sides = len(atlas_bounce)
+    out = []
+    for lv in range(len(atlas_bounce[0])):
+        h, w, kb = atlas_bounce[0][lv].shape
+        k = kb // BOUNCE_COEFFS
+        a = np.stack([atlas_bounce[s][lv].reshape(h, w, k, BOUNCE_COEFFS).transpose(2, 0, 1, 3)
+                      for s in range(sides)])
+        out.append(np.ascontiguousarray(a.reshape(sides * k, h, w, BOUNCE_COEFFS), np.float32))
     return out
 
 

@@ -314,7 +314,8 @@ def prototype_from_artifacts(plant: Plant, transfer: Transfer, cloud: BillboardC
                 raise InputError(f"SH atlas has {side[0].shape[2]} channels, transfer has K*C = {k * c}")
     # the sun's own data: a bounce part wherever light bounced, the sun atlas in every atlas
     has_bounce = tb is not None or "interreflection" not in transfer.effects
-    sun_split = has_bounce and all(b.atlas.sun is not None for b in bbs + [b for lv in levels for b in lv.billboards])
+    sun_split = has_bounce and all(b.atlas.sun is not None and b.atlas.bounce is not None
+                                   for b in bbs + [b for lv in levels for b in lv.billboards])
     pts = [plant.positions] + [b.positions for b in bbs] + [b.positions for lv in levels for b in lv.billboards]
     allp = np.concatenate([np.asarray(p, np.float64).reshape(-1, 3) for p in pts])
     bounds = np.stack([allp.min(0), allp.max(0)])

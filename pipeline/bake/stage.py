@@ -21,9 +21,9 @@ Per billboard (pipeline/raster.py for the rasteriser and its overlap rule):
 * **sun** (``Atlas.sun[side]``, same chain as the SH) = what the renderer needs to shade the
   direct sun itself (docs/renderer.md, "The sun"): the mean normal of the surface seen (turned
   to the viewer's side for two-sided transfer), its translucency ratio tau/rho, and the
-  interreflected transfer ``transfer.bounce`` interpolated like the SH (also with
-  ``per_texel``: light that bounced is smooth over a leaf), each averaged over the covered
-  samples.
+  ``Atlas.bounce[side]`` the interreflected transfer ``transfer.bounce`` interpolated like the
+  SH (also with ``per_texel``: light that bounced is smooth over a leaf), at half the SH's
+  resolution; each averaged over the covered samples.
 
 Mips (pipeline/mips.py): levels 0..mip_levels-1 are built per billboard cell (coverage-weighted
 averages, push-pull filling under alpha 0, Castano coverage-preserving alpha per billboard); the
@@ -395,7 +395,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         if plant.materials else np.zeros((1, 3))
     NS = SUN_CHANNELS + KB
     # One stacked image per cell and level: [rgb front | rgb back | SH side 0 | SH side 1 |
-    # sun side 0 | sun side 1].
+    # sun + bounce side 0 | sun + bounce side 1].
     c_rgb_b = 3 if need_back else 0
     c_sh = 3 + c_rgb_b
     c_sun = c_sh + S * KC
@@ -414,7 +414,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     for v in range(S):
         groups[f"sh{v}"] = slice(c_sh + v * KC, c_sh + (v + 1) * KC)
     for v in range(S):
-        groups[f"sun{v}"] = slice(c_sun + v * NS, c_sun + (v + 1) * NS)
+        groups[f"sun{v}"] = slice(c_sun + v * NS, c_sun + v * NS + SUN_CHANNELS)
+        groups[f"bounce{v}"] = slice(c_sun + v * NS + SUN_CHANNELS, c_sun + (v + 1) * NS)
     atl = []
     for (aw, ah) in atlas_sizes:
         dims = [(max(1, ah >> lev), max(1, aw >> lev)) for lev in range(L)]
@@ -545,8 +546,11 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         drop = 1 if settings.sh_scale == 2 and len(lv["img"]["sh0"]) > 1 else 0
         sh = [lv["img"][f"sh{v}"][drop:] for v in range(S)]
         sun = [lv["img"][f"sun{v}"][drop:] for v in range(S)]
+        half = drop + 1 if len(lv["img"]["sh0"]) > drop + 1 else drop
+        bounce = [lv["img"][f"bounce{v}"][half:] for v in range(S)]
         del lv["img"]
-        atlases.append(Atlas(color=color, sh=sh, coverage_threshold=cutoff, color_back=color_back, sun=sun))
+        atlases.append(Atlas(color=color, sh=sh, coverage_threshold=cutoff, color_back=color_back, sun=sun,
+                             bounce=bounce))
         t0 = timer.add("encode", t0)
 
     total_s = time.perf_counter() - t_start

@@ -12,8 +12,9 @@ Files written by ``write_atlas(atlas, folder, stem)`` (keys of the returned dict
 * ``sh_front`` / ``sh_back``: every level, half-float EXR with K*C channels named ``sh.<k>.<c>``
   (channel k*C + c, k = colour channel, c = SH index l*l+l+m), signed linear values.
 * ``sun_front`` / ``sun_back``: ``Atlas.sun``, the SH chain's levels, half-float EXR with channels
-  ``normal.x/y/z`` (asset frame), ``ratio.r/g/b`` (translucency tau/rho) and K*4
-  ``bounce.<k>.<c>`` (the interreflected transfer, bands 0-1).
+  ``normal.x/y/z`` (asset frame) and ``ratio.r/g/b`` (translucency tau/rho).
+* ``bounce_front`` / ``bounce_back``: ``Atlas.bounce``, the SH chain from its level 1, K*4
+  channels ``bounce.<k>.<c>`` (the interreflected transfer, bands 0-1).
 
 EXR mip-mapped files always hold a full chain down to 1x1, so the atlas must have one
 (``BakeSettings.full_chain``, the default); half floats keep ~3 significant digits, enough for SH
@@ -29,11 +30,12 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.model import BOUNCE_COEFFS, SUN_CHANNELS, Atlas
+from pipeline.model import BOUNCE_COEFFS, Atlas
 
 SUN_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the SH chain's); channels normal.x/y/z "
-                "(unit normal of the surface seen, asset frame), ratio.r/g/b (translucency tau/rho), "
-                "bounce.<k>.<c> (interreflected SH transfer, bands 0-1)")
+                "(unit normal of the surface seen, asset frame), ratio.r/g/b (translucency tau/rho)")
+BOUNCE_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the SH chain from its level 1); "
+                   "channels bounce.<k>.<c> = interreflected SH transfer, bands 0-1 (index k*4 + c)")
 SH_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (full chain); channels sh.<k>.<c> = "
                "channel k*C + c, linear SH transfer (signed), dilated under empty texels")
 COLOR_ENCODING = "half-float OpenEXR RGBA, sRGB-encoded colour, straight alpha, explicit mip levels"
@@ -56,13 +58,14 @@ def sh_channel_names(kc: int) -> list[str]:
     return [f"sh.{i}.{j}" for i in range(k) for j in range(c)]
 
 
-def sun_channel_names(n: int) -> list[str]:
-    """Names of the ``n`` = SUN_CHANNELS + K*BOUNCE_COEFFS channels of an Atlas.sun level."""
-    kb = n - SUN_CHANNELS
-    if kb not in (BOUNCE_COEFFS, 3 * BOUNCE_COEFFS):
-        raise ValueError(f"{n} sun channels is not {SUN_CHANNELS} + K*{BOUNCE_COEFFS} with K in (1, 3)")
-    return (["normal.x", "normal.y", "normal.z", "ratio.r", "ratio.g", "ratio.b"]
-            + [f"bounce.{i}.{j}" for i in range(kb // BOUNCE_COEFFS) for j in range(BOUNCE_COEFFS)])
+SUN_CHANNEL_NAMES = ["normal.x", "normal.y", "normal.z", "ratio.r", "ratio.g", "ratio.b"]  # SUN_CHANNELS
+
+
+def bounce_channel_names(n: int) -> list[str]:
+    """Names of the ``n`` = K*BOUNCE_COEFFS channels of an Atlas.bounce level."""
+    if n not in (BOUNCE_COEFFS, 3 * BOUNCE_COEFFS):
+        raise ValueError(f"{n} bounce channels is not K*{BOUNCE_COEFFS} with K in (1, 3)")
+    return [f"bounce.{i}.{j}" for i in range(n // BOUNCE_COEFFS) for j in range(BOUNCE_COEFFS)]
 
 
 def _check_chain(levels: list[np.ndarray], what: str) -> None:
@@ -195,15 +198,14 @@ def write_atlas(atlas: Atlas, folder: str | Path, stem: str) -> dict[str, Path]:
             "plantbake:coverageThreshold": float(atlas.coverage_threshold),
         })
         paths[key] = exr
-    for side, chain in enumerate(atlas.sun or []):
-        key = ("sun_front", "sun_back")[side]
-        _check_chain(chain, key)
-        exr = folder / f"{stem}_{key}.exr"
-        _write_exr_chain(exr, chain, sun_channel_names(chain[0].shape[2]), {
-            "plantbake:encoding": SUN_ENCODING,
-            "plantbake:side": side,
-        })
-        paths[key] = exr
+    for what, chains, enc in (("sun", atlas.sun, SUN_ENCODING), ("bounce", atlas.bounce, BOUNCE_ENCODING)):
+        for side, chain in enumerate(chains or []):
+            key = (f"{what}_front", f"{what}_back")[side]
+            _check_chain(chain, key)
+            exr = folder / f"{stem}_{key}.exr"
+            names = SUN_CHANNEL_NAMES if what == "sun" else bounce_channel_names(chain[0].shape[2])
+            _write_exr_chain(exr, chain, names, {"plantbake:encoding": enc, "plantbake:side": side})
+            paths[key] = exr
     return paths
 
 
@@ -257,7 +259,7 @@ def in_written_order(levels: list[np.ndarray], meta: dict, names: list[str], pat
 
 def read_atlas(paths: dict) -> Atlas:
     """Read what ``write_atlas`` wrote (keys ``color``, optional ``color_back``, ``sh_front``,
-    optional ``sh_back``, optional ``sun_front`` / ``sun_back``) back into an Atlas with exactly
+    optional ``sh_back``, optional ``sun_*`` / ``bounce_*``) back into an Atlas with exactly
     the stored levels."""
     paths = {str(k): Path(v) for k, v in paths.items()}
     if "color" not in paths:
@@ -281,18 +283,25 @@ def read_atlas(paths: dict) -> Atlas:
         if drop not in (0, 1) or chain[0].shape[:2] != color[drop].shape[:2]:
             raise InputError(f"{key} levels do not match the colour texture's", paths[key])
         sh.append(chain)
-    sun = []
-    for key, sh_chain in zip(("sun_front", "sun_back"), sh):
-        if key not in paths:
+    sun, bounce = [], []
+    for side, sh_chain in enumerate(sh):
+        key, bkey = ("sun_front", "sun_back")[side], ("bounce_front", "bounce_back")[side]
+        if key not in paths or bkey not in paths:
             break
         chain, meta_sun = read_levels(paths[key])
         if len(chain) != len(sh_chain) or chain[0].shape[:2] != sh_chain[0].shape[:2]:
             raise InputError(f"{key} levels do not match the SH texture's", paths[key])
+        sun.append(in_written_order(chain, meta_sun, SUN_CHANNEL_NAMES, paths[key]))
+        chain, meta_b = read_levels(paths[bkey])
+        want = sh_chain[1:] if len(sh_chain) > 1 else sh_chain
+        if len(chain) != len(want) or chain[0].shape[:2] != want[0].shape[:2]:
+            raise InputError(f"{bkey} levels do not match the SH texture's from its level 1", paths[bkey])
         try:
-            names = sun_channel_names(chain[0].shape[2])
+            names = bounce_channel_names(chain[0].shape[2])
         except ValueError as e:
-            raise InputError(str(e), paths[key]) from None
-        sun.append(in_written_order(chain, meta_sun, names, paths[key]))
+            raise InputError(str(e), paths[bkey]) from None
+        bounce.append(in_written_order(chain, meta_b, names, paths[bkey]))
     threshold = float(meta.get("plantbake:coverageThreshold", 0.5))
+    full = bool(sun) and len(sun) == len(sh)
     return Atlas(color=color, sh=sh, coverage_threshold=threshold, color_back=color_back,
-                 sun=sun if len(sun) == len(sh) and sun else None)
+                 sun=sun if full else None, bounce=bounce if full else None)

@@ -42,6 +42,7 @@ def frame_uniforms(r, camera, lighting, shadow, sun_mode: int) -> None:
         r.set_uniform(prog, "u_color_back", 1)
         r.set_uniform(prog, "u_sh", 2)
         r.set_uniform(prog, "u_sun", 4)
+        r.set_uniform(prog, "u_bounce", 5)
 
 
 def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1) -> None:
@@ -54,6 +55,7 @@ def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1) -> None:
             sun = p.textures.get("sun")
             if sun is not None:
                 sun.use(4)
+                p.textures["bounce"].use(5)
             back = p.textures.get("color_back")
             if back is not None:
                 back.use(1)

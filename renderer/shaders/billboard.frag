@@ -13,7 +13,8 @@ uniform sampler2D u_color_back;
 uniform bool u_has_back;
 uniform sampler2DArray u_sh;      // RGBA16F layers: side * u_nl + j
 uniform int u_sides;
-uniform sampler2DArray u_sun;     // RGBA16F layers side * (2 + K) + j: normal, ratio, bounce k
+uniform sampler2DArray u_sun;     // RGBA16F layers side * 2 + j: normal, ratio (mode 3)
+uniform sampler2DArray u_bounce;  // RGBA16F layers side * K + k: bounce part of channel k
 uniform float u_cutoff;          // cut of the level-0 mask when magnified (gpu.py ATLAS_MASK_CUT)
 out vec4 frag;
 void main() {
@@ -35,15 +36,15 @@ void main() {
     vec3 n = back ? -v_nworld : v_nworld;
     float vis = shadow_visibility(v_world, n, v_inst);
     if (u_sun_mode == 3) {
-        float l0 = float(side * (2 + u_kb));
+        float l0 = float(side * 2), b0 = float(side * u_kb);
         vec3 ns = texture(u_sun, vec3(v_uv, l0)).xyz;
         float ln = length(ns);
         ns = ln > 1e-6 ? ns / ln : (back ? -1.0 : 1.0) * vec3(0.0, 0.0, 1.0);
         vec3 r = texture(u_sun, vec3(v_uv, l0 + 1.0)).xyz;
         vec4 y = sh_bands01(v_sun_local);
-        vec3 bounce = sun_bounce(texture(u_sun, vec3(v_uv, l0 + 2.0)),
-                                 texture(u_sun, vec3(v_uv, l0 + 2.0 + float(min(1, u_kb - 1)))),
-                                 texture(u_sun, vec3(v_uv, l0 + 2.0 + float(min(2, u_kb - 1)))), y);
+        vec3 bounce = sun_bounce(texture(u_bounce, vec3(v_uv, b0)),
+                                 texture(u_bounce, vec3(v_uv, b0 + float(min(1, u_kb - 1)))),
+                                 texture(u_bounce, vec3(v_uv, b0 + float(min(2, u_kb - 1)))), y);
         frag = vec4(c.rgb * combine_direct(sky, sun_direct(ns, v_sun_local, r), bounce, vis), 1.0);
     } else {
         frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);
