@@ -15,8 +15,9 @@ from pipeline.bake.lod_chain import bake_lod_chain
 from pipeline.bake.stage import BakeSettings
 from pipeline.cluster.stage import ClusterSettings
 from pipeline.color import linear_to_srgb, srgb_to_linear
-from pipeline.model import (Atlas, AtlasPlacement, BakedTextures, Billboard, BillboardCloud,
-                            Material, Plant, Transfer)
+from pipeline.leaf_model import transmission_ratio
+from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, Atlas, AtlasPlacement, BakedTextures, Billboard,
+                            BillboardCloud, Material, Plant, Transfer)
 from pipeline.sh import clamped_cosine_coeffs
 from renderer.scene import prototype_from_artifacts
 from renderer.sky_sh import Lighting, constant_lighting
@@ -46,9 +47,10 @@ def card_frames(centres, normals, ups) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 def card_plant(centres, normals, ups, sizes, texture=None, name="cards",
-               double_sided=True, alpha_mode="MASK") -> Plant:
+               double_sided=True, alpha_mode="MASK", translucency: float = 0.0) -> Plant:
     """A Plant of rectangular cards: card i is centred at centres[i], faces normals[i], its
-    v axis along ups[i] (projected), sizes[i] = (width, height). 4 vertices, 2 faces each."""
+    v axis along ups[i] (projected), sizes[i] = (width, height). 4 vertices, 2 faces each. The
+    leaf material's transmittance is ``translucency`` x its reflectance (tau / rho)."""
     c = np.asarray(centres, np.float64).reshape(-1, 3)
     n, u, v = card_frames(c, normals, ups)
     s = np.broadcast_to(np.asarray(sizes, np.float64), (len(c), 2))
@@ -61,6 +63,7 @@ def card_plant(centres, normals, ups, sizes, texture=None, name="cards",
     tex = leaf_texture() if texture is None else texture
     mat = Material("leaf", texture=tex, alpha_mode=alpha_mode, alpha_cutoff=0.5,
                    double_sided=double_sided, role="leaf")
+    mat.transmittance = (float(translucency) * np.asarray(mat.reflectance, np.float64)).astype(np.float32)
     plant = Plant(name, pos.reshape(-1, 3), faces.astype(np.int32), uvs,
                   np.zeros(len(faces), np.int32), [mat])
     plant.leaf_id = np.repeat(np.arange(len(c), dtype=np.int32), 2)
@@ -83,8 +86,8 @@ def lobe_transfer(plant: Plant, bands: int = 3, translucency: float = 0.0, visib
     co = np.stack([s0, s1], 1)[:, :sides]  # (V, S, C)
     co = co * np.broadcast_to(np.asarray(visibility, np.float64), (len(vn),))[:, None, None]
     co = np.repeat(co[:, :, None, :], channels, axis=2).astype(np.float32)
-    return Transfer(co, bands, ["shadowing"] if np.any(np.asarray(visibility) < 1) else [],
-                    samples=0, backend="analytic")
+    effects = (["shadowing"] if np.any(np.asarray(visibility) < 1) else []) + (["translucency"] if translucency > 0 else [])
+    return Transfer(co, bands, effects, samples=0, backend="analytic")
 
 
 def card_cloud(plant: Plant) -> BillboardCloud:
@@ -143,21 +146,53 @@ def bake_cards(plant: Plant, transfer: Transfer, cloud: BillboardCloud, texels: 
     from pipeline.bake.mips import build_mip_chain
 
     lin = srgb_to_linear(color[..., :3])
-    alphas, _, chains = build_mip_chain(color[..., 3], [lin] + [sh[i] for i in range(s)], cutoff=0.5)
+    sun = card_sun(plant, transfer, cloud, placements, (h, w), gutter)
+    alphas, _, chains = build_mip_chain(color[..., 3], [lin] + [sh[i] for i in range(s)] + sun, cutoff=0.5)
     color_m = [np.concatenate([linear_to_srgb(c), a[..., None]], 2).astype(np.float32) for c, a in zip(chains[0], alphas)]
-    sh_m = chains[1:]
+    sh_m = chains[1:1 + s]
+    sun_m = [[x[..., :SUN_CHANNELS] for x in ch] for ch in chains[1 + s:]]
+    bounce_m = [[x[..., SUN_CHANNELS:] for x in ch] for ch in chains[1 + s:]]
     if levels is not None:
         color_m = color_m[:levels]
         sh_m = [m[:levels] for m in sh_m]
-    atlas = Atlas(color_m, sh_m, coverage_threshold=0.5)
+        sun_m = [m[:levels] for m in sun_m]
+        bounce_m = [m[:levels] for m in bounce_m]
+    # the bake's layout: the bounce chain from the SH chain's level 1 on (model.Atlas)
+    atlas = Atlas(color_m, sh_m, coverage_threshold=0.5, sun=sun_m,
+                  bounce=[m[1:] if len(m) > 1 else m for m in bounce_m])
     return BakedTextures([atlas], placements, texels / float(np.max(cloud.billboards[0].size)),
                          transfer.bands, s, k, gutter)
+
+
+def card_sun(plant: Plant, transfer: Transfer, cloud: BillboardCloud, placements, size, gutter: int) -> list[np.ndarray]:
+    """Per side (H, W, SUN_CHANNELS + K*BOUNCE_COEFFS) level-0 images of the sun atlas (model.Atlas
+    sun and bounce) of one-card billboards: the card's normal toward the viewer's side, the
+    leaf material's ratio, the transfer's bounce part bilinear in the card's corners (zero
+    without one), over each cell and its gutter."""
+    h, w = size
+    _, s, k, _ = transfer.coeffs.shape
+    ratio = transmission_ratio(plant.materials[0], "translucency" in transfer.effects)
+    bounce = transfer.bounce if transfer.bounce is not None else np.zeros((plant.n_vertices, s, k, BOUNCE_COEFFS))
+    out = np.zeros((s, h, w, SUN_CHANNELS + k * BOUNCE_COEFFS), np.float32)
+    for b, pl in zip(cloud.billboards, placements):
+        vid = plant.faces[b.faces[0]]
+        vid = [vid[0], vid[1], vid[2], plant.faces[b.faces[1]][2]]
+        t = (np.arange(pl.w) + 0.5) / pl.w
+        uu, vv = np.meshgrid(t, t[::-1])
+        wts = np.stack([(1 - uu) * (1 - vv), uu * (1 - vv), uu * vv, (1 - uu) * vv], -1)
+        block = np.einsum("hwq,qsc->shwc", wts, np.asarray(bounce, np.float64)[vid].reshape(4, s, -1))
+        ys, xs = slice(pl.y - gutter, pl.y + pl.h + gutter), slice(pl.x - gutter, pl.x + pl.w + gutter)
+        for side in range(s):
+            out[side, ys, xs, :3] = np.asarray(b.normal) * (1.0 if side == 0 else -1.0)
+            out[side, ys, xs, 3:SUN_CHANNELS] = ratio
+            out[side, ys, xs, SUN_CHANNELS:] = np.pad(block[side], ((gutter, gutter), (gutter, gutter), (0, 0)), mode="edge")
+    return [out[i] for i in range(s)]
 
 
 def card_asset(centres, normals, ups, sizes, bands=3, translucency=0.0, visibility=1.0,
                channels=3, texture=None, texels=32, name="cards"):
     """(plant, transfer, cloud, baked) of hand-made cards."""
-    plant = card_plant(centres, normals, ups, sizes, texture=texture, name=name)
+    plant = card_plant(centres, normals, ups, sizes, texture=texture, name=name, translucency=translucency)
     tr = lobe_transfer(plant, bands, translucency, visibility, channels)
     cloud = card_cloud(plant)
     return plant, tr, cloud, bake_cards(plant, tr, cloud, texels)
@@ -175,7 +210,7 @@ def bush(n_cards: int = 24, seed: int = 0, radius: float = 0.5, height: float = 
     normals = d + rng.normal(scale=0.4, size=(n_cards, 3))
     ups = np.tile([0, 1.0, 0], (n_cards, 1)) + rng.normal(scale=0.3, size=(n_cards, 3))
     size = radius * 0.45
-    plant = card_plant(centres, normals, ups, (size, size * 1.3), name=f"bush{seed}")
+    plant = card_plant(centres, normals, ups, (size, size * 1.3), name=f"bush{seed}", translucency=translucency)
     vis = np.repeat(0.45 + 0.55 * (rr / radius), 4)
     tr = lobe_transfer(plant, bands, translucency, vis, 3)
     cloud = card_cloud(plant)

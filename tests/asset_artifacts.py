@@ -6,6 +6,8 @@ import numpy as np
 import trimesh
 
 from pipeline.model import (
+    BOUNCE_COEFFS,
+    SUN_CHANNELS,
     Atlas,
     AtlasPlacement,
     BakedTextures,
@@ -69,8 +71,9 @@ def make_transfer(plant: Plant, bands: int = 3, sides: int = 2, channels: int = 
                   seed: int = 1) -> Transfer:
     rng = np.random.default_rng(seed)
     coeffs = rng.normal(0, 0.3, (plant.n_vertices, sides, channels, bands * bands)).astype(np.float32)
-    return Transfer(coeffs=coeffs, bands=bands, effects=["shadowing", "translucency"],
-                    samples=64, seed=seed, backend="numpy", stats={"rays": 1234})
+    bounce = rng.normal(0, 0.05, (plant.n_vertices, sides, channels, BOUNCE_COEFFS)).astype(np.float32)
+    return Transfer(coeffs=coeffs, bands=bands, effects=["shadowing", "translucency", "interreflection"],
+                    samples=64, seed=seed, backend="numpy", stats={"rays": 1234}, bounce=bounce)
 
 
 def make_cloud(plant: Plant, transfer: Transfer) -> BillboardCloud:
@@ -97,8 +100,9 @@ def make_cloud(plant: Plant, transfer: Transfer) -> BillboardCloud:
                           stats={"billboards": 2, "max_error": max(b.max_error for b in bbs)})
 
 
-def make_atlas(size: int, sides: int, kc: int, rng) -> Atlas:
+def make_atlas(size: int, sides: int, kc: int, rng, channels: int = 3) -> Atlas:
     color, sh = [], [[] for _ in range(sides)]
+    sun, bounce = [[] for _ in range(sides)], [[] for _ in range(sides)]
     s = size
     while s >= 1:
         c = rng.uniform(0, 1, (s, s, 4)).astype(np.float32)
@@ -106,14 +110,17 @@ def make_atlas(size: int, sides: int, kc: int, rng) -> Atlas:
         color.append(c)
         for side in range(sides):
             sh[side].append(rng.normal(0, 0.5, (s, s, kc)).astype(np.float32))
+            sun[side].append(rng.normal(0, 0.5, (s, s, SUN_CHANNELS)).astype(np.float32))
+            if s < size:  # the bounce chain starts at the SH chain's level 1 (model.Atlas)
+                bounce[side].append(rng.normal(0, 0.1, (s, s, channels * BOUNCE_COEFFS)).astype(np.float32))
         s //= 2
-    return Atlas(color=color, sh=sh, coverage_threshold=0.4)
+    return Atlas(color=color, sh=sh, coverage_threshold=0.4, sun=sun, bounce=bounce)
 
 
 def make_baked(cloud: BillboardCloud, transfer: Transfer, seed: int = 2) -> BakedTextures:
     rng = np.random.default_rng(seed)
     k, c = transfer.channels, transfer.bands ** 2
-    atlases = [make_atlas(16, transfer.sides, k * c, rng), make_atlas(8, transfer.sides, k * c, rng)]
+    atlases = [make_atlas(16, transfer.sides, k * c, rng, k), make_atlas(8, transfer.sides, k * c, rng, k)]
     placements = [AtlasPlacement(0, 2, 1, 12, 10), AtlasPlacement(1, 1, 2, 6, 5)]
     return BakedTextures(atlases=atlases, placements=placements[:len(cloud.billboards)],
                          texels_per_meter=40.0, bands=transfer.bands, sides=transfer.sides,

@@ -8,7 +8,7 @@ from pipeline.bake.atlas import rects_overlap_or_touch
 from pipeline.bake.stage import BakeSettings as _BakeSettings, bake_textures
 from pipeline.errors import InputError, SettingsError
 from pipeline.bake.mips import alpha_test_coverage
-from pipeline.model import Billboard, BillboardCloud, Material, Plant, Transfer
+from pipeline.model import BOUNCE_COEFFS, AtlasPlacement, Billboard, BillboardCloud, Material, Plant, Transfer
 from pipeline.color import SRGB_TO_LINEAR_LUT, linear_to_srgb
 
 
@@ -433,3 +433,39 @@ def test_per_texel_transfer_agrees_with_vertex_interpolation():
     for s in range(2):
         x, y = vertex.atlases[0].sh[s][0][m], texel.atlases[0].sh[s][0][m]
         assert np.abs(x - y).mean() < 0.1 * np.abs(x).mean()
+
+
+def test_sun_atlas_holds_the_seen_normal_ratio_and_bounce():
+    # The two-card billboard of the overlap test: the front view sees the red card (normal +z),
+    # the back view the blue one (normal -z, facing that viewer). Sun atlas (model.Atlas.sun):
+    # the normal of the surface seen, turned to the viewer (+z in front, -z behind), the ratio
+    # of the material seen; the bounce atlas: each card's own bounce part, at half the SH's
+    # resolution.
+    red = np.zeros((8, 8, 4), np.uint8)
+    red[..., 0], red[..., 3] = 200, 255
+    blue = red[..., [2, 1, 0, 3]].copy()
+    cards = [quad((0, 0, 0.01), (0.5, 0, 0), (0, 0.5, 0)), quad((0, 0, -0.01), (0, 0.5, 0), (0.5, 0, 0))]
+    mr, mb = leaf_material(red), leaf_material(blue)
+    mr.transmittance = mr.reflectance * 0.5
+    mb.transmittance = mb.reflectance * 0.25
+    plant = make_plant(cards, [mr, mb], [0, 1])
+    t = make_transfer(plant, bands=2, channels=3)
+    t.effects = ["shadowing", "translucency", "interreflection"]
+    t.bounce = np.zeros((plant.n_vertices, 2, 3, BOUNCE_COEFFS), np.float32)
+    t.bounce[:4, :, :, 0], t.bounce[4:, :, :, 0] = 0.1, 0.3
+    cloud = BillboardCloud([billboard_for(plant, np.arange(4), (0, 0, 1))], np.zeros(0, np.int32), None, 0.02)
+    baked = bake_textures(plant, t, cloud, BakeSettings(texels_per_meter=32))
+    a, pl = baked.atlases[0], baked.placements[0]
+    assert len(a.sun) == 2 and len(a.bounce) == 2
+    assert len(a.bounce[0]) == len(a.sh[0]) - 1 and a.bounce[0][0].shape[:2] == a.sh[0][1].shape[:2]
+    front, back = content(a.sun[0][0], pl), content(a.sun[1][0], pl)
+    assert np.allclose(front[..., :3], [0, 0, 1], atol=1e-6) and np.allclose(back[..., :3], [0, 0, -1], atol=1e-6)
+    assert np.allclose(front[..., 3:6], 0.5, atol=1e-6) and np.allclose(back[..., 3:6], 0.25, atol=1e-6)
+    half = AtlasPlacement(0, pl.x // 2, pl.y // 2, pl.w // 2, pl.h // 2)
+    assert np.allclose(content(a.bounce[0][0], half)[..., 0::BOUNCE_COEFFS], 0.1, atol=1e-5)
+    assert np.allclose(content(a.bounce[1][0], half)[..., 0::BOUNCE_COEFFS], 0.3, atol=1e-5)
+    # without interreflection the bounce atlas is zero, and the sun atlas still there
+    t.bounce = None
+    t.effects = ["shadowing"]
+    b0 = bake_textures(plant, t, cloud, BakeSettings(texels_per_meter=32)).atlases[0]
+    assert np.all(b0.bounce[0][0] == 0) and np.allclose(content(b0.sun[0][0], pl)[..., 3:6], 0.0)

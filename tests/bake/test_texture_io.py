@@ -55,6 +55,20 @@ def test_round_trip_of_explicit_levels(tmp_path):
     assert np.array_equal(png, np.round(np.clip(color[0], 0, 1) * 255).astype(np.uint8))
 
 
+def test_many_bands_and_the_sun_atlases_come_back_in_written_order(tmp_path):
+    # OpenEXR stores channels sorted by name: sh.0.10 before sh.0.2 (5 bands = 25 coefficients),
+    # bounce.* before normal.* before ratio.*; read_atlas restores the written order
+    rng = np.random.default_rng(3)
+    color = random_chain(16, 16, 4, rng)
+    sh = [random_chain(16, 16, 75, rng, -2, 2)]
+    sun = [random_chain(16, 16, 6, rng, -1, 1)]
+    bounce = [random_chain(8, 8, 12, rng, -1, 1)]
+    got = read_atlas(write_atlas(Atlas(color=color, sh=sh, sun=sun, bounce=bounce), tmp_path, "a"))
+    for want, have in ((sh, got.sh), (sun, got.sun), (bounce, got.bounce)):
+        for a, b in zip(want[0], have[0]):
+            assert np.array_equal(half(a), b)
+
+
 def test_channel_split_is_unambiguous():
     assert split_channels(27) == (3, 9) and split_channels(9) == (1, 9)
     assert split_channels(12) == (3, 4) and split_channels(4) == (1, 4) and split_channels(1) == (1, 1)

@@ -38,7 +38,8 @@ def test_round_trip_equals_what_was_written(written):
         assert a.levels == b.levels and len(a.sh) == len(b.sh)
         for la, lb in zip(a.color, b.color):
             assert la.shape == lb.shape and np.allclose(la, lb, atol=1 / 255 + 1e-6)
-        for sa, sb in zip(a.sh, b.sh):
+        for sa, sb in zip(a.sh + a.sun + a.bounce, b.sh + b.sun + b.bounce):
+            assert len(sa) == len(sb)
             for la, lb in zip(sa, sb):
                 assert la.shape == lb.shape
                 assert np.allclose(la, lb, atol=2e-3 * max(1.0, np.abs(lb).max()))

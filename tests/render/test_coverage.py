@@ -6,6 +6,7 @@ tracer cutting the full-resolution texture sees when the cards do not overlap in
 import numpy as np
 
 from pipeline.bake.stage import BakeSettings, bake_textures
+from pipeline.cluster.stage import ClusterSettings, cluster_plant
 from renderer.camera import orbit_camera
 from renderer.gpu import coverage_alpha
 from renderer.render import RenderSettings
@@ -106,3 +107,35 @@ def test_uploaded_levels_carry_the_covered_fraction_of_level_zeros_cut():
     mask = coverage_alpha(levels, 0.5, mask0=True)
     assert set(np.unique(mask[0][..., 3])) == {0.0, 1.0}
     assert mask[0][:, 2, 3].all() and not mask[0][:, 5, 3].any()
+
+
+def _crown_ratios(renderer, plant, cloud, w=384):
+    """{(azimuth, distance): billboards / original coverage} (alpha summed) of one plant."""
+    tr = lobe_transfer(plant, 3)
+    baked = bake_textures(plant, tr, cloud, BakeSettings())
+    sc = single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
+    got = {}
+    for az in (0.0, 90.0):
+        for dist in (1.0, 2.0, 4.0, 8.0):
+            cam = orbit_camera(sc.bounds(), az, 10.0, dist * 1.05, 40, 1.0)
+            cov = {}
+            for lod in ("original", "billboards"):
+                res = renderer.render(sc, constant_lighting(1.0), cam, RenderSettings(w, w, lod=lod, background=False))
+                cov[lod] = float(res.linear[..., 3].sum())
+            got[az, dist] = round(cov["billboards"] / cov["original"], 4)
+    return got
+
+
+def test_a_thin_strand_crown_clustered_by_the_pipeline_keeps_its_coverage(renderer):
+    # strand cards at random orientations (a willow's leaf strands, a conifer's needle cards),
+    # clustered by pipeline.cluster with its defaults, baked, seen from two sides at 4 distances:
+    # billboards against the original LoD (which the projected-area oracle above checks)
+    rng = np.random.default_rng(7)
+    m = 80
+    plant = card_plant(rng.normal(size=(m, 3)) * 0.6, rng.normal(size=(m, 3)), rng.normal(size=(m, 3)),
+                       (0.5, 0.5), texture=strand_texture(128, 10))
+    got = _crown_ratios(renderer, plant, cluster_plant(plant, ClusterSettings()))
+    assert all(0.97 <= r <= 1.06 for r in got.values()), got
+    # the distance bound alone flattens the cards seen edge-on onto their planes
+    flat = _crown_ratios(renderer, plant, cluster_plant(plant, ClusterSettings(max_angle=90.0)))
+    assert min(flat.values()) < 0.9, flat

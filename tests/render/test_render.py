@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.model import Atlas, AtlasPlacement, BakedTextures
+from pipeline.model import BOUNCE_COEFFS, Atlas, AtlasPlacement, BakedTextures
 from renderer.camera import Camera, look_at, orbit_camera, perspective
 from renderer.render import RenderSettings, packed_light, instance_rotations
 from renderer.scene import Scene, prototype_from_artifacts, single_asset_scene
@@ -100,14 +100,21 @@ def _random_card(rng, bands, channels):
     t = rng.normal(scale=0.15, size=(2, channels, c)).astype(np.float32)
     t[:, :, 0] = np.abs(t[:, :, 0]) + 0.3
     tr.coeffs[:] = t[None]
+    # a random bounce part (bands 0-1), positive in every direction: DC above |L1|
+    bn = rng.normal(scale=0.02, size=(2, channels, BOUNCE_COEFFS)).astype(np.float32)
+    bn[:, :, 0] = 0.2
+    tr.bounce = np.broadcast_to(bn[None], (plant.n_vertices, 2, channels, BOUNCE_COEFFS)).copy()
     from renderer.synthetic import bake_cards
 
     return plant, tr, cloud, bake_cards(plant, tr, cloud, 16), t
 
 
+@pytest.mark.parametrize("sun_mode", ["transfer", "direct"])
 @pytest.mark.parametrize("lod", ["billboards", "original"])
 @pytest.mark.parametrize("bands,channels", [(3, 3), (2, 1), (4, 3)])
-def test_shader_relighting_equals_cpu(renderer, lod, bands, channels):
+def test_shader_relighting_equals_cpu(renderer, lod, bands, channels, sun_mode):
+    """transfer: the sun through T(w_sun); direct: E (max(0, n.s)/pi x shadow + bounce(w_sun)),
+    the bounce part evaluated with bands 0-1 of pipeline/sh.py in the instance's frame."""
     rng = np.random.default_rng(bands * 10 + channels)
     plant, tr, cloud, baked, t = _random_card(rng, bands, channels)
     proto = prototype_from_artifacts(plant, tr, cloud, baked)
@@ -124,7 +131,7 @@ def test_shader_relighting_equals_cpu(renderer, lod, bands, channels):
     n_world = rot @ [0, 0, 1.0]
     eye = n_world * 3.0
     cam = Camera(look_at(eye, [0, 0, 0]), perspective(20, 1, 0.5, 10), eye, 0.5, 10, 20, 1)
-    res = renderer.render(Scene([proto], [m[None]]), lt, cam, settings(lod, 64, 64, shadows=False))
+    res = renderer.render(Scene([proto], [m[None]]), lt, cam, settings(lod, 64, 64, shadows=False, sun_mode=sun_mode))
     px = res.linear[24:40, 24:40]
     assert np.all(px[..., 3] > 0.999)
     # CPU: world sky against the transfer rotated into the world, sun through T(w_sun)
@@ -135,6 +142,10 @@ def test_shader_relighting_equals_cpu(renderer, lod, bands, channels):
     tk = np.broadcast_to(tw, (3, bands * bands))
     sky_term = np.maximum((sky[:, : bands * bands] * tk).sum(1), 0)
     sun_term = np.maximum(lt.sun_irradiance * (tk @ sh_basis(sun_dir[None], bands)[0]), 0)
+    if sun_mode == "direct":
+        local_sun = rot.T @ sun_dir  # the bounce part lives in the asset's frame
+        bounce = np.broadcast_to(tr.bounce[0, 0] @ sh_basis(local_sun[None], 2)[0], (3,))
+        sun_term = lt.sun_irradiance * (max(float(n_world @ sun_dir), 0.0) / np.pi + bounce)
     expected = base * (sky_term + sun_term)
     got = px[..., :3].reshape(-1, 3).mean(0)
     assert np.allclose(got, expected, rtol=0.01, atol=1e-4), (got, expected)

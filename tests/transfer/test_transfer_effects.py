@@ -5,7 +5,7 @@ import pytest
 from pipeline import sh
 
 from pipeline.transfer.backends.opencl import OpenCLBackend
-from pipeline.model import Material, Plant
+from pipeline.model import BOUNCE_COEFFS, Material, Plant
 from pipeline.transfer.stage import TransferSettings, compute_transfer, prepare_scene, sample_points
 
 from transfer_scenes import cards_plant, leaf_material, quad_plant
@@ -141,3 +141,18 @@ def test_bark_is_one_sided_even_when_marked_double_sided():
     assert tr.stats["rays"] == 32 * 4
     sc = prepare_scene(plant, TransferSettings())
     assert not sc.face_back.any()
+
+
+@pytest.mark.parametrize("backend", ["opencl", "embree"])
+def test_bounce_part_is_what_the_bounces_added(backend):
+    # Transfer.bounce (model.py) = coeffs minus the same run without bounces, in bands 0-1: the
+    # direct rays are the same (same seed), so the difference is the gather alone
+    plant = wall_and_floor()
+    kw = dict(samples=256, seed=4, backend=backend)
+    direct = compute_transfer(plant, TransferSettings(**kw))
+    one = compute_transfer(plant, TransferSettings(interreflection=True, bounces=1, **kw))
+    assert direct.bounce is None
+    assert one.bounce.shape == one.coeffs.shape[:3] + (BOUNCE_COEFFS,)
+    gathered = one.coeffs - np.broadcast_to(direct.coeffs, one.coeffs.shape)
+    np.testing.assert_allclose(one.bounce, gathered[..., :BOUNCE_COEFFS], atol=2e-6, rtol=0)
+    assert float(np.abs(one.bounce[:, 0, :, 0]).max()) > 1e-3  # the wall lights the floor
