@@ -112,7 +112,6 @@ def test_uploaded_levels_carry_the_covered_fraction_of_level_zeros_cut():
     assert mask[0][:, 2, 3].all() and not mask[0][:, 5, 3].any()
 
 
-
 def _lod_ratios(renderer, plant, cloud, w=384):
     """{(azimuth, distance): billboards / original coverage (alpha summed)} of one plant."""
     tr = lobe_transfer(plant, 2)
