@@ -16,6 +16,7 @@ BENCHMARKS: dict[str, str] = {
     "queue": "bench.queue:cmd",
     "accuracy": "bench.accuracy:cmd",
     "ground-truth": "bench.ground_truth:cmd",
+    "coverage": "bench.coverage:cmd",
     "report": "bench.report:cmd",
 }
 

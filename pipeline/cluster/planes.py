@@ -10,6 +10,8 @@ An element is *valid* for the plane dot(n, x) = rho when all its vertices lie wi
 i.e. when ``max_v n.v - eps <= rho <= min_v n.v + eps``. For a fixed normal that is an interval in
 rho, which is what makes both searches cheap: a sweep over interval end points finds the densest
 rho of one normal exactly in O(E log E).
+With an angle bound (``greedy_planes(max_angle=...)``) it must also face the plane: |n_e . n| >=
+cos(max_angle); an element beyond it weighs 0 for that plane (``projected_weight``).
 
 Algorithms (compared in ``bench/cluster.py``):
 
@@ -30,6 +32,9 @@ Algorithms (compared in ``bench/cluster.py``):
 Why greedy is the default: it honours eps by construction, needs no count guess, each step
 takes the plane that carries most leaf area face-on (good texture use), and on the test plants
 it gives fewer planes than k-means at the same bound in less time (see docs/benchmarks-cluster.md).
+
+Over 500 lines: the elements, the validity rule and the two searches that share them stay in one
+module (``kmeans`` does not apply the angle bound).
 """
 from __future__ import annotations
 
@@ -293,10 +298,8 @@ def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
     """Décoret-style greedy in discretised plane space. Returns list of (normal, member elems).
 
     eps: absolute tolerance (m). center/radius: bounding sphere (rho range).
-    max_angle: degrees; a plane carries only elements whose normal is within this angle of its
-    own (90: Décoret's distance bound alone). A face projected onto a plane at angle t keeps
-    cos t of its area, and seen from a random direction cos t of its coverage on average
-    (docs/accuracy/ground-truth.md, "Billboard coverage").
+    max_angle: degrees (90: Décoret's distance bound alone). A face projected onto a plane at
+    angle t keeps cos t of its coverage, averaged over view directions (ground-truth.md).
     grid_elements: at most this many elements populate the density grid (an evenly spaced
     subset in canonical order); the grid only proposes candidate planes, membership is always
     decided exactly over all remaining elements, and the grid is rebuilt from the remaining
