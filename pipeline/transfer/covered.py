@@ -37,7 +37,8 @@ import scipy.sparse.linalg as spla
 
 from pipeline.model import Plant
 
-CANDIDATE_GRID = 4  # 16 equal-area candidate points per leaf face
+CANDIDATE_GRID = 8  # 64 equal-area candidate points per leaf face (4, the layout before, left
+# small leaves on large cards to their fitted corners: the shared aspen 14 % too bright, docs/transfer.md)
 MAX_PER_FACE = 16
 LAMBDA = 1.0  # pull of a skipped vertex toward its faces' point mean, as much as one point: with
 # 1-2 points per face (willow) and few samples a weaker pull lets noise swing the fit negative

@@ -82,3 +82,36 @@ def test_covered_points_lie_on_the_leaf():
     assert plant.materials[0].opaque_at(uv).all()
     assert lay.skip[:4].all() and not lay.skip[4:].any()
     assert abs(lay.weight.mean() - 1) < 1e-9 and np.all(lay.weight > 0)
+
+
+def small_leaf_card() -> Plant:
+    """The occluded card with a small leaf off its centre (an ellipse of radii 0.17 x 0.12 of the
+    card around uv (0.72, 0.3), about 6 % of the card): most of each face is transparent, as on
+    the shared aspen's cards, and the occluder's shadow edge crosses the leaf."""
+    plant = occluded_card()
+    y, x = (np.mgrid[0:128, 0:128] + 0.5) / 128
+    inside = ((x - 0.72) / 0.17) ** 2 + ((1 - y - 0.3) / 0.12) ** 2 <= 1.0  # row 0 = v 1
+    tex = np.zeros((128, 128, 4), np.uint8)
+    tex[..., :3] = (60, 140, 40)
+    tex[..., 3] = np.where(inside, 255, 0)
+    plant.materials[0].texture = tex
+    plant.positions[4:, 0] += 0.55  # the occluder over part of the leaf (u 0.72 -> x 0.44)
+    return plant
+
+
+@pytest.mark.parametrize("grid,ok", [(None, True), (4, False)])
+def test_a_small_leaf_on_a_large_card_matches_its_per_texel_reference(monkeypatch, grid, ok):
+    # the candidate lattice must be fine enough to put points on a leaf that covers a small part
+    # of its card: 4-fold (16 candidates a face, the layout before) left most of this leaf's
+    # area to the fitted corners
+    import pipeline.transfer.covered as covered
+
+    if grid is not None:
+        monkeypatch.setattr(covered, "CANDIDATE_GRID", grid)
+    plant = small_leaf_card()
+    f, b = covered_samples(plant, 300, seed=2)
+    pos = np.einsum("nj,njd->nd", b, plant.positions[plant.faces[f]])
+    ref = transfer_at_points(plant, pos, np.tile([0.0, 1.0, 0.0], (len(pos), 1)),
+                             TransferSettings(samples=2048, interreflection=False, bounces=0), faces=f)
+    ratio, _ = _ratio(plant, f, b, ref, "covered")
+    assert np.all(np.abs(ratio - 1) < 0.03) == ok, ratio
