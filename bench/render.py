@@ -87,6 +87,8 @@ def _texture_bytes(proto) -> int:
         for b in parts:
             n += sum(np.asarray(l).size for l in b.atlas.color)  # RGBA8
             n += sum(2 * np.asarray(l).size for side in b.atlas.sh for l in side)  # RGBA16F
+            for chains in (b.atlas.sun or [], b.atlas.bounce or []):  # the direct sun's atlases
+                n += sum(2 * np.asarray(l).size for side in chains for l in side)
     return int(n)
 
 
