@@ -3,9 +3,10 @@ plants, each clustered (pipeline.cluster) and baked (pipeline.bake) from the SAM
 transfer as the main cloud, so every level is lit by one set of coefficients.
 
 Levels after the main cloud (error bound eps, the preset's):
-  * ``coarse``: error bound 4 eps, a quarter of the bark triangles, a quarter of the texels;
-  * ``far``: at most FAR_CARDS cards (the count-driven clustering), all bark on the cards, a
-    sixteenth of the texels.
+  * ``coarse``: error bound 4 eps (the main cloud's angle bound), a quarter of the bark triangles,
+    a quarter of the texels;
+  * ``far``: at most FAR_CARDS cards (the count-driven clustering, no angle bound), all bark on
+    the cards, a sixteenth of the texels.
 A level that comes out no smaller than the one before it is dropped (tiny plants).
 """
 from __future__ import annotations
