@@ -45,6 +45,10 @@ def floats(a: np.ndarray):
     return Vt.FloatArray.FromNumpy(np.ascontiguousarray(a, np.float32).reshape(-1))
 
 
+def halves(a: np.ndarray):
+    return Vt.HalfArray.FromNumpy(np.ascontiguousarray(a, np.float16).reshape(-1))
+
+
 def doubles(a: np.ndarray):
     return Vt.DoubleArray.FromNumpy(np.ascontiguousarray(a, np.float64).reshape(-1))
 
@@ -147,15 +151,17 @@ def triangle_mesh(stage, path: str, positions, faces, uvs, face_material, materi
 
 def transfer_primvars(prim, coeffs: np.ndarray | None, bounce: np.ndarray | None = None) -> None:
     """coeffs (V, S, K, C) -> primvars:plantbake:transferFront / Back, vertex, elementSize K*C;
-    bounce (V, S, K, B) (Transfer.bounce) -> primvars:plantbake:bounceFront / Back, K*B."""
+    bounce (V, S, K, B) (Transfer.bounce) -> primvars:plantbake:bounceFront / Back, K*B, half
+    floats (a small correction term, like the atlases' SH; a willow's 180k vertices are 8.6 MB
+    of them instead of 17)."""
     if coeffs is None:
         return
     if bounce is not None:
         b = np.asarray(bounce, np.float32)
         pvb = UsdGeom.PrimvarsAPI(prim)
         for side, label in zip(range(b.shape[1]), ("bounceFront", "bounceBack")):
-            pvb.CreatePrimvar(schema.attr(label), Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex,
-                              b.shape[2] * b.shape[3]).Set(floats(b[:, side]))
+            pvb.CreatePrimvar(schema.attr(label), Sdf.ValueTypeNames.HalfArray, UsdGeom.Tokens.vertex,
+                              b.shape[2] * b.shape[3]).Set(halves(b[:, side]))
         set_custom(prim, schema.TRANSFER_BOUNCE_SHAPE, Sdf.ValueTypeNames.IntArray, ints(np.array(b.shape)))
     coeffs = np.asarray(coeffs, np.float32)
     v, s, k, c = coeffs.shape

@@ -1,6 +1,8 @@
 """Round trip: an exported asset reads back into artifacts equal to what was written."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -24,7 +26,9 @@ def test_round_trip_equals_what_was_written(written):
     usda, (plant, transfer, cloud, baked, plan) = written
     data = read_asset(usda)
     assert isinstance(data, AssetData) and data.name == "test_plant" and data.path == usda
-    assert_same(data.transfer, transfer, "transfer")
+    # the bounce part travels as half floats (usd_geom.transfer_primvars)
+    assert np.allclose(data.transfer.bounce, transfer.bounce, rtol=1e-3, atol=1e-6)
+    assert_same(dataclasses.replace(data.transfer, bounce=None), dataclasses.replace(transfer, bounce=None), "transfer")
     assert_same(data.cloud, cloud, "cloud")
     assert_same(data.plan, plan, "plan")
     assert data.manifest["name"] == "test_plant"
@@ -63,7 +67,8 @@ def test_one_sided_single_channel(tmp_path):
     usda = export_asset(plant, transfer, cloud, baked, make_plan(), None, tmp_path / "x")
     data = read_asset(usda)
     assert data.transfer.coeffs.shape == (plant.n_vertices, 1, 1, 4)
-    assert_same(data.transfer, transfer)
+    assert np.allclose(data.transfer.bounce, transfer.bounce, rtol=1e-3, atol=1e-6)
+    assert_same(dataclasses.replace(data.transfer, bounce=None), dataclasses.replace(transfer, bounce=None))
     assert_same(data.cloud, cloud)
 
 
