@@ -6,7 +6,12 @@ Levels after the main cloud (error bound eps, the preset's):
   * ``coarse``: error bound 4 eps, a quarter of the bark triangles, a quarter of the texels;
   * ``far``: at most FAR_CARDS cards (the count-driven clustering), all bark on the cards, a
     sixteenth of the texels.
-A level that comes out no smaller than the one before it is dropped (tiny plants).
+A level that comes out no smaller than the one before it is dropped (tiny plants), and the
+``far`` level is not searched at all when the level before it already has at most FAR_CARDS
+cards: that level already is a cloud of at most FAR_CARDS cards, and the count-driven search
+(a bisection of greedy clusterings, ~8 of them) is the chain's dearest step (the shared willow:
+its coarse level has 7 cards, and the search took 15-20 s of a 22 s ``lod`` stage only for its
+8-card result to be dropped).
 """
 from __future__ import annotations
 
@@ -42,6 +47,8 @@ def bake_lod_chain(plant: Plant, transfer: Transfer, main_cloud: BillboardCloud,
     out = []
     prev = len(main_cloud.billboards)
     for name, cs, bs in chain_settings(cluster, bake):
+        if cs.billboards is not None and prev <= cs.billboards:
+            continue  # the level before already has at most that many cards
         cloud = cluster_plant(plant, cs)
         if len(cloud.billboards) == 0 or len(cloud.billboards) >= prev:
             continue
