@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.bake.lod_chain import switch_ratios
+
 DEFAULT_PIXELS = 150.0
 BAND = 0.25
 JITTER = 0.10
@@ -46,18 +48,9 @@ def projected_pixels(centres: np.ndarray, radii: np.ndarray, eye: np.ndarray, fo
 
 def switch_sizes(errors: list[float], pixels: float) -> np.ndarray:
     """(L-1,) decreasing sizes in pixels at which level k (k = 1..L-1) takes over from k-1;
-    errors[k-1] = e_k in metres (0 / unknown allowed)."""
-    out = []
-    e1 = float(errors[0]) if errors else 0.0
-    for k, e in enumerate(errors):
-        if k == 0:
-            t = float(pixels)
-        elif e1 > 0 and e > 0:
-            t = min(pixels * e1 / float(e), out[-1] / 2.0)
-        else:
-            t = out[-1] / 4.0
-        out.append(t)
-    return np.asarray(out, np.float64)
+    errors[k-1] = e_k in metres (0 / unknown allowed). The ratios are the bake's
+    (pipeline.bake.lod_chain.switch_ratios: it bakes each level's texel density by them)."""
+    return float(pixels) * switch_ratios(errors)
 
 
 def position_hash(positions: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ import numpy as np
 
 from pipeline.errors import InputError, SettingsError
 from pipeline.model import Atlas, BakedTextures, BillboardCloud, Plant, Transfer
+from pipeline.bake.lod_chain import cloud_error
 from renderer.usd_lights import read_lights, xform_matrix
 from pipeline.sh import clamped_cosine_coeffs
 from pipeline.export.usd_read import read_asset
@@ -245,11 +246,6 @@ def billboard_parts(cloud: BillboardCloud, baked: BakedTextures) -> list[Billboa
                                  np.concatenate(nrm).astype(np.float32),
                                  np.asarray(uvs, np.float32).reshape(-1, 2), idx, atlas))
     return out
-
-
-def cloud_error(cloud: BillboardCloud) -> float:
-    """Largest billboard error of a cloud, metres (0 for an empty one)."""
-    return max((float(b.max_error) for b in cloud.billboards), default=0.0)
 
 
 def _cloud_meshes(plant: Plant, cloud: BillboardCloud, transfers: list[np.ndarray]) -> list[MeshPart]:

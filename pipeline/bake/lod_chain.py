@@ -3,55 +3,95 @@ plants, each clustered (pipeline.cluster) and baked (pipeline.bake) from the SAM
 transfer as the main cloud, so every level is lit by one set of coefficients.
 
 Levels after the main cloud (error bound eps, the preset's):
-  * ``coarse``: error bound 4 eps, a quarter of the bark triangles, a quarter of the texels;
-  * ``far``: at most FAR_CARDS cards (the count-driven clustering), all bark on the cards, a
-    sixteenth of the texels.
+  * ``coarse``: error bound 4 eps, a quarter of the bark triangles;
+  * ``far``: at most FAR_CARDS cards (the count-driven clustering), all bark on the cards.
 A level that comes out no smaller than the one before it is dropped (tiny plants), and the
 ``far`` level is not searched at all when the level before it already has at most FAR_CARDS
 cards: that level already is a cloud of at most FAR_CARDS cards, and the count-driven search
 (a bisection of greedy clusterings, ~8 of them) is the chain's dearest step (the shared willow:
 its coarse level has 7 cards, and the search took 15-20 s of a 22 s ``lod`` stage only for its
 8-card result to be dropped).
+
+The switch rule (renderer/lod.py, one knob PX): level 1 (the main cloud) is drawn below PX
+pixels of projected plant size, level k >= 2 below T_k = PX * r_k with ``switch_ratios`` r_k =
+min(e_1 / e_k, r_{k-1} / 2) (r_{k-1} / 4 when an error is unknown), e_k a level's largest card
+error (``cloud_error``, metres). Texel density follows it: level k is baked at the main cloud's
+texels per metre times r_k, so at its own largest drawn size it has as many texels per screen
+pixel as the main cloud has at PX (the band and the per-instance jitter scale every level's
+sizes alike). Any PX therefore sees each level at the same texel-to-pixel ratio; more texels
+would only be filtered away by the renderer's mips (docs/benchmarks.md: the willow's coarse
+level at 1/14 of the texels it had at a quarter of the main cloud's budget).
 """
 from __future__ import annotations
 
 import dataclasses
 
-from pipeline.bake.stage import BakeSettings, bake_textures
+import numpy as np
+
+from pipeline.bake.stage import BakeSettings, bake_textures, texel_density
 from pipeline.cluster.stage import ClusterSettings, cluster_plant
 from pipeline.model import BakedTextures, BillboardCloud, Plant, Transfer
 
 COARSE_FACTOR = 4.0
 FAR_CARDS = 8
 LEVEL_NAMES = ("coarse", "far")
+SWITCH_HALVING = 0.5    # each level switches at most half as far (in pixels) as the one before
+SWITCH_UNKNOWN = 0.25   # ... and at a quarter when an error is unknown (0)
 
 
-def chain_settings(cluster: ClusterSettings, bake: BakeSettings) -> list[tuple[str, ClusterSettings, BakeSettings]]:
-    """(name, cluster settings, bake settings) of each coarser level, derived from the main
-    cloud's settings."""
+def cloud_error(cloud: BillboardCloud) -> float:
+    """Largest billboard error of a cloud, metres (0 for an empty one)."""
+    return max((float(b.max_error) for b in cloud.billboards), default=0.0)
+
+
+def switch_ratios(errors: list[float]) -> np.ndarray:
+    """(L,) r_k = T_k / PX of levels 1..L (the module docstring's rule), errors[k-1] = e_k in
+    metres (0 / unknown allowed); r_1 = 1, decreasing."""
+    out: list[float] = []
+    e1 = float(errors[0]) if len(errors) else 0.0
+    for k, e in enumerate(errors):
+        if k == 0:
+            r = 1.0
+        elif e1 > 0 and e > 0:
+            r = min(e1 / float(e), out[-1] * SWITCH_HALVING)
+        else:
+            r = out[-1] * SWITCH_UNKNOWN
+        out.append(r)
+    return np.asarray(out, np.float64)
+
+
+def chain_settings(cluster: ClusterSettings) -> list[tuple[str, ClusterSettings]]:
+    """(name, cluster settings) of each coarser level, derived from the main cloud's."""
     eps = min(float(cluster.epsilon) * COARSE_FACTOR, 0.5)
     coarse_c = dataclasses.replace(cluster, epsilon=eps, billboards=None,
                                    bark_triangles=max(4, int(cluster.bark_triangles) // 4))
     far_c = dataclasses.replace(cluster, billboards=FAR_CARDS, bark="billboard")
-    texels = int(bake.target_texels)
-    coarse_b = dataclasses.replace(bake, target_texels=max(1, texels // 4), texels_per_meter=None,
-                                   texels_per_diameter=None)
-    far_b = dataclasses.replace(coarse_b, target_texels=max(1, texels // 16))
-    return [(LEVEL_NAMES[0], coarse_c, coarse_b), (LEVEL_NAMES[1], far_c, far_b)]
+    return [(LEVEL_NAMES[0], coarse_c), (LEVEL_NAMES[1], far_c)]
+
+
+def level_bake_settings(bake: BakeSettings, texels_per_meter: float) -> BakeSettings:
+    """The main cloud's bake settings at another texel density (texels per metre)."""
+    return dataclasses.replace(bake, texels_per_meter=float(texels_per_meter), texels_per_diameter=None)
 
 
 def bake_lod_chain(plant: Plant, transfer: Transfer, main_cloud: BillboardCloud,
                    cluster: ClusterSettings, bake: BakeSettings,
                    progress=None) -> list[tuple[str, BillboardCloud, BakedTextures]]:
-    """[(name, cloud, baked)] of the coarser levels, finest first."""
+    """[(name, cloud, baked)] of the coarser levels, finest first; each level's texel density is
+    the main cloud's (``bake``'s rule on ``main_cloud``) times its switch ratio."""
     out = []
     prev = len(main_cloud.billboards)
-    for name, cs, bs in chain_settings(cluster, bake):
+    tpm = texel_density(plant, main_cloud, bake)
+    errors = [cloud_error(main_cloud)]
+    for name, cs in chain_settings(cluster):
         if cs.billboards is not None and prev <= cs.billboards:
             continue  # the level before already has at most that many cards
         cloud = cluster_plant(plant, cs)
         if len(cloud.billboards) == 0 or len(cloud.billboards) >= prev:
             continue
+        ratio = float(switch_ratios(errors + [cloud_error(cloud)])[-1])
+        bs = level_bake_settings(bake, tpm * ratio)
         out.append((name, cloud, bake_textures(plant, transfer, cloud, bs, progress=progress)))
+        errors.append(cloud_error(cloud))
         prev = len(cloud.billboards)
     return out

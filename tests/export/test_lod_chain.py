@@ -9,13 +9,14 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.bake.lod_chain import FAR_CARDS, bake_lod_chain
-from pipeline.bake.stage import BakeSettings
+from pipeline.bake.lod_chain import FAR_CARDS, bake_lod_chain, cloud_error, switch_ratios
+from pipeline.bake.stage import BakeSettings, texel_density
 from pipeline.cluster.stage import ClusterSettings
 from pipeline.export.usd_asset import ExportSettings, export_asset
 from pipeline.export.validate import validate_asset
 from pipeline.export.usd_read import read_asset
 from pipeline.model import EffectPlan
+from renderer import lod
 from renderer.synthetic import bush
 
 
@@ -33,6 +34,34 @@ def test_chain_levels_get_coarser(chain_asset):
     counts = [len(cl.billboards)] + [len(c.billboards) for _, c, _ in chain]
     assert len(chain) >= 1 and all(a > b for a, b in zip(counts, counts[1:])), counts
     assert counts[-1] <= FAR_CARDS
+
+
+def test_switch_ratios_closed_form():
+    assert list(switch_ratios([0.01, 0.04, 0.2])) == pytest.approx([1.0, 0.25, 0.05])
+    assert list(switch_ratios([0.0, 0.0, 0.0])) == [1.0, 0.25, 0.0625]  # unknown: a quarter each
+    assert list(switch_ratios([0.1, 0.11])) == [1.0, 0.5]  # barely coarser: still half as far
+    # the renderer switches where the bake's ratios say
+    assert np.allclose(lod.switch_sizes([0.01, 0.04, 0.2], 150.0), 150.0 * switch_ratios([0.01, 0.04, 0.2]))
+
+
+def test_chain_texel_density_follows_the_switch(chain_asset):
+    """Level k is baked at the main cloud's texels per metre times its switch ratio, so at its
+    largest drawn size it has as many texels per pixel as the main cloud at its own."""
+    _, chain, cl = chain_asset
+    pl = bush(60, seed=3)[0]
+    main = texel_density(pl, cl, BakeSettings(target_texels=1 << 15))
+    ratios = switch_ratios([cloud_error(cl)] + [cloud_error(c) for _, c, _ in chain])
+    assert len(chain) == 2 and ratios[-1] <= 0.25 ** 2
+    for (_, _, b), r in zip(chain, ratios[1:]):
+        assert b.stats["texels_per_meter"] == pytest.approx(main * r, rel=1e-9)
+
+
+def test_far_level_skipped_when_coarse_is_small_enough():
+    """A bush whose coarse level has <= FAR_CARDS cards gets no far level (no count search);
+    one whose coarse level has more gets it (test above: 60 cards -> 10 -> 8)."""
+    pl, tr, cl, _ = bush(20, seed=3)
+    chain = bake_lod_chain(pl, tr, cl, ClusterSettings(), BakeSettings(target_texels=1 << 12))
+    assert [n for n, _, _ in chain] == ["coarse"] and len(chain[0][1].billboards) <= FAR_CARDS
 
 
 def test_chain_round_trips_and_validates(chain_asset):
