@@ -52,7 +52,8 @@ def _bake(path: Path, outdir: Path, quality: str, timeout: float, extra: list[st
         err.seek(0)
         stdout, stderr = out.read(), err.read()
     row = {"plant": path.name, "input": str(path), "exit_code": proc.returncode,
-           "wall_s": round(wall, 2), "max_rss_mb": round(usage.ru_maxrss / 1024.0, 1)}
+           "wall_s": round(wall, 2), "cpu_s": round(usage.ru_utime + usage.ru_stime, 2),
+           "max_rss_mb": round(usage.ru_maxrss / 1024.0, 1)}
     if proc.returncode != 0:
         row["error"] = (stderr.strip().splitlines() or ["(no output)"])[-1]
         if wall >= timeout:
@@ -201,6 +202,9 @@ def _compare(inputs: list[Path], work: Path, quality: str, timeout: float, extra
         cmp = {k: {"this_s": a["stages"].get(k, {}).get("seconds"), "against_s": b["stages"].get(k, {}).get("seconds")}
                for k in stages}
         cmp["total"] = {"this_s": a["seconds_total"], "against_s": b["seconds_total"]}
+        # the whole process (import and start-up included): wall and CPU (user + system) seconds
+        cmp["process wall"] = {"this_s": a["wall_s"], "against_s": b["wall_s"]}
+        cmp["process cpu"] = {"this_s": a.get("cpu_s"), "against_s": b.get("cpu_s")}
         for v in cmp.values():
             v["ratio"] = (v["this_s"] / v["against_s"]) if v["this_s"] is not None and v["against_s"] else None
         size = {k: _asset_bytes(r) for k, r in (("this", a), ("against", b))}

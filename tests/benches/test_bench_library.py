@@ -69,4 +69,8 @@ def test_bench_bake_against_another_checkout_compares_stage_by_stage(tmp_path):
     # (the manifests differ in their timings by a few bytes)
     assert abs(r["asset_bytes"]["this"] - r["asset_bytes"]["against"]) < 1e-3 * r["asset_bytes"]["this"]
     assert r["stages"]["total"]["this_s"] > 0 and r["stages"]["total"]["ratio"] > 0
+    # the whole process: its wall time covers the stages, and it used some CPU
+    for side in ("this_s", "against_s"):
+        assert r["stages"]["process wall"][side] >= r["stages"]["total"][side]
+        assert r["stages"]["process cpu"][side] > 0
     assert "| transfer |" in res.output
