@@ -397,23 +397,31 @@ def _coverage(tri_uv: np.ndarray, size: np.ndarray, resolution: int) -> float:
     y1 = np.floor(px[..., 1].max(1) - 0.5).astype(np.int64)
     nx, ny = x1 - x0 + 1, y1 - y0 + 1
     box = 8
-    small = (nx <= box) & (ny <= box)
-    if small.any():
+    # a triangle whose box holds no pixel centre (nx or ny <= 0: most leaves of a big card at
+    # this resolution) marks only its centroid's pixel, done above
+    fits = (nx <= box) & (ny <= box)
+    span = np.maximum(nx, ny)
+    lo_span = 0
+    for b in (1, 2, 4, box):  # pixel boxes of b x b, so a 1-pixel leaf tests 1 centre, not 64
+        small = fits & (span > lo_span) & (span <= b) & (nx > 0) & (ny > 0)
+        lo_span = b
+        if not small.any():
+            continue
         t = px[small]
-        gx = x0[small, None] + np.tile(np.arange(box), box)[None]
-        gy = y0[small, None] + np.repeat(np.arange(box), box)[None]
+        gx = x0[small, None] + np.tile(np.arange(b), b)[None]
+        gy = y0[small, None] + np.repeat(np.arange(b), b)[None]
         inside = (gx <= x1[small, None]) & (gy <= y1[small, None])
         cx, cy = gx + 0.5, gy + 0.5
         edge = []
         for i in range(3):
-            a, b = t[:, i], t[:, (i + 1) % 3]
-            edge.append((b[:, 0, None] - a[:, 0, None]) * (cy - a[:, 1, None])
-                        - (b[:, 1, None] - a[:, 1, None]) * (cx - a[:, 0, None]))
+            a, c = t[:, i], t[:, (i + 1) % 3]
+            edge.append((c[:, 0, None] - a[:, 0, None]) * (cy - a[:, 1, None])
+                        - (c[:, 1, None] - a[:, 1, None]) * (cx - a[:, 0, None]))
         e = np.stack(edge)
         inside &= np.all(e >= 0, axis=0) | np.all(e <= 0, axis=0)
         inside &= (gx >= 0) & (gx < w) & (gy >= 0) & (gy < h)
         mask[gy[inside], gx[inside]] = True
-    big = np.flatnonzero(~small)
+    big = np.flatnonzero(~fits)
     if len(big):
         from PIL import Image, ImageDraw
 

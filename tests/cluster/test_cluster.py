@@ -382,3 +382,30 @@ def test_rounding_of_the_coordinates_leaves_the_cloud_alone(shared_plants):
     for x, y in zip(a.billboards, b.billboards):
         assert np.array_equal(x.faces, y.faces)
         np.testing.assert_allclose(y.normal, x.normal, atol=1e-6)
+
+
+def test_coverage_mask_matches_brute_force():
+    """The coverage estimate of small triangles (each inside an 8 x 8 pixel box, tested in
+    buckets of 1, 2, 4 and 8 pixels) equals a brute-force test of every pixel centre against
+    every triangle, plus each triangle's centroid pixel; sub-pixel leaves included."""
+    from pipeline.cluster.stage import _coverage
+
+    rng = np.random.default_rng(7)
+    for scale in (0.003, 0.02, 0.05):
+        size = np.array([2.0, 1.3])
+        res = 64
+        c = rng.uniform(0, 1, (150, 1, 2)) * size
+        tri = c + rng.normal(0, scale, (150, 3, 2))
+        tri = tri[np.all(np.ptp(tri, axis=1) * res / size.max() < 6, axis=1)]
+        px = tri * (res / size.max())
+        w, h = int(np.ceil(size[0] * res / size.max())), int(np.ceil(size[1] * res / size.max()))
+        assert np.all(np.ptp(px, axis=1) < 7)  # every triangle takes the vectorised path
+        yy, xx = np.mgrid[0:h, 0:w] + 0.5
+        mask = np.zeros((h, w), bool)
+        for t in px:
+            e = [(t[(i + 1) % 3, 0] - t[i, 0]) * (yy - t[i, 1]) - (t[(i + 1) % 3, 1] - t[i, 1]) * (xx - t[i, 0])
+                 for i in range(3)]
+            mask |= (np.minimum.reduce(e) >= 0) | (np.maximum.reduce(e) <= 0)
+            cen = t.mean(0)
+            mask[min(max(int(cen[1]), 0), h - 1), min(max(int(cen[0]), 0), w - 1)] = True
+        assert _coverage(tri, size, res) == pytest.approx(mask.mean(), abs=1e-12), scale
