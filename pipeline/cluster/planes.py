@@ -225,9 +225,10 @@ def best_offset(lo: np.ndarray, hi: np.ndarray, w: np.ndarray, eps: float):
         return float("nan"), 0.0
     a, b, wv = a[ok], b[ok], w[ok]
     pos = np.concatenate([a, b])
-    kind = np.concatenate([np.zeros(len(a), np.int8), np.ones(len(b), np.int8)])  # starts first
     delta = np.concatenate([wv, -wv])
-    order = np.lexsort((kind, pos))
+    # by position, starts before ends where equal: a stable sort keeps the starts (first half)
+    # ahead (the permutation of lexsort((kind, pos)), one sort instead of two)
+    order = np.argsort(pos, kind="stable")
     run = np.cumsum(delta[order])
     k = int(np.argmax(run))
     p = pos[order]
@@ -310,7 +311,9 @@ def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
     in_grid = np.zeros(E, bool)
 
     def contribute(idx, sign):
-        """Add (+1) or remove (-1) elements idx from the density grid (difference array)."""
+        """Add (+1) or remove (-1) elements idx from the density grid (difference array).
+        In-place float32 steps (the same operations, so the same grid as the plain expressions)
+        keep the chunk's temporaries few."""
         step = max(1, _CHUNK // (4 * n_dir))
         for s in range(0, len(idx), step):
             sub = idx[s:s + step]
@@ -319,22 +322,37 @@ def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
             w *= np.float32(0.95)
             w += np.float32(0.05)
             w *= el.area[sub, None].astype(np.float32)
-            x_hi = (hi - rho0) / np.float32(d_rho) - np.float32(0.5)
-            x_lo = (lo - rho0) / np.float32(d_rho) - np.float32(0.5)
+            # x = (extent - rho0) / d_rho - 0.5, bin coordinates of the extents
+            x_hi = np.subtract(hi, rho0, out=hi)
+            x_hi /= np.float32(d_rho)
+            x_hi -= np.float32(0.5)
+            x_lo = np.subtract(lo, rho0, out=lo)
+            x_lo /= np.float32(d_rho)
+            x_lo -= np.float32(0.5)
             bands = [(e_d, (1 + penalty) * sign)]
             if penalty > 0:  # Décoret's miss penalty: planes that cut an element just out of eps
                 bands.append((2 * e_d, -penalty * sign))
+            b0 = np.empty_like(x_hi)
+            b1 = np.empty_like(x_lo)
+            wt = np.empty_like(w)
             for reach, scale in bands:
-                b0 = np.ceil(x_hi - reach)
+                np.subtract(x_hi, reach, out=b0)
+                np.ceil(b0, out=b0)
                 np.clip(b0, 0, n_rho, out=b0)
-                b1 = np.floor(x_lo + reach)
+                np.add(x_lo, reach, out=b1)
+                np.floor(b1, out=b1)
                 np.clip(b1, -1, n_rho - 1, out=b1)
                 b1 += 1
-                wt = np.where(b1 > b0, w * np.float32(scale), np.float32(0)).ravel()
-                i0 = (b0.astype(np.int64) + base).ravel()
-                i1 = (np.maximum(b1, b0).astype(np.int64) + base).ravel()
-                diff[:] += np.bincount(i0, wt, minlength=n_cell)
-                diff[:] -= np.bincount(i1, wt, minlength=n_cell)
+                np.multiply(w, np.float32(scale), out=wt)
+                np.copyto(wt, np.float32(0), where=b1 <= b0)  # no valid bin: no weight
+                # a zero weight adds nothing wherever it lands, so an empty band's end bin (b1 <
+                # b0, still in 0..n_rho) needs no clamp
+                i0 = b0.astype(np.int64)
+                i0 += base
+                i1 = b1.astype(np.int64)
+                i1 += base
+                diff[:] += np.bincount(i0.ravel(), wt.ravel(), minlength=n_cell)
+                diff[:] -= np.bincount(i1.ravel(), wt.ravel(), minlength=n_cell)
 
     def fill(remaining):
         diff[:] = 0
