@@ -369,7 +369,8 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         steer = {} if {"epsilon", "billboards"} & set(settings.cluster) else \
             {"epsilon": QUALITY_PRESETS[settings.quality].epsilon}
         csettings = settings.stage_settings("cluster", **steer)
-        cloud = run("cluster", cluster_mod.cluster_plant, plant, csettings)
+        creuse: dict = {}  # the cluster stage's elements, reused by the lod stage's clusterings
+        cloud = run("cluster", cluster_mod.cluster_plant, plant, csettings, reuse=creuse)
         bprogress = (lambda done, total: progress("bake", "progress", {"fraction": done / max(total, 1),
                                                                        "message": f"billboard {done}/{total}"})) \
             if progress else None
@@ -380,8 +381,9 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         bsettings = settings.stage_settings("bake", plan=plan, transfer_settings=btransfer)
         baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud, bsettings, progress=bprogress)
         # the coarser clouds for far plants, from the same transfer ([] when not wanted)
-        chain = run("lod", lod_mod.bake_lod_chain, plant, transfer, cloud, csettings, bsettings) \
+        chain = run("lod", lod_mod.bake_lod_chain, plant, transfer, cloud, csettings, bsettings, reuse=creuse) \
             if settings.lod_chain else run("lod", list)
+        creuse.clear()
         warnings = list(map(str, plant.warnings))
         for art in (transfer, cloud, baked):
             warnings += [str(w) for w in (getattr(art, "stats", {}) or {}).get("warnings", [])]

@@ -76,9 +76,10 @@ def level_bake_settings(bake: BakeSettings, texels_per_meter: float) -> BakeSett
 
 def bake_lod_chain(plant: Plant, transfer: Transfer, main_cloud: BillboardCloud,
                    cluster: ClusterSettings, bake: BakeSettings,
-                   progress=None) -> list[tuple[str, BillboardCloud, BakedTextures]]:
+                   progress=None, reuse: dict | None = None) -> list[tuple[str, BillboardCloud, BakedTextures]]:
     """[(name, cloud, baked)] of the coarser levels, finest first; each level's texel density is
-    the main cloud's (``bake``'s rule on ``main_cloud``) times its switch ratio."""
+    the main cloud's (``bake``'s rule on ``main_cloud``) times its switch ratio. ``reuse``: the
+    dict the main cloud was clustered with (cluster_plant: its elements are not built again)."""
     out = []
     prev = len(main_cloud.billboards)
     tpm = texel_density(plant, main_cloud, bake)
@@ -86,7 +87,7 @@ def bake_lod_chain(plant: Plant, transfer: Transfer, main_cloud: BillboardCloud,
     for name, cs in chain_settings(cluster):
         if cs.billboards is not None and prev <= cs.billboards:
             continue  # the level before already has at most that many cards
-        cloud = cluster_plant(plant, cs)
+        cloud = cluster_plant(plant, cs, reuse=reuse)
         if len(cloud.billboards) == 0 or len(cloud.billboards) >= prev:
             continue
         ratio = float(switch_ratios(errors + [cloud_error(cloud)])[-1])

@@ -109,8 +109,8 @@ def build_elements(positions: np.ndarray, faces: np.ndarray, group: np.ndarray) 
     eorder = np.lexsort((spread, area, centroid[:, 2], centroid[:, 1], centroid[:, 0]))
     rank = np.empty(n_el, np.int64)
     rank[eorder] = np.arange(n_el)
-    vorder = np.concatenate([np.arange(ptr[e], ptr[e + 1]) for e in eorder]) if n_el else np.zeros(0, np.int64)
     new_counts = counts[eorder]
+    vorder = _gather_rows(ptr, eorder, new_counts) if n_el else np.zeros(0, np.int64)
     return Elements(
         verts=pp[vorder],
         ptr=np.concatenate([[0], np.cumsum(new_counts)]).astype(np.int64),

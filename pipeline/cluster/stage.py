@@ -103,13 +103,20 @@ class ClusterSettings:
             raise SettingsError(f"coverage_resolution must be in [4, 4096], got {self.coverage_resolution}")
 
 
-def cluster_plant(plant: Plant, settings: ClusterSettings | None = None) -> BillboardCloud:
+def cluster_plant(plant: Plant, settings: ClusterSettings | None = None,
+                  reuse: dict | None = None) -> BillboardCloud:
     """Cluster ``plant`` into a billboard cloud (see module docstring). Every face ends up in
-    exactly one billboard's ``faces`` or in ``bark_faces``."""
+    exactly one billboard's ``faces`` or in ``bark_faces``.
+
+    reuse: a dict kept between calls on the same plant (the job's cluster and lod stages): the
+    bark radii and the elements of each bark split are computed once (the main cloud and its 4x
+    coarser level split the bark alike; so do all the clusterings of a ``billboards`` search).
+    A dict last used with another plant (other arrays) is cleared first."""
     settings = settings or ClusterSettings()
     settings.validate()
     t0 = time.perf_counter()
     _check_plant(plant)
+    cache = _reuse_for(plant, reuse)
     diameter = plant.bounding_sphere_diameter()
     lo, hi = plant.bounds()
     origin = 0.5 * (lo + hi)
@@ -122,11 +129,11 @@ def cluster_plant(plant: Plant, settings: ClusterSettings | None = None) -> Bill
 
     if settings.billboards is None:
         eps_rel = float(settings.epsilon)
-        planes, el, bb_faces, bark_faces = _solve(plant, groups, settings, eps_rel, diameter, center)
+        planes, el, bb_faces, bark_faces = _solve(plant, groups, settings, eps_rel, diameter, center, cache)
         searched = None
     else:
         eps_rel, planes, el, bb_faces, bark_faces, searched = _solve_for_count(
-            plant, groups, settings, diameter, center)
+            plant, groups, settings, diameter, center, cache)
     t_planes = time.perf_counter() - t0
 
     billboards, errors_face = _assemble(plant, planes, el, bb_faces, settings.coverage_resolution)
@@ -218,11 +225,35 @@ def _leaf_groups(plant: Plant) -> np.ndarray:
     return out
 
 
+def _reuse_for(plant: Plant, reuse: dict | None) -> dict:
+    """The reuse dict for ``plant`` (module docstring of cluster_plant), emptied when it was
+    filled for other arrays; a fresh dict when None."""
+    if reuse is None:
+        return {}
+    key = (plant.positions, plant.faces, plant.leaf_id)
+    old = reuse.get("plant")
+    if old is None or len(old) != 3 or any(a is not b for a, b in zip(old, key)):
+        reuse.clear()
+        reuse["plant"] = key
+    return reuse
+
+
+def _elements(plant, bb, keys, cache):
+    """pl.build_elements of the faces ``bb`` grouped by ``keys``, once per distinct split in
+    ``cache`` (plant-centred positions: the same shift for every call on one plant)."""
+    for cbb, ckeys, el in cache.setdefault("elements", []):
+        if np.array_equal(cbb, bb) and np.array_equal(ckeys, keys):
+            return el
+    el = pl.build_elements(plant.positions, plant.faces[bb], keys)
+    cache["elements"].append((bb, keys, el))
+    return el
+
+
 def _split_bark(plant, groups, mode, radius_abs, radius_cache=None):
     """(billboarded face indices, group keys), bark faces kept as mesh.
 
     radius_abs: 'auto' keeps bark faces whose local radius exceeds this (m) as a mesh.
-    radius_cache: dict reused across calls (the --billboards search) for the face radii.
+    radius_cache: dict reused across calls (cluster_plant's ``reuse``) for the face radii.
     """
     bark = np.flatnonzero(groups < 0)
     if mode == "billboard" or len(bark) == 0:
@@ -245,13 +276,13 @@ def _split_bark(plant, groups, mode, radius_abs, radius_cache=None):
     return bb, keys, mesh_faces
 
 
-def _solve(plant, groups, settings, eps_rel, diameter, center, radius_cache=None, max_planes=None):
+def _solve(plant, groups, settings, eps_rel, diameter, center, cache, max_planes=None):
     eps_abs = eps_rel * diameter
     radius_abs = min(eps_rel, settings.bark_radius) * diameter
-    bb, keys, bark_faces = _split_bark(plant, groups, settings.bark, radius_abs, radius_cache)
+    bb, keys, bark_faces = _split_bark(plant, groups, settings.bark, radius_abs, cache)
     if len(bb) == 0:
         return [], None, bb, bark_faces
-    el = pl.build_elements(plant.positions, plant.faces[bb], keys)
+    el = _elements(plant, bb, keys, cache)
     if settings.method == "greedy":
         planes = pl.greedy_planes(el, eps_abs, center, 0.5 * diameter,
                                   directions=int(settings.directions), penalty=float(settings.penalty),
@@ -261,16 +292,16 @@ def _solve(plant, groups, settings, eps_rel, diameter, center, radius_cache=None
     return planes, el, bb, bark_faces
 
 
-def _solve_for_count(plant, groups, settings, diameter, center):
+def _solve_for_count(plant, groups, settings, diameter, center, cache):
     """Smallest eps whose cloud has <= K billboards (greedy: log bisection; kmeans: k-planes)."""
     k = int(settings.billboards)
     if settings.method == "kmeans":
         # Bark classification needs an eps: use the default bound for it.
         radius_abs = min(settings.epsilon, settings.bark_radius) * diameter
-        bb, keys, bark_faces = _split_bark(plant, groups, settings.bark, radius_abs)
+        bb, keys, bark_faces = _split_bark(plant, groups, settings.bark, radius_abs, cache)
         if len(bb) == 0:
             return settings.epsilon, [], None, bb, bark_faces, []
-        el = pl.build_elements(plant.positions, plant.faces[bb], keys)
+        el = _elements(plant, bb, keys, cache)
         planes = pl.kmeans_planes(el, None, k_fixed=k, seed=int(settings.seed))
         err = 0.0
         for n, m in planes:
@@ -278,7 +309,6 @@ def _solve_for_count(plant, groups, settings, diameter, center):
             err = max(err, e)
         return err / diameter, planes, el, bb, bark_faces, [{"k": k, "epsilon": err / diameter}]
     searched = []
-    cache: dict = {}
 
     def count(e):
         """Billboards at eps e, stopping early once over K (then the cloud is incomplete)."""

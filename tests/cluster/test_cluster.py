@@ -409,3 +409,29 @@ def test_coverage_mask_matches_brute_force():
             cen = t.mean(0)
             mask[min(max(int(cen[1]), 0), h - 1), min(max(int(cen[0]), 0), w - 1)] = True
         assert _coverage(tri, size, res) == pytest.approx(mask.mean(), abs=1e-12), scale
+
+
+def _same_cloud(a, b):
+    assert len(a.billboards) == len(b.billboards) and np.array_equal(a.bark_faces, b.bark_faces)
+    for x, y in zip(a.billboards, b.billboards):
+        assert np.array_equal(x.normal, y.normal) and np.array_equal(x.faces, y.faces)
+        assert np.array_equal(x.origin, y.origin) and np.array_equal(x.size, y.size)
+
+
+def test_reuse_between_clusterings_gives_the_same_clouds():
+    """cluster_plant's ``reuse`` (the job's cluster and lod stages): the main cloud, a 4x coarser
+    one and a count search on one dict give exactly the clouds of fresh calls, build each bark
+    split's elements once, and a dict met with another plant starts over."""
+    from pipeline.examples.generate import generate_plant
+
+    plant = generate_plant("broadleaf", seed=2, size=3000)
+    runs = [ClusterSettings(epsilon=0.02), ClusterSettings(epsilon=0.08),
+            ClusterSettings(billboards=6, bark="billboard")]
+    reuse: dict = {}
+    for s in runs:
+        _same_cloud(cluster_plant(plant, s, reuse=reuse), cluster_plant(plant, s))
+    # auto bark splits alike at eps 0.02 and 0.08; the count search's billboard-bark split is one more
+    assert len(reuse["elements"]) == 2
+    other = generate_plant("broadleaf", seed=3, size=3000)
+    _same_cloud(cluster_plant(other, runs[0], reuse=reuse), cluster_plant(other, runs[0]))
+    assert reuse["plant"][0] is other.positions and len(reuse["elements"]) == 1
