@@ -226,9 +226,7 @@ def best_offset(lo: np.ndarray, hi: np.ndarray, w: np.ndarray, eps: float):
     a, b, wv = a[ok], b[ok], w[ok]
     pos = np.concatenate([a, b])
     delta = np.concatenate([wv, -wv])
-    # by position, starts before ends where equal: a stable sort keeps the starts (first half)
-    # ahead (the permutation of lexsort((kind, pos)), one sort instead of two)
-    order = np.argsort(pos, kind="stable")
+    order = np.argsort(pos, kind="stable")  # starts (first half) before ends where equal
     run = np.cumsum(delta[order])
     k = int(np.argmax(run))
     p = pos[order]
@@ -311,9 +309,8 @@ def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
     in_grid = np.zeros(E, bool)
 
     def contribute(idx, sign):
-        """Add (+1) or remove (-1) elements idx from the density grid (difference array).
-        In-place float32 steps (the same operations, so the same grid as the plain expressions)
-        keep the chunk's temporaries few."""
+        """Add (+1) or remove (-1) elements idx from the density grid (difference array), in
+        place in float32 (the same operations as plain expressions, fewer temporaries)."""
         step = max(1, _CHUNK // (4 * n_dir))
         for s in range(0, len(idx), step):
             sub = idx[s:s + step]
@@ -322,37 +319,23 @@ def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
             w *= np.float32(0.95)
             w += np.float32(0.05)
             w *= el.area[sub, None].astype(np.float32)
-            # x = (extent - rho0) / d_rho - 0.5, bin coordinates of the extents
-            x_hi = np.subtract(hi, rho0, out=hi)
-            x_hi /= np.float32(d_rho)
-            x_hi -= np.float32(0.5)
-            x_lo = np.subtract(lo, rho0, out=lo)
-            x_lo /= np.float32(d_rho)
-            x_lo -= np.float32(0.5)
-            bands = [(e_d, (1 + penalty) * sign)]
-            if penalty > 0:  # Décoret's miss penalty: planes that cut an element just out of eps
-                bands.append((2 * e_d, -penalty * sign))
-            b0 = np.empty_like(x_hi)
-            b1 = np.empty_like(x_lo)
-            wt = np.empty_like(w)
+            for x in (hi, lo):  # bin coordinates (extent - rho0) / d_rho - 0.5
+                np.subtract(x, rho0, out=x)
+                x /= np.float32(d_rho)
+                x -= np.float32(0.5)
+            # with Décoret's miss penalty: planes that cut an element just out of eps
+            bands = [(e_d, (1 + penalty) * sign)] + ([(2 * e_d, -penalty * sign)] if penalty > 0 else [])
+            b0, b1, wt = np.empty_like(hi), np.empty_like(lo), np.empty_like(w)
             for reach, scale in bands:
-                np.subtract(x_hi, reach, out=b0)
-                np.ceil(b0, out=b0)
-                np.clip(b0, 0, n_rho, out=b0)
-                np.add(x_lo, reach, out=b1)
-                np.floor(b1, out=b1)
-                np.clip(b1, -1, n_rho - 1, out=b1)
+                np.clip(np.ceil(np.subtract(hi, reach, out=b0), out=b0), 0, n_rho, out=b0)
+                np.clip(np.floor(np.add(lo, reach, out=b1), out=b1), -1, n_rho - 1, out=b1)
                 b1 += 1
-                np.multiply(w, np.float32(scale), out=wt)
-                np.copyto(wt, np.float32(0), where=b1 <= b0)  # no valid bin: no weight
-                # a zero weight adds nothing wherever it lands, so an empty band's end bin (b1 <
-                # b0, still in 0..n_rho) needs no clamp
-                i0 = b0.astype(np.int64)
-                i0 += base
-                i1 = b1.astype(np.int64)
-                i1 += base
-                diff[:] += np.bincount(i0.ravel(), wt.ravel(), minlength=n_cell)
-                diff[:] -= np.bincount(i1.ravel(), wt.ravel(), minlength=n_cell)
+                # no valid bin: no weight (a zero adds nothing wherever b1 < b0 lands in the row)
+                np.copyto(np.multiply(w, np.float32(scale), out=wt), np.float32(0), where=b1 <= b0)
+                for b, sgn in ((b0, 1.0), (b1, -1.0)):
+                    i = b.astype(np.int64)
+                    i += base
+                    diff[:] += sgn * np.bincount(i.ravel(), wt.ravel(), minlength=n_cell)
 
     def fill(remaining):
         diff[:] = 0
