@@ -17,6 +17,7 @@ BENCHMARKS: dict[str, str] = {
     "accuracy": "bench.accuracy:cmd",
     "ground-truth": "bench.ground_truth:cmd",
     "report": "bench.report:cmd",
+    "lod-density": "bench.lod_density:cmd",
 }
 
 
