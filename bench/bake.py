@@ -199,7 +199,10 @@ def _compare(inputs: list[Path], work: Path, quality: str, timeout: float, extra
         a, b = best["this"], best["against"]
         stages = [k for k in STAGES if k in a["stages"] or k in b["stages"]]
         stages += sorted(set(a["stages"]) - set(stages))
-        cmp = {k: {"this_s": a["stages"].get(k, {}).get("seconds"), "against_s": b["stages"].get(k, {}).get("seconds")}
+        cmp = {k: {"this_s": a["stages"].get(k, {}).get("seconds"), "against_s": b["stages"].get(k, {}).get("seconds"),
+                   # the stage's CPU seconds (a tree whose manifest has them): load-proof work
+                   "this_cpu_s": a["stages"].get(k, {}).get("cpu_seconds"),
+                   "against_cpu_s": b["stages"].get(k, {}).get("cpu_seconds")}
                for k in stages}
         cmp["total"] = {"this_s": a["seconds_total"], "against_s": b["seconds_total"]}
         # the whole process (import and start-up included): wall and CPU (user + system) seconds
@@ -213,10 +216,11 @@ def _compare(inputs: list[Path], work: Path, quality: str, timeout: float, extra
                     "billboards": {"this": a["statistics"]["billboards"], "against": b["statistics"]["billboards"]},
                     "load_1min": [a["load_1min"], b["load_1min"]]})
         click.echo(f"\n{p.name}: this tree ({REPO}) against {other}, fastest of {repeats} each")
-        click.echo("| stage | this s | against s | ratio |\n|---|---|---|---|")
+        click.echo("| stage | this s | against s | ratio | this CPU s | against CPU s |\n|---|---|---|---|---|---|")
         for k, v in cmp.items():
             f = (lambda x: "-" if x is None else f"{x:.2f}")
-            click.echo(f"| {k} | {f(v['this_s'])} | {f(v['against_s'])} | {f(v['ratio'])} |")
+            click.echo(f"| {k} | {f(v['this_s'])} | {f(v['against_s'])} | {f(v['ratio'])} | "
+                       f"{f(v.get('this_cpu_s'))} | {f(v.get('against_cpu_s'))} |")
         click.echo(f"asset MB {size['this'] / 1e6:.1f} / {size['against'] / 1e6:.1f}; "
                    f"peak MB {a['max_rss_mb']:.0f} / {b['max_rss_mb']:.0f}; billboards "
                    f"{a['statistics']['billboards']} / {b['statistics']['billboards']}")

@@ -223,8 +223,12 @@ def _check_force_values(force: dict) -> None:
 
 @dataclass
 class StageCost:
+    """seconds: wall; peak_rss_mb: the stage's peak; cpu_seconds: this process's CPU time in
+    the stage, all its threads (the OpenCL CPU device's included), user + system."""
+
     seconds: float
     peak_rss_mb: float
+    cpu_seconds: float | None = None
 
 
 @dataclass
@@ -332,9 +336,10 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         if progress:
             progress(stage, "start", {})
         meter.reset()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn(*args, **kwargs)
-        costs[stage] = StageCost(round(time.perf_counter() - t0, 4), round(meter.peak_mb(), 1))
+        costs[stage] = StageCost(round(time.perf_counter() - t0, 4), round(meter.peak_mb(), 1),
+                                 round(time.process_time() - c0, 4))
         if progress:
             progress(stage, "done", dataclasses.asdict(costs[stage]))
         return out

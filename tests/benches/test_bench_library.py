@@ -73,4 +73,5 @@ def test_bench_bake_against_another_checkout_compares_stage_by_stage(tmp_path):
     for side in ("this_s", "against_s"):
         assert r["stages"]["process wall"][side] >= r["stages"]["total"][side]
         assert r["stages"]["process cpu"][side] > 0
+        assert r["stages"]["transfer"][side.replace("_s", "_cpu_s")] > 0  # per-stage CPU (both trees: this one)
     assert "| transfer |" in res.output

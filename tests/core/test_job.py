@@ -77,7 +77,9 @@ def test_bake_publishes_a_valid_asset(baked, example_obj):
     assert m["input"]["sha256"] == file_sha256(example_obj)
     assert set(m["stages"]) == set(STAGES)
     for cost in m["stages"].values():
-        assert cost["seconds"] >= 0 and cost["peak_rss_mb"] > 10
+        assert cost["seconds"] >= 0 and cost["peak_rss_mb"] > 10 and cost["cpu_seconds"] >= 0
+    # the transfer's rays are CPU work (the OpenCL CPU device's threads count): not idle time
+    assert m["stages"]["transfer"]["cpu_seconds"] > 0.2 * m["stages"]["transfer"]["seconds"]
     assert m["settings"]["quality"] == "draft" and m["plan"]["samples"] == 32
     assert "samples" in m["plan"]["forced"] and m["plan"]["reasons"]
     assert m["statistics"]["triangles_in"] > 0 and m["statistics"]["billboards"] > 0
