@@ -1,12 +1,12 @@
 """``plantbake bench lod-density ASSET``: do the coarser levels' texel density rule
-(pipeline.bake.lod_chain: the main cloud's texels per metre times the level's switch ratio) lose
-anything where ``--lod auto`` draws them?
+(pipeline.bake.lod_chain.level_texel_density: the main cloud's texels per metre times the level's
+switch ratio ** DENSITY_EXPONENT, capped by the earlier budget) lose anything where ``--lod auto`` draws them?
 
 Each coarser level of a baked asset is baked again, from the asset's own plant, transfer and
 cloud, at the denser rule it replaced (a quarter of the main cloud's texel budget for the first
 coarser level, a sixteenth for the next), and both versions are rendered by the real renderer
 (``--lod auto``, default LoD knob) at the projected sizes where the level is drawn alone (its
-switch size over the band and the jitter, and 2x, 4x further), over several azimuths, beside the
+switch size over the band and the jitter, and 2x, 4x further: ``--below``), over several azimuths, beside the
 original mesh (``--lod original``) at the same camera. Reported per size: mean FLIP of each
 version against the original, FLIP between the two versions, coverage of each against the
 original's, and the texels and bake seconds of each version.
@@ -21,7 +21,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from pipeline.bake.lod_chain import cloud_error, level_bake_settings, switch_ratios
+from pipeline.bake.lod_chain import cloud_error, level_bake_settings, level_texel_density, switch_ratios
 from pipeline.bake.stage import BakeSettings, bake_textures, texel_density
 from pipeline.export.usd_read import read_asset
 from renderer import lod
@@ -45,7 +45,8 @@ def _texels(baked) -> int:
     return int(sum(a.color[0].shape[0] * a.color[0].shape[1] for a in baked.atlases))
 
 
-def measure(asset: Path, azimuths: int = 4, time_of_day: str = "10:00") -> dict:
+def measure(asset: Path, azimuths: int = 4, below: tuple[float, ...] = (1.0, 2.0, 4.0),
+            time_of_day: str = "10:00") -> dict:
     a = read_asset(asset)
     bs = BakeSettings.from_plan(a.plan, **(a.manifest.get("settings", {}).get("bake") or {}))
     tpm = texel_density(a.plant, a.cloud, bs)
@@ -57,7 +58,7 @@ def measure(asset: Path, azimuths: int = 4, time_of_day: str = "10:00") -> dict:
     try:
         for k, (name, ccloud, _) in enumerate(a.lod_chain, start=1):
             versions = {}
-            for key, settings in (("new", level_bake_settings(bs, tpm * ratios[k])),
+            for key, settings in (("new", level_bake_settings(bs, level_texel_density(tpm, a.cloud, ccloud, ratios[k]))),
                                   ("old", dataclasses.replace(bs, target_texels=max(1, bs.target_texels // OLD_BUDGET[k - 1]),
                                                               texels_per_meter=None, texels_per_diameter=None))):
                 t0 = time.perf_counter()
@@ -71,8 +72,8 @@ def measure(asset: Path, azimuths: int = 4, time_of_day: str = "10:00") -> dict:
             level = {"name": name, "switch_ratio": float(ratios[k]),
                      "texels": {key: _texels(v[0]) for key, v in versions.items()},
                      "bake_s": {key: round(v[1], 3) for key, v in versions.items()}, "sizes": []}
-            for below in (1.0, 2.0, 4.0):
-                size = top / below
+            for b in below:
+                size = top / b
                 h = max(48, int(round(2.2 * size)))
                 rows = {"flip_old": [], "flip_new": [], "flip_new_old": []}
                 cov = {"orig": 0.0, "old": 0.0, "new": 0.0}
@@ -102,10 +103,12 @@ def measure(asset: Path, azimuths: int = 4, time_of_day: str = "10:00") -> dict:
 @click.command()
 @click.argument("asset", type=click.Path(exists=True, dir_okay=False))
 @click.option("--azimuths", default=4, show_default=True, help="Views around the plant per size.")
+@click.option("--below", default="1,2,4", show_default=True,
+              help="Sizes: the largest size where the level is drawn alone divided by these.")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Write JSON here.")
-def cmd(asset, azimuths, json_out):
+def cmd(asset, azimuths, below, json_out):
     """The coarser levels at their texel density against the denser rule it replaced, where auto draws them."""
-    res = measure(Path(asset), azimuths)
+    res = measure(Path(asset), azimuths, tuple(float(x) for x in below.split(",")))
     for lv in res["levels"]:
         click.echo(f"\n{lv['name']}: switch ratio {lv['switch_ratio']:.4f}; atlas texels new {lv['texels']['new']} / "
                    f"old {lv['texels']['old']}; bake s {lv['bake_s']['new']:.2f} / {lv['bake_s']['old']:.2f}")

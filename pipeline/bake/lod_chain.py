@@ -16,15 +16,20 @@ The switch rule (renderer/lod.py, one knob PX): level 1 (the main cloud) is draw
 pixels of projected plant size, level k >= 2 below T_k = PX * r_k with ``switch_ratios`` r_k =
 min(e_1 / e_k, r_{k-1} / 2) (r_{k-1} / 4 when an error is unknown), e_k a level's largest card
 error (``cloud_error``, metres). Texel density follows it: level k is baked at the main cloud's
-texels per metre times r_k, so at its own largest drawn size it has as many texels per screen
-pixel as the main cloud has at PX (the band and the per-instance jitter scale every level's
-sizes alike). Any PX therefore sees each level at the same texel-to-pixel ratio; more texels
-would only be filtered away by the renderer's mips (docs/benchmarks.md: the willow's coarse
-level at 1/14 of the texels it had at a quarter of the main cloud's budget).
+texels per metre times r_k ** DENSITY_EXPONENT, and at most so many that it has r_k times the
+main cloud's texels in all (the earlier rule's budget: a quarter for ``coarse``). At exponent 1 a level would have, at its own
+largest drawn size, as many texels per screen pixel as the main cloud at PX (the band and the
+per-instance jitter scale every level's sizes alike), for any PX; but a level is also drawn at
+every smaller size, down to a few pixels, and there the renderer's coverage at the last mip
+levels fell by 7-13 % with cards of ~50 texels (the willow's coarse level at exponent 1 against
+the earlier rule, a quarter of the main cloud's texel budget). At exponent 0.5 (half-way in log
+scale) it stays within 0-4 % of the earlier rule at 5-27 px, and the level has ~1/4 of the
+texels it had (docs/benchmarks.md, "LoD chain cost"; ``plantbake bench lod-density``).
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -37,11 +42,17 @@ FAR_CARDS = 8
 LEVEL_NAMES = ("coarse", "far")
 SWITCH_HALVING = 0.5    # each level switches at most half as far (in pixels) as the one before
 SWITCH_UNKNOWN = 0.25   # ... and at a quarter when an error is unknown (0)
+DENSITY_EXPONENT = 0.5  # level k's texels per metre: the main cloud's times r_k ** this (by measurement)
 
 
 def cloud_error(cloud: BillboardCloud) -> float:
     """Largest billboard error of a cloud, metres (0 for an empty one)."""
     return max((float(b.max_error) for b in cloud.billboards), default=0.0)
+
+
+def card_area(cloud: BillboardCloud) -> float:
+    """Summed rectangle area of a cloud's cards, m^2."""
+    return float(sum(float(b.size[0]) * float(b.size[1]) for b in cloud.billboards))
 
 
 def switch_ratios(errors: list[float]) -> np.ndarray:
@@ -69,6 +80,15 @@ def chain_settings(cluster: ClusterSettings) -> list[tuple[str, ClusterSettings]
     return [(LEVEL_NAMES[0], coarse_c), (LEVEL_NAMES[1], far_c)]
 
 
+def level_texel_density(main_tpm: float, main_cloud: BillboardCloud, cloud: BillboardCloud,
+                        ratio: float) -> float:
+    """Texels per metre of a coarser level with switch ratio ``ratio`` (module docstring): the
+    main cloud's ``main_tpm`` times ratio ** DENSITY_EXPONENT, and never more texels in all than
+    the main cloud's times the ratio (a coarse card can span more area than the leaves it merges)."""
+    cap = main_tpm * math.sqrt(ratio * card_area(main_cloud) / max(card_area(cloud), 1e-300))
+    return min(main_tpm * ratio ** DENSITY_EXPONENT, cap)
+
+
 def level_bake_settings(bake: BakeSettings, texels_per_meter: float) -> BakeSettings:
     """The main cloud's bake settings at another texel density (texels per metre)."""
     return dataclasses.replace(bake, texels_per_meter=float(texels_per_meter), texels_per_diameter=None)
@@ -78,7 +98,7 @@ def bake_lod_chain(plant: Plant, transfer: Transfer, main_cloud: BillboardCloud,
                    cluster: ClusterSettings, bake: BakeSettings,
                    progress=None, reuse: dict | None = None) -> list[tuple[str, BillboardCloud, BakedTextures]]:
     """[(name, cloud, baked)] of the coarser levels, finest first; each level's texel density is
-    the main cloud's (``bake``'s rule on ``main_cloud``) times its switch ratio. ``reuse``: the
+    the main cloud's (``bake``'s rule on ``main_cloud``) times its switch ratio ** DENSITY_EXPONENT. ``reuse``: the
     dict the main cloud was clustered with (cluster_plant: its elements are not built again)."""
     out = []
     prev = len(main_cloud.billboards)
@@ -91,7 +111,7 @@ def bake_lod_chain(plant: Plant, transfer: Transfer, main_cloud: BillboardCloud,
         if len(cloud.billboards) == 0 or len(cloud.billboards) >= prev:
             continue
         ratio = float(switch_ratios(errors + [cloud_error(cloud)])[-1])
-        bs = level_bake_settings(bake, tpm * ratio)
+        bs = level_bake_settings(bake, level_texel_density(tpm, main_cloud, cloud, ratio))
         out.append((name, cloud, bake_textures(plant, transfer, cloud, bs, progress=progress)))
         errors.append(cloud_error(cloud))
         prev = len(cloud.billboards)

@@ -26,7 +26,7 @@ def test_bench_lod_density_compares_each_level(tmp_path):
     levels = json.loads(out.read_text())["levels"]
     assert [lv["name"] for lv in levels] == [n for n, _, _ in chain] == ["coarse", "far"]
     for lv in levels:
-        assert lv["texels"]["new"] < lv["texels"]["old"]
+        assert lv["texels"]["new"] <= lv["texels"]["old"]  # never more than the earlier budget
         assert len(lv["sizes"]) == 3
         for s in lv["sizes"]:
             assert 0 <= s["flip_new"] <= 1 and s["coverage_new"] > 0.5

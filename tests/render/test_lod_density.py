@@ -1,17 +1,17 @@
 """The coarser levels' texel density (pipeline.bake.lod_chain: the main cloud's density times
-the level's switch ratio) loses nothing where ``--lod auto`` draws them: a bush's coarse level
-baked at that density and at the old, 4x denser rule (a quarter of the main cloud's texel
-budget), both rendered by the real renderer at the projected sizes that select it, keeps its
+the level's switch ratio ** DENSITY_EXPONENT) loses nothing where ``--lod auto`` draws them: a
+bush's coarse level baked at that density and at the main cloud's own (twice as many texels per
+metre, 4x the texels; the earlier rule, a quarter of the main texel budget, gives this bush
+nearly the main density too), both rendered by the real renderer at the projected sizes that select it, keeps its
 coverage and is no further from the original mesh (FLIP) than the denser bake."""
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 import pytest
 
-from pipeline.bake.lod_chain import bake_lod_chain, cloud_error, switch_ratios
-from pipeline.bake.stage import BakeSettings, bake_textures
+from pipeline.bake.lod_chain import bake_lod_chain, cloud_error, level_bake_settings, switch_ratios
+from pipeline.bake.stage import BakeSettings, bake_textures, texel_density
 from pipeline.cluster.stage import ClusterSettings
 from renderer import lod
 from renderer.camera import Camera, look_at, perspective
@@ -30,7 +30,7 @@ def levels():
     bs = BakeSettings(target_texels=TEXELS)
     bk = bake_textures(pl, tr, cl, bs)
     (name, coarse, new), *_ = bake_lod_chain(pl, tr, cl, ClusterSettings(), bs)
-    old = bake_textures(pl, tr, coarse, dataclasses.replace(bs, target_texels=TEXELS // 4))
+    old = bake_textures(pl, tr, coarse, level_bake_settings(bs, texel_density(pl, cl, bs)))
     protos = {k: prototype_from_artifacts(pl, tr, cl, bk, name=k, coarse=[(coarse, b)])
               for k, b in (("new", new), ("old", old))}
     ratio = float(switch_ratios([cloud_error(cl), cloud_error(coarse)])[-1])
@@ -46,14 +46,14 @@ def _view(proto, size_px, h, az):
 
 def test_coarse_level_is_sparser(levels):
     _, _, new, old = levels
-    assert new.stats["texels_per_meter"] < 0.6 * old.stats["texels_per_meter"]
-    assert new.stats["content_texels"] < 0.4 * old.stats["content_texels"]
+    assert new.stats["texels_per_meter"] == pytest.approx(0.5 * old.stats["texels_per_meter"])
+    assert new.stats["content_texels"] < 0.3 * old.stats["content_texels"]
 
 
-@pytest.mark.parametrize("below", [1.0, 2.0, 4.0])
+@pytest.mark.parametrize("below", [1.0, 2.0, 4.0, 8.0])
 def test_coarse_level_unchanged_where_auto_draws_it(levels, below):
     """At the largest size where the coarse level is drawn alone (its switch size over the band
-    and the jitter) and at 2x / 4x further, over 8 azimuths: coverage within 3 % of the denser
+    and the jitter) and at 2x / 4x / 8x further, over 8 azimuths: coverage within 3 % of the denser
     bake's (summed over the views: a plant 10 px across covers ~25 pixels), and mean FLIP
     against the original mesh no worse than the denser bake's by more than 0.005 (the two
     bakes differ by 0.004-0.007 FLIP: docs/benchmarks.md)."""
