@@ -17,14 +17,14 @@ pixels of projected plant size, level k >= 2 below T_k = PX * r_k with ``switch_
 min(e_1 / e_k, r_{k-1} / 2) (r_{k-1} / 4 when an error is unknown), e_k a level's largest card
 error (``cloud_error``, metres). Texel density follows it: level k is baked at the main cloud's
 texels per metre times r_k ** DENSITY_EXPONENT, and at most so many that it has r_k times the
-main cloud's texels in all (the earlier rule's budget: a quarter for ``coarse``). At exponent 1 a level would have, at its own
-largest drawn size, as many texels per screen pixel as the main cloud at PX (the band and the
-per-instance jitter scale every level's sizes alike), for any PX; but a level is also drawn at
-every smaller size, down to a few pixels, and there the renderer's coverage at the last mip
-levels fell by 7-13 % with cards of ~50 texels (the willow's coarse level at exponent 1 against
-the earlier rule, a quarter of the main cloud's texel budget). At exponent 0.5 (half-way in log
-scale) it stays within 0-4 % of the earlier rule at 5-27 px, and the level has ~1/4 of the
-texels it had (docs/benchmarks.md, "LoD chain cost"; ``plantbake bench lod-density``).
+main cloud's texels in all (the earlier rule's budget: a quarter for ``coarse``). At exponent 1
+a level would have, at its own largest drawn size, as many texels per screen pixel as the main
+cloud at PX (the band and the per-instance jitter scale every level's sizes alike), for any PX;
+but a level is also drawn at every smaller size, down to a few pixels, and there the renderer's
+coverage fell by 11-17 % at 5-7 px with cards of ~50 texels (the willow's coarse level at
+exponent 1 against the earlier rule). At exponent 0.5 (half-way in log scale) it stays within
++2/-4 % of the earlier rule at 5-27 px, FLIP within 0.0007, with half the atlas
+(docs/benchmarks.md, "LoD chain cost"; ``plantbake bench lod-density``); 0 bakes as before.
 """
 from __future__ import annotations
 
