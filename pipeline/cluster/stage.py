@@ -226,7 +226,7 @@ def _leaf_groups(plant: Plant) -> np.ndarray:
 
 
 def _reuse_for(plant: Plant, reuse: dict | None) -> dict:
-    """The reuse dict for ``plant`` (module docstring of cluster_plant), emptied when it was
+    """The reuse dict for ``plant`` (cluster_plant's docstring), emptied when it was
     filled for other arrays; a fresh dict when None."""
     if reuse is None:
         return {}
