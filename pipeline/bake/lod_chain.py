@@ -3,8 +3,9 @@ plants, each clustered (pipeline.cluster) and baked (pipeline.bake) from the SAM
 transfer as the main cloud, so every level is lit by one set of coefficients.
 
 Levels after the main cloud (error bound eps, the preset's):
-  * ``coarse``: error bound 4 eps, a quarter of the bark triangles;
-  * ``far``: at most FAR_CARDS cards (the count-driven clustering), all bark on the cards.
+  * ``coarse``: error bound 4 eps (the main cloud's angle bound), a quarter of the bark triangles;
+  * ``far``: at most FAR_CARDS cards (the count-driven clustering, no angle bound), all bark on
+    the cards.
 A level that comes out no smaller than the one before it is dropped (tiny plants), and the
 ``far`` level is not searched at all when the level before it already has at most FAR_CARDS
 cards: that level already is a cloud of at most FAR_CARDS cards, and the count-driven search

@@ -50,11 +50,12 @@ def test_coarse_level_is_sparser(levels):
     assert new.stats["content_texels"] < 0.3 * old.stats["content_texels"]
 
 
-@pytest.mark.parametrize("below", [1.0, 2.0, 4.0, 8.0])
+@pytest.mark.parametrize("below", [1.0, 2.0, 4.0])  # 8x: ~12 covered pixels in all, too few
 def test_coarse_level_unchanged_where_auto_draws_it(levels, below):
     """At the largest size where the coarse level is drawn alone (its switch size over the band
-    and the jitter) and at 2x / 4x / 8x further, over 8 azimuths: coverage within 3 % of the denser
-    bake's (summed over the views: a plant 10 px across covers ~25 pixels), and mean FLIP
+    and the jitter) and at 2x / 4x further, over 8 azimuths: coverage (summed over the
+    views: a plant 10 px across covers ~25 pixels) no further from the original mesh's than the
+    denser bake's by more than 3 %, and mean FLIP
     against the original mesh no worse than the denser bake's by more than 0.005 (the two
     bakes differ by 0.004-0.007 FLIP: docs/benchmarks.md)."""
     protos, ratio, _, _ = levels
@@ -85,5 +86,6 @@ def test_coarse_level_unchanged_where_auto_draws_it(levels, below):
         r.release()
     f_old, f_new = float(np.mean(flips["old"])), float(np.mean(flips["new"]))
     print(below, size, cov, f_old, f_new)
-    assert cov["new"] >= 0.97 * cov["old"], cov
+    # coverage against the original mesh's: no further off than the denser bake's, within 3 %
+    assert abs(cov["new"] / cov["orig"] - 1) <= abs(cov["old"] / cov["orig"] - 1) + 0.03, cov
     assert f_new <= f_old + 0.005, (f_old, f_new)
