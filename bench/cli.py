@@ -18,6 +18,7 @@ BENCHMARKS: dict[str, str] = {
     "ground-truth": "bench.ground_truth:cmd",
     "coverage": "bench.coverage:cmd",
     "report": "bench.report:cmd",
+    "lod-density": "bench.lod_density:cmd",
 }
 
 

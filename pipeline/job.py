@@ -223,8 +223,12 @@ def _check_force_values(force: dict) -> None:
 
 @dataclass
 class StageCost:
+    """seconds: wall; peak_rss_mb: the stage's peak; cpu_seconds: this process's CPU time in
+    the stage, all its threads (the OpenCL CPU device's included), user + system."""
+
     seconds: float
     peak_rss_mb: float
+    cpu_seconds: float | None = None
 
 
 @dataclass
@@ -332,9 +336,10 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         if progress:
             progress(stage, "start", {})
         meter.reset()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn(*args, **kwargs)
-        costs[stage] = StageCost(round(time.perf_counter() - t0, 4), round(meter.peak_mb(), 1))
+        costs[stage] = StageCost(round(time.perf_counter() - t0, 4), round(meter.peak_mb(), 1),
+                                 round(time.process_time() - c0, 4))
         if progress:
             progress(stage, "done", dataclasses.asdict(costs[stage]))
         return out
@@ -369,7 +374,8 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         steer = {} if {"epsilon", "billboards"} & set(settings.cluster) else \
             {"epsilon": QUALITY_PRESETS[settings.quality].epsilon}
         csettings = settings.stage_settings("cluster", **steer)
-        cloud = run("cluster", cluster_mod.cluster_plant, plant, csettings)
+        creuse: dict = {}  # the cluster stage's elements, reused by the lod stage's clusterings
+        cloud = run("cluster", cluster_mod.cluster_plant, plant, csettings, reuse=creuse)
         bprogress = (lambda done, total: progress("bake", "progress", {"fraction": done / max(total, 1),
                                                                        "message": f"billboard {done}/{total}"})) \
             if progress else None
@@ -380,8 +386,9 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         bsettings = settings.stage_settings("bake", plan=plan, transfer_settings=btransfer)
         baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud, bsettings, progress=bprogress)
         # the coarser clouds for far plants, from the same transfer ([] when not wanted)
-        chain = run("lod", lod_mod.bake_lod_chain, plant, transfer, cloud, csettings, bsettings) \
+        chain = run("lod", lod_mod.bake_lod_chain, plant, transfer, cloud, csettings, bsettings, reuse=creuse) \
             if settings.lod_chain else run("lod", list)
+        creuse.clear()
         warnings = list(map(str, plant.warnings))
         for art in (transfer, cloud, baked):
             warnings += [str(w) for w in (getattr(art, "stats", {}) or {}).get("warnings", [])]

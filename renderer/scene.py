@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import InputError, SettingsError
+from pipeline.bake.lod_chain import cloud_error
 from pipeline.leaf_model import transmission_ratio
 from pipeline.model import BOUNCE_COEFFS, Atlas, BakedTextures, BillboardCloud, Plant, Transfer
 from renderer.usd_lights import read_lights, xform_matrix
@@ -258,11 +259,6 @@ def billboard_parts(cloud: BillboardCloud, baked: BakedTextures) -> list[Billboa
                                  np.concatenate(nrm).astype(np.float32),
                                  np.asarray(uvs, np.float32).reshape(-1, 2), idx, atlas))
     return out
-
-
-def cloud_error(cloud: BillboardCloud) -> float:
-    """Largest billboard error of a cloud, metres (0 for an empty one)."""
-    return max((float(b.max_error) for b in cloud.billboards), default=0.0)
 
 
 def _cloud_meshes(plant: Plant, cloud: BillboardCloud, transfers: list[np.ndarray],

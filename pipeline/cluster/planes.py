@@ -114,8 +114,8 @@ def build_elements(positions: np.ndarray, faces: np.ndarray, group: np.ndarray) 
     eorder = np.lexsort((spread, area, centroid[:, 2], centroid[:, 1], centroid[:, 0]))
     rank = np.empty(n_el, np.int64)
     rank[eorder] = np.arange(n_el)
-    vorder = np.concatenate([np.arange(ptr[e], ptr[e + 1]) for e in eorder]) if n_el else np.zeros(0, np.int64)
     new_counts = counts[eorder]
+    vorder = _gather_rows(ptr, eorder, new_counts) if n_el else np.zeros(0, np.int64)
     return Elements(
         verts=pp[vorder],
         ptr=np.concatenate([[0], np.cumsum(new_counts)]).astype(np.int64),
@@ -230,9 +230,8 @@ def best_offset(lo: np.ndarray, hi: np.ndarray, w: np.ndarray, eps: float):
         return float("nan"), 0.0
     a, b, wv = a[ok], b[ok], w[ok]
     pos = np.concatenate([a, b])
-    kind = np.concatenate([np.zeros(len(a), np.int8), np.ones(len(b), np.int8)])  # starts first
     delta = np.concatenate([wv, -wv])
-    order = np.lexsort((kind, pos))
+    order = np.argsort(pos, kind="stable")  # starts (first half) before ends where equal
     run = np.cumsum(delta[order])
     k = int(np.argmax(run))
     p = pos[order]
@@ -323,7 +322,8 @@ def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
     in_grid = np.zeros(E, bool)
 
     def contribute(idx, sign):
-        """Add (+1) or remove (-1) elements idx from the density grid (difference array)."""
+        """Add (+1) or remove (-1) elements idx from the density grid (difference array), in
+        place in float32 (the same operations as plain expressions, fewer temporaries)."""
         step = max(1, _CHUNK // (4 * n_dir))
         for s in range(0, len(idx), step):
             sub = idx[s:s + step]
@@ -333,22 +333,25 @@ def greedy_planes(el: Elements, eps: float, center: np.ndarray, radius: float,
             w *= np.float32(0.95)
             w += np.float32(0.05)
             w *= el.area[sub, None].astype(np.float32)
-            x_hi = (hi - rho0) / np.float32(d_rho) - np.float32(0.5)
-            x_lo = (lo - rho0) / np.float32(d_rho) - np.float32(0.5)
-            bands = [(e_d, (1 + penalty) * sign)]
-            if penalty > 0:  # Décoret's miss penalty: planes that cut an element just out of eps
-                bands.append((2 * e_d, -penalty * sign))
+            for x in (hi, lo):  # bin coordinates (extent - rho0) / d_rho - 0.5
+                np.subtract(x, rho0, out=x)
+                x /= np.float32(d_rho)
+                x -= np.float32(0.5)
+            # with Décoret's miss penalty: planes that cut an element just out of eps
+            bands = [(e_d, (1 + penalty) * sign)] + ([(2 * e_d, -penalty * sign)] if penalty > 0 else [])
+            b0, b1, wt = np.empty_like(hi), np.empty_like(lo), np.empty_like(w)
             for reach, scale in bands:
-                b0 = np.ceil(x_hi - reach)
-                np.clip(b0, 0, n_rho, out=b0)
-                b1 = np.floor(x_lo + reach)
-                np.clip(b1, -1, n_rho - 1, out=b1)
+                np.clip(np.ceil(np.subtract(hi, reach, out=b0), out=b0), 0, n_rho, out=b0)
+                np.clip(np.floor(np.add(lo, reach, out=b1), out=b1), -1, n_rho - 1, out=b1)
                 b1 += 1
-                wt = np.where((b1 > b0) & ~np.isnan(w), w * np.float32(scale), np.float32(0)).ravel()
-                i0 = (b0.astype(np.int64) + base).ravel()
-                i1 = (np.maximum(b1, b0).astype(np.int64) + base).ravel()
-                diff[:] += np.bincount(i0, wt, minlength=n_cell)
-                diff[:] -= np.bincount(i1, wt, minlength=n_cell)
+                # no valid bin, or outside the angle bound (NaN): no weight (a zero adds
+                # nothing wherever b1 < b0 lands in the row)
+                np.multiply(w, np.float32(scale), out=wt)
+                np.copyto(wt, np.float32(0), where=(b1 <= b0) | np.isnan(wt))
+                for b, sgn in ((b0, 1.0), (b1, -1.0)):
+                    i = b.astype(np.int64)
+                    i += base
+                    diff[:] += sgn * np.bincount(i.ravel(), wt.ravel(), minlength=n_cell)
 
     def fill(remaining):
         diff[:] = 0

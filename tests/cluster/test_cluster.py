@@ -409,3 +409,56 @@ def test_rounding_of_the_coordinates_leaves_the_cloud_alone(shared_plants):
     for x, y in zip(a.billboards, b.billboards):
         assert np.array_equal(x.faces, y.faces)
         np.testing.assert_allclose(y.normal, x.normal, atol=1e-6)
+
+
+def test_coverage_mask_matches_brute_force():
+    """The coverage estimate of small triangles (each inside an 8 x 8 pixel box, tested in
+    buckets of 1, 2, 4 and 8 pixels) equals a brute-force test of every pixel centre against
+    every triangle, plus each triangle's centroid pixel; sub-pixel leaves included."""
+    from pipeline.cluster.stage import _coverage
+
+    rng = np.random.default_rng(7)
+    for scale in (0.003, 0.02, 0.05):
+        size = np.array([2.0, 1.3])
+        res = 64
+        c = rng.uniform(0, 1, (150, 1, 2)) * size
+        tri = c + rng.normal(0, scale, (150, 3, 2))
+        tri = tri[np.all(np.ptp(tri, axis=1) * res / size.max() < 6, axis=1)]
+        px = tri * (res / size.max())
+        w, h = int(np.ceil(size[0] * res / size.max())), int(np.ceil(size[1] * res / size.max()))
+        assert np.all(np.ptp(px, axis=1) < 7)  # every triangle takes the vectorised path
+        yy, xx = np.mgrid[0:h, 0:w] + 0.5
+        mask = np.zeros((h, w), bool)
+        for t in px:
+            e = [(t[(i + 1) % 3, 0] - t[i, 0]) * (yy - t[i, 1]) - (t[(i + 1) % 3, 1] - t[i, 1]) * (xx - t[i, 0])
+                 for i in range(3)]
+            mask |= (np.minimum.reduce(e) >= 0) | (np.maximum.reduce(e) <= 0)
+            cen = t.mean(0)
+            mask[min(max(int(cen[1]), 0), h - 1), min(max(int(cen[0]), 0), w - 1)] = True
+        assert _coverage(tri, size, res) == pytest.approx(mask.mean(), abs=1e-12), scale
+
+
+def _same_cloud(a, b):
+    assert len(a.billboards) == len(b.billboards) and np.array_equal(a.bark_faces, b.bark_faces)
+    for x, y in zip(a.billboards, b.billboards):
+        assert np.array_equal(x.normal, y.normal) and np.array_equal(x.faces, y.faces)
+        assert np.array_equal(x.origin, y.origin) and np.array_equal(x.size, y.size)
+
+
+def test_reuse_between_clusterings_gives_the_same_clouds():
+    """cluster_plant's ``reuse`` (the job's cluster and lod stages): the main cloud, a 4x coarser
+    one and a count search on one dict give exactly the clouds of fresh calls, build each bark
+    split's elements once, and a dict met with another plant starts over."""
+    from pipeline.examples.generate import generate_plant
+
+    plant = generate_plant("broadleaf", seed=2, size=3000)
+    runs = [ClusterSettings(epsilon=0.02), ClusterSettings(epsilon=0.08),
+            ClusterSettings(billboards=6, bark="billboard")]
+    reuse: dict = {}
+    for s in runs:
+        _same_cloud(cluster_plant(plant, s, reuse=reuse), cluster_plant(plant, s))
+    # auto bark splits alike at eps 0.02 and 0.08; the count search's billboard-bark split is one more
+    assert len(reuse["elements"]) == 2
+    other = generate_plant("broadleaf", seed=3, size=3000)
+    _same_cloud(cluster_plant(other, runs[0], reuse=reuse), cluster_plant(other, runs[0]))
+    assert reuse["plant"][0] is other.positions and len(reuse["elements"]) == 1
