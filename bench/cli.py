@@ -19,6 +19,7 @@ BENCHMARKS: dict[str, str] = {
     "coverage": "bench.coverage:cmd",
     "report": "bench.report:cmd",
     "lod-density": "bench.lod_density:cmd",
+    "sun-cost": "bench.sun_cost:cmd",
 }
 
 
