@@ -151,9 +151,9 @@ def triangle_mesh(stage, path: str, positions, faces, uvs, face_material, materi
 
 def transfer_primvars(prim, coeffs: np.ndarray | None, bounce: np.ndarray | None = None) -> None:
     """coeffs (V, S, K, C) -> primvars:plantbake:transferFront / Back, vertex, elementSize K*C;
-    bounce (V, S, K, B) (Transfer.bounce) -> primvars:plantbake:bounceFront / Back, K*B. Both
-    as half floats, like the atlases' SH: 3 significant digits against a Monte Carlo error of
-    ~1e-2, and a willow's 180k vertices are 28 MB of them instead of 56 (readers take either)."""
+    bounce (V, S, K, B) (Transfer.bounce) -> primvars:plantbake:bounceFront / Back, K*B, half
+    floats (a small correction term, like the atlases' SH; a willow's 180k vertices are 8.6 MB
+    of them instead of 17)."""
     if coeffs is None:
         return
     if bounce is not None:
@@ -167,9 +167,9 @@ def transfer_primvars(prim, coeffs: np.ndarray | None, bounce: np.ndarray | None
     v, s, k, c = coeffs.shape
     pv = UsdGeom.PrimvarsAPI(prim)
     for side, label in zip(range(s), ("transferFront", "transferBack")):
-        p = pv.CreatePrimvar(schema.attr(label), Sdf.ValueTypeNames.HalfArray,
+        p = pv.CreatePrimvar(schema.attr(label), Sdf.ValueTypeNames.FloatArray,
                              UsdGeom.Tokens.vertex, k * c)
-        p.Set(halves(coeffs[:, side]))
+        p.Set(floats(coeffs[:, side]))
     set_custom(prim, schema.TRANSFER_SHAPE, Sdf.ValueTypeNames.IntArray, ints(np.array([v, s, k, c])))
     set_custom(prim, schema.TRANSFER_CHANNEL_ORDER, Sdf.ValueTypeNames.String,
             "per vertex: channel k-major, index k*C + c; C = bands^2, SH index l*l+l+m")

@@ -22,23 +22,14 @@ def written(tmp_path_factory):
     return usda, arts
 
 
-def _assert_same_transfer(got, want):
-    """Equal but for the half-float rounding of the coefficients and the bounce part."""
-    assert np.allclose(got.coeffs, want.coeffs, rtol=1e-3, atol=1e-6)
-    assert np.allclose(got.bounce, want.bounce, rtol=1e-3, atol=1e-6)
-    assert_same(dataclasses.replace(got, coeffs=None, bounce=None), dataclasses.replace(want, coeffs=None, bounce=None))
-
-
 def test_round_trip_equals_what_was_written(written):
     usda, (plant, transfer, cloud, baked, plan) = written
     data = read_asset(usda)
     assert isinstance(data, AssetData) and data.name == "test_plant" and data.path == usda
-    # the per-vertex transfer and its bounce part travel as half floats (usd_geom.transfer_primvars)
-    _assert_same_transfer(data.transfer, transfer)
-    assert_same(dataclasses.replace(data.cloud, bark_mesh=None), dataclasses.replace(cloud, bark_mesh=None), "cloud")
-    bm, want = data.cloud.bark_mesh, cloud.bark_mesh
-    assert np.allclose(bm.coeffs, want.coeffs, rtol=1e-3, atol=1e-6)
-    assert_same(dataclasses.replace(bm, coeffs=None), dataclasses.replace(want, coeffs=None), "bark mesh")
+    # the bounce part travels as half floats (usd_geom.transfer_primvars)
+    assert np.allclose(data.transfer.bounce, transfer.bounce, rtol=1e-3, atol=1e-6)
+    assert_same(dataclasses.replace(data.transfer, bounce=None), dataclasses.replace(transfer, bounce=None), "transfer")
+    assert_same(data.cloud, cloud, "cloud")
     assert_same(data.plan, plan, "plan")
     assert data.manifest["name"] == "test_plant"
     # plant: all but the source path (set by the job) round-trip exactly
@@ -76,8 +67,9 @@ def test_one_sided_single_channel(tmp_path):
     usda = export_asset(plant, transfer, cloud, baked, make_plan(), None, tmp_path / "x")
     data = read_asset(usda)
     assert data.transfer.coeffs.shape == (plant.n_vertices, 1, 1, 4)
-    _assert_same_transfer(data.transfer, transfer)
-    assert_same(dataclasses.replace(data.cloud, bark_mesh=None), dataclasses.replace(cloud, bark_mesh=None))
+    assert np.allclose(data.transfer.bounce, transfer.bounce, rtol=1e-3, atol=1e-6)
+    assert_same(dataclasses.replace(data.transfer, bounce=None), dataclasses.replace(transfer, bounce=None))
+    assert_same(data.cloud, cloud)
 
 
 def test_not_an_asset(tmp_path):
