@@ -1,6 +1,13 @@
 """The frame: sun shadow map, sky background, billboard / original-mesh pass, tone mapping.
 
-Shading (pipeline/model.py Transfer and Atlas): per fragment and channel k,
+Shading, ``sun_mode="direct"`` (the default; docs/renderer.md, "The sun"): per fragment and
+channel k, with n the normal of the leaf side seen, r its translucency ratio, s the sun
+direction and B the transfer's interreflected part (Transfer.bounce, bands 0-1),
+    radiance_k = base_k * [ max(0, sum_c Lsky[k,c] T[s,k,c])
+                            + vis * E_k (max(0, n.s) + r_k max(0, -n.s)) / pi
+                            + max(0, E_k sum_c B[s,k,c] Y_c(s)) ]
+with vis from a shadow map that holds every plant, this one included. Assets without sun data
+fall back per prototype to ``sun_mode="transfer"`` (passes/geometry.py draw_sun_mode):
     radiance_k = base_k * [ max(0, sum_c Lsky[k,c] T[s,k,c]) + vis * max(0, E_k * T_s,k(w_sun)) ]
 with T the transfer of the side seen (front when the view is on the normal's side), base the
 sRGB-decoded colour, T_s,k(w) = sum_c T[s,k,c] Y_c(w) the reconstructed transfer function (the
