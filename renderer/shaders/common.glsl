@@ -21,6 +21,7 @@ uniform float u_depth_bias;      // light NDC depth units [0,1]
 void accumulate(int base, vec4 t, int j, inout vec3 sky, inout vec3 sun) {
     sky += vec3(dot(t, light[base + j]), dot(t, light[base + u_nl + j]),
                 dot(t, light[base + 2 * u_nl + j]));
+    if (u_sun_mode == 3) return;  // the direct mode reads no T(w_sun): its sun is shaded apart
     sun += vec3(dot(t, light[base + 3 * u_nl + j]), dot(t, light[base + 4 * u_nl + j]),
                 dot(t, light[base + 5 * u_nl + j]));
 }
