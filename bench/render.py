@@ -36,6 +36,9 @@ from renderer.sky_sh import daylight_lighting
 from renderer.synthetic import lod_bush
 
 MODES = ("billboards", "original", "auto")
+# the same auto frame without MSAA (RenderSettings.msaa = 0; `plantbake render --msaa 0`): llvmpipe
+# pays ~10x for far plants' tiny triangles with MSAA 4x (the --breakdown table)
+AUTO_NO_MSAA = "auto_msaa0"
 
 
 def forest_instances(count: int, spacing: float, seed: int = 0) -> np.ndarray:
@@ -142,11 +145,13 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
         cam = edge_camera(half, height, aspect) if view == "edge" else \
             orbit_camera(sc.plant_bounds(), 30, 35, 0.9, 40, aspect, sc.bounds())
         row = {"instances": n}
-        for lod in MODES:
+        for lod in MODES + (AUTO_NO_MSAA,):
             if lod == "original" and n > original_max:
                 row[lod] = None
                 continue
-            st = RenderSettings(size[0], size[1], lod=lod, read_linear=False, **extra)
+            msaa = {"msaa": 0} if lod == AUTO_NO_MSAA else {}
+            st = RenderSettings(size[0], size[1], lod="auto" if lod == AUTO_NO_MSAA else lod, read_linear=False,
+                                **msaa, **extra)
             say(f"{n} instances, {lod}: warm-up")
             r.render(sc, lt, cam, st)  # uploads, shader compilation, this count's light buffer
             times, cpus, res = [], [], None
@@ -197,7 +202,9 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
                 "met": bool(target["auto_vs_original"] and target["auto_vs_original"] >= 5.0
                             and target["auto_vs_billboards"] <= 1.5),
                 "frame_100k_s": big["auto"]["frame_s"] if big else None,
-                "met_100k": bool(big and big["auto"]["frame_s"] < 2.0)},
+                "met_100k": bool(big and big["auto"]["frame_s"] < 2.0),
+                "frame_100k_msaa0_s": big[AUTO_NO_MSAA]["frame_s"] if big else None,
+                "met_100k_msaa0": bool(big and big[AUTO_NO_MSAA]["frame_s"] < 2.0)},
             "note": "llvmpipe: CPU timings on a shared 2-core machine; compare ratios within this run"}
 
 
@@ -230,7 +237,7 @@ def cmd(asset, counts, size, frames, view, original_max, lod_pixels, breakdown, 
     click.echo(f"{'instances':>9} | {'mode':>10} | {'frame ms':>9} {'cpu ms':>7} {'shadow':>7} {'main':>7} {'other':>7} | "
                f"{'tris':>11} | {'levels (instances)':>24} | {'GPU MB':>7} {'RSS MB':>7}")
     for row in out["rows"]:
-        for lod in MODES:
+        for lod in MODES + (AUTO_NO_MSAA,):
             m = row[lod]
             if m is None:
                 click.echo(f"{row['instances']:>9} | {lod:>10} | {'skipped':>9}")
@@ -253,7 +260,8 @@ def cmd(asset, counts, size, frames, view, original_max, lod_pixels, breakdown, 
                    f"{a['vs_billboards']:.2f}x billboards' time (goal <= 1.5): {'met' if a['met'] else 'NOT met'}")
     if a["frame_100k_s"] is not None:
         click.echo(f"auto at 100,000: {a['frame_100k_s']:.2f} s a frame (goal < 2 s): "
-                   f"{'met' if a['met_100k'] else 'NOT met'}")
+                   f"{'met' if a['met_100k'] else 'NOT met'}; without MSAA {a['frame_100k_msaa0_s']:.2f} s "
+                   f"({'met' if a['met_100k_msaa0'] else 'NOT met'})")
     if out["breakdown"]:
         click.echo(f"auto at {out['breakdown']['instances']:,}, by level (CPU ms of a frame; levels alone, "
                    f"no shadow pass, no ground):")

@@ -313,7 +313,8 @@ class Atlas:
     color: list of (H_l, W_l, 4) float32, straight alpha, sRGB-encoded colour in [0, 1]; alpha is
         the coverage-preserving alpha of that level.
     sh: per side a list of levels, each (H_l, W_l, K*C) float32 linear SH transfer (channel
-        order k-major: channel index k*C + c), dilated under empty texels. The chain is the
+        order k-major: channel index k*C + c), filled under empty texels within the bake's
+        transfer fill radius of a covered texel, one constant beyond (never sampled). The chain is the
         colour's from level len(color) - len(sh) on: 0 (full resolution) or 1 (half: the bake's
         default through the job, SH being smooth); the same (u, v) samples both.
     coverage_threshold: the alpha-test cutoff the alpha mips were built for.

@@ -55,6 +55,15 @@ def lighting_options(f):
     return f
 
 
+def msaa_option(f):
+    """``--msaa``: render, compare and view (RenderSettings.msaa)."""
+    return click.option("--msaa", type=click.Choice(["0", "2", "4", "8"]), default="4", show_default=True,
+                        help="MSAA samples per pixel of the main pass. Alpha-cut coverage keeps its "
+                             "expected value at any count (hashed per sample); 0 is one sample: "
+                             "noisier leaf edges and distant leaves, and on llvmpipe far faster for "
+                             "forests of tiny far plants (docs/benchmarks.md).")(f)
+
+
 def lighting_opts(kw, **over) -> LightingOptions:
     """LightingOptions from the lighting flags ``kw`` (``over``: replace e.g. time)."""
     return LightingOptions(date=kw["date"], time=over.get("time", kw["time_"]), latitude=kw["latitude"],
@@ -69,7 +78,7 @@ def render_settings(kw, lod="billboards", background=True, **extra) -> RenderSet
     w, h = parse_size(kw["size"])
     return RenderSettings(w, h, lod=lod, exposure=kw["exposure"] or DEFAULT_EXPOSURE,
                           shadow_size=kw["shadow_size"], sun_mode=kw["sun_mode"],
-                          background=background, **extra).validate()
+                          msaa=int(kw.get("msaa", 4)), background=background, **extra).validate()
 
 
 def save_png(img: np.ndarray, path: Path, alpha: bool) -> None:

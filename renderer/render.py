@@ -379,5 +379,6 @@ class Renderer:
         seconds["passes"] = sum(seconds[k] for k in ("shadow", "sky", "main", "tonemap"))
         stats["seconds"] = seconds
         stats["size"] = [w, h]
+        stats["msaa"] = samples  # samples per pixel of the main pass (0: one, no multisample target)
         stats["gpu_buffer_bytes"] = sum(grp.gpu.bytes() for grp in groups)
         return RenderResult(img, lin, stats)

@@ -15,6 +15,8 @@ empty texels, bleeding between atlas cells, alpha-test coverage loss at distance
   passing the cutoff equal to level 0's, solved exactly from the sorted alphas. With
   ``preserve_area`` level 0 is fixed too (``area_preserving_alpha``): a strand thinner than a texel
   (coverage 0.3 along a row of texels) fails a fixed cutoff before any mip is made.
+* ``near_mask``: the texels within a Chebyshev radius of covered ones (the bake keeps transfer
+  values there only: farther texels are never sampled and hold one constant, which compresses).
 * ``coverage_fraction_levels``: the alpha the renderer samples itself (renderer/render.py): level 0
   as is, every coarser level the box mean of level 0's alpha-test mask, i.e. the fraction of the
   texel's footprint that a hard cut of level 0 covers. A stochastic per-sample test on that
@@ -160,6 +162,22 @@ def push_pull(values: np.ndarray, known: np.ndarray, fallback: np.ndarray | None
     if np.all(known):
         return np.array(values, np.float32, copy=True)
     return push_pull_levels(values, known, fallback, 1)[0]
+
+
+def near_mask(known: np.ndarray, radius: int) -> np.ndarray:
+    """(H, W) bool: texels within Chebyshev distance ``radius`` (texels, >= 0) of a True texel of
+    ``known`` (H, W) -- a square dilation, separable, by running sums (cost independent of radius)."""
+    k = np.asarray(known, bool)
+    if radius < 0:
+        raise ValueError(f"radius {radius} < 0")
+    for axis in (0, 1):
+        n = k.shape[axis]
+        c = np.cumsum(k, axis=axis, dtype=np.int32)
+        c = np.concatenate([np.zeros_like(np.take(c, [0], axis)), c], axis)  # c[i] = k[:i].sum()
+        i = np.arange(n)
+        hi, lo = np.minimum(i + radius + 1, n), np.maximum(i - radius, 0)
+        k = (np.take(c, hi, axis) - np.take(c, lo, axis)) > 0
+    return k
 
 
 def alpha_test_coverage(alpha: np.ndarray, cutoff: float) -> float:

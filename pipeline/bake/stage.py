@@ -33,6 +33,15 @@ coverage preserved atlas-wide), so a tiled EXR holds a complete chain that every
 as is; at those levels a texel may mix neighbouring billboards (they are a few pixels on screen).
 Atlas texels outside every cell get the mean of the cells' values (never sampled).
 
+Transfer fill radius: the transfer's levels (SH, sun, bounce) keep their push-pull values only
+within ``transfer_fill_radius`` texels (Chebyshev, at each level) of a covered texel; farther
+texels hold the atlas's mean, one constant that the EXR's zip compresses to almost nothing. The
+renderer never samples them: its coverage test keeps a fragment only where a bilinear tap of the
+colour's trilinear pair touches a covered texel, so every transfer tap (the SH's level has the
+colour level's resolution, sh_scale 2 included) lies within 4 texels of one (docs/bake.md,
+"Transfer fill radius"; tests/bake/test_fill_radius.py renders both ways, pixel for pixel). The
+colour keeps the full fill: its PNG is read by viewers that make their own plain mips.
+
 Texel density: ``texels_per_meter``; or ``texels_per_diameter`` (texels across the plant's
 bounding-box diagonal); or, by default, the density that gives the billboards ``target_texels``
 texels in total (2**20, about 1K x 1K, so a typical tree lands in one 1K-2K atlas with its
@@ -59,6 +68,7 @@ from pipeline.bake.mips import (
     build_mip_chain,
     coverage_preserving_scale,
     downsample,
+    near_mask,
     push_pull,
     scale_alpha,
 )
@@ -71,6 +81,11 @@ from pipeline.transfer.stage import TransferSettings, transfer_at_points
 
 # Linear grey used for colour where a billboard has no opaque texel at all (never visible).
 EMPTY_LINEAR_GREY = 0.18
+
+
+# Texels around the covered ones whose transfer is filled (module docstring): 4 is the farthest
+# tap of a fragment the coverage test keeps.
+TRANSFER_FILL_RADIUS = 4
 
 
 @dataclass
@@ -113,6 +128,8 @@ class BakeSettings:
     # willow's textures 47 MB). The gutter and the mips are the colour's, so the same (u, v)
     # samples both. 1: SH at the colour's full resolution.
     sh_scale: int = 2
+    # see the module docstring ("Transfer fill radius"); None fills every texel as the colour is
+    transfer_fill_radius: int | None = TRANSFER_FILL_RADIUS
     transfer_settings: Any = None
     back_color: Literal["auto", "always", "never"] = "auto"
     max_fragments: int = 1 << 21
@@ -159,6 +176,9 @@ class BakeSettings:
             bad(f"back_color must be auto, always or never, got {self.back_color!r}")
         if self.max_fragments < 1024:
             bad("max_fragments must be at least 1024")
+        r = self.transfer_fill_radius
+        if r is not None and not (isinstance(r, (int, np.integer)) and 0 <= r <= 1 << 15):
+            bad(f"transfer_fill_radius must be None or an integer >= 0, got {r!r}")
 
 
 def _validate_inputs(plant: Plant, transfer: Transfer, cloud: BillboardCloud) -> None:
@@ -538,6 +558,15 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                 lv["cov"].append(cov)
                 lv["alpha"].append(scale_alpha(cov, coverage_preserving_scale(cov, target, cutoff)))
             t0 = timer.add("tail_mips", t0)
+        if settings.transfer_fill_radius is not None:
+            mean = (lv["sum"] / max(int(lv["count"]), 1)).astype(np.float32)
+            for lev, cov in enumerate(lv["cov"]):
+                far = ~near_mask(cov > 0, int(settings.transfer_fill_radius))
+                if far.any():
+                    for g, gsl in groups.items():
+                        if g != "rgb":
+                            np.copyto(lv["img"][g][lev], mean[gsl], where=far[..., None])
+            t0 = timer.add("fill_radius", t0)
         rgb, alpha = lv["img"]["rgb"], lv["alpha"]
         color = [np.concatenate([linear_to_srgb(c[..., :3]), al[..., None]], -1) for c, al in zip(rgb, alpha)]
         color_back = None

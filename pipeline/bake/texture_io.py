@@ -37,7 +37,7 @@ SUN_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the SH chain's)
 BOUNCE_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the SH chain from its level 1); "
                    "channels bounce.<k>.<c> = interreflected SH transfer, bands 0-1 (index k*4 + c)")
 SH_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (full chain); channels sh.<k>.<c> = "
-               "channel k*C + c, linear SH transfer (signed), dilated under empty texels")
+               "channel k*C + c, linear SH transfer (signed), filled under empty texels near covered ones")
 COLOR_ENCODING = "half-float OpenEXR RGBA, sRGB-encoded colour, straight alpha, explicit mip levels"
 TILE = 64
 

@@ -293,9 +293,7 @@ def _atlas_description(material, atlas, baked: BakedTextures, rel: dict[str, str
     inp("coverageThreshold", Sdf.ValueTypeNames.Float, float(atlas.coverage_threshold))
     inp("channelOrder", Sdf.ValueTypeNames.String, "k-major: image channel k*C + c (C = bands^2, "
         "SH index l*l+l+m); side 0 = front (+n), 1 = back")
-    enc = getattr(texture_io, "SH_ENCODING", "linear float SH transfer coefficients, "
-                  "explicit mip levels, dilated under empty texels")
-    inp("encoding", Sdf.ValueTypeNames.String, str(enc))
+    inp("encoding", Sdf.ValueTypeNames.String, texture_io.SH_ENCODING)
     lo, hi = _sh_range(atlas)
     inp("valueRange", Sdf.ValueTypeNames.Float2, Gf.Vec2f(lo, hi))
 

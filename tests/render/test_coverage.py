@@ -37,7 +37,7 @@ def _projected_area(cam, corners, w, h):
     return 0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1)))
 
 
-def _coverage_ratios(renderer, tex, frac, centres, w, dists, u_range=(0.0, 1.0), ups=None):
+def _coverage_ratios(renderer, tex, frac, centres, w, dists, u_range=(0.0, 1.0), ups=None, msaa=4):
     """{(distance, lod): rendered coverage / oracle} of 1 m cards at ``centres`` facing +Z (their
     ``ups`` in the XY plane, default +Y) that map u in ``u_range`` of ``tex`` (``frac``: the cut
     fraction of that part of it)."""
@@ -55,7 +55,7 @@ def _coverage_ratios(renderer, tex, frac, centres, w, dists, u_range=(0.0, 1.0),
         cam = orbit_camera(sc.bounds(), 0, 0, dist * 1.05, 40, 1.0)
         want = frac * sum(_projected_area(cam, plant.positions[4 * i:4 * i + 4], w, w) for i in range(m))
         for lod in ("original", "billboards"):
-            st = RenderSettings(w, w, lod=lod, background=False)
+            st = RenderSettings(w, w, lod=lod, background=False, msaa=msaa)
             res = renderer.render(sc, constant_lighting(1.0), cam, st)
             got[dist, lod] = round(float(res.linear[..., 3].sum()) / want, 4)
     return got
@@ -68,6 +68,19 @@ def test_thin_strands_keep_their_coverage_at_four_distances(renderer):
     # each card 151, 75, 38, 19 px wide: a strand 0.59 .. 0.07 px, an atlas texel 3.8 .. 0.47 px
     got = _coverage_ratios(renderer, tex, frac, cs, 1024, (1.0, 2.0, 4.0, 8.0))
     assert all(0.97 <= r <= 1.06 for r in got.values()), got
+
+
+def test_thin_strands_keep_their_coverage_without_msaa(renderer):
+    # --msaa 0: one sample per pixel, the hashed test keeps each pixel with the covered fraction's
+    # probability, so the coverage summed over the cards stays; one sample is noisier: at 8x the
+    # cards cover ~520 px, a binomial sum with ~4.5 % relative spread (measured 0.974-1.063 here,
+    # 1.004-1.018 with MSAA 4x)
+    tex = strand_texture()
+    frac = float((tex[..., 3] >= 128).mean())
+    cs = [[(i - 1.5) * 1.1, (j - 1.5) * 1.1, 0.0] for i in range(4) for j in range(4)]
+    got = _coverage_ratios(renderer, tex, frac, cs, 1024, (1.0, 2.0, 4.0, 8.0), msaa=0)
+    assert all(0.97 <= r <= 1.03 for (d, _), r in got.items() if d <= 2.0), got
+    assert all(0.91 <= r <= 1.09 for r in got.values()), got
 
 
 def test_leaves_mapping_a_strip_of_their_texture_keep_their_coverage(renderer):
