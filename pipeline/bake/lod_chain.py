@@ -4,8 +4,8 @@ transfer as the main cloud, so every level is lit by one set of coefficients.
 
 Levels after the main cloud (error bound eps, the preset's):
   * ``coarse``: error bound 4 eps (the main cloud's angle bound), a quarter of the bark triangles;
-  * ``far``: at most FAR_CARDS cards (the count-driven clustering, no angle bound), all bark on
-    the cards.
+  * ``far``: at most FAR_CARDS cards (the count-driven clustering, no angle bound, its search
+    started at the coarse bound and stopped within FAR_TOLERANCE), all bark on the cards.
 A level that comes out no smaller than the one before it is dropped (tiny plants), and the
 ``far`` level is not searched at all when the level before it already has at most FAR_CARDS
 cards: that level already is a cloud of at most FAR_CARDS cards, and the count-driven search
@@ -40,6 +40,10 @@ from pipeline.model import BakedTextures, BillboardCloud, Plant, Transfer
 
 COARSE_FACTOR = 4.0
 FAR_CARDS = 8
+# the far level's count search stops within this factor of the smallest bound that fits FAR_CARDS
+# (the count alone decides what a handful of cards a few pixels wide look like): the shared
+# willow's search 8 clusterings -> 4, 11.2 -> 6.4 s, 7 cards at bound 0.067 instead of 8 at 0.059
+FAR_TOLERANCE = 1.2
 LEVEL_NAMES = ("coarse", "far")
 SWITCH_HALVING = 0.5    # each level switches at most half as far (in pixels) as the one before
 SWITCH_UNKNOWN = 0.25   # ... and at a quarter when an error is unknown (0)
@@ -77,7 +81,10 @@ def chain_settings(cluster: ClusterSettings) -> list[tuple[str, ClusterSettings]
     eps = min(float(cluster.epsilon) * COARSE_FACTOR, 0.5)
     coarse_c = dataclasses.replace(cluster, epsilon=eps, billboards=None,
                                    bark_triangles=max(4, int(cluster.bark_triangles) // 4))
-    far_c = dataclasses.replace(cluster, billboards=FAR_CARDS, bark="billboard")
+    # the far count search starts at the coarse level's bound (its cloud has more than FAR_CARDS
+    # cards, so the bound that fits lies above) and stops within FAR_TOLERANCE of the smallest
+    far_c = dataclasses.replace(cluster, billboards=FAR_CARDS, bark="billboard", epsilon=eps,
+                                count_tolerance=FAR_TOLERANCE)
     return [(LEVEL_NAMES[0], coarse_c), (LEVEL_NAMES[1], far_c)]
 
 

@@ -439,8 +439,17 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     atl = []
     for (aw, ah) in atlas_sizes:
         dims = [(max(1, ah >> lev), max(1, aw >> lev)) for lev in range(L)]
+        # levels the atlas keeps per group (the SH chain drops the colour's level 0 at sh_scale 2,
+        # the bounce one more): the dropped ones are never assembled (None)
+        total = int(math.ceil(math.log2(max(aw, ah)))) + 1 if settings.full_chain else L
+        drop = 1 if settings.sh_scale == 2 and total > 1 else 0
+        half = drop + 1 if total > drop + 1 else drop
+        # (the per-cell chain's last level is always kept: the atlas-wide tail continues from it)
+        first = {g: min(0 if g == "rgb" else half if g.startswith("bounce") else drop, L - 1) for g in groups}
         atl.append({
-            "img": {g: [np.empty(d + (sl.stop - sl.start,), np.float32) for d in dims] for g, sl in groups.items()},
+            "first": first, "drop": drop, "half": half,
+            "img": {g: [np.empty(d + (sl.stop - sl.start,), np.float32) if lev >= first[g] else None
+                        for lev, d in enumerate(dims)] for g, sl in groups.items()},
             "cov": [np.zeros(d, np.float32) for d in dims],
             "alpha": [np.zeros(d, np.float32) for d in dims],
             "inside": [np.zeros(d, bool) for d in dims],
@@ -519,7 +528,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             dst["alpha"][lev][sl] = alphas[lev]
             dst["inside"][lev][sl] = True
             for g, gsl in groups.items():
-                dst["img"][g][lev][sl] = chains[0][lev][..., gsl]
+                if lev >= dst["first"][g]:
+                    dst["img"][g][lev][sl] = chains[0][lev][..., gsl]
         # For the atlas texels outside every cell: the mean of the cells (their smallest level).
         small = chains[0][L - 1]
         dst["sum"] += small.sum((0, 1), dtype=np.float64)
@@ -542,7 +552,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             if not inside.all():
                 mean = (lv["sum"] / max(int(lv["count"]), 1)).astype(np.float32)
                 for g, gsl in groups.items():
-                    np.copyto(lv["img"][g][lev], mean[gsl], where=~inside[..., None])
+                    if lev >= lv["first"][g]:
+                        np.copyto(lv["img"][g][lev], mean[gsl], where=~inside[..., None])
         del lv["inside"]
         t0 = timer.add("assemble", t0)
         if settings.full_chain:
@@ -564,7 +575,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                 far = ~near_mask(cov > 0, int(settings.transfer_fill_radius))
                 if far.any():
                     for g, gsl in groups.items():
-                        if g != "rgb":
+                        if g != "rgb" and lev >= lv["first"][g]:
                             np.copyto(lv["img"][g][lev], mean[gsl], where=far[..., None])
             t0 = timer.add("fill_radius", t0)
         rgb, alpha = lv["img"]["rgb"], lv["alpha"]
@@ -572,10 +583,9 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         color_back = None
         if keep_back:
             color_back = [np.concatenate([linear_to_srgb(c[..., 3:6]), al[..., None]], -1) for c, al in zip(rgb, alpha)]
-        drop = 1 if settings.sh_scale == 2 and len(lv["img"]["sh0"]) > 1 else 0
+        drop, half = lv["drop"], lv["half"]
         sh = [lv["img"][f"sh{v}"][drop:] for v in range(S)]
         sun = [lv["img"][f"sun{v}"][drop:] for v in range(S)]
-        half = drop + 1 if len(lv["img"]["sh0"]) > drop + 1 else drop
         bounce = [lv["img"][f"bounce{v}"][half:] for v in range(S)]
         del lv["img"]
         atlases.append(Atlas(color=color, sh=sh, coverage_threshold=cutoff, color_back=color_back, sun=sun,

@@ -51,8 +51,10 @@ class ClusterSettings:
     """How to build the billboard cloud.
 
     epsilon: error bound relative to the plant's bounding-sphere diameter (bbox diagonal);
-        default 0.02. Ignored when ``billboards`` is set.
+        default 0.02. With ``billboards`` only where the count search starts.
     billboards: target count K instead of an error bound (the smallest error that fits follows).
+    count_tolerance: with ``billboards`` the search stops when the smallest error known to fit
+        is within this factor of the largest known not to (each step is a full clustering).
     bark: 'auto' (branches with radius > min(eps, bark_radius) * diameter kept as a mesh,
         thin twigs billboarded),
         'billboard' (all bark on planes) or 'mesh' (all bark kept as a mesh).
@@ -81,6 +83,7 @@ class ClusterSettings:
     directions: int = 250
     penalty: float = 1.0
     max_angle: float = 45.0
+    count_tolerance: float = 1.04
     coverage_resolution: int = 128
     seed: int = 0
 
@@ -105,6 +108,8 @@ class ClusterSettings:
             raise SettingsError(f"penalty must be >= 0, got {self.penalty}")
         if not (np.isfinite(self.max_angle) and 5.0 <= self.max_angle <= 90.0):
             raise SettingsError(f"max_angle must be in [5, 90] degrees, got {self.max_angle}")
+        if not (np.isfinite(self.count_tolerance) and 1.0 < self.count_tolerance <= 4.0):
+            raise SettingsError(f"count_tolerance must be in (1, 4], got {self.count_tolerance}")
         if not (4 <= int(self.coverage_resolution) <= 4096):
             raise SettingsError(f"coverage_resolution must be in [4, 4096], got {self.coverage_resolution}")
 
@@ -348,7 +353,7 @@ def _solve_for_count(plant, groups, settings, diameter, center, cache):
             if hi_e >= 0.5 and not fits:
                 raise SettingsError(f"no cloud of {k} billboards found up to epsilon 0.5")
         best = (hi_e, res)
-    while hi_e / lo_e > 1.04:
+    while hi_e / lo_e > float(settings.count_tolerance):
         mid = float(np.sqrt(lo_e * hi_e))
         fits, res = count(mid)
         if fits:
