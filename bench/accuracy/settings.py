@@ -100,13 +100,14 @@ def sweep(baseline: Setting, mode: str, knobs: list[str], presets: dict[str, Set
 
 def preset_settings(plant, baseline: Setting) -> dict[str, Setting]:
     """The quality presets of pipeline.plan.effects as sweep settings (the plan's rules applied: e.g.
-    translucent leaves get >= 3 bands; per_texel as the preset says)."""
+    translucent leaves get >= 3 bands; per_texel and the error bound as the preset says; the
+    texels are the baseline's)."""
 
     out = {}
     for name, preset in QUALITY_PRESETS.items():
         p = make_plan(plant, None, name, {"per_texel": bool(preset["per_texel"])})
         out[name] = Setting(int(p.samples), int(p.bands), int(p.bounces) if p.interreflection else 0,
-                            bool(p.two_sided), baseline.epsilon, baseline.texels, bool(p.per_texel))
+                            bool(p.two_sided), float(preset["epsilon"]), baseline.texels, bool(p.per_texel))
     return out
 
 

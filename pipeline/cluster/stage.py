@@ -2,7 +2,9 @@
 
 Entry point ``cluster_plant(plant, settings) -> BillboardCloud``.
 
-1. Faces are split into *leaf cards* (all faces of one ``leaf_id`` >= 0: never split), *bark to
+1. Faces are split into *leaf cards* (all faces of one ``leaf_id`` >= 0, kept whole unless curved:
+   a card whose face normals stray more than half the angle bound from its mean plane is split
+   into its triangles, ``split_curved_cards``), *bark to
    billboard* (one element per triangle) and *bark kept as a mesh* (``settings.bark``; ``auto``
    keeps branches thicker than min(eps, bark_radius), ``pipeline.cluster.bark``). When the plant has no leaf ids yet
    (cleanup not run) leaf-role faces are grouped into cards by shared vertex positions.
@@ -53,6 +55,8 @@ class ClusterSettings:
     epsilon: error bound relative to the plant's bounding-sphere diameter (bbox diagonal);
         default 0.02. With ``billboards`` only where the count search starts.
     billboards: target count K instead of an error bound (the smallest error that fits follows).
+    split_curved: split the curved leaf cards into triangles (``split_curved_cards``, at half
+        ``max_angle``); only with an angle bound (< 90, greedy, no ``billboards``).
     count_tolerance: with ``billboards`` the search stops when the smallest error known to fit
         is within this factor of the largest known not to (each step is a full clustering).
     bark: 'auto' (branches with radius > min(eps, bark_radius) * diameter kept as a mesh,
@@ -83,6 +87,7 @@ class ClusterSettings:
     directions: int = 250
     penalty: float = 1.0
     max_angle: float = 45.0
+    split_curved: bool = True
     count_tolerance: float = 1.04
     coverage_resolution: int = 128
     seed: int = 0
@@ -132,6 +137,9 @@ def cluster_plant(plant: Plant, settings: ClusterSettings | None = None,
     lo, hi = plant.bounds()
     origin = 0.5 * (lo + hi)
     groups = _leaf_groups(plant)
+    if settings.split_curved and settings.billboards is None and settings.method == "greedy" \
+            and settings.max_angle < 90.0:
+        groups = split_curved_cards(plant, groups, 0.5 * float(settings.max_angle))
     # The plane search (float32 extents, rho bins) runs in plant-centred coordinates, so a plant
     # far from the origin (translated by 1e4 m) is clustered as the same plant at the origin;
     # the billboards are moved back at the end.
@@ -233,6 +241,43 @@ def _leaf_groups(plant: Plant) -> np.ndarray:
     _, comp = connected_components(g, directed=False)
     out = np.full(plant.n_faces, -1, np.int64)
     out[idx] = comp[: len(idx)]
+    return out
+
+
+def split_curved_cards(plant: Plant, groups: np.ndarray, max_spread_deg: float) -> np.ndarray:
+    """(F,) card ids with every card whose faces' normals stray more than ``max_spread_deg``
+    (degrees) from the card's area-weighted mean plane split into one element per triangle (new
+    ids after the largest); flat cards and bark (-1) unchanged.
+
+    Why: the angle bound (ClusterSettings.max_angle) is decided per element from its mean
+    normal, so a curved card (a leaf clump folded over 45-90 degrees, the flower bushes' 20-face
+    cards) is flattened onto one plane and its parts seen edge-on there vanish from the
+    billboards (coverage 0.89 of the path tracer's); split, each triangle meets the bound on
+    a plane of its own orientation (the greedy regroups the coplanar ones). A plane is unoriented:
+    a face and its flipped twin count as parallel.
+    """
+    g = np.asarray(groups, np.int64)
+    leaf = np.flatnonzero(g >= 0)
+    if not len(leaf):
+        return g
+    p = np.asarray(plant.positions, np.float64)[plant.faces[leaf]]
+    cr = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])  # (L, 3), |cr| = 2 * area
+    ids, inv = np.unique(g[leaf], return_inverse=True)
+    # mean plane: the dominant eigenvector of the area-weighted normal scatter per card (sign-free)
+    nrm = np.linalg.norm(cr, axis=1)
+    n = cr / np.maximum(nrm, 1e-30)[:, None]
+    scatter = np.zeros((len(ids), 3, 3))
+    np.add.at(scatter, inv, nrm[:, None, None] * n[:, :, None] * n[:, None, :])
+    mean = np.linalg.eigh(scatter)[1][:, :, -1]  # (G, 3), unit
+    cosang = np.abs(np.einsum("ij,ij->i", n, mean[inv]))
+    worst = np.full(len(ids), 1.0)
+    np.minimum.at(worst, inv, np.where(nrm > 0, cosang, 1.0))
+    curved = worst < np.cos(np.radians(max_spread_deg))
+    if not curved.any():
+        return g
+    out = g.copy()
+    split = leaf[curved[inv]]
+    out[split] = int(g.max()) + 1 + np.arange(len(split))
     return out
 
 

@@ -135,3 +135,19 @@ def test_settings_are_ranked_by_the_path_traced_error_where_it_was_measured():
     assert pareto_front(pts) == [0, 1]
     pts_self = [(1.0, 0.30), (2.0, 0.35)]
     assert pareto_front(pts_self) == [0]
+
+
+def test_presets_are_measured_at_their_own_error_bound():
+    # the presets' rows bake each preset whole: its epsilon too, not the baseline's
+    from bench.accuracy.settings import preset_settings
+    from pipeline.plan.effects import QUALITY_PRESETS
+    from renderer.synthetic import bush
+
+    plant = bush(8, seed=3)[0]
+    base = Setting(1024, 3, 1, True, 0.02, 1 << 15, False)
+    got = preset_settings(plant, base)
+    assert set(got) == set(QUALITY_PRESETS)
+    for name, s in got.items():
+        assert s.epsilon == QUALITY_PRESETS[name]["epsilon"] and s.texels == base.texels
+        assert s.samples == QUALITY_PRESETS[name]["samples"] and s.per_texel == QUALITY_PRESETS[name]["per_texel"]
+    assert len({s.epsilon for s in got.values()}) == 3

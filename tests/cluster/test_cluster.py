@@ -74,8 +74,10 @@ def merge(*plants):
     return make_plant(np.concatenate(pos), np.concatenate(faces), np.concatenate(lid), np.concatenate(mat))
 
 
-def check_cloud(plant, cloud, eps_rel):
-    """The invariants every cloud must satisfy; returns the measured max error of bounded planes."""
+def check_cloud(plant, cloud, eps_rel, cards=None):
+    """The invariants every cloud must satisfy; returns the measured max error of bounded planes.
+    cards: (F,) the card ids no billboard may split (default the plant's leaf ids; the clustering
+    splits curved cards first, ``split_curved_cards``)."""
     d = plant.bounding_sphere_diameter()
     eps = eps_rel * d
     all_faces = np.concatenate([b.faces for b in cloud.billboards] + [cloud.bark_faces])
@@ -102,7 +104,7 @@ def check_cloud(plant, cloud, eps_rel):
         assert 0.0 <= b.coverage <= 1.0
         # front faces the carried faces
         assert np.sum(fa[b.faces] * (fn[b.faces] @ b.normal)) >= -1e-12
-    leaf = plant.leaf_id
+    leaf = plant.leaf_id if cards is None else cards
     for b in cloud.billboards:  # never split a card
         ids = np.unique(leaf[b.faces])
         for lid in ids[ids >= 0]:
@@ -208,13 +210,13 @@ def test_soup_of_random_slivers():
         check_cloud(plant, cloud, 0.02)
 
 
-def test_folded_card_stays_whole_with_its_error():
+def test_folded_card_kept_whole_reports_its_error():
     flat = card_plant(40, seed=2)
     # One big card folded 90 degrees along its diagonal: thicker than any small bound.
     fold = make_plant([[0, 0, 0], [1, 0, 0], [1, 1, 0], [1, 1, 1]], [[0, 1, 2], [0, 2, 3]], [0, 0])
     plant = merge(flat, fold)
     eps = 0.01
-    cloud = cluster_plant(plant, ClusterSettings(epsilon=eps))
+    cloud = cluster_plant(plant, ClusterSettings(epsilon=eps, split_curved=False))
     check_cloud(plant, cloud, eps)
     fold_faces = np.arange(flat.n_faces, plant.n_faces)
     holder = [i for i, b in enumerate(cloud.billboards) if np.isin(fold_faces, b.faces).any()]
@@ -222,6 +224,14 @@ def test_folded_card_stays_whole_with_its_error():
     assert holder[0] in cloud.stats["oversize"]
     assert cloud.billboards[holder[0]].max_error > eps * plant.bounding_sphere_diameter()
     assert cloud.stats["max_error"] > eps  # reported, not hidden
+    # by default the folded card is curved beyond half the angle bound: split, each half on its
+    # own plane within the bound
+    from pipeline.cluster.stage import split_curved_cards
+
+    cloud = cluster_plant(plant, ClusterSettings(epsilon=eps))
+    check_cloud(plant, cloud, eps, cards=split_curved_cards(plant, plant.leaf_id, 22.5))
+    holder = [i for i, b in enumerate(cloud.billboards) if np.isin(fold_faces, b.faces).any()]
+    assert len(holder) == 2 and not cloud.stats["oversize"]
 
 
 @pytest.mark.parametrize("method", ["greedy", "kmeans"])
@@ -462,3 +472,22 @@ def test_reuse_between_clusterings_gives_the_same_clouds():
     other = generate_plant("broadleaf", seed=3, size=3000)
     _same_cloud(cluster_plant(other, runs[0], reuse=reuse), cluster_plant(other, runs[0]))
     assert reuse["plant"][0] is other.positions and len(reuse["elements"]) == 1
+
+
+def test_split_curved_cards_splits_only_the_curved_ones():
+    from pipeline.cluster.stage import split_curved_cards
+    from renderer.synthetic import card_plant
+
+    # cards 0-1: one flat leaf (coplanar halves, one flipped); cards 2-3: one leaf folded 60 deg;
+    # card 4: bark (-1)
+    t = np.radians(60.0)
+    plant = card_plant([[0, 0, 0], [1, 0, 0], [0, 2, 0], [0, 3, 0], [3, 3, 3]],
+                       [[0, 0, 1], [0, 0, -1], [0, 0, 1], [0, np.sin(t), np.cos(t)], [1, 0, 0]],
+                       [[0, 1, 0]] * 5, (1.0, 1.0))
+    groups = np.repeat(np.array([7, 7, 9, 9, -1]), 2)
+    out = split_curved_cards(plant, groups, 22.5)
+    assert np.array_equal(out[:4], groups[:4]) and np.array_equal(out[8:], groups[8:])
+    assert len(np.unique(out[4:8])) == 4 and out[4:8].min() > groups.max()
+    # within its bound a folded card stays whole
+    assert np.array_equal(split_curved_cards(plant, groups, 35.0), groups)
+

@@ -153,3 +153,36 @@ def test_a_needle_plant_keeps_its_coverage_through_the_pipeline(renderer, shared
     # Decoret's distance bound alone flattens the needles seen edge-on onto their planes
     flat = _lod_ratios(renderer, plant, cluster_plant(plant, ClusterSettings(max_angle=90.0)))
     assert min(flat.values()) < 0.85, flat
+
+
+def folded_leaves(n=30, fold=80.0, seed=2):
+    """n leaves, each two 0.2 x 0.3 m halves folded ``fold`` degrees about a shared line (one
+    leaf id: a curved card, as the flower bushes' leaf clumps), at random orientations."""
+    rng = np.random.default_rng(seed)
+    cs, ns, ups = [], [], []
+    for _ in range(n):
+        c = rng.uniform(-1, 1, 3) * [1.0, 0.8, 1.0] + [0, 1.2, 0]
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        a = rng.normal(size=3)
+        a -= a.dot(axis) * axis
+        a /= np.linalg.norm(a)
+        t = np.radians(fold)
+        nb = np.cos(t) * a + np.sin(t) * np.cross(axis, a)
+        cs += [c + 0.1 * np.cross(a, axis), c + 0.1 * np.cross(axis, nb)]
+        ns += [a, nb]
+        ups += [axis, axis]
+    plant = card_plant(cs, ns, ups, (0.2, 0.3))
+    plant.leaf_id = np.repeat(np.arange(n, dtype=np.int32), 4)
+    return plant
+
+
+def test_curved_cards_are_split_and_keep_their_coverage(renderer):
+    # measured: split 0.918-0.981 (34 billboards), kept whole 0.765-0.888 (30): a whole folded
+    # card lies on one plane, and its half seen edge-on there is lost
+    plant = folded_leaves()
+    split = _lod_ratios(renderer, plant, cluster_plant(plant, ClusterSettings()))
+    whole = _lod_ratios(renderer, plant, cluster_plant(plant, ClusterSettings(split_curved=False)))
+    assert min(split.values()) >= 0.90 and np.mean(list(split.values())) >= 0.95, split
+    assert min(split.values()) > max(whole.values()), (split, whole)
+
