@@ -14,6 +14,27 @@ uint pb_hash(uvec4 v) {  // PCG 4D (Jarzynski & Olano 2020), first component
     return v.x ^ v.y ^ v.z ^ v.w;
 }
 
+// The level of detail of the pixel footprint's MINOR axis (texels of level 0, log2): the width
+// of the parallelogram that the pixel's derivatives span in the texture, |dx x dy| / max(|dx|,
+// |dy|). The coverage fraction is read at this level (alpha_fraction): the isotropic level
+// (textureQueryLod, the MAJOR axis) averages a square as wide as the pixel is long, over texels
+// that belong to the neighbouring pixels across a thin, foreshortened card, and over-covers such
+// cards (the generated grass's blades: 1.20x the path tracer's coverage, 1.00x at the minor
+// axis; docs/renderer.md). Along the major axis the fraction is then a point sample of the
+// footprint: unbiased summed over the pixels, noisier each.
+float minor_lod(sampler2D t, vec2 uv) {
+    vec2 sz = vec2(textureSize(t, 0));
+    vec2 dx = dFdx(uv) * sz, dy = dFdy(uv) * sz;
+    float major = max(length(dx), length(dy));
+    float minor = abs(dx.x * dy.y - dx.y * dy.x) / max(major, 1e-12);
+    return log2(max(minor, 1e-12));
+}
+
+// The covered fraction (trilinear alpha) at level ``lod`` (minor_lod) of an alpha-tested texture.
+float alpha_fraction(sampler2D t, vec2 uv, float lod) {
+    return textureLod(t, uv, max(lod, 0.0)).a;
+}
+
 // The hard cut of the LEVEL-0 alpha (x scale) at the pixel centre, as the path tracer cuts the
 // bilinear texture (a trilinear fetch at lod > 0 already blends in level 1's fractions, which a
 // cut would lose; a ramp over fwidth, "sharpened alpha to coverage", loses up to 13 % of
@@ -23,9 +44,9 @@ float level0_cut(sampler2D t, vec2 uv, float scale, float cutoff, float lod) {
     return textureLod(t, uv, 0.0).a * scale >= cutoff ? 1.0 : 0.0;
 }
 
-// Expected covered fraction of this pixel's samples. hard: level0_cut; frac: the texture's
-// trilinear alpha (a covered fraction from level 1 on); lod: textureQueryLod().y (negative when
-// magnified): the hard cut up to level 0, the fraction from level 1 on, blended in between.
+// Expected covered fraction of this pixel's samples. hard: level0_cut; frac: alpha_fraction (a
+// covered fraction from level 1 on); lod: minor_lod (negative when magnified): the hard cut up
+// to level 0, the fraction from level 1 on, blended in between.
 float cover_fraction(float hard, float frac, float lod) {
     return mix(hard, frac, clamp(lod, 0.0, 1.0));
 }

@@ -24,10 +24,12 @@ void main() {
     vec4 c = use_back ? texture(u_color_back, v_uv) : texture(u_color, v_uv);
     // level 0 is the atlas's alpha-test mask (gpu.py coverage_alpha): its bilinear value is the
     // covered fraction from 1:1 on (lod + 1 >= 1), magnified 2x and more it is cut hard
-    float lod = textureQueryLod(u_color, v_uv).y + 1.0;
+    float lod0 = minor_lod(u_color, v_uv);
+    float lod = lod0 + 1.0;
     float hard = use_back ? level0_cut(u_color_back, v_uv, 1.0, u_cutoff, lod)
                           : level0_cut(u_color, v_uv, 1.0, u_cutoff, lod);
-    if (!cover_samples(cover_fraction(hard, c.a, lod), v_inst)) discard;
+    float frac = use_back ? alpha_fraction(u_color_back, v_uv, lod0) : alpha_fraction(u_color, v_uv, lod0);
+    if (!cover_samples(cover_fraction(hard, frac, lod), v_inst)) discard;
     int side = (u_sides == 2 && back) ? 1 : 0;
     vec3 sky = vec3(0.0), sun = vec3(0.0);
     int base = v_inst * 6 * u_nl;

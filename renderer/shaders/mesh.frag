@@ -24,9 +24,9 @@ void main() {
     vec4 c = t * u_base_color;
     // coarse levels hold covered fractions of the cut (gpu.py coverage_alpha); every fragment
     // kept writes gl_SampleMask (cover_samples), opaque ones all of it
-    float lod = textureQueryLod(u_color, v_uv).y;
+    float lod = minor_lod(u_color, v_uv);
     float hard = u_alpha_test ? level0_cut(u_color, v_uv, u_base_color.a, u_cutoff, lod) : 1.0;
-    float p = u_alpha_test ? cover_fraction(hard, t.a, lod) : 1.0;
+    float p = u_alpha_test ? cover_fraction(hard, alpha_fraction(u_color, v_uv, lod), lod) : 1.0;
     if (!cover_samples(p, v_inst)) discard;
     bool back = !gl_FrontFacing;
     vec3 sky = back ? v_sky1 : v_sky0;

@@ -19,9 +19,10 @@ out vec2 frag;
 void main() {
     if (lod_masked(v_fade)) discard;
     if (u_alpha_test) {
-        float lod = textureQueryLod(u_color, v_uv).y + u_lod_shift;
+        float lod0 = minor_lod(u_color, v_uv);
+        float lod = lod0 + u_lod_shift;
         float hard = level0_cut(u_color, v_uv, u_alpha_scale, u_cutoff, lod);
-        if (!cover_one(cover_fraction(hard, texture(u_color, v_uv).a, lod), v_inst)) discard;
+        if (!cover_one(cover_fraction(hard, alpha_fraction(u_color, v_uv, lod0), lod), v_inst)) discard;
     }
     frag = vec2(gl_FragCoord.z, u_caster_base + float(v_inst));
 }

@@ -189,6 +189,31 @@ def test_alpha_cut_coverage_and_premultiplied_film():
     assert abs(straight.mean() - 1.0) < 0.05, straight.mean()
 
 
+def test_thin_curved_blades_cover_what_the_path_tracer_covers(gl):
+    """The generated grass (curved, tapered alpha-cut blades a pixel or two wide): the original
+    LoD covers what the reference covers: within 3 % over four views, 6 % in each (alpha summed
+    over the image; measured 1.014-1.048). Reading the covered fraction at the isotropic level,
+    the pixel's long axis, gave 1.197-1.239 here (alpha.glsl minor_lod, docs/renderer.md)."""
+    from pipeline.bake.stage import BakeSettings, bake_textures
+    from pipeline.cluster.stage import ClusterSettings, cluster_plant
+    from pipeline.examples.generate import generate_plant
+    from renderer.sky_sh import constant_lighting
+    from renderer.synthetic import lobe_transfer
+
+    plant = generate_plant("grass", 0, 1000)
+    tr = lobe_transfer(plant, 2)
+    cloud = cluster_plant(plant, ClusterSettings(epsilon=0.1))  # only the original LoD is drawn
+    baked = bake_textures(plant, tr, cloud, BakeSettings(target_texels=1 << 14))
+    sc = single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
+    ratios = []
+    for az, el in ((0, 10), (90, 30), (200, 10), (300, 30)):
+        cam = view(plant, az, el, 1.0)
+        ref, _ = render_reference(plant, CONSTANT, cam, (128, 128), 8, 1)
+        res = gl.render(sc, constant_lighting(1.0), cam, RenderSettings(128, 128, lod="original", background=False))
+        ratios.append(float(res.linear[..., 3].sum() / ref[..., 3].sum()))
+    assert abs(np.mean(ratios) - 1.0) < 0.03 and max(abs(r - 1.0) for r in ratios) < 0.06, ratios
+
+
 def test_noise_floor_shrinks_with_box_filter_and_resolves():
     """Two seeds of the same scene differ by noise only: coverage ratio 1 (the card is opaque,
     sampled the same), FLIP floor shrinking 2x and 4x box filtered; an image 30 % too bright is
