@@ -226,7 +226,7 @@ def test_folded_card_kept_whole_reports_its_error():
     assert cloud.stats["max_error"] > eps  # reported, not hidden
     # by default the folded card is curved beyond half the angle bound: split, each half on its
     # own plane within the bound
-    from pipeline.cluster.stage import split_curved_cards
+    from pipeline.cluster.cards import split_curved_cards
 
     cloud = cluster_plant(plant, ClusterSettings(epsilon=eps))
     check_cloud(plant, cloud, eps, cards=split_curved_cards(plant, plant.leaf_id, 22.5))
@@ -475,7 +475,7 @@ def test_reuse_between_clusterings_gives_the_same_clouds():
 
 
 def test_split_curved_cards_splits_only_the_curved_ones():
-    from pipeline.cluster.stage import split_curved_cards
+    from pipeline.cluster.cards import split_curved_cards
     from renderer.synthetic import card_plant
 
     # cards 0-1: one flat leaf (coplanar halves, one flipped); cards 2-3: one leaf folded 60 deg;
