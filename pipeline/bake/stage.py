@@ -38,8 +38,8 @@ within ``transfer_fill_radius`` texels (Chebyshev, at each level) of a covered t
 texels hold the atlas's mean, one constant that the EXR's zip compresses to almost nothing. The
 renderer never samples them: its coverage test keeps a fragment only where a bilinear tap of the
 colour's trilinear pair touches a covered texel, so every transfer tap (the SH's level has the
-colour level's resolution, sh_scale 2 included) lies within 4 texels of one (docs/bake.md,
-"Transfer fill radius"; tests/bake/test_fill_radius.py renders both ways, pixel for pixel). The
+colour level's resolution, sh_scale 2 included) lies within 4 texels of one (docs/renderer.md,
+"What the billboard shaders sample"; tests/bake/test_fill_radius.py renders both ways, pixel for pixel). The
 colour keeps the full fill: its PNG is read by viewers that make their own plain mips.
 
 Texel density: ``texels_per_meter``; or ``texels_per_diameter`` (texels across the plant's
@@ -546,11 +546,12 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
 
     atlases = []
     for lv in atl:
+        # the cells' mean values: for the texels outside every cell, and beyond the fill radius
+        mean = (lv["sum"] / max(int(lv["count"]), 1)).astype(np.float32)
         # Texels outside every cell: the mean of the cells' values (defined, never sampled).
         for lev in range(L):
             inside = lv["inside"][lev]
             if not inside.all():
-                mean = (lv["sum"] / max(int(lv["count"]), 1)).astype(np.float32)
                 for g, gsl in groups.items():
                     if lev >= lv["first"][g]:
                         np.copyto(lv["img"][g][lev], mean[gsl], where=~inside[..., None])
@@ -570,7 +571,6 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                 lv["alpha"].append(scale_alpha(cov, coverage_preserving_scale(cov, target, cutoff)))
             t0 = timer.add("tail_mips", t0)
         if settings.transfer_fill_radius is not None:
-            mean = (lv["sum"] / max(int(lv["count"]), 1)).astype(np.float32)
             for lev, cov in enumerate(lv["cov"]):
                 far = ~near_mask(cov > 0, int(settings.transfer_fill_radius))
                 if far.any():

@@ -43,26 +43,24 @@ def split_curved_cards(plant: Plant, groups: np.ndarray, max_spread_deg: float) 
     Why: the angle bound (ClusterSettings.max_angle) is decided per element from its mean
     normal, so a curved card (a leaf clump folded over 45-90 degrees, the flower bushes' 20-face
     cards) is flattened onto one plane and its parts seen edge-on there vanish from the
-    billboards (coverage 0.892 of the path tracer's, 0.952 split); split, each triangle meets the bound on
-    a plane of its own orientation (the greedy regroups the coplanar ones). A plane is unoriented:
-    a face and its flipped twin count as parallel.
+    billboards (coverage 0.892 of the path tracer's, 0.952 split); split, each triangle meets
+    the bound on a plane of its own orientation (the greedy regroups the coplanar ones). A plane
+    is unoriented: a face and its flipped twin count as parallel.
     """
     g = np.asarray(groups, np.int64)
     leaf = np.flatnonzero(g >= 0)
     if not len(leaf):
         return g
-    p = np.asarray(plant.positions, np.float64)[plant.faces[leaf]]
-    cr = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])  # (L, 3), |cr| = 2 * area
+    n = plant.face_normals()[leaf]  # (L, 3) unit, zero rows for degenerate faces
+    area = plant.face_areas()[leaf]
     ids, inv = np.unique(g[leaf], return_inverse=True)
     # mean plane: the dominant eigenvector of the area-weighted normal scatter per card (sign-free)
-    nrm = np.linalg.norm(cr, axis=1)
-    n = cr / np.maximum(nrm, 1e-30)[:, None]
     scatter = np.zeros((len(ids), 3, 3))
-    np.add.at(scatter, inv, nrm[:, None, None] * n[:, :, None] * n[:, None, :])
+    np.add.at(scatter, inv, area[:, None, None] * n[:, :, None] * n[:, None, :])
     mean = np.linalg.eigh(scatter)[1][:, :, -1]  # (G, 3), unit
     cosang = np.abs(np.einsum("ij,ij->i", n, mean[inv]))
     worst = np.full(len(ids), 1.0)
-    np.minimum.at(worst, inv, np.where(nrm > 0, cosang, 1.0))
+    np.minimum.at(worst, inv, np.where(area > 0, cosang, 1.0))
     curved = worst < np.cos(np.radians(max_spread_deg))
     if not curved.any():
         return g

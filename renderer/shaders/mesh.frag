@@ -24,9 +24,12 @@ void main() {
     vec4 c = t * u_base_color;
     // coarse levels hold covered fractions of the cut (gpu.py coverage_alpha); every fragment
     // kept writes gl_SampleMask (cover_samples), opaque ones all of it
-    float lod = minor_lod(u_color, v_uv);
-    float hard = u_alpha_test ? level0_cut(u_color, v_uv, u_base_color.a, u_cutoff, lod) : 1.0;
-    float p = u_alpha_test ? cover_fraction(hard, alpha_fraction(u_color, v_uv, lod), lod) : 1.0;
+    float p = 1.0;
+    if (u_alpha_test) {  // a uniform: the derivatives stay in uniform control flow
+        float lod = minor_lod(u_color, v_uv);
+        p = cover_fraction(level0_cut(u_color, v_uv, u_base_color.a, u_cutoff, lod),
+                           alpha_fraction(u_color, v_uv, lod), lod);
+    }
     if (!cover_samples(p, v_inst)) discard;
     bool back = !gl_FrontFacing;
     vec3 sky = back ? v_sky1 : v_sky0;
