@@ -70,11 +70,13 @@ def uv_island_mask(uvs: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
 def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
                      cutoff: float = 0.5, inside: np.ndarray | None = None) -> list[np.ndarray]:
     """Mip chain of a source material texture (original LoD), made on the CPU like the bake's:
-    for cut-out textures colour averaged in linear space weighted by coverage, empty texels
-    push-pull filled (no bleeding of the colour under transparent texels), the alpha of levels
-    >= 1 a covered fraction (coverage_alpha), both over the texels ``inside`` the part's UV
-    islands (uv_island_mask; None: all); plain box filtering otherwise or for non-power-of-two
-    sizes."""
+    for cut-out textures colour averaged in linear space over the texels the cut keeps (alpha >=
+    ``cutoff``: the coverage the shaders draw, not the texture's soft alpha, whose fringe texels
+    the cut drops; weighting by the soft alpha made the aspen's leaves 6 % too bright at a
+    distance, docs/accuracy/ground-truth.md), empty texels push-pull filled (no bleeding of the
+    colour under transparent texels), the alpha of levels >= 1 a covered fraction
+    (coverage_alpha), both over the texels ``inside`` the part's UV islands (uv_island_mask;
+    None: all); plain box filtering otherwise or for non-power-of-two sizes."""
     if texture is None:
         return [np.full((1, 1, 4), 255, np.uint8)]
     t = np.asarray(texture)
@@ -86,7 +88,8 @@ def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
     h, w = f.shape[:2]
     pot = (h & (h - 1)) == 0 and (w & (w - 1)) == 0
     if alpha_test and pot:
-        a = f[..., 3] if inside is None else f[..., 3] * inside
+        cut = (f[..., 3] >= np.float32(cutoff)).astype(np.float32)
+        a = cut if inside is None else cut * inside
         _, _, (rgb,) = build_mip_chain(a, [srgb_to_linear(f[..., :3])], cutoff=cutoff)
         # alpha: level 0 the texture's own, coarser levels covered fractions (coverage_alpha)
         lv = [np.concatenate([linear_to_srgb(c), np.ones(c.shape[:2] + (1,), np.float32)], 2) for c in rgb]

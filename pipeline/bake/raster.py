@@ -109,6 +109,7 @@ def rasterize_billboard(
     grid: CellGrid,
     faces: np.ndarray | None = None,
     max_fragments: int = 1 << 21,
+    near_side: "NearSide | None" = None,
 ) -> tuple[np.ndarray, SampleBuffer, SampleBuffer]:
     """Rasterise ``faces`` (default ``bb.faces``) of ``plant`` into ``grid``.
 
@@ -117,8 +118,27 @@ def rasterize_billboard(
     chunked so that at most about ``max_fragments`` fragments are alive at once.
     Returns (texels, front, back): the (Tc,) indices of the cell texels with at least one opaque
     sample, and the front / back sample buffers of those texels only (Tc rows).
+
+    ``near_side`` (see ``NearSide``): where a view's winner is a one-sided face turned away from
+    that view, the nearest fragment of the given stand-in faces that faces the view and lies
+    between it and the viewer takes its place (coverage still comes from ``faces`` alone).
     """
     faces = np.asarray(bb.faces if faces is None else faces, np.int64)
+    if near_side is not None:
+        extra = near_side.stand_ins(faces)
+        if len(extra):
+            own = _fragments(plant, bb, grid, faces, max_fragments)
+            alt = _fragments(plant, bb, grid, extra, max_fragments)
+            return _depth_resolve(own, ss_n(grid), alt, near_side, np.asarray(bb.normal, np.float64))
+    return _depth_resolve(_fragments(plant, bb, grid, faces, max_fragments), ss_n(grid))
+
+
+def ss_n(grid: CellGrid) -> int:
+    return grid.ss * grid.ss
+
+
+def _fragments(plant: Plant, bb: Billboard, grid: CellGrid, faces: np.ndarray, max_fragments: int) -> list:
+    """Opaque fragments of ``faces``: a list of chunks (sample id, depth, face, bary)."""
     ss = grid.ss
     nx_s, ny_s = grid.cell_w * ss, grid.cell_h * ss
     bufs: list[tuple] = []  # per chunk: (sample id, depth, face, bary) of opaque fragments
@@ -162,13 +182,16 @@ def rasterize_billboard(
             else:
                 _raster_rows(ctx, sel, y0[sel], y1[sel], bufs)
             start = stop
+    return bufs
 
-    return _depth_resolve(bufs, ss * ss)
 
-
-def _depth_resolve(frags: list[tuple], n: int) -> tuple[np.ndarray, SampleBuffer, SampleBuffer]:
+def _depth_resolve(frags: list[tuple], n: int, alt: list[tuple] | None = None,
+                   near_side: "NearSide | None" = None, normal: np.ndarray | None = None,
+                   ) -> tuple[np.ndarray, SampleBuffer, SampleBuffer]:
     """Keep per sample the fragment of largest depth (front) and of smallest depth (back); one
-    stable sort by (sample, depth) gives both, ties resolved deterministically."""
+    stable sort by (sample, depth) gives both, ties resolved deterministically. With ``alt``
+    (stand-in fragments, ``NearSide``) a winner that is a one-sided face turned away from its
+    view gives way to the nearest stand-in fragment facing that view in front of it."""
     if not frags:
         return np.zeros(0, np.int64), SampleBuffer(np.zeros((0, n), np.int32), np.zeros((0, n, 2), np.float32)), \
             SampleBuffer(np.zeros((0, n), np.int32), np.zeros((0, n, 2), np.float32))
@@ -183,13 +206,96 @@ def _depth_resolve(frags: list[tuple], n: int) -> tuple[np.ndarray, SampleBuffer
     texels, rank = np.unique(usid // n, return_inverse=True)
     sub = usid % n
     out = []
-    for win in (last, first):
+    for view, win in ((0, last), (1, first)):
+        wf, wb = face[win], bary[win]
+        if alt:
+            wf, wb = _near_side(usid, depth[win], wf, wb, alt, near_side, normal, view)
         f = np.full((len(texels), n), -1, np.int32)
         b = np.zeros((len(texels), n, 2), np.float32)
-        f[rank, sub] = face[win]
-        b[rank, sub] = bary[win]
+        f[rank, sub] = wf
+        b[rank, sub] = wb
         out.append(SampleBuffer(f, b))
     return texels.astype(np.int64), out[0], out[1]
+
+
+def _near_side(usid, wdepth, wface, wbary, alt, near_side, normal, view):
+    """Winners (one per sample ``usid``, sorted) after the near-side rule of ``_depth_resolve``."""
+    sign = 1.0 if view == 0 else -1.0
+    fn = near_side.face_normals
+    away = near_side.one_sided[wface] & ((fn[wface] @ normal) * sign < 0.0)
+    if not away.any():
+        return wface, wbary
+    asid, adepth, aface, abary = (np.concatenate(x) for x in zip(*alt))
+    asid = asid.astype(np.int64, copy=False)
+    keep = (fn[aface] @ normal) * sign >= 0.0
+    asid, adepth, aface, abary = asid[keep], adepth[keep], aface[keep], abary[keep]
+    if not len(asid):
+        return wface, wbary
+    # nearest to the viewer per sample: largest depth for the front view, smallest for the back
+    order = np.lexsort((adepth * sign, asid))
+    s_sorted = asid[order]
+    best = order[np.r_[s_sorted[1:] != s_sorted[:-1], True]]
+    bsid = asid[best]
+    pos = np.minimum(np.searchsorted(bsid, usid), len(bsid) - 1)
+    hit = away & (bsid[pos] == usid)
+    hit &= (adepth[best[pos]] - wdepth) * sign >= 0.0
+    wface = np.where(hit, aface[best[pos]], wface)
+    wbary = np.where(hit[:, None], abary[best[pos]], wbary)
+    return wface, wbary
+
+
+# vertex rings around a billboard's one-sided faces searched for their twig's near side
+NEAR_SIDE_RINGS = 4
+
+
+@dataclass
+class NearSide:
+    """Stand-ins for one-sided faces seen from behind (``rasterize_billboard(near_side=...)``).
+
+    A one-sided face (bark: its back is inside the branch, its back transfer 0) is only ever seen
+    from behind through the rest of its closed surface; when the billboard carries it but not that
+    rest (the angle bound assigns a thin twig's sides to different planes), a viewer of the
+    billboard would see the inside. The stand-ins are the one-sided faces that share a vertex with
+    the billboard's one-sided faces through up to ``rings`` vertex rings (``NEAR_SIDE_RINGS``: the
+    far half of a tube of up to 2 * rings + 1 sides reaches its near half): the twig's other
+    sides, whose near fragment is what the original, depth-tested per pixel, shows there.
+
+    one_sided: (F,) bool; face_normals: (F, 3) unit normals.
+    """
+
+    faces: np.ndarray  # (F, 3) vertex ids
+    one_sided: np.ndarray
+    face_normals: np.ndarray
+    rings: int = 0
+    _vf: tuple | None = None
+
+    def __post_init__(self) -> None:
+        self.rings = int(self.rings) or NEAR_SIDE_RINGS
+
+    def stand_ins(self, faces: np.ndarray) -> np.ndarray:
+        """(M,) one-sided faces sharing a vertex with the one-sided ones of ``faces``, not in it."""
+        own = faces[self.one_sided[faces]]
+        if not len(own):
+            return own
+        if self._vf is None:
+            fid = np.repeat(np.arange(len(self.faces)), 3)
+            v = self.faces.ravel()
+            order = np.argsort(v, kind="stable")
+            start = np.searchsorted(v[order], np.arange(int(v.max()) + 2))
+            self._vf = (fid[order], start)
+        vf, start = self._vf
+        ring = own
+        for _ in range(self.rings):
+            verts = np.unique(self.faces[ring])
+            lo, hi = start[verts], start[verts + 1]
+            n = hi - lo
+            idx = np.repeat(lo - np.cumsum(n) + n, n) + np.arange(int(n.sum()))
+            grown = np.unique(vf[idx])
+            grown = grown[self.one_sided[grown]]
+            if len(grown) == len(ring):
+                break
+            ring = grown
+        return np.setdiff1d(ring, faces)
 
 
 @dataclass

@@ -9,7 +9,9 @@ Per billboard (pipeline/raster.py for the rasteriser and its overlap rule):
   cover as much as the surface does. The same for both sides.
 * **colour** (``Atlas.color``, front view) = mean over the covered samples of the nearest-to-front
   surface's colour (leaf/bark texture via the faces' per-corner UVs, nearest texel, times the
-  material base colour), averaged in linear light, stored sRGB with straight alpha.
+  material base colour), averaged in linear light with the samples' transfer DC as weights (so
+  that colour x SH keeps the mean of the products where a texel mixes surfaces:
+  ``pipeline.bake.lit_color``), stored sRGB with straight alpha.
   ``Atlas.color_back`` = the same for the surface nearest the back side, kept only where it
   differs (``back_color="auto"``: when any covered texel differs by more than 2/255).
 * **SH** (``Atlas.sh[side]``) = the plant's transfer of the visible surface, interpolated over the
@@ -62,6 +64,7 @@ from typing import Any, Literal
 import numpy as np
 
 from pipeline.bake.atlas import pack_cells
+from pipeline.bake.lit_color import dc_weights, divide, divide_levels, multiply, sample_weights
 from pipeline.errors import InputError, SettingsError
 from pipeline.bake.mips import (
     alpha_test_coverage,
@@ -75,9 +78,9 @@ from pipeline.bake.mips import (
 from pipeline.leaf_model import transmission_ratio
 from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, Atlas, AtlasPlacement, BakedTextures, Billboard,
                             BillboardCloud, Plant, Transfer)
-from pipeline.bake.raster import CellGrid, SampleBuffer, rasterize_billboard, sample_material
+from pipeline.bake.raster import CellGrid, NearSide, SampleBuffer, rasterize_billboard, sample_material
 from pipeline.color import linear_to_srgb
-from pipeline.transfer.stage import TransferSettings, transfer_at_points
+from pipeline.transfer.stage import TransferSettings, transfer_at_points, two_sided_faces
 
 # Linear grey used for colour where a billboard has no opaque texel at all (never visible).
 EMPTY_LINEAR_GREY = 0.18
@@ -106,6 +109,12 @@ class BakeSettings:
     per_texel: compute transfer per texel with ``pipeline.transfer.transfer_at_points``
         (``transfer_settings`` is passed through; None derives one from the Transfer).
     back_color: "auto" | "always" | "never" -- whether ``Atlas.color_back`` is kept.
+    lit_color: average each texel's colour with its samples' transfer DC as weights, so that
+        colour x SH keeps the mean of the products where a texel mixes surfaces
+        (``pipeline.bake.lit_color``); not with ``per_texel``. False: the plain mean.
+    near_side: where a view's nearest surface is a one-sided face (bark) turned away from it,
+        the sample shows the nearest other side of that twig instead (``raster.NearSide``;
+        docs/accuracy/ground-truth.md, "The willow's dark billboards"); False: as rasterised.
     max_fragments: rasteriser working-set bound (candidate face-sample pairs per chunk).
     """
 
@@ -133,6 +142,10 @@ class BakeSettings:
     transfer_settings: Any = None
     back_color: Literal["auto", "always", "never"] = "auto"
     max_fragments: int = 1 << 21
+    # a one-sided face (bark) seen from behind shows its twig's near side (raster.NearSide)
+    near_side: bool = True
+    # the colour averaged with the transfer's DC as weights (pipeline.bake.lit_color)
+    lit_color: bool = True
 
     @classmethod
     def from_plan(cls, plan, **overrides) -> "BakeSettings":
@@ -238,8 +251,10 @@ def _round_up(n: np.ndarray, a: int) -> np.ndarray:
 # Resolve: sample buffers -> per-texel colour and SH
 
 
-def resolve_color(plant: Plant, buf: SampleBuffer, chunk: int = 1 << 20) -> np.ndarray:
-    """(T, 3) float32 linear RGB: mean over a texel's covered samples (0 where none)."""
+def resolve_color(plant: Plant, buf: SampleBuffer, chunk: int = 1 << 20, weight=None) -> np.ndarray:
+    """(T, 3) float32 linear RGB: mean over a texel's covered samples (0 where none). ``weight``:
+    callable (faces (N,), bary (N, 2)) -> (N, 3) multiplying each sample's colour
+    (``pipeline.bake.lit_color``: the mean is then X = mean(c w))."""
     t, n = buf.face.shape
     face = buf.face.ravel()
     idx = np.nonzero(face >= 0)[0]
@@ -255,6 +270,8 @@ def resolve_color(plant: Plant, buf: SampleBuffer, chunk: int = 1 << 20) -> np.n
         for m in np.unique(mats):
             rows = np.nonzero(mats == m)[0]
             rgb[rows] = sample_material(plant.materials[int(m)], uv[rows])[:, :3]
+        if weight is not None:
+            rgb *= weight(f, b)
         texel = ids // n
         for c in range(3):
             sums[:, c] += np.bincount(texel, weights=rgb[:, c], minlength=t)
@@ -414,6 +431,21 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     ratio = np.stack([transmission_ratio(m, "translucency" in transfer.effects) for m in plant.materials]) \
         if plant.materials else np.zeros((1, 3))
     NS = SUN_CHANNELS + KB
+    # the colour weighted by the sky light each sample receives (pipeline.bake.lit_color); not with
+    # per-texel transfer, whose SH is one point's, not the samples' mean the weights must match
+    lit = None if settings.per_texel or not settings.lit_color else dc_weights(coeffs_flat, C)
+    lit_dc = [k * C for k in range(K)]
+
+    def lit_weight(bb, v):
+        if lit is None:
+            return None
+        return lambda f, b: sample_weights(plant, lit[0], lit[1], f, b, _face_sides(plant, bb, f, S, v, face_normals))
+
+    near_side = None
+    if settings.near_side:
+        one_sided = ~(two_sided_faces(plant) | (ratio[plant.face_material] > 0).any(1))
+        if one_sided.any():
+            near_side = NearSide(plant.faces, one_sided, face_normals)
     # One stacked image per cell and level: [rgb front | rgb back | SH side 0 | SH side 1 |
     # sun + bounce side 0 | sun + bounce side 1].
     c_rgb_b = 3 if need_back else 0
@@ -468,7 +500,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         a, cx, cy = (int(v) for v in positions[i])
         grid = CellGrid(w, h, pad, ss, int(cells[i, 0]), int(cells[i, 1]))
         placements.append(AtlasPlacement(a, cx + pad, cy + pad, w, h))
-        texels, front, back = rasterize_billboard(plant, bb, grid, max_fragments=settings.max_fragments)
+        texels, front, back = rasterize_billboard(plant, bb, grid, max_fragments=settings.max_fragments,
+                                                  near_side=near_side)
         t0 = timer.add("raster", t0)
 
         # Resolve only the covered texels (Tc rows), then scatter into the cell image.
@@ -482,9 +515,9 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         fallback[:3] = grey
         fallback[3:c_sh] = grey[:c_rgb_b]
         rounds = {0: resolve_surface(front), 1: resolve_surface(back) if need_back else None}
-        vals[:, :3] = resolve_color(plant, front)
+        vals[:, :3] = resolve_color(plant, front, weight=lit_weight(bb, 0))
         if need_back:
-            vals[:, 3:6] = resolve_color(plant, back)
+            vals[:, 3:6] = resolve_color(plant, back, weight=lit_weight(bb, min(1, S - 1)))
         t0 = timer.add("resolve_color", t0)
         bufs = {0: front, 1: back}
         if settings.per_texel:
@@ -510,6 +543,9 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             fallback[o:o + 3] = np.asarray(bb.normal, np.float32) * (1.0 if v == 0 else -1.0)
             fallback[o + 3:o + SUN_CHANNELS] = ratio[plant.face_material[fsel]].mean(0)
             fallback[o + SUN_CHANNELS:o + NS] = bounce_flat[vsel, v].mean(0)
+        if lit is not None:  # the colour layers hold X = c w: so do their fallbacks
+            for v, o in ((0, 0), (min(1, S - 1), 3)):
+                fallback[o:o + 3] *= np.broadcast_to(fallback[c_sh + v * KC:c_sh + (v + 1) * KC][lit_dc] + lit[1], 3)
         del front, back, bufs, rounds
         stack = np.zeros((grid.texels, n_ch), np.float32)
         stack[texels] = vals
@@ -517,6 +553,10 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         ch_, cw_ = grid.cell_h, grid.cell_w
         alphas, covs, chains = build_mip_chain(cov0.reshape(ch_, cw_), [stack.reshape(ch_, cw_, n_ch)],
                                                L, cutoff, [fallback], preserve_area=settings.preserve_area)
+        if lit is not None:
+            divide_levels(chains[0], slice(0, 3), [c_sh + i for i in lit_dc], lit[1])
+            if need_back:
+                divide_levels(chains[0], slice(3, 6), [c_sh + min(1, S - 1) * KC + i for i in lit_dc], lit[1])
         t0 = timer.add("mips", t0)
 
         dst = atl[a]
@@ -560,13 +600,26 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         if settings.full_chain:
             target = alpha_test_coverage(lv["alpha"][0], cutoff)
             cov = lv["cov"][-1]
+            # lit colour: the tail averages X = colour x (DC + delta), divided again per level
+            views = [(slice(0, 3), "sh0")] + ([(slice(3, 6), f"sh{min(1, S - 1)}")] if need_back else [])
+            x = None
+            if lit is not None:
+                x = lv["img"]["rgb"][-1].copy()
+                for cs, g in views:
+                    x[..., cs] = multiply(x[..., cs], lv["img"][g][-1][..., lit_dc], lit[1])
             while cov.shape != (1, 1):
                 prev = cov
                 for g in groups:
-                    img = lv["img"][g][-1]
+                    img = x if g == "rgb" and x is not None else lv["img"][g][-1]
                     fallback = img.reshape(-1, img.shape[-1]).mean(0)  # for an all-empty level
                     cov, (img,) = downsample(prev, [img])
                     lv["img"][g].append(push_pull(img, cov > 0, fallback))
+                if x is not None:
+                    x = lv["img"]["rgb"][-1]
+                    c = x.copy()
+                    for cs, g in views:
+                        c[..., cs] = divide(x[..., cs], lv["img"][g][-1][..., lit_dc], lit[1])
+                    lv["img"]["rgb"][-1] = c
                 lv["cov"].append(cov)
                 lv["alpha"].append(scale_alpha(cov, coverage_preserving_scale(cov, target, cutoff)))
             t0 = timer.add("tail_mips", t0)
