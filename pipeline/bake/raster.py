@@ -124,13 +124,14 @@ def rasterize_billboard(
     between it and the viewer takes its place (coverage still comes from ``faces`` alone).
     """
     faces = np.asarray(bb.faces if faces is None else faces, np.int64)
+    own = _fragments(plant, bb, grid, faces, max_fragments)
+    alt = None
     if near_side is not None:
-        extra = near_side.stand_ins(faces)
-        if len(extra):
-            own = _fragments(plant, bb, grid, faces, max_fragments)
-            alt = _fragments(plant, bb, grid, extra, max_fragments)
-            return _depth_resolve(own, ss_n(grid), alt, near_side, np.asarray(bb.normal, np.float64))
-    return _depth_resolve(_fragments(plant, bb, grid, faces, max_fragments), ss_n(grid))
+        # only the twigs of the winners turned away need stand-ins: rasterised when there are any
+        def alt(away_faces):
+            extra = np.setdiff1d(near_side.stand_ins(away_faces), faces)
+            return _fragments(plant, bb, grid, extra, max_fragments) if len(extra) else []
+    return _depth_resolve(own, ss_n(grid), alt, near_side, np.asarray(bb.normal, np.float64))
 
 
 def ss_n(grid: CellGrid) -> int:
@@ -185,13 +186,13 @@ def _fragments(plant: Plant, bb: Billboard, grid: CellGrid, faces: np.ndarray, m
     return bufs
 
 
-def _depth_resolve(frags: list[tuple], n: int, alt: list[tuple] | None = None,
-                   near_side: "NearSide | None" = None, normal: np.ndarray | None = None,
-                   ) -> tuple[np.ndarray, SampleBuffer, SampleBuffer]:
+def _depth_resolve(frags: list[tuple], n: int, alt=None, near_side: "NearSide | None" = None,
+                   normal: np.ndarray | None = None) -> tuple[np.ndarray, SampleBuffer, SampleBuffer]:
     """Keep per sample the fragment of largest depth (front) and of smallest depth (back); one
     stable sort by (sample, depth) gives both, ties resolved deterministically. With ``alt``
-    (stand-in fragments, ``NearSide``) a winner that is a one-sided face turned away from its
-    view gives way to the nearest stand-in fragment facing that view in front of it."""
+    (callable: faces -> their twigs' stand-in fragments, ``NearSide``) a winner that is a
+    one-sided face turned away from its view gives way to the nearest stand-in fragment facing
+    that view in front of it."""
     if not frags:
         return np.zeros(0, np.int64), SampleBuffer(np.zeros((0, n), np.int32), np.zeros((0, n, 2), np.float32)), \
             SampleBuffer(np.zeros((0, n), np.int32), np.zeros((0, n, 2), np.float32))
@@ -205,11 +206,17 @@ def _depth_resolve(frags: list[tuple], n: int, alt: list[tuple] | None = None,
     usid = sid[first]
     texels, rank = np.unique(usid // n, return_inverse=True)
     sub = usid % n
+    wins = [(face[last], bary[last], depth[last]), (face[first], bary[first], depth[first])]
+    if alt is not None:
+        away = [_away(near_side, wf, normal, view) for view, (wf, _, _) in enumerate(wins)]
+        turned = np.unique(np.concatenate([wf[a] for (wf, _, _), a in zip(wins, away)]))
+        extra = alt(turned) if len(turned) else []
+        if extra:
+            extra = tuple(np.concatenate(x) for x in zip(*extra))
+            wins = [_near_side(usid, wd, wf, wb, a, extra, near_side, normal, view)
+                    for view, ((wf, wb, wd), a) in enumerate(zip(wins, away))]
     out = []
-    for view, win in ((0, last), (1, first)):
-        wf, wb = face[win], bary[win]
-        if alt:
-            wf, wb = _near_side(usid, depth[win], wf, wb, alt, near_side, normal, view)
+    for wf, wb, _ in wins:
         f = np.full((len(texels), n), -1, np.int32)
         b = np.zeros((len(texels), n, 2), np.float32)
         f[rank, sub] = wf
@@ -218,19 +225,23 @@ def _depth_resolve(frags: list[tuple], n: int, alt: list[tuple] | None = None,
     return texels.astype(np.int64), out[0], out[1]
 
 
-def _near_side(usid, wdepth, wface, wbary, alt, near_side, normal, view):
-    """Winners (one per sample ``usid``, sorted) after the near-side rule of ``_depth_resolve``."""
+def _away(near_side, wface, normal, view) -> np.ndarray:
+    """(N,) bool: winners that are one-sided faces turned away from ``view`` (0 front, 1 back)."""
     sign = 1.0 if view == 0 else -1.0
-    fn = near_side.face_normals
-    away = near_side.one_sided[wface] & ((fn[wface] @ normal) * sign < 0.0)
+    return near_side.one_sided[wface] & ((near_side.face_normals[wface] @ normal) * sign < 0.0)
+
+
+def _near_side(usid, wdepth, wface, wbary, away, extra, near_side, normal, view):
+    """Winners (one per sample ``usid``, sorted) after the near-side rule of ``_depth_resolve``."""
     if not away.any():
-        return wface, wbary
-    asid, adepth, aface, abary = (np.concatenate(x) for x in zip(*alt))
+        return wface, wbary, wdepth
+    sign = 1.0 if view == 0 else -1.0
+    asid, adepth, aface, abary = extra
     asid = asid.astype(np.int64, copy=False)
-    keep = (fn[aface] @ normal) * sign >= 0.0
+    keep = (near_side.face_normals[aface] @ normal) * sign >= 0.0
     asid, adepth, aface, abary = asid[keep], adepth[keep], aface[keep], abary[keep]
     if not len(asid):
-        return wface, wbary
+        return wface, wbary, wdepth
     # nearest to the viewer per sample: largest depth for the front view, smallest for the back
     order = np.lexsort((adepth * sign, asid))
     s_sorted = asid[order]
@@ -239,9 +250,8 @@ def _near_side(usid, wdepth, wface, wbary, alt, near_side, normal, view):
     pos = np.minimum(np.searchsorted(bsid, usid), len(bsid) - 1)
     hit = away & (bsid[pos] == usid)
     hit &= (adepth[best[pos]] - wdepth) * sign >= 0.0
-    wface = np.where(hit, aface[best[pos]], wface)
-    wbary = np.where(hit[:, None], abary[best[pos]], wbary)
-    return wface, wbary
+    return (np.where(hit, aface[best[pos]], wface), np.where(hit[:, None], abary[best[pos]], wbary),
+            np.where(hit, adepth[best[pos]], wdepth))
 
 
 # vertex rings around a billboard's one-sided faces searched for their twig's near side
@@ -273,7 +283,8 @@ class NearSide:
         self.rings = int(self.rings) or NEAR_SIDE_RINGS
 
     def stand_ins(self, faces: np.ndarray) -> np.ndarray:
-        """(M,) one-sided faces sharing a vertex with the one-sided ones of ``faces``, not in it."""
+        """(M,) one-sided faces within ``rings`` vertex rings of the one-sided ones of ``faces``
+        (``faces`` included)."""
         own = faces[self.one_sided[faces]]
         if not len(own):
             return own
@@ -295,7 +306,7 @@ class NearSide:
             if len(grown) == len(ring):
                 break
             ring = grown
-        return np.setdiff1d(ring, faces)
+        return ring
 
 
 @dataclass
