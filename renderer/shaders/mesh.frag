@@ -21,6 +21,11 @@ out vec4 frag;
 void main() {
     if (lod_masked(v_fade)) discard;
     vec4 t = texture(u_color, v_uv);
+    // alpha-tested parts read the colour at the footprint's minor axis too, the level their
+    // coverage is read at: on a thin, foreshortened card (a grass blade) the isotropic level
+    // averages the card's colour along its length into pixels that see one part of it, and the
+    // generated grass came out 0.923 of the path tracer's luminance (0.986 so; docs/renderer.md)
+    if (u_alpha_test) t = textureLod(u_color, v_uv, max(minor_lod(u_color, v_uv), 0.0));
     vec4 c = t * u_base_color;
     // coarse levels hold covered fractions of the cut (gpu.py coverage_alpha); every fragment
     // kept writes gl_SampleMask (cover_samples), opaque ones all of it

@@ -214,6 +214,51 @@ def test_thin_curved_blades_cover_what_the_path_tracer_covers(gl):
     assert abs(np.mean(ratios) - 1.0) < 0.03 and max(abs(r - 1.0) for r in ratios) < 0.06, ratios
 
 
+def test_thin_curved_blades_show_the_colour_the_path_tracer_shows(gl):
+    """The same grass, its colour as drawn: the luminance summed over the image with the blade
+    texture (dark root, light tip) over the same with the texture grey (alpha kept), in each
+    renderer. Geometry and coverage cancel in each ratio; the light does not quite (the roots
+    are shadowed where the texture is dark), so ours uses the plant's real transfer (PoCL,
+    shadowing). What is left is the colour the pixels show: within 10 % of the path tracer's in
+    each of four views, 7 % on average (measured 0.922-0.966 here, 0.94-0.96 at 256²); reading
+    the colour at the isotropic level, the footprint's long axis, gave 0.795-0.815 (mesh.frag,
+    docs/renderer.md). The rest is not found (ground-truth.md, "The colour of what is drawn")."""
+    import copy
+
+    from pipeline.bake.stage import BakeSettings, bake_textures
+    from pipeline.cluster.stage import ClusterSettings, cluster_plant
+    from pipeline.examples.generate import generate_plant
+    from renderer.sky_sh import constant_lighting
+
+    luma = np.array([0.2126, 0.7152, 0.0722])
+    plant = generate_plant("grass", 0, 1000)
+    grey = copy.deepcopy(plant)
+    for m in grey.materials:
+        if m.texture is not None:
+            m.texture = m.texture.copy()
+            m.texture[..., :3] = 128
+    from pipeline.transfer.stage import TransferSettings, compute_transfer
+
+    # one transfer for both: the same geometry and alpha
+    tr = compute_transfer(plant, TransferSettings(samples=128, bands=2, shadowing=True, translucency=False,
+                                                  interreflection=False))
+    scenes = {}
+    for name, p in (("tex", plant), ("grey", grey)):
+        cloud = cluster_plant(p, ClusterSettings(epsilon=0.1))  # only the original LoD is drawn
+        baked = bake_textures(p, tr, cloud, BakeSettings(target_texels=1 << 14))
+        scenes[name] = single_asset_scene(prototype_from_artifacts(p, tr, cloud, baked))
+    ratios = []
+    for az, el in ((0, 10), (90, 30), (200, 10), (300, 30)):
+        cam = view(plant, az, el, 1.0)
+        ref = {n: render_reference(p, CONSTANT, cam, (128, 128), 8, 1)[0] for n, p in (("tex", plant), ("grey", grey))}
+        ours = {n: gl.render(scenes[n], constant_lighting(1.0), cam,
+                             RenderSettings(128, 128, lod="original", background=False)).linear for n in scenes}
+        a_ref = (ref["tex"][..., :3] @ luma).sum() / (ref["grey"][..., :3] @ luma).sum()
+        a_ours = (ours["tex"][..., :3] @ luma).sum() / (ours["grey"][..., :3] @ luma).sum()
+        ratios.append(float(a_ours / a_ref))
+    assert max(abs(r - 1.0) for r in ratios) < 0.10 and abs(np.mean(ratios) - 1.0) < 0.07, ratios
+
+
 def test_noise_floor_shrinks_with_box_filter_and_resolves():
     """Two seeds of the same scene differ by noise only: coverage ratio 1 (the card is opaque,
     sampled the same), FLIP floor shrinking 2x and 4x box filtered; an image 30 % too bright is
