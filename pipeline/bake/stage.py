@@ -114,7 +114,7 @@ class BakeSettings:
         (``pipeline.bake.lit_color``); not with ``per_texel``. False: the plain mean.
     near_side: where a view's nearest surface is a one-sided face (bark) turned away from it,
         the sample shows the nearest other side of that twig instead (``raster.NearSide``;
-        docs/accuracy/ground-truth.md, "The willow's dark billboards"); False: as rasterised.
+        docs/accuracy/ground-truth.md, "The colour of what is drawn"); False: as rasterised.
     max_fragments: rasteriser working-set bound (candidate face-sample pairs per chunk).
     """
 
@@ -544,7 +544,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             fallback[o + 3:o + SUN_CHANNELS] = ratio[plant.face_material[fsel]].mean(0)
             fallback[o + SUN_CHANNELS:o + NS] = bounce_flat[vsel, v].mean(0)
         if lit is not None:  # the colour layers hold X = c w: so do their fallbacks
-            for v, o in ((0, 0), (min(1, S - 1), 3)):
+            for v, o in ((0, 0), (min(1, S - 1), 3))[:2 if need_back else 1]:
                 fallback[o:o + 3] *= np.broadcast_to(fallback[c_sh + v * KC:c_sh + (v + 1) * KC][lit_dc] + lit[1], 3)
         del front, back, bufs, rounds
         stack = np.zeros((grid.texels, n_ch), np.float32)

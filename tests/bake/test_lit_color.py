@@ -109,3 +109,19 @@ def test_original_colour_mips_average_the_cut_texels():
         want = (lin * keep[..., None]).reshape(n // s, s, n // s, s, 3).sum((1, 3)) / np.maximum(k, 1)[..., None]
         full = k > 0
         assert np.abs(got[full] - want[full]).max() < 0.01, lev
+
+
+@pytest.mark.parametrize("back_color", ["never", "always"])
+def test_an_empty_billboard_keeps_its_fallbacks(back_color):
+    """A billboard with no opaque texel holds the documented fallbacks (grey colour, the mean
+    transfer of its vertices): the colour weighting must scale the colour's fallback alone."""
+    plant, tr, cloud = striped_plant(strips=8)
+    for m in plant.materials:
+        m.texture = np.zeros((4, 4, 4), np.uint8)  # fully transparent, alpha-tested
+        m.alpha_mode = "MASK"
+    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=64, mip_levels=3, sh_scale=1,
+                                                         back_color=back_color))
+    a = baked.atlases[0]
+    want = tr.coeffs[:, 0].reshape(len(tr.coeffs), -1).mean(0)
+    assert np.allclose(np.asarray(a.sh[0][0]).reshape(-1, want.size), want, atol=1e-5)
+    assert np.allclose(srgb_to_linear(np.asarray(a.color[0], np.float64)[..., :3]), 0.18, atol=0.01)
