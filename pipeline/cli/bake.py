@@ -72,6 +72,13 @@ def _parse_effects(value: str | None) -> dict:
                    "(Decoret's epsilon; default: the quality preset's, 0.04 draft, 0.02 default, 0.01 high).")
 @click.option("--billboards", type=int, default=None,
               help="Billboard count instead of an error bound.")
+@click.option("--bark", type=click.Choice(["auto", "billboard", "mesh"]), default=None,
+              help="Bark on billboards or kept as a mesh (default auto: thin twigs on billboards). "
+                   "'mesh' suits plants whose twigs show, at up to 2,000 bark triangles an instance "
+                   "(docs/accuracy/ground-truth.md).")
+@click.option("--max-angle", type=float, default=None, metavar="DEGREES",
+              help="Angle bound of the billboard cloud: a plane carries only faces within this angle "
+                   "of its normal (default 45; 30 keeps leafy crowns' sun right, with more billboards).")
 @click.option("--effects", default=None, metavar="LIST",
               help="Comma list of effects to simulate (shadowing, translucency, "
                    "interreflection) or 'none'; the others are forced off.")
@@ -80,7 +87,7 @@ def _parse_effects(value: str | None) -> dict:
 @click.option("--contact-sheet", is_flag=True, help="Also render a contact sheet into the asset.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON on stdout.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress on stderr.")
-def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, billboards,
+def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, billboards, bark, max_angle,
              effects, material_specs, contact_sheet, as_json, quiet, **force_flags):
     """Bake INPUT (OBJ, glTF/GLB, USD, PLY plant) into a relightable billboard-cloud USD asset:
     load, clean up, plan, transfer, cluster, bake textures, export, validate."""
@@ -117,6 +124,10 @@ def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, b
         if billboards < 1:
             raise SettingsError(f"--billboards must be at least 1, got {billboards}")
         d["cluster"] = {**d.get("cluster", {}), "billboards": billboards}
+    if bark is not None:
+        d["cluster"] = {**d.get("cluster", {}), "bark": bark}
+    if max_angle is not None:
+        d["cluster"] = {**d.get("cluster", {}), "max_angle": max_angle}
     result = bake_asset(input_path, outdir, JobSettings.from_dict(d),
                         progress=_StageProgress(quiet))
     if as_json:

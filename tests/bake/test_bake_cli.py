@@ -69,7 +69,7 @@ def test_bad_input_one_line_exit_2_no_output(tmp_path, content):
 
 @pytest.mark.parametrize("args", [["--samples", "0"], ["--epsilon", "-1"], ["--billboards", "0"],
                                   ["--epsilon", "0.1", "--billboards", "3"], ["--effects", "glow"],
-                                  ["--quality", "ultra"]])
+                                  ["--quality", "ultra"], ["--max-angle", "2"], ["--bark", "leaves"]])
 def test_absurd_flags_exit_2(example, tmp_path, args):
     obj, _ = example
     r = run("bake", obj, "-o", tmp_path / "out", "-q", *args)
@@ -96,3 +96,19 @@ def test_contact_sheet_shows_the_atlas_levels(example, tmp_path):
     # one row per mip level (>= 3 levels of 192-px thumbnails), columns colour, alpha, SH bands
     assert img.height >= 3 * 192 and img.width >= 4 * 192
     assert not manifest["warnings"] or all("contact" not in w for w in manifest["warnings"])
+
+
+def test_bark_and_angle_flags_reach_the_cloud(tmp_path):
+    """--bark and --max-angle steer the cluster stage: all bark on billboards leaves no bark mesh
+    (the default keeps the trunk as one), and both land in the manifest's settings."""
+    from pipeline.examples.generate import write_example
+
+    obj = write_example("broadleaf", tmp_path / "tree.obj", seed=3, size=4000)
+    stats = {}
+    for name, args in (("default", []), ("flags", ["--bark", "billboard", "--max-angle", "30"])):
+        r = run("bake", obj, "-o", tmp_path / name, *FAST, "--json", "-q", *args)
+        assert r.returncode == 0, r.stderr
+        stats[name] = json.loads(r.stdout)["statistics"]
+    assert stats["default"]["bark_triangles"] > 0 and stats["flags"]["bark_triangles"] == 0
+    cluster = json.loads((tmp_path / "flags" / "tree" / "manifest.json").read_text())["settings"]["cluster"]
+    assert cluster["bark"] == "billboard" and cluster["max_angle"] == 30.0
