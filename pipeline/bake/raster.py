@@ -125,17 +125,13 @@ def rasterize_billboard(
     """
     faces = np.asarray(bb.faces if faces is None else faces, np.int64)
     own = _fragments(plant, bb, grid, faces, max_fragments)
-    alt = None
-    if near_side is not None:
+    def alt(away_faces):
         # only the twigs of the winners turned away need stand-ins: rasterised when there are any
-        def alt(away_faces):
-            extra = np.setdiff1d(near_side.stand_ins(away_faces), faces)
-            return _fragments(plant, bb, grid, extra, max_fragments) if len(extra) else []
-    return _depth_resolve(own, ss_n(grid), alt, near_side, np.asarray(bb.normal, np.float64))
+        extra = np.setdiff1d(near_side.stand_ins(away_faces), faces)
+        return _fragments(plant, bb, grid, extra, max_fragments) if len(extra) else []
 
-
-def ss_n(grid: CellGrid) -> int:
-    return grid.ss * grid.ss
+    alt = alt if near_side is not None else None
+    return _depth_resolve(own, grid.ss * grid.ss, alt, near_side, np.asarray(bb.normal, np.float64))
 
 
 def _fragments(plant: Plant, bb: Billboard, grid: CellGrid, faces: np.ndarray, max_fragments: int) -> list:
@@ -276,11 +272,8 @@ class NearSide:
     faces: np.ndarray  # (F, 3) vertex ids
     one_sided: np.ndarray
     face_normals: np.ndarray
-    rings: int = 0
+    rings: int = NEAR_SIDE_RINGS
     _vf: tuple | None = None
-
-    def __post_init__(self) -> None:
-        self.rings = int(self.rings) or NEAR_SIDE_RINGS
 
     def stand_ins(self, faces: np.ndarray) -> np.ndarray:
         """(M,) one-sided faces within ``rings`` vertex rings of the one-sided ones of ``faces``

@@ -80,7 +80,7 @@ from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, Atlas, AtlasPlacement, 
                             BillboardCloud, Plant, Transfer)
 from pipeline.bake.raster import CellGrid, NearSide, SampleBuffer, rasterize_billboard, sample_material
 from pipeline.color import linear_to_srgb
-from pipeline.transfer.stage import TransferSettings, transfer_at_points, two_sided_faces
+from pipeline.transfer.stage import TransferSettings, back_side_faces, transfer_at_points
 
 # Linear grey used for colour where a billboard has no opaque texel at all (never visible).
 EMPTY_LINEAR_GREY = 0.18
@@ -443,7 +443,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
 
     near_side = None
     if settings.near_side:
-        one_sided = ~(two_sided_faces(plant) | (ratio[plant.face_material] > 0).any(1))
+        one_sided = ~back_side_faces(plant, ratio)
         if one_sided.any():
             near_side = NearSide(plant.faces, one_sided, face_normals)
     # One stacked image per cell and level: [rgb front | rgb back | SH side 0 | SH side 1 |

@@ -31,6 +31,14 @@ def two_sided_faces(plant: Plant, two_sided: bool = True) -> np.ndarray:
     return np.asarray(plant.double_sided, bool) & plant.is_leaf_face()
 
 
+def back_side_faces(plant: Plant, ratio: np.ndarray, two_sided: bool = True) -> np.ndarray:
+    """(F,) bool: faces with a back side (back-side transfer, back-hemisphere rays): the
+    double-sided leaf faces (``two_sided_faces``) and every face of a translucent material
+    (``ratio`` (M, 3) tau / rho per material). The others (bark) are one-sided."""
+    fmat = np.asarray(plant.face_material, np.int64)
+    return two_sided_faces(plant, two_sided) | np.any(np.asarray(ratio)[fmat] > 0, axis=1)
+
+
 
 
 @dataclass
@@ -146,7 +154,7 @@ def sample_points(plant: Plant, scene: Scene, settings: TransferSettings) -> Sam
     vn, best = vertex_normals(plant)
     used = best >= 0
     face_ratio = scene.ratio[fmat]  # (F, 3)
-    face_back = two_sided_faces(plant, settings.two_sided) | np.any(face_ratio > 0, axis=1)
+    face_back = back_side_faces(plant, scene.ratio, settings.two_sided)
     # per-vertex ratio: area-weighted over adjacent faces
     w = scene.face_area
     sums = _scatter_add(faces, np.concatenate([face_ratio * w[:, None], w[:, None], face_back[:, None]], axis=1), v)

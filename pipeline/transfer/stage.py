@@ -64,7 +64,8 @@ from pipeline.transfer.backends.base import PointBatch, RaySets
 from pipeline.transfer.backends.embree import EmbreeBackend
 from pipeline.transfer.backends.opencl import OpenCLBackend
 from pipeline.transfer.bvh import morton_codes
-from pipeline.transfer.points import SamplePoints, fit_vertices, sample_points, two_sided_faces, vertex_normals
+from pipeline.transfer.points import (SamplePoints, back_side_faces, fit_vertices, sample_points, two_sided_faces,
+                                      vertex_normals)
 from pipeline.transfer.rays import TMAX, corner_position_ids, offset_origins
 
 EFFECTS = ("shadowing", "translucency", "interreflection")
@@ -73,7 +74,8 @@ BOUNCE_SAMPLES_DIVISOR = 8  # gather rays per point: samples // 8 ...
 MIN_BOUNCE_SAMPLES = 64  # ... but at least this many (or samples, when fewer)
 BOUNCE_SEED_OFFSET = 7919  # the gathers' sample sets: seed + this (a prime), independent of the direct set
 __all__ = ["TMAX", "RaySets", "SamplePoints", "TransferSettings", "compute_transfer", "fit_vertices",
-           "sample_points", "transfer_at_points", "two_sided_faces", "vertex_normals", "bounce_part"]
+           "sample_points", "transfer_at_points", "two_sided_faces", "back_side_faces", "vertex_normals",
+           "bounce_part"]
 
 
 @dataclass
@@ -246,8 +248,7 @@ def prepare_scene(plant: Plant, settings: TransferSettings) -> Scene:
         ratio[i] = transmission_ratio(m, settings.translucency)
     albedo = np.clip(np.nan_to_num(albedo), 0.0, 1.0)
     alpha = np.concatenate(chunks) if chunks else np.zeros(16, np.uint8)
-    fmat = np.asarray(plant.face_material, np.int64)
-    face_back = two_sided_faces(plant, settings.two_sided) | np.any(ratio[fmat] > 0, axis=1)
+    face_back = back_side_faces(plant, ratio, settings.two_sided)
     vid, corners = corner_position_ids(local, plant.faces)
     return Scene(plant, centre, scale, tri, fn, area, uv, mat_info, cutoff, alpha, albedo, ratio,
                  face_back, bool(chunks), vid, corners)

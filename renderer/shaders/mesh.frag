@@ -20,21 +20,22 @@ uniform int u_sides;            // the material's translucency tau/rho (mode 3)
 out vec4 frag;
 void main() {
     if (lod_masked(v_fade)) discard;
-    vec4 t = texture(u_color, v_uv);
-    // alpha-tested parts read the colour at the footprint's minor axis too, the level their
-    // coverage is read at: on a thin, foreshortened card (a grass blade) the isotropic level
-    // averages the card's colour along its length into pixels that see one part of it, and the
-    // generated grass came out 0.923 of the path tracer's luminance (0.986 so; docs/renderer.md)
-    if (u_alpha_test) t = textureLod(u_color, v_uv, max(minor_lod(u_color, v_uv), 0.0));
-    vec4 c = t * u_base_color;
     // coarse levels hold covered fractions of the cut (gpu.py coverage_alpha); every fragment
     // kept writes gl_SampleMask (cover_samples), opaque ones all of it
+    vec4 t;
     float p = 1.0;
     if (u_alpha_test) {  // a uniform: the derivatives stay in uniform control flow
+        // colour and covered fraction in one fetch at the footprint's minor axis: on a thin,
+        // foreshortened card (a grass blade) the isotropic level averages the card's colour along
+        // its length into pixels that see one part of it, and the generated grass came out 0.923
+        // of the path tracer's luminance (0.986 so; docs/renderer.md)
         float lod = minor_lod(u_color, v_uv);
-        p = cover_fraction(level0_cut(u_color, v_uv, u_base_color.a, u_cutoff, lod),
-                           alpha_fraction(u_color, v_uv, lod), lod);
+        t = textureLod(u_color, v_uv, max(lod, 0.0));  // = alpha_fraction's fetch
+        p = cover_fraction(level0_cut(u_color, v_uv, u_base_color.a, u_cutoff, lod), t.a, lod);
+    } else {
+        t = texture(u_color, v_uv);
     }
+    vec4 c = t * u_base_color;
     if (!cover_samples(p, v_inst)) discard;
     bool back = !gl_FrontFacing;
     vec3 sky = back ? v_sky1 : v_sky0;
