@@ -39,6 +39,10 @@ MODES = ("billboards", "original", "auto")
 # the same auto frame without MSAA (RenderSettings.msaa = 0; `plantbake render --msaa 0`): llvmpipe
 # pays ~10x for far plants' tiny triangles with MSAA 4x (the --breakdown table)
 AUTO_NO_MSAA = "auto_msaa0"
+# the same auto frame with every plant at the MSAA rate (RenderSettings.msaa_pixels = 0;
+# `--msaa-pixels 0`): by default plants under 40 px go to a one-sample pass (passes/one_sample.py)
+AUTO_ALL_MSAA = "auto_all_msaa"
+VARIANTS = {AUTO_ALL_MSAA: {"msaa_pixels": 0.0}, AUTO_NO_MSAA: {"msaa": 0}}
 
 
 def forest_instances(count: int, spacing: float, seed: int = 0) -> np.ndarray:
@@ -114,8 +118,9 @@ def level_breakdown(r, sc, lt, cam, size, n_levels: int, extra: dict) -> list[di
     out = []
     for name, kw in cases:
         row = {"case": name}
-        for msaa in (4, 0):
-            st = RenderSettings(size[0], size[1], lod="auto", read_linear=False, msaa=msaa, **kw, **extra)
+        for msaa in (4, 0):  # MSAA 4x for every plant (no one-sample pass): what MSAA costs by level
+            st = RenderSettings(size[0], size[1], lod="auto", read_linear=False, msaa=msaa, msaa_pixels=0.0,
+                                **kw, **extra)
             cpu, stats = _cpu_frame(r, sc, lt, cam, st)
             row[f"cpu_s_msaa{msaa}"] = cpu
             row["triangles"] = stats["triangles"]
@@ -145,13 +150,12 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
         cam = edge_camera(half, height, aspect) if view == "edge" else \
             orbit_camera(sc.plant_bounds(), 30, 35, 0.9, 40, aspect, sc.bounds())
         row = {"instances": n}
-        for lod in MODES + (AUTO_NO_MSAA,):
+        for lod in MODES + tuple(VARIANTS):
             if lod == "original" and n > original_max:
                 row[lod] = None
                 continue
-            msaa = {"msaa": 0} if lod == AUTO_NO_MSAA else {}
-            st = RenderSettings(size[0], size[1], lod="auto" if lod == AUTO_NO_MSAA else lod, read_linear=False,
-                                **msaa, **extra)
+            st = RenderSettings(size[0], size[1], lod="auto" if lod in VARIANTS else lod, read_linear=False,
+                                **VARIANTS.get(lod, {}), **extra)
             say(f"{n} instances, {lod}: warm-up")
             r.render(sc, lt, cam, st)  # uploads, shader compilation, this count's light buffer
             times, cpus, res = [], [], None
@@ -167,7 +171,8 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
                         "shadow_s": sec["shadow"], "sky_s": sec["sky"], "main_s": sec["main"],
                         "tonemap_s": sec["tonemap"], "other_s": sec["other"],
                         "triangles": res.stats["triangles"], "shadow_triangles": res.stats["shadow_triangles"],
-                        "instances_drawn": res.stats["instances"], "draw_calls": res.stats["draw_calls"],
+                        "instances_drawn": res.stats["instances"], "one_sample": res.stats["one_sample"],
+                        "draw_calls": res.stats["draw_calls"],
                         "levels": res.stats["levels"], "fading": res.stats["lod_fading"],
                         "shadow_casters": res.stats["shadow_casters"],
                         "gpu_buffer_mb": res.stats["gpu_buffer_bytes"] / 2 ** 20,
@@ -203,6 +208,7 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
                             and target["auto_vs_billboards"] <= 1.5),
                 "frame_100k_s": big["auto"]["frame_s"] if big else None,
                 "met_100k": bool(big and big["auto"]["frame_s"] < 2.0),
+                "frame_100k_all_msaa_s": big[AUTO_ALL_MSAA]["frame_s"] if big else None,
                 "frame_100k_msaa0_s": big[AUTO_NO_MSAA]["frame_s"] if big else None,
                 "met_100k_msaa0": bool(big and big[AUTO_NO_MSAA]["frame_s"] < 2.0)},
             "note": "llvmpipe: CPU timings on a shared 2-core machine; compare ratios within this run"}
@@ -234,15 +240,15 @@ def cmd(asset, counts, size, frames, view, original_max, lod_pixels, breakdown, 
     click.echo(f"size {out['size'][0]}x{out['size'][1]}, view {view}, {out['lod_levels']} levels of detail, "
                f"textures {out['texture_mb']:.1f} MB")
     click.echo(f"load average (1 min) {out['load_avg'][0]:.1f} at the start, {out['load_avg'][1]:.1f} at the end")
-    click.echo(f"{'instances':>9} | {'mode':>10} | {'frame ms':>9} {'cpu ms':>7} {'shadow':>7} {'main':>7} {'other':>7} | "
+    click.echo(f"{'instances':>9} | {'mode':>13} | {'frame ms':>9} {'cpu ms':>7} {'shadow':>7} {'main':>7} {'other':>7} | "
                f"{'tris':>11} | {'levels (instances)':>24} | {'GPU MB':>7} {'RSS MB':>7}")
     for row in out["rows"]:
-        for lod in MODES + (AUTO_NO_MSAA,):
+        for lod in MODES + tuple(VARIANTS):
             m = row[lod]
             if m is None:
-                click.echo(f"{row['instances']:>9} | {lod:>10} | {'skipped':>9}")
+                click.echo(f"{row['instances']:>9} | {lod:>13} | {'skipped':>9}")
                 continue
-            click.echo(f"{row['instances']:>9} | {lod:>10} | {m['frame_s'] * 1e3:9.1f} {m['cpu_s'] * 1e3:7.0f} {m['shadow_s'] * 1e3:7.1f} "
+            click.echo(f"{row['instances']:>9} | {lod:>13} | {m['frame_s'] * 1e3:9.1f} {m['cpu_s'] * 1e3:7.0f} {m['shadow_s'] * 1e3:7.1f} "
                        f"{m['main_s'] * 1e3:7.1f} {m['other_s'] * 1e3:7.1f} | {m['triangles']:>11,} | "
                        f"{str(m['levels']):>24} | {m['gpu_buffer_mb']:7.1f} {m['peak_rss_mb']:7.0f}")
         ratios = f"auto/billboards {row['auto_vs_billboards']:.2f}x"
@@ -260,7 +266,8 @@ def cmd(asset, counts, size, frames, view, original_max, lod_pixels, breakdown, 
                    f"{a['vs_billboards']:.2f}x billboards' time (goal <= 1.5): {'met' if a['met'] else 'NOT met'}")
     if a["frame_100k_s"] is not None:
         click.echo(f"auto at 100,000: {a['frame_100k_s']:.2f} s a frame (goal < 2 s): "
-                   f"{'met' if a['met_100k'] else 'NOT met'}; without MSAA {a['frame_100k_msaa0_s']:.2f} s "
+                   f"{'met' if a['met_100k'] else 'NOT met'}; every plant at MSAA 4x "
+                   f"{a['frame_100k_all_msaa_s']:.2f} s, without MSAA {a['frame_100k_msaa0_s']:.2f} s "
                    f"({'met' if a['met_100k_msaa0'] else 'NOT met'})")
     if out["breakdown"]:
         click.echo(f"auto at {out['breakdown']['instances']:,}, by level (CPU ms of a frame; levels alone, "

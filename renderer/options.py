@@ -9,7 +9,7 @@ import numpy as np
 
 from pipeline.errors import SettingsError
 from renderer.lights import LightingOptions
-from renderer.render import DEFAULT_EXPOSURE, SUN_MODES, RenderSettings
+from renderer.render import DEFAULT_EXPOSURE, DEFAULT_MSAA_PIXELS, SUN_MODES, RenderSettings
 
 
 def parse_size(s: str) -> tuple[int, int]:
@@ -56,7 +56,14 @@ def lighting_options(f):
 
 
 def msaa_option(f):
-    """``--msaa``: render, compare and view (RenderSettings.msaa)."""
+    """``--msaa`` and ``--msaa-pixels``: render, compare and view (RenderSettings.msaa,
+    RenderSettings.msaa_pixels)."""
+    f = click.option("--msaa-pixels", "msaa_pixels", type=click.FloatRange(0, 1e5),
+                     default=DEFAULT_MSAA_PIXELS, show_default=True, metavar="PX",
+                     help="With MSAA: plants projected smaller than PX pixels across are drawn at one "
+                          "sample (their coverage hashed per pixel, the same on average); on llvmpipe "
+                          "this is what makes a 100k-plant forest fast (docs/renderer.md). 0: every "
+                          "plant at the --msaa rate.")(f)
     return click.option("--msaa", type=click.Choice(["0", "2", "4", "8"]), default="4", show_default=True,
                         help="MSAA samples per pixel of the main pass. Alpha-cut coverage keeps its "
                              "expected value at any count (hashed per sample); 0 is one sample: "
@@ -78,7 +85,8 @@ def render_settings(kw, lod="billboards", background=True, **extra) -> RenderSet
     w, h = parse_size(kw["size"])
     return RenderSettings(w, h, lod=lod, exposure=kw["exposure"] or DEFAULT_EXPOSURE,
                           shadow_size=kw["shadow_size"], sun_mode=kw["sun_mode"],
-                          msaa=int(kw.get("msaa", 4)), background=background, **extra).validate()
+                          msaa=int(kw.get("msaa", 4)), msaa_pixels=float(kw.get("msaa_pixels", DEFAULT_MSAA_PIXELS)),
+                          background=background, **extra).validate()
 
 
 def save_png(img: np.ndarray, path: Path, alpha: bool) -> None:

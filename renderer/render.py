@@ -38,6 +38,7 @@ from renderer.context import create_context
 from renderer.gpu import ProtoGPU, load_source
 from renderer.packing import (frustum_visible, instance_rotations, mat_bytes, packed_layers,  # noqa: F401
                               packed_light, packed_sh_levels, packed_transfer, srgb_uint8)
+from renderer.passes.one_sample import one_sample_instances, splat_into
 from renderer.passes.geometry import SUN_MODE_IDS, draw_sun_mode, frame_uniforms, geometry_pass
 from renderer.passes.shadow import (LOOKUP_TEXELS, MAX_CASTERS, ShadowMap, empty_shadow_texture, light_matrix,
                                     shadow_pass, shadow_reaches_view)
@@ -48,6 +49,7 @@ from renderer.sky_sh import Lighting
 
 LODS = ("billboards", "original", "auto")
 SUN_MODES = ("direct", "transfer", "paper")
+DEFAULT_MSAA_PIXELS = 40.0  # px: RenderSettings.msaa_pixels (passes/one_sample.py; measured in docs/renderer.md)
 DEFAULT_EXPOSURE = 0.08  # 1 / (kcd/m^2): a mid-grey leaf at noon lands mid-curve
 
 
@@ -69,6 +71,8 @@ class RenderSettings:
     lod_band: float = lodsel.BAND  # auto: cross-fade band, a factor (1 + band) either side (0: hard switch)
     read_linear: bool = True       # read the linear HDR image back (the viewer does not need it)
     only_level: int | None = None  # main pass draws this level's plants only, no ground (overlays)
+    # with msaa > 1: plants projected smaller than this (px) drawn at one sample (passes/one_sample.py); 0: none
+    msaa_pixels: float = DEFAULT_MSAA_PIXELS
 
     def validate(self) -> "RenderSettings":
         if not (8 <= self.width <= 16384 and 8 <= self.height <= 16384):
@@ -87,6 +91,8 @@ class RenderSettings:
             raise SettingsError(f"lod pixels {self.lod_pixels} must be in 1..100000")
         if not (np.isfinite(self.lod_band) and 0 <= self.lod_band <= 1):
             raise SettingsError(f"lod band {self.lod_band} must be in 0..1")
+        if not (np.isfinite(self.msaa_pixels) and 0 <= self.msaa_pixels <= 1e5):
+            raise SettingsError(f"msaa pixels {self.msaa_pixels} must be in 0..100000")
         if not 64 <= self.shadow_size <= 16384:
             raise SettingsError(f"shadow map size {self.shadow_size} is outside 64..16384")
         return self
@@ -137,6 +143,8 @@ class Renderer:
         self.p_tonemap = prog("fullscreen.vert", "tonemap.frag")
         self.vao_full = c.vertex_array(self.p_sky, [])
         self.vao_tone = c.vertex_array(self.p_tonemap, [])
+        self.p_splat = prog("fullscreen.vert", "splat.frag")
+        self.vao_splat = c.vertex_array(self.p_splat, [])
         self._protos: dict[int, ProtoGPU] = {}
         self._targets = None
         self._shadow = None
@@ -175,7 +183,8 @@ class Renderer:
             t["ms_depth"] = c.depth_renderbuffer((w, h), samples=samples)
             t["ms"] = c.framebuffer([t["ms_color"]], t["ms_depth"])
         t["hdr"] = c.texture((w, h), 4, dtype="f4")
-        t["depth"] = c.depth_renderbuffer((w, h))
+        t["depth"] = c.depth_texture((w, h))  # read by the one-sample copy (passes/one_sample.py)
+        t["depth"].compare_func = ""
         t["resolved"] = c.framebuffer([t["hdr"]], t["depth"])
         t["ldr_tex"] = c.renderbuffer((w, h), 4)
         t["ldr"] = c.framebuffer([t["ldr_tex"]])
@@ -343,11 +352,10 @@ class Renderer:
         lap("shadow")
 
         target = tg["ms"] if samples > 1 else tg["resolved"]
-        target.use()
-        ctx.viewport = (0, 0, w, h)
-        target.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         frame_uniforms(self, camera, lighting, shadow, sun_mode)
-        batches = []
+        eye = np.asarray(camera.eye, float)
+        stats["one_sample"] = 0
+        draws = []  # (group, visible instances, own caster base)
         for grp in groups:
             mats, g = grp.mats, grp.gpu
             if st.cull:
@@ -363,10 +371,36 @@ class Renderer:
             # (modes transfer and paper; the direct mode's sun has no visibility of its own)
             own_in_transfer = draw_sun_mode(sun_mode, g.proto) != SUN_MODE_IDS["direct"] \
                 and "shadowing" in g.proto.info.get("effects", ())
-            own = grp.caster_base if not grp.ground and own_in_transfer else None
-            batches += [(g, grp.ssbo, lv, n, own) for lv, n in self._upload(grp, vis, stats, st.only_level,
-                                                                            eye=np.asarray(camera.eye, float))]
-        geometry_pass(self, batches, stats, sun_mode)
+            draws.append((grp, vis, grp.caster_base if not grp.ground and own_in_transfer else None))
+
+        def batches(part):
+            out = []
+            for grp, vis, own in part:
+                out += [(grp.gpu, grp.ssbo, lv, n, own) for lv, n in self._upload(grp, vis, stats, st.only_level, eye=eye)]
+            return out
+
+        small = []  # small plants at one sample per pixel (passes/one_sample.py)
+        if samples > 1 and st.msaa_pixels > 0:
+            for i, (grp, vis, own) in enumerate(draws):
+                if grp.ground:
+                    continue
+                c, rad = self._spheres(grp)
+                one = one_sample_instances(c[vis], rad[vis], eye, camera.fov_deg, h, st.msaa_pixels)
+                if one.any():
+                    small.append((grp, vis[one], own))
+                    draws[i] = (grp, vis[~one], own)
+                    stats["one_sample"] += int(one.sum())
+        if small:
+            tg["resolved"].use()
+            ctx.viewport = (0, 0, w, h)
+            tg["resolved"].clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            geometry_pass(self, batches(small), stats, sun_mode)
+        target.use()
+        ctx.viewport = (0, 0, w, h)
+        target.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        if small:
+            splat_into(self, tg)
+        geometry_pass(self, batches([d for d in draws if len(d[1])]), stats, sun_mode)
         lap("main")
         sky_pass(self, lighting, camera, st.sun_disk, st.background)  # behind the geometry
         lap("sky")

@@ -85,6 +85,7 @@ def geometry_pass(r, batches, stats: dict, sun_mode: int = 1) -> None:
     ground, or the direct sun mode, whose transfer part holds no sun visibility).
     ``sun_mode``: the frame's u_sun_mode (SUN_MODE_IDS)."""
     r.ctx.enable(moderngl.DEPTH_TEST)
+    r.ctx.depth_func = "<"  # (the sky pass leaves "<=")
     r.ctx.disable(moderngl.CULL_FACE)
     for g, ssbo, lv, n, self_base in batches:
         ssbo.bind_to_storage_buffer(0)

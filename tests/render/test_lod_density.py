@@ -70,7 +70,9 @@ def test_coarse_level_unchanged_where_auto_draws_it(levels, below):
             res = {}
             for key, mode in (("orig", "original"), ("old", "auto"), ("new", "auto")):
                 p = protos["old" if key == "orig" else key]
-                st = RenderSettings(h, h, lod=mode, background=False, sun_disk=False)
+                # every sample drawn at the MSAA rate (msaa_pixels 0): at ~7 px the one-sample
+                # split's per-pixel noise (+-4 of these ~50 pixels) would hide a 3 % bake difference
+                st = RenderSettings(h, h, lod=mode, background=False, sun_disk=False, msaa_pixels=0)
                 res[key] = r.render(single_asset_scene(p), lt, _view(p, size, h, az), st)
                 if mode == "auto":
                     assert r._protos[id(p)].lod_held is not None

@@ -34,3 +34,17 @@ def test_render_msaa_flag(asset, tmp_path):
     assert cover["4"] > 0 and abs(cover["0"] / cover["4"] - 1.0) < 0.03, cover
     r = run_cli(["render", asset, "-o", tmp_path / "x.png", "--msaa", "3"], tmp_path)
     assert r.returncode == 2 and "--msaa" in r.stderr
+
+
+def test_render_msaa_pixels_flag(asset, tmp_path):
+    """``--msaa-pixels`` reaches the frame: a plant drawn 160 px across goes to the one-sample
+    pass only when the flag is above that; a negative value is one error line, exit 2."""
+    counts = {}
+    for px in ("0", "40", "100000"):
+        r = run_cli(["render", asset, "-o", tmp_path / f"p{px}.png", "--size", "160x120", "--json", "-q",
+                     "--msaa-pixels", px], tmp_path)
+        assert r.returncode == 0, r.stderr
+        counts[px] = json.loads(r.stdout)["stats"]["one_sample"]
+    assert counts == {"0": 0, "40": 0, "100000": 1}
+    r = run_cli(["render", asset, "-o", tmp_path / "x.png", "--msaa-pixels", "-1"], tmp_path)
+    assert r.returncode == 2 and "--msaa-pixels" in r.stderr and "Traceback" not in r.stderr
