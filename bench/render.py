@@ -28,7 +28,7 @@ import click
 import numpy as np
 
 from renderer.camera import Camera, look_at, orbit_camera, perspective
-from renderer.compare import compare_lods
+from renderer.compare import compare_lods, flip
 from renderer.options import parse_size
 from renderer.render import RenderSettings, Renderer
 from renderer.scene import Scene, ground_prototype, load_asset_prototype, single_asset_scene
@@ -129,8 +129,32 @@ def level_breakdown(r, sc, lt, cam, size, n_levels: int, extra: dict) -> list[di
     return out
 
 
+def msaa_pixels_sweep(r, sc, lt, cam, size, values, extra: dict) -> dict:
+    """What the one-sample pass (RenderSettings.msaa_pixels) trades: per threshold, the ``auto``
+    frame's wall and CPU seconds and its mean FLIP against a 2x2-supersampled frame (twice the
+    size at MSAA 4x for every plant, ``lod_pixels`` doubled so that each instance keeps its level:
+    16 samples a pixel), and the same for one sample throughout (``msaa 0``)."""
+    w, h = size
+    px = extra.get("lod_pixels", RenderSettings().lod_pixels)
+    ref = r.render(sc, lt, cam, RenderSettings(2 * w, 2 * h, lod="auto", msaa=4, msaa_pixels=0.0,
+                                               lod_pixels=2 * px, read_linear=False))
+    ref = ref.image[..., :3].reshape(h, 2, w, 2, 3).astype(np.float64).mean(axis=(1, 3)) / 255.0
+    rows = []
+    for msaa, value in [(4, float(v)) for v in values] + [(0, 0.0)]:
+        st = RenderSettings(w, h, lod="auto", msaa=msaa, msaa_pixels=value, read_linear=False, **extra)
+        r.render(sc, lt, cam, st)
+        c0 = time.process_time()
+        res = r.render(sc, lt, cam, st)
+        rows.append({"msaa": msaa, "msaa_pixels": value, "frame_s": res.stats["seconds"]["frame"],
+                     "cpu_s": time.process_time() - c0, "one_sample": res.stats["one_sample"],
+                     "flip_vs_supersampled": flip(ref.astype(np.float32),
+                                                  res.image[..., :3].astype(np.float32) / 255.0)[1]})
+    return {"instances": int(sum(len(m) for m in sc.instances)), "rows": rows}
+
+
 def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames=2, compare_views=4,
-              progress=None, view="edge", original_max=10000, lod_pixels=None, breakdown=False) -> dict:
+              progress=None, view="edge", original_max=10000, lod_pixels=None, breakdown=False,
+              sweep=None) -> dict:
     say = progress or (lambda m: None)
     load_start = os.getloadavg()[0]
     proto, label = _prototype(asset)
@@ -185,6 +209,9 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
         if breakdown and n == max(counts):
             say(f"{n} instances, auto: breakdown by level")
             breakdown = {"instances": n, "cases": level_breakdown(r, sc, lt, cam, size, 2 + len(proto.coarse), extra)}
+        if sweep and n == max(counts):
+            say(f"{n} instances, auto: --msaa-pixels sweep against a supersampled frame")
+            sweep = msaa_pixels_sweep(r, sc, lt, cam, size, sweep, extra)
     say("compare error of the asset")
     cmp = compare_lods(single_asset_scene(proto), {"10:00": lt}, views=compare_views, size=(256, 256),
                        renderer=r, picture=False)
@@ -195,7 +222,7 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
     big = next((row for row in rows if row["instances"] == 100000), None)
     return {"asset": label, "device": device, "size": list(size), "view": view,
             "load_avg": [load_start, os.getloadavg()[0]],
-            "breakdown": breakdown or None,
+            "breakdown": breakdown or None, "msaa_pixels_sweep": sweep or None,
             "frames": frames, "rows": rows, "compare": cmp.overall,
             "texture_mb": _texture_bytes(proto) / 2 ** 20,
             "lod_levels": 2 + len(proto.coarse),
@@ -227,15 +254,24 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
 @click.option("--lod-pixels", type=float, default=None, help="auto: switch size (default 150 px).")
 @click.option("--breakdown", is_flag=True,
               help="Also split the largest count's auto frame by level, MSAA on and off (CPU time).")
+@click.option("--sweep-msaa-pixels", "sweep", default=None, metavar="PX,PX,...",
+              help="Also time the largest count's auto frame at these --msaa-pixels values and "
+                   "measure each against a 2x2-supersampled frame (FLIP).")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="Write results as JSON.")
 @click.option("-q", "--quiet", is_flag=True)
-def cmd(asset, counts, size, frames, view, original_max, lod_pixels, breakdown, json_out, quiet):
+def cmd(asset, counts, size, frames, view, original_max, lod_pixels, breakdown, sweep, json_out, quiet):
     """Frame time of 1k / 10k / 100k-instance forests: billboards, original and auto LoD."""
     ns = tuple(int(c) for c in counts.split(",") if c.strip())
     if not ns or min(ns) < 1 or max(ns) > 200000 or not 1 <= frames <= 50:
         raise click.BadParameter("counts must be 1..200000 and frames 1..50")
+    try:
+        sweep = [float(v) for v in sweep.split(",") if v.strip()] if sweep else None
+    except ValueError:
+        raise click.BadParameter(f"{sweep!r} is not a comma-separated list of pixel sizes", param_hint="--sweep-msaa-pixels")
+    if sweep and not all(0 <= v <= 1e5 for v in sweep):
+        raise click.BadParameter("sizes must be in 0..100000", param_hint="--sweep-msaa-pixels")
     out = run_bench(asset, ns, parse_size(size), frames, view=view, original_max=original_max,
-                    lod_pixels=lod_pixels, breakdown=breakdown, progress=None if quiet else (lambda m: click.echo(m, err=True)))
+                    lod_pixels=lod_pixels, breakdown=breakdown, sweep=sweep, progress=None if quiet else (lambda m: click.echo(m, err=True)))
     click.echo(f"asset: {out['asset']}\ndevice: {out['device']} ({out['note']})")
     click.echo(f"size {out['size'][0]}x{out['size'][1]}, view {view}, {out['lod_levels']} levels of detail, "
                f"textures {out['texture_mb']:.1f} MB")
@@ -276,6 +312,13 @@ def cmd(asset, counts, size, frames, view, original_max, lod_pixels, breakdown, 
         for c in out["breakdown"]["cases"]:
             tris = c["triangles"] + c["shadow_triangles"]
             click.echo(f"{c['case']:>40} | {c['cpu_s_msaa4'] * 1e3:8.0f} {c['cpu_s_msaa0'] * 1e3:8.0f} | {tris:>10,}")
+    if out["msaa_pixels_sweep"]:
+        sw = out["msaa_pixels_sweep"]
+        click.echo(f"auto at {sw['instances']:,}: plants under PX px at one sample (FLIP against a 2x2-supersampled frame):")
+        click.echo(f"{'MSAA':>5} {'PX':>7} | {'frame ms':>9} {'cpu ms':>7} | {'one-sample':>10} | {'FLIP':>7}")
+        for c in sw["rows"]:
+            click.echo(f"{c['msaa']:>5} {c['msaa_pixels']:7.0f} | {c['frame_s'] * 1e3:9.1f} {c['cpu_s'] * 1e3:7.0f} | "
+                       f"{c['one_sample']:>10,} | {c['flip_vs_supersampled']:7.4f}")
     if json_out:
         Path(json_out).parent.mkdir(parents=True, exist_ok=True)
         Path(json_out).write_text(json.dumps(out, indent=2))
