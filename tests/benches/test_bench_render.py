@@ -6,7 +6,8 @@ from bench.render import MODES, run_bench
 
 
 def test_bench_render_tiny():
-    out = run_bench(counts=(30,), size=(64, 48), frames=1, compare_views=1, original_max=30, breakdown=True)
+    out = run_bench(counts=(30,), size=(64, 48), frames=1, compare_views=1, original_max=30, breakdown=True,
+                    sweep=[0.0, 1e5])
     row = out["rows"][0]
     for lod in MODES:
         m = row[lod]
@@ -23,3 +24,9 @@ def test_bench_render_tiny():
     # the levels drawn alone add up to the whole frame (less the ground's two triangles)
     assert sum(c["triangles"] for c in levels) == cases["all levels + ground"]["triangles"] - 2
     assert cases["all + shadow pass"]["shadow_triangles"] > 0 and all(c["cpu_s_msaa4"] > 0 for c in levels)
+    # the threshold sweep: 0 draws nothing at one sample, a huge one every drawn plant; each row
+    # measured against the supersampled frame (a FLIP in [0, 1], nonzero: different samples)
+    sw = {(c["msaa"], c["msaa_pixels"]): c for c in out["msaa_pixels_sweep"]["rows"]}
+    assert sw[(4, 0.0)]["one_sample"] == 0 == sw[(0, 0.0)]["one_sample"]
+    assert sw[(4, 1e5)]["one_sample"] == row["auto"]["instances_drawn"]
+    assert all(0 < c["flip_vs_supersampled"] < 1 for c in sw.values())
