@@ -82,8 +82,11 @@ def measure(asset: Path, azimuths: int = 4, below: tuple[float, ...] = (1.0, 2.0
                     for key, mode in (("orig", "original"), ("old", "auto"), ("new", "auto")):
                         p = protos["old" if key == "orig" else key]
                         cam = _camera(p.centre, p.radius, size, h, az)
+                        # every plant at the MSAA rate: these plants are a few pixels across, where
+                        # the one-sample split's per-pixel noise would hide the bakes' difference
                         res[key] = r.render(single_asset_scene(p), lt, cam,
-                                            RenderSettings(h, h, lod=mode, background=False, sun_disk=False))
+                                            RenderSettings(h, h, lod=mode, background=False, sun_disk=False,
+                                                           msaa_pixels=0.0))
                     img = {key: v.image[..., :3].astype(np.float32) / 255 for key, v in res.items()}
                     for key, v in res.items():
                         cov[key] += float(v.linear[..., 3].sum())
