@@ -61,9 +61,14 @@ class QualityPreset(Mapping):
         return ("samples", "bands", "bounces", "per_texel", "epsilon")
 
 
+# default: 512 samples (was 1024). Against the path tracer the nine reference plants' 72 figures
+# (coverage, luminance, FLIP 1x and 4x, both LoDs) moved by <= 0.0015 between the two, while the
+# willow's bake took 80.6 s instead of 112 s (transfer 43 s instead of 69 s); the transfer's
+# own Monte Carlo noise grows by sqrt(2) (aspen, seed against seed, DC 1.8 % -> 2.9 % RMS).
+# docs/accuracy/ground-truth.md, "Default samples: 512".
 QUALITY_PRESETS: dict[str, QualityPreset] = {
     "draft": QualityPreset(samples=256, bands=2, bounces=1, per_texel=False, epsilon=0.04),
-    "default": QualityPreset(samples=1024, bands=3, bounces=1, per_texel=False, epsilon=0.02),
+    "default": QualityPreset(samples=512, bands=3, bounces=1, per_texel=False, epsilon=0.02),
     "high": QualityPreset(samples=4096, bands=5, bounces=2, per_texel=True, epsilon=0.01),
 }
 

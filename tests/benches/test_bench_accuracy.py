@@ -50,11 +50,12 @@ def test_transfer_error_falls_with_samples(quick_report):
     _, report, _, _ = quick_report
     rows = sorted(_rows(report, "samples"), key=lambda r: r["value"])
     errs = [r["transfer_rel_rms"] for r in rows]
-    assert [r["value"] for r in rows] == [64, 256, 1024]
-    assert errs[0] > errs[1] > errs[2], errs
+    # the quick values and the baseline's own (the default preset's 512)
+    assert [r["value"] for r in rows] == [64, 256, 512, 1024]
+    assert errs[0] > errs[1] > errs[2] > errs[3], errs
     # baseline bounces = the reference's (3): only Monte Carlo error is left, and 16x the rays
     # should cut it at least 2x (1/sqrt(N) would be 4x)
-    assert errs[0] > 2 * errs[2], errs
+    assert errs[0] > 2 * errs[3], errs
 
 
 def test_work_is_reused_and_bands_cost_size(quick_report):
