@@ -18,9 +18,12 @@ Lsun = E Y(w_sun) is the sun projected into SH (the shadow attenuates the whole 
 
 The sky SH and the sun are rotated per instance into the plant's local frame (SH rotation) on
 the CPU and read by the shaders from a storage buffer. One instanced draw per prototype part and
-level of detail. The passes live in renderer/passes/ (shadow, sky, geometry, tonemap), the GPU
+level of detail; with MSAA, plants projected smaller than ``msaa_pixels`` are drawn at one
+sample first and copied into the multisampled target (passes/one_sample.py). The passes live in
+renderer/passes/ (shadow, sky, geometry, one_sample, tonemap), the GPU
 copies in renderer/gpu.py, the per-instance level of detail in renderer/lod.py; this module
-orders them and times each (``stats["seconds"]``: shadow, sky, main, tonemap, other = the CPU
+orders them and times each (``stats["seconds"]``: shadow, sky, main (with the one-sample pass and
+its copy), tonemap, other = the CPU
 work between them (uploads of new prototypes, light buffers, LoD selection; ``upload`` alone
 beside it), frame = their sum, passes = the four passes, readback of the images).
 """
