@@ -20,6 +20,7 @@ BENCHMARKS: dict[str, str] = {
     "report": "bench.report:cmd",
     "lod-density": "bench.lod_density:cmd",
     "sun-cost": "bench.sun_cost:cmd",
+    "shadow-split": "bench.shadow_split:cmd",
 }
 
 

@@ -74,6 +74,7 @@ class RenderSettings:
     lod_band: float = lodsel.BAND  # auto: cross-fade band, a factor (1 + band) either side (0: hard switch)
     read_linear: bool = True       # read the linear HDR image back (the viewer does not need it)
     only_level: int | None = None  # main pass draws this level's plants only, no ground (overlays)
+    shadow_level: int | None = None  # diagnostics: the sun's shadow casters drawn at this level (bench shadow-split)
     # with msaa > 1: plants projected smaller than this (px) drawn at one sample (passes/one_sample.py); 0: none
     msaa_pixels: float = DEFAULT_MSAA_PIXELS
 
@@ -94,6 +95,8 @@ class RenderSettings:
             raise SettingsError(f"lod pixels {self.lod_pixels} must be in 1..100000")
         if not (np.isfinite(self.lod_band) and 0 <= self.lod_band <= 1):
             raise SettingsError(f"lod band {self.lod_band} must be in 0..1")
+        if self.shadow_level is not None and not 0 <= self.shadow_level <= 16:
+            raise SettingsError(f"shadow level {self.shadow_level} must be in 0..16")
         if not (np.isfinite(self.msaa_pixels) and 0 <= self.msaa_pixels <= 1e5):
             raise SettingsError(f"msaa pixels {self.msaa_pixels} must be in 0..100000")
         if not 64 <= self.shadow_size <= 16384:
@@ -267,11 +270,12 @@ class Renderer:
 
     @staticmethod
     def _upload(grp: _Group, which: np.ndarray | None, stats: dict | None, only: int | None = None,
-                eye: np.ndarray | None = None, sun: np.ndarray | None = None):
+                eye: np.ndarray | None = None, sun: np.ndarray | None = None, level: int | None = None):
         """Write the instances ``which`` (all when None) into each level's buffer (main pass,
         with ``stats``: of level ``only`` alone when given), nearest first to the ``eye`` (or to
         the ``sun``, a direction) so that the depth test rejects what is hidden before it is
-        shaded; returns [(level, n)] of the levels that received any."""
+        shaded; ``level``: every instance at that level instead of its own; returns [(level, n)]
+        of the levels that received any."""
         g = grp.gpu
         sel = np.arange(len(grp.mats)) if which is None else which
         if len(sel) > 1 and (eye is not None or sun is not None):
@@ -279,7 +283,8 @@ class Renderer:
             key = -np.einsum("ij,j->i", pos, sun) if sun is not None else np.einsum("ij,ij->i", pos - eye, pos - eye)
             sel = sel[np.argsort(key, kind="stable")]
         out = []
-        for k, (idx, fade) in enumerate(lodsel.level_batches(grp.lam[sel], len(g.levels))):
+        lam = grp.lam[sel] if level is None or grp.ground else np.full(len(sel), float(level))
+        for k, (idx, fade) in enumerate(lodsel.level_batches(lam, len(g.levels))):
             if len(idx) == 0 or not g.levels[k].parts or (
                     stats is not None and only is not None and (grp.ground or k != only)):
                 continue  # (overlays: the main pass draws one level's plants, no ground)
@@ -348,7 +353,8 @@ class Renderer:
                         c, r = self._spheres(grp)
                         which = np.nonzero(shadow_reaches_view(c, r + LOOKUP_TEXELS * texel, sun, floor_y, planes))[0]
                     stats["shadow_casters"] += len(grp.mats) if which is None else len(which)
-                    out += [(grp.gpu, lv, n, grp.caster_base) for lv, n in self._upload(grp, which, None, sun=sun)]
+                    out += [(grp.gpu, lv, n, grp.caster_base) for lv, n in self._upload(grp, which, None, sun=sun,
+                                                                                        level=st.shadow_level)]
                 return out
 
             shadow = shadow_pass(self, scene, lighting.sun_direction, st.shadow_size, casters, stats)
