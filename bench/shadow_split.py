@@ -17,13 +17,13 @@ from pathlib import Path
 import click
 import numpy as np
 
+from pipeline.color import LUMA
 from renderer.camera import orbit_camera
 from renderer.render import Renderer, RenderSettings
 from renderer.scene import load_scene
 from renderer.sky_sh import constant_lighting
 from renderer.synthetic import sun_lighting
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
 SUN_DIRECTION = (0.5, 0.6, 0.62)
 SUN_IRRADIANCE = 10.0  # kcd/m^2-scale units of renderer.synthetic.sun_lighting
 AZIMUTHS = (0.0, 90.0, 180.0, 270.0)

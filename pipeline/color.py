@@ -1,4 +1,5 @@
-"""Colour transforms: the sRGB transfer function (IEC 61966-2-1), the one copy in the project.
+"""Colour transforms: the sRGB transfer function (IEC 61966-2-1) and the Rec. 709 luminance
+weights, the one copy of each in the project.
 
 Textures are stored sRGB-encoded (8-bit or float), everything lit or filtered is linear. The
 renderer's tone-mapping shader (renderer/shaders/tonemap.frag) repeats ``linear_to_srgb`` in GLSL,
@@ -7,6 +8,9 @@ where Python cannot reach; OpenGL's GL_SRGB8_ALPHA8 textures decode on sampling.
 from __future__ import annotations
 
 import numpy as np
+
+# relative luminance of linear Rec. 709 / sRGB primaries (ITU-R BT.709): Y = LUMA . rgb
+LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 # piecewise sRGB curve: linear segment below the knee, gamma 2.4 power segment above
 _KNEE_ENCODED = 0.04045

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pipeline.color import LUMA
 from pipeline.errors import SettingsError
 
 WEATHER_TURBIDITY = {"clear": 2.5, "hazy": 6.0}
@@ -48,7 +49,6 @@ NIGHT_SKY = np.array([0.6, 0.8, 1.4]) * 1e-6  # kcd/m^2, faint bluish floor
 _XYZ_TO_RGB = np.array([[3.2404542, -1.5371385, -0.4985314],
                         [-0.9692660, 1.8760108, 0.0415560],
                         [0.0556434, -0.2040259, 1.0572252]])
-_RGB_LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 # --------------------------------------------------------------------------------------------
@@ -275,7 +275,7 @@ def _sky_upper(p: SkyParameters, d: np.ndarray) -> np.ndarray:
     if p.model == "cie_overcast":
         lz = 0.123 + 8.6 * np.sin(np.radians(max(p.elevation_deg, 0.0)))
         lum = lz * (1.0 + 2.0 * up) / 3.0
-        rgb = lum[:, None] * np.array([0.98, 1.0, 1.06])[None, :] / (_RGB_LUMA @ [0.98, 1.0, 1.06])
+        rgb = lum[:, None] * np.array([0.98, 1.0, 1.06])[None, :] / (LUMA @ [0.98, 1.0, 1.06])
         return rgb * p.sky_scale
     sd = p.sun_direction.copy()
     if sd[1] < 0.0:  # twilight: keep the horizon state, dimmed by sky_scale

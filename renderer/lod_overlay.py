@@ -8,6 +8,8 @@ import dataclasses
 
 import numpy as np
 
+from pipeline.color import LUMA
+
 TINTS = np.array([[0.2, 0.85, 0.25], [0.2, 0.45, 1.0], [1.0, 0.6, 0.1], [0.95, 0.15, 0.15]])
 TINT_STRENGTH = 0.6
 
@@ -23,7 +25,7 @@ def lod_overlay(renderer, scene, lighting, camera, settings, levels: int) -> np.
         tint += a[..., None] * TINTS[min(k, len(TINTS) - 1)]
         cover += a
     m = np.clip(cover, 0, 1)[..., None] * TINT_STRENGTH
-    lum = img @ np.array([0.2126, 0.7152, 0.0722])
+    lum = img @ LUMA
     shaded = tint / np.maximum(cover, 1e-6)[..., None] * (0.35 + 0.65 * lum[..., None] / max(lum.max(), 1e-6))
     out = img * (1 - m) + np.clip(shaded, 0, 1) * m
     return np.clip(np.rint(out * 255), 0, 255).astype(np.uint8)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import daylight
+from pipeline.color import LUMA
 from renderer.sky_sh import write_exr
 
 
@@ -54,7 +55,7 @@ def measured_sky(params: daylight.SkyParameters, width: int = 512, clouds: float
         cover = np.clip((n - (1.0 - clouds)) / 0.12, 0.0, 1.0) * (up > 0.03)
         # clouds: grey-white, lit roughly like the sky near the zenith
         zen = daylight.sky_radiance(params, np.array([[0, 1.0, 0]]))[0]
-        lum = float(zen @ daylight._RGB_LUMA)
+        lum = float(zen @ LUMA)
         cloud = np.full(3, 1.3 * lum) * (0.7 + 0.3 * n[..., None])
         img = img * (1 - cover[..., None]) + cloud * cover[..., None]
     # a tree-line horizon: the ground rises to a few degrees at random azimuths

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import daylight
+from pipeline.color import LUMA
 from pipeline.bake.texture_io import write_via_memory
 from pipeline.sh import DEFAULT_WINDOW, sh_basis, window_weights
 from pipeline.errors import InputError, SettingsError
@@ -215,7 +216,7 @@ def split_sun(image: np.ndarray, max_angle_deg: float = 3.0, min_ratio: float = 
     """
     img = np.asarray(image, np.float32).copy()
     h, w = img.shape[:2]
-    lum = img[:, :, :3] @ daylight._RGB_LUMA.astype(np.float32)
+    lum = img[:, :, :3] @ LUMA.astype(np.float32)
     ref = float(np.percentile(lum, 99.0))
     peak = np.unravel_index(int(np.argmax(lum)), lum.shape)
     if lum[peak] < min_ratio * max(ref, 1e-12):
@@ -229,7 +230,7 @@ def split_sun(image: np.ndarray, max_angle_deg: float = 3.0, min_ratio: float = 
     fill = np.median(img[ring], axis=0) if ring.any() else np.zeros(img.shape[2], np.float32)
     excess = np.maximum(img[sun_px] - fill, 0.0)
     e = (excess * omega[sun_px][:, None]).sum(0)
-    wgt = (excess[:, :3] @ daylight._RGB_LUMA) * omega[sun_px]
+    wgt = (excess[:, :3] @ LUMA) * omega[sun_px]
     c = (d[sun_px] * wgt[:, None]).sum(0)
     c /= max(np.linalg.norm(c), 1e-12)
     img[sun_px] = fill

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.color import LUMA
 from pipeline.errors import InputError, SettingsError
 from pipeline.export.terrain import density_map, height_field
 from pipeline.export.usd_geom import save_layer, unique_ident
@@ -405,7 +406,7 @@ def _lights(stage, settings: ForestSettings, env: Path | None, out_path: Path) -
                             longitude=settings.longitude, weather=settings.weather)
     d = np.asarray(params.sun_direction, np.float64)
     rgb = np.asarray(params.sun_irradiance, np.float64)
-    lum = float(rgb @ np.array([0.2126, 0.7152, 0.0722]))
+    lum = float(rgb @ LUMA)
     sun = UsdLux.DistantLight.Define(stage, "/Forest/Lights/Sun")
     sun.CreateIntensityAttr(float(settings.sun_intensity if settings.sun_intensity is not None else lum))
     if lum > 0:

@@ -23,9 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.color import LUMA
 from renderer.pathtrace.variant import dr, mi
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 def bitmap_texture(data: np.ndarray, filter_type: str = "bilinear"):

@@ -22,14 +22,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.color import linear_to_srgb
+from pipeline.color import LUMA, linear_to_srgb
 from renderer.compare import flip
 from renderer.render import DEFAULT_EXPOSURE
 
 COVER_EPS = 0.01
 FULL = 0.99
 RESOLVE_FACTOR = 2.0
-LUMA = np.array([0.2126, 0.7152, 0.0722], np.float64)
 METRICS = ("flip", "coverage_ratio", "iou", "luminance_ratio")
 
 

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from pipeline import daylight
+from pipeline.color import LUMA
 from pipeline.errors import SettingsError
 
 
@@ -46,7 +47,7 @@ def test_clock_time_with_longitude_applies_equation_of_time():
 def test_sun_irradiance_grows_with_elevation_and_clear_beats_hazy():
     lo, hi = daylight.sun_irradiance(5.0, 2.5), daylight.sun_irradiance(60.0, 2.5)
     assert np.all(hi > lo)
-    assert 80 < hi @ daylight._RGB_LUMA < 120  # ~100 klux
+    assert 80 < hi @ LUMA < 120  # ~100 klux
     assert lo[0] / lo[2] > hi[0] / hi[2]  # low sun is redder
     assert np.all(daylight.sun_irradiance(60.0, 6.0) < hi)
 
@@ -59,7 +60,7 @@ def test_preetham_sky_brighter_near_sun_and_blue_overhead():
     away = np.array([-s[0], max(s[1], 0.2), -s[2]])
     away /= np.linalg.norm(away)
     L = daylight.sky_radiance(p, np.stack([near, away, [0, 1, 0]]))
-    assert L[0] @ daylight._RGB_LUMA > 2 * (L[1] @ daylight._RGB_LUMA)
+    assert L[0] @ LUMA > 2 * (L[1] @ LUMA)
     assert L[2, 2] > L[2, 0]  # blue zenith
     assert np.all(np.isfinite(L)) and np.all(L >= 0)
 
@@ -68,7 +69,7 @@ def test_overcast_is_cie_and_sunless():
     p = daylight.sky_parameters(time="12:00", weather="overcast")
     assert not p.has_sun and p.model == "cie_overcast"
     L = daylight.sky_radiance(p, np.array([[0, 1.0, 0], [1.0, 1e-6, 0]]))
-    lz, lh = (L @ daylight._RGB_LUMA)
+    lz, lh = (L @ LUMA)
     assert abs(lz / lh - 3.0) < 0.01
 
 
