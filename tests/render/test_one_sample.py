@@ -97,3 +97,40 @@ def test_small_plant_in_front_of_a_large_one_stays_in_front(proto, renderer):
     assert seen.sum() > 30
     d = lambda x, y: float(np.abs(x[seen, :3] - y[seen, :3]).mean())
     assert d(split.linear, full.linear) < 0.3 * d(alone["large"], alone["small"])
+
+
+BLOCK = 2  # images compared as 2x2 block means
+
+
+def test_dolly_through_the_one_sample_size_does_not_pop(proto, renderer):
+    """One plant dollied from 80 to 20 px across (3 % steps, 192² frame) through the 40 px
+    threshold. Coverage is summed alpha x distance² (independent of the size). The step where the
+    plant moves to the one-sample pass is no pop:
+    - its coverage change is within the one-sample steps' own spread (measured 3.3 %; steps after
+      it up to 9.7 %, median 1 %);
+    - the mean coverage on either side agrees within 3 % (measured -2.0 %);
+    - the image (2x2 block means, premultiplied) changes by no more than the largest other step."""
+    h, fov = 192, 40.0
+    lt = daylight_lighting(time="10:00")
+    sc = Scene([proto], [np.eye(4)[None]])
+    sizes = np.geomspace(80.0, 20.0, 48)
+    covs, imgs, ones = [], [], []
+    for s in sizes:
+        d = proto.radius * h / (s * np.tan(np.radians(fov) / 2))
+        cam = _camera(proto.centre + d * np.array([0.3, 0.2, 1.0]) / np.linalg.norm([0.3, 0.2, 1.0]),
+                      proto.centre, fov=fov, far=4 * d)
+        res = renderer.render(sc, lt, cam, RenderSettings(h, h, lod="billboards", background=False, sun_disk=False))
+        covs.append(res.linear[..., 3].sum() * d * d)
+        x = res.linear
+        img = np.clip(x[..., :3], 0, None) * x[..., 3:]
+        imgs.append(img[:h // BLOCK * BLOCK, :h // BLOCK * BLOCK].reshape(h // BLOCK, BLOCK, h // BLOCK, BLOCK, 3).mean((1, 3)))
+        ones.append(res.stats["one_sample"])
+    ones = np.array(ones)
+    k = int(np.argmax(ones == 1))  # the first frame drawn at one sample
+    assert ones[0] == 0 and ones[-1] == 1 and 0 < k < len(sizes) - 1 and (ones[k:] == 1).all()
+    covs = np.array(covs)
+    step_cov = np.abs(np.diff(covs)) / covs[:-1]
+    jumps = np.array([np.abs(a - b)[(a.sum(-1) > 0) | (b.sum(-1) > 0)].mean() for a, b in zip(imgs[:-1], imgs[1:])])
+    assert step_cov[k - 1] <= step_cov[k:].max(), (step_cov[k - 1], step_cov[k:])
+    assert covs[k:].mean() / covs[:k].mean() == pytest.approx(1.0, abs=0.03)
+    assert jumps[k - 1] <= np.delete(jumps, k - 1).max(), (jumps[k - 1], jumps)
