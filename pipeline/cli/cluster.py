@@ -67,6 +67,9 @@ def cluster_cmd(input_path, epsilon, billboards, bark, bark_triangles, method, t
     s = cloud.stats
     click.echo(f"{input_path}: {s['billboards']} billboards ({s['method']}), epsilon {s['epsilon']:.4g} "
                f"({s['epsilon_m']:.4g} m of {s['diameter_m']:.4g} m)")
+    if s["parts"] > 1:
+        click.echo(f"  {s['parts']} separate plants, each within epsilon of its own diameter: "
+                   + ", ".join(f"{e:.3g}" for e in s["epsilon_m_parts"]) + " m")
     click.echo(f"  triangles in {s['triangles_in']}, out {s['triangles_out']} "
                f"(bark mesh {s['bark_triangles_out']} from {s['bark_faces_in']})")
     click.echo(f"  error max {s['max_error']:.4g} mean {s['mean_error']:.4g} (fraction of diameter)"

@@ -8,6 +8,8 @@ Entry point ``cluster_plant(plant, settings) -> BillboardCloud``.
    billboard* (one element per triangle) and *bark kept as a mesh* (``settings.bark``; ``auto``
    keeps branches thicker than min(eps, bark_radius), ``pipeline.cluster.bark``). When the plant has no leaf ids yet
    (cleanup not run) leaf-role faces are grouped into cards by shared vertex positions.
+   An asset holding separate plants (``pipeline.cluster.parts``) is searched part by part, each
+   with eps taken from its own diameter.
 2. Elements are clustered onto planes (``pipeline.cluster.planes``: ``greedy`` Décoret-style plane-space
    search, default, or ``kmeans`` over planes). A face is carried by a plane only if all its
    vertices lie within eps = epsilon * diameter (bounding-box diagonal); a card that is itself
@@ -37,6 +39,7 @@ import numpy as np
 from pipeline.cluster import planes as pl
 from pipeline.cluster.bark import face_radius, simplify_bark
 from pipeline.cluster.cards import leaf_groups, split_curved_cards
+from pipeline.cluster.parts import element_parts, face_parts, greedy_by_part
 from pipeline.errors import InputError, SettingsError
 from pipeline.model import Billboard, BillboardCloud, Plant
 from pipeline.cluster.rect import min_area_rect
@@ -74,6 +77,9 @@ class ClusterSettings:
     max_angle: degrees (greedy): a plane carries only elements whose normal lies within this
         angle of its own; 90 disables the bound (Décoret's distance bound alone). Not applied
         with ``billboards`` (a count: the count decides).
+    per_part: (greedy, no ``billboards``) an asset holding separate plants is clustered part by
+        part, each with epsilon times its own diameter, bark radius likewise
+        (``pipeline.cluster.parts``); a single plant is one part, unchanged.
     coverage_resolution: longer side, in pixels, of the mask used to estimate coverage.
     seed: RNG seed (k-means seeding).
     """
@@ -89,6 +95,7 @@ class ClusterSettings:
     penalty: float = 1.0
     max_angle: float = 45.0
     split_curved: bool = True
+    per_part: bool = True
     count_tolerance: float = 1.04
     coverage_resolution: int = 128
     seed: int = 0
@@ -168,7 +175,10 @@ def cluster_plant(plant: Plant, settings: ClusterSettings | None = None,
     max_err = max((b.max_error for b in billboards), default=0.0)
     carried = np.concatenate([b.faces for b in billboards]) if billboards else np.zeros(0, np.int64)
     mean_err = float(np.average(errors_face[carried], weights=np.maximum(areas[carried], 1e-300))) if len(carried) else 0.0
-    oversize = [i for i, b in enumerate(billboards) if b.max_error > eps_abs * (1 + 1e-9)]
+    parts = _parts(plant, settings, diameter, cache, None) if searched is None else None
+    eps_face = np.full(plant.n_faces, eps_abs) if parts is None else eps_rel * parts[1][parts[0]]
+    oversize = [i for i, b in enumerate(billboards)
+                if b.max_error > float(eps_face[b.faces].min()) * (1 + 1e-9)]
     rect_area = float(sum(b.size[0] * b.size[1] for b in billboards))
     bark_tris = int(len(bark_mesh.faces)) if bark_mesh is not None else 0
     stats = {
@@ -187,6 +197,8 @@ def cluster_plant(plant: Plant, settings: ClusterSettings | None = None,
         "mean_error_m": mean_err,
         "mean_error": mean_err / diameter,
         "oversize": oversize,
+        "parts": 1 if parts is None else len(parts[1]),
+        "epsilon_m_parts": [eps_abs] if parts is None else [float(eps_rel * d) for d in parts[1]],
         "texels_per_meter": float(settings.texels_per_meter),
         "texture_area_m2": rect_area,
         "texture_texels": float(rect_area * settings.texels_per_meter ** 2),
@@ -269,14 +281,32 @@ def _split_bark(plant, groups, mode, radius_abs, radius_cache=None):
     return bb, keys, mesh_faces
 
 
+def _parts(plant, settings, diameter, cache, max_planes):
+    """(face labels (F,), part diameters (P,), centres (P, 3)) when the cloud is searched part by part (several
+    parts, ``per_part``, greedy with an error bound); None otherwise."""
+    if not settings.per_part or settings.method != "greedy" or max_planes is not None:
+        return None
+    if "parts" not in cache:
+        cache["parts"] = face_parts(plant.positions, plant.faces, diameter)
+    parts = cache["parts"]
+    return parts if len(parts[1]) > 1 else None
+
+
 def _solve(plant, groups, settings, eps_rel, diameter, center, cache, max_planes=None):
     eps_abs = eps_rel * diameter
+    parts = _parts(plant, settings, diameter, cache, max_planes)
     radius_abs = min(eps_rel, settings.bark_radius) * diameter
+    if parts is not None:  # each bark face against its own part's size
+        radius_abs = min(eps_rel, settings.bark_radius) * parts[1][parts[0][groups < 0]]
     bb, keys, bark_faces = _split_bark(plant, groups, settings.bark, radius_abs, cache)
     if len(bb) == 0:
         return [], None, bb, bark_faces
     el = _elements(plant, bb, keys, cache)
-    if settings.method == "greedy":
+    if parts is not None:
+        planes = greedy_by_part(el, element_parts(el, bb, parts[0]), eps_rel * parts[1], parts[1], parts[2],
+                                directions=int(settings.directions), penalty=float(settings.penalty),
+                                max_angle=float(settings.max_angle))
+    elif settings.method == "greedy":
         planes = pl.greedy_planes(el, eps_abs, center, 0.5 * diameter,
                                   directions=int(settings.directions), penalty=float(settings.penalty),
                                   max_planes=max_planes, max_angle=float(settings.max_angle))

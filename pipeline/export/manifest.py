@@ -83,6 +83,8 @@ def write_manifest(outdir: Path, name: str, plant: Plant, transfer: Transfer,
             "triangles_out": 2 * len(cloud.billboards) + bark_tris,
             "max_error_m": max(errors) if errors else 0.0,
             "epsilon": float(cloud.epsilon),  # as the cluster stage defines it (fraction of the diameter)
+            # separate plants in the asset, each clustered with epsilon times its own diameter
+            "parts": int(cloud.stats.get("parts", 1)),
             "atlases": len(baked.atlases),
             "atlas_sizes": [list(a.size) for a in baked.atlases],
             "texture_bytes": int(tex_bytes),
