@@ -15,7 +15,10 @@ import scipy.sparse.linalg as spla
 from pipeline.model import Plant
 from pipeline.transfer import covered
 
-CARD_NORMAL_MIN_RATIO = 0.5  # |sum a n| / sum a below this: the card has no normal of its own
+CARD_NORMAL_MIN_RATIO = 0.985  # |sum a n| / sum a below this: the card is not flat (faces ~10 deg
+# apart or more) and each point takes its own face's normal, as the path tracer shades it: the
+# flower bushes' curved cards (ratio ~0.87) under a white sky 0.954 -> 0.967 of the path tracer's,
+# a folded card's mean light 0.986 -> 0.90 against a brute force of 0.898 (docs/transfer.md)
 NORMAL_CANCEL_RATIO = 1e-3  # a vertex's |sum a n| / sum a below this: its faces cancel
 
 if TYPE_CHECKING:  # annotations only: stage imports this module
@@ -96,7 +99,9 @@ def plant_card_normal_defined(plant: Plant) -> np.ndarray:
     |sum_f a_f n_f| >= CARD_NORMAL_MIN_RATIO * sum_f a_f over the card. A card of faces of both
     orientations (the flower bushes have cards of reversed pairs that cleanup does not merge)
     sums to ~0, and the direction of that sum is rounding noise: a 1e-7 rescaling of the input
-    turned such points' normals by up to 180 degrees. Those faces use their own normals."""
+    turned such points' normals by up to 180 degrees. Nor is a curved card's (the flower bushes'
+    leaves, grass blades: their faces lie up to tens of degrees off the mean, and the mean
+    hemisphere reaches below the face). Those faces use their own normals."""
     leaf = np.asarray(plant.leaf_id, np.int64)
     on_card = leaf >= 0
     if not on_card.any():
