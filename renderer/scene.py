@@ -15,7 +15,7 @@ import numpy as np
 
 from pipeline.errors import InputError, SettingsError
 from pipeline.bake.lod_chain import cloud_error
-from pipeline.leaf_model import transmission_ratio
+from pipeline.leaf_model import has_back_side, transmission_ratio
 from pipeline.model import BOUNCE_COEFFS, Atlas, BakedTextures, BillboardCloud, Plant, Transfer
 from renderer.usd_lights import read_lights, xform_matrix
 from pipeline.sh import clamped_cosine_coeffs
@@ -31,7 +31,9 @@ class MeshPart:
     (GL convention, v up), vertex_ids (3T,) uint32 rows of the prototype's transfer block
     ``transfer``; texture (H, W, 4) uint8 sRGB straight alpha or None; base_color (4,) linear;
     ratio (3,) the material's translucency tau/rho (0 for bark or without translucency), for the
-    direct sun the shaders compute themselves.
+    direct sun the shaders compute themselves. front_only: the faces have no back side in the
+    leaf model (bark, one-sided opaque leaves: ``leaf_model.has_back_side``), so a back seen is
+    drawn black, as the path tracer draws it, whatever the transfer's side count.
     """
 
     positions: np.ndarray
@@ -44,6 +46,7 @@ class MeshPart:
     alpha_test: bool
     cutoff: float
     ratio: np.ndarray = field(default_factory=lambda: np.zeros(3, np.float32))
+    front_only: bool = False
 
     @property
     def triangles(self) -> int:
@@ -200,9 +203,10 @@ def bounding_spheres(proto: Prototype, mats: np.ndarray) -> tuple[np.ndarray, np
 # --------------------------------------------------------------------------------------------
 
 def _mesh_parts(positions, faces, uvs, face_material, materials, transfer_index, keep=None,
-                translucency: bool = True):
-    """MeshParts (one per material) of triangles ``keep`` (indices into faces); ``translucency``:
-    whether the transfer has it (the parts' ratio)."""
+                translucency: bool = True, double_sided=None):
+    """MeshParts (one per material and side rule) of triangles ``keep`` (indices into faces);
+    ``translucency``: whether the transfer has it (the parts' ratio); ``double_sided`` (F,) bool
+    per face of ``faces`` (None: as the material says), for ``MeshPart.front_only``."""
     faces = np.asarray(faces)
     if keep is None:
         keep = np.arange(len(faces))
@@ -216,9 +220,20 @@ def _mesh_parts(positions, faces, uvs, face_material, materials, transfer_index,
     ln = np.linalg.norm(n, axis=1, keepdims=True)
     n = np.divide(n, ln, out=np.zeros_like(n), where=ln > 0)
     fm = np.asarray(face_material)[keep]
+    ds = None if double_sided is None else np.asarray(double_sided, bool)[keep]
+    groups = []
     for mi in np.unique(fm):
-        sel = np.nonzero(fm == mi)[0]
         mat = materials[int(mi)] if materials is not None and int(mi) < len(materials) else None
+        in_m = fm == mi
+        if mat is None:
+            groups.append((mat, np.nonzero(in_m)[0], False))
+            continue
+        face_ds = np.full(len(fm), bool(mat.double_sided)) if ds is None else ds
+        for two in (True, False):
+            sel = np.nonzero(in_m & (face_ds == two))[0]
+            if len(sel):
+                groups.append((mat, sel, not has_back_side(mat, two)))
+    for mat, sel, front_only in groups:
         uv = np.asarray(uvs, np.float32)[keep[sel]].reshape(-1, 2)
         parts.append(MeshPart(
             positions=tri[sel].reshape(-1, 3).astype(np.float32),
@@ -231,6 +246,7 @@ def _mesh_parts(positions, faces, uvs, face_material, materials, transfer_index,
             alpha_test=bool(mat is not None and mat.alpha_tested),
             cutoff=0.5 if mat is None else float(mat.alpha_cutoff),
             ratio=np.zeros(3, np.float32) if mat is None else transmission_ratio(mat, translucency).astype(np.float32),
+            front_only=front_only,
         ))
     return parts
 
@@ -273,7 +289,8 @@ def _cloud_meshes(plant: Plant, cloud: BillboardCloud, transfers: list[np.ndarra
                            len(transfers) - 1, translucency=translucency)
     if len(cloud.bark_faces):
         return _mesh_parts(plant.positions, plant.faces, plant.uvs, plant.face_material,
-                           plant.materials, 0, keep=cloud.bark_faces, translucency=translucency)
+                           plant.materials, 0, keep=cloud.bark_faces, translucency=translucency,
+                           double_sided=plant.double_sided)
     return []
 
 
@@ -297,7 +314,7 @@ def prototype_from_artifacts(plant: Plant, transfer: Transfer, cloud: BillboardC
     bounces = [tb]
     tl = "translucency" in transfer.effects
     original = _mesh_parts(plant.positions, plant.faces, plant.uvs, plant.face_material,
-                           plant.materials, 0, translucency=tl)
+                           plant.materials, 0, translucency=tl, double_sided=plant.double_sided)
     bb_meshes = _cloud_meshes(plant, cloud, transfers, bounces, tl)
     bbs = billboard_parts(cloud, baked)
     levels = []

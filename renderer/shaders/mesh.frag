@@ -17,6 +17,7 @@ uniform bool u_alpha_test;
 uniform float u_cutoff;          // on texture alpha x base alpha
 uniform vec3 u_ratio;
 uniform int u_sides;            // the material's translucency tau/rho (mode 3)
+uniform bool u_front_only;      // no back side in the leaf model (bark, one-sided opaque leaves)
 out vec4 frag;
 void main() {
     if (lod_masked(v_fade)) discard;
@@ -38,6 +39,10 @@ void main() {
     vec4 c = t * u_base_color;
     if (!cover_samples(p, v_inst)) discard;
     bool back = !gl_FrontFacing;
+    if (back && u_front_only) {  // black and opaque from behind (pipeline/leaf_model.py)
+        frag = vec4(0.0, 0.0, 0.0, 1.0);
+        return;
+    }
     vec3 sky = back ? v_sky1 : v_sky0;
     vec3 sun = back ? v_sun1 : v_sun0;
     vec3 n = back ? -v_nworld : v_nworld;
