@@ -10,7 +10,7 @@ LoD's, 0.89-1.02 per view; with the bound at half the size, 0.98: docs/accuracy/
 
 A *part* is a set of faces joined through space: faces whose vertices fall in the same or
 neighbouring cells of a grid with cells of ``PART_LINK`` of the diameter, or that share a
-vertex. Leaves float off their twigs by far less than that, so each of the nine reference plants
+vertex; the parts of at least ``PART_JOIN`` of the diameter count as one. Leaves float off their twigs by far less than that, so each of the nine reference plants
 is one part (the leaf cards of the ez-tree plants, the willow, the generated grass patch).
 
 Why not trimesh's connected components: they follow shared vertices, and a leaf card shares none
@@ -31,13 +31,18 @@ from pipeline.cluster import planes as pl
 # apart than about one cell (5-10 %) are separate plants. Every reference plant is one part at
 # this size and at 0.02 (their largest gap is under 2 % of the diameter).
 PART_LINK = 0.05
+# Parts at least this fraction of the asset's diameter are searched together, as one: their own
+# bound would be at most 2x finer, and together they keep the planes they share (the hard case of
+# leaf rows and a bark strip in one plane, parts of 0.68, 0.68 and 0.84: one billboard, not 2).
+PART_JOIN = 0.5
 
 
 def face_parts(positions: np.ndarray, faces: np.ndarray, diameter: float,
-               link: float = PART_LINK) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               link: float = PART_LINK, join: float = PART_JOIN) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Part label of every face, each part's diameter and bounds centre.
 
-    positions: (V, 3) m. faces: (F, 3) vertex indices. diameter: the plant's (m).
+    positions: (V, 3) m. faces: (F, 3) vertex indices. diameter: the plant's (m). Parts of at
+    least ``join`` (``PART_JOIN``) of the diameter are one part together.
     Returns (labels (F,) int64 in 0..P-1, ordered by each part's first face; diameters (P,) m,
     the bounding-box diagonal of each part's vertices; centres (P, 3), of those boxes)."""
     x = np.asarray(positions, np.float64)
@@ -65,12 +70,24 @@ def face_parts(positions: np.ndarray, faces: np.ndarray, diameter: float,
     remap = np.empty(len(order), np.int64)
     remap[np.unique(raw)[order]] = np.arange(len(order))
     labels = remap[raw]
-    diam, centre = np.zeros(len(order)), np.zeros((len(order), 3))
-    for p in range(len(order)):
+    diam, _ = _boxes(x, f, labels)
+    big = np.flatnonzero(diam >= float(join) * float(diameter))
+    if len(big) > 1:  # the large parts as one (label of the first), then relabelled in order
+        labels = np.where(np.isin(labels, big), big[0], labels)
+        _, labels = np.unique(labels, return_inverse=True)
+    diam, centre = _boxes(x, f, labels)
+    return labels.astype(np.int64), diam, centre
+
+
+def _boxes(x, f, labels):
+    """(P,) bounding-box diagonal and (P, 3) box centre of each part's vertices."""
+    n = int(labels.max()) + 1
+    diam, centre = np.zeros(n), np.zeros((n, 3))
+    for p in range(n):
         v = x[np.unique(f[labels == p])]
         diam[p] = float(np.linalg.norm(v.max(0) - v.min(0)))
         centre[p] = 0.5 * (v.max(0) + v.min(0))
-    return labels, diam, centre
+    return diam, centre
 
 
 def subset(el: pl.Elements, idx: np.ndarray) -> pl.Elements:

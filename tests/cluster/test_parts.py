@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.cluster.parts import PART_LINK, face_parts
+from pipeline.cluster.parts import PART_JOIN, PART_LINK, face_parts
 from pipeline.cluster.stage import ClusterSettings, cluster_plant
 from pipeline.examples.generate import generate_plant
 from tests.cluster.test_cluster import check_cloud
@@ -51,15 +51,28 @@ def test_a_plant_is_one_part_and_two_apart_are_two(bush):
 
 
 def test_a_gap_under_the_link_joins_and_over_it_separates(bush):
-    """Two copies side by side: a gap of a fifth of the link apart is one part; three links
-    apart, two."""
-    d = bush.bounding_sphere_diameter()
+    """The bush and a half-size copy: inside the bush's crown (its centre on the bush's), one
+    part; beside it, over three cells of the group's grid away, two."""
     lo, hi = bush.bounds()
-    width = float(hi[0] - lo[0])
-    for gap, parts in ((0.2, 1), (3.0, 2)):
-        group = merge(bush, _moved(bush, 1.0, (width + gap * PART_LINK * 2 * d, 0, 0)))
+    d = bush.bounding_sphere_diameter()
+    c = 0.5 * (lo + hi)
+    beside = np.array([float(hi[0]) + 3.0 * PART_LINK * 2 * d - 0.5 * float(lo[0]), 0.0, 0.0])
+    for shift, parts in ((0.5 * c, 1), (beside, 2)):
+        group = merge(bush, _moved(bush, 0.5, shift))
         _, diam, _ = face_parts(group.positions, group.faces, group.bounding_sphere_diameter())
         assert len(diam) == parts, gap
+
+
+def test_parts_of_half_the_asset_or_more_are_searched_together(bush):
+    """Two equal copies well apart are each over PART_JOIN of the pair's diameter: one part,
+    clustered as before (a coplanar pair keeps its shared planes)."""
+    lo, hi = bush.bounds()
+    group = merge(bush, _moved(bush, 1.0, (1.5 * float(hi[0] - lo[0]), 0, 0)))
+    d = group.bounding_sphere_diameter()
+    _, diam, _ = face_parts(group.positions, group.faces, d, link=PART_LINK)
+    assert len(diam) == 1 and diam[0] == pytest.approx(d, rel=1e-9)
+    raw_labels, raw_diam, _ = face_parts(group.positions, group.faces, d, link=PART_LINK, join=1.1)
+    assert len(raw_diam) == 2 and np.all(raw_diam >= PART_JOIN * d)
 
 
 def test_a_single_plant_clusters_as_before(bush):
