@@ -198,7 +198,7 @@ class Transfer:
     """SH transfer of the original plant, per vertex of the cleaned mesh.
 
     coeffs: (V, S, K, C) float32. S = 2 sides (0 = front, +n side; 1 = back, -n side) or 1 when
-        one-sided; K = 3 linear RGB channels (or 1 when every effect is colour-neutral);
+        no face has a back side (no double-sided or translucent leaf); K = 3 linear RGB channels (or 1 when every effect is colour-neutral);
         C = bands**2 SH coefficients.
     Relit exitant radiance of side s, channel k, for a sky with SH coefficients L[k, c] is
         base_color_linear[k] * max(0, sum_c L[k, c] * coeffs[v, s, k, c])

@@ -21,7 +21,8 @@ hemisphere (a double-sided *leaf* face, or a translucent leaf) casts N/2 cosine-
 about +n and the same set negated about -n (its own stratified set of N/2); every other point
 casts N about +n. Bark is one-sided even when its material says doubleSided (the willow's glTF
 marks all materials so): it is opaque and its back is inside the branch, so it gets no back
-hemisphere, no back-side transfer and no back-face bounce light.
+hemisphere, no back-side transfer and no back-face bounce light. The transfer stores both sides
+(S = 2) when any face has a back side, one otherwise.
 
 Robustness: the plant is moved into a local frame (bounds centre at the origin, half diagonal 1)
 before anything is cast, so translated or scaled plants give the same transfer; every backend
@@ -377,8 +378,12 @@ def _estimate(plant: Plant, scene: Scene, backend, pts: SamplePoints, settings: 
     return total, K, direct
 
 
-def _sides(plant: Plant, settings: TransferSettings) -> int:
-    return 2 if bool(two_sided_faces(plant, settings.two_sided).any()) else 1
+def _sides(scene: Scene) -> int:
+    """2 where any face has a back side (a double-sided leaf, or a translucent one: the leaf model's
+    ``has_back_side``), else 1. It was the double-sided leaves alone, so a one-sided translucent
+    plant (the flower bushes' glTF) kept its front only and showed it on its backs: with
+    tau / rho of 0.8 / 1.08 / 0.67, the back's light came out with the front's channel balance."""
+    return 2 if bool(np.any(scene.face_back)) else 1
 
 
 def _finite32(x: np.ndarray) -> np.ndarray:
@@ -397,7 +402,7 @@ def compute_transfer(plant: Plant, settings: TransferSettings | None = None) -> 
     values, K, direct = _estimate(plant, scene, backend, pts, settings, stats)
     coeffs = fit_vertices(values, pts, plant.faces)
     coeffs[~pts.used] = 0.0
-    S = _sides(plant, settings)
+    S = _sides(scene)
     bounce = None
     if settings.bounce_count > 0:
         # the fit is linear: fit(total) - fit(direct) = fit(what the bounces gathered)
@@ -496,5 +501,5 @@ def transfer_at_points(plant: Plant, points: np.ndarray, normals: np.ndarray,
             values = np.repeat(values, 3, axis=2)
         elif k_full == 1 and K == 3:
             values = values[:, :, :1]
-    S = _sides(plant, settings)
+    S = _sides(scene)
     return _finite32(values[:, :S])

@@ -100,3 +100,4 @@ def test_a_folded_card_is_lit_about_each_half_s_own_normal(backend):
     assert 0.6 < left < 0.95  # the other half hides a real part of the sky
     assert np.mean(shown[:2]) == pytest.approx(left, abs=0.012)
     assert np.mean(shown[2:]) == pytest.approx(right, abs=0.012)
+
