@@ -378,12 +378,13 @@ def _estimate(plant: Plant, scene: Scene, backend, pts: SamplePoints, settings: 
     return total, K, direct
 
 
-def _sides(scene: Scene) -> int:
+def _sides(scene: Scene, settings: TransferSettings) -> int:
     """2 where any face has a back side (a double-sided leaf, or a translucent one: the leaf model's
-    ``has_back_side``), else 1. It was the double-sided leaves alone, so a one-sided translucent
-    plant (the flower bushes' glTF) kept its front only and showed it on its backs: with
-    tau / rho of 0.8 / 1.08 / 0.67, the back's light came out with the front's channel balance."""
-    return 2 if bool(np.any(scene.face_back)) else 1
+    ``has_back_side``), else 1; 1 with ``two_sided`` off (the one-sided knob: the front alone,
+    shown on both sides). It was the double-sided leaves alone, so a one-sided translucent plant
+    (the flower bushes' glTF) kept its front only and showed it on its backs: with tau / rho of
+    0.8 / 1.08 / 0.67, the back's light came out with the front's channel balance."""
+    return 2 if settings.two_sided and bool(np.any(scene.face_back)) else 1
 
 
 def _finite32(x: np.ndarray) -> np.ndarray:
@@ -402,7 +403,7 @@ def compute_transfer(plant: Plant, settings: TransferSettings | None = None) -> 
     values, K, direct = _estimate(plant, scene, backend, pts, settings, stats)
     coeffs = fit_vertices(values, pts, plant.faces)
     coeffs[~pts.used] = 0.0
-    S = _sides(scene)
+    S = _sides(scene, settings)
     bounce = None
     if settings.bounce_count > 0:
         # the fit is linear: fit(total) - fit(direct) = fit(what the bounces gathered)
@@ -501,5 +502,5 @@ def transfer_at_points(plant: Plant, points: np.ndarray, normals: np.ndarray,
             values = np.repeat(values, 3, axis=2)
         elif k_full == 1 and K == 3:
             values = values[:, :, :1]
-    S = _sides(scene)
+    S = _sides(scene, settings)
     return _finite32(values[:, :S])
