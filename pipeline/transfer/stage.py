@@ -21,8 +21,7 @@ hemisphere (a double-sided *leaf* face, or a translucent leaf) casts N/2 cosine-
 about +n and the same set negated about -n (its own stratified set of N/2); every other point
 casts N about +n. Bark is one-sided even when its material says doubleSided (the willow's glTF
 marks all materials so): it is opaque and its back is inside the branch, so it gets no back
-hemisphere, no back-side transfer and no back-face bounce light. The transfer stores both sides
-(S = 2) when any face has a back side, one otherwise.
+hemisphere, no back-side transfer and no back-face bounce light (S = 1 when no face has a back).
 
 Robustness: the plant is moved into a local frame (bounds centre at the origin, half diagonal 1)
 before anything is cast, so translated or scaled plants give the same transfer; every backend
@@ -36,14 +35,12 @@ Sample points (``point_layout="covered"``, the default): on leaf faces, points w
 passes the alpha test; the vertices of such faces are not cast but fitted to them
 (pipeline/transfer/covered.py), so the interpolated transfer is that of the leaf, not of the card's
 transparent corners; elsewhere the vertices, as below. ``point_layout="lattice"`` (the layout
-before): every vertex (normal = area-weighted geometric normal of its faces; for vertices on
-a leaf card the card's area-weighted normal), plus, on leaf triangles larger than
-``(extra_spacing * diameter)^2``, the points of a g-fold barycentric subdivision
-(g = ceil(sqrt(area) / spacing), at most 4) excluding the corners, at most
-``extra_max_ratio`` x V of them (the spacing grows until they fit). Only large cards get any:
-the cleaned willow (179,618 vertices, cards ~1 % of the diameter) and the generated 500k
-broadleaf (794,939 vertices) get none, so their points are exactly their vertices. Vertex values then solve the
-least squares problem  min sum_v |x_v - t_v|^2 + sum_e |sum_i w_ei x_i - t_e|^2  (w = barycentric
+before): every vertex (normal = area-weighted geometric normal of its faces; on a flat leaf
+card the card's), plus, on leaf triangles larger than ``(extra_spacing * diameter)^2``, the
+points of a g-fold barycentric subdivision (g = ceil(sqrt(area) / spacing), at most 4) without
+the corners, at most ``extra_max_ratio`` x V of them (the spacing grows until they fit); the
+cleaned willow and the generated 500k broadleaf (cards ~1 % of the diameter) get none. Vertex
+values then solve min sum_v |x_v - t_v|^2 + sum_e |sum_i w_ei x_i - t_e|^2 (w = barycentric
 weights of extra point e), so interpolated vertex values match the card's interior samples.
 """
 from __future__ import annotations
@@ -379,11 +376,8 @@ def _estimate(plant: Plant, scene: Scene, backend, pts: SamplePoints, settings: 
 
 
 def _sides(scene: Scene, settings: TransferSettings) -> int:
-    """2 where any face has a back side (a double-sided leaf, or a translucent one: the leaf model's
-    ``has_back_side``), else 1; 1 with ``two_sided`` off (the one-sided knob: the front alone,
-    shown on both sides). It was the double-sided leaves alone, so a one-sided translucent plant
-    (the flower bushes' glTF) kept its front only and showed it on its backs: with tau / rho of
-    0.8 / 1.08 / 0.67, the back's light came out with the front's channel balance."""
+    """2 where a face has a back (double-sided or translucent leaf; not double-sided alone: the
+    flower bushes' backs, docs/accuracy/ground-truth.md), else 1; 1 with the one-sided knob."""
     return 2 if settings.two_sided and bool(np.any(scene.face_back)) else 1
 
 
