@@ -65,10 +65,9 @@ def face_parts(positions: np.ndarray, faces: np.ndarray, diameter: float,
     _, comp = connected_components(g, directed=False)
     raw = comp[fl[:, 0]]
     # relabel in order of first face (deterministic, independent of the grid's origin)
-    _, first = np.unique(raw, return_index=True)
-    order = np.argsort(first)
-    remap = np.empty(len(order), np.int64)
-    remap[np.unique(raw)[order]] = np.arange(len(order))
+    ids, first = np.unique(raw, return_index=True)
+    remap = np.empty(int(ids.max()) + 1, np.int64)
+    remap[ids[np.argsort(first)]] = np.arange(len(ids))
     labels = remap[raw]
     diam, _ = _boxes(x, f, labels)
     big = np.flatnonzero(diam >= float(join) * float(diameter))
@@ -80,14 +79,15 @@ def face_parts(positions: np.ndarray, faces: np.ndarray, diameter: float,
 
 
 def _boxes(x, f, labels):
-    """(P,) bounding-box diagonal and (P, 3) box centre of each part's vertices."""
+    """(P,) bounding-box diagonal and (P, 3) box centre of each part's vertices, in one pass over
+    the face corners (a soup of scattered triangles has thousands of parts)."""
     n = int(labels.max()) + 1
-    diam, centre = np.zeros(n), np.zeros((n, 3))
-    for p in range(n):
-        v = x[np.unique(f[labels == p])]
-        diam[p] = float(np.linalg.norm(v.max(0) - v.min(0)))
-        centre[p] = 0.5 * (v.max(0) + v.min(0))
-    return diam, centre
+    corner = np.repeat(labels, 3)
+    pts = x[f.ravel()]
+    lo, hi = np.full((n, 3), np.inf), np.full((n, 3), -np.inf)
+    np.minimum.at(lo, corner, pts)
+    np.maximum.at(hi, corner, pts)
+    return np.linalg.norm(hi - lo, axis=1), 0.5 * (lo + hi)
 
 
 def subset(el: pl.Elements, idx: np.ndarray) -> pl.Elements:

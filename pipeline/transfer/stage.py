@@ -463,9 +463,8 @@ def transfer_at_points(plant: Plant, points: np.ndarray, normals: np.ndarray,
     else:
         near = np.asarray(faces, np.int64).reshape(-1)
         src = near
-    ds = two_sided_faces(plant, settings.two_sided)
     ratio = scene.ratio[fmat[near]] if len(near) else np.zeros((0, 3))
-    back = ds[near] | np.any(ratio > 0, axis=1) if len(near) else np.zeros(0, bool)
+    back = scene.face_back[near] if len(near) else np.zeros(0, bool)
     full = sample_points(plant, scene, replace(settings, extra_points=False))
     pts = SamplePoints(pts_in, nrm_in, src, ratio, back, 0, np.zeros(0, np.int64), np.zeros((0, 3)),
                        np.zeros(0, bool))
