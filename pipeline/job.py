@@ -187,6 +187,21 @@ class JobSettings:
             raise SettingsError(f"bad {stage} settings: {exc}") from None
 
 
+def preset_cluster(settings: JobSettings) -> dict[str, Any]:
+    """The quality preset's cloud (error bound, angle bound, bark mode) as cluster-stage keywords,
+    less what the job's own cluster settings give: an error bound or a billboard count steers the
+    cloud's size itself, so the preset's epsilon then stays out."""
+    preset = QUALITY_PRESETS[settings.quality]
+    given = set(settings.cluster)
+    out: dict[str, Any] = {}
+    if not {"epsilon", "billboards"} & given:
+        out["epsilon"] = preset.epsilon
+    for key in ("max_angle", "bark"):
+        if key not in given:
+            out[key] = preset[key]
+    return out
+
+
 def _check_plain(where: str, d: dict) -> None:
     """Values must be plain JSON (str, bool, finite numbers, lists, dicts)."""
 
@@ -370,10 +385,7 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
             if progress else None
         tsettings = settings.stage_settings("transfer", plan=plan, progress=tprogress)
         transfer = run("transfer", transfer_mod.compute_transfer, plant, tsettings)
-        # the preset's error bound unless the job steers the cloud itself (epsilon or count)
-        steer = {} if {"epsilon", "billboards"} & set(settings.cluster) else \
-            {"epsilon": QUALITY_PRESETS[settings.quality].epsilon}
-        csettings = settings.stage_settings("cluster", **steer)
+        csettings = settings.stage_settings("cluster", **preset_cluster(settings))
         creuse: dict = {}  # the cluster stage's elements, reused by the lod stage's clusterings
         cloud = run("cluster", cluster_mod.cluster_plant, plant, csettings, reuse=creuse)
         bprogress = (lambda done, total: progress("bake", "progress", {"fraction": done / max(total, 1),

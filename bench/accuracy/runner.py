@@ -65,11 +65,13 @@ class Bench:
         return (*self.transfers[k], True)
 
     def cloud(self, s: Setting):
-        if s.epsilon not in self.clouds:
-            cl, secs, mb = timed(self.meter, cluster_plant, self.plant, ClusterSettings(epsilon=s.epsilon))
-            self.clouds[s.epsilon] = (cl, secs, mb)
+        k = (s.epsilon, s.max_angle, s.bark)
+        if k not in self.clouds:
+            cl, secs, mb = timed(self.meter, cluster_plant, self.plant,
+                                 ClusterSettings(epsilon=s.epsilon, max_angle=s.max_angle, bark=s.bark))
+            self.clouds[k] = (cl, secs, mb)
             return cl, secs, mb, False
-        return (*self.clouds[s.epsilon], True)
+        return (*self.clouds[k], True)
 
     def run(self, s: Setting) -> dict:
         if s.key() in self.rows:

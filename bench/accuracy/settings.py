@@ -53,6 +53,8 @@ class Setting:
     epsilon: float
     texels: int
     per_texel: bool
+    max_angle: float = QUALITY_PRESETS["default"].max_angle  # the cloud's angle bound (degrees)
+    bark: str = QUALITY_PRESETS["default"].bark              # ClusterSettings.bark
 
     def transfer_key(self) -> tuple:
         return (self.samples, self.bands, self.bounces, self.two_sided)
@@ -66,7 +68,8 @@ class Setting:
 
     def label(self) -> str:
         return (f"s{self.samples} b{self.bands} r{self.bounces} {'2s' if self.two_sided else '1s'} "
-                f"e{self.epsilon:g} t{self.texels} {'texel' if self.per_texel else 'vertex'}")
+                f"e{self.epsilon:g} t{self.texels} {'texel' if self.per_texel else 'vertex'}"
+                f" a{self.max_angle:g} {self.bark}")
 
 
 def _knob_value(s: Setting, knob: str):
@@ -107,7 +110,8 @@ def preset_settings(plant, baseline: Setting) -> dict[str, Setting]:
     for name, preset in QUALITY_PRESETS.items():
         p = make_plan(plant, None, name, {"per_texel": bool(preset["per_texel"])})
         out[name] = Setting(int(p.samples), int(p.bands), int(p.bounces) if p.interreflection else 0,
-                            bool(p.two_sided), float(preset["epsilon"]), baseline.texels, bool(p.per_texel))
+                            bool(p.two_sided), float(preset["epsilon"]), baseline.texels, bool(p.per_texel),
+                            float(preset["max_angle"]), str(preset["bark"]))
     return out
 
 

@@ -73,12 +73,13 @@ def _parse_effects(value: str | None) -> dict:
 @click.option("--billboards", type=int, default=None,
               help="Billboard count instead of an error bound.")
 @click.option("--bark", type=click.Choice(["auto", "billboard", "mesh"]), default=None,
-              help="Bark on billboards or kept as a mesh (default auto: thin twigs on billboards). "
-                   "'mesh' suits plants whose twigs show, at up to 2,000 bark triangles an instance "
-                   "(docs/accuracy/ground-truth.md).")
+              help="Bark on billboards or kept as a mesh (default: the quality preset's, mesh for "
+                   "default and high, at up to 2,000 bark triangles an instance; auto for draft: "
+                   "thin twigs on billboards). docs/accuracy/ground-truth.md.")
 @click.option("--max-angle", type=float, default=None, metavar="DEGREES",
               help="Angle bound of the billboard cloud: a plane carries only faces within this angle "
-                   "of its normal (default 45; 30 keeps leafy crowns' sun right, with more billboards).")
+                   "of its normal (default: the quality preset's, 30 default and high, 45 draft: "
+                   "fewer billboards, leafy crowns too bright in the sun).")
 @click.option("--effects", default=None, metavar="LIST",
               help="Comma list of effects to simulate (shadowing, translucency, "
                    "interreflection) or 'none'; the others are forced off.")

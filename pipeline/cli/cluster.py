@@ -36,8 +36,12 @@ def cloud_summary(cloud, input_path=None) -> dict:
               help="Error bound, fraction of the bounding-sphere diameter (default 0.02).")
 @click.option("--billboards", type=int, default=None,
               help="Target billboard count instead of an error bound (smallest error that fits).")
-@click.option("--bark", type=click.Choice(["auto", "billboard", "mesh"]), default="auto",
-              show_default=True, help="Bark: thick branches as a mesh (auto), all on planes, all mesh.")
+@click.option("--bark", type=click.Choice(["auto", "billboard", "mesh"]), default=None,
+              help="Bark: thick branches as a mesh (auto), all on planes, all mesh (default: the "
+                   "default quality preset's, as `plantbake bake` clusters: mesh).")
+@click.option("--max-angle", type=float, default=None, metavar="DEGREES",
+              help="Angle bound: a plane carries only faces within this angle of its normal "
+                   "(default: the default quality preset's, 30).")
 @click.option("--bark-triangles", type=int, default=2000, show_default=True,
               help="Triangle budget of the simplified bark mesh.")
 @click.option("--method", type=click.Choice(["greedy", "kmeans"]), default="greedy",
@@ -46,16 +50,19 @@ def cloud_summary(cloud, input_path=None) -> dict:
               help="Texel density for the texture-area figure.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
-def cluster_cmd(input_path, epsilon, billboards, bark, bark_triangles, method, texels_per_meter,
-                seed, as_json):
+def cluster_cmd(input_path, epsilon, billboards, bark, max_angle, bark_triangles, method,
+                texels_per_meter, seed, as_json):
     """Cluster INPUT into a billboard cloud and print billboards, triangles and errors."""
     # imported when the command runs: keeps `plantbake --help` fast
     from pipeline.cluster.stage import DEFAULT_EPSILON, ClusterSettings, cluster_plant
+    from pipeline.plan.effects import QUALITY_PRESETS
 
     if epsilon is not None and billboards is not None:
         raise SettingsError("give either --epsilon or --billboards, not both")
     settings = ClusterSettings(
-        epsilon=DEFAULT_EPSILON if epsilon is None else epsilon, billboards=billboards, bark=bark,
+        epsilon=DEFAULT_EPSILON if epsilon is None else epsilon, billboards=billboards,
+        bark=QUALITY_PRESETS["default"].bark if bark is None else bark,
+        max_angle=QUALITY_PRESETS["default"].max_angle if max_angle is None else max_angle,
         bark_triangles=bark_triangles, method=method, texels_per_meter=texels_per_meter, seed=seed)
     settings.validate()
     click.echo(f"clustering {input_path} ...", err=True)

@@ -183,6 +183,8 @@ def cluster_plant(plant: Plant, settings: ClusterSettings | None = None,
     bark_tris = int(len(bark_mesh.faces)) if bark_mesh is not None else 0
     stats = {
         "method": settings.method,
+        "max_angle": float(settings.max_angle),
+        "bark": settings.bark,
         "billboards": len(billboards),
         "triangles_in": plant.n_faces,
         "triangles_out": 2 * len(billboards) + bark_tris,

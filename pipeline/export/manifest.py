@@ -85,6 +85,9 @@ def write_manifest(outdir: Path, name: str, plant: Plant, transfer: Transfer,
             "epsilon": float(cloud.epsilon),  # as the cluster stage defines it (fraction of the diameter)
             # separate plants in the asset, each clustered with epsilon times its own diameter
             "parts": int(cloud.stats.get("parts", 1)),
+            # the cloud's angle bound (degrees) and bark mode (the quality preset's unless steered)
+            "max_angle": cloud.stats.get("max_angle"),
+            "bark": cloud.stats.get("bark"),
             "atlases": len(baked.atlases),
             "atlas_sizes": [list(a.size) for a in baked.atlases],
             "texture_bytes": int(tex_bytes),

@@ -31,19 +31,23 @@ from pipeline.model import EffectPlan, Plant
 WEATHERS = ("clear", "hazy", "overcast")
 
 # Quality presets, chosen from the accuracy/time Pareto fronts (docs/accuracy/, README "What
-# accuracy costs"): the defaults a plan starts from before plant and scene rules. ``epsilon`` is
-# the billboard error bound the bake job gives the cluster stage (the largest image-error knob).
+# accuracy costs"): the defaults a plan starts from before plant and scene rules. ``epsilon``,
+# ``max_angle`` and ``bark`` are what the bake job gives the cluster stage (the error bound, the
+# angle bound and where the bark goes) unless its settings steer the cloud themselves.
 @dataclass(frozen=True)
 class QualityPreset(Mapping):
     """One quality preset: rays per point, SH bands, interreflection bounces, per-texel transfer,
-    and the billboard error bound (fraction of the bounding-box diagonal). Read-only; also a
-    mapping of those five fields (``dict(preset)``, ``preset["samples"]``) for JSON reports."""
+    the billboard error bound (fraction of the bounding-box diagonal), the cloud's angle bound
+    (degrees) and its bark mode (``ClusterSettings.bark``). Read-only; also a mapping of those
+    seven fields (``dict(preset)``, ``preset["samples"]``) for JSON reports."""
 
     samples: int
     bands: int
     bounces: int
     per_texel: bool
     epsilon: float
+    max_angle: float = 45.0
+    bark: str = "auto"
 
     def __getitem__(self, key: str):
         if key not in self._fields():
@@ -58,7 +62,7 @@ class QualityPreset(Mapping):
 
     @staticmethod
     def _fields() -> tuple[str, ...]:
-        return ("samples", "bands", "bounces", "per_texel", "epsilon")
+        return ("samples", "bands", "bounces", "per_texel", "epsilon", "max_angle", "bark")
 
 
 # default: 512 samples (was 1024). Against the path tracer the nine reference plants' 72 figures
@@ -66,10 +70,19 @@ class QualityPreset(Mapping):
 # willow's bake took 80.6 s instead of 112 s (transfer 43 s instead of 69 s); the transfer's
 # own Monte Carlo noise grows by sqrt(2) (aspen, seed against seed, DC 1.8 % -> 2.9 % RMS).
 # docs/accuracy/ground-truth.md, "Default samples: 512".
+# default and high: angle bound 30 degrees and all bark a decimated mesh. Against the path tracer
+# (9 plants, 8 views, daylight 09:30) the billboards' luminance is within 1 +- 0.03 on 8 of 9
+# plants instead of 4 of 9 (45 degrees flattens cards up to 45 degrees off their plane for the
+# sun; billboarded twigs cover and shade unlike the twigs), FLIP lower on 8 of 9, for up to ~2x
+# the billboards and 2,000 bark triangles at the main cloud's distances (coarse level 500, far
+# level none). docs/accuracy/ground-truth.md, "The default cloud: 30 degrees, bark as a mesh".
+# draft keeps the cheapest cloud (45 degrees, thin twigs on the cards).
 QUALITY_PRESETS: dict[str, QualityPreset] = {
     "draft": QualityPreset(samples=256, bands=2, bounces=1, per_texel=False, epsilon=0.04),
-    "default": QualityPreset(samples=512, bands=3, bounces=1, per_texel=False, epsilon=0.02),
-    "high": QualityPreset(samples=4096, bands=5, bounces=2, per_texel=True, epsilon=0.01),
+    "default": QualityPreset(samples=512, bands=3, bounces=1, per_texel=False, epsilon=0.02,
+                             max_angle=30.0, bark="mesh"),
+    "high": QualityPreset(samples=4096, bands=5, bounces=2, per_texel=True, epsilon=0.01,
+                          max_angle=30.0, bark="mesh"),
 }
 
 FORCEABLE = ("shadowing", "translucency", "interreflection", "bounces", "two_sided", "bands",

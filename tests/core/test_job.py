@@ -176,3 +176,31 @@ def test_stale_temp_folder_of_a_killed_bake_is_swept(example_obj, tmp_path):
     (stale / "textures").mkdir(parents=True)
     bake_asset(example_obj, tmp_path, FAST)
     assert not stale.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["tree"]
+
+
+def test_the_preset_chooses_the_cloud_unless_the_job_steers_it():
+    """The quality preset gives the cluster stage its error bound, angle bound and bark mode;
+    a job's own cluster settings win key by key (an error bound or a count keeps the preset's
+    epsilon out)."""
+    from pipeline.job import preset_cluster
+    from pipeline.plan.effects import QUALITY_PRESETS
+
+    assert preset_cluster(JobSettings()) == {"epsilon": 0.02, "max_angle": 30.0, "bark": "mesh"}
+    assert preset_cluster(JobSettings(quality="draft")) == {"epsilon": 0.04, "max_angle": 45.0, "bark": "auto"}
+    assert preset_cluster(JobSettings(quality="high"))["max_angle"] == QUALITY_PRESETS["high"].max_angle
+    steered = preset_cluster(JobSettings(cluster={"billboards": 40, "bark": "billboard"}))
+    assert steered == {"max_angle": 30.0}
+    assert preset_cluster(JobSettings(cluster={"max_angle": 45.0}))["bark"] == "mesh"
+
+
+def test_a_default_bake_clusters_as_its_preset_says(example_obj, tmp_path):
+    """End to end: the default preset's cloud is in the asset (30 degrees, the bark a mesh), the
+    draft's keeps thin twigs on its cards; the manifest says which."""
+    fast = {"force": {"samples": 16}, "bake": {"target_texels": 65536, "mip_levels": 3},
+            "lod_chain": False}
+    runs = {q: bake_asset(example_obj, tmp_path / q, {**fast, "quality": q}).manifest["statistics"]
+            for q in ("default", "draft")}
+    assert (runs["default"]["max_angle"], runs["default"]["bark"]) == (30.0, "mesh")
+    assert (runs["draft"]["max_angle"], runs["draft"]["bark"]) == (45.0, "auto")
+    # every bark face of the default's plant is in its mesh: more bark triangles than the draft's
+    assert runs["default"]["bark_triangles"] > runs["draft"]["bark_triangles"]
