@@ -68,7 +68,8 @@ def uv_island_mask(uvs: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
 
 
 def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
-                     cutoff: float = 0.5, inside: np.ndarray | None = None) -> list[np.ndarray]:
+                     cutoff: float = 0.5, inside: np.ndarray | None = None,
+                     premultiply: bool = False) -> list[np.ndarray]:
     """Mip chain of a source material texture (original LoD), made on the CPU like the bake's:
     for cut-out textures colour averaged in linear space over the texels the cut keeps (alpha >=
     ``cutoff``: the coverage the shaders draw, not the texture's soft alpha, whose fringe texels
@@ -94,8 +95,30 @@ def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
         # alpha: level 0 the texture's own, coarser levels covered fractions (coverage_alpha)
         lv = [np.concatenate([linear_to_srgb(c), np.ones(c.shape[:2] + (1,), np.float32)], 2) for c in rgb]
         lv[0][..., 3] = f[..., 3]
-        return srgb_uint8(coverage_alpha(lv, cutoff, inside=inside))
+        lv = coverage_alpha(lv, cutoff, inside=inside)
+        if premultiply:  # levels >= 1: colour x covered fraction (PREMULTIPLIED_FROM)
+            for c, level in zip(rgb[PREMULTIPLIED_FROM:], lv[PREMULTIPLIED_FROM:]):
+                level[..., :3] = linear_to_srgb(c * level[..., 3:4])
+        return srgb_uint8(lv)
     return srgb_uint8(box_mips(f))
+
+
+# The original LoD's cut-out textures store their levels >= PREMULTIPLIED_FROM premultiplied by
+# the covered fraction (colour x fraction, sRGB-encoded; the GPU decodes before it filters):
+# a bilinear or trilinear fetch then averages colour x coverage, and mesh.frag divides by the
+# filtered fraction. Straight colour filtered beside its fraction weighs a sparse texel's colour
+# as much as a dense one's: a bright needle tip next to a dark, dense twig came out brighter.
+PREMULTIPLIED_FROM = 1
+
+
+def premultiplied_levels(part) -> bool:
+    """A mesh part whose colour levels >= PREMULTIPLIED_FROM are premultiplied (_material_levels):
+    alpha-tested, textured, power-of-two (the cut's mip chain)."""
+    t = part.texture
+    if not part.alpha_test or t is None:
+        return False
+    h, w = np.asarray(t).shape[:2]
+    return (h & (h - 1)) == 0 and (w & (w - 1)) == 0
 
 
 def coverage_alpha(levels: list[np.ndarray], cutoff: float, mask0: bool = False,
@@ -131,6 +154,7 @@ class PartGPU:
 
     def __init__(self, ctx, part, kind: str):
         self.part, self.kind, self.vaos = part, kind, {}
+        self.premultiplied = False
         if kind == "bb":
             v = np.zeros(len(part.positions), _BB_DTYPE)
             v["p"], v["n"], v["uv"] = part.positions, part.normals, part.uvs
@@ -150,7 +174,9 @@ class PartGPU:
         else:
             v = np.zeros(len(part.positions), _MESH_DTYPE)
             v["p"], v["n"], v["uv"], v["vid"] = part.positions, part.normals, part.uvs, part.vertex_ids
-            levels = _material_levels(part.texture, part.alpha_test, alpha_cut(part), _island_mask(part))
+            self.premultiplied = premultiplied_levels(part)
+            levels = _material_levels(part.texture, part.alpha_test, alpha_cut(part), _island_mask(part),
+                                      premultiply=self.premultiplied)
             self.textures = {"color": MipTexture(levels, array=False, srgb=True)}
             self.ibo = None
         self.vbo = ctx.buffer(v.tobytes())

@@ -13,7 +13,8 @@ transfer of the covered surface, area-weighted:
            + LAMBDA sum_{v skipped} |x_v - mean of t_e on v's faces|^2
 
 e: covered points (face f_e, barycentrics b_e, weight w_e = the covered area it stands for,
-normalised to mean 1); v: vertices. A vertex all of whose faces are leaf faces with covered points
+normalised to mean 1, times how much of it the camera sees, per side: ``seen_weights``); v:
+vertices. A vertex all of whose faces are leaf faces with covered points
 is *not* sampled at all (u_v = 0; the LAMBDA term keeps the system well posed where a face's
 points are nearly collinear): its rays go to the covered points instead, so the ray count stays
 that of the per-vertex layout (``budget`` = as many points as vertices skipped, plus the old
@@ -26,6 +27,17 @@ kept, k_f of them (k_f proportional to the covered area, 1..MAX_PER_FACE) taken 
 lattice order so they spread over the leaf. Points that turn out enclosed (almost no light on
 either side: a needle card's base inside its branch, measured on a generated conifer) get weight 0
 in the fit: nobody sees them, and their darkness would spread over the visible part of the face.
+
+**Weighted by what is seen.** A camera outside the plant sees a point of a leaf from direction w
+with the weight |n.w| vis(w) (projected area, not hidden); over all directions that is the
+point's cosine-weighted visibility on that side, the DC of the light it gets from a constant sky
+through the plant (``a``, ``b`` of the direct pass). The points that get the most sky are also
+the ones most seen, so a card whose transfer varies across it (a needle twig: open tips, a dark
+axis where the crossing card cuts it) is seen brighter than its area mean. The fit weights each
+point by that visibility (``seen_weights``, per side, normalised to mean 1), so the interpolated
+value is the transfer of the leaf as the camera sees it. Under a constant sky, our original LoD
+against the path tracer: pine 0.84 -> see docs/accuracy/ground-truth.md, "What the camera sees of
+a needle twig"; an unoccluded card (one value) is unchanged.
 """
 from __future__ import annotations
 
@@ -122,13 +134,45 @@ def covered_layout(plant: Plant, face_area: np.ndarray, extra_budget: int = 0) -
     return CoveredLayout(np.concatenate(out_f), np.concatenate(out_b), w, skip)
 
 
+def seen_weights(a_dc: np.ndarray, b_dc: np.ndarray, back: np.ndarray) -> np.ndarray:
+    """(E, 2) how much of each covered point a camera outside the plant sees, per side (module
+    docstring): its cosine-weighted visibility, the DC of the front (``a_dc``, (E,)) and back
+    (``b_dc``) light of the direct pass, each side normalised to mean 1 over the points. A point
+    without a back side (``back`` False) weighs its back by its front."""
+    w = np.stack([np.asarray(a_dc, np.float64), np.where(back, b_dc, a_dc)], 1)
+    w = np.maximum(w, 0.0)
+    return w / np.maximum(w.mean(0, keepdims=True), 1e-300)
+
+
+def note_seen(pts, a_dc: np.ndarray, b_dc: np.ndarray, back: np.ndarray) -> None:
+    """Set ``pts.seen`` from the direct pass's DC of the points that cast rays (a_dc, b_dc,
+    back: (Pc,), the covered points last); nothing for a layout without covered points."""
+    e = len(pts.pos) - pts.n_vertices
+    if pts.fitted_only is None or e == 0:
+        return
+    pts.seen = seen_weights(a_dc[-e:], b_dc[-e:], np.asarray(back, bool)[-e:])
+
+
 def fit_covered(values: np.ndarray, n_vertices: int, faces: np.ndarray, extra_face: np.ndarray,
-                extra_bary: np.ndarray, extra_weight: np.ndarray, skip: np.ndarray) -> np.ndarray:
+                extra_bary: np.ndarray, extra_weight: np.ndarray, skip: np.ndarray,
+                seen: np.ndarray | None = None) -> np.ndarray:
     """Vertex values (V, ...) from the sample values ``values`` (V + E, ...) by the weighted least
-    squares of the module docstring; rows of skipped vertices in ``values`` are ignored."""
+    squares of the module docstring; rows of skipped vertices in ``values`` are ignored.
+    seen: (E, S') the points' visibility weights per side (``seen_weights``), used when
+    ``values`` is (V + E, S, ...) with S <= S'; None: area weights alone. The weights do not
+    depend on ``values``, so the fit stays linear (fit(a) - fit(b) = fit(a - b))."""
     nv, e = n_vertices, len(extra_face)
     if e == 0:  # no covered point, so no vertex was skipped (covered_layout)
         return values[:nv]
+    if seen is not None and values.ndim >= 2:
+        return np.stack([_fit(values[:, s], nv, faces, extra_face, extra_bary,
+                              extra_weight * seen[:, min(s, seen.shape[1] - 1)], skip)
+                         for s in range(values.shape[1])], 1)
+    return _fit(values, nv, faces, extra_face, extra_bary, extra_weight, skip)
+
+
+def _fit(values, nv, faces, extra_face, extra_bary, extra_weight, skip) -> np.ndarray:
+    e = len(extra_face)
     flat = values.reshape(len(values), -1).astype(np.float64)
     # points buried inside other geometry (a needle card's base inside its branch: no ray gets
     # out, so no light either side) are never seen: they would only darken the visible rest

@@ -64,6 +64,9 @@ class SamplePoints:
     # covered layout (pipeline/transfer/covered.py): (E,) fit weights, (V,) vertices fitted, not cast
     extra_weight: np.ndarray | None = None
     fitted_only: np.ndarray | None = None
+    # (E, 2) how much of each covered point the camera sees, per side: its shadowed sky light
+    # (covered.seen_weights, set after the direct pass); None: area weights alone
+    seen: np.ndarray | None = None
 
     def cast_rows(self) -> np.ndarray:
         """Indices of the points that cast rays (all but the ``fitted_only`` vertices)."""
@@ -248,7 +251,7 @@ def fit_vertices(values: np.ndarray, pts: SamplePoints, faces: np.ndarray) -> np
     nv = pts.n_vertices
     if pts.fitted_only is not None:
         return covered.fit_covered(values, nv, faces, pts.extra_face, pts.extra_bary, pts.extra_weight,
-                                   pts.fitted_only)
+                                   pts.fitted_only, pts.seen)
     if len(pts.extra_face) == 0:
         return values[:nv]
     e = len(pts.extra_face)

@@ -32,9 +32,9 @@ are left out of the BVH; zero normals fall back to the largest adjacent face or 
 is finite. Backends implement the protocol of pipeline/transfer/backends/base.py (docs/transfer.md).
 
 Sample points (``point_layout="covered"``, the default): on leaf faces, points where the texture
-passes the alpha test; the vertices of such faces are not cast but fitted to them
-(pipeline/transfer/covered.py), so the interpolated transfer is that of the leaf, not of the card's
-transparent corners; elsewhere the vertices, as below. ``point_layout="lattice"`` (the layout
+passes the alpha test; the vertices of such faces are fitted to them, weighted by how much of each
+the camera sees (pipeline/transfer/covered.py): the transfer of the leaf as seen, not of the
+card's transparent corners; elsewhere the vertices, as below. ``point_layout="lattice"`` (the layout
 before): every vertex (normal = area-weighted geometric normal of its faces; on a flat leaf
 card the card's), plus, on leaf triangles larger than ``(extra_spacing * diameter)^2``, the
 points of a g-fold barycentric subdivision (g = ceil(sqrt(area) / spacing), at most 4) without
@@ -53,7 +53,7 @@ from typing import Any, Callable
 import numpy as np
 
 from pipeline import sh
-from pipeline.transfer import sampling
+from pipeline.transfer import covered, sampling
 from pipeline.errors import InputError, SettingsError
 from pipeline.leaf_model import alpha_cutoff, bounce_albedo, transmission_ratio
 from pipeline.limits import check_int
@@ -158,8 +158,6 @@ class TransferSettings:
 
 # ----------------------------------------------------------------------------------------------
 # Scene preparation (shared by both backends)
-
-
 
 
 @dataclass
@@ -353,6 +351,8 @@ def _estimate(plant: Plant, scene: Scene, backend, pts: SamplePoints, settings: 
     direct = np.zeros((P, 2, K, c))  # rows that cast nothing stay 0 (the fit ignores them)
     direct[ci, 0] = a[:, None, :] + r[:, :, None] * b[:, None, :]
     direct[ci, 1] = b[:, None, :] + r[:, :, None] * a[:, None, :]
+    if settings.shadowing:  # how much of each covered point is seen: its fit weights
+        covered.note_seen(pts, a[:, 0], b[:, 0], sub.back)
     stats["seconds_direct"] = time.perf_counter() - t0
     total = direct
     nb = settings.bounce_count

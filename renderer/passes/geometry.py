@@ -68,6 +68,7 @@ def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1) -> None:
             r.set_uniform(prog, "u_ratio", tuple(float(v) for v in p.part.ratio))
             r.set_uniform(prog, "u_base_color", tuple(float(v) for v in p.part.base_color))
             r.set_uniform(prog, "u_alpha_test", bool(p.part.alpha_test))
+            r.set_uniform(prog, "u_premultiplied", bool(p.premultiplied))
             r.set_uniform(prog, "u_cutoff", float(p.part.cutoff))
             r.set_uniform(prog, "u_front_only", bool(p.part.front_only))
         r.set_uniform(prog, "u_nl", g.nl)

@@ -14,6 +14,7 @@ flat in int v_inst;
 uniform sampler2D u_color;        // material texture (SRGB8_ALPHA8) or 1x1 white
 uniform vec4 u_base_color;        // linear factor
 uniform bool u_alpha_test;
+uniform bool u_premultiplied;   // levels >= 1 hold colour x covered fraction (gpu.py PREMULTIPLIED_FROM)
 uniform float u_cutoff;          // on texture alpha x base alpha
 uniform vec3 u_ratio;
 uniform int u_sides;            // the material's translucency tau/rho (mode 3)
@@ -33,6 +34,13 @@ void main() {
         float lod = minor_lod(u_color, v_uv);
         t = textureLod(u_color, v_uv, max(lod, 0.0));  // = alpha_fraction's fetch
         p = cover_fraction(level0_cut(u_color, v_uv, u_base_color.a, u_cutoff, lod), t.a, lod);
+        if (u_premultiplied && lod > 0.0) {
+            // levels >= 1 premultiplied: the filtered colour x fraction over the filtered
+            // fraction; between levels 0 (straight) and 1 each level's colour, then blended
+            vec4 t1 = lod >= 1.0 ? t : textureLod(u_color, v_uv, 1.0);
+            vec3 c1 = t1.rgb / max(t1.a, 1.0 / 255.0);
+            t.rgb = lod >= 1.0 ? c1 : mix(textureLod(u_color, v_uv, 0.0).rgb, c1, lod);
+        }
     } else {
         t = texture(u_color, v_uv);
     }

@@ -1,7 +1,9 @@
 """Covered transfer points (pipeline/transfer/covered.py): a large alpha-cut leaf card under a small
 occluder. Oracle: the transfer computed at covered points themselves (``transfer_at_points``, the
-bake's per-texel mode), area-averaged over the leaf, against the per-vertex transfer interpolated
-there the way the bake interpolates it."""
+bake's per-texel mode) against the per-vertex transfer interpolated there the way the bake
+interpolates it, each averaged over the leaf as a camera outside sees it: every point weighted by
+its cosine-weighted visibility on the front side, found by a numpy ray cast against the
+occluder's triangles (the mean over all outside views of what is drawn)."""
 import numpy as np
 import pytest
 
@@ -52,10 +54,37 @@ def card_and_reference():
     return plant, f, b, ref
 
 
+def seen_from_outside(plant, pos, n_dirs=4096, seed=5) -> np.ndarray:
+    """(N,) the front (+Y) side's cosine-weighted visibility at ``pos`` (N, 3): the fraction of
+    cosine-distributed directions whose ray misses every non-leaf triangle (Moller-Trumbore in
+    numpy; the card itself lies in y = 0 and cannot block its own +Y rays)."""
+    rng = np.random.default_rng(seed)
+    u1, u2 = rng.random(n_dirs), rng.random(n_dirs)
+    r, phi = np.sqrt(u1), 2 * np.pi * u2
+    d = np.stack([r * np.cos(phi), np.sqrt(1 - u1), r * np.sin(phi)], 1)  # cosine about +Y
+    tris = plant.positions[plant.faces[plant.leaf_id < 0]]
+    blocked = np.zeros((len(pos), n_dirs), bool)
+    for a, b, c in tris:
+        e1, e2 = b - a, c - a
+        h = np.cross(d, e2)                      # (M, 3)
+        det = h @ e1                             # (M,)
+        inv = np.where(np.abs(det) > 1e-12, 1.0 / np.where(det == 0, 1.0, det), 0.0)
+        s = pos - a                              # (N, 3)
+        q = np.cross(s, e1)                      # (N, 3)
+        u = (s @ h.T) * inv                      # (N, M)
+        v = (q @ d.T) * inv
+        t = (q @ e2)[:, None] * inv
+        blocked |= (inv != 0) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9)
+    return 1.0 - blocked.mean(1)
+
+
 def _ratio(plant, f, b, ref, layout):
+    """Interpolated / reference front DC per channel, both averaged as a camera outside sees them."""
     tr = compute_transfer(plant, TransferSettings(samples=1024, interreflection=False, point_layout=layout))
     interp = np.einsum("nj,njskc->nskc", b, tr.coeffs[plant.faces[f]])
-    return interp[:, 0, :, 0].mean(0) / ref[:, 0, :, 0].mean(0), tr  # front side, DC, per channel
+    pos = np.einsum("nj,njd->nd", b, plant.positions[plant.faces[f]])
+    w = seen_from_outside(plant, pos)[:, None]
+    return (w * interp[:, 0, :, 0]).sum(0) / (w * ref[:, 0, :, 0]).sum(0), tr
 
 
 def test_covered_points_match_the_per_texel_reference(card_and_reference):
@@ -71,7 +100,18 @@ def test_corner_samples_are_biased_here(card_and_reference):
     # the same oracle sees the old layout's bias (card corners out of the occluder's shadow)
     plant, f, b, ref = card_and_reference
     ratio, _ = _ratio(plant, f, b, ref, "lattice")
-    assert np.all(ratio > 1.05), ratio
+    assert np.all(ratio > 1.025), ratio
+
+
+def test_an_area_weighted_fit_is_seen_too_dark_here(card_and_reference, monkeypatch):
+    # fitted with area weights alone (the fit before the visibility weights), the leaf's shaded
+    # middle counts as much as its open rim, which the camera sees more of: 0.94-0.96 here
+    import pipeline.transfer.covered as covered
+
+    monkeypatch.setattr(covered, "note_seen", lambda *a, **k: None)
+    plant, f, b, ref = card_and_reference
+    ratio, _ = _ratio(plant, f, b, ref, "covered")
+    assert np.all(ratio < 0.97), ratio
 
 
 def test_covered_points_lie_on_the_leaf():
