@@ -35,9 +35,10 @@ through the plant (``a``, ``b`` of the direct pass). The points that get the mos
 the ones most seen, so a card whose transfer varies across it (a needle twig: open tips, a dark
 axis where the crossing card cuts it) is seen brighter than its area mean. The fit weights each
 point by that visibility (``seen_weights``, per side, normalised to mean 1), so the interpolated
-value is the transfer of the leaf as the camera sees it. Under a constant sky, our original LoD
-against the path tracer: pine 0.84 -> see docs/accuracy/ground-truth.md, "What the camera sees of
-a needle twig"; an unoccluded card (one value) is unchanged.
+value is the transfer of the leaf as the camera sees it. Under a constant sky, the shared pine's
+original LoD against the path tracer: 0.843 -> 0.923; the aspen's overshoots (daylight 1.006 ->
+1.044): docs/accuracy/ground-truth.md, "The default cloud, the cut-out colour at a distance, and
+the transfer as seen". An unoccluded card (one value) is unchanged.
 """
 from __future__ import annotations
 
