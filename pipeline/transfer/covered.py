@@ -13,8 +13,7 @@ transfer of the covered surface, area-weighted:
            + LAMBDA sum_{v skipped} |x_v - mean of t_e on v's faces|^2
 
 e: covered points (face f_e, barycentrics b_e, weight w_e = the covered area it stands for,
-normalised to mean 1, times how much of it the camera sees, per side: ``seen_weights``); v:
-vertices. A vertex all of whose faces are leaf faces with covered points
+normalised to mean 1, times how much of it the camera sees: ``seen_weights``); v: vertices. A vertex all of whose faces are leaf faces with covered points
 is *not* sampled at all (u_v = 0; the LAMBDA term keeps the system well posed where a face's
 points are nearly collinear): its rays go to the covered points instead, so the ray count stays
 that of the per-vertex layout (``budget`` = as many points as vertices skipped, plus the old
@@ -34,8 +33,9 @@ point's cosine-weighted visibility on that side, the DC of the light it gets fro
 through the plant (``a``, ``b`` of the direct pass). The points that get the most sky are also
 the ones most seen, so a card whose transfer varies across it (a needle twig: open tips, a dark
 axis where the crossing card cuts it) is seen brighter than its area mean. The fit weights each
-point by that visibility (``seen_weights``, per side, normalised to mean 1), so the interpolated
-value is the transfer of the leaf as the camera sees it. Under a constant sky, the shared pine's
+point by that visibility (``seen_weights``: front plus back, one weight for both sides,
+normalised to mean 1), so the interpolated value is the transfer of the leaf as the camera sees
+it. Under a constant sky, the shared pine's
 original LoD against the path tracer: 0.843 -> 0.923; the aspen's overshoots (daylight 1.006 ->
 1.044): docs/accuracy/ground-truth.md, "The default cloud, the cut-out colour at a distance, and
 the transfer as seen". An unoccluded card (one value) is unchanged.
@@ -136,13 +136,13 @@ def covered_layout(plant: Plant, face_area: np.ndarray, extra_budget: int = 0) -
 
 
 def seen_weights(a_dc: np.ndarray, b_dc: np.ndarray, back: np.ndarray) -> np.ndarray:
-    """(E, 2) how much of each covered point a camera outside the plant sees, per side (module
-    docstring): its cosine-weighted visibility, the DC of the front (``a_dc``, (E,)) and back
-    (``b_dc``) light of the direct pass, each side normalised to mean 1 over the points. A point
-    without a back side (``back`` False) weighs its back by its front."""
-    w = np.stack([np.asarray(a_dc, np.float64), np.where(back, b_dc, a_dc)], 1)
-    w = np.maximum(w, 0.0)
-    return w / np.maximum(w.mean(0, keepdims=True), 1e-300)
+    """(E,) how much of each covered point a camera outside the plant sees (module docstring): its
+    cosine-weighted visibility, the DC of the front (``a_dc``, (E,)) plus, where the point has a
+    back side (``back``), the back (``b_dc``) light of the direct pass, normalised to mean 1. One
+    weight for both sides: every side is then the same linear fit, so a render-time remix of
+    the two sides' transfer (renderer/material_override.py) stays exact."""
+    w = np.maximum(np.asarray(a_dc, np.float64), 0.0) + np.where(back, np.maximum(b_dc, 0.0), 0.0)
+    return w / max(float(w.mean()), 1e-300)
 
 
 def note_seen(pts, a_dc: np.ndarray, b_dc: np.ndarray, back: np.ndarray) -> None:
@@ -159,17 +159,14 @@ def fit_covered(values: np.ndarray, n_vertices: int, faces: np.ndarray, extra_fa
                 seen: np.ndarray | None = None) -> np.ndarray:
     """Vertex values (V, ...) from the sample values ``values`` (V + E, ...) by the weighted least
     squares of the module docstring; rows of skipped vertices in ``values`` are ignored.
-    seen: (E, S') the points' visibility weights per side (``seen_weights``), used when
-    ``values`` is (V + E, S, ...) with S <= S'; None: area weights alone. The weights do not
-    depend on ``values``, so the fit stays linear (fit(a) - fit(b) = fit(a - b))."""
+    seen: (E,) the points' visibility weights (``seen_weights``); None: area weights alone. The
+    weights do not depend on ``values``, so the fit is one linear map (fit(a) - fit(b) =
+    fit(a - b), the same for every side and coefficient)."""
     nv, e = n_vertices, len(extra_face)
     if e == 0:  # no covered point, so no vertex was skipped (covered_layout)
         return values[:nv]
-    if seen is not None and values.ndim >= 2:
-        return np.stack([_fit(values[:, s], nv, faces, extra_face, extra_bary,
-                              extra_weight * seen[:, min(s, seen.shape[1] - 1)], skip)
-                         for s in range(values.shape[1])], 1)
-    return _fit(values, nv, faces, extra_face, extra_bary, extra_weight, skip)
+    return _fit(values, nv, faces, extra_face, extra_bary,
+                extra_weight if seen is None else extra_weight * seen, skip)
 
 
 def _fit(values, nv, faces, extra_face, extra_bary, extra_weight, skip) -> np.ndarray:

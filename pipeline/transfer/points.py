@@ -64,7 +64,7 @@ class SamplePoints:
     # covered layout (pipeline/transfer/covered.py): (E,) fit weights, (V,) vertices fitted, not cast
     extra_weight: np.ndarray | None = None
     fitted_only: np.ndarray | None = None
-    # (E, 2) how much of each covered point the camera sees, per side: its shadowed sky light
+    # (E,) how much of each covered point the camera sees: its shadowed sky light, both sides
     # (covered.seen_weights, set after the direct pass); None: area weights alone
     seen: np.ndarray | None = None
 

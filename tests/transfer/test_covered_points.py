@@ -2,8 +2,9 @@
 occluder. Oracle: the transfer computed at covered points themselves (``transfer_at_points``, the
 bake's per-texel mode) against the per-vertex transfer interpolated there the way the bake
 interpolates it, each averaged over the leaf as a camera outside sees it: every point weighted by
-its cosine-weighted visibility on the front side, found by a numpy ray cast against the
-occluder's triangles (the mean over all outside views of what is drawn)."""
+its cosine-weighted visibility over both sides (how much of it is seen from anywhere, the
+weight the fit uses for every side), found by a numpy ray cast against the occluder's
+triangles."""
 import numpy as np
 import pytest
 
@@ -55,13 +56,17 @@ def card_and_reference():
 
 
 def seen_from_outside(plant, pos, n_dirs=4096, seed=5) -> np.ndarray:
-    """(N,) the front (+Y) side's cosine-weighted visibility at ``pos`` (N, 3): the fraction of
-    cosine-distributed directions whose ray misses every non-leaf triangle (Moller-Trumbore in
-    numpy; the card itself lies in y = 0 and cannot block its own +Y rays)."""
+    """(N,) the cosine-weighted visibility at ``pos`` (N, 3) summed over the card's two sides:
+    for each side the fraction of cosine-distributed directions whose ray misses every non-leaf
+    triangle (Moller-Trumbore in numpy; the card lies in y = 0 and blocks neither side's rays)."""
+    return _side_visibility(plant, pos, n_dirs, seed, 1.0) + _side_visibility(plant, pos, n_dirs, seed, -1.0)
+
+
+def _side_visibility(plant, pos, n_dirs, seed, sign) -> np.ndarray:
     rng = np.random.default_rng(seed)
     u1, u2 = rng.random(n_dirs), rng.random(n_dirs)
     r, phi = np.sqrt(u1), 2 * np.pi * u2
-    d = np.stack([r * np.cos(phi), np.sqrt(1 - u1), r * np.sin(phi)], 1)  # cosine about +Y
+    d = np.stack([r * np.cos(phi), sign * np.sqrt(1 - u1), r * np.sin(phi)], 1)  # cosine about sign * Y
     tris = plant.positions[plant.faces[plant.leaf_id < 0]]
     blocked = np.zeros((len(pos), n_dirs), bool)
     for a, b, c in tris:
@@ -105,13 +110,13 @@ def test_corner_samples_are_biased_here(card_and_reference):
 
 def test_an_area_weighted_fit_is_seen_too_dark_here(card_and_reference, monkeypatch):
     # fitted with area weights alone (the fit before the visibility weights), the leaf's shaded
-    # middle counts as much as its open rim, which the camera sees more of: 0.94-0.96 here
+    # middle counts as much as its open rim, which the camera sees more of: 0.970-0.977 here
     import pipeline.transfer.covered as covered
 
     monkeypatch.setattr(covered, "note_seen", lambda *a, **k: None)
     plant, f, b, ref = card_and_reference
     ratio, _ = _ratio(plant, f, b, ref, "covered")
-    assert np.all(ratio < 0.97), ratio
+    assert np.all(ratio < 0.98), ratio
 
 
 def test_covered_points_lie_on_the_leaf():
