@@ -198,8 +198,8 @@ class Transfer:
     """SH transfer of the original plant, per vertex of the cleaned mesh.
 
     coeffs: (V, S, K, C) float32. S = 2 sides (0 = front, +n side; 1 = back, -n side) or 1 when
-        no face has a back side (no double-sided or translucent leaf); K = 3 linear RGB channels (or 1 when every effect is colour-neutral);
-        C = bands**2 SH coefficients.
+        no face has a back side (no double-sided or translucent leaf); K = 3 linear RGB channels
+        (or 1 when every effect is colour-neutral); C = bands**2 SH coefficients.
     Relit exitant radiance of side s, channel k, for a sky with SH coefficients L[k, c] is
         base_color_linear[k] * max(0, sum_c L[k, c] * coeffs[v, s, k, c])
     i.e. the transfer already contains the 1/pi of the diffuse BRDF, the cosine, visibility,

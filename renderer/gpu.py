@@ -86,9 +86,7 @@ def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
     if t.shape[2] == 3:
         t = np.concatenate([t, np.full(t.shape[:2] + (1,), 255, t.dtype)], 2)
     f = t.astype(np.float32) / 255.0
-    h, w = f.shape[:2]
-    pot = (h & (h - 1)) == 0 and (w & (w - 1)) == 0
-    if alpha_test and pot:
+    if _cut_chain(t, alpha_test):
         cut = (f[..., 3] >= np.float32(cutoff)).astype(np.float32)
         a = cut if inside is None else cut * inside
         _, _, (rgb,) = build_mip_chain(a, [srgb_to_linear(f[..., :3])], cutoff=cutoff)
@@ -111,14 +109,19 @@ def _material_levels(texture: np.ndarray | None, alpha_test: bool = False,
 PREMULTIPLIED_FROM = 1
 
 
-def premultiplied_levels(part) -> bool:
-    """A mesh part whose colour levels >= PREMULTIPLIED_FROM are premultiplied (_material_levels):
-    alpha-tested, textured, power-of-two (the cut's mip chain)."""
-    t = part.texture
-    if not part.alpha_test or t is None:
+def _cut_chain(texture, alpha_test: bool) -> bool:
+    """The texture gets the cut's mip chain (covered fractions, kept-texel colour): alpha-tested,
+    textured, power-of-two; otherwise plain box mips."""
+    if not alpha_test or texture is None:
         return False
-    h, w = np.asarray(t).shape[:2]
+    h, w = np.asarray(texture).shape[:2]
     return (h & (h - 1)) == 0 and (w & (w - 1)) == 0
+
+
+def premultiplied_levels(part) -> bool:
+    """A mesh part whose colour levels >= PREMULTIPLIED_FROM are premultiplied (_material_levels
+    with ``premultiply``): those with the cut's mip chain."""
+    return _cut_chain(part.texture, part.alpha_test)
 
 
 def coverage_alpha(levels: list[np.ndarray], cutoff: float, mask0: bool = False,

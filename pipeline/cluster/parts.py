@@ -10,8 +10,9 @@ LoD's, 0.89-1.02 per view; with the bound at half the size, 0.98: docs/accuracy/
 
 A *part* is a set of faces joined through space: faces whose vertices fall in the same or
 neighbouring cells of a grid with cells of ``PART_LINK`` of the diameter, or that share a
-vertex; the parts of at least ``PART_JOIN`` of the diameter count as one. Leaves float off their twigs by far less than that, so each of the nine reference plants
-is one part (the leaf cards of the ez-tree plants, the willow, the generated grass patch).
+vertex; the parts of at least ``PART_JOIN`` of the diameter count as one. Leaves float off
+their twigs by far less than that, so each of the nine reference plants is one part (the leaf
+cards of the ez-tree plants, the willow, the generated grass patch).
 
 Why not trimesh's connected components: they follow shared vertices, and a leaf card shares none
 with its twig; the link has to be a distance.

@@ -71,11 +71,12 @@ class QualityPreset(Mapping):
 # own Monte Carlo noise grows by sqrt(2) (aspen, seed against seed, DC 1.8 % -> 2.9 % RMS).
 # docs/accuracy/ground-truth.md, "Default samples: 512".
 # default and high: angle bound 30 degrees and all bark a decimated mesh. Against the path tracer
-# (9 plants, 8 views, daylight 09:30) the billboards' luminance is within 1 +- 0.03 on 8 of 9
+# (9 plants, 8 views, daylight 09:30) the billboards' luminance is within 1 +- 0.03 on 7 of 9
 # plants instead of 4 of 9 (45 degrees flattens cards up to 45 degrees off their plane for the
 # sun; billboarded twigs cover and shade unlike the twigs), FLIP lower on 8 of 9, for up to ~2x
 # the billboards and 2,000 bark triangles at the main cloud's distances (coarse level 500, far
-# level none). docs/accuracy/ground-truth.md, "The default cloud: 30 degrees, bark as a mesh".
+# level none). docs/accuracy/ground-truth.md, "The default cloud, the cut-out colour at a
+# distance, and the transfer as seen", part 1.
 # draft keeps the cheapest cloud (45 degrees, thin twigs on the cards).
 QUALITY_PRESETS: dict[str, QualityPreset] = {
     "draft": QualityPreset(samples=256, bands=2, bounces=1, per_texel=False, epsilon=0.04),

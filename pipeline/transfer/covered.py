@@ -13,8 +13,8 @@ transfer of the covered surface, area-weighted:
            + LAMBDA sum_{v skipped} |x_v - mean of t_e on v's faces|^2
 
 e: covered points (face f_e, barycentrics b_e, weight w_e = the covered area it stands for,
-normalised to mean 1, times how much of it the camera sees: ``seen_weights``); v: vertices. A vertex all of whose faces are leaf faces with covered points
-is *not* sampled at all (u_v = 0; the LAMBDA term keeps the system well posed where a face's
+normalised to mean 1, times how much of it the camera sees: ``seen_weights``); v: vertices. A
+vertex all of whose faces are leaf faces with covered points is *not* sampled at all (u_v = 0; the LAMBDA term keeps the system well posed where a face's
 points are nearly collinear): its rays go to the covered points instead, so the ray count stays
 that of the per-vertex layout (``budget`` = as many points as vertices skipped, plus the old
 large-card allowance). Every other vertex (bark, leaf/bark junctions, fully transparent cards)
@@ -35,9 +35,8 @@ the ones most seen, so a card whose transfer varies across it (a needle twig: op
 axis where the crossing card cuts it) is seen brighter than its area mean. The fit weights each
 point by that visibility (``seen_weights``: front plus back, one weight for both sides,
 normalised to mean 1), so the interpolated value is the transfer of the leaf as the camera sees
-it. Under a constant sky, the shared pine's
-original LoD against the path tracer: 0.843 -> 0.923; the aspen's overshoots (daylight 1.006 ->
-1.044): docs/accuracy/ground-truth.md, "The default cloud, the cut-out colour at a distance, and
+it. Under a constant sky, the shared pine's original LoD against the path tracer: 0.843 ->
+0.923; the aspen's overshoots (daylight 1.006 -> 1.044): docs/accuracy/ground-truth.md, "The default cloud, the cut-out colour at a distance, and
 the transfer as seen". An unoccluded card (one value) is unchanged.
 """
 from __future__ import annotations
@@ -165,12 +164,8 @@ def fit_covered(values: np.ndarray, n_vertices: int, faces: np.ndarray, extra_fa
     nv, e = n_vertices, len(extra_face)
     if e == 0:  # no covered point, so no vertex was skipped (covered_layout)
         return values[:nv]
-    return _fit(values, nv, faces, extra_face, extra_bary,
-                extra_weight if seen is None else extra_weight * seen, skip)
-
-
-def _fit(values, nv, faces, extra_face, extra_bary, extra_weight, skip) -> np.ndarray:
-    e = len(extra_face)
+    if seen is not None:
+        extra_weight = extra_weight * seen
     flat = values.reshape(len(values), -1).astype(np.float64)
     # points buried inside other geometry (a needle card's base inside its branch: no ray gets
     # out, so no light either side) are never seen: they would only darken the visible rest
