@@ -34,6 +34,13 @@ DEFAULT_BARK_ALBEDO = (0.20, 0.15, 0.10)
 # smooth in the sun's direction (Transfer.bounce, Atlas.sun)
 BOUNCE_COEFFS = 4
 SUN_CHANNELS = 6  # Atlas.sun: normal (3) + translucency ratio (3)
+# Atlas.sun_visibility: the plant's own sun visibility toward SUN_TABLE_RINGS rings of
+# SUN_TABLE_AZIMUTHS directions from SUN_TABLE_LOWEST degrees of elevation up, and the zenith
+# (asset frame, +Y up; pipeline/bake/sun_table.py)
+SUN_TABLE_RINGS = 5
+SUN_TABLE_AZIMUTHS = 12
+SUN_TABLE_LOWEST = 10.0
+SUN_TABLE_DIRECTIONS = SUN_TABLE_RINGS * SUN_TABLE_AZIMUTHS + 1
 
 
 @dataclass
@@ -319,13 +326,20 @@ class Atlas:
         default through the job, SH being smooth); the same (u, v) samples both.
     coverage_threshold: the alpha-test cutoff the alpha mips were built for.
     sun: per side a list of levels (the SH chain's), each (H_l, W_l, SUN_CHANNELS) float32: the
-        mean unit normal of the surface seen from that side (asset frame, pointing to the
+        mean of the unit normals of the surface seen from that side (length <= 1, not renormalised:
+        pipeline.bake.stage.resolve_sun_surface; asset frame, pointing to the
         viewer's half-space; 3) and its translucency ratio tau/rho per RGB channel (3).
     bounce: per side a list of levels, each (H_l, W_l, K*BOUNCE_COEFFS) float32: the
         interreflected transfer (Transfer.bounce, channel k-major), the SH chain from its level 1
         on (half the SH's resolution: light that bounced is smooth over the crown; the SH chain
         itself when it has one level). sun and bounce are None when the bake had no sun data
         (assets before it: the renderer falls back to T(w_sun)).
+    sun_visibility: per side a list of levels (the bounce chain's), each (H_l, W_l,
+        SUN_TABLE_DIRECTIONS) float32 in [0, 1]: the fraction of the surface seen from that side
+        that the plant itself leaves lit from each direction of ``pipeline.bake.sun_table``,
+        traced against the original plant (docs/renderer.md, "The billboards' own sun shadow").
+        None: the plant's own sun shadow comes from the shadow map (no self-shadowing in the
+        transfer, or assets baked before it).
     """
 
     color: list[np.ndarray]
@@ -334,6 +348,7 @@ class Atlas:
     color_back: list[np.ndarray] | None = None  # only when the back's colour differs
     sun: list[list[np.ndarray]] | None = None
     bounce: list[list[np.ndarray]] | None = None
+    sun_visibility: list[list[np.ndarray]] | None = None
 
     @property
     def size(self) -> tuple[int, int]:

@@ -14,7 +14,8 @@ import numpy as np
 from pipeline.bake.mips import build_mip_chain, coverage_fraction_levels
 from pipeline.color import linear_to_srgb, srgb_to_linear
 from renderer.context import MipTexture, box_mips
-from renderer.packing import packed_bounce, packed_layers, packed_sh_levels, packed_bounce_levels, packed_sun_levels, packed_transfer, srgb_uint8
+from renderer.packing import (packed_bounce, packed_bounce_levels, packed_layers, packed_sh_levels,
+                              packed_sun_levels, packed_transfer, srgb_uint8)
 from renderer.scene import Prototype
 
 SHADERS = Path(__file__).with_name("shaders")
@@ -170,6 +171,9 @@ class PartGPU:
             if part.atlas.sun is not None and part.atlas.bounce is not None:
                 self.textures["sun"] = MipTexture(packed_sun_levels(part.atlas.sun), array=True)
                 self.textures["bounce"] = MipTexture(packed_bounce_levels(part.atlas.bounce), array=True)
+                if part.atlas.sun_visibility is not None:
+                    # the table packs as the SH does: direction i in layer i // 4, component i % 4
+                    self.textures["sunvis"] = MipTexture(packed_sh_levels(part.atlas.sun_visibility), array=True)
             if part.atlas.color_back is not None:
                 back = coverage_alpha(part.atlas.color_back, cut, True, inside)
                 self.textures["color_back"] = MipTexture(srgb_uint8(back), array=False, srgb=True)

@@ -57,7 +57,8 @@ def packed_transfer(coeffs: np.ndarray) -> np.ndarray:
 
 
 def packed_sh_levels(atlas_sh: list[list[np.ndarray]]) -> list[np.ndarray]:
-    """Per mip level (S*NL, H, W, 4) float32 layers from Atlas.sh[side][level] (H, W, K*C)."""
+    """Per mip level (S*NL, H, W, 4) float32 layers from Atlas.sh[side][level] (H, W, K*C):
+    channel i of a side in its layer i // 4, component i % 4 (also Atlas.sun_visibility's)."""
     sides = len(atlas_sh)
     out = []
     for lv in range(len(atlas_sh[0])):

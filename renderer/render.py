@@ -385,7 +385,9 @@ class Renderer:
         def batches(part):
             out = []
             for grp, vis, own in part:
-                out += [(grp.gpu, grp.ssbo, lv, n, own) for lv, n in self._upload(grp, vis, stats, st.only_level, eye=eye)]
+                base = None if grp.ground else grp.caster_base
+                out += [(grp.gpu, grp.ssbo, lv, n, own, base)
+                        for lv, n in self._upload(grp, vis, stats, st.only_level, eye=eye)]
             return out
 
         small = []  # small plants at one sample per pixel (passes/one_sample.py)

@@ -21,11 +21,15 @@ Per billboard (pipeline/raster.py for the rasteriser and its overlap rule):
   Side 0 is the billboard's front view, side 1 its back view. A face whose normal points away
   from the viewer shows its back transfer (transfer side 1), otherwise its front (side 0).
 * **sun** (``Atlas.sun[side]``, same chain as the SH) = what the renderer needs to shade the
-  direct sun itself (docs/renderer.md, "The sun"): the mean normal of the surface seen (turned
+  direct sun itself (docs/renderer.md, "The sun"): the mean (not renormalised) normal of the surface seen (turned
   to the viewer's side for two-sided transfer), its translucency ratio tau/rho, and the
   ``Atlas.bounce[side]`` the interreflected transfer ``transfer.bounce`` interpolated like the
   SH (also with ``per_texel``: light that bounced is smooth over a leaf), at half the SH's
   resolution; each averaged over the covered samples.
+* **sun visibility** (``Atlas.sun_visibility[side]``, the bounce's chain; opt-in ``sun_table``, with
+  a self-shadowing transfer) = the plant's own sun shadow of the surface seen, for the directions of
+  ``pipeline.bake.sun_table``, traced against the original plant: the renderer reads the plant's
+  own sun shadow there instead of from the flattened cloud in its shadow map.
 
 Mips (pipeline/mips.py): levels 0..mip_levels-1 are built per billboard cell (coverage-weighted
 averages, push-pull filling under alpha 0, Castano coverage-preserving alpha per billboard); the
@@ -76,11 +80,13 @@ from pipeline.bake.mips import (
     scale_alpha,
 )
 from pipeline.leaf_model import transmission_ratio
-from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, Atlas, AtlasPlacement, BakedTextures, Billboard,
+from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, SUN_TABLE_DIRECTIONS, Atlas, AtlasPlacement, BakedTextures, Billboard,
                             BillboardCloud, Plant, Transfer)
 from pipeline.bake.raster import CellGrid, NearSide, SampleBuffer, rasterize_billboard, sample_material
+from pipeline.bake.sun_table import block_visibility
 from pipeline.color import linear_to_srgb
-from pipeline.transfer.stage import TransferSettings, back_side_faces, transfer_at_points
+from pipeline.transfer.stage import (TransferSettings, back_side_faces, make_backend, prepare_scene,
+                                     transfer_at_points)
 
 # Linear grey used for colour where a billboard has no opaque texel at all (never visible).
 EMPTY_LINEAR_GREY = 0.18
@@ -115,6 +121,10 @@ class BakeSettings:
     near_side: where a view's nearest surface is a one-sided face (bark) turned away from it,
         the sample shows the nearest other side of that twig instead (``raster.NearSide``;
         docs/accuracy/ground-truth.md, "The colour of what is drawn"); False: as rasterised.
+    sun_table: bake ``Atlas.sun_visibility`` (the plant's own sun shadow per texel for a table of
+        directions, ``pipeline.bake.sun_table``) when the transfer has self-shadowing; False (the
+        default): the renderer takes the plant's own sun shadow from its shadow map (the
+        flattened cloud).
     max_fragments: rasteriser working-set bound (candidate face-sample pairs per chunk).
     """
 
@@ -146,6 +156,10 @@ class BakeSettings:
     near_side: bool = True
     # the colour averaged with the transfer's DC as weights (pipeline.bake.lit_color)
     lit_color: bool = True
+    # the plant's own sun shadow traced per texel for a table of directions (pipeline.bake.sun_table);
+    # opt-in: measured against the path tracer it fixes the broadleaf plants' billboards and darkens
+    # the needle plants' (docs/accuracy/ground-truth.md, "The billboards' own sun shadow, traced")
+    sun_table: bool = False
 
     @classmethod
     def from_plan(cls, plan, **overrides) -> "BakeSettings":
@@ -340,9 +354,12 @@ def resolve_sh(plant, bb, coeffs_flat, buf, sides, view, rounds=None, face_norma
 
 def resolve_sun_surface(plant: Plant, bb: Billboard, buf: SampleBuffer, sides: int, view: int, rounds,
                         face_normals: np.ndarray, ratio: np.ndarray) -> np.ndarray:
-    """(T, 6) float32 per texel: mean normal of the surface seen from ``view`` (two-sided
-    transfer: turned to the viewer's half-space; one-sided: the face's own) and the mean
-    translucency ratio ``ratio`` (M, 3) of its materials, over the covered samples."""
+    """(T, 6) float32 per texel: the mean of the unit normals of the surface seen from ``view``
+    (two-sided transfer: turned to the viewer's half-space; one-sided: the face's own) and the
+    mean translucency ratio ``ratio`` (M, 3) of its materials, over the covered samples. The mean
+    normal is not renormalised: max(0, m.s) is then the mean of the samples' max(0, n.s) wherever
+    they all face the sun (renormalised, a texel of leaves 30 degrees either side of the sun read
+    1 / cos 30 = 1.15 of their light; docs/renderer.md, "The sun")."""
     t = buf.face.shape[0]
     acc = np.zeros((t, SUN_CHANNELS), np.float64)
     total = np.zeros(t, np.int64)
@@ -355,8 +372,6 @@ def resolve_sun_surface(plant: Plant, bb: Billboard, buf: SampleBuffer, sides: i
         acc[rows, 3:] += ratio[plant.face_material[face]] * cnt[:, None]
         total[rows] += cnt
     out = acc / np.maximum(total, 1)[:, None]
-    ln = np.linalg.norm(out[:, :3], axis=1, keepdims=True)
-    out[:, :3] = np.divide(out[:, :3], ln, out=np.zeros_like(out[:, :3]), where=ln > 0)
     return out.astype(np.float32)
 
 
@@ -451,7 +466,16 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     c_rgb_b = 3 if need_back else 0
     c_sh = 3 + c_rgb_b
     c_sun = c_sh + S * KC
-    n_ch = c_sun + S * NS
+    # [... | own sun visibility side 0 | side 1] (pipeline.bake.sun_table), when traced
+    table = bool(settings.sun_table) and "shadowing" in transfer.effects
+    NV = SUN_TABLE_DIRECTIONS if table else 0
+    c_vis = c_sun + S * NS
+    n_ch = c_vis + S * NV
+    rays = None
+    if table:
+        ts = settings.transfer_settings if settings.transfer_settings is not None else _transfer_settings_for(transfer)
+        ray_scene = prepare_scene(plant, ts)
+        rays = (ray_scene, make_backend(ray_scene, ts))
     grey = np.full(3, EMPTY_LINEAR_GREY, np.float32)
 
     tpm = texel_density(plant, cloud, settings)
@@ -463,6 +487,9 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
 
     # Atlas levels 0..L-1 per channel group: "rgb" = [front | back] linear colour, "sh<v>".
     groups = {"rgb": slice(0, c_sh)}
+    for v in range(S):
+        if NV:
+            groups[f"sunvis{v}"] = slice(c_vis + v * NV, c_vis + (v + 1) * NV)
     for v in range(S):
         groups[f"sh{v}"] = slice(c_sh + v * KC, c_sh + (v + 1) * KC)
     for v in range(S):
@@ -477,7 +504,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         drop = 1 if settings.sh_scale == 2 and total > 1 else 0
         half = drop + 1 if total > drop + 1 else drop
         # (the per-cell chain's last level is always kept: the atlas-wide tail continues from it)
-        first = {g: min(0 if g == "rgb" else half if g.startswith("bounce") else drop, L - 1) for g in groups}
+        first = {g: min(0 if g == "rgb" else half if g.startswith(("bounce", "sunvis")) else drop, L - 1)
+                 for g in groups}
         atl.append({
             "first": first, "drop": drop, "half": half,
             "img": {g: [np.empty(d + (sl.stop - sl.start,), np.float32) if lev >= first[g] else None
@@ -535,6 +563,26 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             vals[:, o:o + SUN_CHANNELS] = resolve_sun_surface(plant, bb, bufs[v], S, v, rounds[v], face_normals, ratio)
             vals[:, o + SUN_CHANNELS:o + NS] = resolve_sh(plant, bb, bounce_flat, bufs[v], S, v, rounds[v], face_normals)
         t0 = timer.add("resolve_sun", t0)
+        if rays is not None:
+            blk = 2 ** atl[a]["first"]["sunvis0"]
+            cw_ = grid.cell_w
+            for v in range(S):
+                # from the covered samples themselves (a texel's mean barycentrics on a needle
+                # card lie at its axis, where the crossing card shades it)
+                rows, col = np.nonzero(bufs[v].face >= 0)
+                if not len(rows):
+                    continue
+                face = bufs[v].face[rows, col].astype(np.int64)
+                b = bufs[v].bary[rows, col].astype(np.float64)
+                corners = plant.positions[plant.faces[face]]
+                pts = (1.0 - b[:, :1] - b[:, 1:]) * corners[:, 0] + b[:, :1] * corners[:, 1] + b[:, 1:] * corners[:, 2]
+                cell = texels[rows]
+                block = (cell // cw_ // blk) * (cw_ // blk + 1) + (cell % cw_) // blk
+                inv, vis = block_visibility(rays[0], rays[1], pts, face_normals[face], face, block, seed=i)
+                per_texel = np.zeros((len(texels), NV), np.float32)
+                per_texel[rows] = vis[inv]
+                vals[:, c_vis + v * NV:c_vis + (v + 1) * NV] = per_texel
+            t0 = timer.add("sun_table", t0)
         vsel = plant.faces[np.asarray(bb.faces, np.int64)].ravel() if len(bb.faces) else slice(None)
         fsel = np.asarray(bb.faces, np.int64) if len(bb.faces) else slice(None)
         for v in range(S):
@@ -543,6 +591,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             fallback[o:o + 3] = np.asarray(bb.normal, np.float32) * (1.0 if v == 0 else -1.0)
             fallback[o + 3:o + SUN_CHANNELS] = ratio[plant.face_material[fsel]].mean(0)
             fallback[o + SUN_CHANNELS:o + NS] = bounce_flat[vsel, v].mean(0)
+            fallback[c_vis + v * NV:c_vis + (v + 1) * NV] = 1.0
         if lit is not None:  # the colour layers hold X = c w: so do their fallbacks
             for v, o in ((0, 0), (min(1, S - 1), 3))[:2 if need_back else 1]:
                 fallback[o:o + 3] *= np.broadcast_to(fallback[c_sh + v * KC:c_sh + (v + 1) * KC][lit_dc] + lit[1], 3)
@@ -640,9 +689,10 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         sh = [lv["img"][f"sh{v}"][drop:] for v in range(S)]
         sun = [lv["img"][f"sun{v}"][drop:] for v in range(S)]
         bounce = [lv["img"][f"bounce{v}"][half:] for v in range(S)]
+        sun_vis = [lv["img"][f"sunvis{v}"][lv["first"]["sunvis0"]:] for v in range(S)] if NV else None
         del lv["img"]
         atlases.append(Atlas(color=color, sh=sh, coverage_threshold=cutoff, color_back=color_back, sun=sun,
-                             bounce=bounce))
+                             bounce=bounce, sun_visibility=sun_vis))
         t0 = timer.add("encode", t0)
 
     total_s = time.perf_counter() - t_start

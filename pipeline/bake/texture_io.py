@@ -15,6 +15,9 @@ Files written by ``write_atlas(atlas, folder, stem)`` (keys of the returned dict
   ``normal.x/y/z`` (asset frame) and ``ratio.r/g/b`` (translucency tau/rho).
 * ``bounce_front`` / ``bounce_back``: ``Atlas.bounce``, the SH chain from its level 1, K*4
   channels ``bounce.<k>.<c>`` (the interreflected transfer, bands 0-1).
+* ``sunvis_front`` / ``sunvis_back``: ``Atlas.sun_visibility`` when baked, the bounce chain's
+  levels, SUN_TABLE_DIRECTIONS channels ``vis.<ii>`` (the plant's own sun visibility per direction of
+  ``pipeline.bake.sun_table``, index ii two digits).
 
 EXR mip-mapped files always hold a full chain down to 1x1, so the atlas must have one
 (``BakeSettings.full_chain``, the default); half floats keep ~3 significant digits, enough for SH
@@ -30,12 +33,17 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.model import BOUNCE_COEFFS, Atlas
+from pipeline.model import BOUNCE_COEFFS, SUN_TABLE_AZIMUTHS, SUN_TABLE_DIRECTIONS, SUN_TABLE_LOWEST, SUN_TABLE_RINGS, Atlas
 
 SUN_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the SH chain's); channels normal.x/y/z "
-                "(unit normal of the surface seen, asset frame), ratio.r/g/b (translucency tau/rho)")
+                "(mean of the unit normals seen, length <= 1, asset frame), ratio.r/g/b (translucency tau/rho)")
 BOUNCE_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the SH chain from its level 1); "
                    "channels bounce.<k>.<c> = interreflected SH transfer, bands 0-1 (index k*4 + c)")
+SUN_VISIBILITY_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the bounce chain's); "
+                           "channels vis.<ii> = the plant's own sun visibility toward direction ii of "
+                           f"{SUN_TABLE_RINGS} elevation rings from {SUN_TABLE_LOWEST:g} degrees x "
+                           f"{SUN_TABLE_AZIMUTHS} azimuths (index ring * azimuths + j), then the zenith "
+                           "(pipeline/bake/sun_table.py; asset frame, +Y up)")
 SH_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (full chain); channels sh.<k>.<c> = "
                "channel k*C + c, linear SH transfer (signed), filled under empty texels near covered ones")
 COLOR_ENCODING = "half-float OpenEXR RGBA, sRGB-encoded colour, straight alpha, explicit mip levels"
@@ -59,6 +67,9 @@ def sh_channel_names(kc: int) -> list[str]:
 
 
 SUN_CHANNEL_NAMES = ["normal.x", "normal.y", "normal.z", "ratio.r", "ratio.g", "ratio.b"]  # SUN_CHANNELS
+
+
+SUN_VISIBILITY_NAMES = [f"vis.{i:02d}" for i in range(SUN_TABLE_DIRECTIONS)]  # Atlas.sun_visibility
 
 
 def bounce_channel_names(n: int) -> list[str]:
@@ -206,6 +217,14 @@ def write_atlas(atlas: Atlas, folder: str | Path, stem: str) -> dict[str, Path]:
             names = SUN_CHANNEL_NAMES if what == "sun" else bounce_channel_names(chain[0].shape[2])
             _write_exr_chain(exr, chain, names, {"plantbake:encoding": enc, "plantbake:side": side})
             paths[key] = exr
+    for side, chain in enumerate(atlas.sun_visibility or []):
+        key = ("sunvis_front", "sunvis_back")[side]
+        _check_chain(chain, key)
+        exr = folder / f"{stem}_{key}.exr"
+        _write_exr_chain(exr, chain, SUN_VISIBILITY_NAMES,
+                         {"plantbake:encoding": SUN_VISIBILITY_ENCODING, "plantbake:side": side,
+                          "plantbake:rings": SUN_TABLE_RINGS, "plantbake:lowest": SUN_TABLE_LOWEST, "plantbake:azimuths": SUN_TABLE_AZIMUTHS})
+        paths[key] = exr
     return paths
 
 
@@ -303,5 +322,16 @@ def read_atlas(paths: dict) -> Atlas:
         bounce.append(in_written_order(chain, meta_b, names, paths[bkey]))
     threshold = float(meta.get("plantbake:coverageThreshold", 0.5))
     full = bool(sun) and len(sun) == len(sh)
+    sun_vis = []
+    for side, b_chain in enumerate(bounce if full else []):
+        key = ("sunvis_front", "sunvis_back")[side]
+        if key not in paths:
+            break
+        chain, meta_v = read_levels(paths[key])
+        skip = len(color) - len(chain)
+        if skip < 0 or chain[0].shape[:2] != color[skip].shape[:2]:
+            raise InputError(f"{key} levels do not match the colour texture's", paths[key])
+        sun_vis.append(in_written_order(chain, meta_v, SUN_VISIBILITY_NAMES, paths[key]))
     return Atlas(color=color, sh=sh, coverage_threshold=threshold, color_back=color_back,
-                 sun=sun if full else None, bounce=bounce if full else None)
+                 sun=sun if full else None, bounce=bounce if full else None,
+                 sun_visibility=sun_vis if full and len(sun_vis) == len(sh) else None)

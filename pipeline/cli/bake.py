@@ -80,6 +80,10 @@ def _parse_effects(value: str | None) -> dict:
               help="Angle bound of the billboard cloud: a plane carries only faces within this angle "
                    "of its normal (default: the quality preset's, 30 default and high, 45 draft: "
                    "fewer billboards, leafy crowns too bright in the sun).")
+@click.option("--sun-table/--no-sun-table", "sun_table", default=None,
+              help="Bake the billboards' own sun shadow per texel for a table of sun directions, "
+                   "traced against the original plant (needs self-shadowing); default off: the "
+                   "renderer takes it from its shadow map, i.e. the flattened cloud.")
 @click.option("--effects", default=None, metavar="LIST",
               help="Comma list of effects to simulate (shadowing, translucency, "
                    "interreflection) or 'none'; the others are forced off.")
@@ -89,7 +93,7 @@ def _parse_effects(value: str | None) -> dict:
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON on stdout.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress on stderr.")
 def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, billboards, bark, max_angle,
-             effects, material_specs, contact_sheet, as_json, quiet, **force_flags):
+             sun_table, effects, material_specs, contact_sheet, as_json, quiet, **force_flags):
     """Bake INPUT (OBJ, glTF/GLB, USD, PLY plant) into a relightable billboard-cloud USD asset:
     load, clean up, plan, transfer, cluster, bake textures, export, validate."""
     # imported when the command runs: keeps `plantbake --help` fast
@@ -129,6 +133,8 @@ def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, b
         d["cluster"] = {**d.get("cluster", {}), "bark": bark}
     if max_angle is not None:
         d["cluster"] = {**d.get("cluster", {}), "max_angle": max_angle}
+    if sun_table is not None:
+        d["bake"] = {**d.get("bake", {}), "sun_table": sun_table}
     result = bake_asset(input_path, outdir, JobSettings.from_dict(d),
                         progress=_StageProgress(quiet))
     if as_json:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import moderngl
 
 from renderer.gpu import ATLAS_MASK_CUT
+from pipeline.model import SUN_TABLE_AZIMUTHS, SUN_TABLE_LOWEST, SUN_TABLE_RINGS
 from renderer.packing import mat_bytes
 
 # u_self_base of draws whose own plant's shadow counts: below every caster id (ids are >= 0,
@@ -43,11 +44,19 @@ def frame_uniforms(r, camera, lighting, shadow, sun_mode: int) -> None:
         r.set_uniform(prog, "u_sh", 2)
         r.set_uniform(prog, "u_sun", 4)
         r.set_uniform(prog, "u_bounce", 5)
+        r.set_uniform(prog, "u_sunvis", 6)
+        r.set_uniform(prog, "u_vis_rings", SUN_TABLE_RINGS)
+        r.set_uniform(prog, "u_vis_lowest", float(SUN_TABLE_LOWEST))
+        r.set_uniform(prog, "u_vis_azimuths", SUN_TABLE_AZIMUTHS)
 
 
-def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1) -> None:
+def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1, caster_base: float | None = None,
+               self_base: float | None = None) -> None:
     """Draw ``n`` uploaded instances of one level ``lv`` of prototype ``g``; ``sun_mode`` its
-    u_sun_mode (draw_sun_mode)."""
+    u_sun_mode (draw_sun_mode). ``caster_base``: the instances' shadow-map caster-id base, which
+    billboards with their own sun table (Atlas.sun_visibility) leave out of their shadow lookup
+    in the direct mode: the table holds the plant's own sun shadow. ``self_base``: the batch's
+    u_self_base (geometry_pass) for every other part."""
     for p in lv.parts:
         if p.kind == "bb":
             prog = r.p_billboard
@@ -56,6 +65,13 @@ def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1) -> None:
             if sun is not None:
                 sun.use(4)
                 p.textures["bounce"].use(5)
+            table = p.textures.get("sunvis")
+            own = table is not None and sun_mode == SUN_MODE_IDS["direct"] and caster_base is not None
+            if own:
+                table.use(6)
+            base = caster_base if own else self_base
+            r.set_uniform(prog, "u_self_base", NOT_SELF if base is None else float(base))
+            r.set_uniform(prog, "u_own_sun", own)
             back = p.textures.get("color_back")
             if back is not None:
                 back.use(1)
@@ -82,15 +98,16 @@ def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1) -> None:
 
 
 def geometry_pass(r, batches, stats: dict, sun_mode: int = 1) -> None:
-    """Depth-tested draw of (ProtoGPU, light buffer, level, instance count, own caster-id base)
-    batches; the base is None where the plant's own shadow counts (its transfer lacks it, the
-    ground, or the direct sun mode, whose transfer part holds no sun visibility).
+    """Depth-tested draw of (ProtoGPU, light buffer, level, instance count, own caster-id base,
+    caster-id base) batches; the own base is None where the plant's own shadow counts (its
+    transfer lacks it, the ground, or the direct sun mode, whose transfer part holds no sun
+    visibility; there billboards with a sun table leave the caster-id base out, draw_level).
     ``sun_mode``: the frame's u_sun_mode (SUN_MODE_IDS)."""
     r.ctx.enable(moderngl.DEPTH_TEST)
     r.ctx.depth_func = "<"  # (the sky pass leaves "<=")
     r.ctx.disable(moderngl.CULL_FACE)
-    for g, ssbo, lv, n, self_base in batches:
+    for g, ssbo, lv, n, self_base, caster_base in batches:
         ssbo.bind_to_storage_buffer(0)
         for prog in (r.p_billboard, r.p_mesh):
             r.set_uniform(prog, "u_self_base", NOT_SELF if self_base is None else float(self_base))
-        draw_level(r, g, lv, n, stats, draw_sun_mode(sun_mode, g.proto))
+        draw_level(r, g, lv, n, stats, draw_sun_mode(sun_mode, g.proto), caster_base, self_base)

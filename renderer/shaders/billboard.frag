@@ -16,7 +16,39 @@ uniform int u_sides;
 uniform sampler2DArray u_sun;     // RGBA16F layers side * 2 + j: normal, ratio (mode 3)
 uniform sampler2DArray u_bounce;  // RGBA16F layers side * K + k: bounce part of channel k
 uniform float u_cutoff;          // cut of the level-0 mask when magnified (gpu.py ATLAS_MASK_CUT)
+uniform sampler2DArray u_sunvis;  // RGBA16F layers side * ceil(n / 4) + i / 4: own sun visibility
+uniform bool u_own_sun;           // read the plant's own sun shadow from u_sunvis (mode 3)
+uniform int u_vis_rings;          // pipeline/model.py SUN_TABLE_RINGS
+uniform int u_vis_azimuths;       // pipeline/model.py SUN_TABLE_AZIMUTHS
+uniform float u_vis_lowest;       // pipeline/model.py SUN_TABLE_LOWEST (degrees)
 out vec4 frag;
+
+float vis_at(int side, int i) {
+    int per = (u_vis_rings * u_vis_azimuths + 4) / 4;  // layers per side for rings * azimuths + 1
+    return texture(u_sunvis, vec3(v_uv, float(side * per + i / 4)))[i % 4];
+}
+
+// The plant's own sun visibility toward d (asset frame, unit): the table of
+// pipeline/bake/sun_table.py read bilinearly in (elevation, azimuth), the zenith its top ring;
+// table_weights there is the same rule.
+float own_sun(int side, vec3 d) {
+    float rings = float(u_vis_rings), az = float(u_vis_azimuths);
+    float e = degrees(asin(clamp(d.y, -1.0, 1.0)));
+    float gi = clamp((e - u_vis_lowest) * rings / (90.0 - u_vis_lowest), 0.0, rings);
+    int i0 = min(int(floor(gi)), u_vis_rings - 1);
+    float fi = gi - float(i0);
+    float gj = mod(degrees(atan(d.z, d.x)), 360.0) * az / 360.0;
+    int j0 = int(floor(gj)) % u_vis_azimuths;
+    float fj = gj - floor(gj);
+    int j1 = (j0 + 1) % u_vis_azimuths;
+    int zen = u_vis_rings * u_vis_azimuths;
+    bool top = i0 + 1 >= u_vis_rings;
+    int u0 = top ? zen : (i0 + 1) * u_vis_azimuths + j0;
+    int u1 = top ? zen : (i0 + 1) * u_vis_azimuths + j1;
+    return mix(mix(vis_at(side, i0 * u_vis_azimuths + j0), vis_at(side, i0 * u_vis_azimuths + j1), fj),
+               mix(vis_at(side, u0), vis_at(side, u1), fj), fi);
+}
+
 void main() {
     if (lod_masked(v_fade)) discard;
     bool back = !gl_FrontFacing;
@@ -39,14 +71,19 @@ void main() {
     float vis = shadow_visibility(v_world, n, v_inst);
     if (u_sun_mode == 3) {
         float l0 = float(side * 2), b0 = float(side * u_kb);
+        // the mean of the unit normals seen, not renormalised (pipeline/bake/stage.py
+        // resolve_sun_surface): max(0, ns.s) is the mean of the leaves' cosines where all face the sun
         vec3 ns = texture(u_sun, vec3(v_uv, l0)).xyz;
         float ln = length(ns);
-        ns = ln > 1e-6 ? ns / ln : (back ? -1.0 : 1.0) * vec3(0.0, 0.0, 1.0);
+        ns = ln > 1e-6 ? ns : (back ? -1.0 : 1.0) * vec3(0.0, 0.0, 1.0);
         vec3 r = texture(u_sun, vec3(v_uv, l0 + 1.0)).xyz;
         vec4 y = sh_bands01(v_sun_local);
         vec3 bounce = sun_bounce(texture(u_bounce, vec3(v_uv, b0)),
                                  texture(u_bounce, vec3(v_uv, b0 + float(min(1, u_kb - 1)))),
                                  texture(u_bounce, vec3(v_uv, b0 + float(min(2, u_kb - 1)))), y);
+        // with a sun table the shadow map's own-plant texels count as lit (draw_level), the
+        // plant's own shadow is the table's
+        if (u_own_sun) vis *= own_sun(side, v_sun_local);
         frag = vec4(c.rgb * combine_direct(sky, sun_direct(ns, v_sun_local, r), bounce, vis), 1.0);
     } else {
         frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);

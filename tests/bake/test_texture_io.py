@@ -8,7 +8,7 @@ from PIL import Image
 from pipeline.bake.stage import BakeSettings, bake_textures
 from pipeline.bake.contact_sheet import write_contact_sheet
 from pipeline.errors import InputError
-from pipeline.model import Atlas
+from pipeline.model import SUN_TABLE_DIRECTIONS, Atlas
 from pipeline.bake.texture_io import read_atlas, read_levels, sh_channel_names, split_channels, write_atlas
 
 
@@ -63,10 +63,16 @@ def test_many_bands_and_the_sun_atlases_come_back_in_written_order(tmp_path):
     sh = [random_chain(16, 16, 75, rng, -2, 2)]
     sun = [random_chain(16, 16, 6, rng, -1, 1)]
     bounce = [random_chain(8, 8, 12, rng, -1, 1)]
-    got = read_atlas(write_atlas(Atlas(color=color, sh=sh, sun=sun, bounce=bounce), tmp_path, "a"))
-    for want, have in ((sh, got.sh), (sun, got.sun), (bounce, got.bounce)):
+    vis = [random_chain(8, 8, SUN_TABLE_DIRECTIONS, rng, 0, 1)]
+    got = read_atlas(write_atlas(Atlas(color=color, sh=sh, sun=sun, bounce=bounce, sun_visibility=vis),
+                                 tmp_path, "a"))
+    for want, have in ((sh, got.sh), (sun, got.sun), (bounce, got.bounce), (vis, got.sun_visibility)):
+        assert len(want[0]) == len(have[0])
         for a, b in zip(want[0], have[0]):
             assert np.array_equal(half(a), b)
+    # an atlas without the sun table reads back without one
+    got = read_atlas(write_atlas(Atlas(color=color, sh=sh, sun=sun, bounce=bounce), tmp_path, "b"))
+    assert got.sun_visibility is None
 
 
 def test_channel_split_is_unambiguous():

@@ -17,13 +17,19 @@ LUMA = np.array([0.2126, 0.7152, 0.0722])
 TEX = leaf_texture(32, (200, 200, 200), "square")
 
 
-def _proto(centres, effects):
-    """Horizontal 1 m cards (facing +Y) at ``centres``, baked, with ``effects`` in its transfer."""
+def _proto(centres, effects, sun_table=False, table_value=None):
+    """Horizontal 1 m cards (facing +Y) at ``centres``, baked, with ``effects`` in its transfer;
+    ``table_value``: the baked sun table replaced by this constant."""
     plant = card_plant(centres, [[0, 1, 0]] * len(centres), [[0, 0, -1]] * len(centres), (1.0, 1.0), texture=TEX)
     tr = lobe_transfer(plant, 3)
     tr.effects = list(effects)
     cloud = card_cloud(plant)
-    return prototype_from_artifacts(plant, tr, cloud, bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=32)))
+    st = BakeSettings(texels_per_meter=32, sun_table=sun_table or table_value is not None)
+    baked = bake_textures(plant, tr, cloud, st)
+    if table_value is not None:
+        for a in baked.atlases:
+            a.sun_visibility = [[np.full_like(lv, table_value) for lv in ch] for ch in a.sun_visibility]
+    return prototype_from_artifacts(plant, tr, cloud, baked)
 
 
 def _sun(direction, sun=100.0, sky=0.2):
@@ -93,3 +99,37 @@ def test_own_leaves_cast_where_the_transfer_has_no_shadowing(renderer, view):
     alone = renderer.render(Scene([_proto([[0, 0, 0]], [])], [np.eye(4)[None]]), lt, cam, st)
     res = renderer.render(Scene([one], [np.eye(4)[None]]), lt, cam, st)
     assert _lum(res) < 0.3 * _lum(alone), (_lum(res), _lum(alone))
+
+
+def test_billboards_with_a_sun_table_take_their_own_shadow_from_it(renderer, view):
+    """With Atlas.sun_visibility the billboards leave their own plant out of the shadow map and
+    read its shadow from the table (pipeline/bake/sun_table.py), traced against the original
+    plant: under a sun at the zenith (a table direction) the low card lies in the high card's
+    shadow as under a neighbour's, and a neighbour still casts through the shadow map."""
+    _, cam = view
+    lt = _sun([0, 1, 0])
+    st = RenderSettings(96, 96, lod="billboards", background=False, sun_mode="direct")
+    one = _proto([[0, 0, 0], [0, 1, 0]], ["shadowing"], sun_table=True)
+    low, high = _proto([[0, 0, 0]], ["shadowing"], sun_table=True), _proto([[0, 1, 0]], ["shadowing"])
+    own = renderer.render(Scene([one], [np.eye(4)[None]]), lt, cam, st)
+    other = renderer.render(Scene([low, high], [np.eye(4)[None]] * 2), lt, cam, st)
+    alone = renderer.render(Scene([low], [np.eye(4)[None]]), lt, cam, st)
+    assert _lum(own) < 0.1 * _lum(alone), (_lum(own), _lum(alone))
+    assert _lum(other) < 0.1 * _lum(alone), (_lum(other), _lum(alone))
+    assert abs(_lum(own) - _lum(other)) < 0.05 * _lum(alone), (_lum(own), _lum(other))
+
+
+def test_billboards_with_a_sun_table_leave_their_own_plant_out_of_the_shadow_map(renderer, view):
+    """The same two-card plant with its table set to 1 (nothing of its own shadows it): lit as
+    the low card alone, so the shadow map's own texels count as lit; a neighbour still casts."""
+    _, cam = view
+    lt = _sun([0, 1, 0])
+    st = RenderSettings(96, 96, lod="billboards", background=False, sun_mode="direct")
+    one = _proto([[0, 0, 0], [0, 1, 0]], ["shadowing"], table_value=1.0)
+    low, high = _proto([[0, 0, 0]], ["shadowing"], table_value=1.0), _proto([[0, 1, 0]], ["shadowing"])
+    own = renderer.render(Scene([one], [np.eye(4)[None]]), lt, cam, st)
+    other = renderer.render(Scene([low, high], [np.eye(4)[None]] * 2), lt, cam, st)
+    alone = renderer.render(Scene([low], [np.eye(4)[None]]), lt, cam, st)
+    assert own.stats["shadow_pass"]
+    assert abs(_lum(own) - _lum(alone)) < 0.02 * _lum(alone), (_lum(own), _lum(alone))
+    assert _lum(other) < 0.1 * _lum(alone), (_lum(other), _lum(alone))

@@ -1,0 +1,111 @@
+"""The billboards' own sun shadow: per texel, the plant's sun visibility for a table of directions.
+
+A billboard cloud flattens each leaf onto its plane. Drawn into the sun's shadow map, the
+flattened leaves shadow each other where they lie on one plane and at the plane's depth, not as
+the leaves do (docs/accuracy/ground-truth.md, "the billboards' own sun shadow is the flattened
+cloud's"). So the bake traces, from the surface each texel shows, rays toward a fixed table of
+sun directions against the *original* plant (the transfer's ray backends, its alpha rule), and
+the renderer reads the plant's own shadow from that table, the shadow map then only for other
+plants (renderer/shaders/billboard.frag).
+
+Directions (asset frame, +Y up): SUN_TABLE_RINGS rings of SUN_TABLE_AZIMUTHS directions at
+elevations e_i = LOWEST + i (90 - LOWEST) / rings (10, 26, 42, 58, 74 degrees), azimuth
+360 j / azimuths degrees from +X toward +Z: d = (cos e cos a, sin e, cos e sin a), index
+i * azimuths + j; then the zenith, index rings * azimuths. A direction between them is read
+bilinearly in (elevation, azimuth), azimuth wrapping, the zenith the top "ring" of one value,
+below LOWEST read at LOWEST (``table_weights``; the shader's ``own_sun`` is the same rule). Rings,
+not a hemi-octahedral grid: a 5 x 5 one puts 16 of its 25 directions on the horizon and none
+between 0 and 45 degrees, where a morning sun is.
+
+Cost: ``RAYS_PER_DIRECTION`` rays per direction and block of the table's resolution (the bounce
+chain's, 4x4 colour texels at the default sh_scale 2), each from a different covered sample of the
+block (the rasteriser's supersamples, not a texel's mean point: on a needle card that lies at the
+axis, where the crossing card shades it), so a block's value estimates the mean over its surface; SUN_TABLE_DIRECTIONS x RAYS_PER_DIRECTION rays per block and side.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.model import SUN_TABLE_AZIMUTHS, SUN_TABLE_LOWEST, SUN_TABLE_RINGS
+from pipeline.transfer.rays import offset_origins
+
+# rays per direction and table texel, each from another covered texel of the block
+RAYS_PER_DIRECTION = 2
+
+
+def _ring_step(rings: int) -> float:
+    return (90.0 - SUN_TABLE_LOWEST) / rings
+
+
+def grid_directions(rings: int = SUN_TABLE_RINGS, azimuths: int = SUN_TABLE_AZIMUTHS) -> np.ndarray:
+    """(rings * azimuths + 1, 3) float64 unit directions of the table (index ring * azimuths + j,
+    the zenith last)."""
+    e = np.radians(SUN_TABLE_LOWEST + np.arange(rings) * _ring_step(rings))
+    a = np.radians(np.arange(azimuths) * 360.0 / azimuths)
+    e, a = np.meshgrid(e, a, indexing="ij")
+    d = np.stack([np.cos(e) * np.cos(a), np.sin(e), np.cos(e) * np.sin(a)], -1).reshape(-1, 3)
+    return np.concatenate([d, [[0.0, 1.0, 0.0]]])
+
+
+def table_weights(d: np.ndarray, rings: int = SUN_TABLE_RINGS,
+                  azimuths: int = SUN_TABLE_AZIMUTHS) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear read of the table at directions d (N, 3) (asset frame, any length > 0) ->
+    (indices (N, 4) int64, weights (N, 4) summing to 1)."""
+    d = np.asarray(d, np.float64).reshape(-1, 3)
+    d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    e = np.degrees(np.arcsin(np.clip(d[:, 1], -1.0, 1.0)))
+    gi = np.clip((e - SUN_TABLE_LOWEST) / _ring_step(rings), 0.0, float(rings))
+    i0 = np.minimum(np.floor(gi), rings - 1).astype(np.int64)
+    fi = gi - i0
+    gj = (np.degrees(np.arctan2(d[:, 2], d[:, 0])) % 360.0) * azimuths / 360.0
+    j0 = np.floor(gj).astype(np.int64) % azimuths
+    fj = gj - np.floor(gj)
+    j1 = (j0 + 1) % azimuths
+    top = i0 + 1 >= rings  # the ring above is the zenith
+    up0 = np.where(top, rings * azimuths, (i0 + 1) * azimuths + j0)
+    up1 = np.where(top, rings * azimuths, (i0 + 1) * azimuths + j1)
+    idx = np.stack([i0 * azimuths + j0, i0 * azimuths + j1, up0, up1], 1)
+    w = np.stack([(1 - fi) * (1 - fj), (1 - fi) * fj, fi * (1 - fj), fi * fj], 1)
+    return idx, w
+
+
+def read_table(table: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Visibility (...,) of tables (..., SUN_TABLE_DIRECTIONS) read toward one direction d (3,)."""
+    idx, w = table_weights(np.asarray(d, np.float64)[None])
+    return (np.asarray(table)[..., idx[0]] * w[0]).sum(-1)
+
+
+def block_visibility(scene, backend, points: np.ndarray, normals: np.ndarray, faces: np.ndarray,
+                     block: np.ndarray, rays_per_direction: int = RAYS_PER_DIRECTION,
+                     seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Own sun visibility per block of texels.
+
+    points (N, 3) world positions of the covered samples (the surface the texels show), normals
+    (N, 3) their faces' unit normals, faces (N,) those faces (skipped by their rays), block (N,)
+    int64 the table texel each belongs to. Each ray of a block starts at another of its samples,
+    in an order shuffled with ``seed``. Returns (inverse (N,) int64 index of each sample's block
+    in the result, visibility (B, SUN_TABLE_DIRECTIONS) float32 in [0, 1]).
+    """
+    dirs = grid_directions()
+    nd = len(dirs)
+    uniq, inverse, counts = np.unique(block, return_inverse=True, return_counts=True)
+    if len(points) == 0:
+        return inverse, np.ones((0, nd), np.float32)
+    shuffle = np.random.default_rng(seed).permutation(len(inverse))
+    order = shuffle[np.argsort(inverse[shuffle], kind="stable")]
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    nb, r = len(uniq), int(rays_per_direction)
+    # for block b, direction k, ray j: texel rank (k r + j + b) mod m_b of the block
+    k = np.arange(nd)[None, :, None]
+    j = np.arange(r)[None, None, :]
+    b = np.arange(nb)[:, None, None]
+    rank = (k * r + j + b) % counts[:, None, None]
+    src = order[start[:, None, None] + rank].reshape(-1)
+    d = np.broadcast_to(dirs[None, :, None, :], (nb, nd, r, 3)).reshape(-1, 3)
+    nrm = np.asarray(normals, np.float64)[src]
+    side = np.where((nrm * d).sum(1) >= 0.0, 1.0, -1.0)[:, None]
+    org = offset_origins(scene.to_local(np.asarray(points, np.float64)[src]), nrm * side)
+    skip = np.full((len(src), 4), -1, np.int32)
+    skip[:, 0] = np.asarray(faces, np.int64)[src]
+    occ = backend.occluded(org, d.astype(np.float32), skip).reshape(nb, nd, r)
+    return inverse, (1.0 - occ.mean(2)).astype(np.float32)
