@@ -567,8 +567,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             blk = 2 ** atl[a]["first"]["sunvis0"]
             cw_ = grid.cell_w
             for v in range(S):
-                # from the covered samples themselves (a texel's mean barycentrics on a needle
-                # card lie at its axis, where the crossing card shades it)
+                # from the covered samples themselves, not a texel's mean point (which need not
+                # lie on the covered surface)
                 rows, col = np.nonzero(bufs[v].face >= 0)
                 if not len(rows):
                     continue

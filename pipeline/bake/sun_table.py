@@ -19,8 +19,9 @@ between 0 and 45 degrees, where a morning sun is.
 
 Cost: ``RAYS_PER_DIRECTION`` rays per direction and block of the table's resolution (the bounce
 chain's, 4x4 colour texels at the default sh_scale 2), each from a different covered sample of the
-block (the rasteriser's supersamples, not a texel's mean point: on a needle card that lies at the
-axis, where the crossing card shades it), so a block's value estimates the mean over its surface; SUN_TABLE_DIRECTIONS x RAYS_PER_DIRECTION rays per block and side.
+block (the rasteriser's supersamples, not a texel's mean point, which need not lie on the covered
+surface; on the pine either gives the same figures), so a block's value estimates the mean over
+its surface; SUN_TABLE_DIRECTIONS x RAYS_PER_DIRECTION rays per block and side.
 """
 from __future__ import annotations
 
