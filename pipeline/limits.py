@@ -27,6 +27,9 @@ LIMITS: dict[str, Limit] = {
     # each bounce re-gathers from every point; past a few the leaves' albedo (< 0.3) makes the
     # contribution invisible, 16 is a hard stop for absurd values
     "bounces": Limit(0, 16, "interreflection bounces"),
+    # covered points per leaf vertex they replace (pipeline/transfer/covered.py): each face keeps
+    # at most covered.MAX_PER_FACE, so past 16 nothing changes
+    "covered_density": Limit(1, 16, "covered transfer points per fitted leaf vertex"),
     # path-traced reference (renderer/pathtrace): samples per pixel of one render, scattering
     # events per path (leaf albedo < 0.3: past a dozen nothing is left)
     "spp": Limit(1, 1 << 16, "path-traced samples per pixel"),

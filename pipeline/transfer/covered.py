@@ -80,11 +80,11 @@ def _candidates(g: int) -> np.ndarray:
     return np.column_stack([1 - b12.sum(1), b12])
 
 
-def covered_layout(plant: Plant, face_area: np.ndarray, extra_budget: int = 0) -> CoveredLayout:
+def covered_layout(plant: Plant, face_area: np.ndarray, extra_budget: int = 0, density: int = 1) -> CoveredLayout:
     """Covered sample points on the alpha-tested leaf faces of ``plant`` (module docstring).
 
-    face_area: (F,) face areas (any unit). extra_budget: points allowed beyond the vertices
-    skipped. Faces that are not alpha-tested leaves get none.
+    face_area: (F,) face areas (any unit). extra_budget: points allowed beyond ``density`` per
+    vertex skipped. Faces that are not alpha-tested leaves get none.
     """
     nv, nf = plant.n_vertices, plant.n_faces
     faces = np.asarray(plant.faces, np.int64)
@@ -113,7 +113,7 @@ def covered_layout(plant: Plant, face_area: np.ndarray, extra_budget: int = 0) -
     if not has.any():
         return CoveredLayout(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), skip)
     area = np.asarray(face_area, np.float64) * n_cov / nc  # covered area per face
-    budget = int(skip.sum()) + int(extra_budget)
+    budget = int(density) * int(skip.sum()) + int(extra_budget)
     share = area[has] / max(float(area[has].sum()), 1e-300)
     k = np.clip(np.rint(budget * share), 1, MAX_PER_FACE).astype(np.int64)
     k = np.minimum(k, n_cov[has])

@@ -178,7 +178,8 @@ def sample_points(plant: Plant, scene: Scene, settings: TransferSettings) -> Sam
     eb = np.zeros((0, 3))
     ew = fitted = None
     if settings.extra_points and settings.point_layout == "covered":
-        lay = covered.covered_layout(plant, scene.face_area, len(extra_point_layout(plant, scene, settings)[0]))
+        lay = covered.covered_layout(plant, scene.face_area, len(extra_point_layout(plant, scene, settings)[0]),
+                                     int(settings.covered_density))
         ef, eb, ew, fitted = lay.face, lay.bary, lay.weight, lay.skip
     elif settings.extra_points:
         ef, eb = extra_point_layout(plant, scene, settings)

@@ -88,9 +88,9 @@ class TransferSettings:
     the direct transfer is the analytic clamped cosine, no ray is cast; translucency sets the
     back-hemisphere ratio; interreflection runs the bounce kernel). two_sided: back-side transfer for double-sided leaf faces (bark is
     one-sided even where its material says doubleSided: its back is inside the branch).
-    seed: sample set and per-point rotations. extra_points / extra_spacing: the leaf-card interior
-    points (spacing as a fraction of the bounding diameter). chunk_points: points per launch.
-    threads: Embree threads (OpenCL uses every compute unit of its device).
+    seed: sample set and per-point rotations. extra_points / extra_spacing: leaf-card interior points
+    (spacing: of the diameter); covered_density: covered points per vertex they replace
+    (pipeline/transfer/covered.py). chunk_points: points per launch. threads: Embree threads.
     """
 
     backend: str = "opencl"
@@ -112,6 +112,7 @@ class TransferSettings:
     # "covered": leaf-card points where the texture passes the alpha test, their vertices fitted
     # (pipeline/transfer/covered.py); "lattice": the vertices plus a subdivision of large cards
     point_layout: str = "covered"
+    covered_density: int = 1
     extra_spacing: float = 0.05
     extra_max_ratio: float = 0.5
     chunk_points: int = 8192
@@ -144,7 +145,7 @@ class TransferSettings:
             raise SettingsError(f"backend must be {' or '.join(BACKENDS)}, not {self.backend!r}")
         check_int("samples", int(self.samples))
         check_int("bands", int(self.bands))
-        check_int("bounces", int(self.bounces))
+        check_int("bounces", int(self.bounces)), check_int("covered_density", int(self.covered_density))
         if self.sampling not in ("stratified", "hammersley", "uniform"):
             raise SettingsError(f"unknown sampling {self.sampling!r}")
         if self.point_layout not in ("covered", "lattice"):

@@ -160,3 +160,28 @@ def test_a_small_leaf_on_a_large_card_matches_its_per_texel_reference(monkeypatc
                              TransferSettings(samples=2048, interreflection=False, bounces=0), faces=f)
     ratio, _ = _ratio(plant, f, b, ref, "covered")
     assert np.all(np.abs(ratio - 1) < 0.03) == ok, ratio
+
+
+def test_a_denser_layout_spreads_the_same_rays_over_more_leaf_points(card_and_reference):
+    """covered_density N: N covered points per vertex they replace (the pine's 19,600 points for
+    its 19,680 leaf vertices were about four per needle card, too few to follow what a camera
+    sees: docs/transfer.md). With samples / N per point the rays stay the same, and the fit as
+    seen still matches the per-point reference here."""
+    from pipeline.errors import SettingsError
+
+    plant = occluded_card()
+    one, four = covered_layout(plant, plant.face_areas()), covered_layout(plant, plant.face_areas(), 0, 4)
+    assert len(four.face) == 4 * len(one.face)
+    uv = np.einsum("nj,njd->nd", four.bary, plant.uvs[four.face])
+    assert plant.materials[0].opaque_at(uv).all() and np.array_equal(four.skip, one.skip)
+    plant, f, b, ref = card_and_reference
+    tr = compute_transfer(plant, TransferSettings(samples=256, interreflection=False, covered_density=4))
+    assert tr.stats["points"] >= plant.n_vertices - 4 + 4 * 4
+    interp = np.einsum("nj,njskc->nskc", b, tr.coeffs[plant.faces[f]])
+    pos = np.einsum("nj,njd->nd", b, plant.positions[plant.faces[f]])
+    w = seen_from_outside(plant, pos)[:, None]
+    ratio = (w * interp[:, 0, :, 0]).sum(0) / (w * ref[:, 0, :, 0]).sum(0)
+    assert np.all(np.abs(ratio - 1) < 0.03), ratio
+    for bad in (0, 17):
+        with pytest.raises(SettingsError):
+            TransferSettings(covered_density=bad).validate()
