@@ -100,7 +100,7 @@ class TransferSettings:
     translucency: bool = True
     interreflection: bool = False
     bounces: int = 0
-    # Rays per point for each interreflection gather (None: samples // 8, at least 64). Indirect
+    # Rays per point for each interreflection gather (None: samples // 8, >= 64 / covered_density). Indirect
     # light is smooth and ~20-30 % of the total in green, so an eighth of the direct rays keeps
     # its noise near the direct term's while a bounce costs ~15 % of the direct pass, not 100 %
     # (pine, 1024 samples: +14 % with 128 gather rays, +122 % with 1024).
@@ -292,11 +292,11 @@ def _morton_order(p: np.ndarray) -> np.ndarray:
 
 
 def bounce_ray_sets(settings: TransferSettings) -> RaySets:
-    """The (smaller) sample sets of the interreflection gathers, from another seed so their
-    error is independent of the direct pass's."""
+    """The interreflection gathers' (smaller) sample sets, another seed: errors apart from the direct pass's."""
     n = settings.bounce_samples
     if n is None:
-        n = max(min(int(settings.samples), MIN_BOUNCE_SAMPLES), int(settings.samples) // BOUNCE_SAMPLES_DIVISOR)
+        floor = MIN_BOUNCE_SAMPLES // max(int(settings.covered_density), 1)  # N x the points: 1/N each
+        n = max(min(int(settings.samples), floor), int(settings.samples) // BOUNCE_SAMPLES_DIVISOR)
     return ray_sets(replace(settings, samples=max(int(n), 1), seed=int(settings.seed) + BOUNCE_SEED_OFFSET))
 
 
