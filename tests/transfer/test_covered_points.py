@@ -185,3 +185,16 @@ def test_a_denser_layout_spreads_the_same_rays_over_more_leaf_points(card_and_re
     for bad in (0, 17):
         with pytest.raises(SettingsError):
             TransferSettings(covered_density=bad).validate()
+
+
+def test_the_bounce_gather_keeps_its_rays_in_all_with_a_denser_layout():
+    # N times the points: the gather's floor of rays per point divides by N (64 -> 16 at N = 4),
+    # so its rays in all stay those of one point per vertex; above the floor samples // 8 rules
+    from pipeline.transfer.stage import MIN_BOUNCE_SAMPLES, bounce_ray_sets
+
+    def rays(**kw):
+        return len(bounce_ray_sets(TransferSettings(**kw)).full)
+
+    assert rays(samples=512) == MIN_BOUNCE_SAMPLES
+    assert rays(samples=128, covered_density=4) == MIN_BOUNCE_SAMPLES // 4
+    assert rays(samples=1024, covered_density=4) == 1024 // 8
