@@ -375,6 +375,12 @@ def resolve_sun_surface(plant: Plant, bb: Billboard, buf: SampleBuffer, sides: i
     return out.astype(np.float32)
 
 
+def surface_points(plant: Plant, face: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
+    """(N, 3) world points on faces (N,) at barycentrics (weights of corners 1 and 2) b1, b2 (N,)."""
+    c = plant.positions[plant.faces[face]]
+    return (1.0 - b1 - b2)[:, None] * c[:, 0] + b1[:, None] * c[:, 1] + b2[:, None] * c[:, 2]
+
+
 def _per_texel_transfer(plant, transfer, bb, buf, views, settings, rounds, face_normals=None):
     """Per-texel transfer at each covered texel's representative surface point.
 
@@ -385,8 +391,7 @@ def _per_texel_transfer(plant, transfer, bb, buf, views, settings, rounds, face_
     if not rounds:
         return out
     rows, face, b1, b2, _ = rounds[0]
-    corners = plant.positions[plant.faces[face]]
-    pts = (1.0 - b1 - b2)[:, None] * corners[:, 0] + b1[:, None] * corners[:, 1] + b2[:, None] * corners[:, 2]
+    pts = surface_points(plant, face, b1, b2)
     nrm = (plant.face_normals() if face_normals is None else face_normals)[face]
     ts = settings.transfer_settings if settings.transfer_settings is not None else _transfer_settings_for(transfer)
     per_point = np.asarray(transfer_at_points(plant, pts, nrm, ts, faces=face.astype(np.int64),
@@ -574,8 +579,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                     continue
                 face = bufs[v].face[rows, col].astype(np.int64)
                 b = bufs[v].bary[rows, col].astype(np.float64)
-                corners = plant.positions[plant.faces[face]]
-                pts = (1.0 - b[:, :1] - b[:, 1:]) * corners[:, 0] + b[:, :1] * corners[:, 1] + b[:, 1:] * corners[:, 2]
+                pts = surface_points(plant, face, b[:, 0], b[:, 1])
                 cell = texels[rows]
                 block = (cell // cw_ // blk) * (cw_ // blk + 1) + (cell % cw_) // blk
                 inv, vis = block_visibility(rays[0], rays[1], pts, face_normals[face], face, block, seed=i)
