@@ -231,7 +231,7 @@ def _check_plain(where: str, d: dict) -> None:
 
 
 def _check_force_values(force: dict) -> None:
-    for key in ("bands", "samples", "bounces"):
+    for key in ("bands", "samples", "bounces", "covered_density"):
         if key in force:
             check_int(key, force[key], f"force.{key}")
 

@@ -186,6 +186,7 @@ class EffectPlan:
     two_sided: bool = True
     bands: int = 3
     samples: int = 1024
+    covered_density: int = 1  # covered transfer points per leaf vertex, ``samples`` rays each
     per_texel: bool = False
     sun: Literal["shadow_map", "none"] = "shadow_map"
     reasons: dict[str, str] = field(default_factory=dict)

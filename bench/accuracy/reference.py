@@ -28,9 +28,13 @@ def _empty_cloud_baked(transfer):
 
 
 def reference_settings(plan, samples: int):
-    return TransferSettings.from_plan(plan, samples=int(samples), bands=REFERENCE_BANDS,
+    """The converged transfer: ``samples`` rays per leaf vertex, spread over the plan's covered
+    points per vertex (so its per-vertex fit is the baseline's own; settings with another
+    density differ from it per vertex by their fit too: compare those at the surface points)."""
+    density = int(plan.covered_density)
+    return TransferSettings.from_plan(plan, samples=max(1, int(samples) // density), bands=REFERENCE_BANDS,
                                       bounces=REFERENCE_BOUNCES, interreflection=True,
-                                      two_sided=True, seed=7)
+                                      two_sided=True, seed=7, covered_density=density)
 
 
 def load_or_make_reference(plant, plan, sha: str, samples: int, imaging: Imaging, cache: Path,
@@ -39,6 +43,7 @@ def load_or_make_reference(plant, plan, sha: str, samples: int, imaging: Imaging
 
     ts = reference_settings(plan, samples)
     key = json.dumps({"sha": sha, "samples": samples, "bands": ts.bands, "bounces": ts.bounces,
+                      "covered_density": ts.covered_density,
                       "effects": ts.effects(), "seed": ts.seed, "points": SURFACE_POINTS,
                       "size": imaging.size, "views": len(imaging.cameras),
                       "lightings": [x[0] for x in LIGHTINGS], "v": 1}, sort_keys=True)

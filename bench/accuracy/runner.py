@@ -177,7 +177,8 @@ def run_bench(input_path: Path, report_dir: Path, quick: bool = False, knobs: li
     plan = make_plan(plant, None, "default", {"per_texel": False})
     baseline = Setting(int(plan.samples), int(plan.bands), int(plan.bounces) if plan.interreflection else 0,
                        bool(plan.two_sided), float(DEFAULT_EPSILON),
-                       int(texels_base or TEXELS_BASE[mode]), False)
+                       int(texels_base or TEXELS_BASE[mode]), False,
+                       covered_density=int(plan.covered_density))
     if base:
         baseline = dataclasses.replace(baseline, **base)
     ref_samples = int(reference_samples or REFERENCE[mode])

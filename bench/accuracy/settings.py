@@ -55,21 +55,23 @@ class Setting:
     per_texel: bool
     max_angle: float = QUALITY_PRESETS["default"].max_angle  # the cloud's angle bound (degrees)
     bark: str = QUALITY_PRESETS["default"].bark              # ClusterSettings.bark
+    covered_density: int = QUALITY_PRESETS["default"].covered_density  # covered points per leaf vertex
 
     def transfer_key(self) -> tuple:
-        return (self.samples, self.bands, self.bounces, self.two_sided)
+        return (self.samples, self.bands, self.bounces, self.two_sided, self.covered_density)
 
     def key(self) -> tuple:
         return dataclasses.astuple(self)
 
     def force(self) -> dict:
         return {"samples": self.samples, "bands": self.bands, "bounces": self.bounces,
-                "two_sided": self.two_sided, "per_texel": self.per_texel}
+                "two_sided": self.two_sided, "per_texel": self.per_texel,
+                "covered_density": self.covered_density}
 
     def label(self) -> str:
         return (f"s{self.samples} b{self.bands} r{self.bounces} {'2s' if self.two_sided else '1s'} "
                 f"e{self.epsilon:g} t{self.texels} {'texel' if self.per_texel else 'vertex'}"
-                f" a{self.max_angle:g} {self.bark}")
+                f" a{self.max_angle:g} {self.bark}" + (f" d{self.covered_density}" if self.covered_density > 1 else ""))
 
 
 def _knob_value(s: Setting, knob: str):
@@ -111,7 +113,7 @@ def preset_settings(plant, baseline: Setting) -> dict[str, Setting]:
         p = make_plan(plant, None, name, {"per_texel": bool(preset["per_texel"])})
         out[name] = Setting(int(p.samples), int(p.bands), int(p.bounces) if p.interreflection else 0,
                             bool(p.two_sided), float(preset["epsilon"]), baseline.texels, bool(p.per_texel),
-                            float(preset["max_angle"]), str(preset["bark"]))
+                            float(preset["max_angle"]), str(preset["bark"]), int(p.covered_density))
     return out
 
 

@@ -62,7 +62,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -394,6 +394,8 @@ def _per_texel_transfer(plant, transfer, bb, buf, views, settings, rounds, face_
     pts = surface_points(plant, face, b1, b2)
     nrm = (plant.face_normals() if face_normals is None else face_normals)[face]
     ts = settings.transfer_settings if settings.transfer_settings is not None else _transfer_settings_for(transfer)
+    # a texel's point casts a leaf vertex's rays (samples x the covered points that vertex stands for)
+    ts = replace(ts, samples=int(ts.samples) * int(ts.covered_density), covered_density=1)
     per_point = np.asarray(transfer_at_points(plant, pts, nrm, ts, faces=face.astype(np.int64),
                                               vertex_transfer=transfer), np.float32)
     per_point = per_point.reshape(len(rows), per_point.shape[1], k * c)
@@ -405,7 +407,8 @@ def _per_texel_transfer(plant, transfer, bb, buf, views, settings, rounds, face_
 
 def _transfer_settings_for(transfer: Transfer) -> TransferSettings:
     """A TransferSettings matching an existing Transfer's bands, samples and seed."""
-    return TransferSettings(bands=transfer.bands, samples=transfer.samples, seed=transfer.seed)
+    return TransferSettings(bands=transfer.bands, samples=transfer.samples, seed=transfer.seed,
+                            covered_density=int(transfer.stats.get("covered_density", 1)))
 
 
 # ----------------------------------------------------------------------------------------------

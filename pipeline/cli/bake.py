@@ -84,10 +84,6 @@ def _parse_effects(value: str | None) -> dict:
               help="Bake the billboards' own sun shadow per texel for a table of sun directions, "
                    "traced against the original plant (needs self-shadowing); default off: the "
                    "renderer takes it from its shadow map, i.e. the flattened cloud.")
-@click.option("--covered-density", "covered_density", type=int, default=None, metavar="N",
-              help="Transfer points inside each leaf card's covered part per card vertex they replace "
-                   "(default 1). With --samples divided by N the rays stay the same: N=4 with "
-                   "--samples 128 brings needle plants to the path tracer (README 'What accuracy costs').")
 @click.option("--effects", default=None, metavar="LIST",
               help="Comma list of effects to simulate (shadowing, translucency, "
                    "interreflection) or 'none'; the others are forced off.")
@@ -97,12 +93,11 @@ def _parse_effects(value: str | None) -> dict:
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON on stdout.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress on stderr.")
 def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, billboards, bark, max_angle,
-             sun_table, covered_density, effects, material_specs, contact_sheet, as_json, quiet, **force_flags):
+             sun_table, effects, material_specs, contact_sheet, as_json, quiet, **force_flags):
     """Bake INPUT (OBJ, glTF/GLB, USD, PLY plant) into a relightable billboard-cloud USD asset:
     load, clean up, plan, transfer, cluster, bake textures, export, validate."""
     # imported when the command runs: keeps `plantbake --help` fast
     from pipeline.errors import SettingsError
-    from pipeline.limits import check_int
     from pipeline.job import JobSettings, bake_asset
 
     if epsilon is not None and billboards is not None:
@@ -140,9 +135,6 @@ def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, b
         d["cluster"] = {**d.get("cluster", {}), "max_angle": max_angle}
     if sun_table is not None:
         d["bake"] = {**d.get("bake", {}), "sun_table": sun_table}
-    if covered_density is not None:
-        check_int("covered_density", covered_density, "--covered-density")
-        d["transfer"] = {**d.get("transfer", {}), "covered_density": covered_density}
     result = bake_asset(input_path, outdir, JobSettings.from_dict(d),
                         progress=_StageProgress(quiet))
     if as_json:

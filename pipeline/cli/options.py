@@ -24,6 +24,10 @@ def force_options(f):
                      help="Force the SH band count (2 = 4 coefficients)."),
         click.option("--samples", "force_samples", type=int, default=None,
                      help="Force Monte Carlo samples per point."),
+        click.option("--covered-density", "force_covered_density", type=int, default=None, metavar="N",
+                     help="Force the transfer points inside each leaf card's covered part per card "
+                          "vertex they replace, --samples rays each (the quality preset's: 4 at "
+                          "default with 128 samples, 1 at draft and high). README 'What accuracy costs'."),
         click.option("--per-texel/--per-vertex", "force_per_texel", default=None,
                      help="Force per-texel (or per-vertex) transfer."),
         click.option("--sun", "force_sun", type=click.Choice(["shadow_map", "none"]),
@@ -42,9 +46,9 @@ def parse_force(flags: dict) -> dict:
             flags.pop(key)
             if value is not None:
                 out[key[len("force_"):]] = value
-    for key in ("bands", "samples", "bounces"):
+    for key in ("bands", "samples", "bounces", "covered_density"):
         if key in out:
-            check_int(key, out[key], f"--{key}")
+            check_int(key, out[key], f"--{key.replace('_', '-')}")
     return out
 
 

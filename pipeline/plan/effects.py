@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.errors import InputError, SettingsError
+from pipeline.limits import check_int
 from pipeline.model import EffectPlan, Plant
 
 WEATHERS = ("clear", "hazy", "overcast")
@@ -38,8 +39,9 @@ WEATHERS = ("clear", "hazy", "overcast")
 class QualityPreset(Mapping):
     """One quality preset: rays per point, SH bands, interreflection bounces, per-texel transfer,
     the billboard error bound (fraction of the bounding-box diagonal), the cloud's angle bound
-    (degrees) and its bark mode (``ClusterSettings.bark``). Read-only; also a mapping of those
-    seven fields (``dict(preset)``, ``preset["samples"]``) for JSON reports."""
+    (degrees), its bark mode (``ClusterSettings.bark``) and the covered transfer points per leaf
+    vertex (``TransferSettings.covered_density``: ``samples`` rays each). Read-only; also a mapping
+    of those eight fields (``dict(preset)``, ``preset["samples"]``) for JSON reports."""
 
     samples: int
     bands: int
@@ -48,6 +50,7 @@ class QualityPreset(Mapping):
     epsilon: float
     max_angle: float = 45.0
     bark: str = "auto"
+    covered_density: int = 1
 
     def __getitem__(self, key: str):
         if key not in self._fields():
@@ -62,7 +65,8 @@ class QualityPreset(Mapping):
 
     @staticmethod
     def _fields() -> tuple[str, ...]:
-        return ("samples", "bands", "bounces", "per_texel", "epsilon", "max_angle", "bark")
+        return ("samples", "bands", "bounces", "per_texel", "epsilon", "max_angle", "bark",
+                "covered_density")
 
 
 # default: 512 samples (was 1024). Against the path tracer the nine reference plants' 72 figures
@@ -78,16 +82,22 @@ class QualityPreset(Mapping):
 # level none). docs/accuracy/ground-truth.md, "The default cloud, the cut-out colour at a
 # distance, and the transfer as seen", part 1.
 # draft keeps the cheapest cloud (45 degrees, thin twigs on the cards).
+# default: 4 covered points per leaf vertex at 128 samples each (was 1 x 512: the same rays per
+# vertex). Needle cards hold bright tips and dark axes that one point per card corner cannot
+# follow: at the cameras' first hits the pine's interpolated transfer was 0.875 of the per-point
+# transfer, 0.978 with 4 points; its sky light against the path tracer 0.923 -> 1.000, the other
+# plants within 1.2 %, the willow's bake 72.7 s against 74.3 s. docs/accuracy/ground-truth.md,
+# "More points per card, the same rays" and "The default: four points a vertex".
 QUALITY_PRESETS: dict[str, QualityPreset] = {
     "draft": QualityPreset(samples=256, bands=2, bounces=1, per_texel=False, epsilon=0.04),
-    "default": QualityPreset(samples=512, bands=3, bounces=1, per_texel=False, epsilon=0.02,
-                             max_angle=30.0, bark="mesh"),
+    "default": QualityPreset(samples=128, bands=3, bounces=1, per_texel=False, epsilon=0.02,
+                             max_angle=30.0, bark="mesh", covered_density=4),
     "high": QualityPreset(samples=4096, bands=5, bounces=2, per_texel=True, epsilon=0.01,
                           max_angle=30.0, bark="mesh"),
 }
 
 FORCEABLE = ("shadowing", "translucency", "interreflection", "bounces", "two_sided", "bands",
-             "samples", "per_texel", "sun")
+             "samples", "per_texel", "sun", "covered_density")
 
 
 @dataclass
@@ -164,8 +174,12 @@ def make_plan(plant: Plant, profile: SceneProfile | None = None, quality: str = 
     profile = profile or DEFAULT_PROFILE
     preset = QUALITY_PRESETS[quality]
     reasons: dict[str, str] = {}
-    plan = EffectPlan(samples=preset["samples"])
+    plan = EffectPlan(samples=preset["samples"], covered_density=preset["covered_density"])
     reasons["samples"] = f"{preset['samples']} samples per point: quality '{quality}'"
+    reasons["covered_density"] = (
+        f"{plan.covered_density} covered points per leaf vertex ({plan.covered_density * plan.samples} "
+        f"rays a vertex): quality '{quality}'" if plan.covered_density > 1
+        else f"1 covered point per leaf vertex: quality '{quality}'")
 
     plan.shadowing = True
     reasons["shadowing"] = "shadowing on: the plant shadows itself under any sky"
@@ -234,14 +248,17 @@ def make_plan(plant: Plant, profile: SceneProfile | None = None, quality: str = 
 def _apply_force(plan: EffectPlan, reasons: dict[str, str], key: str, value: Any) -> None:
     if key not in FORCEABLE:
         raise SettingsError(f"cannot force '{key}' (forceable: {', '.join(FORCEABLE)})")
-    if key in ("bands", "samples", "bounces"):
+    if key in ("bands", "samples", "bounces", "covered_density"):
         try:
             value = int(value)
         except (TypeError, ValueError):
             raise SettingsError(f"{key} must be an integer, got {value!r}") from None
-        limits = {"bands": (1, 8), "samples": (1, 1 << 20), "bounces": (0, 8)}[key]
-        if not limits[0] <= value <= limits[1]:
-            raise SettingsError(f"{key} must be in {limits[0]}..{limits[1]}, got {value}")
+        if key == "covered_density":
+            value = check_int(key, value)
+        else:
+            limits = {"bands": (1, 8), "samples": (1, 1 << 20), "bounces": (0, 8)}[key]
+            if not limits[0] <= value <= limits[1]:
+                raise SettingsError(f"{key} must be in {limits[0]}..{limits[1]}, got {value}")
     elif key == "sun":
         if value not in ("shadow_map", "none", True, False):
             raise SettingsError(f"sun must be shadow_map or none, got {value!r}")
@@ -265,7 +282,7 @@ def format_plan(plan: EffectPlan) -> str:
     """Human-readable plan, one line per decision."""
     lines = [f"effects: {', '.join(plan.effects()) or 'none'}"]
     order = ("shadowing", "translucency", "interreflection", "two_sided", "bands", "samples",
-             "per_texel", "sun")
+             "covered_density", "per_texel", "sun")
     for key in order:
         if key in plan.reasons:
             mark = " (forced)" if key in plan.forced else ""

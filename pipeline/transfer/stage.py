@@ -125,7 +125,7 @@ class TransferSettings:
         kw = dict(shadowing=plan.shadowing, translucency=plan.translucency,
                   interreflection=bool(plan.interreflection and plan.bounces > 0),
                   bounces=int(plan.bounces) if plan.interreflection else 0,
-                  two_sided=plan.two_sided, bands=plan.bands, samples=plan.samples)
+                  two_sided=plan.two_sided, bands=plan.bands, samples=plan.samples, covered_density=plan.covered_density)
         names = {f.name for f in fields(cls)}
         bad = set(overrides) - names
         if bad:
@@ -432,7 +432,7 @@ def _common_stats(scene: Scene, backend, settings: TransferSettings, total: floa
     return {"seconds_bvh": float(backend.build_seconds), "seconds_total": total, "points": n_points,
             "extra_points": n_extra, "triangles": int(scene.plant.n_faces), "effects": settings.effects(),
             "bands": int(settings.bands), "samples": int(settings.samples), "backend": settings.backend,
-            "device": backend.device()}
+            "device": backend.device(), "covered_density": int(settings.covered_density)}
 
 
 def transfer_at_points(plant: Plant, points: np.ndarray, normals: np.ndarray,

@@ -8,6 +8,8 @@ import pytest
 from click.testing import CliRunner
 
 from bench.accuracy import cmd, pareto_front, relative_rms, sweep, Setting, translucent_card
+from bench.accuracy.settings import SWEEP_QUICK
+from pipeline.plan.effects import QUALITY_PRESETS
 
 
 @pytest.fixture(scope="module")
@@ -50,8 +52,8 @@ def test_transfer_error_falls_with_samples(quick_report):
     _, report, _, _ = quick_report
     rows = sorted(_rows(report, "samples"), key=lambda r: r["value"])
     errs = [r["transfer_rel_rms"] for r in rows]
-    # the quick values and the baseline's own (the default preset's 512)
-    assert [r["value"] for r in rows] == [64, 256, 512, 1024]
+    # the quick values and the baseline's own (the default preset's, per covered point)
+    assert [r["value"] for r in rows] == sorted({*SWEEP_QUICK["samples"], QUALITY_PRESETS["default"].samples})
     assert errs[0] > errs[1] > errs[2] > errs[3], errs
     # baseline bounces = the reference's (3): only Monte Carlo error is left, and 16x the rays
     # should cut it at least 2x (1/sqrt(N) would be 4x)

@@ -57,8 +57,22 @@ def test_close_views_recommend_per_texel_transfer():
     assert make_plan(_card_plant(size=1.0), quality="high").per_texel
 
 
+def test_default_spreads_a_vertex_rays_over_four_covered_points():
+    from pipeline.transfer.stage import TransferSettings
+
+    plan = make_plan(_card_plant())
+    assert (plan.covered_density, plan.samples) == (4, 128)  # 512 rays a leaf vertex, as 1 x 512 was
+    assert "4 covered points" in plan.reasons["covered_density"] and "512 rays" in plan.reasons["covered_density"]
+    ts = TransferSettings.from_plan(plan)
+    assert (ts.covered_density, ts.samples) == (4, 128)
+    assert make_plan(_card_plant(), quality="draft").covered_density == 1
+    forced = make_plan(_card_plant(), force={"covered_density": 1})
+    assert forced.covered_density == 1 and "covered_density" in forced.forced
+    assert TransferSettings.from_plan(forced).covered_density == 1
+
+
 @pytest.mark.parametrize("force", [{"bands": 0}, {"bands": 99}, {"samples": -3}, {"warp": 1},
-                                   {"sun": "moon"}])
+                                   {"sun": "moon"}, {"covered_density": 0}, {"covered_density": 17}])
 def test_absurd_forces_are_rejected(force):
     with pytest.raises(SettingsError):
         make_plan(_card_plant(), force=force)
