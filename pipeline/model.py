@@ -33,7 +33,14 @@ DEFAULT_BARK_ALBEDO = (0.20, 0.15, 0.10)
 # SH coefficients kept of the interreflected transfer (bands 0 and 1): light that bounced is
 # smooth in the sun's direction (Transfer.bounce, Atlas.sun)
 BOUNCE_COEFFS = 4
-SUN_CHANNELS = 6  # Atlas.sun: normal (3) + translucency ratio (3)
+SUN_CHANNELS = 12  # Atlas.sun: mean normal (3) + translucency ratio (3) + normals' second moment (6)
+SUN_MOMENTS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))  # Atlas.sun[..., 6:12]: E[n_i n_j]
+
+
+def normal_moments(n: np.ndarray) -> np.ndarray:
+    """(..., 3) normals -> (..., 6) their outer products n n^T in SUN_MOMENTS order (Atlas.sun)."""
+    n = np.asarray(n)
+    return np.stack([n[..., i] * n[..., j] for i, j in SUN_MOMENTS], -1)
 # Atlas.sun_visibility: the plant's own sun visibility toward SUN_TABLE_RINGS rings of
 # SUN_TABLE_AZIMUTHS directions from SUN_TABLE_LOWEST degrees of elevation up, and the zenith
 # (asset frame, +Y up; pipeline/bake/sun_table.py)
@@ -329,7 +336,11 @@ class Atlas:
     sun: per side a list of levels (the SH chain's), each (H_l, W_l, SUN_CHANNELS) float32: the
         mean of the unit normals of the surface seen from that side (length <= 1, not renormalised:
         pipeline.bake.stage.resolve_sun_surface; asset frame, pointing to the
-        viewer's half-space; 3) and its translucency ratio tau/rho per RGB channel (3).
+        viewer's half-space; 3), its translucency ratio tau/rho per RGB channel (3) and the second
+        moment E[n n^T] of those normals (6, in SUN_MOMENTS order: xx, yy, zz, xy, xz, yz), so a
+        texel's spread of normals about the sun's terminator is lit as its leaves are (the renderer's
+        E|n.s| from the mean and variance of n.s; docs/renderer.md, "The sun"). Assets written with
+        6 channels read back with E[n n^T] = m m^T: no spread, the mean normal's rule.
     bounce: per side a list of levels, each (H_l, W_l, K*BOUNCE_COEFFS) float32: the
         interreflected transfer (Transfer.bounce, channel k-major), the SH chain from its level 1
         on (half the SH's resolution: light that bounced is smooth over the crown; the SH chain

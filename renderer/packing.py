@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.model import BOUNCE_COEFFS, SUN_CHANNELS
+
+SUN_LAYERS = 3  # texture layers per side of the packed sun atlas (packed_sun_levels)
 from pipeline.sh import sh_basis, sh_rotation
 from renderer.sky_sh import Lighting
 
@@ -72,17 +74,20 @@ def packed_sh_levels(atlas_sh: list[list[np.ndarray]]) -> list[np.ndarray]:
 
 
 def packed_sun_levels(atlas_sun: list[list[np.ndarray]]) -> list[np.ndarray]:
-    """Per mip level (S*2, H, W, 4) float32 layers from Atlas.sun[side][level] (H, W,
-    SUN_CHANNELS): per side the normal (xyz), then the ratio (rgb)."""
+    """Per mip level (S*SUN_LAYERS, H, W, 4) float32 layers from Atlas.sun[side][level] (H, W,
+    SUN_CHANNELS): per side (normal xyz, E[xx]), (ratio rgb, E[yy]), (E[zz], E[xy], E[xz], E[yz])
+    (the normals' second moment in model.SUN_MOMENTS order; renderer/shaders/billboard.frag)."""
     sides = len(atlas_sun)
     out = []
     for lv in range(len(atlas_sun[0])):
         h, w, _ = atlas_sun[0][lv].shape
-        a = np.zeros((sides, 2, h, w, 4), np.float32)
+        a = np.zeros((sides, SUN_LAYERS, h, w, 4), np.float32)
         for s in range(sides):
-            a[s, 0, ..., :3] = atlas_sun[s][lv][..., 0:3]
-            a[s, 1, ..., :3] = atlas_sun[s][lv][..., 3:SUN_CHANNELS]
-        out.append(a.reshape(sides * 2, h, w, 4))
+            x = atlas_sun[s][lv]
+            a[s, 0] = np.concatenate([x[..., 0:3], x[..., 6:7]], -1)
+            a[s, 1] = np.concatenate([x[..., 3:6], x[..., 7:8]], -1)
+            a[s, 2] = x[..., 8:SUN_CHANNELS]
+        out.append(a.reshape(sides * SUN_LAYERS, h, w, 4))
     return out
 
 

@@ -16,7 +16,7 @@ from pipeline.bake.stage import BakeSettings
 from pipeline.cluster.stage import ClusterSettings
 from pipeline.color import linear_to_srgb, srgb_to_linear
 from pipeline.leaf_model import transmission_ratio
-from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, Atlas, AtlasPlacement, BakedTextures, Billboard,
+from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, Atlas, AtlasPlacement, BakedTextures, Billboard, normal_moments,
                             BillboardCloud, Material, Plant, Transfer)
 from pipeline.sh import clamped_cosine_coeffs
 from renderer.scene import prototype_from_artifacts
@@ -167,7 +167,7 @@ def bake_cards(plant: Plant, transfer: Transfer, cloud: BillboardCloud, texels: 
 def card_sun(plant: Plant, transfer: Transfer, cloud: BillboardCloud, placements, size, gutter: int) -> list[np.ndarray]:
     """Per side (H, W, SUN_CHANNELS + K*BOUNCE_COEFFS) level-0 images of the sun atlas (model.Atlas
     sun and bounce) of one-card billboards: the card's normal toward the viewer's side, the
-    leaf material's ratio, the transfer's bounce part bilinear in the card's corners (zero
+    leaf material's ratio, the normal's moment (one normal: n n^T), the transfer's bounce part bilinear in the card's corners (zero
     without one), over each cell and its gutter."""
     h, w = size
     _, s, k, _ = transfer.coeffs.shape
@@ -183,8 +183,10 @@ def card_sun(plant: Plant, transfer: Transfer, cloud: BillboardCloud, placements
         block = np.einsum("hwq,qsc->shwc", wts, np.asarray(bounce, np.float64)[vid].reshape(4, s, -1))
         ys, xs = slice(pl.y - gutter, pl.y + pl.h + gutter), slice(pl.x - gutter, pl.x + pl.w + gutter)
         for side in range(s):
-            out[side, ys, xs, :3] = np.asarray(b.normal) * (1.0 if side == 0 else -1.0)
-            out[side, ys, xs, 3:SUN_CHANNELS] = ratio
+            nrm = np.asarray(b.normal) * (1.0 if side == 0 else -1.0)
+            out[side, ys, xs, :3] = nrm
+            out[side, ys, xs, 3:6] = ratio
+            out[side, ys, xs, 6:SUN_CHANNELS] = normal_moments(nrm)
             out[side, ys, xs, SUN_CHANNELS:] = np.pad(block[side], ((gutter, gutter), (gutter, gutter), (0, 0)), mode="edge")
     return [out[i] for i in range(s)]
 

@@ -22,7 +22,8 @@ Per billboard (pipeline/raster.py for the rasteriser and its overlap rule):
   from the viewer shows its back transfer (transfer side 1), otherwise its front (side 0).
 * **sun** (``Atlas.sun[side]``, same chain as the SH) = what the renderer needs to shade the
   direct sun itself (docs/renderer.md, "The sun"): the mean (not renormalised) normal of the surface seen (turned
-  to the viewer's side for two-sided transfer), its translucency ratio tau/rho, and the
+  to the viewer's side for two-sided transfer), its translucency ratio tau/rho, the second moment
+  of those normals (their spread about the sun's terminator), and the
   ``Atlas.bounce[side]`` the interreflected transfer ``transfer.bounce`` interpolated like the
   SH (also with ``per_texel``: light that bounced is smooth over a leaf), at half the SH's
   resolution; each averaged over the covered samples.
@@ -80,7 +81,7 @@ from pipeline.bake.mips import (
     scale_alpha,
 )
 from pipeline.leaf_model import transmission_ratio
-from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, SUN_TABLE_DIRECTIONS, Atlas, AtlasPlacement, BakedTextures, Billboard,
+from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, SUN_TABLE_DIRECTIONS, normal_moments, Atlas, AtlasPlacement, BakedTextures, Billboard,
                             BillboardCloud, Plant, Transfer)
 from pipeline.bake.raster import CellGrid, NearSide, SampleBuffer, rasterize_billboard, sample_material
 from pipeline.bake.sun_table import block_visibility
@@ -354,12 +355,16 @@ def resolve_sh(plant, bb, coeffs_flat, buf, sides, view, rounds=None, face_norma
 
 def resolve_sun_surface(plant: Plant, bb: Billboard, buf: SampleBuffer, sides: int, view: int, rounds,
                         face_normals: np.ndarray, ratio: np.ndarray) -> np.ndarray:
-    """(T, 6) float32 per texel: the mean of the unit normals of the surface seen from ``view``
-    (two-sided transfer: turned to the viewer's half-space; one-sided: the face's own) and the
-    mean translucency ratio ``ratio`` (M, 3) of its materials, over the covered samples. The mean
-    normal is not renormalised: max(0, m.s) is then the mean of the samples' max(0, n.s) wherever
-    they all face the sun (renormalised, a texel of leaves 30 degrees either side of the sun read
-    1 / cos 30 = 1.15 of their light; docs/renderer.md, "The sun")."""
+    """(T, SUN_CHANNELS) float32 per texel: the mean of the unit normals of the surface seen from
+    ``view`` (two-sided transfer: turned to the viewer's half-space; one-sided: the face's own),
+    the mean translucency ratio ``ratio`` (M, 3) of its materials and the second moment E[n n^T]
+    of those normals (6, model.SUN_MOMENTS), over the covered samples. The mean normal is not
+    renormalised: max(0, m.s) is then the mean of the samples' max(0, n.s) wherever they all face
+    the sun (renormalised, a texel of leaves 30 degrees either side of the sun read 1 / cos 30 =
+    1.15 of their light). Where they straddle the sun's terminator the mean's cosine loses the
+    light of the turned-away part (up to 5 % of the pine's and the oak's direct sun at the
+    coarser mips); the moment gives the renderer the spread of n.s about m.s for that
+    (docs/renderer.md, "The sun")."""
     t = buf.face.shape[0]
     acc = np.zeros((t, SUN_CHANNELS), np.float64)
     total = np.zeros(t, np.int64)
@@ -369,7 +374,8 @@ def resolve_sun_surface(plant: Plant, bb: Billboard, buf: SampleBuffer, sides: i
         if sides == 2:
             n = np.where((n @ toward >= 0.0)[:, None], n, -n)
         acc[rows, :3] += n * cnt[:, None]
-        acc[rows, 3:] += ratio[plant.face_material[face]] * cnt[:, None]
+        acc[rows, 3:6] += ratio[plant.face_material[face]] * cnt[:, None]
+        acc[rows, 6:] += normal_moments(n) * cnt[:, None]
         total[rows] += cnt
     out = acc / np.maximum(total, 1)[:, None]
     return out.astype(np.float32)
@@ -596,7 +602,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             fallback[c_sh + v * KC:c_sh + (v + 1) * KC] = coeffs_flat[vsel, v].mean(0)
             o = c_sun + v * NS
             fallback[o:o + 3] = np.asarray(bb.normal, np.float32) * (1.0 if v == 0 else -1.0)
-            fallback[o + 3:o + SUN_CHANNELS] = ratio[plant.face_material[fsel]].mean(0)
+            fallback[o + 3:o + 6] = ratio[plant.face_material[fsel]].mean(0)
+            fallback[o + 6:o + SUN_CHANNELS] = normal_moments(fallback[None, o:o + 3])[0]
             fallback[o + SUN_CHANNELS:o + NS] = bounce_flat[vsel, v].mean(0)
             fallback[c_vis + v * NV:c_vis + (v + 1) * NV] = 1.0
         if lit is not None:  # the colour layers hold X = c w: so do their fallbacks

@@ -12,7 +12,8 @@ Files written by ``write_atlas(atlas, folder, stem)`` (keys of the returned dict
 * ``sh_front`` / ``sh_back``: every level, half-float EXR with K*C channels named ``sh.<k>.<c>``
   (channel k*C + c, k = colour channel, c = SH index l*l+l+m), signed linear values.
 * ``sun_front`` / ``sun_back``: ``Atlas.sun``, the SH chain's levels, half-float EXR with channels
-  ``normal.x/y/z`` (asset frame) and ``ratio.r/g/b`` (translucency tau/rho).
+  ``normal.x/y/z`` (asset frame), ``ratio.r/g/b`` (translucency tau/rho) and
+  ``moment.xx/yy/zz/xy/xz/yz`` (the normals' second moment; files without them read as m m^T).
 * ``bounce_front`` / ``bounce_back``: ``Atlas.bounce``, the SH chain from its level 1, K*4
   channels ``bounce.<k>.<c>`` (the interreflected transfer, bands 0-1).
 * ``sunvis_front`` / ``sunvis_back``: ``Atlas.sun_visibility`` when baked, the bounce chain's
@@ -33,10 +34,12 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.model import BOUNCE_COEFFS, SUN_TABLE_AZIMUTHS, SUN_TABLE_DIRECTIONS, SUN_TABLE_LOWEST, SUN_TABLE_RINGS, Atlas
+from pipeline.model import (BOUNCE_COEFFS, SUN_MOMENTS, SUN_TABLE_AZIMUTHS, SUN_TABLE_DIRECTIONS, SUN_TABLE_LOWEST,
+                            SUN_TABLE_RINGS, Atlas, normal_moments)
 
 SUN_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the SH chain's); channels normal.x/y/z "
-                "(mean of the unit normals seen, length <= 1, asset frame), ratio.r/g/b (translucency tau/rho)")
+                "(mean of the unit normals seen, length <= 1, asset frame), ratio.r/g/b (translucency tau/rho), "
+                "moment.xx/yy/zz/xy/xz/yz (their second moment E[n n^T])")
 BOUNCE_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the SH chain from its level 1); "
                    "channels bounce.<k>.<c> = interreflected SH transfer, bands 0-1 (index k*4 + c)")
 SUN_VISIBILITY_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the bounce chain's); "
@@ -66,7 +69,9 @@ def sh_channel_names(kc: int) -> list[str]:
     return [f"sh.{i}.{j}" for i in range(k) for j in range(c)]
 
 
-SUN_CHANNEL_NAMES = ["normal.x", "normal.y", "normal.z", "ratio.r", "ratio.g", "ratio.b"]  # SUN_CHANNELS
+SUN_CHANNEL_NAMES = ["normal.x", "normal.y", "normal.z", "ratio.r", "ratio.g", "ratio.b",
+                     *(f"moment.{'xyz'[i]}{'xyz'[j]}" for i, j in SUN_MOMENTS)]  # SUN_CHANNELS
+SUN_CHANNEL_NAMES_V1 = SUN_CHANNEL_NAMES[:6]  # assets before the moment: read with E[n n^T] = m m^T
 
 
 SUN_VISIBILITY_NAMES = [f"vis.{i:02d}" for i in range(SUN_TABLE_DIRECTIONS)]  # Atlas.sun_visibility
@@ -103,6 +108,8 @@ def _write_exr_chain(path: Path, levels: list[np.ndarray], names: list[str], att
         try:
             for lev, img in enumerate(levels):
                 h, w, c = img.shape
+                if c != len(names):
+                    raise ValueError(f"{path.name}: {c} channels for {len(names)} names")
                 spec = oiio.ImageSpec(w, h, c, "half")
                 spec.channelnames = tuple(names)
                 spec.tile_width = spec.tile_height = TILE
@@ -310,7 +317,12 @@ def read_atlas(paths: dict) -> Atlas:
         chain, meta_sun = read_levels(paths[key])
         if len(chain) != len(sh_chain) or chain[0].shape[:2] != sh_chain[0].shape[:2]:
             raise InputError(f"{key} levels do not match the SH texture's", paths[key])
-        sun.append(in_written_order(chain, meta_sun, SUN_CHANNEL_NAMES, paths[key]))
+        if sorted(meta_sun.get("channelnames", [])) == sorted(SUN_CHANNEL_NAMES_V1):
+            chain = [np.concatenate([lv, normal_moments(lv[..., :3])], -1)
+                     for lv in in_written_order(chain, meta_sun, SUN_CHANNEL_NAMES_V1, paths[key])]
+            sun.append(chain)
+        else:
+            sun.append(in_written_order(chain, meta_sun, SUN_CHANNEL_NAMES, paths[key]))
         chain, meta_b = read_levels(paths[bkey])
         want = sh_chain[1:] if len(sh_chain) > 1 else sh_chain
         if len(chain) != len(want) or chain[0].shape[:2] != want[0].shape[:2]:

@@ -13,7 +13,8 @@ uniform sampler2D u_color_back;
 uniform bool u_has_back;
 uniform sampler2DArray u_sh;      // RGBA16F layers: side * u_nl + j
 uniform int u_sides;
-uniform sampler2DArray u_sun;     // RGBA16F layers side * 2 + j: normal, ratio (mode 3)
+uniform sampler2DArray u_sun;     // RGBA16F layers side * 3 + j: (normal, Mxx), (ratio, Myy),
+                                  // (Mzz, Mxy, Mxz, Myz) (mode 3; renderer/packing.py)
 uniform sampler2DArray u_bounce;  // RGBA16F layers side * K + k: bounce part of channel k
 uniform float u_cutoff;          // cut of the level-0 mask when magnified (gpu.py ATLAS_MASK_CUT)
 uniform sampler2DArray u_sunvis;  // RGBA16F layers side * ceil(n / 4) + i / 4: own sun visibility
@@ -70,13 +71,20 @@ void main() {
     vec3 n = back ? -v_nworld : v_nworld;
     float vis = shadow_visibility(v_world, n, v_inst);
     if (u_sun_mode == 3) {
-        float l0 = float(side * 2), b0 = float(side * u_kb);
-        // the mean of the unit normals seen, not renormalised (pipeline/bake/stage.py
-        // resolve_sun_surface): max(0, ns.s) is the mean of the leaves' cosines where all face the sun
-        vec3 ns = texture(u_sun, vec3(v_uv, l0)).xyz;
+        float l0 = float(side * 3), b0 = float(side * u_kb);
+        // the mean of the unit normals seen, not renormalised, and their second moment
+        // (pipeline/bake/stage.py resolve_sun_surface): the spread of n.s about ns.s
+        vec4 t0 = texture(u_sun, vec3(v_uv, l0)), t1 = texture(u_sun, vec3(v_uv, l0 + 1.0)),
+             t2 = texture(u_sun, vec3(v_uv, l0 + 2.0));
+        vec3 ns = t0.xyz;
         float ln = length(ns);
         ns = ln > 1e-6 ? ns : (back ? -1.0 : 1.0) * vec3(0.0, 0.0, 1.0);
-        vec3 r = texture(u_sun, vec3(v_uv, l0 + 1.0)).xyz;
+        vec3 r = t1.xyz;
+        vec3 sd = v_sun_local;
+        float ms = t0.w * sd.x * sd.x + t1.w * sd.y * sd.y + t2.x * sd.z * sd.z
+                 + 2.0 * (t2.y * sd.x * sd.y + t2.z * sd.x * sd.z + t2.w * sd.y * sd.z);
+        float mu = dot(ns, sd);
+        float var = ms - mu * mu;
         vec4 y = sh_bands01(v_sun_local);
         vec3 bounce = sun_bounce(texture(u_bounce, vec3(v_uv, b0)),
                                  texture(u_bounce, vec3(v_uv, b0 + float(min(1, u_kb - 1)))),
@@ -84,7 +92,7 @@ void main() {
         // with a sun table the shadow map's own-plant texels count as lit (draw_level), the
         // plant's own shadow is the table's
         if (u_own_sun) vis *= own_sun(side, v_sun_local);
-        frag = vec4(c.rgb * combine_direct(sky, sun_direct(ns, v_sun_local, r), bounce, vis), 1.0);
+        frag = vec4(c.rgb * combine_direct(sky, sun_direct_spread(ns, var, v_sun_local, r), bounce, vis), 1.0);
     } else {
         frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);
     }

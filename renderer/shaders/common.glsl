@@ -65,10 +65,33 @@ vec3 combine(vec3 sky, vec3 sun, float vis) {
 // Mode 3 (docs/renderer.md, "The sun"). The direct sun on a diffuse leaf side of normal n (unit,
 // on the viewer's side) and translucency ratio r = tau/rho: the transfer's direct term without
 // SH, E (max(0, n.s) + r max(0, -n.s)) / pi; its visibility is the shadow map's, which holds
-// every plant including this one.
-vec3 sun_direct(vec3 n, vec3 s, vec3 r) {
-    float c = dot(n, s);
-    return u_sun_e * (max(c, 0.0) + r * max(-c, 0.0)) * 0.31830988618;
+// every plant including this one (sun_direct). For a texel of many leaves (sun_direct_spread), n.s over its surface has the mean mu = m.s (m the mean
+// normal) and the variance var = s^T E[n n^T] s - mu^2 (Atlas.sun's moment). Its mean of
+// max(0, c) and max(0, -c) is (mu + E|c|) / 2 and (E|c| - mu) / 2, E|c| that of a normal
+// distribution of that mean and variance (the folded normal): |mu| for one leaf, more where the
+// leaves straddle the sun's terminator (docs/renderer.md, "The sun").
+float erf_approx(float x) {  // Abramowitz & Stegun 7.1.26, |error| < 1.5e-7
+    float t = 1.0 / (1.0 + 0.3275911 * abs(x));
+    float y = 1.0 - (((((1.061405429 * t - 1.453152027) * t) + 1.421413741) * t - 0.284496736) * t
+                     + 0.254829592) * t * exp(-x * x);
+    return sign(x) * y;
+}
+
+float mean_abs_cos(float mu, float var) {
+    float sd = sqrt(max(var, 0.0));
+    if (sd < 1e-4) return abs(mu);
+    float z = mu / (sd * 1.41421356237);
+    return sd * 0.79788456080 * exp(-z * z) + mu * erf_approx(z);
+}
+
+vec3 sun_direct_spread(vec3 m, float var, vec3 s, vec3 r) {
+    float mu = dot(m, s);
+    float a = mean_abs_cos(mu, var);
+    return u_sun_e * (0.5 * (a + mu) + r * (0.5 * (a - mu))) * 0.31830988618;
+}
+
+vec3 sun_direct(vec3 n, vec3 s, vec3 r) {  // one leaf: no spread
+    return sun_direct_spread(n, 0.0, s, r);
 }
 
 // Bands 0-1 of the real SH basis of pipeline/sh.py (Y00, Y1-1 ~ y, Y10 ~ z, Y11 ~ x) at the

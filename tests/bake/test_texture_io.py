@@ -8,7 +8,7 @@ from PIL import Image
 from pipeline.bake.stage import BakeSettings, bake_textures
 from pipeline.bake.contact_sheet import write_contact_sheet
 from pipeline.errors import InputError
-from pipeline.model import SUN_TABLE_DIRECTIONS, Atlas
+from pipeline.model import SUN_CHANNELS, SUN_TABLE_DIRECTIONS, Atlas, normal_moments
 from pipeline.bake.texture_io import read_atlas, read_levels, sh_channel_names, split_channels, write_atlas
 
 
@@ -61,7 +61,7 @@ def test_many_bands_and_the_sun_atlases_come_back_in_written_order(tmp_path):
     rng = np.random.default_rng(3)
     color = random_chain(16, 16, 4, rng)
     sh = [random_chain(16, 16, 75, rng, -2, 2)]
-    sun = [random_chain(16, 16, 6, rng, -1, 1)]
+    sun = [random_chain(16, 16, SUN_CHANNELS, rng, -1, 1)]
     bounce = [random_chain(8, 8, 12, rng, -1, 1)]
     vis = [random_chain(8, 8, SUN_TABLE_DIRECTIONS, rng, 0, 1)]
     got = read_atlas(write_atlas(Atlas(color=color, sh=sh, sun=sun, bounce=bounce, sun_visibility=vis),
@@ -73,6 +73,28 @@ def test_many_bands_and_the_sun_atlases_come_back_in_written_order(tmp_path):
     # an atlas without the sun table reads back without one
     got = read_atlas(write_atlas(Atlas(color=color, sh=sh, sun=sun, bounce=bounce), tmp_path, "b"))
     assert got.sun_visibility is None
+
+
+def test_a_sun_atlas_without_the_normals_moment_reads_with_no_spread(tmp_path):
+    """Assets written before the second moment (6 sun channels) read back with E[n n^T] = m m^T,
+    so the renderer's spread is zero there and it lights them as before."""
+    from pipeline.bake.texture_io import SUN_CHANNEL_NAMES_V1, _write_exr_chain
+
+    rng = np.random.default_rng(4)
+    color = random_chain(16, 16, 4, rng)
+    sh = [random_chain(16, 16, 9, rng, -2, 2)]
+    sun = [random_chain(16, 16, SUN_CHANNELS, rng, -1, 1)]
+    bounce = [random_chain(8, 8, 4, rng, -1, 1)]
+    paths = write_atlas(Atlas(color=color, sh=sh, sun=sun, bounce=bounce), tmp_path, "old")
+    old = [lv[..., :6] for lv in sun[0]]
+    _write_exr_chain(paths["sun_front"], old, SUN_CHANNEL_NAMES_V1, {})
+    got = read_atlas(paths).sun[0]
+    for a, b in zip(old, got):
+        assert b.shape[-1] == SUN_CHANNELS and np.array_equal(half(a), b[..., :6])
+        m = b[..., :3]
+        assert np.allclose(b[..., 6:], normal_moments(m), atol=1e-6)
+    with pytest.raises(ValueError, match="channels"):
+        _write_exr_chain(tmp_path / "bad.exr", old, SUN_CHANNEL_NAMES_V1[:5], {})
 
 
 def test_channel_split_is_unambiguous():

@@ -121,3 +121,27 @@ def test_billboards_light_a_texel_of_tilted_leaves_by_their_mean_cosine(renderer
     for lod in ("original", "billboards"):
         got = _radiance(renderer, proto, cam, [0, 1, 0], lod, "direct")
         assert np.allclose(got, want, rtol=0.02), (lod, got / want)
+
+
+def test_billboards_light_leaves_either_side_of_the_terminator_by_their_spread(renderer):
+    """Strips tilted +-60 degrees under a sun 45 degrees off the zenith across them: one tilt gets
+    cos 15, the other faces away (cos 105 < 0, no translucency). Their mean normal (0, 0.5, 0)
+    gives cos 45 / 2 = 0.354 where the strips get 0.483: 27 % short. With the normals' second
+    moment the billboards light the texel as a normal distribution of n.s of that mean and
+    variance (renderer/shaders/common.glsl, sun_direct_spread): 0.461 on this two-valued
+    worst case (4.6 % short; 0.2-0.4 % on the pine's and the oak's texels,
+    docs/renderer.md), the original LoD the strips themselves."""
+    from pipeline.bake.stage import BakeSettings, bake_textures
+    from renderer.synthetic import lobe_transfer
+
+    plant, cloud = corrugated_sheet(64, tilt_deg=60.0)  # two strips a texel
+    assert np.allclose([m.transmittance for m in plant.materials], 0)  # no light through the strips
+    tr = lobe_transfer(plant, 3)
+    proto = prototype_from_artifacts(plant, tr, cloud, bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=32)))
+    cam = Camera(look_at([0, 3.0, 0.0001], [0, 0, 0]), perspective(20, 1, 0.5, 10), np.array([0, 3.0, 0]), 0.5, 10, 20, 1)
+    s = np.array([np.sin(np.radians(45.0)), np.cos(np.radians(45.0)), 0.0])
+    exact = BASE * E * 0.5 * np.cos(np.radians(15.0)) / np.pi
+    original = _radiance(renderer, proto, cam, s, "original", "direct")
+    assert np.allclose(original, exact, rtol=0.02), original / exact
+    ratio = _radiance(renderer, proto, cam, s, "billboards", "direct") / exact
+    assert np.all((ratio > 0.94) & (ratio < 1.0)), ratio  # the mean normal's rule: 0.732
