@@ -21,6 +21,7 @@ BENCHMARKS: dict[str, str] = {
     "lod-density": "bench.lod_density:cmd",
     "sun-cost": "bench.sun_cost:cmd",
     "shadow-split": "bench.shadow_split:cmd",
+    "sun-spread": "bench.sun_spread:cmd",
 }
 
 
