@@ -22,6 +22,7 @@ BENCHMARKS: dict[str, str] = {
     "sun-cost": "bench.sun_cost:cmd",
     "shadow-split": "bench.shadow_split:cmd",
     "sun-spread": "bench.sun_spread:cmd",
+    "hot-spot": "bench.hot_spot:cmd",
 }
 
 

@@ -33,9 +33,9 @@ def mean_abs_cos(mu: np.ndarray, var: np.ndarray) -> np.ndarray:
 
 def covered_samples(plant, cloud, settings=None):
     """Per billboard and side: (cell index (N,), cell width, turned unit normals (N, 3), grey
-    translucency ratio (N,)) of its covered samples."""
+    translucency ratio (N,), world points (N, 3), faces (N,)) of its covered samples."""
     from pipeline.bake.raster import CellGrid, rasterize_billboard
-    from pipeline.bake.stage import BakeSettings, _round_up, billboard_texel_sizes, texel_density
+    from pipeline.bake.stage import BakeSettings, _round_up, billboard_texel_sizes, surface_points, texel_density
     from pipeline.leaf_model import transmission_ratio
 
     settings = settings or BakeSettings()
@@ -56,14 +56,16 @@ def covered_samples(plant, cloud, settings=None):
             toward = np.asarray(bb.normal, np.float64) * (1.0 if side == 0 else -1.0)
             n = fn[face]
             n = np.where((n @ toward >= 0.0)[:, None], n, -n)
-            yield texels[rows], grid.cell_w, n, ratio[plant.face_material[face]]
+            b = buf.bary[rows, col].astype(np.float64)
+            yield (texels[rows], grid.cell_w, n, ratio[plant.face_material[face]],
+                   surface_points(plant, face, b[:, 0], b[:, 1]), face)
 
 
 def measure(plant, cloud, suns: np.ndarray, blocks=BLOCKS, settings=None) -> dict:
     """{b: {"mean_normal": (len(suns),), "spread": (len(suns),)}} sums of each rule over the
     exact sum, for blocks of b x b texels (of BakeSettings ``settings``, default its defaults)."""
     acc = {b: np.zeros((3, len(suns))) for b in blocks}
-    for cell, cw, n, r in covered_samples(plant, cloud, settings):
+    for cell, cw, n, r, _, _ in covered_samples(plant, cloud, settings):
         c = n @ suns.T                                           # (N, suns)
         exact = np.maximum(c, 0) + r[:, None] * np.maximum(-c, 0)
         for b in blocks:
