@@ -235,8 +235,9 @@ def _remix_atlas(a: Atlas, r_old: np.ndarray, r_new: np.ndarray, colour_scale: n
             color_back = [_srgb_scale(c, colour_scale) for c in a.color_back]
     sun, bounce = a.sun, a.bounce
     if sun is not None and np.any(r_old != r_new):  # the direct sun's ratio: the new one (same rule)
-        sun = [[np.concatenate([lv[..., :3], np.broadcast_to(np.asarray(r_new, np.float32), lv.shape[:2] + (3,))], -1)
-                for lv in side] for side in sun]
+        sun = [[np.concatenate([lv[..., :3], np.broadcast_to(np.asarray(r_new, np.float32), lv.shape[:2] + (3,)),
+                                lv[..., 6:]], -1)
+                for lv in side] for side in sun]  # normal, ratio, the normals' moment (model.Atlas)
     if bounce is not None and k_out != k_old:  # no interreflection to remix (refused above): zeros
         bounce = [[np.repeat(lv.reshape(lv.shape[:2] + (k_old, -1)), k_out, axis=2).reshape(lv.shape[:2] + (-1,))
                    for lv in side] for side in bounce]
