@@ -396,11 +396,15 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
             lambda frac, msg: progress("bake", "progress", {"fraction": frac, "message": f"per-texel transfer: {msg}"}))
             if progress else None) if dataclasses.is_dataclass(tsettings) else tsettings
         bsettings = settings.stage_settings("bake", plan=plan, transfer_settings=btransfer)
-        baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud, bsettings, progress=bprogress)
+        breuse: dict = {}  # the sun table's ray backend, built once for every level's bake
+        baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud, bsettings, progress=bprogress,
+                    reuse=breuse)
         # the coarser clouds for far plants, from the same transfer ([] when not wanted)
-        chain = run("lod", lod_mod.bake_lod_chain, plant, transfer, cloud, csettings, bsettings, reuse=creuse) \
+        chain = run("lod", lod_mod.bake_lod_chain, plant, transfer, cloud, csettings, bsettings, reuse=creuse,
+                    bake_reuse=breuse) \
             if settings.lod_chain else run("lod", list)
         creuse.clear()
+        breuse.clear()
         warnings = list(map(str, plant.warnings))
         for art in (transfer, cloud, baked):
             warnings += [str(w) for w in (getattr(art, "stats", {}) or {}).get("warnings", [])]

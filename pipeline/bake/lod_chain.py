@@ -104,10 +104,12 @@ def level_bake_settings(bake: BakeSettings, texels_per_meter: float) -> BakeSett
 
 def bake_lod_chain(plant: Plant, transfer: Transfer, main_cloud: BillboardCloud,
                    cluster: ClusterSettings, bake: BakeSettings,
-                   progress=None, reuse: dict | None = None) -> list[tuple[str, BillboardCloud, BakedTextures]]:
+                   progress=None, reuse: dict | None = None,
+                   bake_reuse: dict | None = None) -> list[tuple[str, BillboardCloud, BakedTextures]]:
     """[(name, cloud, baked)] of the coarser levels, finest first; each level's texel density is
     the main cloud's (``bake``'s rule on ``main_cloud``) times its switch ratio ** DENSITY_EXPONENT. ``reuse``: the
-    dict the main cloud was clustered with (cluster_plant: its elements are not built again)."""
+    dict the main cloud was clustered with (cluster_plant: its elements are not built again);
+    ``bake_reuse``: the one the main cloud was baked with (bake_textures: the sun table's rays)."""
     out = []
     prev = len(main_cloud.billboards)
     tpm = texel_density(plant, main_cloud, bake)
@@ -120,7 +122,7 @@ def bake_lod_chain(plant: Plant, transfer: Transfer, main_cloud: BillboardCloud,
             continue
         ratio = float(switch_ratios(errors + [cloud_error(cloud)])[-1])
         bs = level_bake_settings(bake, level_texel_density(tpm, main_cloud, cloud, ratio))
-        out.append((name, cloud, bake_textures(plant, transfer, cloud, bs, progress=progress)))
+        out.append((name, cloud, bake_textures(plant, transfer, cloud, bs, progress=progress, reuse=bake_reuse)))
         errors.append(cloud_error(cloud))
         prev = len(cloud.billboards)
     return out

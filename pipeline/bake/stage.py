@@ -431,10 +431,12 @@ class _Timer:
 
 
 def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
-                  settings: BakeSettings | None = None, progress=None) -> BakedTextures:
+                  settings: BakeSettings | None = None, progress=None, reuse: dict | None = None) -> BakedTextures:
     """Bake colour + SH atlases with explicit mip chains for every billboard of ``cloud``.
 
     progress: optional callable(done, total) called after each billboard.
+    reuse: a dict shared by the bakes of one plant (the level-of-detail chain's): the sun table's
+    ray scene and backend are built once and kept there.
     Returns BakedTextures with placements[i] for cloud.billboards[i].
     """
     settings = settings or BakeSettings()
@@ -488,8 +490,12 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     rays = None
     if table:
         ts = settings.transfer_settings if settings.transfer_settings is not None else _transfer_settings_for(transfer)
-        ray_scene = prepare_scene(plant, ts)
-        rays = (ray_scene, make_backend(ray_scene, ts))
+        rays = reuse.get("sun_table_rays") if reuse is not None else None
+        if rays is None:
+            ray_scene = prepare_scene(plant, ts)
+            rays = (ray_scene, make_backend(ray_scene, ts))
+            if reuse is not None:
+                reuse["sun_table_rays"] = rays
     grey = np.full(3, EMPTY_LINEAR_GREY, np.float32)
 
     tpm = texel_density(plant, cloud, settings)

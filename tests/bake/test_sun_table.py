@@ -104,3 +104,17 @@ def test_the_table_is_opt_in_and_needs_self_shadowing_in_the_transfer():
     assert bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=16)).atlases[0].sun_visibility is None
     tr.effects = []
     assert bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=16, sun_table=True)).atlases[0].sun_visibility is None
+
+
+def test_bakes_sharing_a_reuse_dict_build_the_table_rays_once(baked):
+    """The level-of-detail chain's bakes of one plant share the sun table's ray backend
+    (bake_textures ``reuse``): built by the first, used as is by the next, the same table."""
+    plant, tr, cloud = card_and_cloud()
+    reuse: dict = {}
+    first = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=32, sun_table=True), reuse=reuse)
+    rays = reuse["sun_table_rays"]
+    second = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=32, sun_table=True), reuse=reuse)
+    assert reuse["sun_table_rays"] is rays
+    for a, b, c in zip(first.atlases[0].sun_visibility[0], second.atlases[0].sun_visibility[0],
+                       baked.atlases[0].sun_visibility[0]):
+        assert np.array_equal(a, b) and np.array_equal(a, c)
