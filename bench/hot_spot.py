@@ -17,6 +17,15 @@ import json
 import click
 import numpy as np
 
+from bench.sun_spread import covered_samples
+from pipeline.cli.common import load_clean
+from pipeline.cluster.stage import ClusterSettings, cluster_plant
+from pipeline.daylight import sun_direction
+from pipeline.plan.effects import QUALITY_PRESETS
+from pipeline.transfer.rays import offset_origins
+from pipeline.transfer.stage import TransferSettings, make_backend, prepare_scene
+from renderer.camera import orbit_direction
+
 AZIMUTHS = (0.0, 90.0, 180.0, 270.0)
 ELEVATIONS = (10.0, 30.0)
 
@@ -24,7 +33,6 @@ ELEVATIONS = (10.0, 30.0)
 def lit_fraction(scene, backend, fn: np.ndarray, points: np.ndarray, faces: np.ndarray, s: np.ndarray) -> np.ndarray:
     """(N,) 1.0 where the ray from each point (world, N x 3) on its face toward s (unit) is free,
     offset to the sun's side of the face and skipping it, as the sun table's rays are."""
-    from pipeline.transfer.rays import offset_origins
 
     n = fn[faces]
     side = np.where(n @ s >= 0.0, 1.0, -1.0)[:, None]
@@ -38,7 +46,6 @@ def lit_fraction(scene, backend, fn: np.ndarray, points: np.ndarray, faces: np.n
 def seen_points(plant, scene, backend, az: float, el: float, size: int):
     """First hits (world points (M, 3), faces (M,)) of size x size parallel rays from the orbit
     direction (az, el) over the plant's bounding sphere."""
-    from renderer.camera import orbit_direction
 
     lo, hi = plant.positions.min(0), plant.positions.max(0)
     c, r = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
@@ -56,11 +63,6 @@ def seen_points(plant, scene, backend, az: float, el: float, size: int):
 
 
 def measure(plant, time: str = "09:30", size: int = 300) -> dict:
-    from bench.sun_spread import covered_samples
-    from pipeline.cluster.stage import ClusterSettings, cluster_plant
-    from pipeline.daylight import sun_direction
-    from pipeline.plan.effects import QUALITY_PRESETS
-    from pipeline.transfer.stage import TransferSettings, make_backend, prepare_scene
 
     ts = TransferSettings()
     scene = prepare_scene(plant, ts)
@@ -88,7 +90,6 @@ def measure(plant, time: str = "09:30", size: int = 300) -> dict:
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
 def cmd(plants, time_, size, json_out):
     """Lit fraction of what each grid camera sees against the billboards' covered samples' (PLANTS: mesh files)."""
-    from pipeline.cli.common import load_clean
 
     out = {}
     click.echo("| plant | " + " | ".join(f"{a:g}°/{e:g}°" for a in AZIMUTHS for e in ELEVATIONS) + " | billboards' samples |")

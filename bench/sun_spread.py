@@ -18,6 +18,14 @@ import click
 import numpy as np
 from scipy.special import erf
 
+from pipeline.bake.raster import CellGrid, rasterize_billboard
+from pipeline.bake.stage import BakeSettings, _round_up, billboard_texel_sizes, surface_points, texel_density
+from pipeline.cli.common import load_clean
+from pipeline.cluster.stage import ClusterSettings, cluster_plant
+from pipeline.daylight import sun_direction
+from pipeline.leaf_model import transmission_ratio
+from pipeline.plan.effects import QUALITY_PRESETS
+
 BLOCKS = (1, 2, 4, 8, 16, 32)
 TIMES = ("07:30", "09:30", "12:00", "16:00")
 
@@ -34,9 +42,6 @@ def mean_abs_cos(mu: np.ndarray, var: np.ndarray) -> np.ndarray:
 def covered_samples(plant, cloud, settings=None):
     """Per billboard and side: (cell index (N,), cell width, turned unit normals (N, 3), grey
     translucency ratio (N,), world points (N, 3), faces (N,)) of its covered samples."""
-    from pipeline.bake.raster import CellGrid, rasterize_billboard
-    from pipeline.bake.stage import BakeSettings, _round_up, billboard_texel_sizes, surface_points, texel_density
-    from pipeline.leaf_model import transmission_ratio
 
     settings = settings or BakeSettings()
     translucent = any(m.translucent for m in plant.materials)
@@ -85,10 +90,6 @@ def measure(plant, cloud, suns: np.ndarray, blocks=BLOCKS, settings=None) -> dic
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
 def cmd(plants, json_out):
     """The billboards' direct sun per texel block against the mean over its leaves (PLANTS: mesh files)."""
-    from pipeline.cli.common import load_clean
-    from pipeline.cluster.stage import ClusterSettings, cluster_plant
-    from pipeline.daylight import sun_direction
-    from pipeline.plan.effects import QUALITY_PRESETS
 
     preset = QUALITY_PRESETS["default"]
     suns = np.stack([sun_direction(time=t) for t in TIMES])
