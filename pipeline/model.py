@@ -36,11 +36,6 @@ BOUNCE_COEFFS = 4
 SUN_CHANNELS = 12  # Atlas.sun: mean normal (3) + translucency ratio (3) + normals' second moment (6)
 SUN_MOMENTS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))  # Atlas.sun[..., 6:12]: E[n_i n_j]
 
-
-def normal_moments(n: np.ndarray) -> np.ndarray:
-    """(..., 3) normals -> (..., 6) their outer products n n^T in SUN_MOMENTS order (Atlas.sun)."""
-    n = np.asarray(n)
-    return np.stack([n[..., i] * n[..., j] for i, j in SUN_MOMENTS], -1)
 # Atlas.sun_visibility: the plant's own sun visibility toward SUN_TABLE_RINGS rings of
 # SUN_TABLE_AZIMUTHS directions from SUN_TABLE_LOWEST degrees of elevation up, and the zenith
 # (asset frame, +Y up; pipeline/bake/sun_table.py)
@@ -48,6 +43,12 @@ SUN_TABLE_RINGS = 5
 SUN_TABLE_AZIMUTHS = 12
 SUN_TABLE_LOWEST = 10.0
 SUN_TABLE_DIRECTIONS = SUN_TABLE_RINGS * SUN_TABLE_AZIMUTHS + 1
+
+
+def normal_moments(n: np.ndarray) -> np.ndarray:
+    """(..., 3) normals -> (..., 6) their outer products n n^T in SUN_MOMENTS order (Atlas.sun)."""
+    n = np.asarray(n)
+    return np.stack([n[..., i] * n[..., j] for i, j in SUN_MOMENTS], -1)
 
 
 @dataclass
