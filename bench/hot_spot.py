@@ -18,11 +18,11 @@ import click
 import numpy as np
 
 from bench.sun_spread import covered_samples
+from pipeline.bake.sun_table import sun_occluded
 from pipeline.cli.common import load_clean
 from pipeline.cluster.stage import ClusterSettings, cluster_plant
 from pipeline.daylight import sun_direction
 from pipeline.plan.effects import QUALITY_PRESETS
-from pipeline.transfer.rays import offset_origins
 from pipeline.transfer.stage import TransferSettings, make_backend, prepare_scene
 from renderer.camera import orbit_direction
 
@@ -31,16 +31,9 @@ ELEVATIONS = (10.0, 30.0)
 
 
 def lit_fraction(scene, backend, fn: np.ndarray, points: np.ndarray, faces: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """(N,) 1.0 where the ray from each point (world, N x 3) on its face toward s (unit) is free,
-    offset to the sun's side of the face and skipping it, as the sun table's rays are."""
-
-    n = fn[faces]
-    side = np.where(n @ s >= 0.0, 1.0, -1.0)[:, None]
-    org = offset_origins(scene.to_local(points), n * side)
-    skip = np.full((len(faces), 4), -1, np.int32)
-    skip[:, 0] = faces
-    d = np.broadcast_to(s.astype(np.float32), (len(faces), 3)).copy()
-    return 1.0 - backend.occluded(org, d, skip).astype(np.float64)
+    """(N,) 1.0 where the ray from each point (world, N x 3) on its face toward s (unit) is free:
+    the sun table's rays (``pipeline.bake.sun_table.sun_occluded``)."""
+    return 1.0 - sun_occluded(scene, backend, points, fn[faces], faces, s).astype(np.float64)
 
 
 def seen_points(plant, scene, backend, az: float, el: float, size: int):

@@ -18,8 +18,8 @@ import click
 import numpy as np
 from scipy.special import erf
 
-from pipeline.bake.raster import CellGrid, rasterize_billboard
-from pipeline.bake.stage import BakeSettings, _round_up, billboard_texel_sizes, surface_points, texel_density
+from pipeline.bake.raster import rasterize_billboard
+from pipeline.bake.stage import BakeSettings, billboard_grids, surface_points
 from pipeline.cli.common import load_clean
 from pipeline.cluster.stage import ClusterSettings, cluster_plant
 from pipeline.daylight import sun_direction
@@ -47,11 +47,7 @@ def covered_samples(plant, cloud, settings=None):
     translucent = any(m.translucent for m in plant.materials)
     ratio = np.array([transmission_ratio(m, translucent).mean() for m in plant.materials] or [0.0])
     fn = plant.face_normals().astype(np.float64)
-    pad, ss = settings.gutter // 2, settings.supersample
-    content = billboard_texel_sizes(cloud, texel_density(plant, cloud, settings), settings)
-    cells = _round_up(content + 2 * pad, 2 ** (settings.mip_levels - 1))
-    for i, bb in enumerate(cloud.billboards):
-        grid = CellGrid(int(content[i, 0]), int(content[i, 1]), pad, ss, int(cells[i, 0]), int(cells[i, 1]))
+    for bb, grid in zip(cloud.billboards, billboard_grids(plant, cloud, settings)[3]):
         texels, front, back = rasterize_billboard(plant, bb, grid)
         for side, buf in enumerate((front, back)):
             rows, col = np.nonzero(buf.face >= 0)

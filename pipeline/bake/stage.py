@@ -262,6 +262,18 @@ def _round_up(n: np.ndarray, a: int) -> np.ndarray:
     return (n + a - 1) // a * a
 
 
+def billboard_grids(plant: Plant, cloud: BillboardCloud, settings: BakeSettings):
+    """The bake's layout: (texels per metre, content sizes (N, 2) in texels, cells (N, 2) with
+    their gutter, rounded to the mip chain's alignment, and per billboard its CellGrid)."""
+    tpm = texel_density(plant, cloud, settings)
+    content = billboard_texel_sizes(cloud, tpm, settings)
+    pad = settings.gutter // 2
+    cells = _round_up(content + 2 * pad, 2 ** (settings.mip_levels - 1))
+    grids = [CellGrid(int(content[i, 0]), int(content[i, 1]), pad, settings.supersample,
+                      int(cells[i, 0]), int(cells[i, 1])) for i in range(len(cloud.billboards))]
+    return tpm, content, cells, grids
+
+
 # ----------------------------------------------------------------------------------------------
 # Resolve: sample buffers -> per-texel colour and SH
 
@@ -498,9 +510,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                 reuse["sun_table_rays"] = rays
     grey = np.full(3, EMPTY_LINEAR_GREY, np.float32)
 
-    tpm = texel_density(plant, cloud, settings)
-    content = billboard_texel_sizes(cloud, tpm, settings)
-    cells = _round_up(content + 2 * pad, align)
+    tpm, content, cells, grids = billboard_grids(plant, cloud, settings)
     t0 = timer.add("layout", t0)
     positions, atlas_sizes = pack_cells(cells, settings.max_atlas_size, align)
     t0 = timer.add("pack", t0)
@@ -546,7 +556,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     for i, bb in enumerate(cloud.billboards):
         w, h = int(content[i, 0]), int(content[i, 1])
         a, cx, cy = (int(v) for v in positions[i])
-        grid = CellGrid(w, h, pad, ss, int(cells[i, 0]), int(cells[i, 1]))
+        grid = grids[i]
         placements.append(AtlasPlacement(a, cx + pad, cy + pad, w, h))
         texels, front, back = rasterize_billboard(plant, bb, grid, max_fragments=settings.max_fragments,
                                                   near_side=near_side)

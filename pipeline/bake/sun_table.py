@@ -103,10 +103,19 @@ def block_visibility(scene, backend, points: np.ndarray, normals: np.ndarray, fa
     rank = (k * r + j + b) % counts[:, None, None]
     src = order[start[:, None, None] + rank].reshape(-1)
     d = np.broadcast_to(dirs[None, :, None, :], (nb, nd, r, 3)).reshape(-1, 3)
-    nrm = np.asarray(normals, np.float64)[src]
-    side = np.where((nrm * d).sum(1) >= 0.0, 1.0, -1.0)[:, None]
-    org = offset_origins(scene.to_local(np.asarray(points, np.float64)[src]), nrm * side)
-    skip = np.full((len(src), 4), -1, np.int32)
-    skip[:, 0] = np.asarray(faces, np.int64)[src]
-    occ = backend.occluded(org, d.astype(np.float32), skip).reshape(nb, nd, r)
+    occ = sun_occluded(scene, backend, np.asarray(points, np.float64)[src], np.asarray(normals, np.float64)[src],
+                       np.asarray(faces, np.int64)[src], d).reshape(nb, nd, r)
     return inverse, (1.0 - occ.mean(2)).astype(np.float32)
+
+
+def sun_occluded(scene, backend, points: np.ndarray, normals: np.ndarray, faces: np.ndarray,
+                 dirs: np.ndarray) -> np.ndarray:
+    """(N,) bool: the ray from each surface point (world, N x 3) of its face (N,) with unit normal
+    (N, 3) toward dirs (N, 3) or one (3,) direction is blocked by the plant. The origin is offset
+    to the ray's side of the face and the face skipped, as the transfer's rays are."""
+    d = np.broadcast_to(np.asarray(dirs, np.float64), np.shape(points))
+    side = np.where((normals * d).sum(1) >= 0.0, 1.0, -1.0)[:, None]
+    org = offset_origins(scene.to_local(points), normals * side)
+    skip = np.full((len(points), 4), -1, np.int32)
+    skip[:, 0] = faces
+    return backend.occluded(org, np.ascontiguousarray(d, np.float32), skip)

@@ -253,12 +253,7 @@ def _apply_force(plan: EffectPlan, reasons: dict[str, str], key: str, value: Any
             value = int(value)
         except (TypeError, ValueError):
             raise SettingsError(f"{key} must be an integer, got {value!r}") from None
-        if key == "covered_density":
-            value = check_int(key, value)
-        else:
-            limits = {"bands": (1, 8), "samples": (1, 1 << 20), "bounces": (0, 8)}[key]
-            if not limits[0] <= value <= limits[1]:
-                raise SettingsError(f"{key} must be in {limits[0]}..{limits[1]}, got {value}")
+        value = check_int(key, value)  # the limits of pipeline/limits.py, as the flags and stages use
     elif key == "sun":
         if value not in ("shadow_map", "none", True, False):
             raise SettingsError(f"sun must be shadow_map or none, got {value!r}")
