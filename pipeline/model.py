@@ -43,10 +43,6 @@ SUN_TABLE_RINGS = 5
 SUN_TABLE_AZIMUTHS = 12
 SUN_TABLE_LOWEST = 10.0
 SUN_TABLE_DIRECTIONS = SUN_TABLE_RINGS * SUN_TABLE_AZIMUTHS + 1
-# Atlas.sun_correlation: the correlation of a table texel's visibility toward the camera and
-# toward the sun, in SUN_CORRELATION_BINS bins of the angle between them (0-180 degrees, bin
-# centres; 1 at 0 degrees by definition; pipeline/bake/sun_table.py)
-SUN_CORRELATION_BINS = 12
 
 
 def normal_moments(n: np.ndarray) -> np.ndarray:
@@ -357,10 +353,6 @@ class Atlas:
         traced against the original plant (docs/renderer.md, "The billboards' own sun shadow").
         None: the plant's own sun shadow comes from the shadow map (no self-shadowing in the
         transfer, or assets baked before it).
-    sun_correlation: (SUN_CORRELATION_BINS,) float32 or None, with ``sun_visibility``: how much
-        more the surface a camera sees of a texel is lit than the texel's mean, as the
-        correlation of the visibility toward two directions by the angle between them
-        (``pipeline.bake.sun_table.seen_visibility``: the hot spot). None: the table alone.
     """
 
     color: list[np.ndarray]
@@ -370,7 +362,6 @@ class Atlas:
     sun: list[list[np.ndarray]] | None = None
     bounce: list[list[np.ndarray]] | None = None
     sun_visibility: list[list[np.ndarray]] | None = None
-    sun_correlation: np.ndarray | None = None
 
     @property
     def size(self) -> tuple[int, int]:

@@ -84,7 +84,7 @@ from pipeline.leaf_model import transmission_ratio
 from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, SUN_TABLE_DIRECTIONS, normal_moments, Atlas, AtlasPlacement, BakedTextures, Billboard,
                             BillboardCloud, Plant, Transfer)
 from pipeline.bake.raster import CellGrid, NearSide, SampleBuffer, rasterize_billboard, sample_material
-from pipeline.bake.sun_table import CORRELATION_SMOOTHING, CorrelationDraw, block_visibility
+from pipeline.bake.sun_table import block_visibility
 from pipeline.color import linear_to_srgb
 from pipeline.transfer.stage import (TransferSettings, back_side_faces, make_backend, prepare_scene,
                                      transfer_at_points)
@@ -500,7 +500,6 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     c_vis = c_sun + S * NS
     n_ch = c_vis + S * NV
     rays = None
-    draw = CorrelationDraw()  # covered samples for the table's correlation (pipeline.bake.sun_table)
     if table:
         ts = settings.transfer_settings if settings.transfer_settings is not None else _transfer_settings_for(transfer)
         rays = reuse.get("sun_table_rays") if reuse is not None else None
@@ -615,8 +614,6 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                 inv, vis = block_visibility(rays[0], rays[1], pts, face_normals[face], face, block, seed=i)
                 per_texel = np.zeros((len(texels), NV), np.float32)
                 per_texel[rows] = vis[inv]
-                sm = blk * CORRELATION_SMOOTHING
-                draw.add(pts, face_normals[face], face, vis[inv], (cell // cw_ // sm) * (cw_ // sm + 1) + (cell % cw_) // sm)
                 vals[:, c_vis + v * NV:c_vis + (v + 1) * NV] = per_texel
             t0 = timer.add("sun_table", t0)
         vsel = plant.faces[np.asarray(bb.faces, np.int64)].ravel() if len(bb.faces) else slice(None)
@@ -668,10 +665,6 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         if progress is not None:
             progress(i + 1, n_bb)
 
-    rho = None
-    if rays is not None:
-        rho = draw.correlation(rays[0], rays[1])
-        t0 = timer.add("sun_correlation", t0)
     keep_back = need_back and (settings.back_color == "always" or (settings.back_color == "auto" and back_differs))
 
     atlases = []
@@ -733,7 +726,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         sun_vis = [lv["img"][f"sunvis{v}"][lv["first"]["sunvis0"]:] for v in range(S)] if NV else None
         del lv["img"]
         atlases.append(Atlas(color=color, sh=sh, coverage_threshold=cutoff, color_back=color_back, sun=sun,
-                             bounce=bounce, sun_visibility=sun_vis, sun_correlation=rho if NV else None))
+                             bounce=bounce, sun_visibility=sun_vis))
         t0 = timer.add("encode", t0)
 
     total_s = time.perf_counter() - t_start

@@ -4,11 +4,9 @@ docstring has the shading formula)."""
 from __future__ import annotations
 
 import moderngl
-import numpy as np
 
 from renderer.gpu import ATLAS_MASK_CUT
-from pipeline.bake.sun_table import MIN_VIEW_VISIBILITY, VIEW_LOD_BIAS
-from pipeline.model import SUN_CORRELATION_BINS, SUN_TABLE_AZIMUTHS, SUN_TABLE_LOWEST, SUN_TABLE_RINGS
+from pipeline.model import SUN_TABLE_AZIMUTHS, SUN_TABLE_LOWEST, SUN_TABLE_RINGS
 from renderer.packing import mat_bytes
 
 # u_self_base of draws whose own plant's shadow counts: below every caster id (ids are >= 0,
@@ -34,7 +32,6 @@ def frame_uniforms(r, camera, lighting, shadow, sun_mode: int) -> None:
     shadow.texture.use(3)
     for prog in (r.p_billboard, r.p_mesh):
         r.set_uniform(prog, "u_viewproj", vp)
-        r.set_uniform(prog, "u_eye", tuple(float(v) for v in camera.eye))
         r.set_uniform(prog, "u_lightvp", mat_bytes(shadow.lightvp))
         r.set_uniform(prog, "u_shadow", 3)
         r.set_uniform(prog, "u_sun_mode", sun_mode)
@@ -51,9 +48,6 @@ def frame_uniforms(r, camera, lighting, shadow, sun_mode: int) -> None:
         r.set_uniform(prog, "u_vis_rings", SUN_TABLE_RINGS)
         r.set_uniform(prog, "u_vis_lowest", float(SUN_TABLE_LOWEST))
         r.set_uniform(prog, "u_vis_azimuths", SUN_TABLE_AZIMUTHS)
-        r.set_uniform(prog, "u_vis_bins", SUN_CORRELATION_BINS)
-        r.set_uniform(prog, "u_vis_floor", float(MIN_VIEW_VISIBILITY))
-        r.set_uniform(prog, "u_vis_view_bias", float(VIEW_LOD_BIAS))
 
 
 def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1, caster_base: float | None = None,
@@ -75,10 +69,6 @@ def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1, caster_base: fl
             own = table is not None and sun_mode == SUN_MODE_IDS["direct"] and caster_base is not None
             if own:
                 table.use(6)
-                if "u_vis_rho" in prog:  # the shader's array may be longer than the bins
-                    rho = np.zeros(prog["u_vis_rho"].array_length, np.float32)
-                    rho[:len(p.sun_correlation)] = p.sun_correlation
-                    r.set_uniform(prog, "u_vis_rho", rho.tobytes())
             base = caster_base if own else self_base
             r.set_uniform(prog, "u_self_base", NOT_SELF if base is None else float(base))
             r.set_uniform(prog, "u_own_sun", own)

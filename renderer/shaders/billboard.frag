@@ -8,7 +8,6 @@ in vec3 v_world;
 in vec3 v_nworld;
 flat in int v_inst;
 flat in vec3 v_sun_local;
-in vec3 v_view_local;
 uniform sampler2D u_color;        // SRGB8_ALPHA8: returns linear colour
 uniform sampler2D u_color_back;
 uniform bool u_has_back;
@@ -23,21 +22,17 @@ uniform bool u_own_sun;           // read the plant's own sun shadow from u_sunv
 uniform int u_vis_rings;          // pipeline/model.py SUN_TABLE_RINGS
 uniform int u_vis_azimuths;       // pipeline/model.py SUN_TABLE_AZIMUTHS
 uniform float u_vis_lowest;       // pipeline/model.py SUN_TABLE_LOWEST (degrees)
-uniform int u_vis_bins;           // pipeline/model.py SUN_CORRELATION_BINS
-uniform float u_vis_rho[16];      // Atlas.sun_correlation (u_vis_bins values; zeros: the table alone)
-uniform float u_vis_floor;        // pipeline/bake/sun_table.py MIN_VIEW_VISIBILITY
-uniform float u_vis_view_bias;    // pipeline/bake/sun_table.py VIEW_LOD_BIAS (mip levels)
 out vec4 frag;
 
-float vis_at(int side, int i, float bias) {
+float vis_at(int side, int i) {
     int per = (u_vis_rings * u_vis_azimuths + 4) / 4;  // layers per side for rings * azimuths + 1
-    return texture(u_sunvis, vec3(v_uv, float(side * per + i / 4)), bias)[i % 4];
+    return texture(u_sunvis, vec3(v_uv, float(side * per + i / 4)))[i % 4];
 }
 
 // The plant's own sun visibility toward d (asset frame, unit): the table of
 // pipeline/bake/sun_table.py read bilinearly in (elevation, azimuth), the zenith its top ring;
 // table_weights there is the same rule.
-float own_sun(int side, vec3 d, float bias) {
+float own_sun(int side, vec3 d) {
     float rings = float(u_vis_rings), az = float(u_vis_azimuths);
     float e = degrees(asin(clamp(d.y, -1.0, 1.0)));
     float gi = clamp((e - u_vis_lowest) * rings / (90.0 - u_vis_lowest), 0.0, rings);
@@ -51,34 +46,8 @@ float own_sun(int side, vec3 d, float bias) {
     bool top = i0 + 1 >= u_vis_rings;
     int u0 = top ? zen : (i0 + 1) * u_vis_azimuths + j0;
     int u1 = top ? zen : (i0 + 1) * u_vis_azimuths + j1;
-    return mix(mix(vis_at(side, i0 * u_vis_azimuths + j0, bias), vis_at(side, i0 * u_vis_azimuths + j1, bias), fj),
-               mix(vis_at(side, u0, bias), vis_at(side, u1, bias), fj), fi);
-}
-
-// What the camera sees of the texel, lit: T_s + rho (min(1, T_s / T_v) - T_s) (rho < 0: toward
-// T_s - max(0, T_v + T_s - 1) / T_v instead), T_v read
-// u_vis_view_bias levels coarser (the correlation was fitted so), rho the table's correlation at
-// the angle between the camera's and the sun's directions (linear from 1 at 0 degrees through
-// the bin centres); pipeline/bake/sun_table.py seen_visibility is the same rule.
-float seen_sun(int side, vec3 s, vec3 v) {
-    float ts = own_sun(side, s, 0.0);
-    float lv = length(v);
-    if (lv < 1e-9) return ts;
-    v /= lv;
-    float tv = own_sun(side, v, u_vis_view_bias);
-    float ang = degrees(acos(clamp(dot(s, v), -1.0, 1.0)));
-    float step_ = 180.0 / float(u_vis_bins);
-    float x = ang / step_ - 0.5;  // in bin-centre units: centre k at x = k
-    float rho;
-    if (x < 0.0) rho = mix(1.0, u_vis_rho[0], ang / (0.5 * step_));
-    else {
-        int k = min(int(floor(x)), u_vis_bins - 1);
-        int k1 = min(k + 1, u_vis_bins - 1);
-        rho = mix(u_vis_rho[k], u_vis_rho[k1], clamp(x - float(k), 0.0, 1.0));
-    }
-    tv = max(tv, u_vis_floor);
-    float room = rho >= 0.0 ? min(1.0, ts / tv) - ts : ts - max(0.0, tv + ts - 1.0) / tv;
-    return clamp(ts + rho * room, 0.0, 1.0);
+    return mix(mix(vis_at(side, i0 * u_vis_azimuths + j0), vis_at(side, i0 * u_vis_azimuths + j1), fj),
+               mix(vis_at(side, u0), vis_at(side, u1), fj), fi);
 }
 
 void main() {
@@ -122,7 +91,7 @@ void main() {
                                  texture(u_bounce, vec3(v_uv, b0 + float(min(2, u_kb - 1)))), y);
         // with a sun table the shadow map's own-plant texels count as lit (draw_level), the
         // plant's own shadow is the table's
-        if (u_own_sun) vis *= seen_sun(side, v_sun_local, v_view_local);
+        if (u_own_sun) vis *= own_sun(side, v_sun_local);
         frag = vec4(c.rgb * combine_direct(sky, sun_direct_spread(ns, var, v_sun_local, r), bounce, vis), 1.0);
     } else {
         frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);

@@ -99,6 +99,19 @@ def test_the_baked_own_shadow_is_the_closed_form(baked):
         assert np.abs(got - want).max() < 0.03, (side, np.round(got, 3), np.round(want, 3))
 
 
+def test_the_table_is_the_colours_level_3_with_8_rays_a_block(baked):
+    """At the defaults (sh_scale 2: SH from the colour's level 1, bounce from 2) the table is one
+    level coarser than the bounce chain, 8 x 8 colour texels a value, each from RAYS_PER_DIRECTION
+    rays: a value is a multiple of 1 / 8 wherever a block is covered."""
+    from pipeline.bake.sun_table import RAYS_PER_DIRECTION
+
+    atlas = baked.atlases[0]
+    assert len(atlas.color) - len(atlas.sun_visibility[0]) == 3 == len(atlas.color) - len(atlas.bounce[0]) + 1
+    pl = baked.placements[0]
+    inner = atlas.sun_visibility[0][0][pl.y // 8 + 1:(pl.y + pl.h) // 8 - 1, pl.x // 8 + 1:(pl.x + pl.w) // 8 - 1]
+    assert inner.size and np.allclose(inner * RAYS_PER_DIRECTION, np.round(inner * RAYS_PER_DIRECTION), atol=2e-3)
+
+
 def test_the_table_is_opt_in_and_needs_self_shadowing_in_the_transfer():
     plant, tr, cloud = card_and_cloud()
     assert bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=16)).atlases[0].sun_visibility is None
@@ -118,57 +131,3 @@ def test_bakes_sharing_a_reuse_dict_build_the_table_rays_once(baked):
     for a, b, c in zip(first.atlases[0].sun_visibility[0], second.atlases[0].sun_visibility[0],
                        baked.atlases[0].sun_visibility[0]):
         assert np.array_equal(a, b) and np.array_equal(a, c)
-
-
-def test_the_correlation_is_one_for_one_ray_zero_for_independent_ones_minus_one_for_opposite_ones():
-    """pair_sums + correlation on visibilities of known dependence: samples open or closed toward
-    every direction at once (rho 1), open toward each direction by a coin of its own (rho 0), and
-    two directions where one is open exactly when the other is closed (rho -1)."""
-    from pipeline.bake.sun_table import correlation, pair_sums
-
-    rng = np.random.default_rng(3)
-    dirs = grid_directions()
-    n, nd = 20000, len(dirs)
-    t = np.full((n, nd), 0.5)
-    same = np.repeat(rng.random((n, 1)) < 0.5, nd, 1).astype(float)
-    rho = correlation(pair_sums(same, t, dirs))
-    assert np.allclose(rho, 1.0, atol=0.02), rho
-    rho = correlation(pair_sums((rng.random((n, nd)) < 0.5).astype(float), t, dirs))
-    assert np.abs(rho).max() < 0.05, rho
-    two = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # 90 degrees apart: bin 6 of 12
-    a = (rng.random(n) < 0.5).astype(float)
-    sums = pair_sums(np.stack([a, 1.0 - a], 1), np.full((n, 2), 0.5), two)
-    rho = correlation(sums)
-    assert np.isclose(rho[6], -1.0, atol=0.02), rho
-    # bins without pairs interpolate between rho(0) = 1 and the bins that have them
-    assert np.isclose(rho[0], 1.0 - (1.0 - rho[6]) * 7.5 / 97.5, atol=1e-5)
-
-
-def test_the_seen_visibility_is_the_table_at_rho_zero_and_its_bounds_at_rho_one():
-    from pipeline.bake.sun_table import MIN_VIEW_VISIBILITY, seen_visibility
-
-    ts, tv = np.array([0.2, 0.5, 0.9, 0.0]), np.array([0.6, 0.5, 0.3, 0.4])
-    assert np.allclose(seen_visibility(ts, tv, 0.0), ts)
-    # rho = 1: E[V_v V_s] = min(T_v, T_s), so the camera's share lit is min(1, T_s / T_v)
-    assert np.allclose(seen_visibility(ts, tv, 1.0), np.minimum(1.0, ts / tv))
-    # rho = -1: E[V_v V_s] = max(0, T_v + T_s - 1)
-    assert np.allclose(seen_visibility(ts, tv, -1.0), np.maximum(0.0, tv + ts - 1.0) / tv)
-    # never lit stays unlit, and it rises with rho
-    assert np.all(seen_visibility(0.0, tv, np.linspace(-1, 1, 5)[:, None]) == 0.0)
-    r = seen_visibility(0.3, 0.5, np.linspace(-1, 1, 21))
-    assert np.all(np.diff(r) >= 0) and r[0] < 0.3 < r[-1]
-    # the camera's table is floored: no division by a block that no ray left
-    assert np.isclose(seen_visibility(0.05, 0.0, 1.0), 0.05 / MIN_VIEW_VISIBILITY)
-
-
-def test_the_bake_draws_the_correlation_with_the_table(baked, tmp_path):
-    """The shaded card's correlation: 1 near 0 degrees (two rays a few degrees apart pass the
-    square's edge together), within [-1, 1] everywhere, and written with the table."""
-    from pipeline.bake.texture_io import read_atlas, write_atlas
-    from pipeline.model import SUN_CORRELATION_BINS
-
-    rho = baked.atlases[0].sun_correlation
-    assert rho is not None and rho.shape == (SUN_CORRELATION_BINS,)
-    assert np.all(np.abs(rho) <= 1.0) and rho[0] > 0.5, rho
-    got = read_atlas(write_atlas(baked.atlases[0], tmp_path, "atlas0"))
-    assert np.allclose(got.sun_correlation, rho)

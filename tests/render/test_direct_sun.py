@@ -79,38 +79,6 @@ def test_billboards_read_their_own_sun_table_as_the_bake_writes_it(renderer):
                        _radiance(renderer, plain, cam, s, "original", "direct"), rtol=1e-4)
 
 
-def test_billboards_light_what_the_camera_sees_by_the_tables_correlation(renderer):
-    """With a correlation in the atlas the table is read toward the sun and toward the camera
-    and combined as pipeline.bake.sun_table.seen_visibility does (the shader's seen_sun), for a
-    positive and a negative correlation; without one the table alone."""
-    from pipeline.bake.sun_table import correlation_at, read_table, seen_visibility
-    from pipeline.model import SUN_CORRELATION_BINS, SUN_TABLE_DIRECTIONS
-    from pipeline.bake.sun_table import grid_directions
-
-    plant, tr, cloud, baked = card_asset([[0, 0, 0]], [[0, 0, 1]], [[0, 1, 0]], (1.0, 1.0),
-                                         texture=leaf_texture(32, RGB, "square"))
-    d = grid_directions()
-    table = 0.25 + 0.35 * d[:, 1] + 0.2 * (d[:, 0] + 1.0) / 2.0  # smooth: the window's spread of views reads alike
-    eye = np.array([0, 0, 3.0])
-    cam = Camera(look_at(eye, [0, 0, 0]), perspective(20, 1, 0.5, 10), eye, 0.5, 10, 20, 1)
-    plain = prototype_from_artifacts(plant, tr, cloud, copy.deepcopy(baked))
-    atlas = baked.atlases[0]
-    atlas.sun_visibility = [[np.broadcast_to(table, lv.shape[:2] + (SUN_TABLE_DIRECTIONS,)).astype(np.float32)
-                             for lv in chain] for chain in atlas.bounce]
-    v = eye / np.linalg.norm(eye)
-    for rho in (np.linspace(0.9, 0.0, SUN_CORRELATION_BINS), np.linspace(-0.1, -0.8, SUN_CORRELATION_BINS)):
-        atlas.sun_correlation = rho.astype(np.float32)
-        shaded = prototype_from_artifacts(plant, tr, cloud, copy.deepcopy(baked))
-        for s in ([0.35, 0.45, 0.8], [-0.6, 0.2, 0.75]):
-            s = np.asarray(s) / np.linalg.norm(s)
-            ratio = _radiance(renderer, shaded, cam, s, "billboards", "direct") / \
-                _radiance(renderer, plain, cam, s, "billboards", "direct")
-            ts, tv = read_table(table, s), read_table(table, v)
-            want = seen_visibility(ts, tv, correlation_at(rho, np.degrees(np.arccos(s @ v))))
-            assert abs(want - ts) > 0.03  # the correlation moves it
-            assert np.allclose(ratio, want, rtol=0.015), (s, ratio, want, ts)
-
-
 def corrugated_sheet(strips: int = 128, tilt_deg: float = 30.0):
     """A 1 x 1 m sheet of ``strips`` strips along x, each tilted +-tilt about z (a zigzag facing
     +Y), strips narrower than a texel; one horizontal billboard carries them all."""
