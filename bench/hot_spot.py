@@ -27,12 +27,12 @@ import click
 import numpy as np
 
 from bench.sun_spread import covered_samples
+from pipeline.bake.sun_gain import first_hits, flattened
 from pipeline.bake.sun_table import sun_occluded
 from pipeline.cli.common import load_clean
 from pipeline.cluster.stage import ClusterSettings, cluster_plant
 from pipeline.daylight import sun_direction
 from pipeline.bake.stage import BakeSettings, billboard_grids
-from pipeline.model import Plant
 from pipeline.plan.effects import QUALITY_PRESETS
 from pipeline.transfer.stage import TransferSettings, make_backend, prepare_scene
 from renderer.camera import orbit_direction
@@ -52,38 +52,8 @@ def lit_fraction(scene, backend, fn: np.ndarray, points: np.ndarray, faces: np.n
 
 def seen_points(plant, scene, backend, az: float, el: float, size: int):
     """First hits (world points (M, 3), faces (M,)) of size x size parallel rays from the orbit
-    direction (az, el) over the plant's bounding sphere."""
-
-    lo, hi = plant.positions.min(0), plant.positions.max(0)
-    c, r = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
-    v = orbit_direction(az, el)
-    u = np.cross([0.0, 1.0, 0.0], v)
-    u /= np.linalg.norm(u)
-    w = np.cross(v, u)
-    g = np.linspace(-r, r, size)
-    x, y = np.meshgrid(g, g)
-    o = c + 2 * r * v + x.reshape(-1, 1) * u + y.reshape(-1, 1) * w
-    d = np.broadcast_to((-v).astype(np.float32), o.shape).copy()
-    face, t, _, _ = backend.closest(scene.to_local(o).astype(np.float32), d, None)
-    hit = face >= 0
-    return o[hit] - (t[hit, None] * scene.scale) * v, face[hit].astype(np.int64)
-
-
-def flattened(plant, cloud) -> tuple[Plant, np.ndarray]:
-    """(the plant with each billboard's faces projected onto its plane, three vertices a face and
-    the same face order, materials and alpha; (F,) int64 billboard of each face, -1 for bark)."""
-    tri = plant.positions[plant.faces].copy()
-    owner = np.full(plant.n_faces, -1, np.int64)
-    for i, bb in enumerate(cloud.billboards):
-        f = np.asarray(bb.faces, np.int64)
-        n = np.asarray(bb.normal, np.float64)
-        tri[f] -= ((tri[f] @ n) - bb.offset)[..., None] * n
-        owner[f] = i
-    flat = Plant(name=f"{plant.name} flattened", positions=tri.reshape(-1, 3),
-                 faces=np.arange(3 * plant.n_faces, dtype=np.int32).reshape(-1, 3), uvs=plant.uvs,
-                 face_material=plant.face_material, materials=plant.materials,
-                 double_sided=plant.double_sided, leaf_id=plant.leaf_id)
-    return flat, owner
+    direction (az, el) over the plant's bounding sphere (``pipeline.bake.sun_gain.first_hits``)."""
+    return first_hits(plant, scene, backend, orbit_direction(az, el), size)
 
 
 def _unflatten(plant, flat, faces: np.ndarray, q: np.ndarray) -> np.ndarray:

@@ -43,6 +43,9 @@ SUN_TABLE_RINGS = 5
 SUN_TABLE_AZIMUTHS = 12
 SUN_TABLE_LOWEST = 10.0
 SUN_TABLE_DIRECTIONS = SUN_TABLE_RINGS * SUN_TABLE_AZIMUTHS + 1
+# Atlas.sun_gain: the table's gain in SUN_GAIN_BINS bins of the angle between camera and sun
+# (0-180 degrees, bin centres; pipeline/bake/sun_gain.py)
+SUN_GAIN_BINS = 12
 
 
 def normal_moments(n: np.ndarray) -> np.ndarray:
@@ -353,6 +356,9 @@ class Atlas:
         traced against the original plant (docs/renderer.md, "The billboards' own sun shadow").
         None: the plant's own sun shadow comes from the shadow map (no self-shadowing in the
         transfer, or assets baked before it).
+    sun_gain: (SUN_GAIN_BINS,) float32 or None, with ``sun_visibility``: the table's gain by the
+        angle between camera and sun, the plant's seen lit fraction over the table's at what
+        the billboards show (``pipeline.bake.sun_gain``: the hot spot). None: the table alone.
     """
 
     color: list[np.ndarray]
@@ -362,6 +368,7 @@ class Atlas:
     sun: list[list[np.ndarray]] | None = None
     bounce: list[list[np.ndarray]] | None = None
     sun_visibility: list[list[np.ndarray]] | None = None
+    sun_gain: np.ndarray | None = None
 
     @property
     def size(self) -> tuple[int, int]:

@@ -13,6 +13,7 @@ import numpy as np
 
 from pipeline.bake.mips import build_mip_chain, coverage_fraction_levels
 from pipeline.color import linear_to_srgb, srgb_to_linear
+from pipeline.model import SUN_GAIN_BINS
 from renderer.context import MipTexture, box_mips
 from renderer.packing import (packed_bounce, packed_bounce_levels, packed_layers, packed_sh_levels,
                               packed_sun_levels, packed_transfer, srgb_uint8)
@@ -159,6 +160,7 @@ class PartGPU:
     def __init__(self, ctx, part, kind: str):
         self.part, self.kind, self.vaos = part, kind, {}
         self.premultiplied = False
+        self.sun_gain = None
         if kind == "bb":
             v = np.zeros(len(part.positions), _BB_DTYPE)
             v["p"], v["n"], v["uv"] = part.positions, part.normals, part.uvs
@@ -174,6 +176,9 @@ class PartGPU:
                 if part.atlas.sun_visibility is not None:
                     # the table packs as the SH does: direction i in layer i // 4, component i % 4
                     self.textures["sunvis"] = MipTexture(packed_sh_levels(part.atlas.sun_visibility), array=True)
+                    # the table's gain by the camera's angle to the sun (Atlas.sun_gain; 1: the table alone)
+                    g = part.atlas.sun_gain
+                    self.sun_gain = np.ones(SUN_GAIN_BINS, np.float32) if g is None else np.asarray(g, np.float32)
             if part.atlas.color_back is not None:
                 back = coverage_alpha(part.atlas.color_back, cut, True, inside)
                 self.textures["color_back"] = MipTexture(srgb_uint8(back), array=False, srgb=True)

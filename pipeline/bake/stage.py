@@ -64,6 +64,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
+from functools import partial
 from typing import Any, Literal
 
 import numpy as np
@@ -84,6 +85,7 @@ from pipeline.leaf_model import transmission_ratio
 from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, SUN_TABLE_DIRECTIONS, normal_moments, Atlas, AtlasPlacement, BakedTextures, Billboard,
                             BillboardCloud, Plant, Transfer)
 from pipeline.bake.raster import CellGrid, NearSide, SampleBuffer, rasterize_billboard, sample_material
+from pipeline.bake.sun_gain import fit_gain
 from pipeline.bake.sun_table import block_visibility
 from pipeline.color import linear_to_srgb
 from pipeline.transfer.stage import (TransferSettings, back_side_faces, make_backend, prepare_scene,
@@ -729,6 +731,13 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                              bounce=bounce, sun_visibility=sun_vis))
         t0 = timer.add("encode", t0)
 
+    if rays is not None and atlases:
+        # the table's gain by the angle between camera and sun, fitted against the plant
+        # (pipeline.bake.sun_gain: the hot spot)
+        gain = fit_gain(plant, cloud, rays[0], rays[1], partial(_table_at, cloud, placements, atlases, tpm), ts)
+        for a in atlases:
+            a.sun_gain = gain
+        t0 = timer.add("sun_gain", t0)
     total_s = time.perf_counter() - t_start
     stats = _stats(atlases, placements, content, tpm, settings, covered_texels, timer, total_s, warnings)
     return BakedTextures(
@@ -741,6 +750,20 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         gutter=int(settings.gutter),
         stats=stats,
     )
+
+
+def _table_at(cloud: BillboardCloud, placements, atlases, tpm: float, b: int, side: int, pts: np.ndarray) -> np.ndarray:
+    """(M, SUN_TABLE_DIRECTIONS) billboard b's baked sun table (level 0, nearest texel) at world
+    points pts (M, 3) on its plane, side 0 its front."""
+    bb, pl = cloud.billboards[b], placements[b]
+    atlas = atlases[pl.atlas]
+    chain = atlas.sun_visibility[side]
+    f = 2 ** (len(atlas.color) - len(chain))
+    d = np.asarray(pts, np.float64) - bb.origin
+    rows = ((pl.y + pl.h - (d @ bb.axis_v) * tpm) / f).astype(np.int64)
+    cols = ((pl.x + (d @ bb.axis_u) * tpm) / f).astype(np.int64)
+    img = chain[0]
+    return img[np.clip(rows, 0, img.shape[0] - 1), np.clip(cols, 0, img.shape[1] - 1)]
 
 
 def _stats(atlases, placements, content, tpm, settings, covered_texels, timer, total_s, warnings):

@@ -18,7 +18,8 @@ Files written by ``write_atlas(atlas, folder, stem)`` (keys of the returned dict
   channels ``bounce.<k>.<c>`` (the interreflected transfer, bands 0-1).
 * ``sunvis_front`` / ``sunvis_back``: ``Atlas.sun_visibility`` when baked, the bounce chain's
   levels, SUN_TABLE_DIRECTIONS channels ``vis.<ii>`` (the plant's own sun visibility per direction of
-  ``pipeline.bake.sun_table``, index ii two digits).
+  ``pipeline.bake.sun_table``, index ii two digits); their header's ``plantbake:gain`` holds
+  ``Atlas.sun_gain`` (absent in files before it: the table alone).
 
 EXR mip-mapped files always hold a full chain down to 1x1, so the atlas must have one
 (``BakeSettings.full_chain``, the default); half floats keep ~3 significant digits, enough for SH
@@ -34,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.model import (BOUNCE_COEFFS, SUN_MOMENTS, SUN_TABLE_AZIMUTHS, SUN_TABLE_DIRECTIONS, SUN_TABLE_LOWEST,
+from pipeline.model import (BOUNCE_COEFFS, SUN_GAIN_BINS, SUN_MOMENTS, SUN_TABLE_AZIMUTHS, SUN_TABLE_DIRECTIONS, SUN_TABLE_LOWEST,
                             SUN_TABLE_RINGS, Atlas, normal_moments)
 
 SUN_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the SH chain's); channels normal.x/y/z "
@@ -75,6 +76,8 @@ SUN_CHANNEL_NAMES_V1 = SUN_CHANNEL_NAMES[:6]  # assets before the moment: read w
 
 
 SUN_VISIBILITY_NAMES = [f"vis.{i:02d}" for i in range(SUN_TABLE_DIRECTIONS)]  # Atlas.sun_visibility
+# the sunvis files' header attribute holding Atlas.sun_gain (SUN_GAIN_BINS floats)
+GAIN_ATTRIBUTE = "plantbake:gain"
 
 
 def bounce_channel_names(n: int) -> list[str]:
@@ -116,7 +119,10 @@ def _write_exr_chain(path: Path, levels: list[np.ndarray], names: list[str], att
                 spec.attribute("textureformat", "Plain Texture")
                 spec.attribute("compression", "zip")
                 for k, v in attrs.items():
-                    spec.attribute(k, v)
+                    if isinstance(v, tuple):  # a float array (the table's gain)
+                        spec.attribute(k, oiio.TypeDesc(f"float[{len(v)}]"), v)
+                    else:
+                        spec.attribute(k, v)
                 mode = "Create" if lev == 0 else "AppendMIPLevel"
                 if not out.open(target, spec, mode):
                     raise InputError(f"cannot write level {lev}: {out.geterror()}", path)
@@ -228,9 +234,12 @@ def write_atlas(atlas: Atlas, folder: str | Path, stem: str) -> dict[str, Path]:
         key = ("sunvis_front", "sunvis_back")[side]
         _check_chain(chain, key)
         exr = folder / f"{stem}_{key}.exr"
-        _write_exr_chain(exr, chain, SUN_VISIBILITY_NAMES,
-                         {"plantbake:encoding": SUN_VISIBILITY_ENCODING, "plantbake:side": side,
-                          "plantbake:rings": SUN_TABLE_RINGS, "plantbake:lowest": SUN_TABLE_LOWEST, "plantbake:azimuths": SUN_TABLE_AZIMUTHS})
+        attrs = {"plantbake:encoding": SUN_VISIBILITY_ENCODING, "plantbake:side": side,
+                 "plantbake:rings": SUN_TABLE_RINGS, "plantbake:lowest": SUN_TABLE_LOWEST,
+                 "plantbake:azimuths": SUN_TABLE_AZIMUTHS}
+        if atlas.sun_gain is not None:
+            attrs[GAIN_ATTRIBUTE] = tuple(float(x) for x in atlas.sun_gain)
+        _write_exr_chain(exr, chain, SUN_VISIBILITY_NAMES, attrs)
         paths[key] = exr
     return paths
 
@@ -334,7 +343,7 @@ def read_atlas(paths: dict) -> Atlas:
         bounce.append(in_written_order(chain, meta_b, names, paths[bkey]))
     threshold = float(meta.get("plantbake:coverageThreshold", 0.5))
     full = bool(sun) and len(sun) == len(sh)
-    sun_vis = []
+    sun_vis, gain = [], None
     for side, b_chain in enumerate(bounce if full else []):
         key = ("sunvis_front", "sunvis_back")[side]
         if key not in paths:
@@ -344,6 +353,14 @@ def read_atlas(paths: dict) -> Atlas:
         if skip < 0 or chain[0].shape[:2] != color[skip].shape[:2]:
             raise InputError(f"{key} levels do not match the colour texture's", paths[key])
         sun_vis.append(in_written_order(chain, meta_v, SUN_VISIBILITY_NAMES, paths[key]))
+        got = meta_v.get(GAIN_ATTRIBUTE)
+        if got is not None:
+            got = np.asarray(got, np.float32).reshape(-1)
+            if len(got) != SUN_GAIN_BINS or not np.isfinite(got).all() or (got < 0).any():
+                raise InputError(f"{GAIN_ATTRIBUTE} holds {len(got)} values, expected "
+                                 f"{SUN_GAIN_BINS} finite non-negative ones", paths[key])
+            gain = got
     return Atlas(color=color, sh=sh, coverage_threshold=threshold, color_back=color_back,
                  sun=sun if full else None, bounce=bounce if full else None,
-                 sun_visibility=sun_vis if full and len(sun_vis) == len(sh) else None)
+                 sun_visibility=sun_vis if full and len(sun_vis) == len(sh) else None,
+                 sun_gain=gain if full and len(sun_vis) == len(sh) else None)

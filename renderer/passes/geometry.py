@@ -4,9 +4,10 @@ docstring has the shading formula)."""
 from __future__ import annotations
 
 import moderngl
+import numpy as np
 
 from renderer.gpu import ATLAS_MASK_CUT
-from pipeline.model import SUN_TABLE_AZIMUTHS, SUN_TABLE_LOWEST, SUN_TABLE_RINGS
+from pipeline.model import SUN_GAIN_BINS, SUN_TABLE_AZIMUTHS, SUN_TABLE_LOWEST, SUN_TABLE_RINGS
 from renderer.packing import mat_bytes
 
 # u_self_base of draws whose own plant's shadow counts: below every caster id (ids are >= 0,
@@ -32,6 +33,7 @@ def frame_uniforms(r, camera, lighting, shadow, sun_mode: int) -> None:
     shadow.texture.use(3)
     for prog in (r.p_billboard, r.p_mesh):
         r.set_uniform(prog, "u_viewproj", vp)
+        r.set_uniform(prog, "u_eye", tuple(float(v) for v in camera.eye))
         r.set_uniform(prog, "u_lightvp", mat_bytes(shadow.lightvp))
         r.set_uniform(prog, "u_shadow", 3)
         r.set_uniform(prog, "u_sun_mode", sun_mode)
@@ -48,6 +50,7 @@ def frame_uniforms(r, camera, lighting, shadow, sun_mode: int) -> None:
         r.set_uniform(prog, "u_vis_rings", SUN_TABLE_RINGS)
         r.set_uniform(prog, "u_vis_lowest", float(SUN_TABLE_LOWEST))
         r.set_uniform(prog, "u_vis_azimuths", SUN_TABLE_AZIMUTHS)
+        r.set_uniform(prog, "u_vis_bins", SUN_GAIN_BINS)
 
 
 def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1, caster_base: float | None = None,
@@ -69,6 +72,10 @@ def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1, caster_base: fl
             own = table is not None and sun_mode == SUN_MODE_IDS["direct"] and caster_base is not None
             if own:
                 table.use(6)
+                if "u_vis_gain" in prog:  # the shader's array may be longer than the bins
+                    gain = np.ones(prog["u_vis_gain"].array_length, np.float32)
+                    gain[:len(p.sun_gain)] = p.sun_gain
+                    r.set_uniform(prog, "u_vis_gain", gain.tobytes())
             base = caster_base if own else self_base
             r.set_uniform(prog, "u_self_base", NOT_SELF if base is None else float(base))
             r.set_uniform(prog, "u_own_sun", own)

@@ -8,6 +8,7 @@ in vec3 v_world;
 in vec3 v_nworld;
 flat in int v_inst;
 flat in vec3 v_sun_local;
+in vec3 v_view;
 uniform sampler2D u_color;        // SRGB8_ALPHA8: returns linear colour
 uniform sampler2D u_color_back;
 uniform bool u_has_back;
@@ -22,6 +23,8 @@ uniform bool u_own_sun;           // read the plant's own sun shadow from u_sunv
 uniform int u_vis_rings;          // pipeline/model.py SUN_TABLE_RINGS
 uniform int u_vis_azimuths;       // pipeline/model.py SUN_TABLE_AZIMUTHS
 uniform float u_vis_lowest;       // pipeline/model.py SUN_TABLE_LOWEST (degrees)
+uniform int u_vis_bins;           // pipeline/model.py SUN_GAIN_BINS
+uniform float u_vis_gain[16];     // Atlas.sun_gain (u_vis_bins values; ones: the table alone)
 out vec4 frag;
 
 float vis_at(int side, int i) {
@@ -48,6 +51,18 @@ float own_sun(int side, vec3 d) {
     int u1 = top ? zen : (i0 + 1) * u_vis_azimuths + j1;
     return mix(mix(vis_at(side, i0 * u_vis_azimuths + j0), vis_at(side, i0 * u_vis_azimuths + j1), fj),
                mix(vis_at(side, u0), vis_at(side, u1), fj), fi);
+}
+
+// The table's gain at the angle between the camera and the sun (pipeline/bake/sun_gain.py
+// gain_at: linear between bin centres, the end values beyond them)
+float gain_at(vec3 view, vec3 sun) {
+    float lv = length(view);
+    if (lv < 1e-9) return 1.0;
+    float ang = degrees(acos(clamp(dot(view / lv, sun), -1.0, 1.0)));
+    float x = clamp(ang * float(u_vis_bins) / 180.0 - 0.5, 0.0, float(u_vis_bins - 1));
+    int k = min(int(floor(x)), u_vis_bins - 1);
+    int k1 = min(k + 1, u_vis_bins - 1);
+    return mix(u_vis_gain[k], u_vis_gain[k1], x - float(k));
 }
 
 void main() {
@@ -91,7 +106,8 @@ void main() {
                                  texture(u_bounce, vec3(v_uv, b0 + float(min(2, u_kb - 1)))), y);
         // with a sun table the shadow map's own-plant texels count as lit (draw_level), the
         // plant's own shadow is the table's
-        if (u_own_sun) vis *= own_sun(side, v_sun_local);
+        // the plant's own shadow: the table, times its gain for what this camera sees of it
+        if (u_own_sun) vis *= min(1.0, own_sun(side, v_sun_local) * gain_at(v_view, u_sun_dir));
         frag = vec4(c.rgb * combine_direct(sky, sun_direct_spread(ns, var, v_sun_local, r), bounce, vis), 1.0);
     } else {
         frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);

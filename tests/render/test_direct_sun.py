@@ -79,6 +79,37 @@ def test_billboards_read_their_own_sun_table_as_the_bake_writes_it(renderer):
                        _radiance(renderer, plain, cam, s, "original", "direct"), rtol=1e-4)
 
 
+def test_billboards_scale_their_table_by_its_gain_at_the_cameras_angle_to_the_sun(renderer):
+    """With Atlas.sun_gain the table toward the sun is multiplied by the gain read at the angle
+    between the camera and the sun (pipeline.bake.sun_gain.gain_at, the shader's gain_at) and
+    capped at 1; the original LoD is unchanged."""
+    from pipeline.bake.sun_gain import gain_at
+    from pipeline.bake.sun_table import read_table
+    from pipeline.model import SUN_GAIN_BINS, SUN_TABLE_DIRECTIONS
+
+    plant, tr, cloud, baked = card_asset([[0, 0, 0]], [[0, 0, 1]], [[0, 1, 0]], (1.0, 1.0),
+                                         texture=leaf_texture(32, RGB, "square"))
+    table = 0.2 + 0.5 * np.random.default_rng(5).random(SUN_TABLE_DIRECTIONS)
+    eye = np.array([0, 0, 3.0])
+    cam = Camera(look_at(eye, [0, 0, 0]), perspective(20, 1, 0.5, 10), eye, 0.5, 10, 20, 1)
+    plain = prototype_from_artifacts(plant, tr, cloud, copy.deepcopy(baked))
+    atlas = baked.atlases[0]
+    atlas.sun_visibility = [[np.broadcast_to(table, lv.shape[:2] + (SUN_TABLE_DIRECTIONS,)).astype(np.float32)
+                             for lv in chain] for chain in atlas.bounce]
+    atlas.sun_gain = np.linspace(2.2, 0.6, SUN_GAIN_BINS).astype(np.float32)
+    shaded = prototype_from_artifacts(plant, tr, cloud, baked)
+    for s in ([0.35, 0.45, 0.8], [-0.6, 0.2, 0.75], [0.05, 0.9, 0.4]):
+        s = np.asarray(s) / np.linalg.norm(s)
+        ratio = _radiance(renderer, shaded, cam, s, "billboards", "direct") / \
+            _radiance(renderer, plain, cam, s, "billboards", "direct")
+        g = gain_at(atlas.sun_gain, np.degrees(np.arccos(s @ (eye / np.linalg.norm(eye)))))
+        want = min(1.0, read_table(table, s) * g)
+        assert abs(g - 1.0) > 0.1  # the gain moves it
+        assert np.allclose(ratio, want, rtol=0.015), (s, ratio, want, g)
+    assert np.allclose(_radiance(renderer, shaded, cam, s, "original", "direct"),
+                       _radiance(renderer, plain, cam, s, "original", "direct"), rtol=1e-4)
+
+
 def corrugated_sheet(strips: int = 128, tilt_deg: float = 30.0):
     """A 1 x 1 m sheet of ``strips`` strips along x, each tilted +-tilt about z (a zigzag facing
     +Y), strips narrower than a texel; one horizontal billboard carries them all."""
