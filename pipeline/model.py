@@ -324,6 +324,15 @@ class AtlasPlacement:
     w: int
     h: int
 
+    def texels_at(self, billboard: "Billboard", points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, cols) (M,) float64 level-0 texel coordinates of world points (M, 3) on the
+        billboard's plane: its rectangle spans the placement's w x h texels, as the quads' st
+        do (pipeline/export/usd_asset.py)."""
+        d = np.asarray(points, np.float64) - billboard.origin
+        u = (d @ billboard.axis_u) / float(billboard.size[0])
+        v = (d @ billboard.axis_v) / float(billboard.size[1])
+        return self.y + self.h * (1.0 - v), self.x + self.w * u
+
 
 @dataclass
 class Atlas:

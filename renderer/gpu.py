@@ -27,6 +27,9 @@ _BB_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2)])
 # shaders cut that mask's bilinear value here when magnified: a lone texel's bilinear cut at 0.42
 # covers 0.88 texel (at 0.5 only 0.61), a straight edge moves by 0.08 texel.
 ATLAS_MASK_CUT = 0.42
+# the length of billboard.frag's u_vis_gain array (Atlas.sun_gain's SUN_GAIN_BINS values, ones after)
+SUN_GAIN_UNIFORM = 16
+assert SUN_GAIN_BINS <= SUN_GAIN_UNIFORM
 _INAMES = ("i_m0", "i_m1", "i_m2", "i_m3")
 _VAO_LAYOUT = {  # kind -> (vertex format and names, instance format and names)
     "bb": (("3f 3f 2f", "a_pos", "a_normal", "a_uv"), ("4f 4f 4f 4f 1u 1f /i", *_INAMES, "i_index", "i_fade")),
@@ -160,7 +163,7 @@ class PartGPU:
     def __init__(self, ctx, part, kind: str):
         self.part, self.kind, self.vaos = part, kind, {}
         self.premultiplied = False
-        self.sun_gain = None
+        self.sun_gain: bytes | None = None
         if kind == "bb":
             v = np.zeros(len(part.positions), _BB_DTYPE)
             v["p"], v["n"], v["uv"] = part.positions, part.normals, part.uvs
@@ -176,9 +179,12 @@ class PartGPU:
                 if part.atlas.sun_visibility is not None:
                     # the table packs as the SH does: direction i in layer i // 4, component i % 4
                     self.textures["sunvis"] = MipTexture(packed_sh_levels(part.atlas.sun_visibility), array=True)
-                    # the table's gain by the camera's angle to the sun (Atlas.sun_gain; 1: the table alone)
-                    g = part.atlas.sun_gain
-                    self.sun_gain = np.ones(SUN_GAIN_BINS, np.float32) if g is None else np.asarray(g, np.float32)
+                    # the table's gain by the camera's angle to the sun (Atlas.sun_gain; 1: the table
+                    # alone), as the shader's uniform array takes it
+                    self.sun_gain = np.ones(SUN_GAIN_UNIFORM, np.float32)
+                    if part.atlas.sun_gain is not None:
+                        self.sun_gain[:SUN_GAIN_BINS] = part.atlas.sun_gain
+                    self.sun_gain = self.sun_gain.tobytes()
             if part.atlas.color_back is not None:
                 back = coverage_alpha(part.atlas.color_back, cut, True, inside)
                 self.textures["color_back"] = MipTexture(srgb_uint8(back), array=False, srgb=True)

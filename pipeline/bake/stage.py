@@ -734,7 +734,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     if rays is not None and atlases:
         # the table's gain by the angle between camera and sun, fitted against the plant
         # (pipeline.bake.sun_gain: the hot spot)
-        gain = fit_gain(plant, cloud, rays[0], rays[1], partial(_table_at, cloud, placements, atlases, tpm), ts)
+        gain = fit_gain(plant, cloud, rays[0], rays[1], partial(_table_at, cloud, placements, atlases), ts,
+                        cache=reuse)
         for a in atlases:
             a.sun_gain = gain
         t0 = timer.add("sun_gain", t0)
@@ -752,18 +753,17 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     )
 
 
-def _table_at(cloud: BillboardCloud, placements, atlases, tpm: float, b: int, side: int, pts: np.ndarray) -> np.ndarray:
+def _table_at(cloud: BillboardCloud, placements, atlases, b: int, side: int, pts: np.ndarray) -> np.ndarray:
     """(M, SUN_TABLE_DIRECTIONS) billboard b's baked sun table (level 0, nearest texel) at world
     points pts (M, 3) on its plane, side 0 its front."""
-    bb, pl = cloud.billboards[b], placements[b]
+    pl = placements[b]
     atlas = atlases[pl.atlas]
     chain = atlas.sun_visibility[side]
     f = 2 ** (len(atlas.color) - len(chain))
-    d = np.asarray(pts, np.float64) - bb.origin
-    rows = ((pl.y + pl.h - (d @ bb.axis_v) * tpm) / f).astype(np.int64)
-    cols = ((pl.x + (d @ bb.axis_u) * tpm) / f).astype(np.int64)
+    rows, cols = pl.texels_at(cloud.billboards[b], pts)
     img = chain[0]
-    return img[np.clip(rows, 0, img.shape[0] - 1), np.clip(cols, 0, img.shape[1] - 1)]
+    return img[np.clip((rows / f).astype(np.int64), 0, img.shape[0] - 1),
+               np.clip((cols / f).astype(np.int64), 0, img.shape[1] - 1)]
 
 
 def _stats(atlases, placements, content, tpm, settings, covered_texels, timer, total_s, warnings):

@@ -9,8 +9,9 @@ lights (the hot spot; docs/accuracy/ground-truth.md, "The hot spot, seen").
 
 The bake measures that on the plant it has: from each table direction below CAMERA_MAX_ELEVATION
 as a camera (orthographic, CAMERA_RAYS x CAMERA_RAYS rays over the bounding sphere), the lit
-fraction of the plant's own first hits on leaves (ORIGINAL_HITS of them, a ray toward every
-table direction as a sun), over the table's mean at the first hits on the flattened cloud (each
+fraction of the plant's own first hits on leaves (of ORIGINAL_HITS first hits drawn, a ray
+toward every table direction as a sun; computed once per plant and kept for the coarser levels
+of detail), over the table's mean at the first hits on the flattened cloud (each
 billboard's faces projected onto its plane, the alpha rule unchanged); both summed in
 SUN_GAIN_BINS bins of the angle between camera and sun. The renderer multiplies the table by
 the gain read at its own camera's angle to the sun (capped at 1; the billboard shader's
@@ -91,33 +92,48 @@ def finish(orig: np.ndarray, table: np.ndarray) -> np.ndarray:
     return np.interp(centres, centres[ok], orig[ok] / table[ok]).astype(np.float32)
 
 
+def seen_lit(plant: Plant, scene, backend, v: np.ndarray, rng) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's own side of the fit from camera direction v: (faces (K,) of ORIGINAL_HITS of
+    its first hits, lit (K, SUN_TABLE_DIRECTIONS) float32 toward each table direction). It
+    depends on the plant only, not on the cloud."""
+    dirs = grid_directions()
+    p, f = first_hits(plant, scene, backend, v, CAMERA_RAYS)
+    k = rng.choice(len(f), min(ORIGINAL_HITS, len(f)), replace=False)
+    p, f = p[k], f[k]
+    src = np.repeat(np.arange(len(f)), len(dirs))
+    fn = plant.face_normals().astype(np.float64)
+    occ = sun_occluded(scene, backend, p[src], fn[f[src]], f[src], np.tile(dirs, (len(f), 1)))
+    return f, (1.0 - occ.reshape(len(f), len(dirs))).astype(np.float32)
+
+
 def fit_gain(plant: Plant, cloud: BillboardCloud, scene, backend, table_at,
-             settings: TransferSettings | None = None, seed: int = 0, bins: int = SUN_GAIN_BINS) -> np.ndarray:
+             settings: TransferSettings | None = None, seed: int = 0, bins: int = SUN_GAIN_BINS,
+             cache: dict | None = None) -> np.ndarray:
     """The gain (bins,) float32 (module docstring). ``scene``/``backend``: the original plant's
     ray scene (the table's); ``table_at(billboard, side, points)`` -> (M, SUN_TABLE_DIRECTIONS)
     the baked table at world points on a billboard's plane, side 0 its front; ``settings``: the
-    flattened cloud's ray backend (the table's)."""
+    flattened cloud's ray backend (the table's). ``cache``: a dict shared by one plant's bakes
+    (the level-of-detail chain's), which keeps the plant's own side (``seen_lit``) for the next."""
     dirs = grid_directions()
     flat, owner = flattened(plant, cloud)
     ts = settings or TransferSettings()
     fscene = prepare_scene(flat, ts)
     fbackend = make_backend(fscene, ts)
-    fn = plant.face_normals().astype(np.float64)
-    rng = np.random.default_rng(seed)
+    cameras = dirs[np.degrees(np.arcsin(np.clip(dirs[:, 1], -1.0, 1.0))) < CAMERA_MAX_ELEVATION]
+    own = cache.get("sun_gain_seen_lit") if cache is not None else None
+    if own is None:
+        rng = np.random.default_rng(seed)
+        own = [seen_lit(plant, scene, backend, v, rng) for v in cameras]
+        if cache is not None:
+            cache["sun_gain_seen_lit"] = own
     orig_sum, table_sum = np.zeros(bins), np.zeros(bins)
-    for v in dirs[np.degrees(np.arcsin(np.clip(dirs[:, 1], -1.0, 1.0))) < CAMERA_MAX_ELEVATION]:
-        p, f = first_hits(plant, scene, backend, v, CAMERA_RAYS)
-        leaf = owner[f] >= 0
+    for v, (f, lit) in zip(cameras, own):
+        leaf = owner[f] >= 0  # this cloud's billboarded faces (its bark mesh keeps the shadow map)
         q, g = first_hits(flat, fscene, fbackend, v, CAMERA_RAYS)
         shown = owner[g] >= 0
         if not leaf.any() or not shown.any():
             continue
-        p, f = p[leaf], f[leaf]
-        k = rng.choice(len(f), min(ORIGINAL_HITS, len(f)), replace=False)
-        p, f = p[k], f[k]
-        src = np.repeat(np.arange(len(f)), len(dirs))
-        lit = 1.0 - sun_occluded(scene, backend, p[src], fn[f[src]], f[src], np.tile(dirs, (len(f), 1)))
-        orig = lit.reshape(len(f), len(dirs)).mean(0)
+        orig = lit[leaf].mean(0)
         q, g = q[shown], g[shown]
         tab = np.zeros(len(dirs))
         for b in np.unique(owner[g]):

@@ -4,7 +4,6 @@ docstring has the shading formula)."""
 from __future__ import annotations
 
 import moderngl
-import numpy as np
 
 from renderer.gpu import ATLAS_MASK_CUT
 from pipeline.model import SUN_GAIN_BINS, SUN_TABLE_AZIMUTHS, SUN_TABLE_LOWEST, SUN_TABLE_RINGS
@@ -72,10 +71,7 @@ def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1, caster_base: fl
             own = table is not None and sun_mode == SUN_MODE_IDS["direct"] and caster_base is not None
             if own:
                 table.use(6)
-                if "u_vis_gain" in prog:  # the shader's array may be longer than the bins
-                    gain = np.ones(prog["u_vis_gain"].array_length, np.float32)
-                    gain[:len(p.sun_gain)] = p.sun_gain
-                    r.set_uniform(prog, "u_vis_gain", gain.tobytes())
+                r.set_uniform(prog, "u_vis_gain", p.sun_gain)  # padded once (gpu.py SUN_GAIN_UNIFORM)
             base = caster_base if own else self_base
             r.set_uniform(prog, "u_self_base", NOT_SELF if base is None else float(base))
             r.set_uniform(prog, "u_own_sun", own)

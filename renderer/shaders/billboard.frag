@@ -8,7 +8,6 @@ in vec3 v_world;
 in vec3 v_nworld;
 flat in int v_inst;
 flat in vec3 v_sun_local;
-in vec3 v_view;
 uniform sampler2D u_color;        // SRGB8_ALPHA8: returns linear colour
 uniform sampler2D u_color_back;
 uniform bool u_has_back;
@@ -24,7 +23,9 @@ uniform int u_vis_rings;          // pipeline/model.py SUN_TABLE_RINGS
 uniform int u_vis_azimuths;       // pipeline/model.py SUN_TABLE_AZIMUTHS
 uniform float u_vis_lowest;       // pipeline/model.py SUN_TABLE_LOWEST (degrees)
 uniform int u_vis_bins;           // pipeline/model.py SUN_GAIN_BINS
-uniform float u_vis_gain[16];     // Atlas.sun_gain (u_vis_bins values; ones: the table alone)
+uniform float u_vis_gain[16];     // Atlas.sun_gain (u_vis_bins values; ones: the table alone;
+                                  // renderer/gpu.py SUN_GAIN_UNIFORM is this length)
+uniform vec3 u_eye;               // world camera position
 out vec4 frag;
 
 float vis_at(int side, int i) {
@@ -107,7 +108,7 @@ void main() {
         // with a sun table the shadow map's own-plant texels count as lit (draw_level), the
         // plant's own shadow is the table's
         // the plant's own shadow: the table, times its gain for what this camera sees of it
-        if (u_own_sun) vis *= min(1.0, own_sun(side, v_sun_local) * gain_at(v_view, u_sun_dir));
+        if (u_own_sun) vis *= min(1.0, own_sun(side, v_sun_local) * gain_at(u_eye - v_world, u_sun_dir));
         frag = vec4(c.rgb * combine_direct(sky, sun_direct_spread(ns, var, v_sun_local, r), bounce, vis), 1.0);
     } else {
         frag = vec4(c.rgb * combine(sky, sun, vis), 1.0);

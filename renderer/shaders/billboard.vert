@@ -10,9 +10,7 @@ in float i_fade;              // level-of-detail cross-fade (lod.glsl)
 in uint i_index;
 uniform mat4 u_viewproj;
 uniform vec3 u_sun_dir;          // world, to the sun
-uniform vec3 u_eye;              // world camera position
 flat out vec3 v_sun_local;       // the same in the asset's frame (the sun atlas's normals)
-out vec3 v_view;                 // toward the camera, world (not unit)
 centroid out vec2 v_uv;
 out vec3 v_world;
 out vec3 v_nworld;
@@ -25,7 +23,6 @@ void main() {
     v_world = w.xyz;
     v_nworld = normalize(mat3(m) * a_normal);
     v_sun_local = normalize(transpose(mat3(m)) * u_sun_dir);
-    v_view = u_eye - w.xyz;
     v_uv = a_uv;
     v_inst = int(i_index);
     gl_Position = u_viewproj * w;

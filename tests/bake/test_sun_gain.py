@@ -58,3 +58,18 @@ def test_the_gain_is_written_with_the_table_and_read_back(tmp_path):
     assert got.sun_gain is not None and np.allclose(got.sun_gain, atlas.sun_gain)
     # without a table there is no gain
     assert bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=16)).atlases[0].sun_gain is None
+
+
+def test_a_plants_bakes_sharing_a_reuse_dict_trace_its_own_side_once():
+    """The level-of-detail chain's bakes of one plant keep the plant's own seen lit fractions
+    (sun_gain.seen_lit: they do not depend on the cloud) in the shared reuse dict: built by the
+    first bake, used as is by the next, the same gain."""
+    plant, tr, cloud = card_and_cloud()
+    reuse: dict = {}
+    first = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=32, sun_table=True), reuse=reuse)
+    own = reuse["sun_gain_seen_lit"]
+    second = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=32, sun_table=True), reuse=reuse)
+    assert reuse["sun_gain_seen_lit"] is own
+    assert np.array_equal(first.atlases[0].sun_gain, second.atlases[0].sun_gain)
+    alone = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=32, sun_table=True))
+    assert np.array_equal(first.atlases[0].sun_gain, alone.atlases[0].sun_gain)
