@@ -134,8 +134,10 @@ def _load_via_obj(ms, pos, faces, uvs) -> None:
         Image.new("RGB", (2, 2)).save(tmp / "m.png")
         with open(tmp / "m.obj", "w") as fh:
             fh.write("mtllib m.mtl\nusemtl bark\n")
-            np.savetxt(fh, pos, fmt="v %.9g %.9g %.9g")
-            np.savetxt(fh, uvs.reshape(-1, 2), fmt="vt %.9g %.9g")
             idx = np.stack([faces + 1, np.arange(3 * f).reshape(f, 3) + 1], 2).reshape(f, 6)
-            np.savetxt(fh, idx, fmt="f %d/%d %d/%d %d/%d")
+            for fmt, rows in (("v %.9g %.9g %.9g\n", pos), ("vt %.9g %.9g\n", uvs.reshape(-1, 2)),
+                              ("f %d/%d %d/%d %d/%d\n", idx)):
+                # one %-format of the whole block: the same text as np.savetxt, ~3x faster (it
+                # formats row by row: 3.1 s of the willow's bake)
+                fh.write((fmt * len(rows)) % tuple(np.asarray(rows).ravel().tolist()))
         ms.load_new_mesh(str(tmp / "m.obj"))

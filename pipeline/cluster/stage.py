@@ -388,6 +388,8 @@ def _assemble(plant, planes, el, bb_faces, resolution):
     starts = np.searchsorted(face_elem[order], np.arange(el.n + 1))
     fn = plant.face_normals()
     fa = plant.face_areas()
+    diameter = plant.bounding_sphere_diameter()  # once: a pass over every vertex (6.7 s of the
+    # willow's bake at 500 billboards when it was taken per billboard)
     out = []
     for n, members in planes:
         faces = np.sort(bb_faces[np.concatenate([order[starts[e]:starts[e + 1]] for e in members])])
@@ -410,7 +412,7 @@ def _assemble(plant, planes, el, bb_faces, resolution):
         origin = rho * n + o2[0] * e1 + o2[1] * e2
         size = np.asarray(size, float)
         # Degenerate extents (collinear slivers, single points): a tiny positive size, centred.
-        tiny = 1e-6 * max(float(size.max()), plant.bounding_sphere_diameter())
+        tiny = 1e-6 * max(float(size.max()), diameter)
         for k, ax in ((0, axis_u), (1, axis_v)):
             if size[k] < tiny:
                 origin = origin - ax * 0.5 * (tiny - size[k])
