@@ -202,6 +202,19 @@ def preset_cluster(settings: JobSettings) -> dict[str, Any]:
     return out
 
 
+# the job's bake settings that steer the texel density themselves: the preset's floor then stays out
+DENSITY_KEYS = ("texels_per_meter", "texels_per_diameter", "target_texels", "min_texels_per_diameter")
+
+
+def preset_bake(settings: JobSettings) -> dict[str, Any]:
+    """The quality preset's texel-density floor (``BakeSettings.min_texels_per_diameter``) as a
+    bake-stage keyword, unless the job's own bake settings give any texel density."""
+    floor = QUALITY_PRESETS[settings.quality].min_texels_per_diameter
+    if floor is None or set(DENSITY_KEYS) & set(settings.bake):
+        return {}
+    return {"min_texels_per_diameter": floor}
+
+
 def _check_plain(where: str, d: dict) -> None:
     """Values must be plain JSON (str, bool, finite numbers, lists, dicts)."""
 
@@ -395,7 +408,8 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         btransfer = dataclasses.replace(tsettings, progress=(
             lambda frac, msg: progress("bake", "progress", {"fraction": frac, "message": f"per-texel transfer: {msg}"}))
             if progress else None) if dataclasses.is_dataclass(tsettings) else tsettings
-        bsettings = settings.stage_settings("bake", plan=plan, transfer_settings=btransfer)
+        bsettings = settings.stage_settings("bake", plan=plan, transfer_settings=btransfer,
+                                            **preset_bake(settings))
         breuse: dict = {}  # the sun table's ray backend, built once for every level's bake
         baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud, bsettings, progress=bprogress,
                     reuse=breuse)

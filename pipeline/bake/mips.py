@@ -293,7 +293,12 @@ def area_preserving_alpha(coverage: np.ndarray, cutoff: float) -> np.ndarray:
     by error diffusion along each row (the error carried to the next texel, rows side by side in
     one vector), with the threshold jittered by an 8x8 ordered-dither matrix so that neighbouring
     rows do not lock into the same pattern: every row passes as many texels as it covers in area
-    (to within one texel), a leaf's clean edge stays where the cut puts it. Empty texels never
+    (to within one texel), a leaf's clean edge stays where the cut puts it. What each row's end
+    leaves over is then settled over the whole image (``_settle_count``): a row crossed by a
+    single strand 0.3 texel wide covers 0.3 texel and passes none, and a small card of hanging
+    strands is made of such rows (the shared willow at error bound 0.01 lost 4 % of its cut area,
+    3-5 % of its coverage against the path tracer), so the texels left short pass in the order of
+    their coverage until the image passes round(sum of coverage) texels. Empty texels never
     pass, fully covered ones always do. Alpha: the coverage where the decision agrees with the
     fixed cut; 1 for a texel below the cutoff that passes (magnified, the bilinear cut around a
     lone texel then covers about one texel); cutoff - 2/255 for one above it that fails. float32.
@@ -309,10 +314,28 @@ def area_preserving_alpha(coverage: np.ndarray, cutoff: float) -> np.ndarray:
         ok = (c >= 1.0) | ((c > 0.0) & (v >= cutoff + jitter[:, x]))
         passed[:, x] = ok
         err = np.clip(np.where(c > 0.0, v - ok, err), -1.0, 1.0)
+    _settle_count(passed, cov, jitter)
     out = cov.copy()
     out[passed & (cov < cutoff)] = np.float32(1.0)
     out[~passed & (cov >= cutoff)] = np.float32(max(cutoff - 2.0 / 255.0, 0.0))
     return out
+
+
+def _settle_count(passed: np.ndarray, cov: np.ndarray, jitter: np.ndarray) -> None:
+    """Make ``passed`` (H, W) bool pass round(cov.sum()) texels, in place: the partly covered
+    texels that failed pass in decreasing coverage (ties: the lower dither threshold first), or
+    the partly covered ones that passed fail in increasing coverage."""
+    part = (cov > 0.0) & (cov < 1.0)
+    gap = int(round(float(cov.sum(dtype=np.float64)))) - int(passed.sum())
+    if gap > 0:
+        idx = np.flatnonzero(part & ~passed)
+        order = np.lexsort((jitter.ravel()[idx], -cov.ravel()[idx]))[:gap]
+    elif gap < 0:
+        idx = np.flatnonzero(part & passed)
+        order = np.lexsort((-jitter.ravel()[idx], cov.ravel()[idx]))[:-gap]
+    else:
+        return
+    np.put(passed, idx[order], gap > 0)
 
 
 def coverage_fraction_levels(alpha0: np.ndarray, cutoff: float, levels: int,

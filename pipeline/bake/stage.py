@@ -105,7 +105,9 @@ class BakeSettings:
     """Settings of the texture bake (see the module docstring for what each rule does).
 
     texels_per_meter / texels_per_diameter / target_texels: texel density (first one given wins;
-        giving both densities is an error). Default: ``target_texels`` = 2**20 billboard texels.
+        giving both densities is an error). Default: ``target_texels`` = 2**20 billboard texels,
+        and, when ``min_texels_per_diameter`` is given, at least that many texels across the
+        plant's diameter (the bounding-box diagonal; the job takes it from the quality preset).
     max_atlas_size: largest atlas side (power of two); more atlases when one is not enough.
     min_texels / max_texels: clamp of a billboard rectangle's side in texels.
     supersample: samples per texel per axis for coverage and colour (4 -> 16 samples).
@@ -134,6 +136,11 @@ class BakeSettings:
     texels_per_meter: float | None = None
     texels_per_diameter: float | None = None
     target_texels: int = 1 << 20
+    # the floor of target_texels' density: a cloud of many cards spreads 2**20 texels thinly, and
+    # thin strands need the texels (the shared willow at error bound 0.01: 4.2 texels a metre,
+    # FLIP 0.453 against the path tracer, coverage 0.93; held at its 0.02 cloud's 188 texels a
+    # diameter it kept its coverage; docs/accuracy/ground-truth.md, "The error bound")
+    min_texels_per_diameter: float | None = None
     max_atlas_size: int = 4096
     min_texels: int = 8
     max_texels: int = 2048
@@ -179,7 +186,7 @@ class BakeSettings:
         def bad(msg):
             raise SettingsError(f"bake settings: {msg}")
 
-        for name in ("texels_per_meter", "texels_per_diameter"):
+        for name in ("texels_per_meter", "texels_per_diameter", "min_texels_per_diameter"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
                 bad(f"{name} must be a positive number, got {v}")
@@ -243,9 +250,11 @@ def texel_density(plant: Plant, cloud: BillboardCloud, settings: BakeSettings) -
     if settings.texels_per_diameter is not None:
         return float(settings.texels_per_diameter) / max(plant.bounding_sphere_diameter(), 1e-9)
     area = sum(float(b.size[0]) * float(b.size[1]) for b in cloud.billboards)
+    diameter = max(plant.bounding_sphere_diameter(), 1e-9)
     if area <= 0:
-        return float(settings.min_texels) / max(plant.bounding_sphere_diameter(), 1e-9)
-    return math.sqrt(settings.target_texels / area)
+        return float(settings.min_texels) / diameter
+    floor = 0.0 if settings.min_texels_per_diameter is None else float(settings.min_texels_per_diameter) / diameter
+    return max(math.sqrt(settings.target_texels / area), floor)
 
 
 def billboard_texel_sizes(cloud: BillboardCloud, tpm: float, settings: BakeSettings) -> np.ndarray:

@@ -69,7 +69,7 @@ def _parse_effects(value: str | None) -> dict:
 @click.option("--name", default=None, help="Asset name (default: the input's file stem).")
 @click.option("--epsilon", type=float, default=None,
               help="Billboard-cloud error bound as a fraction of the plant's diameter "
-                   "(Decoret's epsilon; default: the quality preset's, 0.04 draft, 0.02 default, 0.01 high).")
+                   "(Decoret's epsilon; default: the quality preset's, 0.04 draft, 0.01 default, 0.005 high).")
 @click.option("--billboards", type=int, default=None,
               help="Billboard count instead of an error bound.")
 @click.option("--bark", type=click.Choice(["auto", "billboard", "mesh"]), default=None,
@@ -80,6 +80,10 @@ def _parse_effects(value: str | None) -> dict:
               help="Angle bound of the billboard cloud: a plane carries only faces within this angle "
                    "of its normal (default: the quality preset's, 30 default and high, 45 draft: "
                    "fewer billboards, leafy crowns too bright in the sun).")
+@click.option("--texels", type=int, default=None, metavar="N",
+              help="Billboard texels of the main cloud in all (default: 2**20, and with the "
+                   "default and high presets at least 192 texels across the plant's "
+                   "diameter, so that a fine cloud keeps thin strands; N replaces both).")
 @click.option("--sun-table/--no-sun-table", "sun_table", default=None,
               help="Bake the billboards' own sun shadow per texel for a table of sun directions, "
                    "traced against the original plant (needs self-shadowing); default off: the "
@@ -93,7 +97,7 @@ def _parse_effects(value: str | None) -> dict:
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON on stdout.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress on stderr.")
 def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, billboards, bark, max_angle,
-             sun_table, effects, material_specs, contact_sheet, as_json, quiet, **force_flags):
+             texels, sun_table, effects, material_specs, contact_sheet, as_json, quiet, **force_flags):
     """Bake INPUT (OBJ, glTF/GLB, USD, PLY plant) into a relightable billboard-cloud USD asset:
     load, clean up, plan, transfer, cluster, bake textures, export, validate."""
     # imported when the command runs: keeps `plantbake --help` fast
@@ -135,6 +139,8 @@ def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, b
         d["cluster"] = {**d.get("cluster", {}), "max_angle": max_angle}
     if sun_table is not None:
         d["bake"] = {**d.get("bake", {}), "sun_table": sun_table}
+    if texels is not None:  # BakeSettings.validate names the range
+        d["bake"] = {**d.get("bake", {}), "target_texels": texels}
     result = bake_asset(input_path, outdir, JobSettings.from_dict(d),
                         progress=_StageProgress(quiet))
     if as_json:

@@ -48,8 +48,12 @@ from pipeline.plan.effects import QUALITY_PRESETS
 BarkMode = Literal["auto", "billboard", "mesh"]
 Method = Literal["greedy", "kmeans"]
 
-# the default quality preset's bound: 2 % of the bounding-box diagonal (Décoret: ~1 %, Lacewell: 4-10 %)
+# the default quality preset's bound (what `plantbake bake` and `plantbake cluster` use): 1 % of
+# the bounding-box diagonal (Décoret: ~1 %, Lacewell: 4-10 %)
 DEFAULT_EPSILON = QUALITY_PRESETS["default"].epsilon
+# the stage's own default when a caller names none (2 %, the default preset's until it went to 1 %
+# against the path tracer; the stage's defaults stay the cheaper cloud, as its 45-degree angle bound)
+STAGE_EPSILON = 0.02
 
 
 @dataclass
@@ -57,7 +61,8 @@ class ClusterSettings:
     """How to build the billboard cloud.
 
     epsilon: error bound relative to the plant's bounding-sphere diameter (bbox diagonal);
-        default 0.02. With ``billboards`` only where the count search starts.
+        default ``STAGE_EPSILON`` (0.02; the default quality preset's is ``DEFAULT_EPSILON``, 0.01).
+        With ``billboards`` only where the count search starts.
     billboards: target count K instead of an error bound (the smallest error that fits follows).
     split_curved: split the curved leaf cards into triangles (``split_curved_cards``, at half
         ``max_angle``); only with an angle bound (< 90, greedy, no ``billboards``).
@@ -84,7 +89,7 @@ class ClusterSettings:
     seed: RNG seed (k-means seeding).
     """
 
-    epsilon: float = DEFAULT_EPSILON
+    epsilon: float = STAGE_EPSILON
     billboards: int | None = None
     bark: BarkMode = "auto"
     bark_triangles: int = 2000

@@ -41,10 +41,6 @@ def ints(a: np.ndarray):
     return Vt.IntArray.FromNumpy(np.ascontiguousarray(a, np.int32).reshape(-1))
 
 
-def floats(a: np.ndarray):
-    return Vt.FloatArray.FromNumpy(np.ascontiguousarray(a, np.float32).reshape(-1))
-
-
 def halves(a: np.ndarray):
     return Vt.HalfArray.FromNumpy(np.ascontiguousarray(a, np.float16).reshape(-1))
 
@@ -151,9 +147,11 @@ def triangle_mesh(stage, path: str, positions, faces, uvs, face_material, materi
 
 def transfer_primvars(prim, coeffs: np.ndarray | None, bounce: np.ndarray | None = None) -> None:
     """coeffs (V, S, K, C) -> primvars:plantbake:transferFront / Back, vertex, elementSize K*C;
-    bounce (V, S, K, B) (Transfer.bounce) -> primvars:plantbake:bounceFront / Back, K*B, half
-    floats (a small correction term, like the atlases' SH; a willow's 180k vertices are 8.6 MB
-    of them instead of 17)."""
+    bounce (V, S, K, B) (Transfer.bounce) -> primvars:plantbake:bounceFront / Back, K*B; both
+    half floats, like the atlases' SH (RGBA16F): a relative rounding of 2**-11, against a Monte
+    Carlo noise of 1-3 % at the default samples, and the shared willow's 180k vertices are 19 MB
+    of transfer instead of 39 (its asset 1.37x the issue-16 base instead of 1.51x at error bound
+    0.01; docs/benchmarks.md)."""
     if coeffs is None:
         return
     if bounce is not None:
@@ -167,9 +165,9 @@ def transfer_primvars(prim, coeffs: np.ndarray | None, bounce: np.ndarray | None
     v, s, k, c = coeffs.shape
     pv = UsdGeom.PrimvarsAPI(prim)
     for side, label in zip(range(s), ("transferFront", "transferBack")):
-        p = pv.CreatePrimvar(schema.attr(label), Sdf.ValueTypeNames.FloatArray,
+        p = pv.CreatePrimvar(schema.attr(label), Sdf.ValueTypeNames.HalfArray,
                              UsdGeom.Tokens.vertex, k * c)
-        p.Set(floats(coeffs[:, side]))
+        p.Set(halves(coeffs[:, side]))
     set_custom(prim, schema.TRANSFER_SHAPE, Sdf.ValueTypeNames.IntArray, ints(np.array([v, s, k, c])))
     set_custom(prim, schema.TRANSFER_CHANNEL_ORDER, Sdf.ValueTypeNames.String,
             "per vertex: channel k-major, index k*C + c; C = bands^2, SH index l*l+l+m")

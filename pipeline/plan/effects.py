@@ -39,9 +39,11 @@ WEATHERS = ("clear", "hazy", "overcast")
 class QualityPreset(Mapping):
     """One quality preset: rays per point, SH bands, interreflection bounces, per-texel transfer,
     the billboard error bound (fraction of the bounding-box diagonal), the cloud's angle bound
-    (degrees), its bark mode (``ClusterSettings.bark``) and the covered transfer points per leaf
-    vertex (``TransferSettings.covered_density``: ``samples`` rays each). Read-only; also a mapping
-    of those eight fields (``dict(preset)``, ``preset["samples"]``) for JSON reports."""
+    (degrees), its bark mode (``ClusterSettings.bark``), the covered transfer points per leaf
+    vertex (``TransferSettings.covered_density``: ``samples`` rays each) and the floor of the
+    billboards' texel density (``BakeSettings.min_texels_per_diameter``, texels across the plant's
+    diameter; None: 2**20 texels whatever the cloud). Read-only; also a mapping of those nine
+    fields (``dict(preset)``, ``preset["samples"]``) for JSON reports."""
 
     samples: int
     bands: int
@@ -51,6 +53,7 @@ class QualityPreset(Mapping):
     max_angle: float = 45.0
     bark: str = "auto"
     covered_density: int = 1
+    min_texels_per_diameter: float | None = None
 
     def __getitem__(self, key: str):
         if key not in self._fields():
@@ -66,7 +69,7 @@ class QualityPreset(Mapping):
     @staticmethod
     def _fields() -> tuple[str, ...]:
         return ("samples", "bands", "bounces", "per_texel", "epsilon", "max_angle", "bark",
-                "covered_density")
+                "covered_density", "min_texels_per_diameter")
 
 
 # default: 512 samples (was 1024). Against the path tracer the nine reference plants' 72 figures
@@ -88,12 +91,23 @@ class QualityPreset(Mapping):
 # transfer, 0.978 with 4 points; its sky light against the path tracer 0.923 -> 1.000, the other
 # plants within 1.2 %, the willow's bake 72.7 s against 74.3 s. docs/accuracy/ground-truth.md,
 # "More points per card, the same rays" and "The default: four points a vertex".
+# default: error bound 0.01 (was 0.02), with the billboards' texels floored at TEXEL_FLOOR across
+# the plant's diameter. Against the path tracer (9 plants, 8 views, daylight 09:30) the billboards'
+# luminance is within 1 +- 0.03 on 8 of 9 plants instead of 6 (mean |1 - L| 0.028 -> 0.015), FLIP
+# lower on 8 of 9 at full resolution and at 4x distance (<= 0.12 at 4x on 4 plants instead of 1):
+# the flattening is most of what the billboards' FLIP is. 2**20 texels over a finer cloud's
+# cards starved the willow's strands (FLIP 0.38 -> 0.45, coverage 0.93); the floor is the
+# willow's density at 0.02 (188 texels a diameter), so that the finer cloud keeps it.
+# high: error bound 0.005 (the aspen's billboards' FLIP 0.230 -> 0.198, the oak's 0.283 -> 0.273 at
+# the default's transfer; 2-2.6x the billboards again). Same section.
+TEXEL_FLOOR = 192.0
 QUALITY_PRESETS: dict[str, QualityPreset] = {
     "draft": QualityPreset(samples=256, bands=2, bounces=1, per_texel=False, epsilon=0.04),
-    "default": QualityPreset(samples=128, bands=3, bounces=1, per_texel=False, epsilon=0.02,
-                             max_angle=30.0, bark="mesh", covered_density=4),
-    "high": QualityPreset(samples=4096, bands=5, bounces=2, per_texel=True, epsilon=0.01,
-                          max_angle=30.0, bark="mesh"),
+    "default": QualityPreset(samples=128, bands=3, bounces=1, per_texel=False, epsilon=0.01,
+                             max_angle=30.0, bark="mesh", covered_density=4,
+                             min_texels_per_diameter=TEXEL_FLOOR),
+    "high": QualityPreset(samples=4096, bands=5, bounces=2, per_texel=True, epsilon=0.005,
+                          max_angle=30.0, bark="mesh", min_texels_per_diameter=TEXEL_FLOOR),
 }
 
 FORCEABLE = ("shadowing", "translucency", "interreflection", "bounces", "two_sided", "bands",

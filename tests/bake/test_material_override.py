@@ -12,7 +12,7 @@ import pytest
 
 from pipeline.cli.options import merge_material_overrides, parse_material_specs
 from pipeline.errors import SettingsError
-from renderer.material_override import apply_material_overrides, remix_ratio
+from renderer.material_override import apply_material_overrides, material_ratio, remix_ratio
 
 pytest.importorskip("pipeline.cleanup.meshlab")
 
@@ -109,15 +109,25 @@ def test_bake_material_override_reaches_manifest_plan_and_transfer(baked):
 
 def test_render_time_remix_matches_a_rebake_on_the_original(baked):
     """Same sample sets in both bakes, so A and B agree: the remixed default asset equals the
-    asset baked with the override (per-vertex transfer), up to float rounding."""
+    asset baked with the override (per-vertex transfer), up to the rounding of the half floats
+    both assets store their transfer in (usd_geom.transfer_primvars: 2**-11 of each value, and the
+    remix combines several of them)."""
     from pipeline.export.usd_read import read_asset
 
     d, o = read_asset(baked["default"]), read_asset(baked["opaque"])
     plant, transfer, cloud, bk, info = apply_material_overrides(
         d.plant, d.transfer, d.cloud, d.baked, {"leaf": {"transmittance": 0}})
     assert transfer.coeffs.shape[2] == bk.channels == 3
-    np.testing.assert_allclose(transfer.coeffs, np.broadcast_to(o.transfer.coeffs, transfer.coeffs.shape),
-                               atol=1e-4)
+    # each stored value is within 2**-11 of itself; the remix f' = (f - r b) / (1 - r^2) amplifies
+    # that by at most (1 + r) / |1 - r^2| = 1 / |1 - r|, r the leaf's tau / rho (1.08 here: 13x)
+    leaf = [m for m in d.plant.materials if m.role == "leaf"][0]
+    r = material_ratio(leaf, True)
+    assert np.all(r > 0) and np.all(np.abs(1 - r) > 0.05)
+    want = np.broadcast_to(o.transfer.coeffs, transfer.coeffs.shape)
+    amp = float(np.max(1.0 / np.abs(1.0 - r)))
+    bound = 2.0 ** -11 * (np.abs(d.transfer.coeffs).max() * amp + np.abs(want).max()) + 1e-6
+    assert np.abs(transfer.coeffs - want).max() <= bound
+    assert np.abs(transfer.coeffs - want).mean() <= 0.1 * bound  # the bound is a worst case
     kc = bk.channels * transfer.bands ** 2
     assert all(lv.shape[2] == kc for a in bk.atlases for side in a.sh for lv in side)
     assert not np.shares_memory(transfer.coeffs, d.transfer.coeffs)  # inputs untouched

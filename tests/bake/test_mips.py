@@ -171,6 +171,28 @@ def test_area_preserving_alpha_passes_what_a_strand_covers():
     assert abs(fr[3].mean() - (a >= 0.5).mean()) < 1e-6
 
 
+def test_area_preserving_alpha_keeps_a_lone_strand():
+    """One strand per row (a small card of hanging strands): the row's own error diffusion ends
+    with the strand's 0.3 texel unspent (0.15 + 0.15 when it straddles two columns: nothing
+    passed at all before the count was settled over the image); now the image passes
+    round(sum of coverage) texels, on the strand, and a full image's edges stay put."""
+    for cols, c in (((20,), 0.3), ((20, 21), 0.15), ((5, 40), 0.2)):
+        cov = np.zeros((64, 48), np.float32)
+        cov[:, list(cols)] = c
+        a = area_preserving_alpha(cov, 0.5)
+        passed = a >= 0.5
+        assert int(passed.sum()) == round(float(cov.sum())), (cols, c)
+        assert not passed[cov == 0].any()
+        # spread along the strand: every 8-row block passes its share to within two texels
+        blocks = passed.reshape(8, 8, 48).sum((1, 2))
+        assert blocks.max() - blocks.min() <= 2, blocks
+    # surplus settled too: rows of texels at 0.6 each pass one texel more than they cover
+    cov = np.zeros((32, 32), np.float32)
+    cov[:, 3] = 0.6
+    a = area_preserving_alpha(cov, 0.5)
+    assert int((a >= 0.5).sum()) == round(float(cov.sum()))
+
+
 def test_coverage_fractions_counted_inside_the_islands():
     # a strip (columns 8..15 of 32) half covered, full rows of cut texels outside it: counted over
     # the strip only, every level (down to 1x1) holds the strip's 0.5, not the 0.66 of the image

@@ -168,7 +168,11 @@ def test_export_validates_and_reads_back_finite(case, folder):
     a = out.asset
     assert a.plant.n_faces == out.plant.n_faces
     assert finite(a.plant.positions) and finite(a.transfer.coeffs)
-    np.testing.assert_allclose(a.transfer.coeffs, out.transfer.coeffs, rtol=0, atol=1e-6)
+    # the asset stores the transfer as half floats (usd_geom.transfer_primvars): within half a
+    # unit in the last place of each value (2**-11 relative, 2**-25 absolute below 2**-14)
+    c = out.transfer.coeffs
+    np.testing.assert_array_equal(a.transfer.coeffs, c.astype(np.float16).astype(np.float32))
+    assert np.all(np.abs(a.transfer.coeffs - c) <= np.maximum(np.abs(c) * 2.0 ** -11, 2.0 ** -25))
     for atlas in a.baked.atlases:
         assert all(finite(x) for x in atlas.color) and all(finite(x) for side in atlas.sh for x in side)
 

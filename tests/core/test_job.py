@@ -185,7 +185,7 @@ def test_the_preset_chooses_the_cloud_unless_the_job_steers_it():
     from pipeline.job import preset_cluster
     from pipeline.plan.effects import QUALITY_PRESETS
 
-    assert preset_cluster(JobSettings()) == {"epsilon": 0.02, "max_angle": 30.0, "bark": "mesh"}
+    assert preset_cluster(JobSettings()) == {"epsilon": 0.01, "max_angle": 30.0, "bark": "mesh"}
     assert preset_cluster(JobSettings(quality="draft")) == {"epsilon": 0.04, "max_angle": 45.0, "bark": "auto"}
     assert preset_cluster(JobSettings(quality="high"))["max_angle"] == QUALITY_PRESETS["high"].max_angle
     steered = preset_cluster(JobSettings(cluster={"billboards": 40, "bark": "billboard"}))
@@ -204,3 +204,28 @@ def test_a_default_bake_clusters_as_its_preset_says(example_obj, tmp_path):
     assert (runs["draft"]["max_angle"], runs["draft"]["bark"]) == (45.0, "auto")
     # every bark face of the default's plant is in its mesh: more bark triangles than the draft's
     assert runs["default"]["bark_triangles"] > runs["draft"]["bark_triangles"]
+
+
+def test_the_preset_floors_the_texel_density_unless_the_job_sets_one(example_obj, tmp_path):
+    """The default preset's floor of texels across the plant's diameter reaches the bake stage
+    (and the asset: its texel density is at least floor / diameter) unless the job's bake settings
+    give a density of their own (``--texels``: target_texels), and draft has none."""
+    from pipeline.export.usd_read import read_asset
+    from pipeline.job import preset_bake
+    from pipeline.plan.effects import QUALITY_PRESETS
+
+    floor = QUALITY_PRESETS["default"].min_texels_per_diameter
+    assert floor is not None and QUALITY_PRESETS["draft"].min_texels_per_diameter is None
+    assert preset_bake(JobSettings()) == {"min_texels_per_diameter": floor}
+    assert preset_bake(JobSettings(quality="draft")) == {}
+    for key, value in (("target_texels", 4096), ("texels_per_meter", 50.0), ("min_texels_per_diameter", 10.0)):
+        assert preset_bake(JobSettings(bake={key: value})) == {}
+    # end to end: the asset keeps the floor; a job's own budget (--texels) replaces it
+    runs = {}
+    for label, bake in (("floored", {"mip_levels": 3}), ("texels", {"mip_levels": 3, "target_texels": 4096})):
+        res = bake_asset(example_obj, tmp_path / label, {"force": {"samples": 16}, "bake": bake,
+                                                         "lod_chain": False, "quality": "default"})
+        a = read_asset(res.usda_path)
+        runs[label] = a.baked.texels_per_meter * a.plant.bounding_sphere_diameter()
+    assert runs["floored"] >= floor * (1 - 1e-9)
+    assert runs["texels"] < 0.5 * floor

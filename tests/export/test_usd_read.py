@@ -22,14 +22,30 @@ def written(tmp_path_factory):
     return usda, arts
 
 
+def half(a: np.ndarray) -> np.ndarray:
+    """What a half-float primvar (usd_geom.transfer_primvars) gives back for ``a``."""
+    return np.asarray(a, np.float16).astype(np.float32)
+
+
+def as_half(cloud):
+    """The cloud as read back: its bark mesh's transfer rounded to half floats."""
+    bm = cloud.bark_mesh
+    if bm is None or bm.coeffs is None:
+        return cloud
+    return dataclasses.replace(cloud, bark_mesh=dataclasses.replace(bm, coeffs=half(bm.coeffs)))
+
+
 def test_round_trip_equals_what_was_written(written):
     usda, (plant, transfer, cloud, baked, plan) = written
     data = read_asset(usda)
     assert isinstance(data, AssetData) and data.name == "test_plant" and data.path == usda
-    # the bounce part travels as half floats (usd_geom.transfer_primvars)
-    assert np.allclose(data.transfer.bounce, transfer.bounce, rtol=1e-3, atol=1e-6)
-    assert_same(dataclasses.replace(data.transfer, bounce=None), dataclasses.replace(transfer, bounce=None), "transfer")
-    assert_same(data.cloud, cloud, "cloud")
+    # the coefficients and their bounce part travel as half floats (usd_geom.transfer_primvars):
+    # exactly the float16 rounding of what was written
+    for got, want in ((data.transfer.coeffs, transfer.coeffs), (data.transfer.bounce, transfer.bounce)):
+        assert np.array_equal(got, half(want))
+    assert_same(dataclasses.replace(data.transfer, coeffs=None, bounce=None),
+                dataclasses.replace(transfer, coeffs=None, bounce=None), "transfer")
+    assert_same(data.cloud, as_half(cloud), "cloud")
     assert_same(data.plan, plan, "plan")
     assert data.manifest["name"] == "test_plant"
     # plant: all but the source path (set by the job) round-trip exactly
@@ -67,9 +83,9 @@ def test_one_sided_single_channel(tmp_path):
     usda = export_asset(plant, transfer, cloud, baked, make_plan(), None, tmp_path / "x")
     data = read_asset(usda)
     assert data.transfer.coeffs.shape == (plant.n_vertices, 1, 1, 4)
-    assert np.allclose(data.transfer.bounce, transfer.bounce, rtol=1e-3, atol=1e-6)
-    assert_same(dataclasses.replace(data.transfer, bounce=None), dataclasses.replace(transfer, bounce=None))
-    assert_same(data.cloud, cloud)
+    assert np.array_equal(data.transfer.coeffs, half(transfer.coeffs))
+    assert np.array_equal(data.transfer.bounce, half(transfer.bounce))
+    assert_same(data.cloud, as_half(cloud))
 
 
 def test_not_an_asset(tmp_path):
