@@ -69,7 +69,7 @@ def _parse_effects(value: str | None) -> dict:
 @click.option("--name", default=None, help="Asset name (default: the input's file stem).")
 @click.option("--epsilon", type=float, default=None,
               help="Billboard-cloud error bound as a fraction of the plant's diameter "
-                   "(Decoret's epsilon; default: the quality preset's, 0.04 draft, 0.01 default, 0.005 high).")
+                   "(Decoret's epsilon; default: the quality preset's, 0.04 draft, 0.015 default, 0.01 high).")
 @click.option("--billboards", type=int, default=None,
               help="Billboard count instead of an error bound.")
 @click.option("--bark", type=click.Choice(["auto", "billboard", "mesh"]), default=None,
@@ -84,6 +84,9 @@ def _parse_effects(value: str | None) -> dict:
               help="Billboard texels of the main cloud in all (default: 2**20, and with the "
                    "default and high presets at least 192 texels across the plant's "
                    "diameter, so that a fine cloud keeps thin strands; N replaces both).")
+@click.option("--backend", type=click.Choice(["opencl", "embree"]), default=None,
+              help="Transfer ray tracer: the OpenCL kernels (default) or Embree (embreex), e.g. "
+                   "where the OpenCL driver cannot compile for the CPU.")
 @click.option("--sun-table/--no-sun-table", "sun_table", default=None,
               help="Bake the billboards' own sun shadow per texel for a table of sun directions, "
                    "traced against the original plant (needs self-shadowing); default off: the "
@@ -97,7 +100,7 @@ def _parse_effects(value: str | None) -> dict:
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON on stdout.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress on stderr.")
 def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, billboards, bark, max_angle,
-             texels, sun_table, effects, material_specs, contact_sheet, as_json, quiet, **force_flags):
+             texels, backend, sun_table, effects, material_specs, contact_sheet, as_json, quiet, **force_flags):
     """Bake INPUT (OBJ, glTF/GLB, USD, PLY plant) into a relightable billboard-cloud USD asset:
     load, clean up, plan, transfer, cluster, bake textures, export, validate."""
     # imported when the command runs: keeps `plantbake --help` fast
@@ -139,6 +142,8 @@ def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, b
         d["cluster"] = {**d.get("cluster", {}), "max_angle": max_angle}
     if sun_table is not None:
         d["bake"] = {**d.get("bake", {}), "sun_table": sun_table}
+    if backend is not None:
+        d["transfer"] = {**d.get("transfer", {}), "backend": backend}
     if texels is not None:  # BakeSettings.validate names the range
         d["bake"] = {**d.get("bake", {}), "target_texels": texels}
     result = bake_asset(input_path, outdir, JobSettings.from_dict(d),

@@ -34,7 +34,7 @@ def cloud_summary(cloud, input_path=None) -> dict:
 @click.argument("input_path", metavar="INPUT", type=click.Path(dir_okay=False))
 @click.option("--epsilon", type=float, default=None,
               help="Error bound, fraction of the bounding-sphere diameter (default: the default "
-                   "quality preset's, 0.01).")
+                   "quality preset's, 0.015).")
 @click.option("--billboards", type=int, default=None,
               help="Target billboard count instead of an error bound (smallest error that fits).")
 @click.option("--bark", type=click.Choice(["auto", "billboard", "mesh"]), default=None,

@@ -11,7 +11,8 @@ KEY_PACKAGES = ("numpy", "scipy", "pyopencl", "pocl-binary-distribution", "trime
 
 
 def opencl_devices() -> tuple[list[dict], str | None]:
-    """([{platform, platform_version, name, type, version, compute_units, global_mem_mb}], error)."""
+    """([{platform, platform_version, name, type, version, compute_units, global_mem_mb,
+    compile_error}], error); error also when no device's driver builds a kernel."""
     try:
         import pyopencl as cl
     except Exception as exc:  # noqa: BLE001 - report, never crash the doctor
@@ -32,8 +33,32 @@ def opencl_devices() -> tuple[list[dict], str | None]:
                 "name": d.name.strip(), "type": cl.device_type.to_string(d.type),
                 "version": d.version.strip(), "compute_units": int(d.max_compute_units),
                 "global_mem_mb": int(d.global_mem_size // (1 << 20)),
+                "compile_error": compile_error(cl, d),
             })
-    return out, None if out else "no OpenCL device found"
+    if not out:
+        return out, "no OpenCL device found"
+    if all(d["compile_error"] for d in out):  # devices, but none whose compiler builds a kernel
+        return out, out[0]["compile_error"]
+    return out, None
+
+
+PROBE_KERNEL = "__kernel void probe(__global float *a) { a[get_global_id(0)] = 1.0f; }"
+
+
+def compile_error(cl, dev) -> str | None:
+    """None when ``dev``'s driver builds a trivial kernel, else the one-line reason (a PoCL whose
+    LLVM does not know the CPU: pipeline/transfer/backends/opencl_runtime.driver_cannot_target)."""
+    from pipeline.transfer.backends.opencl_runtime import UNKNOWN_CPU, driver_cannot_target  # the CLI stays fast
+
+    try:
+        cl.Program(cl.Context([dev]), PROBE_KERNEL).build()
+    except Exception as exc:  # noqa: BLE001 - report, never crash the doctor
+        unknown = UNKNOWN_CPU.search(str(exc))
+        if unknown:
+            return driver_cannot_target(dev, unknown.group(1))
+        lines = [ln for ln in str(exc).splitlines() if ln.strip()]
+        return f"{dev.name.strip()} cannot build a kernel: {lines[0] if lines else type(exc).__name__}"
+    return None
 
 
 def egl_renderer() -> tuple[dict | None, str | None]:
@@ -90,7 +115,8 @@ def package_versions() -> dict[str, str | None]:
 def doctor(as_json):
     """Check the machine: OpenCL platforms and devices, the EGL renderer, key package versions.
 
-    Exits 1 when no OpenCL device is found (the transfer stage needs one)."""
+    Exits 1 when no OpenCL device is found, or none whose driver builds a kernel (the transfer
+    stage's OpenCL backend needs one)."""
     import json
     import platform
     import sys
@@ -113,7 +139,8 @@ def doctor(as_json):
         click.echo("OpenCL:")
         for d in devices:
             click.echo(f"  {d['platform']} / {d['name']} ({d['type']}): {d['version']}, "
-                       f"{d['compute_units']} compute units, {d['global_mem_mb']} MiB")
+                       f"{d['compute_units']} compute units, {d['global_mem_mb']} MiB"
+                       + ("; cannot build kernels" if d["compile_error"] else ""))
         if cl_error:
             click.echo(f"  {cl_error}")
         click.echo(f"EGL: {egl['renderer']} ({egl['version']})" if egl else f"EGL: {egl_error}")
@@ -121,5 +148,6 @@ def doctor(as_json):
         ref = report["reference"]
         click.echo(f"path-traced reference (optional): {'yes' if ref['available'] else 'no'}, {ref['detail']}")
     if cl_error:
-        click.echo(f"plantbake: error: {cl_error} (install pyopencl[pocl] for a CPU device)", err=True)
+        hint = "" if devices else " (install pyopencl[pocl] for a CPU device)"
+        click.echo(f"plantbake: error: {cl_error}{hint}", err=True)
         raise SystemExit(1)

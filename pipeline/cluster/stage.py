@@ -48,10 +48,10 @@ from pipeline.plan.effects import QUALITY_PRESETS
 BarkMode = Literal["auto", "billboard", "mesh"]
 Method = Literal["greedy", "kmeans"]
 
-# the default quality preset's bound (what `plantbake bake` and `plantbake cluster` use): 1 % of
-# the bounding-box diagonal (Décoret: ~1 %, Lacewell: 4-10 %)
+# the default quality preset's bound (what `plantbake bake` and `plantbake cluster` use): 1.5 %
+# of the bounding-box diagonal (Décoret: ~1 %, Lacewell: 4-10 %)
 DEFAULT_EPSILON = QUALITY_PRESETS["default"].epsilon
-# the stage's own default when a caller names none (2 %, the default preset's until it went to 1 %
+# the stage's own default when a caller names none (2 %, the default preset's until it went to 1.5 %
 # against the path tracer; the stage's defaults stay the cheaper cloud, as its 45-degree angle bound)
 STAGE_EPSILON = 0.02
 
@@ -61,7 +61,7 @@ class ClusterSettings:
     """How to build the billboard cloud.
 
     epsilon: error bound relative to the plant's bounding-sphere diameter (bbox diagonal);
-        default ``STAGE_EPSILON`` (0.02; the default quality preset's is ``DEFAULT_EPSILON``, 0.01).
+        default ``STAGE_EPSILON`` (0.02; the default quality preset's is ``DEFAULT_EPSILON``, 0.015).
         With ``billboards`` only where the count search starts.
     billboards: target count K instead of an error bound (the smallest error that fits follows).
     split_curved: split the curved leaf cards into triangles (``split_curved_cards``, at half

@@ -91,22 +91,24 @@ class QualityPreset(Mapping):
 # transfer, 0.978 with 4 points; its sky light against the path tracer 0.923 -> 1.000, the other
 # plants within 1.2 %, the willow's bake 72.7 s against 74.3 s. docs/accuracy/ground-truth.md,
 # "More points per card, the same rays" and "The default: four points a vertex".
-# default: error bound 0.01 (was 0.02), with the billboards' texels floored at TEXEL_FLOOR across
-# the plant's diameter. Against the path tracer (9 plants, 8 views, daylight 09:30) the billboards'
-# luminance is within 1 +- 0.03 on 8 of 9 plants instead of 6 (mean |1 - L| 0.028 -> 0.015), FLIP
-# lower on 8 of 9 at full resolution and at 4x distance (<= 0.12 at 4x on 4 plants instead of 1):
-# the flattening is most of what the billboards' FLIP is. 2**20 texels over a finer cloud's
-# cards starved the willow's strands (FLIP 0.38 -> 0.45, coverage 0.93); the floor is the
-# willow's density at 0.02 (188 texels a diameter), so that the finer cloud keeps it.
-# high: error bound 0.005 (the aspen's billboards' FLIP 0.230 -> 0.198, the oak's 0.283 -> 0.273 at
-# the default's transfer; 2-2.6x the billboards again). Same section.
+# default: error bound 0.015 (was 0.02), and the billboards' texels floored at TEXEL_FLOOR across
+# the plant's diameter. Against the path tracer (9 plants, 8 views, daylight 09:30) the
+# billboards' luminance is within 1 +- 0.03 on 7 of 9 plants instead of 6 (mean |1 - L| 0.028 ->
+# 0.021), FLIP lower on 9 of 9 at full resolution and on 8 of 9 at 4x distance (<= 0.12 at 4x on 4
+# plants instead of 1): the flattening is most of what the billboards' FLIP is. 0.01 gains more
+# (luminance mean 0.017, FLIP 4x <= 0.12 on 5) but the generated grass's billboards then keep
+# 0.957 of its coverage at 384^2, under the 0.97 bound; 0.015 keeps every plant >= 0.97. 2**20
+# texels over a finer cloud's cards starved the willow's strands (at 0.01: FLIP 0.38 -> 0.45,
+# coverage 0.93); the floor is the willow's density at 0.02 (188 texels a diameter), so that a
+# finer cloud keeps it. docs/accuracy/ground-truth.md, "The error bound is the billboards' FLIP".
+# high: error bound 0.01 (the FLIP and luminance gains above, the grass's coverage 0.957 at 384^2).
 TEXEL_FLOOR = 192.0
 QUALITY_PRESETS: dict[str, QualityPreset] = {
     "draft": QualityPreset(samples=256, bands=2, bounces=1, per_texel=False, epsilon=0.04),
-    "default": QualityPreset(samples=128, bands=3, bounces=1, per_texel=False, epsilon=0.01,
+    "default": QualityPreset(samples=128, bands=3, bounces=1, per_texel=False, epsilon=0.015,
                              max_angle=30.0, bark="mesh", covered_density=4,
                              min_texels_per_diameter=TEXEL_FLOOR),
-    "high": QualityPreset(samples=4096, bands=5, bounces=2, per_texel=True, epsilon=0.005,
+    "high": QualityPreset(samples=4096, bands=5, bounces=2, per_texel=True, epsilon=0.01,
                           max_angle=30.0, bark="mesh", min_texels_per_diameter=TEXEL_FLOOR),
 }
 

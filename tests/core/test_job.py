@@ -185,7 +185,7 @@ def test_the_preset_chooses_the_cloud_unless_the_job_steers_it():
     from pipeline.job import preset_cluster
     from pipeline.plan.effects import QUALITY_PRESETS
 
-    assert preset_cluster(JobSettings()) == {"epsilon": 0.01, "max_angle": 30.0, "bark": "mesh"}
+    assert preset_cluster(JobSettings()) == {"epsilon": 0.015, "max_angle": 30.0, "bark": "mesh"}
     assert preset_cluster(JobSettings(quality="draft")) == {"epsilon": 0.04, "max_angle": 45.0, "bark": "auto"}
     assert preset_cluster(JobSettings(quality="high"))["max_angle"] == QUALITY_PRESETS["high"].max_angle
     steered = preset_cluster(JobSettings(cluster={"billboards": 40, "bark": "billboard"}))

@@ -8,6 +8,7 @@ the first CPU device (PoCL's pthread device here).
 from __future__ import annotations
 
 import os
+import re
 import threading
 from importlib import resources
 
@@ -92,11 +93,30 @@ def program(defines: dict):
     ctx, _ = context_queue()
     try:
         prg = cl.Program(ctx, kernel_source()).build(options=list(opts))
-    except cl.RuntimeError as exc:  # build failure: a bug, show the log
-        raise RuntimeError(f"OpenCL build failed with {opts}: {exc}") from exc
+    except cl.RuntimeError as exc:
+        unknown_cpu = UNKNOWN_CPU.search(str(exc))
+        if unknown_cpu:  # the driver's compiler, not the kernels: say what to do instead
+            raise PlantbakeError(driver_cannot_target(ctx.devices[0], unknown_cpu.group(1))) from exc
+        raise RuntimeError(f"OpenCL build failed with {opts}: {exc}") from exc  # a bug: the log
     with _lock:
         _programs[opts] = prg
     return prg
+
+
+# PoCL before 5.0 hands LLVM's host CPU name to its compiler unchecked; an LLVM older than the CPU
+# names it "generic", which x86 clang rejects (PyPI's PoCL 3.0 has LLVM 14: AMD family 26, Zen 5,
+# fails so). docs/transfer.md, "When PoCL does not know the CPU".
+UNKNOWN_CPU = re.compile(r"unknown target CPU '([^']*)'")
+
+
+def driver_cannot_target(dev, cpu_name: str) -> str:
+    """The one-line error for an OpenCL driver whose compiler does not know this machine's CPU."""
+    version = dev.platform.version
+    named = re.findall(r"(?:PoCL|LLVM) [0-9][\w.\-]*", version, re.IGNORECASE)
+    platform = ", ".join(named) or version.strip()
+    return (f"the OpenCL driver ({platform}) cannot compile for this CPU ({dev.name.strip()}: its "
+            f"LLVM calls it {cpu_name!r}); use --backend embree, or a PoCL >= 5.0 whose LLVM knows "
+            f"the CPU (OCL_ICD_VENDORS / POCL_LLVM_CPU_NAME; docs/transfer.md)")
 
 
 def to_device(arr: np.ndarray):
