@@ -17,6 +17,9 @@ def opencl_devices() -> tuple[list[dict], str | None]:
         import pyopencl as cl
     except Exception as exc:  # noqa: BLE001 - report, never crash the doctor
         return [], f"pyopencl not importable: {exc}"
+    # imported here: runs in the probe's child process, and the CLI's help stays fast
+    from pipeline.transfer.backends.opencl_runtime import compile_error
+
     out = []
     try:
         platforms = cl.get_platforms()
@@ -33,32 +36,13 @@ def opencl_devices() -> tuple[list[dict], str | None]:
                 "name": d.name.strip(), "type": cl.device_type.to_string(d.type),
                 "version": d.version.strip(), "compute_units": int(d.max_compute_units),
                 "global_mem_mb": int(d.global_mem_size // (1 << 20)),
-                "compile_error": compile_error(cl, d),
+                "compile_error": compile_error(cl, d),  # the launcher's own probe
             })
     if not out:
         return out, "no OpenCL device found"
     if all(d["compile_error"] for d in out):  # devices, but none whose compiler builds a kernel
         return out, out[0]["compile_error"]
     return out, None
-
-
-PROBE_KERNEL = "__kernel void probe(__global float *a) { a[get_global_id(0)] = 1.0f; }"
-
-
-def compile_error(cl, dev) -> str | None:
-    """None when ``dev``'s driver builds a trivial kernel, else the one-line reason (a PoCL whose
-    LLVM does not know the CPU: pipeline/transfer/backends/opencl_runtime.driver_cannot_target)."""
-    from pipeline.transfer.backends.opencl_runtime import UNKNOWN_CPU, driver_cannot_target  # the CLI stays fast
-
-    try:
-        cl.Program(cl.Context([dev]), PROBE_KERNEL).build()
-    except Exception as exc:  # noqa: BLE001 - report, never crash the doctor
-        unknown = UNKNOWN_CPU.search(str(exc))
-        if unknown:
-            return driver_cannot_target(dev, unknown.group(1))
-        lines = [ln for ln in str(exc).splitlines() if ln.strip()]
-        return f"{dev.name.strip()} cannot build a kernel: {lines[0] if lines else type(exc).__name__}"
-    return None
 
 
 def egl_renderer() -> tuple[dict | None, str | None]:

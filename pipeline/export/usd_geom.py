@@ -150,8 +150,8 @@ def transfer_primvars(prim, coeffs: np.ndarray | None, bounce: np.ndarray | None
     bounce (V, S, K, B) (Transfer.bounce) -> primvars:plantbake:bounceFront / Back, K*B; both
     half floats, like the atlases' SH (RGBA16F): a relative rounding of 2**-11, against a Monte
     Carlo noise of 1-3 % at the default samples, and the shared willow's 180k vertices are 19 MB
-    of transfer instead of 39 (its asset 1.37x the issue-16 base instead of 1.51x at error bound
-    0.01; docs/benchmarks.md)."""
+    of transfer instead of 39 (its default asset 150.0 MB, 1.13x the issue-16 base; at error bound
+    0.01 1.37x instead of 1.51x; docs/benchmarks.md)."""
     if coeffs is None:
         return
     if bounce is not None:

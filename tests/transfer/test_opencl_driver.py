@@ -55,3 +55,20 @@ def test_transfer_on_a_driver_that_cannot_compile_is_exit_2_and_one_line(tmp_pat
     r = subprocess.run(CLI + ["transfer", str(path), "-o", str(alt), "--backend", "embree", *common],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and alt.exists(), r.stderr
+
+
+def test_the_launcher_takes_a_device_whose_driver_compiles_where_one_does():
+    """Of several CPU drivers (PyPI's PoCL beside a newer one, in either order), the launcher
+    takes one that builds a kernel; the probe names the others' reason in one line."""
+    import pyopencl as cl
+
+    from pipeline.transfer.backends import opencl_runtime
+
+    devices = [d for p in cl.get_platforms() for d in p.get_devices()]
+    errors = [opencl_runtime.compile_error(cl, d) for d in devices]
+    assert all(e is None or ("\n" not in e and d.name.strip() in e) for d, e in zip(devices, errors))
+    chosen = opencl_runtime.device()
+    if any(e is None for e in errors):
+        assert opencl_runtime.compile_error(cl, chosen) is None
+    else:
+        assert chosen.int_ptr == devices[0].int_ptr or chosen.name == devices[0].name

@@ -3,7 +3,8 @@
 Kernel sources live in ``kernels/*.cl`` and are concatenated in a fixed order (common helpers,
 traversal, kernels), so no include paths are needed on any driver. Device choice: the env var
 ``PLANTBAKE_CL_DEVICE`` ("gpu", "cpu" or a substring of the device name) or the first GPU, else
-the first CPU device (PoCL's pthread device here).
+the first CPU device (PoCL's pthread device here); of several candidates, the first whose driver
+builds a probe kernel (docs/transfer.md, "When PoCL does not know the CPU").
 """
 from __future__ import annotations
 
@@ -63,6 +64,8 @@ def context_queue():
             pick = [d for d in devices if is_gpu(d)] or devices
         if not pick:
             raise PlantbakeError(f"no OpenCL device matches PLANTBAKE_CL_DEVICE={want!r}")
+        if len(pick) > 1:  # two drivers (PyPI's PoCL beside a newer one): the first that compiles
+            pick = [d for d in pick if compile_error(cl, d) is None] or pick
         ctx = cl.Context([pick[0]])
         queue = cl.CommandQueue(ctx)
         _state["ctx"], _state["queue"] = ctx, queue
@@ -117,6 +120,23 @@ def driver_cannot_target(dev, cpu_name: str) -> str:
     return (f"the OpenCL driver ({platform}) cannot compile for this CPU ({dev.name.strip()}: its "
             f"LLVM calls it {cpu_name!r}); use --backend embree, or a PoCL >= 5.0 whose LLVM knows "
             f"the CPU (OCL_ICD_VENDORS / POCL_LLVM_CPU_NAME; docs/transfer.md)")
+
+
+PROBE_KERNEL = "__kernel void probe(__global float *a) { a[get_global_id(0)] = 1.0f; }"
+
+
+def compile_error(cl, dev) -> str | None:
+    """None when ``dev``'s driver builds a trivial kernel, else the one-line reason
+    (``driver_cannot_target`` for a compiler that does not know the CPU). ``cl``: pyopencl."""
+    try:
+        cl.Program(cl.Context([dev]), PROBE_KERNEL).build()
+    except Exception as exc:  # noqa: BLE001 - any driver failure is reported, not raised
+        unknown = UNKNOWN_CPU.search(str(exc))
+        if unknown:
+            return driver_cannot_target(dev, unknown.group(1))
+        lines = [ln for ln in str(exc).splitlines() if ln.strip()]
+        return f"{dev.name.strip()} cannot build a kernel: {lines[0] if lines else type(exc).__name__}"
+    return None
 
 
 def to_device(arr: np.ndarray):
