@@ -1,5 +1,7 @@
 # plantbake: slim Python base + Mesa's headless EGL (llvmpipe), PoCL comes from the wheel.
 # Steps mirror the README's install command (cannot be built on the dev machines: no engine).
+# On a CPU newer than the wheel's PoCL knows (an AMD Zen 5: docs/transfer.md, "When PoCL does not
+# know the CPU") run `bash .ci/pocl` in the container once, or bake with `--backend embree`.
 FROM python:3.11-slim
 
 RUN apt-get update \
