@@ -65,7 +65,8 @@ def context_queue():
         if not pick:
             raise PlantbakeError(f"no OpenCL device matches PLANTBAKE_CL_DEVICE={want!r}")
         if len(pick) > 1:  # two drivers (PyPI's PoCL beside a newer one): the first that compiles
-            pick = [d for d in pick if compile_error(cl, d) is None] or pick
+            # (probed in order and no further: a driver's compiler costs ~300 MB once it starts)
+            pick = next(([d] for d in pick if compile_error(cl, d) is None), pick)
         ctx = cl.Context([pick[0]])
         queue = cl.CommandQueue(ctx)
         _state["ctx"], _state["queue"] = ctx, queue
