@@ -297,8 +297,8 @@ def area_preserving_alpha(coverage: np.ndarray, cutoff: float) -> np.ndarray:
     leaves over is then settled over the whole image (``_settle_count``): a row crossed by a
     single strand 0.3 texel wide covers 0.3 texel and passes none, and a small card of hanging
     strands is made of such rows (the shared willow at error bound 0.01 lost 4 % of its cut area,
-    3-5 % of its coverage against the path tracer), so the texels left short pass in the order of
-    their coverage until the image passes round(sum of coverage) texels. Empty texels never
+    3-5 % of its coverage against the path tracer), so the rows left short pass one texel more
+    each, those short the most first, until the image passes round(sum of coverage) texels. Empty texels never
     pass, fully covered ones always do. Alpha: the coverage where the decision agrees with the
     fixed cut; 1 for a texel below the cutoff that passes (magnified, the bilinear cut around a
     lone texel then covers about one texel); cutoff - 2/255 for one above it that fails. float32.
@@ -314,28 +314,43 @@ def area_preserving_alpha(coverage: np.ndarray, cutoff: float) -> np.ndarray:
         ok = (c >= 1.0) | ((c > 0.0) & (v >= cutoff + jitter[:, x]))
         passed[:, x] = ok
         err = np.clip(np.where(c > 0.0, v - ok, err), -1.0, 1.0)
-    _settle_count(passed, cov, jitter)
+    _settle_count(passed, cov, jitter, err)
     out = cov.copy()
     out[passed & (cov < cutoff)] = np.float32(1.0)
     out[~passed & (cov >= cutoff)] = np.float32(max(cutoff - 2.0 / 255.0, 0.0))
     return out
 
 
-def _settle_count(passed: np.ndarray, cov: np.ndarray, jitter: np.ndarray) -> None:
-    """Make ``passed`` (H, W) bool pass round(cov.sum()) texels, in place: the partly covered
-    texels that failed pass in decreasing coverage (ties: the lower dither threshold first), or
-    the partly covered ones that passed fail in increasing coverage."""
+def _settle_count(passed: np.ndarray, cov: np.ndarray, jitter: np.ndarray, row_err: np.ndarray) -> None:
+    """Make ``passed`` (H, W) bool pass round(cov.sum()) texels, in place, where the count went
+    short or over: ``row_err`` (H,) is what each row's error diffusion left unspent (> 0: short).
+    Texels short are passed one a row at a time, in the rows that left the most unspent first, in
+    each row its failed partly covered texel of highest coverage (ties: the lower dither
+    threshold); a surplus is taken back the same way from the rows most over, their passed partly
+    covered texels of lowest coverage. Row by row, not the image's highest-coverage texels: those
+    sit on the edges of dense regions, and a deficit from the sparse rows (a grass's blade tips)
+    then moved there; the coverage-fraction mips kept the sum but not where it was (a strip of
+    strands seen at 4x distance kept 0.969 of its coverage that way, tests/render/test_coverage.py)."""
     part = (cov > 0.0) & (cov < 1.0)
     gap = int(round(float(cov.sum(dtype=np.float64)))) - int(passed.sum())
+    if gap == 0:
+        return
+    h, w = cov.shape
+    c, jt = cov.ravel(), jitter.ravel()
     if gap > 0:
         idx = np.flatnonzero(part & ~passed)
-        order = np.lexsort((jitter.ravel()[idx], -cov.ravel()[idx]))[:gap]
-    elif gap < 0:
-        idx = np.flatnonzero(part & passed)
-        order = np.lexsort((-jitter.ravel()[idx], cov.ravel()[idx]))[:-gap]
+        row_key, tex1, tex2 = -row_err, -c[idx], jt[idx]
     else:
+        idx = np.flatnonzero(part & passed)
+        row_key, tex1, tex2 = row_err, c[idx], -jt[idx]
+    if idx.size == 0:
         return
-    np.put(passed, idx[order], gap > 0)
+    rows = idx // w
+    o = np.lexsort((tex2, tex1, rows))  # by row, then the texel preference within the row
+    starts = np.flatnonzero(np.r_[True, np.diff(rows[o]) != 0])
+    rank = np.arange(o.size) - np.repeat(starts, np.diff(np.r_[starts, o.size]))
+    pick = np.lexsort((tex2[o], tex1[o], row_key[rows[o]], rank))[:abs(gap)]
+    np.put(passed, idx[o][pick], gap > 0)
 
 
 def coverage_fraction_levels(alpha0: np.ndarray, cutoff: float, levels: int,

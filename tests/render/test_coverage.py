@@ -72,15 +72,19 @@ def test_thin_strands_keep_their_coverage_at_four_distances(renderer):
 
 def test_thin_strands_keep_their_coverage_without_msaa(renderer):
     # --msaa 0: one sample per pixel, the hashed test keeps each pixel with the covered fraction's
-    # probability, so the coverage summed over the cards stays; one sample is noisier: at 8x the
-    # cards cover ~520 px, a binomial sum with ~4.5 % relative spread (measured 0.974-1.063 here,
-    # 1.004-1.018 with MSAA 4x)
+    # probability, so the coverage summed over the cards stays what 4x MSAA shows (whose own
+    # distance from the oracle the test above bounds: the billboards' level-0 cut, settled to
+    # its covered area, draws 1.026-1.035 of it here); one sample is noisier: at 8x the cards
+    # cover ~520 px, a binomial sum with ~4.5 % relative spread
     tex = strand_texture()
     frac = float((tex[..., 3] >= 128).mean())
     cs = [[(i - 1.5) * 1.1, (j - 1.5) * 1.1, 0.0] for i in range(4) for j in range(4)]
-    got = _coverage_ratios(renderer, tex, frac, cs, 1024, (1.0, 2.0, 4.0, 8.0), msaa=0)
-    assert all(0.97 <= r <= 1.03 for (d, _), r in got.items() if d <= 2.0), got
-    assert all(0.91 <= r <= 1.09 for r in got.values()), got
+    dists = (1.0, 2.0, 4.0, 8.0)
+    got = _coverage_ratios(renderer, tex, frac, cs, 1024, dists, msaa=0)
+    msaa = _coverage_ratios(renderer, tex, frac, cs, 1024, dists)
+    rel = {k: got[k] / msaa[k] for k in got}
+    assert all(0.97 <= r <= 1.03 for (d, _), r in rel.items() if d <= 2.0), (got, msaa)
+    assert all(0.91 <= r <= 1.09 for r in rel.values()), (got, msaa)
 
 
 def test_leaves_mapping_a_strip_of_their_texture_keep_their_coverage(renderer):

@@ -119,8 +119,8 @@ def driver_cannot_target(dev, cpu_name: str) -> str:
     named = re.findall(r"(?:PoCL|LLVM) [0-9][\w.\-]*", version, re.IGNORECASE)
     platform = ", ".join(named) or version.strip()
     return (f"the OpenCL driver ({platform}) cannot compile for this CPU ({dev.name.strip()}: its "
-            f"LLVM calls it {cpu_name!r}); use --backend embree, or a PoCL >= 5.0 whose LLVM knows "
-            f"the CPU (OCL_ICD_VENDORS / POCL_LLVM_CPU_NAME; docs/transfer.md)")
+            f"LLVM calls it {cpu_name!r}); use --backend embree, or a PoCL >= 5.0 (`bash .ci/pocl` "
+            f"builds one on Debian 12; docs/transfer.md)")
 
 
 PROBE_KERNEL = "__kernel void probe(__global float *a) { a[get_global_id(0)] = 1.0f; }"
