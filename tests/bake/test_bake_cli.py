@@ -112,3 +112,16 @@ def test_bark_and_angle_flags_reach_the_cloud(tmp_path):
     assert stats["default"]["bark_triangles"] > 0 and stats["flags"]["bark_triangles"] == 0
     cluster = json.loads((tmp_path / "flags" / "tree" / "manifest.json").read_text())["settings"]["cluster"]
     assert cluster["bark"] == "billboard" and cluster["max_angle"] == 30.0
+
+
+def test_bake_takes_the_embree_backend(example, tmp_path):
+    """``--backend embree`` reaches the transfer stage and the manifest (the way out where the
+    OpenCL driver cannot compile for the CPU: docs/transfer.md); an unknown backend is exit 2."""
+    obj, settings = example
+    r = run("bake", obj, "-o", tmp_path / "out", *FAST, "--settings", settings, "--backend", "embree",
+            "--json", "-q")
+    assert r.returncode == 0, r.stderr
+    manifest = json.loads((tmp_path / "out" / "tuft" / "manifest.json").read_text())
+    assert manifest["settings"]["transfer"]["backend"] == "embree"
+    bad = run("bake", obj, "-o", tmp_path / "bad", "--backend", "cuda")
+    assert bad.returncode == 2 and "backend" in bad.stderr and not (tmp_path / "bad").exists()
