@@ -298,8 +298,8 @@ def area_preserving_alpha(coverage: np.ndarray, cutoff: float) -> np.ndarray:
     single strand 0.3 texel wide covers 0.3 texel and passes none, and a small card of hanging
     strands is made of such rows (the shared willow at error bound 0.01 lost 4 % of its cut area,
     3-5 % of its coverage against the path tracer), so the rows left short pass one texel more
-    each, those short the most first, until the image passes round(sum of coverage) texels. Empty texels never
-    pass, fully covered ones always do. Alpha: the coverage where the decision agrees with the
+    each, those short the most first, until the image passes round(sum of coverage) texels.
+    Empty texels never pass, fully covered ones always do. Alpha: the coverage where the decision agrees with the
     fixed cut; 1 for a texel below the cutoff that passes (magnified, the bilinear cut around a
     lone texel then covers about one texel); cutoff - 2/255 for one above it that fails. float32.
     """
@@ -335,7 +335,7 @@ def _settle_count(passed: np.ndarray, cov: np.ndarray, jitter: np.ndarray, row_e
     gap = int(round(float(cov.sum(dtype=np.float64)))) - int(passed.sum())
     if gap == 0:
         return
-    h, w = cov.shape
+    w = cov.shape[1]
     c, jt = cov.ravel(), jitter.ravel()
     if gap > 0:
         idx = np.flatnonzero(part & ~passed)

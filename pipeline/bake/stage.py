@@ -247,10 +247,10 @@ def texel_density(plant: Plant, cloud: BillboardCloud, settings: BakeSettings) -
     """Texels per metre used for the bake."""
     if settings.texels_per_meter is not None:
         return float(settings.texels_per_meter)
-    if settings.texels_per_diameter is not None:
-        return float(settings.texels_per_diameter) / max(plant.bounding_sphere_diameter(), 1e-9)
-    area = sum(float(b.size[0]) * float(b.size[1]) for b in cloud.billboards)
     diameter = max(plant.bounding_sphere_diameter(), 1e-9)
+    if settings.texels_per_diameter is not None:
+        return float(settings.texels_per_diameter) / diameter
+    area = sum(float(b.size[0]) * float(b.size[1]) for b in cloud.billboards)
     if area <= 0:
         return float(settings.min_texels) / diameter
     floor = 0.0 if settings.min_texels_per_diameter is None else float(settings.min_texels_per_diameter) / diameter

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.load.obj import obj_rows
 from pipeline.model import BarkMesh, Plant
 
 
@@ -135,9 +136,6 @@ def _load_via_obj(ms, pos, faces, uvs) -> None:
         with open(tmp / "m.obj", "w") as fh:
             fh.write("mtllib m.mtl\nusemtl bark\n")
             idx = np.stack([faces + 1, np.arange(3 * f).reshape(f, 3) + 1], 2).reshape(f, 6)
-            for fmt, rows in (("v %.9g %.9g %.9g\n", pos), ("vt %.9g %.9g\n", uvs.reshape(-1, 2)),
-                              ("f %d/%d %d/%d %d/%d\n", idx)):
-                # one %-format of the whole block: the same text as np.savetxt, ~3x faster (it
-                # formats row by row: 3.1 s of the willow's bake)
-                fh.write((fmt * len(rows)) % tuple(np.asarray(rows).ravel().tolist()))
+            fh.write(obj_rows("v %.9g %.9g %.9g\n", pos) + obj_rows("vt %.9g %.9g\n", uvs.reshape(-1, 2))
+                     + obj_rows("f %d/%d %d/%d %d/%d\n", idx))
         ms.load_new_mesh(str(tmp / "m.obj"))

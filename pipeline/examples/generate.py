@@ -29,6 +29,7 @@ from pipeline.color import srgb_to_linear
 from pipeline.errors import SettingsError
 from pipeline.model import Material, Plant
 from pipeline.load.dispatch import LoadSettings, decide_material
+from pipeline.load.obj import obj_rows
 
 KINDS = ("broadleaf", "conifer", "shrub", "grass")
 DEFAULT_SIZE = {"broadleaf": 20000, "conifer": 20000, "shrub": 10000, "grass": 4000}
@@ -379,8 +380,8 @@ def write_obj(plant: Plant, path: Path) -> dict[Path, bytes]:
     order = np.argsort(plant.face_material, kind="stable")
     v = plant.positions
     chunks = [f"# plantbake example {plant.name}: {plant.n_faces} triangles\nmtllib {stem}.mtl\n"]
-    chunks.append(("v %.7g %.7g %.7g\n" * len(v)) % tuple(v.ravel()))
-    chunks.append(("vt %.7g %.7g\n" * len(vt)) % tuple(vt.astype(np.float64).ravel()))
+    chunks.append(obj_rows("v %.7g %.7g %.7g\n", v))
+    chunks.append(obj_rows("vt %.7g %.7g\n", vt.astype(np.float64)))
     fv = plant.faces.astype(np.int64) + 1
     ft = vt_index.reshape(-1, 3) + 1
     fm = plant.face_material[order]
@@ -390,7 +391,7 @@ def write_obj(plant: Plant, path: Path) -> dict[Path, bytes]:
             continue
         chunks.append(f"usemtl {plant.materials[plant.face_material[run[0]]].name}\n")
         inter = np.stack([fv[run], ft[run]], axis=2).reshape(len(run), 6)
-        chunks.append(("f %d/%d %d/%d %d/%d\n" * len(run)) % tuple(inter.ravel()))
+        chunks.append(obj_rows("f %d/%d %d/%d %d/%d\n", inter))
     files[path] = "".join(chunks).encode()
     return files
 

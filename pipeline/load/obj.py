@@ -283,3 +283,11 @@ def read_obj(path: Path, data: bytes) -> RawMesh:
         side_known=[False] * len(materials),
         warnings=warnings,
     )
+
+
+def obj_rows(fmt: str, rows) -> str:
+    """OBJ text of one block of records: ``fmt`` one line's %-format with its newline (e.g.
+    ``"v %.9g %.9g %.9g\n"``), ``rows`` (N, k) numbers. One %-format of the whole block: the text
+    np.savetxt writes, ~3x faster (it formats row by row: 3.1 s of the willow's bark hand-off)."""
+    a = np.asarray(rows)
+    return (fmt * len(a)) % tuple(a.ravel().tolist())

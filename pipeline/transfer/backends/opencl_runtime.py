@@ -98,9 +98,9 @@ def program(defines: dict):
     try:
         prg = cl.Program(ctx, kernel_source()).build(options=list(opts))
     except cl.RuntimeError as exc:
-        unknown_cpu = UNKNOWN_CPU.search(str(exc))
-        if unknown_cpu:  # the driver's compiler, not the kernels: say what to do instead
-            raise PlantbakeError(driver_cannot_target(ctx.devices[0], unknown_cpu.group(1))) from exc
+        line = _driver_error(ctx.devices[0], exc)
+        if line:  # the driver's compiler, not the kernels: say what to do instead
+            raise PlantbakeError(line) from exc
         raise RuntimeError(f"OpenCL build failed with {opts}: {exc}") from exc  # a bug: the log
     with _lock:
         _programs[opts] = prg
@@ -111,6 +111,12 @@ def program(defines: dict):
 # names it "generic", which x86 clang rejects (PyPI's PoCL 3.0 has LLVM 14: AMD family 26, Zen 5,
 # fails so). docs/transfer.md, "When PoCL does not know the CPU".
 UNKNOWN_CPU = re.compile(r"unknown target CPU '([^']*)'")
+
+
+def _driver_error(dev, exc: Exception) -> str | None:
+    """``driver_cannot_target``'s line when ``exc`` is a compiler that does not know the CPU."""
+    unknown = UNKNOWN_CPU.search(str(exc))
+    return driver_cannot_target(dev, unknown.group(1)) if unknown else None
 
 
 def driver_cannot_target(dev, cpu_name: str) -> str:
@@ -132,11 +138,9 @@ def compile_error(cl, dev) -> str | None:
     try:
         cl.Program(cl.Context([dev]), PROBE_KERNEL).build()
     except Exception as exc:  # noqa: BLE001 - any driver failure is reported, not raised
-        unknown = UNKNOWN_CPU.search(str(exc))
-        if unknown:
-            return driver_cannot_target(dev, unknown.group(1))
         lines = [ln for ln in str(exc).splitlines() if ln.strip()]
-        return f"{dev.name.strip()} cannot build a kernel: {lines[0] if lines else type(exc).__name__}"
+        return _driver_error(dev, exc) or (
+            f"{dev.name.strip()} cannot build a kernel: {lines[0] if lines else type(exc).__name__}")
     return None
 
 
