@@ -299,9 +299,10 @@ def area_preserving_alpha(coverage: np.ndarray, cutoff: float) -> np.ndarray:
     strands is made of such rows (the shared willow at error bound 0.01 lost 4 % of its cut area,
     3-5 % of its coverage against the path tracer), so the rows left short pass one texel more
     each, those short the most first, until the image passes round(sum of coverage) texels.
-    Empty texels never pass, fully covered ones always do. Alpha: the coverage where the decision agrees with the
-    fixed cut; 1 for a texel below the cutoff that passes (magnified, the bilinear cut around a
-    lone texel then covers about one texel); cutoff - 2/255 for one above it that fails. float32.
+    Empty texels never pass, fully covered ones always do. Alpha: the coverage where the
+    decision agrees with the fixed cut; 1 for a texel below the cutoff that passes (magnified,
+    the bilinear cut around a lone texel then covers about one texel); cutoff - 2/255 for one
+    above it that fails. float32.
     """
     cov = np.asarray(coverage, np.float32)
     h, w = cov.shape
