@@ -16,13 +16,14 @@ from pathlib import Path
 import click
 
 from pipeline.errors import SettingsError
+from renderer.options import relief_option
 from renderer.pathtrace.compare import orbit_views
 from renderer.render import RenderSettings, Renderer
 from renderer.scene import load_scene
 from renderer.sky_sh import constant_lighting
 
 
-def measure(assets, sizes, views: int, elevations) -> dict:
+def measure(assets, sizes, views: int, elevations, relief: bool = True) -> dict:
     """{"assets": [{"asset", "size", "ratio", "per_view", ...}]} for every asset x size."""
     r = Renderer()
     out = {"settings": {"sizes": list(sizes), "views": views, "elevations": list(elevations)}, "assets": []}
@@ -32,7 +33,7 @@ def measure(assets, sizes, views: int, elevations) -> dict:
         for s in sizes:
             cov = {}
             for lod in ("original", "billboards"):
-                st = RenderSettings(s, s, lod=lod, background=False, shadows=False)
+                st = RenderSettings(s, s, lod=lod, background=False, shadows=False, relief=relief)
                 cov[lod] = [float(r.render(sc, constant_lighting(1.0), c, st).linear[..., 3].sum()) for c in cams]
             per = [b / o if o > 0 else float("nan") for b, o in zip(cov["billboards"], cov["original"])]
             out["assets"].append({"asset": str(asset), "plant": Path(asset).stem, "size": s,
@@ -55,7 +56,8 @@ def table(res: dict) -> str:
 @click.option("--views", type=int, default=4, show_default=True)
 @click.option("--elevations", default="10,30", show_default=True)
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
-def cmd(assets, sizes, views, elevations, json_out):
+@relief_option
+def cmd(assets, sizes, views, elevations, json_out, flat_billboards):
     """Billboards' coverage against the original LoD's of baked ASSETS, per view and size."""
     try:
         sz = [int(v) for v in sizes.split(",")]
@@ -64,7 +66,7 @@ def cmd(assets, sizes, views, elevations, json_out):
         raise SettingsError("--sizes and --elevations take comma lists of numbers") from None
     if views < 1 or any(not 8 <= s <= 8192 for s in sz):
         raise SettingsError("--views must be >= 1 and --sizes in 8..8192")
-    res = measure([Path(a) for a in assets], sz, views, els)
+    res = measure([Path(a) for a in assets], sz, views, els, relief=not flat_billboards)
     click.echo(table(res))
     if json_out:
         Path(json_out).write_text(json.dumps(res, indent=1))

@@ -368,6 +368,10 @@ class Atlas:
     sun_gain: (SUN_GAIN_BINS,) float32 or None, with ``sun_visibility``: the table's gain by the
         angle between camera and sun, the plant's seen lit fraction over the table's at what
         the billboards show (``pipeline.bake.sun_gain``: the hot spot). None: the table alone.
+    relief: list of levels (the colour's chain), each (H_l, W_l, 2) float32: the height (m, asset
+        frame, along the billboard's normal from its plane) of the surface seen from the front
+        (channel 0) and from the back (channel 1), the covered samples' mean, push-pull filled
+        under empty texels (``pipeline.bake.relief``). None: flat billboards (assets before it).
     """
 
     color: list[np.ndarray]
@@ -378,6 +382,7 @@ class Atlas:
     bounce: list[list[np.ndarray]] | None = None
     sun_visibility: list[list[np.ndarray]] | None = None
     sun_gain: np.ndarray | None = None
+    relief: list[np.ndarray] | None = None
 
     @property
     def size(self) -> tuple[int, int]:

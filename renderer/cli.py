@@ -15,7 +15,8 @@ from pipeline.limits import check_int
 from pipeline.export.usd_read import read_asset
 from renderer.camera import parse_orbit
 from renderer.lod_overlay import lod_overlay as lod_overlay_image
-from renderer.options import lighting_options, lighting_opts, msaa_option, parse_size, render_settings, save_png
+from renderer.options import (lighting_options, lighting_opts, msaa_option, parse_size, relief_option,
+                              render_settings, save_png)
 from renderer.pathtrace.sky import sky_with_sun
 
 
@@ -77,6 +78,7 @@ def _progress(msg: str, quiet: bool):
                    "green, billboards blue, coarse orange, far red).")
 @lighting_options
 @msaa_option
+@relief_option
 @click.option("--linear", type=click.Path(dir_okay=False), default=None,
               help="Also write linear radiance as EXR (no tone mapping, alpha = coverage).")
 @click.option("--no-background", is_flag=True, help="Transparent background (PNG alpha = coverage).")
@@ -183,6 +185,7 @@ def _render_still(scene, lod, no_background, staged, materials, st, quiet, kw) -
               help="Folder caching pathtraced references (per plant, sky, view, spp, seed).")
 @lighting_options
 @msaa_option
+@relief_option
 @material_option
 @click.option("-q", "--quiet", is_flag=True)
 def compare_cmd(asset, views, times, output, as_json, reference, spp, elevations, cache_dir,
@@ -275,6 +278,7 @@ def _compare_pathtraced(asset, sc, lights, views, elevations, spp, cache_dir, ou
 @click.argument("scene", type=click.Path(dir_okay=False))
 @lighting_options
 @msaa_option
+@relief_option
 @click.option("--log", is_flag=True, help="Print each frame's status line (frame and pass times) on stdout.")
 def view_cmd(scene, log, **kw):
     """Interactive window (needs a display): arrows orbit, +/- zoom, [ ] time of day,

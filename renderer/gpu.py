@@ -27,6 +27,9 @@ _BB_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2)])
 # shaders cut that mask's bilinear value here when magnified: a lone texel's bilinear cut at 0.42
 # covers 0.88 texel (at 0.5 only 0.61), a straight edge moves by 0.08 texel.
 ATLAS_MASK_CUT = 0.42
+# the most steps a billboard's view ray takes through its relief (shaders/relief.glsl): one
+# level-0 texel a step, so a ray crossing more texels of the slab takes longer strides
+RELIEF_MAX_STEPS = 48
 # the length of billboard.frag's u_vis_gain array (Atlas.sun_gain's SUN_GAIN_BINS values, ones after)
 SUN_GAIN_UNIFORM = 16
 assert SUN_GAIN_BINS <= SUN_GAIN_UNIFORM
@@ -40,10 +43,22 @@ _VAO_LAYOUT = {  # kind -> (vertex format and names, instance format and names)
 }
 
 
-def load_source(name: str) -> str:
-    """A shader's source with its ``#include "file"`` lines expanded (one level)."""
+# The billboard program's variants, features compiled in or out (``#define``): a part is drawn
+# with the variant its asset has data for, so flat billboards pay nothing for the relief (its
+# march, and the gl_FragDepth write that turns early depth testing off and gives every sample
+# of a pixel one depth).
+BILLBOARD_VARIANTS = {"flat": (), "relief": ("RELIEF",)}
+
+
+def load_source(name: str, defines: tuple[str, ...] = ()) -> str:
+    """A shader's source with its ``#include "file"`` lines expanded (one level) and
+    ``#define D 1`` for each of ``defines`` after its ``#version`` line."""
     src = (SHADERS / name).read_text()
-    return re.sub(r'#include "([^"]+)"', lambda m: (SHADERS / m.group(1)).read_text(), src)
+    src = re.sub(r'#include "([^"]+)"', lambda m: (SHADERS / m.group(1)).read_text(), src)
+    if defines:
+        head, _, rest = src.partition("\n")
+        src = head + "\n" + "".join(f"#define {d} 1\n" for d in defines) + rest
+    return src
 
 
 def uv_island_mask(uvs: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
@@ -185,6 +200,14 @@ class PartGPU:
                     if part.atlas.sun_gain is not None:
                         self.sun_gain[:SUN_GAIN_BINS] = part.atlas.sun_gain
                     self.sun_gain = self.sun_gain.tobytes()
+            # the relief heights (Atlas.relief: front, back) as RGBA16F, and the largest |height|
+            # (push-pull filled texels lie within the covered ones' range): the slab marched
+            self.relief_bound = 0.0
+            if part.atlas.relief is not None:
+                rel = [np.concatenate([lv, np.zeros(lv.shape[:2] + (2,), np.float32)], -1)
+                       for lv in part.atlas.relief]
+                self.textures["relief"] = MipTexture(rel, array=False)
+                self.relief_bound = float(np.abs(part.atlas.relief[0]).max())
             if part.atlas.color_back is not None:
                 back = coverage_alpha(part.atlas.color_back, cut, True, inside)
                 self.textures["color_back"] = MipTexture(srgb_uint8(back), array=False, srgb=True)
@@ -201,12 +224,15 @@ class PartGPU:
         self.n_tri = part.triangles
 
     def vao(self, ctx, kind: str, prog, inst):
-        v = self.vaos.get(kind)
+        # one per program too: a vertex array draws with the program it was made for (the
+        # billboard variants share the kind)
+        key = (kind, prog.glo)
+        v = self.vaos.get(key)
         if v is None:
             (vfmt, *vnames), (ifmt, *inames) = _VAO_LAYOUT[kind]
             v = ctx.vertex_array(prog, [(self.vbo, vfmt, *vnames), (inst, ifmt, *inames)],
                                  index_buffer=self.ibo, skip_errors=True)
-            self.vaos[kind] = v
+            self.vaos[key] = v
         return v
 
     def drop_vaos(self):

@@ -71,6 +71,15 @@ def msaa_option(f):
                              "forests of tiny far plants (docs/benchmarks.md).")(f)
 
 
+def relief_option(f):
+    """``--flat-billboards``: draw billboards on their planes even where the asset has a relief
+    (RenderSettings.relief; shaders/relief.glsl), for comparison and for assets' consumers that
+    draw them flat."""
+    return click.option("--flat-billboards", "flat_billboards", is_flag=True,
+                        help="Draw billboards flat on their planes, ignoring the asset's relief "
+                             "(each leaf's height above its billboard, docs/renderer.md).")(f)
+
+
 def lighting_opts(kw, **over) -> LightingOptions:
     """LightingOptions from the lighting flags ``kw`` (``over``: replace e.g. time)."""
     return LightingOptions(date=kw["date"], time=over.get("time", kw["time_"]), latitude=kw["latitude"],
@@ -86,7 +95,8 @@ def render_settings(kw, lod="billboards", background=True, **extra) -> RenderSet
     return RenderSettings(w, h, lod=lod, exposure=kw["exposure"] or DEFAULT_EXPOSURE,
                           shadow_size=kw["shadow_size"], sun_mode=kw["sun_mode"],
                           msaa=int(kw.get("msaa", 4)), msaa_pixels=float(kw.get("msaa_pixels", DEFAULT_MSAA_PIXELS)),
-                          background=background, **extra).validate()
+                          background=background, relief=not kw.get("flat_billboards", False),
+                          **extra).validate()
 
 
 def save_png(img: np.ndarray, path: Path, alpha: bool) -> None:

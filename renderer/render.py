@@ -38,7 +38,7 @@ from pipeline.errors import SettingsError
 from renderer import lod as lodsel
 from renderer.camera import Camera
 from renderer.context import create_context
-from renderer.gpu import ProtoGPU, load_source
+from renderer.gpu import BILLBOARD_VARIANTS, ProtoGPU, load_source
 from renderer.packing import (frustum_visible, instance_rotations, mat_bytes, packed_layers,  # noqa: F401
                               packed_light, packed_sh_levels, packed_transfer, srgb_uint8)
 from renderer.passes.one_sample import one_sample_instances, splat_into
@@ -77,6 +77,9 @@ class RenderSettings:
     shadow_level: int | None = None  # diagnostics: the sun's shadow casters drawn at this level (bench shadow-split)
     # with msaa > 1: plants projected smaller than this (px) drawn at one sample (passes/one_sample.py); 0: none
     msaa_pixels: float = DEFAULT_MSAA_PIXELS
+    # billboards with a baked relief (Atlas.relief) intersect their view rays with it (shaders/
+    # relief.glsl); False draws them flat, as assets before it
+    relief: bool = True
 
     def validate(self) -> "RenderSettings":
         if not (8 <= self.width <= 16384 and 8 <= self.height <= 16384):
@@ -141,8 +144,10 @@ class Renderer:
     def __init__(self, ctx=None):
         self.ctx = ctx if ctx is not None else create_context("egl")
         c = self.ctx
-        prog = lambda vs, fs: c.program(vertex_shader=load_source(vs), fragment_shader=load_source(fs))
-        self.p_billboard = prog("billboard.vert", "billboard.frag")
+        prog = lambda vs, fs, d=(): c.program(vertex_shader=load_source(vs), fragment_shader=load_source(fs, d))
+        # gpu.BILLBOARD_VARIANTS: flat, and with the relief (passes/geometry.py picks per part)
+        self.p_billboards = {k: prog("billboard.vert", "billboard.frag", d) for k, d in BILLBOARD_VARIANTS.items()}
+        self.p_billboard = self.p_billboards["flat"]
         self.p_mesh = prog("mesh.vert", "mesh.frag")
         self.p_shadow = prog("shadow.vert", "shadow.frag")
         self.p_sky = prog("fullscreen.vert", "sky.frag")
@@ -157,6 +162,7 @@ class Renderer:
         self._env = None
         self._env_src = None
         self._white_depth = empty_shadow_texture(c)
+        self.relief = True  # the frame's RenderSettings.relief (passes/geometry.py reads it)
 
     # -- resources ------------------------------------------------------------------------
     def _proto(self, proto: Prototype) -> ProtoGPU:
@@ -362,6 +368,7 @@ class Renderer:
 
         target = tg["ms"] if samples > 1 else tg["resolved"]
         frame_uniforms(self, camera, lighting, shadow, sun_mode)
+        self.relief = bool(st.relief)
         eye = np.asarray(camera.eye, float)
         stats["one_sample"] = 0
         draws = []  # (group, visible instances, own caster base)

@@ -86,6 +86,7 @@ from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, SUN_TABLE_DIRECTIONS, n
                             BillboardCloud, Plant, Transfer)
 from pipeline.bake.raster import CellGrid, NearSide, SampleBuffer, rasterize_billboard, sample_material
 from pipeline.bake.sun_gain import fit_gain
+from pipeline.bake.relief import RELIEF_CHANNELS, texel_heights
 from pipeline.bake.sun_table import block_visibility
 from pipeline.color import linear_to_srgb
 from pipeline.transfer.stage import (TransferSettings, back_side_faces, make_backend, prepare_scene,
@@ -130,6 +131,9 @@ class BakeSettings:
         directions, ``pipeline.bake.sun_table``) when the transfer has self-shadowing; False (the
         default): the renderer takes the plant's own sun shadow from its shadow map (the
         flattened cloud).
+    relief: bake ``Atlas.relief`` (per texel and side the height of the surface seen above the
+        billboard's plane, ``pipeline.bake.relief``), which the renderer's billboards intersect
+        their view rays with; False: flat billboards.
     max_fragments: rasteriser working-set bound (candidate face-sample pairs per chunk).
     """
 
@@ -170,6 +174,10 @@ class BakeSettings:
     # opt-in: measured against the path tracer it fixes the broadleaf plants' billboards and darkens
     # the needle plants' (docs/accuracy/ground-truth.md, "The billboards' own sun shadow, traced")
     sun_table: bool = False
+    # the surface's height above each billboard's plane (pipeline.bake.relief): the renderer draws
+    # each leaf where it is, not where the plane flattens it (docs/accuracy/ground-truth.md,
+    # "The billboards' relief")
+    relief: bool = True
 
     @classmethod
     def from_plan(cls, plan, **overrides) -> "BakeSettings":
@@ -509,7 +517,10 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     table = bool(settings.sun_table) and "shadowing" in transfer.effects
     NV = SUN_TABLE_DIRECTIONS if table else 0
     c_vis = c_sun + S * NS
-    n_ch = c_vis + S * NV
+    # [... | relief: front height, back height] (pipeline.bake.relief)
+    NR = RELIEF_CHANNELS if settings.relief else 0
+    c_rel = c_vis + S * NV
+    n_ch = c_rel + NR
     rays = None
     if table:
         ts = settings.transfer_settings if settings.transfer_settings is not None else _transfer_settings_for(transfer)
@@ -528,6 +539,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
 
     # Atlas levels 0..L-1 per channel group: "rgb" = [front | back] linear colour, "sh<v>".
     groups = {"rgb": slice(0, c_sh)}
+    if NR:
+        groups["relief"] = slice(c_rel, c_rel + NR)
     for v in range(S):
         if NV:
             groups[f"sunvis{v}"] = slice(c_vis + v * NV, c_vis + (v + 1) * NV)
@@ -548,7 +561,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         # the sun table one level coarser still: its block's value is a mean of rays, which
         # carries no detail finer than a few of them (pipeline.bake.sun_table)
         coarse = half + 1 if total > half + 1 else half
-        first = {g: min(0 if g == "rgb" else half if g.startswith("bounce") else coarse if g.startswith("sunvis")
+        first = {g: min(0 if g in ("rgb", "relief") else half if g.startswith("bounce") else coarse if g.startswith("sunvis")
                         else drop, L - 1)
                  for g in groups}
         atl.append({
@@ -627,6 +640,12 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                 per_texel[rows] = vis[inv]
                 vals[:, c_vis + v * NV:c_vis + (v + 1) * NV] = per_texel
             t0 = timer.add("sun_table", t0)
+        if NR:
+            vals[:, c_rel] = texel_heights(plant, bb, rounds[0], len(texels))
+            # the back surface's (resolved here when the colour did not need it)
+            vals[:, c_rel + 1] = texel_heights(plant, bb, rounds[1] if rounds[1] is not None
+                                               else resolve_surface(back), len(texels))
+            t0 = timer.add("relief", t0)
         vsel = plant.faces[np.asarray(bb.faces, np.int64)].ravel() if len(bb.faces) else slice(None)
         fsel = np.asarray(bb.faces, np.int64) if len(bb.faces) else slice(None)
         for v in range(S):
@@ -722,7 +741,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                 far = ~near_mask(cov > 0, int(settings.transfer_fill_radius))
                 if far.any():
                     for g, gsl in groups.items():
-                        if g != "rgb" and lev >= lv["first"][g]:
+                        if g not in ("rgb", "relief") and lev >= lv["first"][g]:
                             np.copyto(lv["img"][g][lev], mean[gsl], where=far[..., None])
             t0 = timer.add("fill_radius", t0)
         rgb, alpha = lv["img"]["rgb"], lv["alpha"]
@@ -735,9 +754,10 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         sun = [lv["img"][f"sun{v}"][drop:] for v in range(S)]
         bounce = [lv["img"][f"bounce{v}"][half:] for v in range(S)]
         sun_vis = [lv["img"][f"sunvis{v}"][lv["first"]["sunvis0"]:] for v in range(S)] if NV else None
+        relief = lv["img"]["relief"] if NR else None
         del lv["img"]
         atlases.append(Atlas(color=color, sh=sh, coverage_threshold=cutoff, color_back=color_back, sun=sun,
-                             bounce=bounce, sun_visibility=sun_vis))
+                             bounce=bounce, sun_visibility=sun_vis, relief=relief))
         t0 = timer.add("encode", t0)
 
     if rays is not None and atlases:

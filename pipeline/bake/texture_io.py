@@ -20,6 +20,8 @@ Files written by ``write_atlas(atlas, folder, stem)`` (keys of the returned dict
   levels, SUN_TABLE_DIRECTIONS channels ``vis.<ii>`` (the plant's own sun visibility per direction of
   ``pipeline.bake.sun_table``, index ii two digits); their header's ``plantbake:gain`` holds
   ``Atlas.sun_gain`` (absent in files before it: the table alone).
+* ``relief``: ``Atlas.relief`` when baked, every level of the colour's chain, channels
+  ``height.front`` / ``height.back`` (metres along the billboard's normal, ``pipeline.bake.relief``).
 
 EXR mip-mapped files always hold a full chain down to 1x1, so the atlas must have one
 (``BakeSettings.full_chain``, the default); half floats keep ~3 significant digits, enough for SH
@@ -50,6 +52,10 @@ SUN_VISIBILITY_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the 
                            "(pipeline/bake/sun_table.py; asset frame, +Y up)")
 SH_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (full chain); channels sh.<k>.<c> = "
                "channel k*C + c, linear SH transfer (signed), filled under empty texels near covered ones")
+RELIEF_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the colour's); channels height.front / "
+                   "height.back = metres above the billboard's plane along its normal (asset frame) of the "
+                   "surface seen from that side, push-pull filled under empty texels")
+RELIEF_NAMES = ["height.front", "height.back"]  # Atlas.relief's channels
 COLOR_ENCODING = "half-float OpenEXR RGBA, sRGB-encoded colour, straight alpha, explicit mip levels"
 TILE = 64
 
@@ -241,6 +247,11 @@ def write_atlas(atlas: Atlas, folder: str | Path, stem: str) -> dict[str, Path]:
             attrs[GAIN_ATTRIBUTE] = tuple(float(x) for x in atlas.sun_gain)
         _write_exr_chain(exr, chain, SUN_VISIBILITY_NAMES, attrs)
         paths[key] = exr
+    if atlas.relief is not None:
+        _check_chain(atlas.relief, "relief")
+        exr = folder / f"{stem}_relief.exr"
+        _write_exr_chain(exr, atlas.relief, RELIEF_NAMES, {"plantbake:encoding": RELIEF_ENCODING})
+        paths["relief"] = exr
     return paths
 
 
@@ -294,7 +305,7 @@ def in_written_order(levels: list[np.ndarray], meta: dict, names: list[str], pat
 
 def read_atlas(paths: dict) -> Atlas:
     """Read what ``write_atlas`` wrote (keys ``color``, optional ``color_back``, ``sh_front``,
-    optional ``sh_back``, optional ``sun_*`` / ``bounce_*``) back into an Atlas with exactly
+    optional ``sh_back``, optional ``sun_*`` / ``bounce_*`` / ``sunvis_*`` / ``relief``) back into an Atlas with exactly
     the stored levels."""
     paths = {str(k): Path(v) for k, v in paths.items()}
     if "color" not in paths:
@@ -360,7 +371,13 @@ def read_atlas(paths: dict) -> Atlas:
                 raise InputError(f"{GAIN_ATTRIBUTE} holds {len(got)} values, expected "
                                  f"{SUN_GAIN_BINS} finite non-negative ones", paths[key])
             gain = got
-    return Atlas(color=color, sh=sh, coverage_threshold=threshold, color_back=color_back,
+    relief = None
+    if "relief" in paths:
+        chain, meta_r = read_levels(paths["relief"])
+        if len(chain) != len(color) or chain[0].shape[:2] != color[0].shape[:2]:
+            raise InputError("relief levels do not match the colour texture's", paths["relief"])
+        relief = in_written_order(chain, meta_r, RELIEF_NAMES, paths["relief"])
+    return Atlas(color=color, sh=sh, coverage_threshold=threshold, color_back=color_back, relief=relief,
                  sun=sun if full else None, bounce=bounce if full else None,
                  sun_visibility=sun_vis if full and len(sun_vis) == len(sh) else None,
                  sun_gain=gain if full and len(sun_vis) == len(sh) else None)

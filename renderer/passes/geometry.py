@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import moderngl
 
-from renderer.gpu import ATLAS_MASK_CUT
+from renderer.gpu import ATLAS_MASK_CUT, RELIEF_MAX_STEPS
 from pipeline.model import SUN_GAIN_BINS, SUN_TABLE_AZIMUTHS, SUN_TABLE_LOWEST, SUN_TABLE_RINGS
 from renderer.packing import mat_bytes
 
@@ -30,7 +30,7 @@ def frame_uniforms(r, camera, lighting, shadow, sun_mode: int) -> None:
     """Camera, sun and shadow-map uniforms of both surface programs."""
     vp = mat_bytes(camera.viewproj)
     shadow.texture.use(3)
-    for prog in (r.p_billboard, r.p_mesh):
+    for prog in (*r.p_billboards.values(), r.p_mesh):
         r.set_uniform(prog, "u_viewproj", vp)
         r.set_uniform(prog, "u_eye", tuple(float(v) for v in camera.eye))
         r.set_uniform(prog, "u_lightvp", mat_bytes(shadow.lightvp))
@@ -46,6 +46,8 @@ def frame_uniforms(r, camera, lighting, shadow, sun_mode: int) -> None:
         r.set_uniform(prog, "u_sun", 4)
         r.set_uniform(prog, "u_bounce", 5)
         r.set_uniform(prog, "u_sunvis", 6)
+        r.set_uniform(prog, "u_relief", 7)
+        r.set_uniform(prog, "u_relief_steps", RELIEF_MAX_STEPS)
         r.set_uniform(prog, "u_vis_rings", SUN_TABLE_RINGS)
         r.set_uniform(prog, "u_vis_lowest", float(SUN_TABLE_LOWEST))
         r.set_uniform(prog, "u_vis_azimuths", SUN_TABLE_AZIMUTHS)
@@ -61,7 +63,8 @@ def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1, caster_base: fl
     u_self_base (geometry_pass) for every other part."""
     for p in lv.parts:
         if p.kind == "bb":
-            prog = r.p_billboard
+            relief = p.textures.get("relief") if r.relief else None
+            prog = r.p_billboards["relief" if relief is not None else "flat"]
             p.textures["sh"].use(2)
             sun = p.textures.get("sun")
             if sun is not None:
@@ -80,6 +83,9 @@ def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1, caster_base: fl
                 back.use(1)
             r.set_uniform(prog, "u_has_back", back is not None)
             r.set_uniform(prog, "u_cutoff", ATLAS_MASK_CUT)  # level 0 uploaded as its cut mask
+            if relief is not None:
+                relief.use(7)
+                r.set_uniform(prog, "u_relief_bound", float(p.relief_bound))
         else:
             prog = r.p_mesh
             g.ssbo_transfer[p.part.transfer].bind_to_storage_buffer(1)
@@ -111,6 +117,6 @@ def geometry_pass(r, batches, stats: dict, sun_mode: int = 1) -> None:
     r.ctx.disable(moderngl.CULL_FACE)
     for g, ssbo, lv, n, self_base, caster_base in batches:
         ssbo.bind_to_storage_buffer(0)
-        for prog in (r.p_billboard, r.p_mesh):
+        for prog in (*r.p_billboards.values(), r.p_mesh):
             r.set_uniform(prog, "u_self_base", NOT_SELF if self_base is None else float(self_base))
         draw_level(r, g, lv, n, stats, draw_sun_mode(sun_mode, g.proto), caster_base, self_base)

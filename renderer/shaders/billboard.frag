@@ -2,8 +2,19 @@
 #include "common.glsl"
 #include "lod.glsl"
 #include "alpha.glsl"
+struct Relief {
+    vec2 uv;      // where to read the textures
+    vec3 world;   // the surface point seen (world), v_world when flat
+    float hard;   // the level-0 cut there (cover_fraction's hard), -1 when not marched
+    bool far_layer;  // seen on the other side's surface (its colour; relief.glsl)
+};
+#ifdef RELIEF
+#include "relief.glsl"
+#endif
 flat in float v_fade;
 centroid in vec2 v_uv;
+in vec2 v_uv_plane;
+flat in float v_hscale;
 in vec3 v_world;
 in vec3 v_nworld;
 flat in int v_inst;
@@ -26,11 +37,19 @@ uniform int u_vis_bins;           // pipeline/model.py SUN_GAIN_BINS
 uniform float u_vis_gain[16];     // Atlas.sun_gain (u_vis_bins values; ones: the table alone;
                                   // renderer/gpu.py SUN_GAIN_UNIFORM is this length)
 uniform vec3 u_eye;               // world camera position
+uniform mat4 u_viewproj;          // (billboard.vert's): the relief's depth
 out vec4 frag;
+
+// where the textures are read (relief.glsl; v_uv when flat) and the footprint's derivatives
+vec2 g_uv, g_dx, g_dy;
+
+vec4 tex_at(sampler2DArray t, float layer) {
+    return textureGrad(t, vec3(g_uv, layer), g_dx, g_dy);
+}
 
 float vis_at(int side, int i) {
     int per = (u_vis_rings * u_vis_azimuths + 4) / 4;  // layers per side for rings * azimuths + 1
-    return texture(u_sunvis, vec3(v_uv, float(side * per + i / 4)))[i % 4];
+    return tex_at(u_sunvis, float(side * per + i / 4))[i % 4];
 }
 
 // The plant's own sun visibility toward d (asset frame, unit): the table of
@@ -70,28 +89,50 @@ void main() {
     if (lod_masked(v_fade)) discard;
     bool back = !gl_FrontFacing;
     bool use_back = u_has_back && back;
-    vec4 c = use_back ? texture(u_color_back, v_uv) : texture(u_color, v_uv);
     // level 0 is the atlas's alpha-test mask (gpu.py coverage_alpha): its bilinear value is the
     // covered fraction from 1:1 on (lod + 1 >= 1), magnified 2x and more it is cut hard
     float lod0 = minor_lod(u_color, v_uv);
     float lod = lod0 + 1.0;
-    float hard = use_back ? level0_cut(u_color_back, v_uv, 1.0, u_cutoff, lod)
-                          : level0_cut(u_color, v_uv, 1.0, u_cutoff, lod);
-    float frac = use_back ? alpha_fraction(u_color_back, v_uv, lod0) : alpha_fraction(u_color, v_uv, lod0);
-    if (!cover_samples(cover_fraction(hard, frac, lod), v_inst)) discard;
+    vec3 n_side = normalize(back ? -v_nworld : v_nworld);
+#ifdef RELIEF
+    Relief rl = use_back ? relief_lookup(v_uv, v_uv_plane, v_world, u_eye, n_side, back, v_hscale, u_color_back, u_cutoff, lod0)
+                         : relief_lookup(v_uv, v_uv_plane, v_world, u_eye, n_side, back, v_hscale, u_color, u_cutoff, lod0);
+#else
+    Relief rl = Relief(v_uv, v_world, -1.0, false);
+#endif
+    g_uv = rl.uv;
+    g_dx = dFdx(v_uv);
+    g_dy = dFdy(v_uv);
+    // the colour of the surface seen (the other side's where the ray met that one; the light
+    // stays this side's), the alpha either texture's: both hold the same cut
+    bool back_colour = u_has_back && (back != rl.far_layer);
+    vec4 c = back_colour ? textureGrad(u_color_back, g_uv, g_dx, g_dy) : textureGrad(u_color, g_uv, g_dx, g_dy);
+    float hard = use_back ? level0_cut(u_color_back, g_uv, 1.0, u_cutoff, lod)
+                          : level0_cut(u_color, g_uv, 1.0, u_cutoff, lod);
+    float frac = use_back ? alpha_fraction(u_color_back, g_uv, lod0) : alpha_fraction(u_color, g_uv, lod0);
+    // a marched ray that met no covered texel keeps only the far footprint's share (relief.glsl)
+    float p = rl.hard == 0.0 ? frac * clamp(lod0, 0.0, 1.0) : cover_fraction(hard, frac, lod);
+    if (!cover_samples(p, v_inst)) discard;
+#ifdef RELIEF
+    // the depth of the surface seen (the window's default depth range), so that billboards
+    // crossing each other hide their leaves as the leaves do each other
+    vec4 clip = u_viewproj * vec4(rl.world, 1.0);
+    gl_FragDepth = 0.5 * clip.z / clip.w + 0.5;
+#endif
     int side = (u_sides == 2 && back) ? 1 : 0;
     vec3 sky = vec3(0.0), sun = vec3(0.0);
     int base = v_inst * 6 * u_nl;
     for (int j = 0; j < u_nl; ++j)
-        accumulate(base, texture(u_sh, vec3(v_uv, float(side * u_nl + j))), j, sky, sun);
+        accumulate(base, tex_at(u_sh, float(side * u_nl + j)), j, sky, sun);
     vec3 n = back ? -v_nworld : v_nworld;
+    // on the plane, as the shadow map holds the billboards: a surface point off it would fall in
+    // its own billboard's shadow (relief.glsl)
     float vis = shadow_visibility(v_world, n, v_inst);
     if (u_sun_mode == 3) {
         float l0 = float(side * 3), b0 = float(side * u_kb);
         // the mean of the unit normals seen, not renormalised, and their second moment
         // (pipeline/bake/stage.py resolve_sun_surface): the spread of n.s about ns.s
-        vec4 t0 = texture(u_sun, vec3(v_uv, l0)), t1 = texture(u_sun, vec3(v_uv, l0 + 1.0)),
-             t2 = texture(u_sun, vec3(v_uv, l0 + 2.0));
+        vec4 t0 = tex_at(u_sun, l0), t1 = tex_at(u_sun, l0 + 1.0), t2 = tex_at(u_sun, l0 + 2.0);
         vec3 ns = t0.xyz;
         float ln = length(ns);
         ns = ln > 1e-6 ? ns : (back ? -1.0 : 1.0) * vec3(0.0, 0.0, 1.0);
@@ -102,9 +143,8 @@ void main() {
         float mu = dot(ns, sd);
         float var = ms - mu * mu;
         vec4 y = sh_bands01(v_sun_local);
-        vec3 bounce = sun_bounce(texture(u_bounce, vec3(v_uv, b0)),
-                                 texture(u_bounce, vec3(v_uv, b0 + float(min(1, u_kb - 1)))),
-                                 texture(u_bounce, vec3(v_uv, b0 + float(min(2, u_kb - 1)))), y);
+        vec3 bounce = sun_bounce(tex_at(u_bounce, b0), tex_at(u_bounce, b0 + float(min(1, u_kb - 1))),
+                                 tex_at(u_bounce, b0 + float(min(2, u_kb - 1))), y);
         // with a sun table the shadow map's own-plant texels count as lit (draw_level), the
         // plant's own shadow is the table's
         // the plant's own shadow: the table, times its gain for what this camera sees of it

@@ -12,6 +12,8 @@ uniform mat4 u_viewproj;
 uniform vec3 u_sun_dir;          // world, to the sun
 flat out vec3 v_sun_local;       // the same in the asset's frame (the sun atlas's normals)
 centroid out vec2 v_uv;
+out vec2 v_uv_plane;             // the same, not centroid: its derivatives give the plane's frame (relief.glsl)
+flat out float v_hscale;         // world metres per asset metre along the normal (relief heights)
 out vec3 v_world;
 out vec3 v_nworld;
 flat out int v_inst;
@@ -22,8 +24,10 @@ void main() {
     vec4 w = m * vec4(a_pos, 1.0);
     v_world = w.xyz;
     v_nworld = normalize(mat3(m) * a_normal);
+    v_hscale = length(mat3(m) * a_normal);
     v_sun_local = normalize(transpose(mat3(m)) * u_sun_dir);
     v_uv = a_uv;
+    v_uv_plane = a_uv;
     v_inst = int(i_index);
     gl_Position = u_viewproj * w;
 }

@@ -1,0 +1,48 @@
+"""The billboards' relief: per texel, the height above its billboard's plane of the surface seen.
+
+A billboard draws the faces it carries flattened onto its plane, so a leaf that lies a distance
+``d`` off the plane is drawn ``d sin(theta)`` away from where it is, seen at ``theta`` from the
+plane's normal. The cloud bounds ``d`` (its error bound), but at the default bound that is a
+pixel or two at full resolution, and it was most of the billboards' FLIP against the path tracer
+(docs/accuracy/ground-truth.md, "The billboards' relief"). The bake therefore keeps, per texel
+and side, the mean height of the covered samples it resolved; the renderer intersects each view
+ray with that height field (renderer/shaders/relief.glsl) and reads every texture where the ray
+meets the surface, not where it crosses the plane.
+
+Heights are signed metres along the billboard's normal in the asset frame (``dot(n, p) -
+offset``, Billboard): side 0 the front surface (what a viewer on the normal's side sees, the
+largest height), side 1 the back surface (the smallest). Texels without a covered sample are
+filled by the mip chain's push-pull like every other layer (a smooth continuation of their
+neighbours' heights), so a coarse level holds the coverage-weighted mean height of its
+footprint.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.model import Billboard, Plant
+
+# channels of the relief layer: the front surface's height, the back surface's
+RELIEF_CHANNELS = 2
+
+
+def texel_heights(plant: Plant, bb: Billboard, rounds, n_texels: int) -> np.ndarray:
+    """(n_texels,) float32 mean height (m, along ``bb.normal``) of each covered texel's samples.
+
+    rounds: ``pipeline.bake.stage.resolve_surface`` of one side's sample buffer (per round the
+    texel rows, their face, mean barycentrics and sample count). Texels no round holds get 0.
+    """
+    acc = np.zeros(n_texels, np.float64)
+    cnt = np.zeros(n_texels, np.float64)
+    if not rounds:
+        return acc.astype(np.float32)
+    c = plant.positions[plant.faces]  # (F, 3, 3)
+    normal = np.asarray(bb.normal, np.float64)
+    # height of each face corner once: the rounds' points are convex combinations of them
+    hc = c @ normal - float(bb.offset)  # (F, 3)
+    for rows, face, b1, b2, count in rounds:
+        h = hc[face]
+        d = (1.0 - b1 - b2) * h[:, 0] + b1 * h[:, 1] + b2 * h[:, 2]
+        np.add.at(acc, rows, d * count)
+        np.add.at(cnt, rows, count)
+    return np.where(cnt > 0, acc / np.maximum(cnt, 1.0), 0.0).astype(np.float32)

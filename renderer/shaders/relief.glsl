@@ -1,0 +1,124 @@
+// Relief billboards (pipeline/bake/relief.py): the view ray is intersected with the height field
+// of the surface above the billboard's plane, and every texture is read where it meets that
+// surface instead of where it crosses the plane. Compiled into billboard.frag's RELIEF variant
+// (renderer/gpu.py BILLBOARD_VARIANTS) only.
+//
+// Where the pixel's footprint is under two level-0 texels (minor_lod < 1) the ray is marched
+// through the slab the heights span, a level-0 texel a step: the first step on a covered texel
+// (the level-0 cut) whose height the ray is within one step of is the hit, on the viewer's
+// side's surface, else on the other side's (the bottom of the stack, which the top hides from a
+// flat billboard). A ray that meets no covered texel keeps only the share of the footprint's
+// covered fraction that a footprint wider than a texel holds (billboard.frag): a leaf is drawn
+// where it is and not again where the plane would flatten it. Farther away the billboard is
+// drawn flat: the flattening is under a pixel there. Measured on the shared pine's needles
+// (billboards / original coverage, 2 views x 4 distances, tests/render/test_coverage.py; flat
+// billboards 0.971-1.027): the top surface alone lost the hidden needles (0.951 at twice the
+// distance), and so did far pixels shifted by their footprint's mean height (0.951); marching
+// far pixels too read their covered fraction at the first covered texel, where it is highest
+// (a plant 7 pixels across drew 1.047 of the mesh's coverage, tests/render/test_lod_density.py);
+// this rule 0.971-1.034 (docs/accuracy/ground-truth.md, "The billboards' relief").
+uniform sampler2D u_relief;      // RGBA16F: r = front surface's height, g = back's (m, asset frame)
+uniform float u_relief_bound;    // largest |height| in the atlas (m, asset frame; gpu.py)
+uniform int u_relief_steps;      // most march steps (renderer/gpu.py RELIEF_MAX_STEPS)
+
+// (struct Relief: billboard.frag's)
+
+// A surface's height (m, asset frame) along the normal facing the viewer: ``far_layer`` false
+// the viewer's side's surface (front: channel r), true the other side's (what a viewer on the
+// other side sees first: the bottom of the stack from here).
+float relief_height(vec2 uv, bool back, bool far_layer, float lod) {
+    vec2 h = textureLod(u_relief, uv, max(lod, 0.0)).rg;
+    float f = far_layer ? h.g : h.r;  // front viewer
+    float b = far_layer ? h.r : h.g;  // back viewer
+    return back ? -b : f;
+}
+
+// The ray (plane point uv0, uv offset s per asset metre of height, top the slab's half height)
+// marched down through one surface of the slab, ``n`` steps of ``dh``; true at a hit, with
+// ``uv`` and height ``h`` of the point seen.
+bool relief_march(vec2 uv0, vec2 s, float top, int n, float dh, bool back, bool far_layer,
+                  sampler2D mask, float cutoff, out vec2 uv_hit, out float h_hit) {
+    for (int i = 0; i <= n; ++i) {
+        float hi = top - dh * float(i);
+        vec2 uv = uv0 + s * hi;
+        if (textureLod(mask, uv, 0.0).a < cutoff) continue;
+        float d = relief_height(uv, back, far_layer, 0.0);
+        if (abs(d - hi) > dh) continue;
+        // where the ray is at the surface's own height (one fixed-point step more for a surface
+        // tilted to the plane) when that is covered too, else this step's texel: a hit within
+        // one step of the crossing counts, which widens a leaf by up to a step along the ray.
+        // Measured: taking only exact crossings lost coverage (the shared aspen's 0.979 of the
+        // path tracer's, FLIP 0.243; this rule 1.017, 0.235; docs/accuracy/ground-truth.md,
+        // "The billboards' relief")
+        float d1 = relief_height(uv0 + s * d, back, far_layer, 0.0);
+        vec2 uvd = uv0 + s * d1;
+        bool at_d = textureLod(mask, uvd, 0.0).a >= cutoff;
+        h_hit = at_d ? d1 : hi;
+        uv_hit = at_d ? uvd : uv;
+        return true;
+    }
+    uv_hit = uv0;
+    h_hit = 0.0;
+    return false;
+}
+
+// uv_c: the fragment's (centroid) uv, returned when drawn flat; uv0: the plane's (non-centroid)
+// uv; world: the plane point; n_side: the unit world normal facing the viewer; hscale: world
+// metres per asset metre along the normal; mask: the side's colour texture (its level 0 is the
+// cut mask), cutoff its cut; lod: minor_lod.
+Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, bool back, float hscale,
+                     sampler2D mask, float cutoff, float lod) {
+    Relief r = Relief(uv_c, world, -1.0, false);
+    // derivatives first, in uniform control flow: the plane's world frame per uv (exact: uv is
+    // affine on the quad)
+    vec3 px = dFdx(world), py = dFdy(world);
+    vec2 ux = dFdx(uv0), uy = dFdy(uv0);
+    if (u_relief_bound <= 0.0) return r;
+    vec3 ray = world - eye;
+    float lr = length(ray);
+    if (lr < 1e-9) return r;
+    ray /= lr;
+    float rn = dot(ray, n_side);
+    if (rn > -0.05) return r;  // within 3 degrees of grazing (or from behind): drawn flat
+    float det = ux.x * uy.y - uy.x * ux.y;
+    if (abs(det) < 1e-24) return r;
+    vec3 tu = (px * uy.y - py * ux.y) / det, tv = (py * ux.x - px * uy.x) / det;
+    // the ray's lateral offset from the plane point per world metre of height toward the viewer,
+    // as a uv offset (least squares in the plane's frame)
+    vec3 lat = (ray - rn * n_side) / rn;
+    float a = dot(tu, tu), b = dot(tu, tv), c = dot(tv, tv), g = a * c - b * b;
+    if (g <= 0.0) return r;
+    vec2 s = vec2(c * dot(tu, lat) - b * dot(tv, lat), a * dot(tv, lat) - b * dot(tu, lat)) / g * hscale;
+    float top = u_relief_bound;
+    // a footprint of two level-0 texels or more is drawn flat: its covered fraction read at the
+    // first covered texel the ray meets would be read where it is highest (a plant 7 pixels
+    // across drew 1.047 of the mesh's coverage, tests/render/test_lod_density.py), and the
+    // flattening is under a pixel there
+    if (lod >= 1.0) return r;
+    float h;
+    // steps of one level-0 texel at any distance (u_relief_steps at most): steps as wide as a
+    // far pixel's footprint widened the leaves by a step each (the shared pine's needles at 8x
+    // the distance: 1.076 of the original's coverage, 1.025 with these)
+    vec2 span = 2.0 * top * s * vec2(textureSize(mask, 0));
+    int n = clamp(int(ceil(length(span))), 1, u_relief_steps);
+    float dh = 2.0 * top / float(n);
+    vec2 uv;
+    // the viewer's side's surface first; where the ray passes it by, the other side's: the
+    // bottom of the stack, which the top hides when drawn flat (a needle plant's crossed cards
+    // kept 0.951 of the original's coverage with the top alone; docs/accuracy/ground-truth.md)
+    bool hit = relief_march(uv0, s, top, n, dh, back, false, mask, cutoff, uv, h);
+    if (!hit) {
+        hit = relief_march(uv0, s, top, n, dh, back, true, mask, cutoff, uv, h);
+        r.far_layer = hit;
+    }
+    if (!hit) {
+        // no covered texel on the ray: a footprint wider than a texel keeps a share of its
+        // covered fraction (billboard.frag), where the height under the plane point puts it
+        h = relief_height(uv0, back, false, 0.0);
+        uv = uv0 + s * h;
+    }
+    r.uv = uv;
+    r.world = world + ray * (h * hscale / rn);
+    r.hard = hit ? 1.0 : 0.0;
+    return r;
+}

@@ -1,0 +1,71 @@
+"""Relief billboards (pipeline/bake/relief.py, renderer/shaders/relief.glsl), real GL.
+
+Oracle: the original level of detail, the same cards drawn as meshes where they are. A card that
+lies off its billboard's plane is drawn flat ``d sin(theta)`` away from it, seen at ``theta``
+from the plane's normal; with the relief the billboard draws it where the mesh is.
+"""
+import numpy as np
+import pytest
+
+from pipeline.bake.stage import BakeSettings, bake_textures
+from pipeline.model import Billboard, BillboardCloud
+from renderer.camera import orbit_camera
+from renderer.render import RenderSettings
+from renderer.scene import prototype_from_artifacts, single_asset_scene
+from renderer.sky_sh import constant_lighting
+from renderer.synthetic import card_plant, lobe_transfer
+
+SIZE = 256
+
+
+def _off_plane_asset(height: float, tilt_deg: float = 0.0):
+    """One leaf card (1 m) ``height`` m in front of a 2 m billboard in the plane z = 0, the
+    card turned ``tilt_deg`` about +Y (so its height varies across it)."""
+    t = np.radians(tilt_deg)
+    plant = card_plant([[0.2, 0.1, height]], [[np.sin(t), 0.0, np.cos(t)]], [[0, 1, 0]], (1.0, 1.0))
+    tr = lobe_transfer(plant, 3)
+    bb = Billboard(np.array([0.0, 0.0, 1.0]), 0.0, np.array([-1.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0]),
+                   np.array([0.0, 1.0, 0.0]), np.array([2.0, 2.0]), np.array([0, 1], np.int32),
+                   abs(height) + 0.5, 0.2)
+    cloud = BillboardCloud([bb], np.zeros(0, np.int32), None, abs(height) + 0.5, {"billboards": 1})
+    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=128))
+    return plant, baked, single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
+
+
+def _centroid_and_area(img):
+    a = img[..., 3].astype(np.float64)
+    ys, xs = np.mgrid[:a.shape[0], :a.shape[1]]
+    s = a.sum()
+    return np.array([(xs * a).sum() / s, (ys * a).sum() / s]), s
+
+
+def test_the_bake_keeps_each_side_s_height_above_the_plane():
+    _, baked, _ = _off_plane_asset(0.4)
+    rel = baked.atlases[0].relief
+    assert rel is not None and rel[0].shape[2] == 2
+    cov = baked.atlases[0].color[0][..., 3] >= 0.5
+    assert cov.sum() > 100
+    # one flat card: what the front and the back see is at its height, 0.4 m
+    assert np.allclose(rel[0][cov], 0.4, atol=1e-4)
+    # coarser levels: the push-pull fill keeps that height, not the empty plane's 0
+    assert abs(float(rel[3][..., 0].max()) - 0.4) < 1e-3
+
+
+@pytest.mark.parametrize("az, tilt", [(40.0, 0.0), (220.0, 0.0), (35.0, 25.0)])
+def test_a_card_off_its_plane_is_drawn_where_it_is(renderer, az, tilt):
+    """Seen 40 degrees off the normal (and from behind), the relief billboard's card lands
+    within half a pixel of the mesh's; flat it is shifted by d sin(theta) (several pixels), and
+    its covered area stays the mesh's within 3 % (a hit within one march step counts: its
+    edges widen by up to a step along the ray, relief.glsl)."""
+    height = 0.4
+    _, _, sc = _off_plane_asset(height, tilt)
+    cam = orbit_camera(sc.bounds(), az, 0.0, 1.0, 40, 1.0)
+    out = {}
+    for name, lod, relief in (("mesh", "original", True), ("relief", "billboards", True),
+                              ("flat", "billboards", False)):
+        st = RenderSettings(SIZE, SIZE, lod=lod, background=False, relief=relief, shadows=False)
+        out[name] = _centroid_and_area(renderer.render(sc, constant_lighting(1.0), cam, st).linear)
+    (cm, am), (cr, ar), (cf, af) = out["mesh"], out["relief"], out["flat"]
+    assert np.linalg.norm(cf - cm) > 4.0, "the test's flat shift is too small to tell anything"
+    assert np.linalg.norm(cr - cm) < 0.5, (cr, cm, cf)
+    assert abs(ar / am - 1.0) < 0.03, (ar, am, af)
