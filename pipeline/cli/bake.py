@@ -91,6 +91,10 @@ def _parse_effects(value: str | None) -> dict:
               help="Bake the billboards' own sun shadow per texel for a table of sun directions, "
                    "traced against the original plant (needs self-shadowing); default off: the "
                    "renderer takes it from its shadow map, i.e. the flattened cloud.")
+@click.option("--relief/--no-relief", "relief", default=None,
+              help="Bake each billboard texel's height above its plane (default on), which the "
+                   "renderer's billboards draw their leaves at; --no-relief: flat billboards, "
+                   "one texture fewer.")
 @click.option("--effects", default=None, metavar="LIST",
               help="Comma list of effects to simulate (shadowing, translucency, "
                    "interreflection) or 'none'; the others are forced off.")
@@ -100,7 +104,8 @@ def _parse_effects(value: str | None) -> dict:
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON on stdout.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress on stderr.")
 def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, billboards, bark, max_angle,
-             texels, backend, sun_table, effects, material_specs, contact_sheet, as_json, quiet, **force_flags):
+             texels, backend, sun_table, relief, effects, material_specs, contact_sheet, as_json, quiet,
+             **force_flags):
     """Bake INPUT (OBJ, glTF/GLB, USD, PLY plant) into a relightable billboard-cloud USD asset:
     load, clean up, plan, transfer, cluster, bake textures, export, validate."""
     # imported when the command runs: keeps `plantbake --help` fast
@@ -142,6 +147,8 @@ def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, b
         d["cluster"] = {**d.get("cluster", {}), "max_angle": max_angle}
     if sun_table is not None:
         d["bake"] = {**d.get("bake", {}), "sun_table": sun_table}
+    if relief is not None:
+        d["bake"] = {**d.get("bake", {}), "relief": relief}
     if backend is not None:
         d["transfer"] = {**d.get("transfer", {}), "backend": backend}
     if texels is not None:  # BakeSettings.validate names the range

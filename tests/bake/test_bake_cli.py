@@ -125,3 +125,20 @@ def test_bake_takes_the_embree_backend(example, tmp_path):
     assert manifest["settings"]["transfer"]["backend"] == "embree"
     bad = run("bake", obj, "-o", tmp_path / "bad", "--backend", "cuda")
     assert bad.returncode == 2 and "backend" in bad.stderr and not (tmp_path / "bad").exists()
+
+
+def test_bake_writes_the_relief_unless_told_not_to(example, tmp_path):
+    """The default asset carries each atlas's relief texture (read back into Atlas.relief);
+    ``--no-relief`` leaves it out, and the manifest says which."""
+    from pipeline.export.usd_read import read_asset
+
+    obj, settings = example
+    for flag, name in (("--relief", "with"), ("--no-relief", "without")):
+        r = run("bake", obj, "-o", tmp_path / name, *FAST, "--settings", settings, flag, "--json", "-q")
+        assert r.returncode == 0, r.stderr
+        manifest = json.loads((tmp_path / name / "tuft" / "manifest.json").read_text())
+        assert manifest["settings"]["bake"]["relief"] is (flag == "--relief")
+        files = sorted(p.name for p in (tmp_path / name / "tuft" / "textures").iterdir())
+        assert any(f.endswith("_relief.exr") for f in files) is (flag == "--relief"), files
+        atlas = read_asset(tmp_path / name / "tuft" / "tuft.usda").baked.atlases[0]
+        assert (atlas.relief is not None) is (flag == "--relief")

@@ -144,3 +144,23 @@ def test_bake_write_read_and_contact_sheet(tmp_path):
     img = np.asarray(Image.open(sheets[0]))
     assert img.ndim == 3 and img.shape[0] > 64 * 4 and img.shape[1] > 64 * 5
     assert img.std() > 10  # not blank
+
+
+def test_the_relief_comes_back_and_must_match_the_colour_chain(tmp_path):
+    rng = np.random.default_rng(3)
+    color = random_chain(64, 32, 4, rng)
+    sh = [random_chain(64, 32, 12, rng, -2, 2)]
+    relief = random_chain(64, 32, 2, rng, -0.3, 0.3)
+    paths = write_atlas(Atlas(color=color, sh=sh, relief=relief), tmp_path / "tex", "atlas0")
+    assert paths["relief"].name == "atlas0_relief.exr"
+    got = read_atlas(paths)
+    assert len(got.relief) == len(relief)
+    for a, b in zip(got.relief, relief):
+        assert np.array_equal(a, half(b))
+    # an atlas without one reads as flat
+    assert read_atlas({k: v for k, v in paths.items() if k != "relief"}).relief is None
+    # a relief of another size than the colour's is an error naming the file
+    other = write_atlas(Atlas(color=random_chain(32, 32, 4, rng), sh=[random_chain(32, 32, 12, rng)],
+                              relief=random_chain(32, 32, 2, rng)), tmp_path / "other", "atlas0")
+    with pytest.raises(InputError, match="relief levels"):
+        read_atlas({**paths, "relief": other["relief"]})

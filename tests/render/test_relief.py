@@ -69,3 +69,23 @@ def test_a_card_off_its_plane_is_drawn_where_it_is(renderer, az, tilt):
     assert np.linalg.norm(cf - cm) > 4.0, "the test's flat shift is too small to tell anything"
     assert np.linalg.norm(cr - cm) < 0.5, (cr, cm, cf)
     assert abs(ar / am - 1.0) < 0.03, (ar, am, af)
+
+
+def test_stacked_cards_keep_the_top_for_the_front_and_the_bottom_for_the_back():
+    # two cards over each other, 0.3 m above and 0.2 m below the plane: where both are, the
+    # front sees the upper one and the back the lower one; where only the upper one is, both
+    plant = card_plant([[0.0, 0.0, 0.3], [0.4, 0.0, -0.2]], [[0, 0, 1]] * 2, [[0, 1, 0]] * 2, (1.0, 1.0),
+                       texture=np.full((8, 8, 4), 255, np.uint8))
+    tr = lobe_transfer(plant, 3)
+    bb = Billboard(np.array([0.0, 0.0, 1.0]), 0.0, np.array([-1.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0]),
+                   np.array([0.0, 1.0, 0.0]), np.array([2.0, 2.0]), np.array([0, 1, 2, 3], np.int32), 0.3, 0.5)
+    cloud = BillboardCloud([bb], np.zeros(0, np.int32), None, 0.3, {"billboards": 1})
+    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=64))
+    pl, rel = baked.placements[0], baked.atlases[0].relief[0]
+
+    def at(x):  # the texel under plane point (x, 0)
+        return rel[int(pl.y + pl.h * 0.5), int(pl.x + pl.w * (x + 1.0) / 2.0)]
+
+    assert np.allclose(at(0.3), [0.3, -0.2], atol=1e-4)   # both cards
+    assert np.allclose(at(-0.3), [0.3, 0.3], atol=1e-4)   # the upper one only
+    assert np.allclose(at(0.8), [-0.2, -0.2], atol=1e-4)  # the lower one only
