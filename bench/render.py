@@ -42,7 +42,10 @@ AUTO_NO_MSAA = "auto_msaa0"
 # the same auto frame with every plant at the MSAA rate (RenderSettings.msaa_pixels = 0;
 # `--msaa-pixels 0`): by default plants under 40 px go to a one-sample pass (passes/one_sample.py)
 AUTO_ALL_MSAA = "auto_all_msaa"
-VARIANTS = {AUTO_ALL_MSAA: {"msaa_pixels": 0.0}, AUTO_NO_MSAA: {"msaa": 0}}
+# the same auto frame with the billboards drawn flat (RenderSettings.relief = False;
+# `--flat-billboards`): what the relief's march and depth write cost (shaders/relief.glsl)
+AUTO_FLAT = "auto_flat"
+VARIANTS = {AUTO_ALL_MSAA: {"msaa_pixels": 0.0}, AUTO_NO_MSAA: {"msaa": 0}, AUTO_FLAT: {"relief": False}}
 
 
 def forest_instances(count: int, spacing: float, seed: int = 0) -> np.ndarray:
@@ -237,6 +240,7 @@ def run_bench(asset=None, counts=(1000, 10000, 100000), size=(1280, 720), frames
                 "met_100k": bool(big and big["auto"]["frame_s"] < 2.0),
                 "frame_100k_all_msaa_s": big[AUTO_ALL_MSAA]["frame_s"] if big else None,
                 "frame_100k_msaa0_s": big[AUTO_NO_MSAA]["frame_s"] if big else None,
+                "frame_100k_flat_s": big[AUTO_FLAT]["frame_s"] if big else None,
                 "met_100k_msaa0": bool(big and big[AUTO_NO_MSAA]["frame_s"] < 2.0)},
             "note": "llvmpipe: CPU timings on a shared 2-core machine; compare ratios within this run"}
 

@@ -46,3 +46,30 @@ def texel_heights(plant: Plant, bb: Billboard, rounds, n_texels: int) -> np.ndar
         np.add.at(acc, rows, d * count)
         np.add.at(cnt, rows, count)
     return np.where(cnt > 0, acc / np.maximum(cnt, 1.0), 0.0).astype(np.float32)
+
+
+# The relief is kept where the slab it spans is this many texels thick or more (the median over
+# the cloud's billboards of their covered texels' height range, in texels of level 0). Measured
+# against the path tracer on nine plants (docs/accuracy/ground-truth.md, "The billboards'
+# relief"): the four with slabs of 9-17 texels drew their leaves closer to where they are (FLIP
+# at full resolution 0.29-0.36 -> 0.24-0.32); the four of 4-6.4 texels got worse at a distance
+# (their billboards' coverage up to 1.18x and FLIP at 4x up to 0.21 -> 0.39: a texel there holds
+# several leaves of different heights, and the march's one-step tolerance widens every leaf by a
+# texel, as much as the parallax it corrects), and one of 1 texel did not change.
+MIN_SLAB_TEXELS = 8.0
+
+
+def slab_texels(cloud, placements, atlases, texels_per_meter: float) -> float:
+    """Median over the billboards of the height range (front surface, level 0, covered texels
+    only) in texels of level 0; 0 for a cloud without relief or covered texels."""
+    spans = []
+    for pl in placements:
+        at = atlases[pl.atlas]
+        if at.relief is None:
+            return 0.0
+        sl = (slice(pl.y, pl.y + pl.h), slice(pl.x, pl.x + pl.w))
+        cov = at.color[0][sl][..., 3] >= at.coverage_threshold
+        if cov.any():
+            h = at.relief[0][sl][..., 0][cov]
+            spans.append(float(h.max() - h.min()) * float(texels_per_meter))
+    return float(np.median(spans)) if spans else 0.0

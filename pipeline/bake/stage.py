@@ -86,7 +86,7 @@ from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, SUN_TABLE_DIRECTIONS, n
                             BillboardCloud, Plant, Transfer)
 from pipeline.bake.raster import CellGrid, NearSide, SampleBuffer, rasterize_billboard, sample_material
 from pipeline.bake.sun_gain import fit_gain
-from pipeline.bake.relief import RELIEF_CHANNELS, texel_heights
+from pipeline.bake.relief import MIN_SLAB_TEXELS, RELIEF_CHANNELS, slab_texels, texel_heights
 from pipeline.bake.sun_table import block_visibility
 from pipeline.color import linear_to_srgb
 from pipeline.transfer.stage import (TransferSettings, back_side_faces, make_backend, prepare_scene,
@@ -131,9 +131,10 @@ class BakeSettings:
         directions, ``pipeline.bake.sun_table``) when the transfer has self-shadowing; False (the
         default): the renderer takes the plant's own sun shadow from its shadow map (the
         flattened cloud).
-    relief: bake ``Atlas.relief`` (per texel and side the height of the surface seen above the
-        billboard's plane, ``pipeline.bake.relief``), which the renderer's billboards intersect
-        their view rays with; False: flat billboards.
+    relief: "auto" | "always" | "never" -- whether ``Atlas.relief`` is kept (per texel and side
+        the height of the surface seen above the billboard's plane, ``pipeline.bake.relief``),
+        which the renderer's billboards intersect their view rays with; "auto": where the slab
+        it spans is ``relief.MIN_SLAB_TEXELS`` texels thick or more; "never": flat billboards.
     max_fragments: rasteriser working-set bound (candidate face-sample pairs per chunk).
     """
 
@@ -177,7 +178,7 @@ class BakeSettings:
     # the surface's height above each billboard's plane (pipeline.bake.relief): the renderer draws
     # each leaf where it is, not where the plane flattens it (docs/accuracy/ground-truth.md,
     # "The billboards' relief")
-    relief: bool = True
+    relief: Literal["auto", "always", "never"] = "auto"
 
     @classmethod
     def from_plan(cls, plan, **overrides) -> "BakeSettings":
@@ -219,6 +220,8 @@ class BakeSettings:
             bad(f"alpha_cutoff must be in (0, 1), got {self.alpha_cutoff}")
         if self.back_color not in ("auto", "always", "never"):
             bad(f"back_color must be auto, always or never, got {self.back_color!r}")
+        if self.relief not in ("auto", "always", "never"):
+            bad(f"relief must be auto, always or never, got {self.relief!r}")
         if self.max_fragments < 1024:
             bad("max_fragments must be at least 1024")
         r = self.transfer_fill_radius
@@ -518,7 +521,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     NV = SUN_TABLE_DIRECTIONS if table else 0
     c_vis = c_sun + S * NS
     # [... | relief: front height, back height] (pipeline.bake.relief)
-    NR = RELIEF_CHANNELS if settings.relief else 0
+    NR = RELIEF_CHANNELS if settings.relief != "never" else 0
     c_rel = c_vis + S * NV
     n_ch = c_rel + NR
     rays = None
@@ -768,8 +771,14 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         for a in atlases:
             a.sun_gain = gain
         t0 = timer.add("sun_gain", t0)
+    slab = slab_texels(cloud, placements, atlases, tpm) if NR else 0.0
+    if NR and settings.relief == "auto" and slab < MIN_SLAB_TEXELS:
+        for a in atlases:  # too thin a slab for the relief to help (pipeline.bake.relief)
+            a.relief = None
     total_s = time.perf_counter() - t_start
     stats = _stats(atlases, placements, content, tpm, settings, covered_texels, timer, total_s, warnings)
+    stats["relief_slab_texels"] = round(slab, 2)
+    stats["relief"] = bool(atlases and atlases[0].relief is not None)
     return BakedTextures(
         atlases=atlases,
         placements=placements,

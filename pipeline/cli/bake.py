@@ -91,10 +91,10 @@ def _parse_effects(value: str | None) -> dict:
               help="Bake the billboards' own sun shadow per texel for a table of sun directions, "
                    "traced against the original plant (needs self-shadowing); default off: the "
                    "renderer takes it from its shadow map, i.e. the flattened cloud.")
-@click.option("--relief/--no-relief", "relief", default=None,
-              help="Bake each billboard texel's height above its plane (default on), which the "
-                   "renderer's billboards draw their leaves at; --no-relief: flat billboards, "
-                   "one texture fewer.")
+@click.option("--relief", "relief", type=click.Choice(["auto", "always", "never"]), default=None,
+              help="The billboards' relief (each texel's height above its plane, which the "
+                   "renderer draws the leaves at; docs/renderer.md): auto (default) keeps it where "
+                   "the billboards' slab is 8 texels thick or more, never bakes flat billboards.")
 @click.option("--effects", default=None, metavar="LIST",
               help="Comma list of effects to simulate (shadowing, translucency, "
                    "interreflection) or 'none'; the others are forced off.")

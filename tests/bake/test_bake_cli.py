@@ -127,18 +127,28 @@ def test_bake_takes_the_embree_backend(example, tmp_path):
     assert bad.returncode == 2 and "backend" in bad.stderr and not (tmp_path / "bad").exists()
 
 
-def test_bake_writes_the_relief_unless_told_not_to(example, tmp_path):
-    """The default asset carries each atlas's relief texture (read back into Atlas.relief);
-    ``--no-relief`` leaves it out, and the manifest says which."""
+def test_bake_writes_the_relief_where_asked(example, tmp_path):
+    """``--relief always`` writes each atlas's relief texture (read back into Atlas.relief),
+    ``--relief never`` leaves it out, ``auto`` keeps it by the slab's thickness in texels, and
+    the stats say which; an unknown value is exit 2."""
+    from pipeline.bake.relief import MIN_SLAB_TEXELS
     from pipeline.export.usd_read import read_asset
 
     obj, settings = example
-    for flag, name in (("--relief", "with"), ("--no-relief", "without")):
-        r = run("bake", obj, "-o", tmp_path / name, *FAST, "--settings", settings, flag, "--json", "-q")
+    kept = {}
+    for mode in ("always", "never", "auto"):
+        r = run("bake", obj, "-o", tmp_path / mode, *FAST, "--settings", settings, "--relief", mode, "--json", "-q")
         assert r.returncode == 0, r.stderr
-        manifest = json.loads((tmp_path / name / "tuft" / "manifest.json").read_text())
-        assert manifest["settings"]["bake"]["relief"] is (flag == "--relief")
-        files = sorted(p.name for p in (tmp_path / name / "tuft" / "textures").iterdir())
-        assert any(f.endswith("_relief.exr") for f in files) is (flag == "--relief"), files
-        atlas = read_asset(tmp_path / name / "tuft" / "tuft.usda").baked.atlases[0]
-        assert (atlas.relief is not None) is (flag == "--relief")
+        manifest = json.loads((tmp_path / mode / "tuft" / "manifest.json").read_text())
+        assert manifest["settings"]["bake"]["relief"] == mode
+        files = sorted(p.name for p in (tmp_path / mode / "tuft" / "textures").iterdir())
+        baked = read_asset(tmp_path / mode / "tuft" / "tuft.usda").baked
+        kept[mode] = baked.atlases[0].relief is not None
+        assert any(f.endswith("_relief.exr") for f in files) is kept[mode], files
+        assert baked.stats["relief"] is kept[mode]
+        if mode == "always":
+            slab = baked.stats["relief_slab_texels"]
+    assert kept["always"] and not kept["never"]
+    assert kept["auto"] is (slab >= MIN_SLAB_TEXELS)
+    bad = run("bake", obj, "-o", tmp_path / "bad", "--relief", "sometimes")
+    assert bad.returncode == 2 and not (tmp_path / "bad").exists()

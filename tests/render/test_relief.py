@@ -28,7 +28,7 @@ def _off_plane_asset(height: float, tilt_deg: float = 0.0):
                    np.array([0.0, 1.0, 0.0]), np.array([2.0, 2.0]), np.array([0, 1], np.int32),
                    abs(height) + 0.5, 0.2)
     cloud = BillboardCloud([bb], np.zeros(0, np.int32), None, abs(height) + 0.5, {"billboards": 1})
-    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=128))
+    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=128, relief="always"))
     return plant, baked, single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
 
 
@@ -80,7 +80,7 @@ def test_stacked_cards_keep_the_top_for_the_front_and_the_bottom_for_the_back():
     bb = Billboard(np.array([0.0, 0.0, 1.0]), 0.0, np.array([-1.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0]),
                    np.array([0.0, 1.0, 0.0]), np.array([2.0, 2.0]), np.array([0, 1, 2, 3], np.int32), 0.3, 0.5)
     cloud = BillboardCloud([bb], np.zeros(0, np.int32), None, 0.3, {"billboards": 1})
-    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=64))
+    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=64, relief="always"))
     pl, rel = baked.placements[0], baked.atlases[0].relief[0]
 
     def at(x):  # the texel under plane point (x, 0)
@@ -89,3 +89,19 @@ def test_stacked_cards_keep_the_top_for_the_front_and_the_bottom_for_the_back():
     assert np.allclose(at(0.3), [0.3, -0.2], atol=1e-4)   # both cards
     assert np.allclose(at(-0.3), [0.3, 0.3], atol=1e-4)   # the upper one only
     assert np.allclose(at(0.8), [-0.2, -0.2], atol=1e-4)  # the lower one only
+
+
+def test_auto_keeps_the_relief_only_for_a_slab_many_texels_thick():
+    # one flat card spans no height at all; cards spread over 0.5 m at 64 texels a metre span 32
+    # texels (pipeline.bake.relief.MIN_SLAB_TEXELS)
+    _, flat, _ = _off_plane_asset(0.4)
+    plant = card_plant([[0.0, 0.0, 0.25], [0.3, 0.3, -0.25]], [[0, 0, 1]] * 2, [[0, 1, 0]] * 2, (0.8, 0.8))
+    bb = Billboard(np.array([0.0, 0.0, 1.0]), 0.0, np.array([-1.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0]),
+                   np.array([0.0, 1.0, 0.0]), np.array([2.0, 2.0]), np.array([0, 1, 2, 3], np.int32), 0.25, 0.5)
+    cloud = BillboardCloud([bb], np.zeros(0, np.int32), None, 0.25, {"billboards": 1})
+    thick = bake_textures(plant, lobe_transfer(plant, 3), cloud, BakeSettings(texels_per_meter=64))
+    thin = bake_textures(plant, lobe_transfer(plant, 3), cloud, BakeSettings(texels_per_meter=8))
+    assert thick.stats["relief_slab_texels"] == pytest.approx(32.0, rel=0.05) and thick.stats["relief"]
+    assert thick.atlases[0].relief is not None
+    assert thin.stats["relief_slab_texels"] < 8.0 and thin.atlases[0].relief is None and not thin.stats["relief"]
+    assert flat.stats["relief"]  # "always" keeps it whatever the slab
