@@ -100,7 +100,10 @@ Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, boo
     // far pixel's footprint widened the leaves by a step each (the shared pine's needles at 8x
     // the distance: 1.076 of the original's coverage, 1.025 with these)
     vec2 span = 2.0 * top * s * vec2(textureSize(mask, 0));
-    int n = clamp(int(ceil(length(span))), 1, u_relief_steps);
+    // magnified, a pixel a step: a step's tolerance widens a leaf by a step, which a texel-wide
+    // rim makes visible there (the generated grass at 1536²: 1.171 of the path tracer's coverage
+    // with texel steps; exact crossings only lost the conifer's hidden needles, 0.946)
+    int n = clamp(int(ceil(length(span) * exp2(-min(lod, 0.0)))), 1, u_relief_steps);
     float dh = 2.0 * top / float(n);
     vec2 uv;
     // the viewer's side's surface first; where the ray passes it by, the other side's: the
