@@ -34,17 +34,14 @@ def texel_heights(plant: Plant, bb: Billboard, rounds, n_texels: int) -> np.ndar
     """
     acc = np.zeros(n_texels, np.float64)
     cnt = np.zeros(n_texels, np.float64)
-    if not rounds:
-        return acc.astype(np.float32)
-    c = plant.positions[plant.faces]  # (F, 3, 3)
     normal = np.asarray(bb.normal, np.float64)
-    # height of each face corner once: the rounds' points are convex combinations of them
-    hc = c @ normal - float(bb.offset)  # (F, 3)
     for rows, face, b1, b2, count in rounds:
-        h = hc[face]
+        # the corners' heights of this round's faces only (a plant has far more faces than a
+        # billboard's texels meet)
+        h = plant.positions[plant.faces[face]] @ normal - float(bb.offset)  # (n, 3)
         d = (1.0 - b1 - b2) * h[:, 0] + b1 * h[:, 1] + b2 * h[:, 2]
-        np.add.at(acc, rows, d * count)
-        np.add.at(cnt, rows, count)
+        acc += np.bincount(rows, d * count, minlength=n_texels)
+        cnt += np.bincount(rows, count, minlength=n_texels)
     return np.where(cnt > 0, acc / np.maximum(cnt, 1.0), 0.0).astype(np.float32)
 
 
