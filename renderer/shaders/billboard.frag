@@ -125,9 +125,15 @@ void main() {
     for (int j = 0; j < u_nl; ++j)
         accumulate(base, tex_at(u_sh, float(side * u_nl + j)), j, sky, sun);
     vec3 n = back ? -v_nworld : v_nworld;
-    // on the plane, as the shadow map holds the billboards: a surface point off it would fall in
-    // its own billboard's shadow (relief.glsl)
-    float vis = shadow_visibility(v_world, n, v_inst);
+    // the shadow map holds the billboards' planes: a surface point off its plane would fall in
+    // its own billboard's shadow (the aspen 8 % too dark), and the plane point under it would
+    // take its sun shadow from beside it (the generated broadleaf 3 % too bright: what shadows a
+    // leaf lies on its sun ray). So the plane point on the sun's ray through the surface point
+    // seen (relief.glsl; the same point when flat), on the plane where the sun grazes it.
+    vec3 sp = v_world;
+    float sn = dot(u_sun_dir, n);
+    if (abs(sn) > 0.1) sp = rl.world + u_sun_dir * (dot(v_world - rl.world, n) / sn);
+    float vis = shadow_visibility(sp, n, v_inst);
     if (u_sun_mode == 3) {
         float l0 = float(side * 3), b0 = float(side * u_kb);
         // the mean of the unit normals seen, not renormalised, and their second moment
