@@ -105,3 +105,45 @@ def test_auto_keeps_the_relief_only_for_a_slab_many_texels_thick():
     assert thick.atlases[0].relief is not None
     assert thin.stats["relief_slab_texels"] < 8.0 and thin.atlases[0].relief is None and not thin.stats["relief"]
     assert flat.stats["relief"]  # "always" keeps it whatever the slab
+
+
+def test_a_leaf_off_its_plane_takes_the_sun_shadow_of_what_lies_on_its_sun_ray(renderer):
+    """A leaf 0.4 m above its billboard's plane under an occluder on its sun ray (a second card
+    on a billboard of its own): the mesh draws it in shadow, and so must the relief billboard,
+    whose shadow-map lookup is where that ray meets the plane (billboard.frag), not under the
+    pixel (there the leaf came out lit). The leaf's pixels are the mesh's without the occluder."""
+    from renderer.synthetic import sun_lighting
+
+    sun = np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0)
+    leaf, occ = np.array([0.0, 0.0, 0.4]), np.array([0.0, 0.0, 0.4]) + 1.6 * sun
+    white = np.full((8, 8, 4), 255, np.uint8)
+
+    def scene(with_occluder):
+        cs = [leaf, occ] if with_occluder else [leaf]
+        plant = card_plant(cs, [[0, 0, 1]] * len(cs), [[0, 1, 0]] * len(cs), (0.8, 0.8), texture=white)
+        bbs = [Billboard(np.array([0.0, 0.0, 1.0]), 0.0, np.array([-1.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0]),
+                         np.array([0.0, 1.0, 0.0]), np.array([2.0, 2.0]), np.array([0, 1], np.int32), 0.4, 0.2)]
+        if with_occluder:
+            z = float(occ[2])
+            bbs.append(Billboard(np.array([0.0, 0.0, 1.0]), z, occ + [-0.5, -0.5, 0.0], np.array([1.0, 0.0, 0.0]),
+                                 np.array([0.0, 1.0, 0.0]), np.array([1.0, 1.0]), np.array([2, 3], np.int32), 0.0, 0.6))
+        cloud = BillboardCloud(bbs, np.zeros(0, np.int32), None, 0.4, {"billboards": len(bbs)})
+        tr = lobe_transfer(plant, 3)
+        baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=64, relief="always"))
+        return single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
+
+    alone, shaded = scene(False), scene(True)
+    # from the side away from the sun, so that the occluder is not in front of the leaf
+    cam = orbit_camera(shaded.bounds(), 300.0, 20.0, 1.2, 40, 1.0)
+    lt = sun_lighting(sun, sun=100.0, sky=0.5)
+
+    def render(sc, lod):
+        return renderer.render(sc, lt, cam, RenderSettings(SIZE, SIZE, lod=lod, background=False)).linear
+
+    mask = render(alone, "original")[..., 3] > 0.99
+    assert mask.sum() > 500
+    lum = {k: float(render(sc, lod)[..., :3][mask].mean())
+           for k, (sc, lod) in {"lit": (alone, "original"), "mesh": (shaded, "original"),
+                                "relief": (shaded, "billboards")}.items()}
+    assert lum["mesh"] < 0.3 * lum["lit"], lum  # the occluder shadows the leaf
+    assert abs(lum["relief"] / lum["mesh"] - 1.0) < 0.25, lum
