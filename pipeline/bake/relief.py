@@ -56,9 +56,10 @@ def texel_heights(plant: Plant, bb: Billboard, rounds, n_texels: int) -> np.ndar
 MIN_SLAB_TEXELS = 8.0
 
 
-def slab_texels(cloud, placements, atlases, texels_per_meter: float) -> float:
-    """Median over the billboards of the height range (front surface, level 0, covered texels
-    only) in texels of level 0; 0 for a cloud without relief or covered texels."""
+def slab_texels(placements, atlases, texels_per_meter: float) -> float:
+    """Median over the billboards (``placements``: AtlasPlacement per billboard) of their height
+    range (front surface, level 0, covered texels only) in texels of level 0; 0 for atlases
+    without relief or covered texels."""
     spans = []
     for pl in placements:
         at = atlases[pl.atlas]

@@ -771,7 +771,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         for a in atlases:
             a.sun_gain = gain
         t0 = timer.add("sun_gain", t0)
-    slab = slab_texels(cloud, placements, atlases, tpm) if NR else 0.0
+    slab = slab_texels(placements, atlases, tpm) if NR else 0.0
     if NR and settings.relief == "auto" and slab < MIN_SLAB_TEXELS:
         for a in atlases:  # too thin a slab for the relief to help (pipeline.bake.relief)
             a.relief = None
