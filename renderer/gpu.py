@@ -15,8 +15,8 @@ from pipeline.bake.mips import build_mip_chain, coverage_fraction_levels
 from pipeline.color import linear_to_srgb, srgb_to_linear
 from pipeline.model import SUN_GAIN_BINS
 from renderer.context import MipTexture, box_mips
-from renderer.packing import (packed_bounce, packed_bounce_levels, packed_layers, packed_sh_levels,
-                              packed_sun_levels, packed_transfer, srgb_uint8)
+from renderer.packing import (packed_bounce, packed_bounce_levels, packed_layers, packed_relief_levels,
+                              packed_sh_levels, packed_sun_levels, packed_transfer, srgb_uint8)
 from renderer.scene import Prototype
 
 SHADERS = Path(__file__).with_name("shaders")
@@ -204,9 +204,7 @@ class PartGPU:
             # (push-pull filled texels lie within the covered ones' range): the slab marched
             self.relief_bound = 0.0
             if part.atlas.relief is not None:
-                rel = [np.concatenate([lv, np.zeros(lv.shape[:2] + (2,), np.float32)], -1)
-                       for lv in part.atlas.relief]
-                self.textures["relief"] = MipTexture(rel, array=False)
+                self.textures["relief"] = MipTexture(packed_relief_levels(part.atlas.relief), array=False)
                 self.relief_bound = float(np.abs(part.atlas.relief[0]).max())
             if part.atlas.color_back is not None:
                 back = coverage_alpha(part.atlas.color_back, cut, True, inside)

@@ -3,7 +3,8 @@ shaders read them, and frustum culling of instance spheres.
 
 Shapes: transfer (V, S, K, C) -> (V*S*NL, 4) float32; per-instance light (N, 6*NL, 4) float32;
 SH atlas levels (S*NL, H, W, 4) float32; NL = ceil(K*C / 4) vec4 per side; sun atlas levels
-(S*2, H, W, 4), bounce atlas levels (S*K, H, W, 4); bounce (V*S*K, 4).
+(S*2, H, W, 4), bounce atlas levels (S*K, H, W, 4); bounce (V*S*K, 4); relief atlas levels
+(H, W, 4).
 """
 from __future__ import annotations
 
@@ -112,6 +113,12 @@ def packed_bounce(bounce: np.ndarray | None, like: np.ndarray) -> np.ndarray:
         v, s, k, _ = like.shape
         return np.zeros((v * s * k, BOUNCE_COEFFS), np.float32)
     return np.ascontiguousarray(np.asarray(bounce, np.float32).reshape(-1, BOUNCE_COEFFS))
+
+
+def packed_relief_levels(atlas_relief: list[np.ndarray]) -> list[np.ndarray]:
+    """(H, W, 4) float32 levels of Atlas.relief (H, W, 2): front height, back height, 0, 0."""
+    return [np.concatenate([lv, np.zeros(lv.shape[:2] + (2,), np.float32)], -1).astype(np.float32)
+            for lv in atlas_relief]
 
 
 def srgb_uint8(levels: list[np.ndarray]) -> list[np.ndarray]:

@@ -26,8 +26,8 @@ uniform int u_relief_steps;      // most march steps (renderer/gpu.py RELIEF_MAX
 // A surface's height (m, asset frame) along the normal facing the viewer: ``far_layer`` false
 // the viewer's side's surface (front: channel r), true the other side's (what a viewer on the
 // other side sees first: the bottom of the stack from here).
-float relief_height(vec2 uv, bool back, bool far_layer, float lod) {
-    vec2 h = textureLod(u_relief, uv, max(lod, 0.0)).rg;
+float relief_height(vec2 uv, bool back, bool far_layer) {
+    vec2 h = textureLod(u_relief, uv, 0.0).rg;
     float f = far_layer ? h.g : h.r;  // front viewer
     float b = far_layer ? h.r : h.g;  // back viewer
     return back ? -b : f;
@@ -42,7 +42,7 @@ bool relief_march(vec2 uv0, vec2 s, float top, int n, float dh, bool back, bool 
         float hi = top - dh * float(i);
         vec2 uv = uv0 + s * hi;
         if (textureLod(mask, uv, 0.0).a < cutoff) continue;
-        float d = relief_height(uv, back, far_layer, 0.0);
+        float d = relief_height(uv, back, far_layer);
         if (abs(d - hi) > dh) continue;
         // where the ray is at the surface's own height (one fixed-point step more for a surface
         // tilted to the plane) when that is covered too, else this step's texel: a hit within
@@ -50,7 +50,7 @@ bool relief_march(vec2 uv0, vec2 s, float top, int n, float dh, bool back, bool 
         // Measured: taking only exact crossings lost coverage (the shared aspen's 0.979 of the
         // path tracer's, FLIP 0.243; this rule 1.017, 0.235; docs/accuracy/ground-truth.md,
         // "The billboards' relief")
-        float d1 = relief_height(uv0 + s * d, back, far_layer, 0.0);
+        float d1 = relief_height(uv0 + s * d, back, far_layer);
         vec2 uvd = uv0 + s * d1;
         bool at_d = textureLod(mask, uvd, 0.0).a >= cutoff;
         h_hit = at_d ? d1 : hi;
@@ -73,7 +73,11 @@ Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, boo
     // affine on the quad)
     vec3 px = dFdx(world), py = dFdy(world);
     vec2 ux = dFdx(uv0), uy = dFdy(uv0);
-    if (u_relief_bound <= 0.0) return r;
+    // a footprint of two level-0 texels or more is drawn flat: its covered fraction read at the
+    // first covered texel the ray meets would be read where it is highest (a plant 7 pixels
+    // across drew 1.047 of the mesh's coverage, tests/render/test_lod_density.py), and the
+    // flattening is under a pixel there. Most of a forest's billboards return here.
+    if (u_relief_bound <= 0.0 || lod >= 1.0) return r;
     vec3 ray = world - eye;
     float lr = length(ray);
     if (lr < 1e-9) return r;
@@ -90,15 +94,10 @@ Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, boo
     if (g <= 0.0) return r;
     vec2 s = vec2(c * dot(tu, lat) - b * dot(tv, lat), a * dot(tv, lat) - b * dot(tu, lat)) / g * hscale;
     float top = u_relief_bound;
-    // a footprint of two level-0 texels or more is drawn flat: its covered fraction read at the
-    // first covered texel the ray meets would be read where it is highest (a plant 7 pixels
-    // across drew 1.047 of the mesh's coverage, tests/render/test_lod_density.py), and the
-    // flattening is under a pixel there
-    if (lod >= 1.0) return r;
     float h;
-    // steps of one level-0 texel at any distance (u_relief_steps at most): steps as wide as a
-    // far pixel's footprint widened the leaves by a step each (the shared pine's needles at 8x
-    // the distance: 1.076 of the original's coverage, 1.025 with these)
+    // steps of one level-0 texel (u_relief_steps at most): steps as wide as the pixel's
+    // footprint widened the leaves by a step each (the shared pine's needles at 8x the distance,
+    // marched then: 1.076 of the original's coverage, 1.025 with texel steps)
     vec2 span = 2.0 * top * s * vec2(textureSize(mask, 0));
     // magnified, a pixel a step: a step's tolerance widens a leaf by a step, which a texel-wide
     // rim makes visible there (the generated grass at 1536²: 1.171 of the path tracer's coverage
@@ -117,7 +116,7 @@ Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, boo
     if (!hit) {
         // no covered texel on the ray: a footprint wider than a texel keeps a share of its
         // covered fraction (billboard.frag), where the height under the plane point puts it
-        h = relief_height(uv0, back, false, 0.0);
+        h = relief_height(uv0, back, false);
         uv = uv0 + s * h;
     }
     r.uv = uv;
