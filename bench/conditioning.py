@@ -16,7 +16,6 @@ the load does not change them (docs/transfer.md "Conditioning through files").
 from __future__ import annotations
 
 import json
-import re
 import tempfile
 from pathlib import Path
 
@@ -42,7 +41,6 @@ PERTURBATION = 1e-6  # of the bounding-sphere diameter
 DEFAULT_PLANTS = "aspen_small.obj"
 DEFAULT_GENERATED = "generated:broadleaf:6000"
 MOVES = ("unchanged", "scale 1e-3", "scale 1e3", "translate 1e4", "perturb 1e-6")
-_V_LINE = re.compile(r"^v\s+(\S+)\s+(\S+)\s+(\S+)(.*)$")
 
 
 def settings(samples: int = 64, seed: int = 7) -> TransferSettings:
@@ -149,25 +147,13 @@ def ray_flips(path: Path, rel: float = PERTURBATION, samples: int = 64) -> dict 
             "flips_same_direction": int(same[fi].sum()), "causes": causes}
 
 
-def round_obj_positions(path: Path, digits: int = OBJ_DIGITS) -> None:
-    """Rewrite the ``v`` lines of an OBJ with ``digits`` significant digits."""
-    out = []
-    for line in path.read_text().splitlines():
-        m = _V_LINE.match(line)
-        if m:
-            xyz = tuple(float(m.group(i)) for i in (1, 2, 3))
-            line = "v " + " ".join(f"%.{digits}g" % c for c in xyz) + m.group(4)
-        out.append(line)
-    path.write_text("\n".join(out) + "\n")
-
-
 def through_file(plant: Plant, positions: np.ndarray, suffix: str, folder: Path) -> Plant:
     """The plant with ``positions``, written as OBJ (9 digits) or GLB, loaded and cleaned."""
     moved = load_plant(plant.source)
     moved.positions = positions
-    path = write_plant(moved, folder / f"moved{suffix}")
-    if suffix == ".obj":
-        round_obj_positions(path)
+    # the float64 positions printed with 9 digits (the examples' writer keeps float32's 7,
+    # which at 1e4 m is a 1e-2 m grid: the earlier tables' "9 digits" were 7; docs/transfer.md)
+    path = write_plant(moved, folder / f"moved{suffix}", obj_digits=OBJ_DIGITS)
     return cleanup_plant(load_plant(path))
 
 

@@ -120,6 +120,10 @@ class Plant:
         sides. Cleanup merges a card and its reversed twin into one face flagged so.
     leaf_id: (F,) int32 id of the leaf card (connected leaf component) a face belongs to, -1 for
         bark; clustering never splits a leaf id across billboards. Filled by cleanup.
+    source_face: (F,) int64 index of each face among the loaded mesh's faces (cleanup keeps it
+        while it drops faces); None: the faces are the loaded ones. The transfer keys its
+        per-point random numbers on it (pipeline/transfer/points.py ``sample_keys``), so a weld or a dropped face elsewhere
+        does not re-draw every later point's directions.
     """
 
     name: str
@@ -130,6 +134,7 @@ class Plant:
     materials: list[Material]
     double_sided: np.ndarray | None = None
     leaf_id: np.ndarray | None = None
+    source_face: np.ndarray | None = None
     source: Path | None = None
     source_sha256: str | None = None
     source_up_axis: str = "Y"
@@ -145,6 +150,12 @@ class Plant:
             ).reshape(f)
         if self.leaf_id is None:
             self.leaf_id = np.full(f, -1, np.int32)
+
+    def face_keys(self) -> np.ndarray:
+        """(F,) int64 ``source_face``, or the face indices where the faces are the loaded ones."""
+        if self.source_face is None:
+            return np.arange(self.n_faces, dtype=np.int64)
+        return np.asarray(self.source_face, np.int64)
 
     @property
     def n_faces(self) -> int:

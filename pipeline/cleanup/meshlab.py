@@ -3,9 +3,11 @@
 Operations, in order, each reported with counts before/after in ``plant.cleanup_report``:
 
 1. ``remove_unreferenced_vertices`` (pymeshlab).
-2. ``merge_duplicate_vertices`` (pymeshlab ``meshing_remove_duplicate_vertices``, or
-   ``meshing_merge_close_vertices`` with ``weld_tolerance`` > 0). UVs travel as *wedge* texture
-   coordinates (one per face corner), so welding positions never destroys a UV seam.
+2. ``merge_duplicate_vertices`` (pymeshlab ``meshing_merge_close_vertices`` within
+   ``weld_threshold``: ``weld_relative`` of the bounding-sphere diameter or ``weld_tolerance``
+   metres, whichever is larger; ``meshing_remove_duplicate_vertices`` where both are 0). UVs
+   travel as *wedge* texture coordinates (one per face corner), so welding positions never
+   destroys a UV seam.
 3. ``remove_zero_area_faces`` (numpy): faces with a repeated vertex or area below
    ``zero_area_rel * diagonal^2``.
 4. ``merge_double_sided_twins`` and ``remove_duplicate_faces`` (numpy): a face and its reversed
@@ -35,14 +37,27 @@ from pipeline.errors import InputError, SettingsError
 from pipeline.model import Plant
 
 
+# Vertices closer than this fraction of the plant's diameter are one vertex. A float32 file
+# cannot tell them apart (float32 keeps ~1.2e-7 of a coordinate), so whether they were welded
+# depended on how the file was rounded: the flower bushes' glTF has 14 vertices within 1e-8 of
+# its diameter of another one, and its rewrites cleaned to 501, 508 or 513 vertices by format and
+# move (every later point then compared with another one, relative RMS ~4e-2); with this weld
+# each of them cleans to 501. The aspen, oak, pine and bush have no pair closer than 1e-5 of
+# their diameter, so nothing changes there; the willow loses 30 of 179,618 vertices and 12
+# sliver faces of two corners closer than 1e-7 (docs/transfer.md "Conditioning through files").
+WELD_RELATIVE = 1e-7
+
+
 @dataclass
 class CleanupSettings:
-    """weld_tolerance: metres; 0 = merge exactly coincident vertices only.
+    """weld_tolerance: metres; weld_relative: of the bounding-sphere diameter; vertices closer
+    than the larger of the two are merged (both 0: exactly coincident vertices only).
     zero_area_rel: faces with area <= zero_area_rel * (bounding-box diagonal)^2 are removed.
     merge_twins: merge a card and its reversed copy into one double-sided face.
     repair_non_manifold: split non-manifold edges and vertices (positions never move)."""
 
     weld_tolerance: float = 0.0
+    weld_relative: float = WELD_RELATIVE
     zero_area_rel: float = 1e-14
     merge_twins: bool = True
     repair_non_manifold: bool = True
@@ -50,8 +65,14 @@ class CleanupSettings:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.weld_tolerance) and self.weld_tolerance >= 0):
             raise SettingsError(f"weld_tolerance must be >= 0 metres, not {self.weld_tolerance!r}")
+        if not (np.isfinite(self.weld_relative) and 0 <= self.weld_relative < 1e-3):
+            raise SettingsError(f"weld_relative must be in [0, 1e-3) of the diameter, not {self.weld_relative!r}")
         if not (np.isfinite(self.zero_area_rel) and 0 <= self.zero_area_rel < 1e-3):
             raise SettingsError(f"zero_area_rel must be in [0, 1e-3), not {self.zero_area_rel!r}")
+
+    def weld_threshold(self, plant: Plant) -> float:
+        """Metres: the larger of ``weld_tolerance`` and ``weld_relative`` of the plant's diameter."""
+        return max(float(self.weld_tolerance), float(self.weld_relative) * plant.bounding_sphere_diameter())
 
 
 def _areas(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -218,9 +239,10 @@ def cleanup_plant(plant: Plant, settings: CleanupSettings | None = None) -> Plan
     ms.meshing_remove_unreferenced_vertices()
     v1 = ms.current_mesh().vertex_number()
     ops["remove_unreferenced_vertices"] = {"tool": "pymeshlab", "vertices_before": V0, "vertices_after": v1}
-    if settings.weld_tolerance > 0:
-        ms.meshing_merge_close_vertices(threshold=pymeshlab.PureValue(settings.weld_tolerance))
-        how = f"pymeshlab meshing_merge_close_vertices ({settings.weld_tolerance} m)"
+    weld = settings.weld_threshold(plant)
+    if weld > 0:
+        ms.meshing_merge_close_vertices(threshold=pymeshlab.PureValue(weld))
+        how = f"pymeshlab meshing_merge_close_vertices ({weld:.3g} m)"
     else:
         ms.meshing_remove_duplicate_vertices()
         how = "pymeshlab meshing_remove_duplicate_vertices (exact)"
@@ -231,7 +253,7 @@ def cleanup_plant(plant: Plant, settings: CleanupSettings | None = None) -> Plan
     faces[ids] = m.face_matrix()
     ops["merge_duplicate_vertices"] = {"tool": how + ", wedge UVs", "vertices_before": v1,
                                        "vertices_after": int(m.vertex_number())}
-    if not np.allclose(pos[faces[ids]], plant.positions[f_in[ids]], rtol=0, atol=settings.weld_tolerance + 1e-12):
+    if not np.allclose(pos[faces[ids]], plant.positions[f_in[ids]], rtol=0, atol=weld + 1e-12):
         raise RuntimeError("pymeshlab reordered face corners while welding vertices")
     seconds["pymeshlab_weld"] = time.perf_counter() - t
 
@@ -375,6 +397,7 @@ def cleanup_plant(plant: Plant, settings: CleanupSettings | None = None) -> Plan
         face_material=plant.face_material[kept].copy(),
         double_sided=double_sided[kept].copy(),
         leaf_id=leaf_id,
+        source_face=plant.face_keys()[kept].copy(),
         cleanup_report=report,
         warnings=warnings,
     )

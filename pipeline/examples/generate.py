@@ -17,6 +17,7 @@ every card has its own 4 vertices, as plant exporters do; cleanup welds the seam
 """
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -358,9 +359,13 @@ def _safe_name(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in name) or "material"
 
 
-def write_obj(plant: Plant, path: Path) -> dict[Path, bytes]:
-    """OBJ + MTL + one PNG per textured material (``map_Kd`` and ``map_d`` name the same PNG).
-    Returns {path: bytes} (written by the caller atomically)."""
+OBJ_POSITION_DIGITS = 7  # significant digits of an example OBJ's ``v`` lines (float32's, ~1e-7)
+
+
+def write_obj(plant: Plant, path: Path, digits: int = OBJ_POSITION_DIGITS) -> dict[Path, bytes]:
+    """OBJ + MTL + one PNG per textured material (``map_Kd`` and ``map_d`` name the same PNG),
+    positions printed with ``digits`` significant digits. Returns {path: bytes} (written by the
+    caller atomically)."""
     path = Path(path)
     stem = path.stem
     files: dict[Path, bytes] = {}
@@ -380,7 +385,8 @@ def write_obj(plant: Plant, path: Path) -> dict[Path, bytes]:
     order = np.argsort(plant.face_material, kind="stable")
     v = plant.positions
     chunks = [f"# plantbake example {plant.name}: {plant.n_faces} triangles\nmtllib {stem}.mtl\n"]
-    chunks.append(obj_rows("v %.7g %.7g %.7g\n", v))
+    d = int(digits)
+    chunks.append(obj_rows(f"v %.{d}g %.{d}g %.{d}g\n", v))
     chunks.append(obj_rows("vt %.7g %.7g\n", vt.astype(np.float64)))
     fv = plant.faces.astype(np.int64) + 1
     ft = vt_index.reshape(-1, 3) + 1
@@ -398,18 +404,36 @@ def write_obj(plant: Plant, path: Path) -> dict[Path, bytes]:
 
 def write_glb(plant: Plant, path: Path) -> dict[Path, bytes]:
     """Binary glTF (``pipeline.examples.glb``): one primitive per material, alphaMode MASK +
-    cutoff for cut-out materials, doubleSided from the material, textures embedded as PNG."""
+    cutoff for cut-out materials, doubleSided from the material, textures embedded as PNG; the
+    node's translation is ``node_origin`` (float32 positions relative to the plant)."""
     return {Path(path): glb_bytes(plant.positions, plant.faces, plant.face_material, plant.materials,
-                                  uvs=plant.uvs, name=plant.name, generator="plantbake examples")}
+                                  uvs=plant.uvs, name=plant.name, generator="plantbake examples",
+                                  origin=node_origin(plant))}
 
 
-def write_plant(plant: Plant, path: str | Path) -> Path:
-    """Write a Plant as OBJ (+MTL+PNG) or GLB by the suffix of ``path``; all files appear
-    atomically (temporary names, then rename) so a failure leaves nothing behind."""
+def node_origin(plant: Plant) -> np.ndarray | None:
+    """(3,) the bounds' centre rounded to a multiple of 2^ceil(log2(diameter)), or None where that
+    is 0 (a plant about the origin). Positions relative to it keep float32's precision relative
+    to the plant's size (at 1e4 m float32 itself is a 1e-3 m grid), and a float32 source is
+    written back exactly: its values and the origin are multiples of the positions' ulp, and
+    their difference is no larger than they are."""
+    lo, hi = plant.bounds()
+    d = float(np.linalg.norm(hi - lo))
+    if not (d > 0 and np.isfinite(d)):
+        return None
+    step = 2.0 ** math.ceil(math.log2(d))
+    origin = np.round(0.5 * (lo + hi) / step) * step
+    return origin if np.any(origin != 0) else None
+
+
+def write_plant(plant: Plant, path: str | Path, obj_digits: int = OBJ_POSITION_DIGITS) -> Path:
+    """Write a Plant as OBJ (+MTL+PNG; positions with ``obj_digits`` significant digits) or GLB
+    (float32) by the suffix of ``path``; all files appear atomically (temporary names, then
+    rename) so a failure leaves nothing behind."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".obj":
-        files = write_obj(plant, path)
+        files = write_obj(plant, path, obj_digits)
     elif suffix == ".glb":
         files = write_glb(plant, path)
     else:

@@ -62,14 +62,17 @@ def float_bits(a: np.ndarray) -> np.ndarray:
 def glb_bytes(positions: np.ndarray, faces: np.ndarray, face_material: np.ndarray,
               materials: Sequence[GlbMaterial], uvs: np.ndarray | None = None,
               normals: np.ndarray | None = None, weld: bool = True, name: str = "plant",
-              generator: str = "plantbake") -> bytes:
+              generator: str = "plantbake", origin: np.ndarray | None = None) -> bytes:
     """A GLB file of a triangle mesh.
 
     positions (V, 3) and normals (V, 3) or None in the file's frame; faces (F, 3) vertex indices;
     uvs (F, 3, 2) per corner with V up (written flipped to glTF's top-left origin) or None;
     face_material (F,) index into ``materials``. ``weld``: corners sharing a vertex and its exact
     UV become one glTF vertex; else three vertices per face. Accessor min/max skip non-finite
-    values, so a NaN or Inf still reaches the reader of the mesh data.
+    values, so a NaN or Inf still reaches the reader of the mesh data. ``origin`` (3,) or None:
+    the node's translation (a JSON double); the float32 positions are written relative to it, so
+    a plant far from the file's origin keeps float32's precision relative to its own size (at 1e4 m
+    the positions themselves would be a 1e-3 m grid).
     """
     blobs: list[bytes] = []
     views: list[dict] = []
@@ -94,6 +97,11 @@ def glb_bytes(positions: np.ndarray, faces: np.ndarray, face_material: np.ndarra
         return len(accessors) - 1
 
     positions = np.asarray(positions, np.float64)
+    node: dict[str, Any] = {"mesh": 0, "name": name}
+    if origin is not None:
+        origin = np.asarray(origin, np.float64).reshape(3)
+        positions = positions - origin
+        node["translation"] = [float(x) for x in origin]
     faces = np.asarray(faces, np.int64)
     face_material = np.asarray(face_material)
     images, textures, gl_materials, primitives = [], [], [], []
@@ -134,7 +142,7 @@ def glb_bytes(positions: np.ndarray, faces: np.ndarray, face_material: np.ndarra
     binary = b"".join(blobs)
     doc: dict[str, Any] = {
         "asset": {"version": "2.0", "generator": generator},
-        "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0, "name": name}],
+        "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [node],
         "meshes": [{"name": name, "primitives": primitives}], "materials": gl_materials,
         "accessors": accessors, "bufferViews": views, "buffers": [{"byteLength": len(binary)}],
     }

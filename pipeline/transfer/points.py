@@ -67,6 +67,8 @@ class SamplePoints:
     # (E,) how much of each covered point the camera sees: its shadowed sky light, both sides
     # (covered.seen_weights, set after the direct pass); None: area weights alone
     seen: np.ndarray | None = None
+    # (P,) uint64 names of the points for their random frame rotation (sample_keys); None: 0..P-1
+    key: np.ndarray | None = None
 
     def cast_rows(self) -> np.ndarray:
         """Indices of the points that cast rays (all but the ``fitted_only`` vertices)."""
@@ -78,7 +80,8 @@ class SamplePoints:
         """The points ``idx`` alone (what the backends see: no vertex rows, no fit layout)."""
         return SamplePoints(self.pos[idx], self.normal[idx], self.src[idx], self.ratio[idx], self.back[idx], 0,
                             np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, bool),
-                            None if self.skip_vertex is None else self.skip_vertex[idx])
+                            None if self.skip_vertex is None else self.skip_vertex[idx],
+                            key=None if self.key is None else self.key[idx])
 
     def skip(self) -> np.ndarray:
         """(P, 4) int32 source exclusion rules of the points' rays (pipeline/transfer/rays.py)."""
@@ -87,6 +90,39 @@ class SamplePoints:
         if self.skip_vertex is not None:
             out[:, 1:3] = self.skip_vertex
         return out
+
+
+KEY_RANK_BITS = 20  # an extra point's key holds its rank among its face's points in these bits
+
+
+def sample_keys(plant: Plant, extra_face: np.ndarray) -> np.ndarray:
+    """(V + E,) uint64 names of the sample points, from the faces' places in the loaded mesh
+    (``Plant.face_keys``), not from the points' indices: a vertex is named by the first face
+    corner that uses it (min over its corners of 3 * source face + corner), an extra point by
+    its face and its rank among that face's points (``extra_face`` (E,) face indices, in layout
+    order). The low bit keeps the two kinds apart. A weld, a dropped face or a vertex split then
+    re-draws the directions of the points it touches alone: with the points' indices, every point
+    after the first merged vertex drew other directions (the aspen translated by 1e4 m through a
+    9-digit OBJ, whose cleanup welds 35 more vertices, moved by the seed noise: docs/transfer.md).
+    Vertices no face uses are named after all corners."""
+    faces = np.asarray(plant.faces, np.int64)
+    fk = plant.face_keys()
+    V, F = plant.n_vertices, len(faces)
+    corner = (3 * fk[:, None] + np.arange(3)[None, :]).ravel()
+    top = int(corner.max(initial=-1)) + 1
+    vk = np.full(V, np.iinfo(np.int64).max, np.int64)
+    np.minimum.at(vk, faces.ravel(), corner)
+    free = vk == np.iinfo(np.int64).max
+    vk[free] = top + np.flatnonzero(free)
+    ef = np.asarray(extra_face, np.int64)
+    order = np.argsort(ef, kind="stable")
+    first = np.searchsorted(ef[order], ef[order], side="left")
+    rank = np.empty(len(ef), np.int64)
+    rank[order] = np.arange(len(ef)) - first
+    if len(ef) and int(rank.max()) >= 1 << KEY_RANK_BITS:
+        raise ValueError(f"sample_keys: a face holds more than 2^{KEY_RANK_BITS} extra points")
+    ek = (fk[ef] << KEY_RANK_BITS) + rank if F else np.zeros(0, np.int64)
+    return np.concatenate([2 * vk.astype(np.uint64), 2 * ek.astype(np.uint64) + 1])
 
 
 def _scatter_add(faces: np.ndarray, per_face: np.ndarray, v: int) -> np.ndarray:
@@ -199,7 +235,7 @@ def sample_points(plant: Plant, scene: Scene, settings: TransferSettings) -> Sam
         back.append(face_back[ef])
     return SamplePoints(np.concatenate(pos), np.concatenate(nrm), np.concatenate(src).astype(np.int64),
                         np.concatenate(ratio), np.concatenate(back), v, ef, eb, used,
-                        np.concatenate(skipv).astype(np.int64), ew, fitted)
+                        np.concatenate(skipv).astype(np.int64), ew, fitted, key=sample_keys(plant, ef))
 
 
 def _edge_rule(corners: np.ndarray, bary: np.ndarray) -> np.ndarray:

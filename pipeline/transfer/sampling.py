@@ -2,7 +2,7 @@
 
 One shared sample set lives in a local frame (+Z = the surface normal); every sample point turns
 it by its own frame (tangent, bitangent, normal), whose tangent is rotated about the normal by a
-random angle from a hash of (seed, point index). Neighbouring points so never share structured
+random angle from a hash of (seed, the point's key). Neighbouring points so never share structured
 error, the set is the same for every point (the kernels keep it in one small buffer), and all of
 it is deterministic for a seed. Directions about -n (the translucency lobe and the back side) are
 the negated set, so one set serves both hemispheres.
@@ -114,11 +114,12 @@ def _hash_u01(seed: int, idx: np.ndarray) -> np.ndarray:
 FRAME_POLE = np.array([0.5377, 0.2511, -0.8050]) / np.linalg.norm([0.5377, 0.2511, -0.8050])
 
 
-def tangent_frames(normals: np.ndarray, seed: int = 0, first_index: int = 0) -> np.ndarray:
+def tangent_frames(normals: np.ndarray, seed: int = 0, keys: np.ndarray | None = None) -> np.ndarray:
     """(N, 3, 3) float64 orthonormal frames: rows tangent, bitangent, normal (= unit input normal;
     zero normals become +Y). The base tangent is normalize(FRAME_POLE x n) (continuous in n away
     from +-FRAME_POLE), turned about the normal by a per-point random angle from a hash of
-    (seed, point index), so nothing about it depends on the point's position or its neighbours.
+    (seed, key): keys (N,) integers naming the points (pipeline/transfer/points.py sample_keys;
+    None: 0..N-1), so nothing about it depends on the point's position or its neighbours.
     A local direction s maps to the world as s @ frame."""
     n = np.asarray(normals, np.float64).reshape(-1, 3)
     ln = np.linalg.norm(n, axis=1, keepdims=True)
@@ -133,7 +134,10 @@ def tangent_frames(normals: np.ndarray, seed: int = 0, first_index: int = 0) -> 
         lt[at_pole] = np.linalg.norm(alt, axis=1, keepdims=True)
     t = t / lt
     bt = np.cross(n, t)
-    ang = 2.0 * math.pi * _hash_u01(seed, np.arange(first_index, first_index + len(n)))
+    keys = np.arange(len(n), dtype=np.uint64) if keys is None else np.asarray(keys).astype(np.uint64)
+    if keys.shape != (len(n),):
+        raise ValueError(f"tangent_frames: {len(n)} normals but keys of shape {keys.shape}")
+    ang = 2.0 * math.pi * _hash_u01(seed, keys)
     c, s = np.cos(ang)[:, None], np.sin(ang)[:, None]
     t2 = c * t + s * bt
     b2 = -s * t + c * bt

@@ -263,7 +263,7 @@ def ray_origins(local_pos: np.ndarray, normal: np.ndarray) -> np.ndarray:
 def point_batch(scene: Scene, pts: SamplePoints, settings: TransferSettings, sets: RaySets) -> PointBatch:
     """The backends' view of the sample points (pipeline/transfer/backends/base.py PointBatch)."""
     lpos = scene.to_local(pts.pos)
-    frames = sampling.tangent_frames(pts.normal, settings.seed).astype(np.float32)
+    frames = sampling.tangent_frames(pts.normal, settings.seed, pts.key).astype(np.float32)
     n = frames[:, 2]
     return PointBatch(offset_origins(lpos, n), offset_origins(lpos, -n), frames, point_flags(pts.back),
                       pts.skip(), _morton_order(lpos), sets)

@@ -224,3 +224,9 @@ def test_willow_is_fast_and_keeps_its_surface(shared_plants):
     assert rep["topology_after"]["non_manifold_edges"] == 0
     assert out.leaf_id.max() + 1 == rep["output"]["leaf_cards"] > 10000
     assert dt < 60.0  # ~2-5 s on this shared 2-core machine
+
+
+def test_settings_refuse_a_bad_relative_weld():
+    for bad in (-1e-7, float("nan"), 1e-2):
+        with pytest.raises(SettingsError):
+            CleanupSettings(weld_relative=bad)
