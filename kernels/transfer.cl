@@ -17,13 +17,14 @@
 #define SCENE_ARGS                                                                              \
     __global const float *nodes, __global const float4 *packets, __global const float2 *tri_uv, \
         __global const int *face_mat, __global const int4 *mat_info,                            \
-        __global const float *mat_cutoff, __global const uchar *alpha, __global const int *corners
+        __global const float *mat_cutoff, __global const uchar *alpha, __global const int *corners, \
+        __global const float *tri_pos
 
 #define SCENE_INIT                                                                              \
     Scene scene;                                                                                \
     scene.nodes = nodes; scene.packets = packets; scene.tri_uv = tri_uv;                        \
     scene.face_mat = face_mat; scene.mat_info = mat_info; scene.mat_cutoff = mat_cutoff;        \
-    scene.alpha = alpha; scene.corners = corners;
+    scene.alpha = alpha; scene.corners = corners; scene.tri_pos = tri_pos;
 
 // World direction of local sample s in frame (t, b, n), exactly as pipeline/transfer/backends/base.py
 // sample_directions forms it on the host: no contraction into fma, each operation rounded once,

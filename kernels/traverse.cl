@@ -17,6 +17,7 @@ typedef struct {
     __global const float* mat_cutoff;
     __global const uchar* alpha;
     __global const int* corners;  // (F, 3) welded vertex ids of the face corners (source exclusion)
+    __global const float* tri_pos;  // (F, 3, 3) float32 corners (the alpha test's double path)
 } Scene;
 
 typedef struct {
@@ -48,8 +49,47 @@ inline float pb_floor(float x) {
 }
 
 #ifdef PB_ALPHA_TEST
+#ifdef PB_FP64
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+// The texel of a hit is decided in double: Moller-Trumbore again on face f's float32 corners
+// (exact in double; the packets' edges are float32 differences, ~6e-8 of an edge off, which on a
+// 1024-texel leaf is 6e-5 texel: the bush had a lookup 2.2e-5 texel from an edge), then the UV
+// and the texel index. In float32 the
+// barycentrics of a small leaf hit from across the plant are off by ~1e-4 of the card, and rays
+// within that of a texel edge where the alpha changes went the other way than in Embree and the
+// oracle, which both work in float64 (the bush at 64 samples: 2 direct rays of 1.1 M and 4 bounce
+// rays, 1.47e-3 relative RMS between the backends; docs/transfer.md). Only candidate hits on
+// alpha-tested faces come here, so the cost is a few double operations per leaf hit.
+inline bool alpha_passes(const Scene* s, int f, float3 o, float3 d, float u32, float v32) {
+    int mat = s->face_mat[f];
+    int4 mi = s->mat_info[mat];
+    if (mi.w == 0) return false;
+    __global const float* p = s->tri_pos + 9 * f;
+    double ax = p[0], ay = p[1], az = p[2];
+    double e1x = (double)p[3] - ax, e1y = (double)p[4] - ay, e1z = (double)p[5] - az;
+    double e2x = (double)p[6] - ax, e2y = (double)p[7] - ay, e2z = (double)p[8] - az;
+    double dx = d.x, dy = d.y, dz = d.z;
+    double pvx = dy * e2z - dz * e2y, pvy = dz * e2x - dx * e2z, pvz = dx * e2y - dy * e2x;
+    double det = e1x * pvx + e1y * pvy + e1z * pvz;
+    double inv = 1.0 / det;
+    double sx = o.x - ax, sy = o.y - ay, sz = o.z - az;
+    double u = (sx * pvx + sy * pvy + sz * pvz) * inv;
+    double qx = sy * e1z - sz * e1y, qy = sz * e1x - sx * e1z, qz = sx * e1y - sy * e1x;
+    double v = (dx * qx + dy * qy + dz * qz) * inv;
+    float2 c0 = s->tri_uv[3 * f], c1 = s->tri_uv[3 * f + 1], c2 = s->tri_uv[3 * f + 2];
+    double w0 = 1.0 - u - v;
+    double uvx = w0 * c0.x + u * c1.x + v * c2.x, uvy = w0 * c0.y + u * c1.y + v * c2.y;
+    double fu = uvx - floor(uvx), fv = uvy - floor(uvy);
+    double x = fu * (double)mi.y, y = (1.0 - fv) * (double)mi.z;
+    int col = (int)x, row = (int)y;
+    col = col < 0 ? 0 : (col > mi.y - 1 ? mi.y - 1 : col);
+    row = row < 0 ? 0 : (row > mi.z - 1 ? mi.z - 1 : row);
+    float a = (float)s->alpha[mi.x + row * mi.y + col] * (1.0f / 255.0f);
+    return a < s->mat_cutoff[mat];
+}
+#else
 // True when the hit lies on a cut-out texel (alpha below the cutoff): the ray passes.
-inline bool alpha_passes(const Scene* s, int f, float u, float v) {
+inline bool alpha_passes(const Scene* s, int f, float3 o, float3 d, float u, float v) {
     int mat = s->face_mat[f];
     int4 mi = s->mat_info[mat];
     if (mi.w == 0) return false;
@@ -61,6 +101,7 @@ inline bool alpha_passes(const Scene* s, int f, float u, float v) {
     float a = (float)s->alpha[mi.x + row * mi.y + col] * (1.0f / 255.0f);
     return a < s->mat_cutoff[mat];
 }
+#endif
 #endif
 
 // Source exclusion (pipeline/transfer/rays.py): skip.x a face id; skip.y a welded vertex id: faces with
@@ -154,7 +195,7 @@ inline bool leaf_occludes(const Scene* s, int c, float3 o, float3 d, float tmax,
             int f = ia[k] >> 1;
             if (skipped(s, f, skip)) continue;
 #ifdef PB_ALPHA_TEST
-            if ((ia[k] & 1) && alpha_passes(s, f, ua[k], va[k])) continue;
+            if ((ia[k] & 1) && alpha_passes(s, f, o, d, ua[k], va[k])) continue;
 #endif
             return true;
         }
@@ -270,7 +311,7 @@ inline Hit closest_hit(const Scene* s, float3 o, float3 d, float tmax, int4 skip
                         int f = ia[k2] >> 1;
                         if (ta[k2] >= hit.t || skipped(s, f, skip)) continue;
 #ifdef PB_ALPHA_TEST
-                        if ((ia[k2] & 1) && alpha_passes(s, f, ua[k2], va[k2])) continue;
+                        if ((ia[k2] & 1) && alpha_passes(s, f, o, d, ua[k2], va[k2])) continue;
 #endif
                         hit.t = ta[k2];
                         hit.u = ua[k2];

@@ -145,3 +145,59 @@ def test_kernel_directions_are_the_host_directions_bit_for_bit():
                                   np.int32(P), np.int32(N), out)
     got = cl_rt.read(out, np.float32, (P, N, 4))[..., :3]
     np.testing.assert_array_equal(got, sample_directions(fr, ls))
+
+
+def small_card_far_away(texels=1024, size=1e-3):
+    """A size x size leaf card at the origin (y = 0, uv = x/size, z/size) whose alpha is opaque left
+    of texel column texels/2 and cut right of it, and a bark triangle a metre off that sets the
+    scene's scale: a leaf a thousandth of the plant, as the bush's are."""
+    from pipeline.model import Material, Plant
+
+    tex = np.zeros((8, texels, 4), np.uint8)
+    tex[..., 1] = 120
+    tex[:, : texels // 2, 3] = 255
+    leaf = Material("leaf", texture=tex, alpha_mode="MASK", role="leaf", double_sided=True)
+    p = np.array([[0, 0, 0], [size, 0, 0], [size, 0, size], [0, 0, size],
+                  [1, 1, 1], [1.1, 1, 1], [1, 1.1, 1]], float)
+    f = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6]], np.int32)
+    uv = np.array([[[0, 0], [1, 1], [1, 0]], [[0, 0], [0, 1], [1, 1]], [[0, 0]] * 3], np.float32)
+    return Plant("small card", p, f, uv, np.array([0, 0, 1], np.int32), [leaf, Material("bark")])
+
+
+def test_alpha_test_decides_a_texel_edge_as_the_oracle_does(monkeypatch):
+    """Rays from a metre away at a 1 mm card, aimed within 0.05 texel of the column where its
+    alpha is cut: the OpenCL kernels take the hit's texel in double (variants.py PB_FP64), so they
+    give the oracle's (float64) answer on every ray the oracle does not call fragile, as Embree
+    does. In float32 the hit's barycentrics are ~1e-4 of the card off (0.1 texel here), and the
+    same rays go either way (the test checks that too, so it measures what it claims)."""
+    if not cl_rt.has_fp64():
+        pytest.skip(f"{cl_rt.device_name()} has no double precision: its alpha test is float32")
+    plant = small_card_far_away()
+    st = transfer.TransferSettings(samples=SAMPLES, seed=7)
+    sc = transfer.prepare_scene(plant, st)
+    rng = np.random.default_rng(5)
+    n = 4000
+    col = 512 + rng.uniform(-0.05, 0.05, n)  # texel column of the target
+    target = np.stack([col / 1024 * 1e-3, np.zeros(n), rng.uniform(0.2e-3, 0.8e-3, n)], axis=1)
+    src = rng.normal(size=(n, 3))
+    src = src / np.linalg.norm(src, axis=1, keepdims=True) * 1.0 + target
+    src[:, 1] = np.abs(src[:, 1]) + 0.2  # from above the card
+    o = sc.to_local(src).astype(np.float32)
+    d = sc.to_local(target) - sc.to_local(src)
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    skip = np.full((n, 4), -1, np.int32)
+    os_ = oracle.oracle_scene(sc, sc.corners)
+    ref = [oracle.trace_point(os_, o[i], d[i][None], skip[i]) for i in range(n)]
+    truth = np.array([r[0][0] for r in ref])
+    sure = np.array([r[5][0] == 0 for r in ref])
+    assert sure.mean() > 0.9 and 0.3 < truth.mean() < 0.7
+    got = OpenCLBackend(sc, st).occluded(o, d, skip)
+    emb = EmbreeBackend(sc, st).occluded(o, d, skip)
+    assert np.array_equal(got[sure], truth[sure])
+    assert np.array_equal(emb[sure], truth[sure])
+    # the float32 lookup (the variant a device without cl_khr_fp64 gets) on the same rays
+    monkeypatch.setattr(cl_rt, "has_fp64", lambda: False)
+    f32 = OpenCLBackend(sc, st).occluded(o, d, skip)
+    wrong = np.count_nonzero(f32[sure] != truth[sure])
+    print(f"float32 lookup: {wrong} of {sure.sum()} sure rays differ")
+    assert wrong >= 20

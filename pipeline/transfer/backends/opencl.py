@@ -56,7 +56,10 @@ class OpenCLBackend:
                             opencl.to_device(scene.mat_cutoff.astype(np.float32)),
                             opencl.to_device(scene.alpha.astype(np.uint8)),
                             opencl.to_device(np.asarray(scene.corners, np.int32).reshape(-1))]
-        self.nbytes = int(nodes.nbytes + packets.nbytes + uv.nbytes)
+        # the float32 corners for the alpha test's double path (kernels/traverse.cl alpha_passes)
+        pos = np.ascontiguousarray(scene.tri, np.float32) if self.alpha_test else np.zeros(9, np.float32)
+        self._scene_args.append(opencl.to_device(pos.reshape(-1)))
+        self.nbytes = int(nodes.nbytes + packets.nbytes + uv.nbytes + pos.nbytes)
 
     def device(self) -> str:
         return opencl.device_name()
@@ -64,7 +67,8 @@ class OpenCLBackend:
     def variant(self, back: bool, channels: int = 1) -> dict:
         """This scene's kernel variant (names from pipeline/transfer/backends/variants.py VARIANTS)."""
         return {"PB_BANDS": int(self.settings.bands), "PB_STACK": traversal_stack_size(self.bvh.depth),
-                "PB_ALPHA_TEST": bool(self.alpha_test), "PB_BACK": bool(back), "PB_CHANNELS": int(channels)}
+                "PB_ALPHA_TEST": bool(self.alpha_test), "PB_FP64": bool(self.alpha_test) and opencl.has_fp64(),
+                "PB_BACK": bool(back), "PB_CHANNELS": int(channels)}
 
     def _kernel(self, name, back, channels=1):
         import pyopencl as cl

@@ -78,6 +78,12 @@ def device_name() -> str:
     return f"{d.name.strip()} ({d.platform.name.strip()}, {d.max_compute_units} CU)"
 
 
+def has_fp64() -> bool:
+    """The chosen device has double precision (cl_khr_fp64): the kernels' alpha test then takes
+    the hit's barycentrics in double (variants.py PB_FP64)."""
+    return "cl_khr_fp64" in device().extensions.split()
+
+
 def kernel_source() -> str:
     parts = []
     for name in SOURCES:

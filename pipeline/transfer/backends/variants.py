@@ -28,6 +28,7 @@ class Variant:
 VARIANTS = (
     Variant("PB_BANDS", "int", 3, "SH bands B (C = B*B coefficients), compile-time so loops unroll: settings.bands"),
     Variant("PB_ALPHA_TEST", "flag", False, "alpha-tested leaf materials present: test texture alpha at hits: scene.any_alpha"),
+    Variant("PB_FP64", "flag", False, "the device has cl_khr_fp64: the alpha test takes the hit's barycentrics and texel in double, as the oracle and Embree do: opencl_runtime.has_fp64()"),
     Variant("PB_BACK", "flag", False, "some points cast the -n hemisphere (two-sided or translucent leaves): point flags bit 1"),
     Variant("PB_CHANNELS", "int", 3, "colour channels K of the bounce pass (1 or 3)"),
     Variant("PB_STACK", "int", 8, "traversal stack entries: bvh.traversal_stack_size(tree depth)"),
