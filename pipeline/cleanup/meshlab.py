@@ -20,6 +20,8 @@ Operations, in order, each reported with counts before/after in ``plant.cleanup_
    do not move, no face is removed. (pymeshlab's 'Split Vertices' method blew up in memory on
    the 155k-triangle willow, and 'Remove Faces' removes surface.)
 6. ``repair_non_manifold_vertices`` (pymeshlab, vertex displacement 0: splits, moves nothing).
+7. The vertices are numbered in the order the faces first use them (``first_use_order``), so the
+   numbering follows the file's face order, not pymeshlab's.
 
 Afterwards ``leaf_id`` is filled: connected components of leaf faces that share a welded vertex
 and a material (one id per leaf card), -1 for bark. Invariant checked and reported: total area
@@ -73,6 +75,22 @@ class CleanupSettings:
     def weld_threshold(self, plant: Plant) -> float:
         """Metres: the larger of ``weld_tolerance`` and ``weld_relative`` of the plant's diameter."""
         return max(float(self.weld_tolerance), float(self.weld_relative) * plant.bounding_sphere_diameter())
+
+
+def first_use_order(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(V, 3), (F, 3) -> the same mesh with its vertices numbered in the order the faces' corners
+    first use them. pymeshlab's weld numbers them its own way, which can change with rounding:
+    the willow's glTF scaled by 1e-3 cleaned to the same faces with another vertex order, so
+    per-vertex results no longer lined up. The faces' order is the loaded one, so this order
+    is too. Vertices no face uses keep their relative order after the used ones."""
+    f = np.asarray(faces, np.int64)
+    v = len(positions)
+    first = np.full(v, np.iinfo(np.int64).max, np.int64)
+    np.minimum.at(first, f.ravel(), np.arange(f.size))
+    order = np.lexsort((np.arange(v), first))  # by first use, unused ones last in their order
+    new_index = np.empty(v, np.int64)
+    new_index[order] = np.arange(v)
+    return np.asarray(positions)[order], new_index[f].astype(np.asarray(faces).dtype)
 
 
 def _areas(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -366,6 +384,7 @@ def cleanup_plant(plant: Plant, settings: CleanupSettings | None = None) -> Plan
     if not np.array_equal(out_pos[out_faces], pos_k[faces_k]):
         raise RuntimeError("pymeshlab moved vertices or rotated face corners")
     seconds["non_manifold"] = time.perf_counter() - t
+    out_pos, out_faces = first_use_order(out_pos, out_faces)
 
     out_area = _areas(out_pos, out_faces)
     expected = total_in - float(area_in[~keep].sum())

@@ -2,6 +2,7 @@
 fans, the area invariant and UV preservation; generated and real plants."""
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -230,3 +231,22 @@ def test_settings_refuse_a_bad_relative_weld():
     for bad in (-1e-7, float("nan"), 1e-2):
         with pytest.raises(SettingsError):
             CleanupSettings(weld_relative=bad)
+
+
+def test_vertex_order_of_the_file_does_not_change_the_cleaned_mesh():
+    """The same faces over a shuffled vertex list, and the same plant scaled by 1e-3, clean to the
+    same arrays (vertices in the order the faces first use them), so per-vertex results line up."""
+    from transfer_scenes import cards_plant
+
+    plant = cards_plant(30, seed=5)
+    perm = np.random.default_rng(1).permutation(plant.n_vertices)
+    inv = np.argsort(perm)
+    shuffled = dataclasses.replace(plant, positions=plant.positions[perm], faces=inv[plant.faces].astype(np.int32))
+    a, b = cleanup_plant(plant), cleanup_plant(shuffled)
+    np.testing.assert_array_equal(a.faces, b.faces)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    small = cleanup_plant(dataclasses.replace(plant, positions=plant.positions * 1e-3))
+    np.testing.assert_array_equal(a.faces, small.faces)
+    first = np.full(a.n_vertices, a.faces.size)
+    np.minimum.at(first, a.faces.ravel(), np.arange(a.faces.size))
+    assert np.all(np.diff(first) > 0)

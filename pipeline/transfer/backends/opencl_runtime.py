@@ -79,8 +79,12 @@ def device_name() -> str:
 
 
 def has_fp64() -> bool:
-    """The chosen device has double precision (cl_khr_fp64): the kernels' alpha test then takes
-    the hit's barycentrics in double (variants.py PB_FP64)."""
+    """The chosen device has double precision (cl_khr_fp64) and ``PLANTBAKE_CL_FP64`` is not "0":
+    the kernels' alpha test then takes the hit's texel in double (variants.py PB_FP64). The
+    variable forces the float32 lookup, for a device whose double rate is a small fraction of
+    its float rate, and for the benchmark's comparison (docs/transfer.md)."""
+    if os.environ.get("PLANTBAKE_CL_FP64", "").strip() == "0":
+        return False
     return "cl_khr_fp64" in device().extensions.split()
 
 
