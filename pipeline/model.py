@@ -155,7 +155,11 @@ class Plant:
         """(F,) int64 ``source_face``, or the face indices where the faces are the loaded ones."""
         if self.source_face is None:
             return np.arange(self.n_faces, dtype=np.int64)
-        return np.asarray(self.source_face, np.int64)
+        keys = np.asarray(self.source_face, np.int64)
+        if keys.shape != (self.n_faces,):
+            raise ValueError(f"source_face has shape {keys.shape} for {self.n_faces} faces "
+                             "(faces were replaced without it)")
+        return keys
 
     @property
     def n_faces(self) -> int:

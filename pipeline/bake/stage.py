@@ -27,7 +27,7 @@ Per billboard (pipeline/raster.py for the rasteriser and its overlap rule):
   ``Atlas.bounce[side]`` the interreflected transfer ``transfer.bounce`` interpolated like the
   SH (also with ``per_texel``: light that bounced is smooth over a leaf), at half the SH's
   resolution; each averaged over the covered samples.
-* **sun visibility** (``Atlas.sun_visibility[side]``, the bounce's chain; opt-in ``sun_table``, with
+* **sun visibility** (``Atlas.sun_visibility[side]``, the bounce's chain; ``sun_table``, with
   a self-shadowing transfer) = the plant's own sun shadow of the surface seen, for the directions of
   ``pipeline.bake.sun_table``, traced against the original plant: the renderer reads the plant's
   own sun shadow there instead of from the flattened cloud in its shadow map.
@@ -127,10 +127,12 @@ class BakeSettings:
     near_side: where a view's nearest surface is a one-sided face (bark) turned away from it,
         the sample shows the nearest other side of that twig instead (``raster.NearSide``;
         docs/accuracy/ground-truth.md, "The colour of what is drawn"); False: as rasterised.
-    sun_table: bake ``Atlas.sun_visibility`` (the plant's own sun shadow per texel for a table of
-        directions, ``pipeline.bake.sun_table``) when the transfer has self-shadowing; False (the
-        default): the renderer takes the plant's own sun shadow from its shadow map (the
-        flattened cloud).
+    sun_table: "auto" | "always" | "never" (True / False mean always / never) -- whether
+        ``Atlas.sun_visibility`` is baked (the plant's own sun shadow per texel for a table of
+        directions, ``pipeline.bake.sun_table``; needs a self-shadowing transfer). "auto": where
+        the billboards are drawn flat (the relief left out), whose shadow map holds the flattened
+        cloud; where they keep the relief, the renderer's shadow-map lookup on the sun ray through
+        the surface seen does better, and the table is dropped. "never": the shadow map alone.
     relief: "auto" | "always" | "never" -- whether ``Atlas.relief`` is kept (per texel and side
         the height of the surface seen above the billboard's plane, ``pipeline.bake.relief``),
         which the renderer's billboards intersect their view rays with; "auto": where the slab
@@ -171,10 +173,12 @@ class BakeSettings:
     near_side: bool = True
     # the colour averaged with the transfer's DC as weights (pipeline.bake.lit_color)
     lit_color: bool = True
-    # the plant's own sun shadow traced per texel for a table of directions (pipeline.bake.sun_table);
-    # opt-in: measured against the path tracer it fixes the broadleaf plants' billboards and darkens
-    # the needle plants' (docs/accuracy/ground-truth.md, "The billboards' own sun shadow, traced")
-    sun_table: bool = False
+    # the plant's own sun shadow traced per texel for a table of directions (pipeline.bake.sun_table),
+    # by default where the billboards are flat: against the path tracer it brings the oak's and the
+    # pine's flat billboards from 1.047 / 1.038 to 1.016 / 1.007 of the reference's luminance, and
+    # darkens the relief plants' (the conifer 0.986 -> 0.943; docs/accuracy/ground-truth.md,
+    # "The billboards' own sun shadow where they are flat")
+    sun_table: Literal["auto", "always", "never"] | bool = "auto"
     # the surface's height above each billboard's plane (pipeline.bake.relief): the renderer draws
     # each leaf where it is, not where the plane flattens it (docs/accuracy/ground-truth.md,
     # "The billboards' relief")
@@ -186,6 +190,13 @@ class BakeSettings:
         kw = {"per_texel": bool(getattr(plan, "per_texel", False))}
         kw.update(overrides)
         return cls(**kw)
+
+    def sun_table_mode(self) -> str:
+        """``sun_table`` as "auto" | "always" | "never" (a bool from an older settings file or
+        the ``--sun-table`` flag: True always, False never)."""
+        if isinstance(self.sun_table, (bool, np.bool_)):
+            return "always" if self.sun_table else "never"
+        return self.sun_table
 
     @property
     def gutter(self) -> int:
@@ -222,6 +233,8 @@ class BakeSettings:
             bad(f"back_color must be auto, always or never, got {self.back_color!r}")
         if self.relief not in ("auto", "always", "never"):
             bad(f"relief must be auto, always or never, got {self.relief!r}")
+        if self.sun_table_mode() not in ("auto", "always", "never"):
+            bad(f"sun_table must be auto, always or never (or true / false), got {self.sun_table!r}")
         if self.max_fragments < 1024:
             bad("max_fragments must be at least 1024")
         r = self.transfer_fill_radius
@@ -517,7 +530,10 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     c_sh = 3 + c_rgb_b
     c_sun = c_sh + S * KC
     # [... | own sun visibility side 0 | side 1] (pipeline.bake.sun_table), when traced
-    table = bool(settings.sun_table) and "shadowing" in transfer.effects
+    # ("auto" traces it and drops it below where the relief is kept: the slab that decides is
+    # known only once every billboard is resolved)
+    table_mode = settings.sun_table_mode()
+    table = table_mode != "never" and "shadowing" in transfer.effects
     NV = SUN_TABLE_DIRECTIONS if table else 0
     c_vis = c_sun + S * NS
     # [... | relief: front height, back height] (pipeline.bake.relief)
@@ -763,6 +779,14 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                              bounce=bounce, sun_visibility=sun_vis, relief=relief))
         t0 = timer.add("encode", t0)
 
+    slab = slab_texels(placements, atlases, tpm) if NR else 0.0
+    if NR and settings.relief == "auto" and slab < MIN_SLAB_TEXELS:
+        for a in atlases:  # too thin a slab for the relief to help (pipeline.bake.relief)
+            a.relief = None
+    if rays is not None and table_mode == "auto" and atlases and atlases[0].relief is not None:
+        for a in atlases:  # relief billboards: the shadow map on the sun ray does better (above)
+            a.sun_visibility = None
+        rays = None
     if rays is not None and atlases:
         # the table's gain by the angle between camera and sun, fitted against the plant
         # (pipeline.bake.sun_gain: the hot spot)
@@ -771,14 +795,11 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         for a in atlases:
             a.sun_gain = gain
         t0 = timer.add("sun_gain", t0)
-    slab = slab_texels(placements, atlases, tpm) if NR else 0.0
-    if NR and settings.relief == "auto" and slab < MIN_SLAB_TEXELS:
-        for a in atlases:  # too thin a slab for the relief to help (pipeline.bake.relief)
-            a.relief = None
     total_s = time.perf_counter() - t_start
     stats = _stats(atlases, placements, content, tpm, settings, covered_texels, timer, total_s, warnings)
     stats["relief_slab_texels"] = round(slab, 2)
     stats["relief"] = bool(atlases and atlases[0].relief is not None)
+    stats["sun_table"] = bool(atlases and atlases[0].sun_visibility is not None)
     return BakedTextures(
         atlases=atlases,
         placements=placements,
@@ -793,10 +814,11 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
 
 def _table_at(cloud: BillboardCloud, placements, atlases, b: int, side: int, pts: np.ndarray) -> np.ndarray:
     """(M, SUN_TABLE_DIRECTIONS) billboard b's baked sun table (level 0, nearest texel) at world
-    points pts (M, 3) on its plane, side 0 its front."""
+    points pts (M, 3) on its plane, side 0 its front; a one-sided asset's back reads its front's,
+    as the renderer draws it (docs/renderer.md "Shading")."""
     pl = placements[b]
     atlas = atlases[pl.atlas]
-    chain = atlas.sun_visibility[side]
+    chain = atlas.sun_visibility[min(side, len(atlas.sun_visibility) - 1)]
     f = 2 ** (len(atlas.color) - len(chain))
     rows, cols = pl.texels_at(cloud.billboards[b], pts)
     img = chain[0]

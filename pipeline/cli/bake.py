@@ -89,8 +89,9 @@ def _parse_effects(value: str | None) -> dict:
                    "where the OpenCL driver cannot compile for the CPU.")
 @click.option("--sun-table/--no-sun-table", "sun_table", default=None,
               help="Bake the billboards' own sun shadow per texel for a table of sun directions, "
-                   "traced against the original plant (needs self-shadowing); default off: the "
-                   "renderer takes it from its shadow map, i.e. the flattened cloud.")
+                   "traced against the original plant (needs self-shadowing), or never. Default: "
+                   "where the billboards are drawn flat (no relief); relief billboards take it "
+                   "from the shadow map on the sun ray through the surface seen.")
 @click.option("--relief", "relief", type=click.Choice(["auto", "always", "never"]), default=None,
               help="The billboards' relief (each texel's height above its plane, which the "
                    "renderer draws the leaves at; docs/renderer.md): auto (default) keeps it where "

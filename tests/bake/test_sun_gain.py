@@ -57,7 +57,7 @@ def test_the_gain_is_written_with_the_table_and_read_back(tmp_path):
     got = read_atlas(write_atlas(atlas, tmp_path, "atlas0"))
     assert got.sun_gain is not None and np.allclose(got.sun_gain, atlas.sun_gain)
     # without a table there is no gain
-    assert bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=16)).atlases[0].sun_gain is None
+    assert bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=16, sun_table="never")).atlases[0].sun_gain is None
 
 
 def test_a_plants_bakes_sharing_a_reuse_dict_trace_its_own_side_once():

@@ -112,9 +112,13 @@ def test_the_table_is_the_colours_level_3_with_8_rays_a_block(baked):
     assert inner.size and np.allclose(inner * RAYS_PER_DIRECTION, np.round(inner * RAYS_PER_DIRECTION), atol=2e-3)
 
 
-def test_the_table_is_opt_in_and_needs_self_shadowing_in_the_transfer():
+def test_the_table_can_be_left_out_and_needs_self_shadowing_in_the_transfer():
+    """A flat card: the default ("auto") traces its table, "never" leaves it out, and without
+    self-shadowing in the transfer there is none even when asked for (the auto rule against the
+    relief: tests/render/test_relief.py)."""
     plant, tr, cloud = card_and_cloud()
-    assert bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=16)).atlases[0].sun_visibility is None
+    assert bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=16)).atlases[0].sun_visibility is not None
+    assert bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=16, sun_table="never")).atlases[0].sun_visibility is None
     tr.effects = []
     assert bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=16, sun_table=True)).atlases[0].sun_visibility is None
 

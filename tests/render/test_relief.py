@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from pipeline.bake.stage import BakeSettings, bake_textures
+from pipeline.errors import SettingsError
 from pipeline.model import Billboard, BillboardCloud
 from renderer.camera import orbit_camera
 from renderer.render import RenderSettings
@@ -105,6 +106,29 @@ def test_auto_keeps_the_relief_only_for_a_slab_many_texels_thick():
     assert thick.atlases[0].relief is not None
     assert thin.stats["relief_slab_texels"] < 8.0 and thin.atlases[0].relief is None and not thin.stats["relief"]
     assert flat.stats["relief"]  # "always" keeps it whatever the slab
+
+
+def test_auto_bakes_the_sun_table_where_the_billboards_are_flat():
+    """BakeSettings.sun_table "auto": the plant's own sun shadow is traced for flat billboards
+    (the slab too thin for the relief) and dropped where the relief is kept; "always" and
+    "never" (and the flag's True / False) force it either way."""
+    plant = card_plant([[0.0, 0.0, 0.25], [0.3, 0.3, -0.25]], [[0, 0, 1]] * 2, [[0, 1, 0]] * 2, (0.8, 0.8))
+    bb = Billboard(np.array([0.0, 0.0, 1.0]), 0.0, np.array([-1.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0]),
+                   np.array([0.0, 1.0, 0.0]), np.array([2.0, 2.0]), np.array([0, 1, 2, 3], np.int32), 0.25, 0.5)
+    cloud = BillboardCloud([bb], np.zeros(0, np.int32), None, 0.25, {"billboards": 1})
+    tr = lobe_transfer(plant, 3, visibility=0.9)  # a self-shadowing transfer: the table can be traced
+
+    def bake(tpm, **kw):
+        return bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=tpm, **kw))
+
+    thick, thin = bake(64), bake(8)
+    assert thick.stats["relief"] and not thick.stats["sun_table"] and thick.atlases[0].sun_visibility is None
+    assert not thin.stats["relief"] and thin.stats["sun_table"] and thin.atlases[0].sun_visibility is not None
+    assert thin.atlases[0].sun_gain is not None and thick.atlases[0].sun_gain is None
+    assert bake(64, sun_table="always").stats["sun_table"] and bake(64, sun_table=True).stats["sun_table"]
+    assert not bake(8, sun_table="never").stats["sun_table"] and not bake(8, sun_table=False).stats["sun_table"]
+    with pytest.raises(SettingsError):
+        bake(8, sun_table="sometimes")
 
 
 def test_a_leaf_off_its_plane_takes_the_sun_shadow_of_what_lies_on_its_sun_ray(renderer):
