@@ -100,14 +100,16 @@ def whole_transfers(plant, point_layout="lattice"):
 
 
 WHOLE = ["aspen_small.obj", "flower_bushes.glb"] + [pytest.param(n, marks=pytest.mark.slow) for n in
-                                                    ("pine_medium.obj", "oak_medium.obj", "bush_1.obj")]
+                                                    ("pine_medium.obj", "oak_medium.obj", "bush_1.obj",
+                                                     "sapling_weeping_willow.glb")]
 
 
 @pytest.mark.parametrize("name", WHOLE)
 def test_whole_transfer_of_both_backends_agrees(shared_plants, name):
     """Both backends' whole transfer at 64 samples with shadowing, translucency and one bounce:
-    relative RMS <= 1e-3 (before the common ray rules: 1.4e-2 on the aspen, 3.9e-2 on the pine).
-    The willow (180k vertices) is left to the ray-for-ray test: its whole pair takes minutes."""
+    relative RMS <= 1e-3 (before the common ray rules: 1.4e-2 on the aspen, 3.9e-2 on the pine;
+    with the double alpha test 2e-5 to 4e-5 on pine, oak and bush, 3.1e-4 on the willow, whose
+    pair takes ~30 s)."""
     a, b = whole_transfers(cleanup_plant(load_plant(shared_plants / name)))
     assert rel_rms(a, b) <= 1e-3
 
