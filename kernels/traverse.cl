@@ -49,15 +49,23 @@ inline float pb_floor(float x) {
 }
 
 #ifdef PB_ALPHA_TEST
+// The alpha rule at texel (col, row) of material mat (table row mi), clamped into the texture:
+// true when the texel is cut out (alpha below the cutoff) and the ray passes.
+inline bool texel_cut(const Scene* s, int mat, int4 mi, int col, int row) {
+    col = col < 0 ? 0 : (col > mi.y - 1 ? mi.y - 1 : col);
+    row = row < 0 ? 0 : (row > mi.z - 1 ? mi.z - 1 : row);
+    float a = (float)s->alpha[mi.x + row * mi.y + col] * (1.0f / 255.0f);
+    return a < s->mat_cutoff[mat];
+}
+
 #ifdef PB_FP64
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 // The texel of a hit is decided in double: Moller-Trumbore again on face f's float32 corners
 // (exact in double; the packets' edges are float32 differences, ~6e-8 of an edge off, which on a
 // 1024-texel leaf is 6e-5 texel: the bush had a lookup 2.2e-5 texel from an edge), then the UV
-// and the texel index. In float32 the
-// barycentrics of a small leaf hit from across the plant are off by ~1e-4 of the card, and rays
-// within that of a texel edge where the alpha changes went the other way than in Embree and the
-// oracle, which both work in float64 (the bush at 64 samples: 2 direct rays of 1.1 M and 4 bounce
+// and the texel index. In float32 the barycentrics of a small leaf hit from across the plant are
+// off by ~1e-4 of the card, and rays within that of a texel edge where the alpha changes went the
+// other way than in Embree and the oracle, which both work in float64 (the bush at 64 samples: 2 direct rays of 1.1 M and 4 bounce
 // rays, 1.47e-3 relative RMS between the backends; docs/transfer.md). Only candidate hits on
 // alpha-tested faces come here, so the cost is a few double operations per leaf hit.
 inline bool alpha_passes(const Scene* s, int f, float3 o, float3 d, float u32, float v32) {
@@ -81,11 +89,7 @@ inline bool alpha_passes(const Scene* s, int f, float3 o, float3 d, float u32, f
     double uvx = w0 * c0.x + u * c1.x + v * c2.x, uvy = w0 * c0.y + u * c1.y + v * c2.y;
     double fu = uvx - floor(uvx), fv = uvy - floor(uvy);
     double x = fu * (double)mi.y, y = (1.0 - fv) * (double)mi.z;
-    int col = (int)x, row = (int)y;
-    col = col < 0 ? 0 : (col > mi.y - 1 ? mi.y - 1 : col);
-    row = row < 0 ? 0 : (row > mi.z - 1 ? mi.z - 1 : row);
-    float a = (float)s->alpha[mi.x + row * mi.y + col] * (1.0f / 255.0f);
-    return a < s->mat_cutoff[mat];
+    return texel_cut(s, mat, mi, (int)x, (int)y);
 }
 #else
 // True when the hit lies on a cut-out texel (alpha below the cutoff): the ray passes.
@@ -95,11 +99,7 @@ inline bool alpha_passes(const Scene* s, int f, float3 o, float3 d, float u, flo
     if (mi.w == 0) return false;
     float2 uv = (1.0f - u - v) * s->tri_uv[3 * f] + u * s->tri_uv[3 * f + 1] + v * s->tri_uv[3 * f + 2];
     float fu = uv.x - pb_floor(uv.x), fv = uv.y - pb_floor(uv.y);
-    int col = (int)(fu * (float)mi.y), row = (int)((1.0f - fv) * (float)mi.z);
-    col = col < 0 ? 0 : (col > mi.y - 1 ? mi.y - 1 : col);
-    row = row < 0 ? 0 : (row > mi.z - 1 ? mi.z - 1 : row);
-    float a = (float)s->alpha[mi.x + row * mi.y + col] * (1.0f / 255.0f);
-    return a < s->mat_cutoff[mat];
+    return texel_cut(s, mat, mi, (int)(fu * (float)mi.y), (int)((1.0f - fv) * (float)mi.z));
 }
 #endif
 #endif

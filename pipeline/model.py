@@ -108,6 +108,22 @@ def texel_lookup(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return texture[row, col]
 
 
+def first_corner(faces: np.ndarray, n_vertices: int, face_keys: np.ndarray | None = None) -> np.ndarray:
+    """(V,) int64: per vertex, the first face corner that uses it, 3 * face key + corner (the key
+    of face f is ``face_keys[f]`` (F,) or f itself). A vertex no face uses gets one past every
+    corner plus its own index, so it sorts after them in its order. The cleanup numbers vertices
+    by it and the transfer names its sample points by it (pipeline/transfer/points.py)."""
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    fk = np.arange(len(f), dtype=np.int64) if face_keys is None else np.asarray(face_keys, np.int64)
+    corner = (3 * fk[:, None] + np.arange(3)[None, :]).ravel()
+    none = np.iinfo(np.int64).max
+    first = np.full(int(n_vertices), none, np.int64)
+    np.minimum.at(first, f.ravel(), corner)
+    free = first == none
+    first[free] = int(corner.max(initial=-1)) + 1 + np.flatnonzero(free)
+    return first
+
+
 @dataclass
 class Plant:
     """A triangle mesh with materials, in the normalised world frame (Y up, metres).

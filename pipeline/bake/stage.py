@@ -531,9 +531,10 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     c_sun = c_sh + S * KC
     # [... | own sun visibility side 0 | side 1] (pipeline.bake.sun_table), when traced
     # ("auto" traces it and drops it below where the relief is kept: the slab that decides is
-    # known only once every billboard is resolved)
+    # known only once every billboard is resolved; a relief forced on drops it up front)
     table_mode = settings.sun_table_mode()
-    table = table_mode != "never" and "shadowing" in transfer.effects
+    wanted = table_mode == "always" or (table_mode == "auto" and settings.relief != "always")
+    table = wanted and "shadowing" in transfer.effects
     NV = SUN_TABLE_DIRECTIONS if table else 0
     c_vis = c_sun + S * NS
     # [... | relief: front height, back height] (pipeline.bake.relief)

@@ -36,7 +36,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from pipeline.errors import InputError, SettingsError
-from pipeline.model import Plant
+from pipeline.model import Plant, first_corner
 
 
 # Vertices closer than this fraction of the plant's diameter are one vertex. A float32 file
@@ -85,9 +85,7 @@ def first_use_order(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarra
     is too. Vertices no face uses keep their relative order after the used ones."""
     f = np.asarray(faces, np.int64)
     v = len(positions)
-    first = np.full(v, np.iinfo(np.int64).max, np.int64)
-    np.minimum.at(first, f.ravel(), np.arange(f.size))
-    order = np.lexsort((np.arange(v), first))  # by first use, unused ones last in their order
+    order = np.argsort(first_corner(f, v), kind="stable")  # unused ones last, in their order
     new_index = np.empty(v, np.int64)
     new_index[order] = np.arange(v)
     return np.asarray(positions)[order], new_index[f].astype(np.asarray(faces).dtype)

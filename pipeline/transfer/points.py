@@ -12,7 +12,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from pipeline.model import Plant
+from pipeline.model import Plant, first_corner
 from pipeline.transfer import covered
 
 CARD_NORMAL_MIN_RATIO = 0.985  # |sum a n| / sum a below this: the card is not flat (faces ~10 deg
@@ -105,15 +105,8 @@ def sample_keys(plant: Plant, extra_face: np.ndarray) -> np.ndarray:
     after the first merged vertex drew other directions (the aspen translated by 1e4 m through a
     9-digit OBJ, whose cleanup welds 35 more vertices, moved by the seed noise: docs/transfer.md).
     Vertices no face uses are named after all corners."""
-    faces = np.asarray(plant.faces, np.int64)
     fk = plant.face_keys()
-    V, F = plant.n_vertices, len(faces)
-    corner = (3 * fk[:, None] + np.arange(3)[None, :]).ravel()
-    top = int(corner.max(initial=-1)) + 1
-    vk = np.full(V, np.iinfo(np.int64).max, np.int64)
-    np.minimum.at(vk, faces.ravel(), corner)
-    free = vk == np.iinfo(np.int64).max
-    vk[free] = top + np.flatnonzero(free)
+    vk = first_corner(plant.faces, plant.n_vertices, fk)
     ef = np.asarray(extra_face, np.int64)
     order = np.argsort(ef, kind="stable")
     first = np.searchsorted(ef[order], ef[order], side="left")
@@ -121,7 +114,7 @@ def sample_keys(plant: Plant, extra_face: np.ndarray) -> np.ndarray:
     rank[order] = np.arange(len(ef)) - first
     if len(ef) and int(rank.max()) >= 1 << KEY_RANK_BITS:
         raise ValueError(f"sample_keys: a face holds more than 2^{KEY_RANK_BITS} extra points")
-    ek = (fk[ef] << KEY_RANK_BITS) + rank if F else np.zeros(0, np.int64)
+    ek = (fk[ef] << KEY_RANK_BITS) + rank
     return np.concatenate([2 * vk.astype(np.uint64), 2 * ek.astype(np.uint64) + 1])
 
 

@@ -127,6 +127,8 @@ def test_auto_bakes_the_sun_table_where_the_billboards_are_flat():
     assert thin.atlases[0].sun_gain is not None and thick.atlases[0].sun_gain is None
     assert bake(64, sun_table="always").stats["sun_table"] and bake(64, sun_table=True).stats["sun_table"]
     assert not bake(8, sun_table="never").stats["sun_table"] and not bake(8, sun_table=False).stats["sun_table"]
+    forced = bake(8, relief="always")  # a relief forced on: auto leaves the table out
+    assert forced.stats["relief"] and not forced.stats["sun_table"]
     with pytest.raises(SettingsError):
         bake(8, sun_table="sometimes")
 
