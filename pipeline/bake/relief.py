@@ -56,6 +56,24 @@ def texel_heights(plant: Plant, bb: Billboard, rounds, n_texels: int) -> np.ndar
 MIN_SLAB_TEXELS = 8.0
 
 
+def billboard_span(heights: np.ndarray, alpha: np.ndarray, cutoff: float, texels_per_meter: float) -> float | None:
+    """One billboard's height range in texels of level 0: ``heights`` (h, w) its front surface's
+    level-0 relief (m), ``alpha`` (h, w) its level-0 alpha, over the texels passing ``cutoff``;
+    None when none does."""
+    cov = alpha >= cutoff
+    if not cov.any():
+        return None
+    h = heights[cov]
+    return float(h.max() - h.min()) * float(texels_per_meter)
+
+
+def median_slab(spans) -> float:
+    """The cloud's slab (texels): the median of its billboards' spans (None ones left out), 0 for
+    none."""
+    spans = [s for s in spans if s is not None]
+    return float(np.median(spans)) if spans else 0.0
+
+
 def slab_texels(placements, atlases, texels_per_meter: float) -> float:
     """Median over the billboards (``placements``: AtlasPlacement per billboard) of their height
     range (front surface, level 0, covered texels only) in texels of level 0; 0 for atlases
@@ -66,8 +84,6 @@ def slab_texels(placements, atlases, texels_per_meter: float) -> float:
         if at.relief is None:
             return 0.0
         sl = (slice(pl.y, pl.y + pl.h), slice(pl.x, pl.x + pl.w))
-        cov = at.color[0][sl][..., 3] >= at.coverage_threshold
-        if cov.any():
-            h = at.relief[0][sl][..., 0][cov]
-            spans.append(float(h.max() - h.min()) * float(texels_per_meter))
-    return float(np.median(spans)) if spans else 0.0
+        spans.append(billboard_span(at.relief[0][sl][..., 0], at.color[0][sl][..., 3], at.coverage_threshold,
+                                    texels_per_meter))
+    return median_slab(spans)

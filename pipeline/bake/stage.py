@@ -74,6 +74,7 @@ from pipeline.bake.lit_color import dc_weights, divide, divide_levels, multiply,
 from pipeline.errors import InputError, SettingsError
 from pipeline.bake.mips import (
     alpha_test_coverage,
+    area_preserving_alpha,
     build_mip_chain,
     coverage_preserving_scale,
     downsample,
@@ -86,7 +87,8 @@ from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, SUN_TABLE_DIRECTIONS, n
                             BillboardCloud, Plant, Transfer)
 from pipeline.bake.raster import CellGrid, NearSide, SampleBuffer, rasterize_billboard, sample_material
 from pipeline.bake.sun_gain import fit_gain
-from pipeline.bake.relief import MIN_SLAB_TEXELS, RELIEF_CHANNELS, slab_texels, texel_heights
+from pipeline.bake.relief import (MIN_SLAB_TEXELS, RELIEF_CHANNELS, billboard_span, median_slab, slab_texels,
+                                  texel_heights)
 from pipeline.bake.sun_table import block_visibility
 from pipeline.color import linear_to_srgb
 from pipeline.transfer.stage import (TransferSettings, back_side_faces, make_backend, prepare_scene,
@@ -132,7 +134,8 @@ class BakeSettings:
         directions, ``pipeline.bake.sun_table``; needs a self-shadowing transfer). "auto": where
         the billboards are drawn flat (the relief left out), whose shadow map holds the flattened
         cloud; where they keep the relief, the renderer's shadow-map lookup on the sun ray through
-        the surface seen does better, and the table is dropped. "never": the shadow map alone.
+        the surface seen does better, and the table is not traced (the slab that decides is
+        measured before the bake, ``relief_slab``). "never": the shadow map alone.
     relief: "auto" | "always" | "never" -- whether ``Atlas.relief`` is kept (per texel and side
         the height of the surface seen above the billboard's plane, ``pipeline.bake.relief``),
         which the renderer's billboards intersect their view rays with; "auto": where the slab
@@ -477,6 +480,28 @@ class _Timer:
         return t1
 
 
+def relief_slab(plant: Plant, cloud: BillboardCloud, grids, tpm: float, settings: BakeSettings,
+                near_side: NearSide | None = None) -> float:
+    """The slab (texels of level 0) the cloud's relief would span, before anything is baked:
+    per billboard its front surface rasterised and resolved as the bake does, the level-0 heights
+    and alpha of its content rectangle, ``relief.billboard_span``; their ``median_slab``. Equal to
+    ``relief.slab_texels`` of the same bake with the relief kept (tests/render/test_relief.py)."""
+    ss, spans = settings.supersample, []
+    for bb, grid in zip(cloud.billboards, grids):
+        texels, front, _ = rasterize_billboard(plant, bb, grid, max_fragments=settings.max_fragments,
+                                               near_side=near_side)
+        cov0 = np.zeros(grid.texels, np.float32)
+        cov0[texels] = (front.face >= 0).sum(1) / float(ss * ss)
+        cov0 = cov0.reshape(grid.cell_h, grid.cell_w)
+        alpha0 = area_preserving_alpha(cov0, settings.alpha_cutoff) if settings.preserve_area else cov0
+        heights = np.zeros(grid.texels, np.float32)
+        heights[texels] = texel_heights(plant, bb, resolve_surface(front), len(texels))
+        sl = (slice(grid.pad, grid.pad + grid.h), slice(grid.pad, grid.pad + grid.w))
+        spans.append(billboard_span(heights.reshape(grid.cell_h, grid.cell_w)[sl], alpha0[sl],
+                                    settings.alpha_cutoff, tpm))
+    return median_slab(spans)
+
+
 def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                   settings: BakeSettings | None = None, progress=None, reuse: dict | None = None) -> BakedTextures:
     """Bake colour + SH atlases with explicit mip chains for every billboard of ``cloud``.
@@ -529,16 +554,23 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     c_rgb_b = 3 if need_back else 0
     c_sh = 3 + c_rgb_b
     c_sun = c_sh + S * KC
-    # [... | own sun visibility side 0 | side 1] (pipeline.bake.sun_table), when traced
-    # ("auto" traces it and drops it below where the relief is kept: the slab that decides is
-    # known only once every billboard is resolved; a relief forced on drops it up front)
+    tpm, content, cells, grids = billboard_grids(plant, cloud, settings)
+    t0 = timer.add("layout", t0)
+    # [... | relief: front height, back height] (pipeline.bake.relief). "auto" decides by the
+    # slab, measured up front from the billboards' front surfaces alone (a raster pass, a
+    # twentieth of the bake), so that neither the relief of a flat cloud nor the sun table of a
+    # relief one is ever built
+    slab = relief_slab(plant, cloud, grids, tpm, settings, near_side) if settings.relief == "auto" else None
+    t0 = timer.add("relief_slab", t0)
+    relief_on = settings.relief == "always" or (slab is not None and slab >= MIN_SLAB_TEXELS)
+    NR = RELIEF_CHANNELS if relief_on else 0
+    # [... | own sun visibility side 0 | side 1] (pipeline.bake.sun_table), when traced ("auto":
+    # where the billboards are drawn flat)
     table_mode = settings.sun_table_mode()
-    wanted = table_mode == "always" or (table_mode == "auto" and settings.relief != "always")
+    wanted = table_mode == "always" or (table_mode == "auto" and not relief_on)
     table = wanted and "shadowing" in transfer.effects
     NV = SUN_TABLE_DIRECTIONS if table else 0
     c_vis = c_sun + S * NS
-    # [... | relief: front height, back height] (pipeline.bake.relief)
-    NR = RELIEF_CHANNELS if settings.relief != "never" else 0
     c_rel = c_vis + S * NV
     n_ch = c_rel + NR
     rays = None
@@ -551,9 +583,6 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             if reuse is not None:
                 reuse["sun_table_rays"] = rays
     grey = np.full(3, EMPTY_LINEAR_GREY, np.float32)
-
-    tpm, content, cells, grids = billboard_grids(plant, cloud, settings)
-    t0 = timer.add("layout", t0)
     positions, atlas_sizes = pack_cells(cells, settings.max_atlas_size, align)
     t0 = timer.add("pack", t0)
 
@@ -780,14 +809,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                              bounce=bounce, sun_visibility=sun_vis, relief=relief))
         t0 = timer.add("encode", t0)
 
-    slab = slab_texels(placements, atlases, tpm) if NR else 0.0
-    if NR and settings.relief == "auto" and slab < MIN_SLAB_TEXELS:
-        for a in atlases:  # too thin a slab for the relief to help (pipeline.bake.relief)
-            a.relief = None
-    if rays is not None and table_mode == "auto" and atlases and atlases[0].relief is not None:
-        for a in atlases:  # relief billboards: the shadow map on the sun ray does better (above)
-            a.sun_visibility = None
-        rays = None
+    if slab is None:  # relief forced on or off: the slab it spans, for the stats
+        slab = slab_texels(placements, atlases, tpm) if NR else 0.0
     if rays is not None and atlases:
         # the table's gain by the angle between camera and sun, fitted against the plant
         # (pipeline.bake.sun_gain: the hot spot)
