@@ -82,7 +82,7 @@ class Bench:
         tr, ts, t_s, t_mb, t_reused = self.transfer(s)
         cl, c_s, c_mb, c_reused = self.cloud(s)
         bs = BakeSettings.from_plan(plan, target_texels=int(s.texels), per_texel=s.per_texel,
-                                    transfer_settings=ts)
+                                    transfer_settings=ts, sun_table=s.sun_table)
         baked, b_s, b_mb = timed(self.meter, bake_textures, self.plant, tr, cl, bs)
         tmp = self.dir / "assets" / f"tmp-{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)
@@ -125,6 +125,9 @@ class Bench:
             "rays": int(tr.stats.get("rays", 0)), "coefficients": int(tr.coeffs.shape[-1]),
             "transfer_shape": list(tr.coeffs.shape),
             "atlas_texels": int(baked.stats.get("atlas_texels", 0)),
+            # what the bake's "auto" rules decided for this setting's cloud and texels
+            "sun_table_baked": bool(baked.stats.get("sun_table")), "relief_kept": bool(baked.stats.get("relief")),
+            "relief_slab_texels": baked.stats.get("relief_slab_texels"),
             "transfer_rel_rms": err_v, "transfer_rel_rms_points": err_p,
             "transfer_rel_rms_all_bands": err_all,
             "flip": img["overall"]["flip_plant"], "flip_image": img["overall"]["flip_mean"],

@@ -10,7 +10,7 @@ from pipeline.errors import SettingsError
 from pipeline.plan.effects import QUALITY_PRESETS, make_plan
 
 
-KNOBS = ("samples", "bands", "epsilon", "texels", "per_texel", "bounces", "two_sided", "presets")
+KNOBS = ("samples", "bands", "epsilon", "texels", "per_texel", "bounces", "two_sided", "sun_table", "presets")
 
 # Values swept per knob (the baseline's own value is always included).
 SWEEP_FULL: dict[str, list] = {
@@ -21,6 +21,7 @@ SWEEP_FULL: dict[str, list] = {
     "per_texel": [False, True],
     "bounces": [0, 1, 2, 3],
     "two_sided": [True, False],
+    "sun_table": ["never", "auto"],
 }
 SWEEP_QUICK: dict[str, list] = {
     "samples": [64, 256, 1024],
@@ -30,6 +31,7 @@ SWEEP_QUICK: dict[str, list] = {
     "per_texel": [False, True],
     "bounces": [0, 1, 2],
     "two_sided": [True, False],
+    "sun_table": ["never", "auto"],
 }
 TEXELS_BASE = {"full": 1 << 18, "quick": 1 << 15}
 REFERENCE = {"full": 32768, "quick": 4096}
@@ -56,6 +58,7 @@ class Setting:
     max_angle: float = QUALITY_PRESETS["default"].max_angle  # the cloud's angle bound (degrees)
     bark: str = QUALITY_PRESETS["default"].bark              # ClusterSettings.bark
     covered_density: int = QUALITY_PRESETS["default"].covered_density  # covered points per leaf vertex
+    sun_table: str = "auto"  # BakeSettings.sun_table: "auto" | "always" | "never"
 
     def transfer_key(self) -> tuple:
         return (self.samples, self.bands, self.bounces, self.two_sided, self.covered_density)
@@ -71,12 +74,14 @@ class Setting:
     def label(self) -> str:
         return (f"s{self.samples} b{self.bands} r{self.bounces} {'2s' if self.two_sided else '1s'} "
                 f"e{self.epsilon:g} t{self.texels} {'texel' if self.per_texel else 'vertex'}"
-                f" a{self.max_angle:g} {self.bark}" + (f" d{self.covered_density}" if self.covered_density > 1 else ""))
+                f" a{self.max_angle:g} {self.bark}" + (f" d{self.covered_density}" if self.covered_density > 1 else "")
+                + (f" sun-table:{self.sun_table}" if self.sun_table != "auto" else ""))
 
 
 def _knob_value(s: Setting, knob: str):
     return {"samples": s.samples, "bands": s.bands, "epsilon": s.epsilon, "texels": s.texels,
-            "per_texel": s.per_texel, "bounces": s.bounces, "two_sided": s.two_sided}[knob]
+            "per_texel": s.per_texel, "bounces": s.bounces, "two_sided": s.two_sided,
+            "sun_table": s.sun_table}[knob]
 
 
 def sweep(baseline: Setting, mode: str, knobs: list[str], presets: dict[str, Setting]) -> list[tuple[str, Any, Setting]]:
@@ -91,7 +96,8 @@ def sweep(baseline: Setting, mode: str, knobs: list[str], presets: dict[str, Set
         base_v = _knob_value(baseline, knob)
         if base_v not in values:
             values.append(base_v)
-        values = sorted(values, key=lambda v: (float(v), str(v)))
+        if all(isinstance(v, (int, float)) for v in values):  # numbers and flags in order; names as listed
+            values = sorted(values, key=lambda v: (float(v), str(v)))
         for v in values:
             out.append((knob, v, dataclasses.replace(baseline, **{knob: v})))
     return out
@@ -135,6 +141,10 @@ def parse_base(items) -> dict:
                 out[key] = raw.strip().lower() in ("true", "1")
             elif types[key] in (float, "float"):
                 out[key] = float(raw)
+            elif types[key] in (str, "str"):
+                out[key] = raw.strip()
+                if key == "sun_table" and out[key] not in ("auto", "always", "never"):
+                    raise ValueError(raw)
             else:
                 out[key] = int(raw)
         except ValueError:

@@ -19,7 +19,7 @@ def quick_report(tmp_path_factory):
     root = tmp_path_factory.mktemp("accuracy")
     plant = write_example("broadleaf", root / "plant" / "tiny.obj", size=700)
     out = root / "report"
-    args = [str(plant), "-o", str(out), "--quick", "--knobs", "samples,bands,two_sided",
+    args = [str(plant), "-o", str(out), "--quick", "--knobs", "samples,bands,two_sided,sun_table",
             "--reference-samples", "2048", "--size", "96", "--views", "2", "--base", "bounces=3"]
     res = CliRunner().invoke(cmd, args, catch_exceptions=False)
     assert res.exit_code == 0, res.output
@@ -75,6 +75,21 @@ def test_work_is_reused_and_bands_cost_size(quick_report):
     two = [r for r in _rows(report, "two_sided") if r["value"] is True][0]
     assert one["transfer_shape"][1] == 1 and two["transfer_shape"][1] == 2
     assert one["transfer_rel_rms"] > 2 * two["transfer_rel_rms"]  # the back side is missing
+
+
+def test_the_sun_table_knob_bakes_it_or_not(quick_report):
+    """``never`` leaves the table out; ``auto`` (the baseline) bakes it exactly where the relief
+    is left out, and the table's textures cost asset bytes."""
+    _, report, _, _ = quick_report
+    rows = {r["value"]: r for r in _rows(report, "sun_table")}
+    assert set(rows) == {"never", "auto"}
+    assert not rows["never"]["sun_table_baked"]
+    assert rows["auto"]["sun_table_baked"] is (not rows["auto"]["relief_kept"])
+    assert rows["auto"]["setting"]["sun_table"] == "auto" == report["baseline"]["sun_table"]
+    if rows["auto"]["sun_table_baked"]:
+        assert rows["auto"]["asset_bytes"] > rows["never"]["asset_bytes"]
+    else:
+        assert rows["auto"]["asset_bytes"] == rows["never"]["asset_bytes"]
 
 
 def test_translucent_card_two_bands_do_not_follow_the_light():
