@@ -17,7 +17,7 @@ def _fmt_value(knob, v):
 def table_lines(report: dict) -> list[str]:
     head = ["knob", "value", "transfer s", "cluster s", "bake s", "export s", "total s", "peak MB",
             "asset MB", "billboards", "transfer err", "err at points", "err incl. missing bands",
-            "FLIP vs path tracer (floor)", "coverage vs path tracer", "FLIP (self)", "PSNR dB (self)", "front", "load"]
+            "FLIP vs path tracer (floor)", "coverage vs path tracer", "luminance vs path tracer", "FLIP (self)", "PSNR dB (self)", "front", "load"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     fronts = report["pareto"]["per_knob"]
     for r in report["sweep"]:
@@ -30,6 +30,7 @@ def table_lines(report: dict) -> list[str]:
                  f"{100 * r['transfer_rel_rms_points']:.2f} %", f"{100 * r['transfer_rel_rms_all_bands']:.1f} %",
                  (f"{r['flip_pathtraced']:.4f} ({r['flip_floor_pathtraced']:.4f})" if "flip_pathtraced" in r else "-"),
                  (f"{r['coverage_ratio_pathtraced']:.3f}" if "coverage_ratio_pathtraced" in r else "-"),
+                 (f"{r['luminance_ratio_pathtraced']:.3f}" if "luminance_ratio_pathtraced" in r else "-"),
                  f"{r['flip']:.4f}", f"{r['psnr_db']:.2f}",
                  "yes" if r["value"] in fronts.get(r["knob"], []) else "",
                  f"{r['load_average'][0]:.1f}"]
@@ -68,7 +69,7 @@ def markdown(report: dict) -> str:
          "a sky of that many bands sees: Monte Carlo noise, missing bounces or sides), err at points = "
          "the same at random leaf points where the bake uses it (interpolated from the vertices, or "
          "computed per texel), err incl. missing bands = against all 6 reference bands (the truncated "
-         "bands count as error: the L2 error of the transfer function on the sphere), FLIP vs path tracer = the billboards against the mean of two path-traced renders of the original plant (renderer/pathtrace), over the pixels either covers, with the noise floor between the two seeds in brackets, coverage = sum of alpha against the path tracer's; FLIP/PSNR (self) = image error over the plant's pixels against the original LoD lit with the reference transfer, front = on the Pareto front (time vs FLIP against the path tracer where measured, else the self-reference) "
+         "bands count as error: the L2 error of the transfer function on the sphere), FLIP vs path tracer = the billboards against the mean of two path-traced renders of the original plant (renderer/pathtrace), over the pixels either covers, with the noise floor between the two seeds in brackets, coverage = sum of alpha against the path tracer's, luminance = the billboards' summed luminance over the pixels both cover fully, over the path tracer's there; FLIP/PSNR (self) = image error over the plant's pixels against the original LoD lit with the reference transfer, front = on the Pareto front (time vs FLIP against the path tracer where measured, else the self-reference) "
          "of its knob, load = load average when the setting started.", "",
          f"Load and cleanup once: {report['once']['load']['seconds']:.1f} s + "
          f"{report['once']['cleanup']['seconds']:.1f} s.", ""]
