@@ -56,6 +56,20 @@ def texel_heights(plant: Plant, bb: Billboard, rounds, n_texels: int) -> np.ndar
 MIN_SLAB_TEXELS = 8.0
 
 
+def flat_for_sure(plant: Plant, cloud, texels_per_meter: float) -> bool:
+    """Whether the cloud's slab is under ``MIN_SLAB_TEXELS`` without rasterising anything: a
+    billboard's span (``billboard_span``) is at most the height range of its faces' corners
+    (every texel height is a mean of points on those faces), so when fewer than half the
+    billboards with faces reach the threshold by that bound, their median cannot. (The median
+    counts the billboards with a covered texel only; the bake checks the slab it then measures.)"""
+    reach = []
+    for bb in cloud.billboards:
+        if len(bb.faces):
+            h = plant.positions[plant.faces[np.asarray(bb.faces, np.int64)]].reshape(-1, 3) @ np.asarray(bb.normal, np.float64)
+            reach.append((h.max() - h.min()) * float(texels_per_meter) >= MIN_SLAB_TEXELS)
+    return 2 * int(np.sum(reach)) < len(reach)
+
+
 def billboard_span(heights: np.ndarray, alpha: np.ndarray, cutoff: float, texels_per_meter: float) -> float | None:
     """One billboard's height range in texels of level 0: ``heights`` (h, w) its front surface's
     level-0 relief (m), ``alpha`` (h, w) its level-0 alpha, over the texels passing ``cutoff``;

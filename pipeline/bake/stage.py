@@ -87,7 +87,7 @@ from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, SUN_TABLE_DIRECTIONS, n
                             BillboardCloud, Plant, Transfer)
 from pipeline.bake.raster import CellGrid, NearSide, SampleBuffer, rasterize_billboard, sample_material
 from pipeline.bake.sun_gain import fit_gain
-from pipeline.bake.relief import (MIN_SLAB_TEXELS, RELIEF_CHANNELS, billboard_span, median_slab, slab_texels,
+from pipeline.bake.relief import (MIN_SLAB_TEXELS, RELIEF_CHANNELS, billboard_span, flat_for_sure, median_slab,
                                   texel_heights)
 from pipeline.bake.sun_table import block_visibility
 from pipeline.color import linear_to_srgb
@@ -480,12 +480,22 @@ class _Timer:
         return t1
 
 
+def _content_span(plant: Plant, bb: Billboard, grid: CellGrid, texels: np.ndarray, front_heights: np.ndarray,
+                  alpha0: np.ndarray, settings: BakeSettings, tpm: float) -> float | None:
+    """``relief.billboard_span`` of one billboard: its front surface's level-0 heights (per covered
+    texel, ``texel_heights``) and its level-0 alpha (cell image), over its content rectangle."""
+    heights = np.zeros(grid.texels, np.float32)
+    heights[texels] = front_heights
+    sl = (slice(grid.pad, grid.pad + grid.h), slice(grid.pad, grid.pad + grid.w))
+    return billboard_span(heights.reshape(grid.cell_h, grid.cell_w)[sl], alpha0[sl], settings.alpha_cutoff, tpm)
+
+
 def relief_slab(plant: Plant, cloud: BillboardCloud, grids, tpm: float, settings: BakeSettings,
                 near_side: NearSide | None = None) -> float:
     """The slab (texels of level 0) the cloud's relief would span, before anything is baked:
     per billboard its front surface rasterised and resolved as the bake does, the level-0 heights
     and alpha of its content rectangle, ``relief.billboard_span``; their ``median_slab``. Equal to
-    ``relief.slab_texels`` of the same bake with the relief kept (tests/render/test_relief.py)."""
+    ``relief.slab_texels`` of the same bake with the relief kept (tests/bake/test_relief_slab.py)."""
     ss, spans = settings.supersample, []
     for bb, grid in zip(cloud.billboards, grids):
         texels, front, _ = rasterize_billboard(plant, bb, grid, max_fragments=settings.max_fragments,
@@ -494,11 +504,8 @@ def relief_slab(plant: Plant, cloud: BillboardCloud, grids, tpm: float, settings
         cov0[texels] = (front.face >= 0).sum(1) / float(ss * ss)
         cov0 = cov0.reshape(grid.cell_h, grid.cell_w)
         alpha0 = area_preserving_alpha(cov0, settings.alpha_cutoff) if settings.preserve_area else cov0
-        heights = np.zeros(grid.texels, np.float32)
-        heights[texels] = texel_heights(plant, bb, resolve_surface(front), len(texels))
-        sl = (slice(grid.pad, grid.pad + grid.h), slice(grid.pad, grid.pad + grid.w))
-        spans.append(billboard_span(heights.reshape(grid.cell_h, grid.cell_w)[sl], alpha0[sl],
-                                    settings.alpha_cutoff, tpm))
+        spans.append(_content_span(plant, bb, grid, texels, texel_heights(plant, bb, resolve_surface(front), len(texels)),
+                                   alpha0, settings, tpm))
     return median_slab(spans)
 
 
@@ -560,9 +567,14 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     # slab, measured up front from the billboards' front surfaces alone (a raster pass, a
     # twentieth of the bake), so that neither the relief of a flat cloud nor the sun table of a
     # relief one is ever built
-    slab = relief_slab(plant, cloud, grids, tpm, settings, near_side) if settings.relief == "auto" else None
+    # (where fewer than half the billboards could span MIN_SLAB_TEXELS at all, the cloud is flat
+    # without a pass: relief.flat_for_sure)
+    bound_flat = settings.relief == "auto" and flat_for_sure(plant, cloud, tpm)
+    slab_pre = relief_slab(plant, cloud, grids, tpm, settings, near_side) \
+        if settings.relief == "auto" and not bound_flat else None
     t0 = timer.add("relief_slab", t0)
-    relief_on = settings.relief == "always" or (slab is not None and slab >= MIN_SLAB_TEXELS)
+    relief_on = settings.relief == "always" or (slab_pre is not None and slab_pre >= MIN_SLAB_TEXELS)
+    spans: list = []  # each billboard's span, measured in the loop below (the stats' slab)
     NR = RELIEF_CHANNELS if relief_on else 0
     # [... | own sun visibility side 0 | side 1] (pipeline.bake.sun_table), when traced ("auto":
     # where the billboards are drawn flat)
@@ -689,8 +701,9 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                 per_texel[rows] = vis[inv]
                 vals[:, c_vis + v * NV:c_vis + (v + 1) * NV] = per_texel
             t0 = timer.add("sun_table", t0)
+        front_h = texel_heights(plant, bb, rounds[0], len(texels)) if settings.relief != "never" else None
         if NR:
-            vals[:, c_rel] = texel_heights(plant, bb, rounds[0], len(texels))
+            vals[:, c_rel] = front_h
             # the back surface's (resolved here when the colour did not need it)
             vals[:, c_rel + 1] = texel_heights(plant, bb, rounds[1] if rounds[1] is not None
                                                else resolve_surface(back), len(texels))
@@ -719,6 +732,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             divide_levels(chains[0], slice(0, 3), [c_sh + i for i in lit_dc], lit[1])
             if need_back:
                 divide_levels(chains[0], slice(3, 6), [c_sh + min(1, S - 1) * KC + i for i in lit_dc], lit[1])
+        if front_h is not None:
+            spans.append(_content_span(plant, bb, grid, texels, front_h, alphas[0], settings, tpm))
         t0 = timer.add("mips", t0)
 
         dst = atl[a]
@@ -809,8 +824,11 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                              bounce=bounce, sun_visibility=sun_vis, relief=relief))
         t0 = timer.add("encode", t0)
 
-    if slab is None:  # relief forced on or off: the slab it spans, for the stats
-        slab = slab_texels(placements, atlases, tpm) if NR else 0.0
+    # the slab the baked front surfaces span (what the pass before the loop measured, where it ran)
+    slab = median_slab(spans)
+    if bound_flat and slab >= MIN_SLAB_TEXELS:  # only if most billboards had no covered texel
+        warnings.append(f"the relief was left out by its bound, but the billboards span {slab:.2f} texels "
+                        f"(>= {MIN_SLAB_TEXELS:g}): bake with --relief always to keep it")
     if rays is not None and atlases:
         # the table's gain by the angle between camera and sun, fitted against the plant
         # (pipeline.bake.sun_gain: the hot spot)
@@ -822,6 +840,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     total_s = time.perf_counter() - t_start
     stats = _stats(atlases, placements, content, tpm, settings, covered_texels, timer, total_s, warnings)
     stats["relief_slab_texels"] = round(slab, 2)
+    # how "auto" decided: by the corners' bound (no pass), or by the pass before the loop
+    stats["relief_decided_by"] = ("bound" if bound_flat else "pass") if settings.relief == "auto" else "setting"
     stats["relief"] = bool(atlases and atlases[0].relief is not None)
     stats["sun_table"] = bool(atlases and atlases[0].sun_visibility is not None)
     return BakedTextures(

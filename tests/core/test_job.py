@@ -80,6 +80,14 @@ def test_bake_publishes_a_valid_asset(baked, example_obj):
         assert cost["seconds"] >= 0 and cost["peak_rss_mb"] > 10 and cost["cpu_seconds"] >= 0
     # the transfer's rays are CPU work (the OpenCL CPU device's threads count): not idle time
     assert m["stages"]["transfer"]["cpu_seconds"] > 0.2 * m["stages"]["transfer"]["seconds"]
+    # the bake's own timers: inside its stage's seconds, and a sun table timed where one was baked
+    parts = m["stages"]["bake"]["parts"]
+    assert {"raster", "mips", "relief_slab"} <= set(parts) and all(v >= 0 for v in parts.values())
+    assert sum(parts.values()) <= m["stages"]["bake"]["seconds"] + 1e-3
+    assert ("sun_table" in parts) is m["statistics"]["sun_table"]
+    if m["stages"]["lod"]["parts"] is not None:
+        assert sum(m["stages"]["lod"]["parts"].values()) <= m["stages"]["lod"]["seconds"] + 1e-3
+    assert m["stages"]["transfer"].get("parts") is None
     assert m["settings"]["quality"] == "draft" and m["plan"]["samples"] == 32
     assert "samples" in m["plan"]["forced"] and m["plan"]["reasons"]
     assert m["statistics"]["triangles_in"] > 0 and m["statistics"]["billboards"] > 0
