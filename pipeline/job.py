@@ -257,9 +257,7 @@ class StageCost:
     seconds: float
     peak_rss_mb: float
     cpu_seconds: float | None = None
-    # where the bake and lod stages spent their seconds (the bake's own timers: raster, mips,
-    # sun_table, ...; the lod stage's summed over its levels), so that a manifest says what an
-    # option such as the sun table cost this plant
+    # the bake and lod stages' own timers (raster, mips, sun_table, ...; lod: summed over levels)
     parts: dict[str, float] | None = None
 
 
@@ -417,12 +415,12 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         breuse: dict = {}  # the sun table's ray backend, built once for every level's bake
         baked = run("bake", bake_mod.bake_textures, plant, transfer, cloud, bsettings, progress=bprogress,
                     reuse=breuse)
-        costs["bake"].parts = _parts([baked])
+        costs["bake"].parts = bake_mod.timer_parts([baked])
         # the coarser clouds for far plants, from the same transfer ([] when not wanted)
         chain = run("lod", lod_mod.bake_lod_chain, plant, transfer, cloud, csettings, bsettings, reuse=creuse,
                     bake_reuse=breuse) \
             if settings.lod_chain else run("lod", list)
-        costs["lod"].parts = _parts([level[2] for level in chain]) if chain else None
+        costs["lod"].parts = bake_mod.timer_parts([level[2] for level in chain]) if chain else None
         creuse.clear()
         breuse.clear()
         warnings = list(map(str, plant.warnings))
@@ -474,16 +472,6 @@ def bake_asset(input_path: str | Path, outdir: str | Path,
         raise
     return BakeResult(name=name, asset_dir=final, usda_path=final / usda.name, manifest=manifest,
                       stages=costs, seconds=total, warnings=manifest.get("warnings", []))
-
-
-def _parts(bakes) -> dict[str, float]:
-    """The bake timers (``BakedTextures.stats["seconds"]``) of one or more bakes, summed by name
-    (seconds, rounded to 0.1 ms)."""
-    out: dict[str, float] = {}
-    for b in bakes:
-        for k, v in ((getattr(b, "stats", None) or {}).get("seconds") or {}).items():
-            out[k] = out.get(k, 0.0) + float(v)
-    return {k: round(v, 4) for k, v in out.items()}
 
 
 def _short(name: str) -> str:

@@ -870,6 +870,15 @@ def _table_at(cloud: BillboardCloud, placements, atlases, b: int, side: int, pts
                np.clip((cols / f).astype(np.int64), 0, img.shape[1] - 1)]
 
 
+def timer_parts(bakes) -> dict[str, float]:
+    """The timers of one or more bakes (``BakedTextures.stats["seconds"]``) summed by name, seconds
+    (the manifest's ``parts`` of the bake and lod stages, pipeline/job.py)."""
+    out: dict[str, float] = {}
+    for k, v in ((k, v) for b in bakes for k, v in (b.stats.get("seconds") or {}).items()):
+        out[k] = round(out.get(k, 0.0) + float(v), 4)
+    return out
+
+
 def _stats(atlases, placements, content, tpm, settings, covered_texels, timer, total_s, warnings):
     def nbytes(levels):
         return int(sum(x.nbytes for x in levels)) if levels else 0
