@@ -94,6 +94,8 @@ def write_manifest(outdir: Path, name: str, plant: Plant, transfer: Transfer,
             # the billboards' relief kept, and the slab that decided it (pipeline.bake.relief)
             "relief": bool(baked.stats.get("relief", False)),
             "relief_slab_texels": baked.stats.get("relief_slab_texels"),
+            # how "auto" decided: "bound" (the faces' corners), "pass" (a raster pass), "setting"
+            "relief_decided_by": baked.stats.get("relief_decided_by"),
             "sun_table": bool(baked.stats.get("sun_table", False)),
             "bands": int(baked.bands), "sides": int(baked.sides), "channels": int(baked.channels),
             "transfer_samples": int(transfer.samples),

@@ -147,6 +147,7 @@ def test_bake_writes_the_relief_where_asked(example, tmp_path):
         assert any(f.endswith("_relief.exr") for f in files) is kept[mode], files
         assert baked.stats["relief"] is kept[mode]
         assert json.loads(r.stdout)["statistics"]["relief"] is kept[mode]
+        assert manifest["statistics"]["relief_decided_by"] in (("bound", "pass") if mode == "auto" else ("setting",))
         if mode == "always":
             slab = baked.stats["relief_slab_texels"]
     assert kept["always"] and not kept["never"]
