@@ -134,8 +134,8 @@ class BakeSettings:
         directions, ``pipeline.bake.sun_table``; needs a self-shadowing transfer). "auto": where
         the billboards are drawn flat (the relief left out), whose shadow map holds the flattened
         cloud; where they keep the relief, the renderer's shadow-map lookup on the sun ray through
-        the surface seen does better, and the table is not traced (the slab that decides is
-        measured before the bake, ``relief_slab``). "never": the shadow map alone.
+        the surface seen does better, and the table is not traced (the relief is decided before
+        the bake: ``relief.flat_for_sure``, else ``relief_slab``). "never": the shadow map alone.
     relief: "auto" | "always" | "never" -- whether ``Atlas.relief`` is kept (per texel and side
         the height of the surface seen above the billboard's plane, ``pipeline.bake.relief``),
         which the renderer's billboards intersect their view rays with; "auto": where the slab
@@ -563,12 +563,11 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     c_sun = c_sh + S * KC
     tpm, content, cells, grids = billboard_grids(plant, cloud, settings)
     t0 = timer.add("layout", t0)
-    # [... | relief: front height, back height] (pipeline.bake.relief). "auto" decides by the
-    # slab, measured up front from the billboards' front surfaces alone (a raster pass, a
-    # twentieth of the bake), so that neither the relief of a flat cloud nor the sun table of a
-    # relief one is ever built
-    # (where fewer than half the billboards could span MIN_SLAB_TEXELS at all, the cloud is flat
-    # without a pass: relief.flat_for_sure)
+    # [... | relief: front height, back height] (pipeline.bake.relief). "auto" decides before the
+    # loop, so that neither the relief of a flat cloud nor the sun table of a relief one is ever
+    # built: flat without a pass where fewer than half the billboards could span MIN_SLAB_TEXELS
+    # at all (relief.flat_for_sure), else by the slab of a raster pass over the front surfaces
+    # (relief_slab; about a tenth of the aspen's bake stage)
     bound_flat = settings.relief == "auto" and flat_for_sure(plant, cloud, tpm)
     slab_pre = relief_slab(plant, cloud, grids, tpm, settings, near_side) \
         if settings.relief == "auto" and not bound_flat else None
