@@ -207,12 +207,16 @@ DENSITY_KEYS = ("texels_per_meter", "texels_per_diameter", "target_texels", "min
 
 
 def preset_bake(settings: JobSettings) -> dict[str, Any]:
-    """The quality preset's texel-density floor (``BakeSettings.min_texels_per_diameter``) as a
-    bake-stage keyword, unless the job's own bake settings give any texel density."""
-    floor = QUALITY_PRESETS[settings.quality].min_texels_per_diameter
-    if floor is None or set(DENSITY_KEYS) & set(settings.bake):
-        return {}
-    return {"min_texels_per_diameter": floor}
+    """The quality preset's bake-stage keywords: its texel-density floor
+    (``BakeSettings.min_texels_per_diameter``) unless the job's own bake settings give any texel
+    density, and its lighting resolution (``sh_scale``) unless they give one."""
+    preset = QUALITY_PRESETS[settings.quality]
+    out: dict[str, Any] = {}
+    if preset.min_texels_per_diameter is not None and not set(DENSITY_KEYS) & set(settings.bake):
+        out["min_texels_per_diameter"] = preset.min_texels_per_diameter
+    if "sh_scale" not in settings.bake:
+        out["sh_scale"] = preset.sh_scale
+    return out
 
 
 def _check_plain(where: str, d: dict) -> None:

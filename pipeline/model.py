@@ -46,6 +46,9 @@ SUN_TABLE_DIRECTIONS = SUN_TABLE_RINGS * SUN_TABLE_AZIMUTHS + 1
 # Atlas.sun_gain: the table's gain in SUN_GAIN_BINS bins of the angle between camera and sun
 # (0-180 degrees, bin centres; pipeline/bake/sun_gain.py)
 SUN_GAIN_BINS = 12
+# Atlas.sh's resolutions (BakeSettings.sh_scale): the lighting chains (SH, sun, bounce) start at
+# the colour's level SH_SCALES.index(scale), at 1, 1/2 or 1/4 of its resolution.
+SH_SCALES = (1, 2, 4)
 
 
 def normal_moments(n: np.ndarray) -> np.ndarray:
@@ -374,8 +377,9 @@ class Atlas:
     sh: per side a list of levels, each (H_l, W_l, K*C) float32 linear SH transfer (channel
         order k-major: channel index k*C + c), filled under empty texels within the bake's
         transfer fill radius of a covered texel, one constant beyond (never sampled). The chain is the
-        colour's from level len(color) - len(sh) on: 0 (full resolution) or 1 (half: the bake's
-        default through the job, SH being smooth); the same (u, v) samples both.
+        colour's from level len(color) - len(sh) on: 0 (full resolution), 1 (half) or 2 (a
+        quarter: the default preset's, light being smoother than leaf edges; SH_SCALES); the same
+        (u, v) samples both.
     coverage_threshold: the alpha-test cutoff the alpha mips were built for.
     sun: per side a list of levels (the SH chain's), each (H_l, W_l, SUN_CHANNELS) float32: the
         mean of the unit normals of the surface seen from that side (length <= 1, not renormalised:

@@ -45,7 +45,7 @@ within ``transfer_fill_radius`` texels (Chebyshev, at each level) of a covered t
 texels hold the atlas's mean, one constant that the EXR's zip compresses to almost nothing. The
 renderer never samples them: its coverage test keeps a fragment only where a bilinear tap of the
 colour's trilinear pair touches a covered texel, so every transfer tap (the SH's level has the
-colour level's resolution, sh_scale 2 included) lies within 4 texels of one (docs/renderer.md,
+colour level's resolution or less, sh_scale 2 and 4 included) lies within 4 texels of one (docs/renderer.md,
 "What the billboard shaders sample"; tests/bake/test_fill_radius.py renders both ways, pixel for pixel). The
 colour keeps the full fill: its PNG is read by viewers that make their own plain mips.
 
@@ -83,7 +83,7 @@ from pipeline.bake.mips import (
     scale_alpha,
 )
 from pipeline.leaf_model import transmission_ratio
-from pipeline.model import (BOUNCE_COEFFS, SUN_CHANNELS, SUN_TABLE_DIRECTIONS, normal_moments, Atlas, AtlasPlacement, BakedTextures, Billboard,
+from pipeline.model import (BOUNCE_COEFFS, SH_SCALES, SUN_CHANNELS, SUN_TABLE_DIRECTIONS, normal_moments, Atlas, AtlasPlacement, BakedTextures, Billboard,
                             BillboardCloud, Plant, Transfer)
 from pipeline.bake.raster import CellGrid, NearSide, SampleBuffer, rasterize_billboard, sample_material
 from pipeline.bake.sun_gain import fit_gain
@@ -160,12 +160,15 @@ class BakeSettings:
     alpha_cutoff: float = 0.5
     preserve_area: bool = True
     per_texel: bool = False
-    # 2 (the default): the SH chains start at the colour's level 1 (half resolution). SH transfer
-    # is smooth (low-frequency light) while colour carries leaf edges, and the SH atlases (2 sides
-    # x K*C half channels) are most of an asset's bytes: half resolution cuts them 4x, with
-    # identical images wherever the colour samples mip level >= 1 (docs/benchmarks.md: the
-    # willow's textures 47 MB). The gutter and the mips are the colour's, so the same (u, v)
-    # samples both. 1: SH at the colour's full resolution.
+    # 2 (the stage's default): the lighting chains (SH, sun, bounce) start at the colour's level 1
+    # (half resolution). SH transfer is smooth (low-frequency light) while colour carries leaf
+    # edges, and the SH atlases (2 sides x K*C half channels) are most of an asset's bytes: half
+    # resolution cuts them 4x, with identical images wherever the colour samples mip level >= 1
+    # (docs/benchmarks.md: the willow's textures 47 MB). The gutter and the mips are the colour's,
+    # so the same (u, v) samples both. 1: SH at the colour's full resolution. 4: a quarter, the
+    # default preset's with its colour at one texel a pixel (pipeline/plan/effects.py: the light
+    # keeps its earlier texel size; the willow's and the aspen's FLIP against the path tracer
+    # unchanged to the third digit by it). SH_SCALES (pipeline/model.py).
     sh_scale: int = 2
     # see the module docstring ("Transfer fill radius"); None fills every texel as the colour is
     transfer_fill_radius: int | None = TRANSFER_FILL_RADIUS
@@ -215,8 +218,8 @@ class BakeSettings:
                 bad(f"{name} must be a positive number, got {v}")
         if self.texels_per_meter is not None and self.texels_per_diameter is not None:
             bad("give texels_per_meter or texels_per_diameter, not both")
-        if self.sh_scale not in (1, 2):
-            bad(f"sh_scale must be 1 (full) or 2 (half resolution), got {self.sh_scale}")
+        if self.sh_scale not in SH_SCALES:
+            bad(f"sh_scale must be 1 (full), 2 (half) or 4 (a quarter of the colour's resolution), got {self.sh_scale}")
         if not (1 <= int(self.target_texels) <= 1 << 28):
             bad(f"target_texels must be in 1..2**28, got {self.target_texels}")
         m = int(self.max_atlas_size)
@@ -615,7 +618,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         # levels the atlas keeps per group (the SH chain drops the colour's level 0 at sh_scale 2,
         # the bounce one more): the dropped ones are never assembled (None)
         total = int(math.ceil(math.log2(max(aw, ah)))) + 1 if settings.full_chain else L
-        drop = 1 if settings.sh_scale == 2 and total > 1 else 0
+        drop = min(SH_SCALES.index(settings.sh_scale), total - 1)
         half = drop + 1 if total > drop + 1 else drop
         # (the per-cell chain's last level is always kept: the atlas-wide tail continues from it)
         # the sun table one level coarser still: its block's value is a mean of rays, which

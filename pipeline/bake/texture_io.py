@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.model import (BOUNCE_COEFFS, SUN_GAIN_BINS, SUN_MOMENTS, SUN_TABLE_AZIMUTHS, SUN_TABLE_DIRECTIONS, SUN_TABLE_LOWEST,
+from pipeline.model import (BOUNCE_COEFFS, SH_SCALES, SUN_GAIN_BINS, SUN_MOMENTS, SUN_TABLE_AZIMUTHS, SUN_TABLE_DIRECTIONS, SUN_TABLE_LOWEST,
                             SUN_TABLE_RINGS, Atlas, normal_moments)
 
 SUN_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the SH chain's); channels normal.x/y/z "
@@ -324,9 +324,9 @@ def read_atlas(paths: dict) -> Atlas:
         except ValueError as e:
             raise InputError(str(e), paths[key]) from None
         chain = in_written_order(chain, meta_sh, names, paths[key])
-        # the SH chain is the colour's from level 0 (full) or level 1 (half resolution) on
+        # the SH chain is the colour's from level 0 (full), 1 (half) or 2 (a quarter) on
         drop = len(color) - len(chain)
-        if drop not in (0, 1) or chain[0].shape[:2] != color[drop].shape[:2]:
+        if drop not in range(len(SH_SCALES)) or chain[0].shape[:2] != color[drop].shape[:2]:
             raise InputError(f"{key} levels do not match the colour texture's", paths[key])
         sh.append(chain)
     sun, bounce = [], []

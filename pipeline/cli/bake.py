@@ -82,8 +82,9 @@ def _parse_effects(value: str | None) -> dict:
                    "fewer billboards, leafy crowns too bright in the sun).")
 @click.option("--texels", type=int, default=None, metavar="N",
               help="Billboard texels of the main cloud in all (default: 2**20, and with the "
-                   "default and high presets at least 192 texels across the plant's "
-                   "diameter, so that a fine cloud keeps thin strands; N replaces both).")
+                   "default and high presets at least 352 texels across the plant's "
+                   "diameter, about one a pixel where the plant fills a 384 px frame; N "
+                   "replaces both).")
 @click.option("--backend", type=click.Choice(["opencl", "embree"]), default=None,
               help="Transfer ray tracer: the OpenCL kernels (default) or Embree (embreex), e.g. "
                    "where the OpenCL driver cannot compile for the CPU.")

@@ -42,7 +42,8 @@ class QualityPreset(Mapping):
     (degrees), its bark mode (``ClusterSettings.bark``), the covered transfer points per leaf
     vertex (``TransferSettings.covered_density``: ``samples`` rays each) and the floor of the
     billboards' texel density (``BakeSettings.min_texels_per_diameter``, texels across the plant's
-    diameter; None: 2**20 texels whatever the cloud). Read-only; also a mapping of those nine
+    diameter; None: 2**20 texels whatever the cloud) and the lighting textures' resolution against
+    the colour's (``BakeSettings.sh_scale``: 1, 2 or 4). Read-only; also a mapping of those ten
     fields (``dict(preset)``, ``preset["samples"]``) for JSON reports."""
 
     samples: int
@@ -54,6 +55,7 @@ class QualityPreset(Mapping):
     bark: str = "auto"
     covered_density: int = 1
     min_texels_per_diameter: float | None = None
+    sh_scale: int = 2
 
     def __getitem__(self, key: str):
         if key not in self._fields():
@@ -69,7 +71,7 @@ class QualityPreset(Mapping):
     @staticmethod
     def _fields() -> tuple[str, ...]:
         return ("samples", "bands", "bounces", "per_texel", "epsilon", "max_angle", "bark",
-                "covered_density", "min_texels_per_diameter")
+                "covered_density", "min_texels_per_diameter", "sh_scale")
 
 
 # default: 512 samples (was 1024). Against the path tracer the nine reference plants' 72 figures
@@ -102,12 +104,21 @@ class QualityPreset(Mapping):
 # coverage 0.93); the floor is the willow's density at 0.02 (188 texels a diameter), so that a
 # finer cloud keeps it. docs/accuracy/ground-truth.md, "The error bound is the billboards' FLIP".
 # high: error bound 0.01 (the FLIP and luminance gains above, the grass's coverage 0.957 at 384^2).
-TEXEL_FLOOR = 192.0
+# default and high: the floor raised to 352 texels a diameter (was 192), about one texel per pixel
+# across a plant framed in 384^2 (the grid's cameras put its diameter across ~366 px), and the
+# default's lighting textures (SH, sun, bounce) at a quarter of the colour's resolution, so they keep
+# their earlier texel size. Against the path tracer the four plants the old floor decided (willow,
+# oak, bush, pine) drew leaf edges magnified up to 2x and their relief was left out (slab under 8
+# texels): the willow's billboards' FLIP 0.444 -> 0.315 at 1x; the aspen, whose budget gives it 524
+# texels a diameter anyway, is unchanged to the third digit with its lighting at a quarter. The
+# willow's asset 155 -> 171 MB (limit 1.5x 132.4), its bake 59 s. docs/accuracy/ground-truth.md,
+# "One texel a pixel".
+TEXEL_FLOOR = 352.0
 QUALITY_PRESETS: dict[str, QualityPreset] = {
     "draft": QualityPreset(samples=256, bands=2, bounces=1, per_texel=False, epsilon=0.04),
     "default": QualityPreset(samples=128, bands=3, bounces=1, per_texel=False, epsilon=0.015,
                              max_angle=30.0, bark="mesh", covered_density=4,
-                             min_texels_per_diameter=TEXEL_FLOOR),
+                             min_texels_per_diameter=TEXEL_FLOOR, sh_scale=4),
     "high": QualityPreset(samples=4096, bands=5, bounces=2, per_texel=True, epsilon=0.01,
                           max_angle=30.0, bark="mesh", min_texels_per_diameter=TEXEL_FLOOR),
 }

@@ -217,17 +217,20 @@ def test_a_default_bake_clusters_as_its_preset_says(example_obj, tmp_path):
 def test_the_preset_floors_the_texel_density_unless_the_job_sets_one(example_obj, tmp_path):
     """The default preset's floor of texels across the plant's diameter reaches the bake stage
     (and the asset: its texel density is at least floor / diameter) unless the job's bake settings
-    give a density of their own (``--texels``: target_texels), and draft has none."""
+    give a density of their own (``--texels``: target_texels), and draft has none; the preset's
+    lighting resolution (sh_scale) likewise, unless the job gives one."""
     from pipeline.export.usd_read import read_asset
     from pipeline.job import preset_bake
     from pipeline.plan.effects import QUALITY_PRESETS
 
     floor = QUALITY_PRESETS["default"].min_texels_per_diameter
+    scale = QUALITY_PRESETS["default"].sh_scale
     assert floor is not None and QUALITY_PRESETS["draft"].min_texels_per_diameter is None
-    assert preset_bake(JobSettings()) == {"min_texels_per_diameter": floor}
-    assert preset_bake(JobSettings(quality="draft")) == {}
+    assert preset_bake(JobSettings()) == {"min_texels_per_diameter": floor, "sh_scale": scale}
+    assert preset_bake(JobSettings(quality="draft")) == {"sh_scale": QUALITY_PRESETS["draft"].sh_scale}
     for key, value in (("target_texels", 4096), ("texels_per_meter", 50.0), ("min_texels_per_diameter", 10.0)):
-        assert preset_bake(JobSettings(bake={key: value})) == {}
+        assert preset_bake(JobSettings(bake={key: value})) == {"sh_scale": scale}
+    assert preset_bake(JobSettings(bake={"sh_scale": 1})) == {"min_texels_per_diameter": floor}
     # end to end: the asset keeps the floor; a job's own budget (--texels) replaces it
     runs = {}
     for label, bake in (("floored", {"mip_levels": 3}), ("texels", {"mip_levels": 3, "target_texels": 4096})):
@@ -235,5 +238,8 @@ def test_the_preset_floors_the_texel_density_unless_the_job_sets_one(example_obj
                                                          "lod_chain": False, "quality": "default"})
         a = read_asset(res.usda_path)
         runs[label] = a.baked.texels_per_meter * a.plant.bounding_sphere_diameter()
+        # the preset's lighting resolution: the SH chain starts log2(sh_scale) levels below the colour's
+        for atlas in a.baked.atlases:
+            assert all(len(atlas.color) - len(side) == {1: 0, 2: 1, 4: 2}[scale] for side in atlas.sh)
     assert runs["floored"] >= floor * (1 - 1e-9)
     assert runs["texels"] < 0.5 * floor
