@@ -345,6 +345,10 @@ class BillboardCloud:
     epsilon: float
     stats: dict[str, Any] = field(default_factory=dict)
 
+    def card_area(self) -> float:
+        """Summed rectangle area of the cards, m^2."""
+        return float(sum(float(b.size[0]) * float(b.size[1]) for b in self.billboards))
+
 
 @dataclass
 class AtlasPlacement:

@@ -55,11 +55,6 @@ def cloud_error(cloud: BillboardCloud) -> float:
     return max((float(b.max_error) for b in cloud.billboards), default=0.0)
 
 
-def card_area(cloud: BillboardCloud) -> float:
-    """Summed rectangle area of a cloud's cards, m^2."""
-    return float(sum(float(b.size[0]) * float(b.size[1]) for b in cloud.billboards))
-
-
 def switch_ratios(errors: list[float]) -> np.ndarray:
     """(L,) r_k = T_k / PX of levels 1..L (the module docstring's rule), errors[k-1] = e_k in
     metres (0 / unknown allowed); r_1 = 1, decreasing."""
@@ -93,7 +88,7 @@ def level_texel_density(main_tpm: float, main_cloud: BillboardCloud, cloud: Bill
     """Texels per metre of a coarser level with switch ratio ``ratio`` (module docstring): the
     main cloud's ``main_tpm`` times ratio ** DENSITY_EXPONENT, and never more texels in all than
     the main cloud's times the ratio (a coarse card can span more area than the leaves it merges)."""
-    cap = main_tpm * math.sqrt(ratio * card_area(main_cloud) / max(card_area(cloud), 1e-300))
+    cap = main_tpm * math.sqrt(ratio * main_cloud.card_area() / max(cloud.card_area(), 1e-300))
     return min(main_tpm * ratio ** DENSITY_EXPONENT, cap)
 
 

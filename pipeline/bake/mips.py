@@ -232,7 +232,8 @@ def build_mip_chain(
     fallbacks: list[np.ndarray | None] | None = None,
     target_coverage: float | None = None,
     preserve_area: bool = False,
-) -> tuple[list[np.ndarray], list[np.ndarray], list[list[np.ndarray]]]:
+    first: list[int] | None = None,
+) -> tuple[list[np.ndarray], list[np.ndarray], list[list[np.ndarray | None]]]:
     """Full treatment of one image: levels 0..levels-1 (None: down to 1x1).
 
     coverage0: (H, W) level-0 coverage (also level 0's alpha). layers0: (H, W, C_i) images.
@@ -240,9 +241,15 @@ def build_mip_chain(
     box-filtered coverage rescaled to keep ``target_coverage`` (default: level 0's alpha-test
     coverage; with ``preserve_area`` level 0's alpha is ``area_preserving_alpha`` and the target
     what it passes) passing ``cutoff``.
+    first: per layer the first level wanted (default 0): the levels before it are None, and the
+    layer's push-pull pyramid starts at that level (its covered texels are the same
+    coverage-weighted means; its empty ones are filled from that level's, not level 0's, known
+    texels: the atlas's lighting chains start coarser than the colour's, and filling the levels
+    they drop was most of the sun table's mip cost).
     Returns (alpha per level, unscaled coverage per level, per layer a list of levels).
     """
     fallbacks = fallbacks or [None] * len(layers0)
+    first = list(first) if first is not None else [0] * len(layers0)
     cov = np.asarray(coverage0, np.float32)
     if target_coverage is None:
         target_coverage = alpha_test_coverage(cov, cutoff)
@@ -260,7 +267,10 @@ def build_mip_chain(
         shape, available = level_shape(*shape), available + 1
     if levels > available:
         raise ValueError(f"{levels} levels requested but a {cov.shape} image has {available}")
-    fills = [push_pull_levels(x, known0, fb, levels) for x, fb in zip(layers, fallbacks)]
+    if any(not 0 <= f < levels for f in first):
+        raise ValueError(f"first levels {first} outside 0..{levels - 1}")
+    fills: list[list[np.ndarray] | None] = [push_pull_levels(x, known0, fb, levels) if f == 0 else None
+                                            for x, fb, f in zip(layers, fallbacks, first)]
     for lev in range(levels):
         if lev > 0:
             cov, layers = downsample(cov, layers)
@@ -272,9 +282,14 @@ def build_mip_chain(
                 target_coverage = alpha_test_coverage(alphas[0], cutoff)
         else:
             alphas.append(scale_alpha(cov, coverage_preserving_scale(cov, target_coverage, cutoff)))
-        for ch, x, fill in zip(chains, layers, fills):
-            np.copyto(fill[lev], x, where=known[..., None])
-            ch.append(fill[lev])
+        for k, (ch, x, f) in enumerate(zip(chains, layers, first)):
+            if lev < f:
+                ch.append(None)
+                continue
+            if fills[k] is None:  # the layer's own pyramid, from its first level
+                fills[k] = [None] * f + push_pull_levels(x, known, fallbacks[k], levels - f)
+            np.copyto(fills[k][lev], x, where=known[..., None])
+            ch.append(fills[k][lev])
     return alphas, covs, chains
 
 

@@ -89,7 +89,7 @@ from pipeline.bake.raster import CellGrid, NearSide, SampleBuffer, rasterize_bil
 from pipeline.bake.sun_gain import fit_gain
 from pipeline.bake.relief import (MIN_SLAB_TEXELS, RELIEF_CHANNELS, billboard_span, flat_for_sure, median_slab,
                                   texel_heights)
-from pipeline.bake.sun_table import block_visibility
+from pipeline.bake.sun_table import block_visibility, crowded
 from pipeline.color import linear_to_srgb
 from pipeline.transfer.stage import (TransferSettings, back_side_faces, make_backend, prepare_scene,
                                      transfer_at_points)
@@ -133,9 +133,11 @@ class BakeSettings:
         ``Atlas.sun_visibility`` is baked (the plant's own sun shadow per texel for a table of
         directions, ``pipeline.bake.sun_table``; needs a self-shadowing transfer). "auto": where
         the billboards are drawn flat (the relief left out), whose shadow map holds the flattened
-        cloud; where they keep the relief, the renderer's shadow-map lookup on the sun ray through
-        the surface seen does better, and the table is not traced (the relief is decided before
-        the bake: ``relief.flat_for_sure``, else ``relief_slab``). "never": the shadow map alone.
+        cloud, and where the cloud is crowded (``sun_table.crowded``: its planes hold leaves that
+        shade one another); where they keep the relief over a sparse cloud, the renderer's
+        shadow-map lookup on the sun ray through the surface seen does better, and the table is
+        not traced (the relief is decided before the bake: ``relief.flat_for_sure``, else
+        ``relief_slab``). "never": the shadow map alone.
     relief: "auto" | "always" | "never" -- whether ``Atlas.relief`` is kept (per texel and side
         the height of the surface seen above the billboard's plane, ``pipeline.bake.relief``),
         which the renderer's billboards intersect their view rays with; "auto": where the slab
@@ -180,10 +182,11 @@ class BakeSettings:
     # the colour averaged with the transfer's DC as weights (pipeline.bake.lit_color)
     lit_color: bool = True
     # the plant's own sun shadow traced per texel for a table of directions (pipeline.bake.sun_table),
-    # by default where the billboards are flat: against the path tracer it brings the oak's and the
-    # pine's flat billboards from 1.047 / 1.038 to 1.016 / 1.007 of the reference's luminance, and
-    # darkens the relief plants' (the conifer 0.986 -> 0.943; docs/accuracy/ground-truth.md,
-    # "The billboards' own sun shadow where they are flat")
+    # by default where the billboards are flat or their cloud crowded: against the path tracer it
+    # brings the oak's and the pine's billboards from 1.047 / 1.038 to 1.016 / 1.007 of the
+    # reference's luminance flat, from 1.041 / 1.038 to 1.026 / 1.025 with the relief, and darkens
+    # the sparse relief plants' (the conifer 0.986 -> 0.943; docs/accuracy/ground-truth.md,
+    # "The billboards' own sun shadow where they are flat", "One texel a pixel")
     sun_table: Literal["auto", "always", "never"] | bool = "auto"
     # the surface's height above each billboard's plane (pipeline.bake.relief): the renderer draws
     # each leaf where it is, not where the plane flattens it (docs/accuracy/ground-truth.md,
@@ -280,7 +283,7 @@ def texel_density(plant: Plant, cloud: BillboardCloud, settings: BakeSettings) -
     diameter = max(plant.bounding_sphere_diameter(), 1e-9)
     if settings.texels_per_diameter is not None:
         return float(settings.texels_per_diameter) / diameter
-    area = sum(float(b.size[0]) * float(b.size[1]) for b in cloud.billboards)
+    area = cloud.card_area()
     if area <= 0:
         return float(settings.min_texels) / diameter
     floor = 0.0 if settings.min_texels_per_diameter is None else float(settings.min_texels_per_diameter) / diameter
@@ -579,9 +582,10 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     spans: list = []  # each billboard's span, measured in the loop below (the stats' slab)
     NR = RELIEF_CHANNELS if relief_on else 0
     # [... | own sun visibility side 0 | side 1] (pipeline.bake.sun_table), when traced ("auto":
-    # where the billboards are drawn flat)
+    # where the billboards are drawn flat, or their cloud is crowded)
     table_mode = settings.sun_table_mode()
-    wanted = table_mode == "always" or (table_mode == "auto" and not relief_on)
+    wanted = table_mode == "always" or (table_mode == "auto" and (
+        not relief_on or crowded(cloud, plant.bounding_sphere_diameter())))
     table = wanted and "shadowing" in transfer.effects
     NV = SUN_TABLE_DIRECTIONS if table else 0
     c_vis = c_sun + S * NS
@@ -637,6 +641,12 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             "sum": np.zeros(n_ch, np.float64),
             "count": 0,
         })
+    # a billboard's channels go through the mip chain in parts: [colour, SH, sun, bounce], [sun
+    # table] and [relief], the table's from the level its group starts at in the atlas
+    parts = [(lo, hi) for lo, hi in ((0, c_vis), (c_vis, c_rel), (c_rel, n_ch)) if hi > lo]
+    part_of = {g: next((k, slice(sl.start - lo, sl.stop - lo)) for k, (lo, hi) in enumerate(parts)
+                       if lo <= sl.start < hi) for g, sl in groups.items()}
+    part_first = [[lv["first"]["sunvis0"] if NV and lo == c_vis else 0 for lo, _ in parts] for lv in atl]
     t0 = timer.add("allocate", t0)
 
     placements: list[AtlasPlacement] = []
@@ -728,8 +738,12 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         stack[texels] = vals
 
         ch_, cw_ = grid.cell_h, grid.cell_w
-        alphas, covs, chains = build_mip_chain(cov0.reshape(ch_, cw_), [stack.reshape(ch_, cw_, n_ch)],
-                                               L, cutoff, [fallback], preserve_area=settings.preserve_area)
+        # in parts (above): filling the colour's finer levels for the sun table, which the atlas
+        # keeps from a coarser level only, was most of its mip cost
+        img = stack.reshape(ch_, cw_, n_ch)
+        alphas, covs, chains = build_mip_chain(
+            cov0.reshape(ch_, cw_), [img[..., lo:hi] for lo, hi in parts], L, cutoff,
+            [fallback[lo:hi] for lo, hi in parts], preserve_area=settings.preserve_area, first=part_first[a])
         if lit is not None:
             divide_levels(chains[0], slice(0, 3), [c_sh + i for i in lit_dc], lit[1])
             if need_back:
@@ -746,11 +760,12 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             dst["cov"][lev][sl] = covs[lev]
             dst["alpha"][lev][sl] = alphas[lev]
             dst["inside"][lev][sl] = True
-            for g, gsl in groups.items():
+            for g in groups:
                 if lev >= dst["first"][g]:
-                    dst["img"][g][lev][sl] = chains[0][lev][..., gsl]
+                    k, local = part_of[g]
+                    dst["img"][g][lev][sl] = chains[k][lev][..., local]
         # For the atlas texels outside every cell: the mean of the cells (their smallest level).
-        small = chains[0][L - 1]
+        small = np.concatenate([c[L - 1] for c in chains], -1)
         dst["sum"] += small.sum((0, 1), dtype=np.float64)
         dst["count"] += small.shape[0] * small.shape[1]
         if need_back and not back_differs and cov0.any():

@@ -18,7 +18,8 @@ not a hemi-octahedral grid: a 5 x 5 one puts 16 of its 25 directions on the hori
 between 0 and 45 degrees, where a morning sun is.
 
 Cost: ``RAYS_PER_DIRECTION`` rays per direction and block of the table's resolution (one level
-coarser than the bounce chain: 8x8 colour texels at the default sh_scale 2), each from a
+coarser than the bounce chain: 8x8 colour texels at sh_scale 2, 16x16 at the default preset's 4,
+the same size on the plant at its denser colour), each from a
 different covered sample of the block (the rasteriser's supersamples, not a texel's mean point,
 which need not lie on the covered surface; on the pine either gives the same figures), so a
 block's value estimates the mean over its surface; SUN_TABLE_DIRECTIONS x RAYS_PER_DIRECTION rays
@@ -36,6 +37,23 @@ from pipeline.transfer.rays import offset_origins
 
 # rays per direction and table texel, each from another covered texel of the block
 RAYS_PER_DIRECTION = 8
+
+# BakeSettings.sun_table "auto" traces the table where the billboards are flat, and also where they
+# keep the relief but their cards' total area is at least this many squares of the plant's diameter.
+# A crowded cloud's planes each hold many leaves that shade one another, which its shadow map of
+# planes cannot draw, whatever depth the relief gives them: against the path tracer the oak and the
+# pine with the relief came out 1.041 / 1.038 of its luminance without the table, 1.026 / 1.025 with
+# it (card area 22 and 14 diameters squared), while the relief plants with sparse clouds (aspen,
+# generated conifer, broadleaf, grass: 1.7-4.5) are within 1.5 % without it and the table darkens
+# them (the conifer 0.986 -> 0.943). A rule fitted to nine plants in that gap (4.5 to 13.7), not a
+# derived bound: docs/accuracy/ground-truth.md, "One texel a pixel".
+CROWDED_CARD_AREA = 8.0
+
+
+def crowded(cloud, diameter: float) -> bool:
+    """Whether a cloud's cards (BillboardCloud) cover at least CROWDED_CARD_AREA x ``diameter``^2
+    (metres) in all: where "auto" traces the table though the billboards keep the relief."""
+    return cloud.card_area() >= CROWDED_CARD_AREA * float(diameter) ** 2
 
 
 def _ring_step(rings: int) -> float:

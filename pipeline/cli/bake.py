@@ -91,7 +91,8 @@ def _parse_effects(value: str | None) -> dict:
 @click.option("--sun-table/--no-sun-table", "sun_table", default=None,
               help="Bake the billboards' own sun shadow per texel for a table of sun directions, "
                    "traced against the original plant (needs self-shadowing), or never. Default: "
-                   "where the billboards are drawn flat (no relief); relief billboards take it "
+                   "where the billboards are drawn flat (no relief) or their cards are crowded (8 "
+                   "squared diameters of card area or more); sparse relief billboards take it "
                    "from the shadow map on the sun ray through the surface seen.")
 @click.option("--relief", "relief", type=click.Choice(["auto", "always", "never"]), default=None,
               help="The billboards' relief (each texel's height above its plane, which the "

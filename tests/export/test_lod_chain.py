@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.bake.lod_chain import DENSITY_EXPONENT, FAR_CARDS, bake_lod_chain, card_area, cloud_error, switch_ratios
+from pipeline.bake.lod_chain import DENSITY_EXPONENT, FAR_CARDS, bake_lod_chain, cloud_error, switch_ratios
 from pipeline.bake.stage import BakeSettings, texel_density
 from pipeline.cluster.stage import ClusterSettings
 from pipeline.export.usd_asset import ExportSettings, export_asset
@@ -55,9 +55,9 @@ def test_chain_texel_density_follows_the_switch(chain_asset):
     ratios = switch_ratios([cloud_error(cl)] + [cloud_error(c) for _, c, _ in chain])
     assert len(chain) == 2 and ratios[-1] <= 0.25 ** 2
     for (_, c, b), r in zip(chain, ratios[1:]):
-        cap = main * np.sqrt(r * card_area(cl) / card_area(c))  # r times the main cloud's texels
+        cap = main * np.sqrt(r * cl.card_area() / c.card_area())  # r times the main cloud's texels
         assert b.stats["texels_per_meter"] == pytest.approx(min(main * r ** DENSITY_EXPONENT, cap), rel=1e-9)
-        assert b.stats["texels_per_meter"] ** 2 * card_area(c) <= r * main ** 2 * card_area(cl) * (1 + 1e-9)
+        assert b.stats["texels_per_meter"] ** 2 * c.card_area() <= r * main ** 2 * cl.card_area() * (1 + 1e-9)
 
 
 def test_far_level_skipped_when_coarse_is_small_enough():

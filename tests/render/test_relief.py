@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from pipeline.bake.stage import BakeSettings, bake_textures
+from pipeline.bake.sun_table import CROWDED_CARD_AREA, crowded
 from pipeline.errors import SettingsError
 from pipeline.model import Billboard, BillboardCloud
 from renderer.camera import orbit_camera
@@ -110,8 +111,8 @@ def test_auto_keeps_the_relief_only_for_a_slab_many_texels_thick():
 
 def test_auto_bakes_the_sun_table_where_the_billboards_are_flat():
     """BakeSettings.sun_table "auto": the plant's own sun shadow is traced for flat billboards
-    (the slab too thin for the relief) and dropped where the relief is kept; "always" and
-    "never" (and the flag's True / False) force it either way."""
+    (the slab too thin for the relief) and for crowded clouds, and dropped where the relief is
+    kept over a sparse one; "always" and "never" (and the flag's True / False) force it either way."""
     plant = card_plant([[0.0, 0.0, 0.25], [0.3, 0.3, -0.25]], [[0, 0, 1]] * 2, [[0, 1, 0]] * 2, (0.8, 0.8))
     bb = Billboard(np.array([0.0, 0.0, 1.0]), 0.0, np.array([-1.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0]),
                    np.array([0.0, 1.0, 0.0]), np.array([2.0, 2.0]), np.array([0, 1, 2, 3], np.int32), 0.25, 0.5)
@@ -127,10 +128,21 @@ def test_auto_bakes_the_sun_table_where_the_billboards_are_flat():
     assert thin.atlases[0].sun_gain is not None and thick.atlases[0].sun_gain is None
     assert bake(64, sun_table="always").stats["sun_table"] and bake(64, sun_table=True).stats["sun_table"]
     assert not bake(8, sun_table="never").stats["sun_table"] and not bake(8, sun_table=False).stats["sun_table"]
-    forced = bake(8, relief="always")  # a relief forced on: auto leaves the table out
+    forced = bake(8, relief="always")  # a relief forced on over a sparse cloud: auto leaves the table out
     assert forced.stats["relief"] and not forced.stats["sun_table"]
     with pytest.raises(SettingsError):
         bake(8, sun_table="sometimes")
+    # a crowded cloud (cards of CROWDED_CARD_AREA squared diameters and more) keeps the table
+    # with its relief; the same plant's 2 m card is sparse
+    d = plant.bounding_sphere_diameter()
+    side = float(np.sqrt(CROWDED_CARD_AREA * 1.05) * d)
+    big = Billboard(bb.normal, bb.offset, np.array([-side / 2, -side / 2, 0.0]), bb.axis_u, bb.axis_v,
+                    np.array([side, side]), bb.faces, bb.max_error, bb.coverage)
+    crowd = BillboardCloud([big], np.zeros(0, np.int32), None, 0.25, {"billboards": 1})
+    assert crowded(crowd, d) and not crowded(cloud, d)
+    both = bake_textures(plant, tr, crowd, BakeSettings(texels_per_meter=24))
+    assert both.stats["relief"] and both.stats["sun_table"] and both.atlases[0].sun_visibility is not None
+    assert not bake_textures(plant, tr, crowd, BakeSettings(texels_per_meter=24, sun_table="never")).stats["sun_table"]
 
 
 def test_a_leaf_off_its_plane_takes_the_sun_shadow_of_what_lies_on_its_sun_ray(renderer):
