@@ -641,12 +641,19 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
             "sum": np.zeros(n_ch, np.float64),
             "count": 0,
         })
-    # a billboard's channels go through the mip chain in parts: [colour, SH, sun, bounce], [sun
-    # table] and [relief], the table's from the level its group starts at in the atlas
-    parts = [(lo, hi) for lo, hi in ((0, c_vis), (c_vis, c_rel), (c_rel, n_ch)) if hi > lo]
+    # A billboard's channels go through the mip chain in parts, each from the level its groups
+    # start at in the atlas: [colour], [SH, sun, bounce], [sun table], [relief]. Filling the
+    # colour's finer levels for the lighting, which the atlas keeps from coarser ones only, was
+    # most of the mip cost (the willow's with the table 16.5 -> 8.3 s for the table's alone). The
+    # colour part carries a copy of the SH's DC, which the lit colour is divided by at each of its
+    # levels (divide_levels below).
+    parts = [(lo, hi) for lo, hi in ((0, c_sh), (c_sh, c_vis), (c_vis, c_rel), (c_rel, n_ch)) if hi > lo]
     part_of = {g: next((k, slice(sl.start - lo, sl.stop - lo)) for k, (lo, hi) in enumerate(parts)
                        if lo <= sl.start < hi) for g, sl in groups.items()}
-    part_first = [[lv["first"]["sunvis0"] if NV and lo == c_vis else 0 for lo, _ in parts] for lv in atl]
+    part_first = [[lv["first"]["sh0"] if lo == c_sh else lv["first"]["sunvis0"] if NV and lo == c_vis else 0
+                   for lo, _ in parts] for lv in atl]
+    lit_sides = ((0, min(1, S - 1)) if need_back else (0,)) if lit is not None else ()
+    dc_cols = [c_sh + v * KC + i for v in lit_sides for i in lit_dc]  # the copy's channels in the stack
     t0 = timer.add("allocate", t0)
 
     placements: list[AtlasPlacement] = []
@@ -738,16 +745,16 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         stack[texels] = vals
 
         ch_, cw_ = grid.cell_h, grid.cell_w
-        # in parts (above): filling the colour's finer levels for the sun table, which the atlas
-        # keeps from a coarser level only, was most of its mip cost
-        img = stack.reshape(ch_, cw_, n_ch)
-        alphas, covs, chains = build_mip_chain(
-            cov0.reshape(ch_, cw_), [img[..., lo:hi] for lo, hi in parts], L, cutoff,
-            [fallback[lo:hi] for lo, hi in parts], preserve_area=settings.preserve_area, first=part_first[a])
-        if lit is not None:
-            divide_levels(chains[0], slice(0, 3), [c_sh + i for i in lit_dc], lit[1])
-            if need_back:
-                divide_levels(chains[0], slice(3, 6), [c_sh + min(1, S - 1) * KC + i for i in lit_dc], lit[1])
+        img = stack.reshape(ch_, cw_, n_ch)  # in parts (above), the colour's with the DC's copy
+        layers = [img[..., lo:hi] for lo, hi in parts]
+        layers[0] = np.concatenate([layers[0], img[..., dc_cols]], -1)
+        fbs = [fallback[lo:hi] for lo, hi in parts]
+        fbs[0] = np.concatenate([fbs[0], fallback[dc_cols]])
+        alphas, covs, chains = build_mip_chain(cov0.reshape(ch_, cw_), layers, L, cutoff, fbs,
+                                               preserve_area=settings.preserve_area, first=part_first[a])
+        for j in range(len(lit_sides)):  # the lit colour, divided by the DC's copy
+            divide_levels(chains[0], slice(3 * j, 3 * j + 3), [c_sh + j * len(lit_dc) + i for i in range(len(lit_dc))],
+                          lit[1])
         if front_h is not None:
             spans.append(_content_span(plant, bb, grid, texels, front_h, alphas[0], settings, tpm))
         t0 = timer.add("mips", t0)
@@ -765,7 +772,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                     k, local = part_of[g]
                     dst["img"][g][lev][sl] = chains[k][lev][..., local]
         # For the atlas texels outside every cell: the mean of the cells (their smallest level).
-        small = np.concatenate([c[L - 1] for c in chains], -1)
+        small = np.concatenate([c[L - 1][..., :hi - lo] for c, (lo, hi) in zip(chains, parts)], -1)
         dst["sum"] += small.sum((0, 1), dtype=np.float64)
         dst["count"] += small.shape[0] * small.shape[1]
         if need_back and not back_differs and cov0.any():

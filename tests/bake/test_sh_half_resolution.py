@@ -35,8 +35,14 @@ def test_lighting_chain_follows_the_colour_from_its_level(assets, which, drop):
         for lev, sh in enumerate(a_low.sh[0]):
             assert sh.shape[:2] == a_low.color[lev + drop].shape[:2]
             assert np.all(np.isfinite(sh))
-            # the same data as the full chain's level lev+drop (half precision on disk)
-            np.testing.assert_allclose(sh, a_full.sh[0][lev + drop], rtol=2e-3, atol=2e-3)
+            # on covered texels the same data as the full chain's level lev+drop (half precision
+            # on disk); the empty ones are a push-pull fill from the chain's own first level, so
+            # within the range of the covered values (a convex combination of them)
+            covered = a_low.color[lev + drop][..., 3] > 0
+            np.testing.assert_allclose(sh[covered], a_full.sh[0][lev + drop][covered], rtol=2e-3, atol=2e-3)
+            if covered.any() and not covered.all():
+                lo, hi = sh[covered].min(0), sh[covered].max(0)
+                assert np.all(sh[~covered] >= lo - 2e-3) and np.all(sh[~covered] <= hi + 2e-3)
         # the sun and bounce chains follow the SH's (the bounce from one level further)
         for side in range(len(a_low.sh)):
             assert [x.shape[:2] for x in a_low.sun[side]] == [x.shape[:2] for x in a_low.sh[side]]
