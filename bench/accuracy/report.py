@@ -51,7 +51,11 @@ def markdown(report: dict) -> str:
          f"(shared CPU: timings are noisy, compare ratios within this run).", "",
          f"Baseline (every knob not swept): {b['samples']} samples, {b['bands']} bands, {b['bounces']} "
          f"bounce(s), {'two' if b['two_sided'] else 'one'}-sided, epsilon {b['epsilon']:g}, "
-         f"{b['texels']:,} billboard texels, per-{'texel' if b['per_texel'] else 'vertex'} transfer, "
+         f"{b['texels']:,} billboard texels"
+         + (f" (at least {b['floor']:g} across the plant's diameter; a texels row replaces the floor)"
+            if b.get("floor") else "")
+         + f", the lighting textures at 1/{b.get('sh_scale', 2)} of the colour's resolution, "
+         f"per-{'texel' if b['per_texel'] else 'vertex'} transfer, "
          f"sun table {b.get('sun_table', 'auto')} "
          f"(quality 'default' of pipeline/plan.py without the scene rule that turns on per-texel "
          f"transfer for close views; the bench's texel target is below the bake's 2**21 default so that "

@@ -82,7 +82,8 @@ class Bench:
         tr, ts, t_s, t_mb, t_reused = self.transfer(s)
         cl, c_s, c_mb, c_reused = self.cloud(s)
         bs = BakeSettings.from_plan(plan, target_texels=int(s.texels), per_texel=s.per_texel,
-                                    transfer_settings=ts, sun_table=s.sun_table)
+                                    transfer_settings=ts, sun_table=s.sun_table,
+                                    min_texels_per_diameter=s.floor, sh_scale=s.sh_scale)
         baked, b_s, b_mb = timed(self.meter, bake_textures, self.plant, tr, cl, bs)
         tmp = self.dir / "assets" / f"tmp-{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)

@@ -59,6 +59,10 @@ class Setting:
     bark: str = QUALITY_PRESETS["default"].bark              # ClusterSettings.bark
     covered_density: int = QUALITY_PRESETS["default"].covered_density  # covered points per leaf vertex
     sun_table: str = "auto"  # BakeSettings.sun_table: "auto" | "always" | "never"
+    # the preset's texel floor (BakeSettings.min_texels_per_diameter; None: texels alone, as with
+    # --texels, which replaces it) and lighting resolution (BakeSettings.sh_scale)
+    floor: float | None = QUALITY_PRESETS["default"].min_texels_per_diameter
+    sh_scale: int = QUALITY_PRESETS["default"].sh_scale
 
     def transfer_key(self) -> tuple:
         return (self.samples, self.bands, self.bounces, self.two_sided, self.covered_density)
@@ -75,7 +79,8 @@ class Setting:
         return (f"s{self.samples} b{self.bands} r{self.bounces} {'2s' if self.two_sided else '1s'} "
                 f"e{self.epsilon:g} t{self.texels} {'texel' if self.per_texel else 'vertex'}"
                 f" a{self.max_angle:g} {self.bark}" + (f" d{self.covered_density}" if self.covered_density > 1 else "")
-                + (f" sun-table:{self.sun_table}" if self.sun_table != "auto" else ""))
+                + (f" sun-table:{self.sun_table}" if self.sun_table != "auto" else "")
+                + (f" floor{self.floor:g}" if self.floor else "") + f" sh/{self.sh_scale}")
 
 
 def _knob_value(s: Setting, knob: str):
@@ -99,7 +104,10 @@ def sweep(baseline: Setting, mode: str, knobs: list[str], presets: dict[str, Set
         if all(isinstance(v, (int, float)) for v in values):  # numbers and flags in order; names as listed
             values = sorted(values, key=lambda v: (float(v), str(v)))
         for v in values:
-            out.append((knob, v, dataclasses.replace(baseline, **{knob: v})))
+            # a texel count replaces the floor, as --texels does in the bake job (the baseline's own
+            # count keeps it, so that its row is the baseline's)
+            extra = {"floor": None} if knob == "texels" and v != base_v else {}
+            out.append((knob, v, dataclasses.replace(baseline, **{knob: v}, **extra)))
     return out
 
 
@@ -111,15 +119,16 @@ def sweep(baseline: Setting, mode: str, knobs: list[str], presets: dict[str, Set
 
 def preset_settings(plant, baseline: Setting) -> dict[str, Setting]:
     """The quality presets of pipeline.plan.effects as sweep settings (the plan's rules applied: e.g.
-    translucent leaves get >= 3 bands; per_texel and the error bound as the preset says; the
-    texels are the baseline's)."""
+    translucent leaves get >= 3 bands; per_texel, the error bound, the texel floor and the lighting
+    resolution as the preset says; the texel budget is the baseline's)."""
 
     out = {}
     for name, preset in QUALITY_PRESETS.items():
         p = make_plan(plant, None, name, {"per_texel": bool(preset["per_texel"])})
         out[name] = Setting(int(p.samples), int(p.bands), int(p.bounces) if p.interreflection else 0,
                             bool(p.two_sided), float(preset["epsilon"]), baseline.texels, bool(p.per_texel),
-                            float(preset["max_angle"]), str(preset["bark"]), int(p.covered_density))
+                            float(preset["max_angle"]), str(preset["bark"]), int(p.covered_density),
+                            floor=preset["min_texels_per_diameter"], sh_scale=int(preset["sh_scale"]))
     return out
 
 
@@ -141,6 +150,8 @@ def parse_base(items) -> dict:
                 out[key] = raw.strip().lower() in ("true", "1")
             elif types[key] in (float, "float"):
                 out[key] = float(raw)
+            elif key == "floor":  # a number, or none
+                out[key] = None if raw.strip().lower() == "none" else float(raw)
             elif types[key] in (str, "str"):
                 out[key] = raw.strip()
                 if key == "sun_table" and out[key] not in ("auto", "always", "never"):

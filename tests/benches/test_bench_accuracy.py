@@ -109,6 +109,9 @@ def test_pareto_front_and_sweep_shape():
     entries = sweep(base, "quick", ["samples", "bounces"], {})
     assert [e[1] for e in entries if e[0] == "samples"] == [64, 256, 1024]
     assert all(e[2].bands == 3 for e in entries)  # the others stay at the baseline
+    # a texel count replaces the preset's floor (as --texels does); the baseline's count keeps it
+    tex = sweep(base, "quick", ["texels"], {})
+    assert base.floor and all((e[2].floor is None) == (e[1] != base.texels) for e in tex)
     ref = np.ones((4, 2, 3, 9))
     assert relative_rms(ref, ref) == 0.0
     # a 1-band transfer against 3 bands: kept-band error 0, full error counts the missing 8
@@ -168,4 +171,6 @@ def test_presets_are_measured_at_their_own_error_bound():
     for name, s in got.items():
         assert s.epsilon == QUALITY_PRESETS[name]["epsilon"] and s.texels == base.texels
         assert s.samples == QUALITY_PRESETS[name]["samples"] and s.per_texel == QUALITY_PRESETS[name]["per_texel"]
+        assert s.floor == QUALITY_PRESETS[name]["min_texels_per_diameter"]
+        assert s.sh_scale == QUALITY_PRESETS[name]["sh_scale"]
     assert len({s.epsilon for s in got.values()}) == 3
