@@ -619,8 +619,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     atl = []
     for (aw, ah) in atlas_sizes:
         dims = [(max(1, ah >> lev), max(1, aw >> lev)) for lev in range(L)]
-        # levels the atlas keeps per group (the SH chain drops the colour's level 0 at sh_scale 2,
-        # the bounce one more): the dropped ones are never assembled (None)
+        # levels the atlas keeps per group (the SH chain drops the colour's first log2(sh_scale)
+        # levels, the bounce one more): the dropped ones are never assembled (None)
         total = int(math.ceil(math.log2(max(aw, ah)))) + 1 if settings.full_chain else L
         drop = min(SH_SCALES.index(settings.sh_scale), total - 1)
         half = drop + 1 if total > drop + 1 else drop
@@ -644,7 +644,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     # A billboard's channels go through the mip chain in parts, each from the level its groups
     # start at in the atlas: [colour], [SH, sun, bounce], [sun table], [relief]. Filling the
     # colour's finer levels for the lighting, which the atlas keeps from coarser ones only, was
-    # most of the mip cost (the willow's with the table 16.5 -> 8.3 s for the table's alone). The
+    # most of the mip cost (the willow's mips with the table 16.5 -> 8.3 s from its part alone). The
     # colour part carries a copy of the SH's DC, which the lit colour is divided by at each of its
     # levels (divide_levels below).
     parts = [(lo, hi) for lo, hi in ((0, c_sh), (c_sh, c_vis), (c_vis, c_rel), (c_rel, n_ch)) if hi > lo]
