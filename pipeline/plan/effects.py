@@ -107,11 +107,12 @@ class QualityPreset(Mapping):
 # default and high: the floor raised to 352 texels a diameter (was 192), about one texel per pixel
 # across a plant framed in 384^2 (the grid's cameras put its diameter across ~366 px), and the
 # default's lighting textures (SH, sun, bounce) at a quarter of the colour's resolution, so they keep
-# their earlier texel size. Against the path tracer the four plants the old floor decided (willow,
-# oak, bush, pine) drew leaf edges magnified up to 2x and their relief was left out (slab under 8
-# texels): the willow's billboards' FLIP 0.444 -> 0.315 at 1x; the aspen, whose budget gives it 524
+# their earlier texel size. Against the path tracer the four plants with the fewest texels (the
+# willow 192, the bush 215, the oak 218, the pine 276 a diameter) drew leaf edges magnified up to
+# 2x and their relief was left out (slab under 8 texels): the willow's billboards' FLIP 0.444 -> 0.316 at 1x; the aspen, whose budget gives it 524
 # texels a diameter anyway, is unchanged to the third digit with its lighting at a quarter. The
-# willow's asset 155 -> 171 MB (limit 1.5x 132.4), its bake 59 s. docs/accuracy/ground-truth.md,
+# willow's asset 155 -> 179 MB (limit 1.5x 132.4), its bake 1.08x the previous default's (61 s),
+# the sun table included (pipeline.bake.sun_table.crowded). docs/accuracy/ground-truth.md,
 # "One texel a pixel".
 TEXEL_FLOOR = 352.0
 QUALITY_PRESETS: dict[str, QualityPreset] = {
