@@ -579,7 +579,9 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         if settings.relief == "auto" and not bound_flat else None
     t0 = timer.add("relief_slab", t0)
     relief_on = settings.relief == "always" or (slab_pre is not None and slab_pre >= MIN_SLAB_TEXELS)
-    spans: list = []  # each billboard's span, measured in the loop below (the stats' slab)
+    # each billboard's span, measured in the loop below where no pass measured them (the stats'
+    # slab; where the bound decided, also the check that it was right)
+    spans: list | None = [] if slab_pre is None and settings.relief != "never" else None
     NR = RELIEF_CHANNELS if relief_on else 0
     # [... | own sun visibility side 0 | side 1] (pipeline.bake.sun_table), when traced ("auto":
     # where the billboards are drawn flat, or their cloud is crowded)
@@ -647,11 +649,11 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
     # most of the mip cost (the willow's mips with the table 16.5 -> 8.3 s from its part alone). The
     # colour part carries a copy of the SH's DC, which the lit colour is divided by at each of its
     # levels (divide_levels below).
-    parts = [(lo, hi) for lo, hi in ((0, c_sh), (c_sh, c_vis), (c_vis, c_rel), (c_rel, n_ch)) if hi > lo]
+    spec = [(0, c_sh, "rgb"), (c_sh, c_vis, "sh0"), (c_vis, c_rel, "sunvis0"), (c_rel, n_ch, "relief")]
+    parts = [(lo, hi) for lo, hi, _ in spec if hi > lo]
     part_of = {g: next((k, slice(sl.start - lo, sl.stop - lo)) for k, (lo, hi) in enumerate(parts)
                        if lo <= sl.start < hi) for g, sl in groups.items()}
-    part_first = [[lv["first"]["sh0"] if lo == c_sh else lv["first"]["sunvis0"] if NV and lo == c_vis else 0
-                   for lo, _ in parts] for lv in atl]
+    part_first = [[lv["first"][g] for lo, hi, g in spec if hi > lo] for lv in atl]
     lit_sides = ((0, min(1, S - 1)) if need_back else (0,)) if lit is not None else ()
     dc_cols = [c_sh + v * KC + i for v in lit_sides for i in lit_dc]  # the copy's channels in the stack
     t0 = timer.add("allocate", t0)
@@ -720,7 +722,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                 per_texel[rows] = vis[inv]
                 vals[:, c_vis + v * NV:c_vis + (v + 1) * NV] = per_texel
             t0 = timer.add("sun_table", t0)
-        front_h = texel_heights(plant, bb, rounds[0], len(texels)) if settings.relief != "never" else None
+        front_h = texel_heights(plant, bb, rounds[0], len(texels)) if NR or spans is not None else None
         if NR:
             vals[:, c_rel] = front_h
             # the back surface's (resolved here when the colour did not need it)
@@ -755,7 +757,7 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         for j in range(len(lit_sides)):  # the lit colour, divided by the DC's copy
             divide_levels(chains[0], slice(3 * j, 3 * j + 3), [c_sh + j * len(lit_dc) + i for i in range(len(lit_dc))],
                           lit[1])
-        if front_h is not None:
+        if spans is not None:
             spans.append(_content_span(plant, bb, grid, texels, front_h, alphas[0], settings, tpm))
         t0 = timer.add("mips", t0)
 
@@ -848,8 +850,9 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                              bounce=bounce, sun_visibility=sun_vis, relief=relief))
         t0 = timer.add("encode", t0)
 
-    # the slab the baked front surfaces span (what the pass before the loop measured, where it ran)
-    slab = median_slab(spans)
+    # the slab the baked front surfaces span: the pass's where it ran (the same spans,
+    # tests/bake/test_relief_slab.py), else measured in the loop; 0 with the relief "never"
+    slab = median_slab(spans) if spans is not None else (slab_pre or 0.0)
     if bound_flat and slab >= MIN_SLAB_TEXELS:  # only if most billboards had no covered texel
         warnings.append(f"the relief was left out by its bound, but the billboards span {slab:.2f} texels "
                         f"(>= {MIN_SLAB_TEXELS:g}): bake with --relief always to keep it")
