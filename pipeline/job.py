@@ -209,13 +209,15 @@ DENSITY_KEYS = ("texels_per_meter", "texels_per_diameter", "target_texels", "min
 def preset_bake(settings: JobSettings) -> dict[str, Any]:
     """The quality preset's bake-stage keywords: its texel-density floor
     (``BakeSettings.min_texels_per_diameter``) unless the job's own bake settings give any texel
-    density, and its lighting resolution (``sh_scale``) unless they give one."""
+    density, and its lighting and sun table resolutions (``sh_scale``, ``sun_table_scale``) unless
+    they give them."""
     preset = QUALITY_PRESETS[settings.quality]
     out: dict[str, Any] = {}
     if preset.min_texels_per_diameter is not None and not set(DENSITY_KEYS) & set(settings.bake):
         out["min_texels_per_diameter"] = preset.min_texels_per_diameter
-    if "sh_scale" not in settings.bake:
-        out["sh_scale"] = preset.sh_scale
+    for key in ("sh_scale", "sun_table_scale"):
+        if key not in settings.bake and preset[key] is not None:
+            out[key] = preset[key]
     return out
 
 

@@ -43,6 +43,12 @@ SUN_TABLE_RINGS = 5
 SUN_TABLE_AZIMUTHS = 12
 SUN_TABLE_LOWEST = 10.0
 SUN_TABLE_DIRECTIONS = SUN_TABLE_RINGS * SUN_TABLE_AZIMUTHS + 1
+# BakeSettings.sun_table_scale: the table's texel, in colour texels a side (a colour level's)
+SUN_TABLE_SCALES = (2, 4, 8, 16, 32)
+# the table's files hold its values rounded to multiples of 1 / SUN_TABLE_QUANTUM: a texel's value
+# is a mean of 1-8 rays (multiples of 1/8 stay exact), the rounding (<= 0.008) is under their noise,
+# and the filled texels' smooth values then compress: the willow's 4 x 4 table 39 -> 22 MB a side
+SUN_TABLE_QUANTUM = 64
 # Atlas.sun_gain: the table's gain in SUN_GAIN_BINS bins of the angle between camera and sun
 # (0-180 degrees, bin centres; pipeline/bake/sun_gain.py)
 SUN_GAIN_BINS = 12

@@ -83,7 +83,8 @@ class Bench:
         cl, c_s, c_mb, c_reused = self.cloud(s)
         bs = BakeSettings.from_plan(plan, target_texels=int(s.texels), per_texel=s.per_texel,
                                     transfer_settings=ts, sun_table=s.sun_table,
-                                    min_texels_per_diameter=s.floor, sh_scale=s.sh_scale)
+                                    min_texels_per_diameter=s.floor, sh_scale=s.sh_scale,
+                                    sun_table_scale=s.sun_table_scale)
         baked, b_s, b_mb = timed(self.meter, bake_textures, self.plant, tr, cl, bs)
         tmp = self.dir / "assets" / f"tmp-{os.getpid()}"
         shutil.rmtree(tmp, ignore_errors=True)

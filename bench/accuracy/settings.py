@@ -60,9 +60,11 @@ class Setting:
     covered_density: int = QUALITY_PRESETS["default"].covered_density  # covered points per leaf vertex
     sun_table: str = "auto"  # BakeSettings.sun_table: "auto" | "always" | "never"
     # the preset's texel floor (BakeSettings.min_texels_per_diameter; None: texels alone, as with
-    # --texels, which replaces it) and lighting resolution (BakeSettings.sh_scale)
+    # --texels, which replaces it), lighting resolution (BakeSettings.sh_scale) and sun table
+    # resolution (BakeSettings.sun_table_scale; None: the stage's rule)
     floor: float | None = QUALITY_PRESETS["default"].min_texels_per_diameter
     sh_scale: int = QUALITY_PRESETS["default"].sh_scale
+    sun_table_scale: int | None = QUALITY_PRESETS["default"].sun_table_scale
 
     def transfer_key(self) -> tuple:
         return (self.samples, self.bands, self.bounces, self.two_sided, self.covered_density)
@@ -80,7 +82,8 @@ class Setting:
                 f"e{self.epsilon:g} t{self.texels} {'texel' if self.per_texel else 'vertex'}"
                 f" a{self.max_angle:g} {self.bark}" + (f" d{self.covered_density}" if self.covered_density > 1 else "")
                 + (f" sun-table:{self.sun_table}" if self.sun_table != "auto" else "")
-                + (f" floor{self.floor:g}" if self.floor else "") + f" sh/{self.sh_scale}")
+                + (f" floor{self.floor:g}" if self.floor else "") + f" sh/{self.sh_scale}"
+                + (f" table/{self.sun_table_scale}" if self.sun_table_scale else ""))
 
 
 def _knob_value(s: Setting, knob: str):
@@ -128,7 +131,8 @@ def preset_settings(plant, baseline: Setting) -> dict[str, Setting]:
         out[name] = Setting(int(p.samples), int(p.bands), int(p.bounces) if p.interreflection else 0,
                             bool(p.two_sided), float(preset["epsilon"]), baseline.texels, bool(p.per_texel),
                             float(preset["max_angle"]), str(preset["bark"]), int(p.covered_density),
-                            floor=preset["min_texels_per_diameter"], sh_scale=int(preset["sh_scale"]))
+                            floor=preset["min_texels_per_diameter"], sh_scale=int(preset["sh_scale"]),
+                            sun_table_scale=preset["sun_table_scale"])
     return out
 
 

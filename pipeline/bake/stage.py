@@ -83,13 +83,13 @@ from pipeline.bake.mips import (
     scale_alpha,
 )
 from pipeline.leaf_model import transmission_ratio
-from pipeline.model import (BOUNCE_COEFFS, SH_SCALES, SUN_CHANNELS, SUN_TABLE_DIRECTIONS, normal_moments, Atlas, AtlasPlacement, BakedTextures, Billboard,
+from pipeline.model import (BOUNCE_COEFFS, SH_SCALES, SUN_CHANNELS, SUN_TABLE_SCALES, SUN_TABLE_DIRECTIONS, normal_moments, Atlas, AtlasPlacement, BakedTextures, Billboard,
                             BillboardCloud, Plant, Transfer)
 from pipeline.bake.raster import CellGrid, NearSide, SampleBuffer, rasterize_billboard, sample_material
 from pipeline.bake.sun_gain import fit_gain
 from pipeline.bake.relief import (MIN_SLAB_TEXELS, RELIEF_CHANNELS, billboard_span, flat_for_sure, median_slab,
                                   texel_heights)
-from pipeline.bake.sun_table import block_visibility, crowded
+from pipeline.bake.sun_table import block_visibility, crowded, rays_per_block
 from pipeline.color import linear_to_srgb
 from pipeline.transfer.stage import (TransferSettings, back_side_faces, make_backend, prepare_scene,
                                      transfer_at_points)
@@ -188,6 +188,9 @@ class BakeSettings:
     # the sparse relief plants' (the conifer 0.986 -> 0.943; docs/accuracy/ground-truth.md,
     # "The billboards' own sun shadow where they are flat", "One texel a pixel")
     sun_table: Literal["auto", "always", "never"] | bool = "auto"
+    # the table's texel in colour texels a side (SUN_TABLE_SCALES, pipeline/model.py); None: one
+    # level coarser than the bounce chain (2 x sh_scale x 2: 16 at sh_scale 4)
+    sun_table_scale: int | None = None
     # the surface's height above each billboard's plane (pipeline.bake.relief): the renderer draws
     # each leaf where it is, not where the plane flattens it (docs/accuracy/ground-truth.md,
     # "The billboards' relief")
@@ -244,6 +247,9 @@ class BakeSettings:
             bad(f"relief must be auto, always or never, got {self.relief!r}")
         if self.sun_table_mode() not in ("auto", "always", "never"):
             bad(f"sun_table must be auto, always or never (or true / false), got {self.sun_table!r}")
+        if self.sun_table_scale is not None and self.sun_table_scale not in SUN_TABLE_SCALES:
+            bad(f"sun_table_scale must be one of {', '.join(map(str, SUN_TABLE_SCALES))} (colour texels a "
+                f"table texel) or null, got {self.sun_table_scale!r}")
         if self.max_fragments < 1024:
             bad("max_fragments must be at least 1024")
         r = self.transfer_fill_radius
@@ -630,6 +636,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         # the sun table one level coarser still: its block's value is a mean of rays, which
         # carries no detail finer than a few of them (pipeline.bake.sun_table)
         coarse = half + 1 if total > half + 1 else half
+        if settings.sun_table_scale is not None:
+            coarse = min(int(math.log2(settings.sun_table_scale)), total - 1)
         first = {g: min(0 if g in ("rgb", "relief") else half if g.startswith("bounce") else coarse if g.startswith("sunvis")
                         else drop, L - 1)
                  for g in groups}
@@ -717,7 +725,8 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
                 pts = surface_points(plant, face, b[:, 0], b[:, 1])
                 cell = texels[rows]
                 block = (cell // cw_ // blk) * (cw_ // blk + 1) + (cell % cw_) // blk
-                inv, vis = block_visibility(rays[0], rays[1], pts, face_normals[face], face, block, seed=i)
+                inv, vis = block_visibility(rays[0], rays[1], pts, face_normals[face], face, block,
+                                             rays_per_direction=rays_per_block(blk), seed=i)
                 per_texel = np.zeros((len(texels), NV), np.float32)
                 per_texel[rows] = vis[inv]
                 vals[:, c_vis + v * NV:c_vis + (v + 1) * NV] = per_texel

@@ -17,9 +17,10 @@ below LOWEST read at LOWEST (``table_weights``; the shader's ``own_sun`` is the 
 not a hemi-octahedral grid: a 5 x 5 one puts 16 of its 25 directions on the horizon and none
 between 0 and 45 degrees, where a morning sun is.
 
-Cost: ``RAYS_PER_DIRECTION`` rays per direction and block of the table's resolution (one level
-coarser than the bounce chain: 8x8 colour texels at sh_scale 2, 16x16 at the default preset's 4,
-the same size on the plant at its denser colour), each from a
+Cost: ``rays_per_block`` rays per direction and block of the table's resolution
+(``BakeSettings.sun_table_scale`` colour texels a side: 8 x 8 in the default preset; unset, one
+level coarser than the bounce chain, 8 x 8 at sh_scale 2 and 16 x 16 at 4; RAYS_PER_DIRECTION
+from 8 x 8 up, the same rays per colour texel below), each from a
 different covered sample of the block (the rasteriser's supersamples, not a texel's mean point,
 which need not lie on the covered surface; on the pine either gives the same figures), so a
 block's value estimates the mean over its surface; SUN_TABLE_DIRECTIONS x RAYS_PER_DIRECTION rays
@@ -48,6 +49,12 @@ RAYS_PER_DIRECTION = 8
 # them (the conifer 0.986 -> 0.943). A rule fitted to nine plants in that gap (4.5 to 13.7), not a
 # derived bound: docs/accuracy/ground-truth.md, "One texel a pixel".
 CROWDED_CARD_AREA = 8.0
+
+
+def rays_per_block(block: int) -> int:
+    """Rays per direction for a table texel of ``block`` x ``block`` colour texels:
+    RAYS_PER_DIRECTION from 8 x 8 up, the same rays per colour texel below (2 at 4 x 4, at least 1)."""
+    return int(max(1, min(RAYS_PER_DIRECTION, RAYS_PER_DIRECTION * block * block // 64)))
 
 
 def crowded(cloud, diameter: float) -> bool:

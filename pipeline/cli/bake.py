@@ -94,6 +94,10 @@ def _parse_effects(value: str | None) -> dict:
                    "where the billboards are drawn flat (no relief) or their cards are crowded (8 "
                    "squared diameters of card area or more); sparse relief billboards take it "
                    "from the shadow map on the sun ray through the surface seen.")
+@click.option("--sun-table-scale", "sun_table_scale", type=int, default=None, metavar="N",
+              help="The sun table's texel in colour texels a side, a power of two from 2 to 32 "
+                   "(default preset: 8). Finer follows the shadow between leaves closer, for more "
+                   "storage (BakeSettings.sun_table_scale).")
 @click.option("--relief", "relief", type=click.Choice(["auto", "always", "never"]), default=None,
               help="The billboards' relief (each texel's height above its plane, which the "
                    "renderer draws the leaves at; docs/renderer.md): auto (default) keeps it where "
@@ -107,7 +111,7 @@ def _parse_effects(value: str | None) -> dict:
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON on stdout.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress on stderr.")
 def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, billboards, bark, max_angle,
-             texels, backend, sun_table, relief, effects, material_specs, contact_sheet, as_json, quiet,
+             texels, backend, sun_table, sun_table_scale, relief, effects, material_specs, contact_sheet, as_json, quiet,
              **force_flags):
     """Bake INPUT (OBJ, glTF/GLB, USD, PLY plant) into a relightable billboard-cloud USD asset:
     load, clean up, plan, transfer, cluster, bake textures, export, validate."""
@@ -150,6 +154,8 @@ def bake_cmd(input_path, outdir, quality, scene, settings_file, name, epsilon, b
         d["cluster"] = {**d.get("cluster", {}), "max_angle": max_angle}
     if sun_table is not None:
         d["bake"] = {**d.get("bake", {}), "sun_table": sun_table}
+    if sun_table_scale is not None:
+        d["bake"] = {**d.get("bake", {}), "sun_table_scale": sun_table_scale}  # validated by BakeSettings
     if relief is not None:
         d["bake"] = {**d.get("bake", {}), "relief": relief}
     if backend is not None:

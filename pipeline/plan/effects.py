@@ -43,7 +43,8 @@ class QualityPreset(Mapping):
     vertex (``TransferSettings.covered_density``: ``samples`` rays each) and the floor of the
     billboards' texel density (``BakeSettings.min_texels_per_diameter``, texels across the plant's
     diameter; None: 2**20 texels whatever the cloud) and the lighting textures' resolution against
-    the colour's (``BakeSettings.sh_scale``: 1, 2 or 4). Read-only; also a mapping of those ten
+    the colour's (``BakeSettings.sh_scale``: 1, 2 or 4), and the sun table's texel in colour texels
+    (``BakeSettings.sun_table_scale``; None: the stage's rule). Read-only; also a mapping of those eleven
     fields (``dict(preset)``, ``preset["samples"]``) for JSON reports."""
 
     samples: int
@@ -56,6 +57,7 @@ class QualityPreset(Mapping):
     covered_density: int = 1
     min_texels_per_diameter: float | None = None
     sh_scale: int = 2
+    sun_table_scale: int | None = None
 
     def __getitem__(self, key: str):
         if key not in self._fields():
@@ -71,7 +73,8 @@ class QualityPreset(Mapping):
     @staticmethod
     def _fields() -> tuple[str, ...]:
         return ("samples", "bands", "bounces", "per_texel", "epsilon", "max_angle", "bark",
-                "covered_density", "min_texels_per_diameter", "sh_scale")
+                "covered_density", "min_texels_per_diameter", "sh_scale",
+                "sun_table_scale")
 
 
 # default: 512 samples (was 1024). Against the path tracer the nine reference plants' 72 figures
@@ -114,12 +117,20 @@ class QualityPreset(Mapping):
 # willow's asset 155 -> 179 MB (limit 1.5x 132.4), its bake 1.08x the previous default's (61 s),
 # the sun table included (pipeline.bake.sun_table.crowded). docs/accuracy/ground-truth.md,
 # "One texel a pixel".
+# default: the sun table's texel 8 x 8 colour texels (BakeSettings.sun_table_scale; the stage's rule
+# gave 16 x 16 at sh_scale 4). A table texel averages the plant's own sun shadow over the leaves it
+# spans; at 16 x 16 (~22 across the diameter) the crowded plants' shaded leaves came out 15-45 %
+# too light. Against the path tracer the oak's billboards' FLIP 0.326 / 0.169 -> 0.305 / 0.153, the
+# pine's 0.306 / 0.162 -> 0.288 / 0.146, the bush's 0.321 -> 0.312, luminance within 3 % on 9 of 9;
+# the willow's asset 179 -> 187 MB (4 x 4 gains 0.014 more on the oak, but the willow 1.65x the base).
+# docs/accuracy/ground-truth.md, "The sun table at a leaf's size".
 TEXEL_FLOOR = 352.0
 QUALITY_PRESETS: dict[str, QualityPreset] = {
     "draft": QualityPreset(samples=256, bands=2, bounces=1, per_texel=False, epsilon=0.04),
     "default": QualityPreset(samples=128, bands=3, bounces=1, per_texel=False, epsilon=0.015,
                              max_angle=30.0, bark="mesh", covered_density=4,
-                             min_texels_per_diameter=TEXEL_FLOOR, sh_scale=4),
+                             min_texels_per_diameter=TEXEL_FLOOR, sh_scale=4,
+                             sun_table_scale=8),
     "high": QualityPreset(samples=4096, bands=5, bounces=2, per_texel=True, epsilon=0.01,
                           max_angle=30.0, bark="mesh", min_texels_per_diameter=TEXEL_FLOOR),
 }

@@ -154,3 +154,23 @@ def test_bake_writes_the_relief_where_asked(example, tmp_path):
     assert kept["auto"] is (slab >= MIN_SLAB_TEXELS)
     bad = run("bake", obj, "-o", tmp_path / "bad", "--relief", "sometimes")
     assert bad.returncode == 2 and not (tmp_path / "bad").exists()
+
+
+def test_bake_sets_the_sun_table_scale(example, tmp_path):
+    """``--sun-table-scale 4`` reaches the manifest and puts the table at the colour's level 2
+    (read back from the files); a scale that is not a power of two from 2 to 32 is one line naming
+    it, exit 2, and no output folder."""
+    from pipeline.export.usd_read import read_asset
+
+    obj, settings = example
+    r = run("bake", obj, "-o", tmp_path / "t4", *FAST, "--settings", settings, "--sun-table",
+            "--sun-table-scale", "4", "--json", "-q")
+    assert r.returncode == 0, r.stderr
+    manifest = json.loads((tmp_path / "t4" / "tuft" / "manifest.json").read_text())
+    assert manifest["settings"]["bake"]["sun_table_scale"] == 4
+    atlas = read_asset(tmp_path / "t4" / "tuft" / "tuft.usda").baked.atlases[0]
+    assert atlas.sun_visibility is not None
+    assert len(atlas.color) - len(atlas.sun_visibility[0]) == 2
+    bad = run("bake", obj, "-o", tmp_path / "bad", *FAST, "--settings", settings, "--sun-table-scale", "3")
+    assert bad.returncode == 2 and "sun_table_scale" in bad.stderr and "Traceback" not in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and not (tmp_path / "bad").exists()

@@ -135,3 +135,35 @@ def test_bakes_sharing_a_reuse_dict_build_the_table_rays_once(baked):
     for a, b, c in zip(first.atlases[0].sun_visibility[0], second.atlases[0].sun_visibility[0],
                        baked.atlases[0].sun_visibility[0]):
         assert np.array_equal(a, b) and np.array_equal(a, c)
+
+
+def test_a_finer_table_draws_the_shadow_edge_the_coarse_one_blurs():
+    """``sun_table_scale`` sets the table's texel in colour texels: at 4 it is the colour's level
+    2, each value from rays_per_block(4) = 2 rays (multiples of 1/2), and toward the zenith the
+    blocks wholly under the square (0.6-1.4 m of the 2 m card) read 0 and those wholly outside
+    read 1. At 16 (64 colour texels across the card, 4 blocks) no block lies wholly under the
+    square: the coarse table cannot hold the shadow's edge, only its mean. Both keep the card's
+    mean lit fraction (the closed form)."""
+    from pipeline.bake.sun_table import rays_per_block
+    from pipeline.errors import SettingsError
+
+    plant, tr, cloud = card_and_cloud()
+    zen = SUN_TABLE_DIRECTIONS - 1
+    want = lit_fraction(grid_directions()[zen])
+    got = {}
+    for scale in (4, 16):
+        res = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=32, sun_table=True,
+                                                           sun_table_scale=scale))
+        atlas, pl = res.atlases[0], res.placements[0]
+        chain = atlas.sun_visibility[0]
+        assert len(atlas.color) - len(chain) == int(np.log2(scale))
+        x0, y0, x1, y1 = pl.x // scale, pl.y // scale, (pl.x + pl.w) // scale, (pl.y + pl.h) // scale
+        block = chain[0][y0:y1, x0:x1, zen]
+        assert abs(block.mean() - want) < 0.05, (scale, block.mean(), want)
+        got[scale] = block
+    r = rays_per_block(4)
+    assert r == 2 and np.allclose(got[4] * r, np.round(got[4] * r), atol=2e-3)
+    assert got[4].min() == 0.0 and got[4].max() == 1.0
+    assert got[16].min() > 0.0
+    with pytest.raises(SettingsError, match="sun_table_scale"):
+        BakeSettings(sun_table_scale=3).validate()

@@ -173,4 +173,5 @@ def test_presets_are_measured_at_their_own_error_bound():
         assert s.samples == QUALITY_PRESETS[name]["samples"] and s.per_texel == QUALITY_PRESETS[name]["per_texel"]
         assert s.floor == QUALITY_PRESETS[name]["min_texels_per_diameter"]
         assert s.sh_scale == QUALITY_PRESETS[name]["sh_scale"]
+        assert s.sun_table_scale == QUALITY_PRESETS[name]["sun_table_scale"]
     assert len({s.epsilon for s in got.values()}) == 3

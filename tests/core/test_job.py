@@ -218,19 +218,26 @@ def test_the_preset_floors_the_texel_density_unless_the_job_sets_one(example_obj
     """The default preset's floor of texels across the plant's diameter reaches the bake stage
     (and the asset: its texel density is at least floor / diameter) unless the job's bake settings
     give a density of their own (``--texels``: target_texels), and draft has none; the preset's
-    lighting resolution (sh_scale) likewise, unless the job gives one."""
+    lighting and sun table resolutions (sh_scale, sun_table_scale) likewise, unless the job gives
+    them."""
     from pipeline.export.usd_read import read_asset
     from pipeline.job import preset_bake
     from pipeline.plan.effects import QUALITY_PRESETS
 
     floor = QUALITY_PRESETS["default"].min_texels_per_diameter
     scale = QUALITY_PRESETS["default"].sh_scale
+    table = QUALITY_PRESETS["default"].sun_table_scale
     assert floor is not None and QUALITY_PRESETS["draft"].min_texels_per_diameter is None
-    assert preset_bake(JobSettings()) == {"min_texels_per_diameter": floor, "sh_scale": scale}
+    assert table is not None and QUALITY_PRESETS["draft"].sun_table_scale is None
+    assert preset_bake(JobSettings()) == {"min_texels_per_diameter": floor, "sh_scale": scale,
+                                          "sun_table_scale": table}
     assert preset_bake(JobSettings(quality="draft")) == {"sh_scale": QUALITY_PRESETS["draft"].sh_scale}
     for key, value in (("target_texels", 4096), ("texels_per_meter", 50.0), ("min_texels_per_diameter", 10.0)):
-        assert preset_bake(JobSettings(bake={key: value})) == {"sh_scale": scale}
-    assert preset_bake(JobSettings(bake={"sh_scale": 1})) == {"min_texels_per_diameter": floor}
+        assert preset_bake(JobSettings(bake={key: value})) == {"sh_scale": scale, "sun_table_scale": table}
+    assert preset_bake(JobSettings(bake={"sh_scale": 1})) == {"min_texels_per_diameter": floor,
+                                                              "sun_table_scale": table}
+    assert preset_bake(JobSettings(bake={"sun_table_scale": 16})) == {"min_texels_per_diameter": floor,
+                                                                      "sh_scale": scale}
     # end to end: the asset keeps the floor; a job's own budget (--texels) replaces it
     runs = {}
     for label, bake in (("floored", {"mip_levels": 3}), ("texels", {"mip_levels": 3, "target_texels": 4096})):
