@@ -38,6 +38,9 @@ from pipeline.transfer.rays import offset_origins
 
 # rays per direction and table texel, each from another covered texel of the block
 RAYS_PER_DIRECTION = 8
+# the block (colour texels a side) that RAYS_PER_DIRECTION is for; a finer table keeps its rays per
+# colour texel (rays_per_block)
+RAYS_BLOCK = 8
 
 # BakeSettings.sun_table "auto" traces the table where the billboards are flat, and also where they
 # keep the relief but their cards' total area is at least this many squares of the plant's diameter.
@@ -53,8 +56,9 @@ CROWDED_CARD_AREA = 8.0
 
 def rays_per_block(block: int) -> int:
     """Rays per direction for a table texel of ``block`` x ``block`` colour texels:
-    RAYS_PER_DIRECTION from 8 x 8 up, the same rays per colour texel below (2 at 4 x 4, at least 1)."""
-    return int(max(1, min(RAYS_PER_DIRECTION, RAYS_PER_DIRECTION * block * block // 64)))
+    RAYS_PER_DIRECTION from RAYS_BLOCK x RAYS_BLOCK up, the same rays per colour texel below (2 at
+    4 x 4, at least 1)."""
+    return int(max(1, min(RAYS_PER_DIRECTION, RAYS_PER_DIRECTION * block * block // RAYS_BLOCK ** 2)))
 
 
 def crowded(cloud, diameter: float) -> bool:
