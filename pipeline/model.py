@@ -45,7 +45,7 @@ SUN_TABLE_LOWEST = 10.0
 SUN_TABLE_DIRECTIONS = SUN_TABLE_RINGS * SUN_TABLE_AZIMUTHS + 1
 # BakeSettings.sun_table_scale: the table's texel, in colour texels a side (a colour level's)
 SUN_TABLE_SCALES = (2, 4, 8, 16, 32)
-# the table's files hold its values rounded to multiples of 1 / SUN_TABLE_QUANTUM: a texel's value
+# the baked table (and so its files) holds its values rounded to multiples of 1 / SUN_TABLE_QUANTUM: a texel's value
 # is a mean of 1-8 rays (multiples of 1/8 stay exact), the rounding (<= 0.008) is under their noise,
 # and the filled texels' smooth values then compress: the willow's 4 x 4 table 39 -> 22 MB a side
 SUN_TABLE_QUANTUM = 64

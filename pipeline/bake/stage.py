@@ -83,7 +83,7 @@ from pipeline.bake.mips import (
     scale_alpha,
 )
 from pipeline.leaf_model import transmission_ratio
-from pipeline.model import (BOUNCE_COEFFS, SH_SCALES, SUN_CHANNELS, SUN_TABLE_SCALES, SUN_TABLE_DIRECTIONS, normal_moments, Atlas, AtlasPlacement, BakedTextures, Billboard,
+from pipeline.model import (BOUNCE_COEFFS, SH_SCALES, SUN_CHANNELS, SUN_TABLE_QUANTUM, SUN_TABLE_SCALES, SUN_TABLE_DIRECTIONS, normal_moments, Atlas, AtlasPlacement, BakedTextures, Billboard,
                             BillboardCloud, Plant, Transfer)
 from pipeline.bake.raster import CellGrid, NearSide, SampleBuffer, rasterize_billboard, sample_material
 from pipeline.bake.sun_gain import fit_gain
@@ -189,7 +189,7 @@ class BakeSettings:
     # "The billboards' own sun shadow where they are flat", "One texel a pixel")
     sun_table: Literal["auto", "always", "never"] | bool = "auto"
     # the table's texel in colour texels a side (SUN_TABLE_SCALES, pipeline/model.py); None: one
-    # level coarser than the bounce chain (2 x sh_scale x 2: 16 at sh_scale 4)
+    # level coarser than the bounce chain (table_scale: 4 x sh_scale, 16 at sh_scale 4)
     sun_table_scale: int | None = None
     # the surface's height above each billboard's plane (pipeline.bake.relief): the renderer draws
     # each leaf where it is, not where the plane flattens it (docs/accuracy/ground-truth.md,
@@ -209,6 +209,11 @@ class BakeSettings:
         if isinstance(self.sun_table, (bool, np.bool_)):
             return "always" if self.sun_table else "never"
         return self.sun_table
+
+    def table_scale(self) -> int:
+        """The sun table's texel in colour texels a side: ``sun_table_scale``, else one level
+        coarser than the bounce chain (which is one coarser than the SH's): 4 x ``sh_scale``."""
+        return int(self.sun_table_scale) if self.sun_table_scale is not None else 4 * int(self.sh_scale)
 
     @property
     def gutter(self) -> int:
@@ -633,11 +638,9 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         drop = min(SH_SCALES.index(settings.sh_scale), total - 1)
         half = drop + 1 if total > drop + 1 else drop
         # (the per-cell chain's last level is always kept: the atlas-wide tail continues from it)
-        # the sun table one level coarser still: its block's value is a mean of rays, which
-        # carries no detail finer than a few of them (pipeline.bake.sun_table)
-        coarse = half + 1 if total > half + 1 else half
-        if settings.sun_table_scale is not None:
-            coarse = min(int(math.log2(settings.sun_table_scale)), total - 1)
+        # the sun table at its scale (BakeSettings.table_scale: unset, one level coarser than the
+        # bounce: its block's value is a mean of rays, which carries no detail finer than a few)
+        coarse = min(int(math.log2(settings.table_scale())), total - 1)
         first = {g: min(0 if g in ("rgb", "relief") else half if g.startswith("bounce") else coarse if g.startswith("sunvis")
                         else drop, L - 1)
                  for g in groups}
@@ -852,7 +855,9 @@ def bake_textures(plant: Plant, transfer: Transfer, cloud: BillboardCloud,
         sh = [lv["img"][f"sh{v}"][drop:] for v in range(S)]
         sun = [lv["img"][f"sun{v}"][drop:] for v in range(S)]
         bounce = [lv["img"][f"bounce{v}"][half:] for v in range(S)]
-        sun_vis = [lv["img"][f"sunvis{v}"][lv["first"]["sunvis0"]:] for v in range(S)] if NV else None
+        # rounded to 1 / SUN_TABLE_QUANTUM (pipeline/model.py): what the files hold and the gain fit reads
+        sun_vis = [[np.round(x * SUN_TABLE_QUANTUM) / SUN_TABLE_QUANTUM for x in lv["img"][f"sunvis{v}"][lv["first"]["sunvis0"]:]]
+                   for v in range(S)] if NV else None
         relief = lv["img"]["relief"] if NR else None
         del lv["img"]
         atlases.append(Atlas(color=color, sh=sh, coverage_threshold=cutoff, color_back=color_back, sun=sun,

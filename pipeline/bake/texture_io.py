@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.model import (BOUNCE_COEFFS, SH_SCALES, SUN_GAIN_BINS, SUN_MOMENTS, SUN_TABLE_AZIMUTHS, SUN_TABLE_DIRECTIONS, SUN_TABLE_LOWEST, SUN_TABLE_QUANTUM,
+from pipeline.model import (BOUNCE_COEFFS, SH_SCALES, SUN_GAIN_BINS, SUN_MOMENTS, SUN_TABLE_AZIMUTHS, SUN_TABLE_DIRECTIONS, SUN_TABLE_LOWEST,
                             SUN_TABLE_RINGS, Atlas, normal_moments)
 
 SUN_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the SH chain's); channels normal.x/y/z "
@@ -245,8 +245,7 @@ def write_atlas(atlas: Atlas, folder: str | Path, stem: str) -> dict[str, Path]:
                  "plantbake:azimuths": SUN_TABLE_AZIMUTHS}
         if atlas.sun_gain is not None:
             attrs[GAIN_ATTRIBUTE] = tuple(float(x) for x in atlas.sun_gain)
-        _write_exr_chain(exr, [np.round(lv * SUN_TABLE_QUANTUM) / SUN_TABLE_QUANTUM for lv in chain],
-                         SUN_VISIBILITY_NAMES, attrs)
+        _write_exr_chain(exr, chain, SUN_VISIBILITY_NAMES, attrs)
         paths[key] = exr
     if atlas.relief is not None:
         _check_chain(atlas.relief, "relief")

@@ -7,7 +7,7 @@ import pytest
 
 from pipeline.bake.stage import BakeSettings, bake_textures
 from pipeline.bake.sun_table import grid_directions, read_table, table_weights
-from pipeline.model import (SUN_TABLE_AZIMUTHS, SUN_TABLE_DIRECTIONS, SUN_TABLE_LOWEST, SUN_TABLE_RINGS,
+from pipeline.model import (SUN_TABLE_AZIMUTHS, SUN_TABLE_DIRECTIONS, SUN_TABLE_LOWEST, SUN_TABLE_QUANTUM, SUN_TABLE_RINGS,
                             Billboard, BillboardCloud, Material, Plant)
 from renderer.synthetic import leaf_texture, lobe_transfer
 
@@ -157,6 +157,9 @@ def test_a_finer_table_draws_the_shadow_edge_the_coarse_one_blurs():
         atlas, pl = res.atlases[0], res.placements[0]
         chain = atlas.sun_visibility[0]
         assert len(atlas.color) - len(chain) == int(np.log2(scale))
+        # every level rounded to 1 / SUN_TABLE_QUANTUM, as its files store it
+        for lv in chain:
+            assert np.array_equal(lv * SUN_TABLE_QUANTUM, np.round(lv * SUN_TABLE_QUANTUM))
         x0, y0, x1, y1 = pl.x // scale, pl.y // scale, (pl.x + pl.w) // scale, (pl.y + pl.h) // scale
         block = chain[0][y0:y1, x0:x1, zen]
         assert abs(block.mean() - want) < 0.05, (scale, block.mean(), want)

@@ -8,7 +8,7 @@ from PIL import Image
 from pipeline.bake.stage import BakeSettings, bake_textures
 from pipeline.bake.contact_sheet import write_contact_sheet
 from pipeline.errors import InputError
-from pipeline.model import SUN_CHANNELS, SUN_TABLE_DIRECTIONS, SUN_TABLE_QUANTUM, Atlas, normal_moments
+from pipeline.model import SUN_CHANNELS, SUN_TABLE_DIRECTIONS, Atlas, normal_moments
 from pipeline.bake.texture_io import read_atlas, read_levels, sh_channel_names, split_channels, write_atlas
 
 
@@ -66,13 +66,10 @@ def test_many_bands_and_the_sun_atlases_come_back_in_written_order(tmp_path):
     vis = [random_chain(8, 8, SUN_TABLE_DIRECTIONS, rng, 0, 1)]
     got = read_atlas(write_atlas(Atlas(color=color, sh=sh, sun=sun, bounce=bounce, sun_visibility=vis),
                                  tmp_path, "a"))
-    # the table's values are stored rounded to multiples of 1 / SUN_TABLE_QUANTUM
-    rounded = [[np.round(lv * SUN_TABLE_QUANTUM) / SUN_TABLE_QUANTUM for lv in vis[0]]]
-    for want, have in ((sh, got.sh), (sun, got.sun), (bounce, got.bounce), (rounded, got.sun_visibility)):
+    for want, have in ((sh, got.sh), (sun, got.sun), (bounce, got.bounce), (vis, got.sun_visibility)):
         assert len(want[0]) == len(have[0])
         for a, b in zip(want[0], have[0]):
             assert np.array_equal(half(a), b)
-    assert np.abs(got.sun_visibility[0][0] - vis[0][0]).max() <= 0.5 / SUN_TABLE_QUANTUM + 1e-3
     # an atlas without the sun table reads back without one
     got = read_atlas(write_atlas(Atlas(color=color, sh=sh, sun=sun, bounce=bounce), tmp_path, "b"))
     assert got.sun_visibility is None
