@@ -23,9 +23,11 @@ SHADERS = Path(__file__).with_name("shaders")
 INST_DTYPE = np.dtype([("m", "<f4", 16), ("i", "<u4"), ("f", "<f4")])
 _MESH_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2), ("vid", "<u4")])
 _BB_DTYPE = np.dtype([("p", "<f4", 3), ("n", "<f4", 3), ("uv", "<f4", 2)])
-# Billboard atlases are uploaded with level 0 as their alpha-test mask (coverage_alpha); the
-# shaders cut that mask's bilinear value here when magnified: a lone texel's bilinear cut at 0.42
-# covers 0.88 texel (at 0.5 only 0.61), a straight edge moves by 0.08 texel.
+# Billboard atlases are uploaded with level 0 as their alpha-test mask (coverage_alpha). The
+# relief's march (shaders/relief.glsl) and the shadow pass cut that mask's bilinear value here: a
+# lone texel's bilinear cut at 0.42 covers 0.88 texel (at 0.5 only 0.61), a straight edge moves
+# by 0.08 texel. What a magnified pixel covers is the mask's texels as squares (alpha.glsl
+# level0_box), not this cut, which drew the pine's dithered needle texels 1.06x too wide.
 ATLAS_MASK_CUT = 0.42
 # the most steps a billboard's view ray takes through its relief (shaders/relief.glsl): one
 # level-0 texel a step, so a ray crossing more texels of the slab takes longer strides

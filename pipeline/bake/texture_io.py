@@ -58,6 +58,10 @@ RELIEF_ENCODING = ("half-float OpenEXR, tiled, explicit mip levels (the colour's
 RELIEF_NAMES = ["height.front", "height.back"]  # Atlas.relief's channels
 COLOR_ENCODING = "half-float OpenEXR RGBA, sRGB-encoded colour, straight alpha, explicit mip levels"
 TILE = 64
+# zlib level of the colour PNGs. OIIO's default (6) took 1.33 s for the willow's 4096 x 2048
+# atlas and wrote 5.03 MB; level 4 takes 0.56 s for 5.45 MB (levels 1-3: 0.46-0.63 s, 5.9-6.4
+# MB). The PNGs are level 0 only and a few % of an asset, so the faster level is the default.
+PNG_COMPRESSION = 4
 
 
 def split_channels(kc: int) -> tuple[int, int]:
@@ -183,6 +187,7 @@ def _write_png(path: Path, rgba: np.ndarray) -> None:
             spec = oiio.ImageSpec(w, h, c, "uint8")
             spec.attribute("oiio:UnassociatedAlpha", 1)  # else OIIO treats PNG alpha as premultiplied
             spec.attribute("oiio:ColorSpace", "sRGB")
+            spec.attribute("png:compressionLevel", PNG_COMPRESSION)
             if not (out.open(target, spec) and out.write_image(data) and out.close()):
                 raise InputError(f"cannot write PNG: {out.geterror()}", path)
         finally:

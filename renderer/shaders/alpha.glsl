@@ -44,6 +44,25 @@ float level0_cut(sampler2D t, vec2 uv, float scale, float cutoff, float lod) {
     return textureLod(t, uv, 0.0).a * scale >= cutoff ? 1.0 : 0.0;
 }
 
+// The billboard atlas's level-0 MASK (0 / 1 texels, gpu.py coverage_alpha) as texel squares,
+// box-filtered over the pixel's footprint: the fraction of the pixel the covered texels fill,
+// one bilinear fetch at a uv moved toward the texel centre (per axis the footprint's share past
+// the texel border). ``fw``: the footprint's extent in level-0 texels per axis (<= 1 where it is
+// used: magnified). Read only where cover_fraction uses it (lod < 1). Why not the cut of the
+// mask's bilinear value (level0_cut): that cut covers what the texels do only where their
+// pattern is symmetric about it. At 0.42 (gpu.py ATLAS_MASK_CUT, for lone texels: 0.88 of one)
+// the dithered needle clusters of the shared pine drew 1.062 of the mesh's coverage at 768²,
+// 1.004 at 0.5, where the willow's lone strand texels fell to 0.908 (docs/accuracy/ground-truth.md,
+// "Magnified billboards"). The squares' area is the texels' at any magnification.
+float level0_box(sampler2D t, vec2 uv, vec2 fw, float lod) {
+    if (lod >= 1.0) return 0.0;
+    vec2 sz = vec2(textureSize(t, 0));
+    vec2 x = uv * sz - 0.5;
+    vec2 i = floor(x);
+    vec2 g = clamp((x - i - 0.5) / max(fw, vec2(1e-4)) + 0.5, 0.0, 1.0);
+    return textureLod(t, (i + g + 0.5) / sz, 0.0).a;
+}
+
 // Expected covered fraction of this pixel's samples. hard: level0_cut; frac: alpha_fraction (a
 // covered fraction from level 1 on); lod: minor_lod (negative when magnified): the hard cut up
 // to level 0, the fraction from level 1 on, blended in between.

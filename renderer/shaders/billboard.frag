@@ -7,6 +7,7 @@ struct Relief {
     vec3 world;   // the surface point seen (world), v_world when flat
     float hard;   // the level-0 cut there (cover_fraction's hard), -1 when not marched
     bool far_layer;  // seen on the other side's surface (its colour; relief.glsl)
+    bool inside;     // met inside a texel's column, between its two surfaces (relief.glsl)
 };
 #ifdef RELIEF
 #include "relief.glsl"
@@ -98,7 +99,7 @@ void main() {
     Relief rl = use_back ? relief_lookup(v_uv, v_uv_plane, v_world, u_eye, n_side, back, v_hscale, u_color_back, u_cutoff, lod0)
                          : relief_lookup(v_uv, v_uv_plane, v_world, u_eye, n_side, back, v_hscale, u_color, u_cutoff, lod0);
 #else
-    Relief rl = Relief(v_uv, v_world, -1.0, false);
+    Relief rl = Relief(v_uv, v_world, -1.0, false, false);
 #endif
     g_uv = rl.uv;
     g_dx = dFdx(v_uv);
@@ -107,8 +108,11 @@ void main() {
     // stays this side's), the alpha either texture's: both hold the same cut
     bool back_colour = u_has_back && (back != rl.far_layer);
     vec4 c = back_colour ? textureGrad(u_color_back, g_uv, g_dx, g_dy) : textureGrad(u_color, g_uv, g_dx, g_dy);
-    float hard = use_back ? level0_cut(u_color_back, g_uv, 1.0, u_cutoff, lod)
-                          : level0_cut(u_color, g_uv, 1.0, u_cutoff, lod);
+    // magnified, the mask's texels as squares over the pixel (alpha.glsl level0_box); a ray met
+    // inside a covered column is covered there
+    vec2 fw = (abs(g_dx) + abs(g_dy)) * vec2(textureSize(u_color, 0));
+    float hard = rl.inside ? 1.0 : use_back ? level0_box(u_color_back, g_uv, fw, lod)
+                                            : level0_box(u_color, g_uv, fw, lod);
     float frac = use_back ? alpha_fraction(u_color_back, g_uv, lod0) : alpha_fraction(u_color, g_uv, lod0);
     // a marched ray that met no covered texel keeps only the far footprint's share (relief.glsl)
     float p = rl.hard == 0.0 ? frac * clamp(lod0, 0.0, 1.0) : cover_fraction(hard, frac, lod);

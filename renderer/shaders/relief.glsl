@@ -36,14 +36,27 @@ float relief_height(vec2 uv, bool back, bool far_layer) {
 // The ray (plane point uv0, uv offset s per asset metre of height, top the slab's half height)
 // marched down through one surface of the slab, ``n`` steps of ``dh``; true at a hit, with
 // ``uv`` and height ``h`` of the point seen.
+// ``inside``: the hit is inside a covered texel's column, between its two stored surfaces
+// (only in the viewer's side's march): a layer that neither surface holds, as the needles between
+// a needle plant's crossed cards. Without it the generated conifer's billboards drew 0.958 of the
+// mesh's coverage at 1536², with it 0.975; on plants whose texels hold one layer it changes
+// nothing (the aspen 1.009 either way; docs/accuracy/ground-truth.md, "Magnified billboards").
 bool relief_march(vec2 uv0, vec2 s, float top, int n, float dh, bool back, bool far_layer,
-                  sampler2D mask, float cutoff, out vec2 uv_hit, out float h_hit) {
+                  sampler2D mask, float cutoff, out vec2 uv_hit, out float h_hit, out bool inside) {
+    inside = false;
     for (int i = 0; i <= n; ++i) {
         float hi = top - dh * float(i);
         vec2 uv = uv0 + s * hi;
         if (textureLod(mask, uv, 0.0).a < cutoff) continue;
         float d = relief_height(uv, back, far_layer);
-        if (abs(d - hi) > dh) continue;
+        if (hi > d + dh) continue;  // above this texel's surface
+        if (hi < d - dh) {  // under it: in its column, or below the other side's surface too
+            if (far_layer || hi < relief_height(uv, back, true) - dh) continue;
+            uv_hit = uv;
+            h_hit = hi;
+            inside = true;
+            return true;
+        }
         // where the ray is at the surface's own height (one fixed-point step more for a surface
         // tilted to the plane) when that is covered too, else this step's texel: a hit within
         // one step of the crossing counts, which widens a leaf by up to a step along the ray.
@@ -68,7 +81,7 @@ bool relief_march(vec2 uv0, vec2 s, float top, int n, float dh, bool back, bool 
 // cut mask), cutoff its cut; lod: minor_lod.
 Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, bool back, float hscale,
                      sampler2D mask, float cutoff, float lod) {
-    Relief r = Relief(uv_c, world, -1.0, false);
+    Relief r = Relief(uv_c, world, -1.0, false, false);
     // derivatives first, in uniform control flow: the plane's world frame per uv (exact: uv is
     // affine on the quad)
     vec3 px = dFdx(world), py = dFdy(world);
@@ -108,9 +121,10 @@ Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, boo
     // the viewer's side's surface first; where the ray passes it by, the other side's: the
     // bottom of the stack, which the top hides when drawn flat (a needle plant's crossed cards
     // kept 0.951 of the original's coverage with the top alone; docs/accuracy/ground-truth.md)
-    bool hit = relief_march(uv0, s, top, n, dh, back, false, mask, cutoff, uv, h);
+    bool inside;
+    bool hit = relief_march(uv0, s, top, n, dh, back, false, mask, cutoff, uv, h, inside);
     if (!hit) {
-        hit = relief_march(uv0, s, top, n, dh, back, true, mask, cutoff, uv, h);
+        hit = relief_march(uv0, s, top, n, dh, back, true, mask, cutoff, uv, h, inside);
         r.far_layer = hit;
     }
     if (!hit) {
@@ -122,5 +136,6 @@ Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, boo
     r.uv = uv;
     r.world = world + ray * (h * hscale / rn);
     r.hard = hit ? 1.0 : 0.0;
+    r.inside = inside;
     return r;
 }
