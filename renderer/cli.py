@@ -15,7 +15,7 @@ from pipeline.limits import check_int
 from pipeline.export.usd_read import read_asset
 from renderer.camera import parse_orbit
 from renderer.lod_overlay import lod_overlay as lod_overlay_image
-from renderer.options import (lighting_options, lighting_opts, msaa_option, parse_size, relief_option,
+from renderer.options import (lighting_options, lighting_opts, msaa_option, parse_size, relief_option, supersample_option,
                               render_settings, save_png)
 from renderer.pathtrace.sky import sky_with_sun
 
@@ -78,6 +78,7 @@ def _progress(msg: str, quiet: bool):
                    "green, billboards blue, coarse orange, far red).")
 @lighting_options
 @msaa_option
+@supersample_option
 @relief_option
 @click.option("--linear", type=click.Path(dir_okay=False), default=None,
               help="Also write linear radiance as EXR (no tone mapping, alpha = coverage).")
@@ -185,6 +186,7 @@ def _render_still(scene, lod, no_background, staged, materials, st, quiet, kw) -
               help="Folder caching pathtraced references (per plant, sky, view, spp, seed).")
 @lighting_options
 @msaa_option
+@supersample_option
 @relief_option
 @material_option
 @click.option("-q", "--quiet", is_flag=True)

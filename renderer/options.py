@@ -9,7 +9,7 @@ import numpy as np
 
 from pipeline.errors import SettingsError
 from renderer.lights import LightingOptions
-from renderer.render import DEFAULT_EXPOSURE, DEFAULT_MSAA_PIXELS, SUN_MODES, RenderSettings
+from renderer.render import DEFAULT_EXPOSURE, DEFAULT_MSAA_PIXELS, SUN_MODES, SUPERSAMPLES, RenderSettings
 
 
 def parse_size(s: str) -> tuple[int, int]:
@@ -71,6 +71,15 @@ def msaa_option(f):
                              "forests of tiny far plants (docs/benchmarks.md).")(f)
 
 
+def supersample_option(f):
+    """``--supersample N``: render and compare (RenderSettings.supersample)."""
+    return click.option("--supersample", type=click.Choice([str(v) for v in SUPERSAMPLES]), default="1",
+                        show_default=True,
+                        help="Render N x N times the pixels and box-filter them down (stills): "
+                             "N^2 x the MSAA samples a pixel, for N^2 the fill cost. 2 takes the "
+                             "aliasing of the leaves' edges off (docs/renderer.md).")(f)
+
+
 def relief_option(f):
     """``--flat-billboards``: draw billboards on their planes even where the asset has a relief
     (RenderSettings.relief; shaders/relief.glsl), for comparison and for assets' consumers that
@@ -96,6 +105,7 @@ def render_settings(kw, lod="billboards", background=True, **extra) -> RenderSet
                           shadow_size=kw["shadow_size"], sun_mode=kw["sun_mode"],
                           msaa=int(kw.get("msaa", 4)), msaa_pixels=float(kw.get("msaa_pixels", DEFAULT_MSAA_PIXELS)),
                           background=background, relief=not kw.get("flat_billboards", False),
+                          supersample=int(kw.get("supersample", 1)),
                           **extra).validate()
 
 

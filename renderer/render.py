@@ -30,7 +30,7 @@ beside it), frame = their sum, passes = the four passes, readback of the images)
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -49,10 +49,12 @@ from renderer.passes.sky import sky_pass
 from renderer.passes.tonemap import read_back, tonemap_pass
 from renderer.scene import Prototype, Scene, bounding_spheres
 from renderer.sky_sh import Lighting
+from renderer.tonemap import box_downsample, tonemap_rgba
 
 LODS = ("billboards", "original", "auto")
 SUN_MODES = ("direct", "transfer", "paper")
 DEFAULT_MSAA_PIXELS = 40.0  # px: RenderSettings.msaa_pixels (passes/one_sample.py; measured in docs/renderer.md)
+SUPERSAMPLES = (1, 2, 3, 4)  # RenderSettings.supersample's choices
 DEFAULT_EXPOSURE = 0.08  # 1 / (kcd/m^2): a mid-grey leaf at noon lands mid-curve
 
 
@@ -80,10 +82,20 @@ class RenderSettings:
     # billboards with a baked relief (Atlas.relief) intersect their view rays with it (shaders/
     # relief.glsl); False draws them flat, as assets before it
     relief: bool = True
+    # render at this many times the width and height and box-filter down in linear light, then
+    # tone-map (renderer/tonemap.py): f^2 x msaa samples a pixel for stills, at f^2 the fill cost.
+    # The LoD and one-sample thresholds (lod_pixels, msaa_pixels) are scaled by f, so a plant
+    # keeps the level it has at 1x (docs/renderer.md, "Supersampling")
+    supersample: int = 1
 
     def validate(self) -> "RenderSettings":
         if not (8 <= self.width <= 16384 and 8 <= self.height <= 16384):
             raise SettingsError(f"image size {self.width}x{self.height} is outside 8..16384")
+        if self.supersample not in SUPERSAMPLES:
+            raise SettingsError(f"supersample {self.supersample} must be one of {', '.join(map(str, SUPERSAMPLES))}")
+        if max(self.width, self.height) * self.supersample > 16384:
+            raise SettingsError(f"image size {self.width}x{self.height} x supersample {self.supersample} "
+                                "is over 16384 pixels across")
         if self.lod not in LODS:
             raise SettingsError(f"lod {self.lod!r} is not one of {', '.join(LODS)}")
         if self.sun_mode not in SUN_MODES:
@@ -308,7 +320,16 @@ class Renderer:
         st = (settings or RenderSettings()).validate()
         # several contexts may live in one process: raw GL calls go to the current one
         with self.ctx:
-            return self._render(scene, lighting, camera, st)
+            if st.supersample == 1:
+                return self._render(scene, lighting, camera, st)
+            f = st.supersample
+            big = replace(st, width=st.width * f, height=st.height * f, supersample=1, read_linear=True,
+                          lod_pixels=st.lod_pixels * f, msaa_pixels=st.msaa_pixels * f)
+            res = self._render(scene, lighting, camera, big)
+            lin = box_downsample(res.linear, f)
+            res.stats["supersample"] = f
+            return RenderResult(tonemap_rgba(lin, st.exposure, st.tonemap), lin if st.read_linear else None,
+                                res.stats)
 
     def _render(self, scene, lighting, camera, st) -> RenderResult:
         ctx = self.ctx

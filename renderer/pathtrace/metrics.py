@@ -22,9 +22,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.color import LUMA, linear_to_srgb
+from pipeline.color import LUMA
 from renderer.compare import flip
 from renderer.render import DEFAULT_EXPOSURE
+from renderer.tonemap import box_downsample  # noqa: F401  (this module's users filter with it)
+from renderer.tonemap import tonemap_rgba as _tonemap_rgba
+from renderer.tonemap import tonemap_srgb as _tonemap_srgb
 
 COVER_EPS = 0.01
 FULL = 0.99
@@ -40,28 +43,15 @@ def premultiplied(rgba: np.ndarray, straight: bool) -> np.ndarray:
     return out
 
 
-def box_downsample(img: np.ndarray, f: int) -> np.ndarray:
-    """(H // f, W // f, C) mean of f x f blocks (premultiplied images filter correctly)."""
-    if f == 1:
-        return np.asarray(img, np.float32)
-    h, w = (img.shape[0] // f) * f, (img.shape[1] // f) * f
-    x = np.asarray(img, np.float64)[:h, :w]
-    return x.reshape(h // f, f, w // f, f, -1).mean((1, 3)).astype(np.float32)
-
-
 def tonemap_rgba(rgba: np.ndarray, exposure: float | None = None) -> np.ndarray:
-    """(H, W, 4) uint8: the renderer's tone mapping (renderer/shaders/tonemap.frag: exposure,
-    Narkowicz ACES fit, sRGB) of premultiplied colour over black, alpha = coverage."""
-    srgb = tonemap_srgb(rgba, exposure)
-    a = np.clip(np.asarray(rgba)[..., 3:4], 0, 1)
-    return (np.concatenate([srgb, a], -1) * 255 + 0.5).astype(np.uint8)
+    """(H, W, 4) uint8: the renderer's tone mapping (renderer/tonemap.py, its ACES curve) of
+    premultiplied colour over black, alpha = coverage."""
+    return _tonemap_rgba(rgba, exposure or DEFAULT_EXPOSURE)
 
 
 def tonemap_srgb(rgba: np.ndarray, exposure: float | None = None) -> np.ndarray:
     """(H, W, 3) float32 in [0, 1]: tone-mapped sRGB of premultiplied colour over black."""
-    x = np.maximum(np.asarray(rgba, np.float64)[..., :3], 0) * (exposure or DEFAULT_EXPOSURE)
-    m = np.clip((x * (2.51 * x + 0.03)) / (x * (2.43 * x + 0.59) + 0.14), 0, 1)
-    return linear_to_srgb(m).astype(np.float32)
+    return _tonemap_srgb(rgba, exposure or DEFAULT_EXPOSURE)
 
 
 def image_metrics(ref: np.ndarray, test: np.ndarray, exposure: float | None = None) -> dict:
