@@ -52,7 +52,7 @@ float level0_cut(sampler2D t, vec2 uv, float scale, float cutoff, float lod) {
 // mask's bilinear value (level0_cut): that cut covers what the texels do only where their
 // pattern is symmetric about it. At 0.42 (gpu.py ATLAS_MASK_CUT, for lone texels: 0.88 of one)
 // the dithered needle clusters of the shared pine drew 1.062 of the mesh's coverage at 768²,
-// 1.004 at 0.5, where the willow's lone strand texels fell to 0.908 (docs/accuracy/ground-truth.md,
+// 1.002 at 0.5, where the willow's lone strand texels fell to 0.908 (docs/accuracy/ground-truth.md,
 // "Magnified billboards"). The squares' area is the texels' at any magnification.
 float level0_box(sampler2D t, vec2 uv, vec2 fw, float lod) {
     if (lod >= 1.0) return 0.0;
