@@ -321,7 +321,9 @@ class Renderer:
         # several contexts may live in one process: raw GL calls go to the current one
         with self.ctx:
             if st.supersample == 1:
-                return self._render(scene, lighting, camera, st)
+                res = self._render(scene, lighting, camera, st)
+                res.stats["supersample"] = 1  # every frame's stats say it (render --json)
+                return res
             f = st.supersample
             big = replace(st, width=st.width * f, height=st.height * f, supersample=1, read_linear=True,
                           lod_pixels=st.lod_pixels * f, msaa_pixels=st.msaa_pixels * f)

@@ -46,8 +46,7 @@ def test_supersampled_edges_have_finer_coverage_and_the_same_area(renderer):
                                   RenderSettings(128, 128, lod=lod, background=False, supersample=f))
             assert res.image.shape == (128, 128, 4) and res.linear.shape == (128, 128, 4)
             alphas[f, lod] = res.linear[..., 3]
-            if f > 1:
-                assert res.stats["supersample"] == f
+            assert res.stats["supersample"] == f
     for lod in ("original", "billboards"):
         one, two = alphas[1, lod], alphas[2, lod]
         # the same cards: their area within the edge pixels' quantisation (measured 0.2 %)
