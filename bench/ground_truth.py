@@ -25,7 +25,7 @@ from pipeline.export.usd_read import read_asset
 from pipeline.limits import check_int
 from renderer.cli import _size
 from renderer.lights import LightingOptions, resolve_lighting
-from renderer.options import relief_option, supersample_option
+from renderer.options import flat_shadows_option, relief_option, supersample_option
 from renderer.render import RenderSettings, Renderer
 from renderer.scene import load_scene
 
@@ -46,13 +46,14 @@ def spp_for_third(spp: int, floor: float, error: float) -> float | None:
 
 
 def run(assets, sky, time_, views, elevations, size, spp, cache_dir, relief: bool = True,
-        supersample: int = 1) -> dict:
+        supersample: int = 1, relief_shadows: bool = True) -> dict:
     # the path tracer is a heavy optional extra: imported only when this benchmark runs
     from renderer.pathtrace.compare import compare_reference, orbit_views
 
     r = Renderer()
     out = {"settings": {"sky": sky, "time": time_, "views": views, "elevations": elevations,
-                        "size": list(size), "spp": spp, "relief": relief, "supersample": supersample},
+                        "size": list(size), "spp": spp, "relief": relief, "supersample": supersample,
+                        "relief_shadows": relief_shadows},
            "assets": []}
     for asset in assets:
         sc = load_scene(asset)
@@ -66,7 +67,8 @@ def run(assets, sky, time_, views, elevations, size, spp, cache_dir, relief: boo
         for label, lt in lights.items():
             load0, t0 = os.getloadavg()[0], time.perf_counter()
             res = compare_reference(sc, plant, {label: lt}, cams, size, spp, renderer=r,
-                                    settings=RenderSettings(size[0], size[1], relief=relief, supersample=supersample),
+                                    settings=RenderSettings(size[0], size[1], relief=relief, supersample=supersample,
+                                                            relief_shadows=relief_shadows),
                                     cache_dir=cache_dir,
                                     picture=False)
             secs = [v["reference_seconds"] for v in res["views"]]
@@ -118,9 +120,10 @@ def table(res: dict) -> str:
 @click.option("--from-json", "from_json", multiple=True, type=click.Path(dir_okay=False, exists=True),
               help="Tabulate earlier --json-out files (repeatable; merged) instead of rendering.")
 @relief_option
+@flat_shadows_option
 @supersample_option
 def cmd(assets, sky, time_, views, elevations, size, spp, cache_dir, json_out, doc, from_json, flat_billboards,
-        supersample):
+        flat_shadows, supersample):
     """Both LoDs of baked ASSETS against the path-traced original, with noise floors."""
     if from_json:
         runs = [json.loads(Path(f).read_text()) for f in from_json]
@@ -135,7 +138,7 @@ def cmd(assets, sky, time_, views, elevations, size, spp, cache_dir, json_out, d
     except ValueError:
         raise SettingsError(f"--elevations {elevations!r} is not a comma list of degrees") from None
     res = run([Path(a) for a in assets], sky, time_ or None, views, els, _size(size), spp, cache_dir,
-              relief=not flat_billboards, supersample=int(supersample))
+              relief=not flat_billboards, supersample=int(supersample), relief_shadows=not flat_shadows)
     _write(res, json_out, doc)
 
 

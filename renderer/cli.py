@@ -15,7 +15,8 @@ from pipeline.limits import check_int
 from pipeline.export.usd_read import read_asset
 from renderer.camera import parse_orbit
 from renderer.lod_overlay import lod_overlay as lod_overlay_image
-from renderer.options import (lighting_options, lighting_opts, msaa_option, parse_size, relief_option, supersample_option,
+from renderer.options import (flat_shadows_option, lighting_options, lighting_opts, msaa_option, parse_size,
+                              relief_option, supersample_option,
                               render_settings, save_png)
 from renderer.pathtrace.sky import sky_with_sun
 
@@ -80,6 +81,7 @@ def _progress(msg: str, quiet: bool):
 @msaa_option
 @supersample_option
 @relief_option
+@flat_shadows_option
 @click.option("--linear", type=click.Path(dir_okay=False), default=None,
               help="Also write linear radiance as EXR (no tone mapping, alpha = coverage).")
 @click.option("--no-background", is_flag=True, help="Transparent background (PNG alpha = coverage).")
@@ -188,6 +190,7 @@ def _render_still(scene, lod, no_background, staged, materials, st, quiet, kw) -
 @msaa_option
 @supersample_option
 @relief_option
+@flat_shadows_option
 @material_option
 @click.option("-q", "--quiet", is_flag=True)
 def compare_cmd(asset, views, times, output, as_json, reference, spp, elevations, cache_dir,
@@ -281,6 +284,7 @@ def _compare_pathtraced(asset, sc, lights, views, elevations, spp, cache_dir, ou
 @lighting_options
 @msaa_option
 @relief_option
+@flat_shadows_option
 @click.option("--log", is_flag=True, help="Print each frame's status line (frame and pass times) on stdout.")
 def view_cmd(scene, log, **kw):
     """Interactive window (needs a display): arrows orbit, +/- zoom, [ ] time of day,

@@ -50,6 +50,9 @@ _VAO_LAYOUT = {  # kind -> (vertex format and names, instance format and names)
 # march, and the gl_FragDepth write that turns early depth testing off and gives every sample
 # of a pixel one depth).
 BILLBOARD_VARIANTS = {"flat": (), "relief": ("RELIEF",)}
+# The shadow program's: relief billboards march the sun's ray through their height field
+# (shaders/shadow.frag), everything else is drawn flat.
+SHADOW_VARIANTS = {"flat": (), "relief": ("RELIEF",)}
 
 
 def load_source(name: str, defines: tuple[str, ...] = ()) -> str:

@@ -89,6 +89,14 @@ def relief_option(f):
                              "(each leaf's height above its billboard, docs/renderer.md).")(f)
 
 
+def flat_shadows_option(f):
+    """``--flat-shadows``: relief billboards cast the sun's shadow from their planes
+    (RenderSettings.relief_shadows off; shaders/shadow.frag), the cheaper shadow pass."""
+    return click.option("--flat-shadows", "flat_shadows", is_flag=True,
+                        help="Relief billboards cast the sun's shadow from their planes: cheaper on "
+                             "a CPU rasteriser, less exact (docs/renderer.md).")(f)
+
+
 def lighting_opts(kw, **over) -> LightingOptions:
     """LightingOptions from the lighting flags ``kw`` (``over``: replace e.g. time)."""
     return LightingOptions(date=kw["date"], time=over.get("time", kw["time_"]), latitude=kw["latitude"],
@@ -105,6 +113,7 @@ def render_settings(kw, lod="billboards", background=True, **extra) -> RenderSet
                           shadow_size=kw["shadow_size"], sun_mode=kw["sun_mode"],
                           msaa=int(kw.get("msaa", 4)), msaa_pixels=float(kw.get("msaa_pixels", DEFAULT_MSAA_PIXELS)),
                           background=background, relief=not kw.get("flat_billboards", False),
+                          relief_shadows=not kw.get("flat_shadows", False),
                           supersample=int(kw.get("supersample", 1)),
                           **extra).validate()
 

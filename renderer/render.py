@@ -38,7 +38,7 @@ from pipeline.errors import SettingsError
 from renderer import lod as lodsel
 from renderer.camera import Camera
 from renderer.context import create_context
-from renderer.gpu import BILLBOARD_VARIANTS, ProtoGPU, load_source
+from renderer.gpu import BILLBOARD_VARIANTS, SHADOW_VARIANTS, ProtoGPU, load_source
 from renderer.packing import (frustum_visible, instance_rotations, mat_bytes, packed_layers,  # noqa: F401
                               packed_light, packed_sh_levels, packed_transfer, srgb_uint8)
 from renderer.passes.one_sample import one_sample_instances, splat_into
@@ -82,6 +82,9 @@ class RenderSettings:
     # billboards with a baked relief (Atlas.relief) intersect their view rays with it (shaders/
     # relief.glsl); False draws them flat, as assets before it
     relief: bool = True
+    # relief billboards cast from their relief too (shaders/shadow.frag RELIEF); False casts from
+    # their planes, cheaper on a CPU rasteriser (docs/renderer.md, "The billboards' relief")
+    relief_shadows: bool = True
     # render at this many times the width and height and box-filter down in linear light, then
     # tone-map (renderer/tonemap.py): f^2 x msaa samples a pixel for stills, at f^2 the fill cost.
     # The LoD and one-sample thresholds (lod_pixels, msaa_pixels) are scaled by f, so a plant
@@ -156,12 +159,14 @@ class Renderer:
     def __init__(self, ctx=None):
         self.ctx = ctx if ctx is not None else create_context("egl")
         c = self.ctx
-        prog = lambda vs, fs, d=(): c.program(vertex_shader=load_source(vs), fragment_shader=load_source(fs, d))
+        prog = lambda vs, fs, d=(): c.program(vertex_shader=load_source(vs, d), fragment_shader=load_source(fs, d))
         # gpu.BILLBOARD_VARIANTS: flat, and with the relief (passes/geometry.py picks per part)
         self.p_billboards = {k: prog("billboard.vert", "billboard.frag", d) for k, d in BILLBOARD_VARIANTS.items()}
         self.p_billboard = self.p_billboards["flat"]
         self.p_mesh = prog("mesh.vert", "mesh.frag")
-        self.p_shadow = prog("shadow.vert", "shadow.frag")
+        # gpu.SHADOW_VARIANTS: flat, and relief billboards marching the sun's ray (passes/shadow.py)
+        self.p_shadows = {k: prog("shadow.vert", "shadow.frag", d) for k, d in SHADOW_VARIANTS.items()}
+        self.p_shadow = self.p_shadows["flat"]
         self.p_sky = prog("fullscreen.vert", "sky.frag")
         self.p_tonemap = prog("fullscreen.vert", "tonemap.frag")
         self.vao_full = c.vertex_array(self.p_sky, [])
@@ -174,7 +179,8 @@ class Renderer:
         self._env = None
         self._env_src = None
         self._white_depth = empty_shadow_texture(c)
-        self.relief = True  # the frame's RenderSettings.relief (passes/geometry.py reads it)
+        self.relief = True  # the frame's RenderSettings.relief (passes/geometry.py and shadow.py read it)
+        self.relief_shadows = True  # and its relief_shadows
 
     # -- resources ------------------------------------------------------------------------
     def _proto(self, proto: Prototype) -> ProtoGPU:
@@ -366,6 +372,8 @@ class Renderer:
             raise SettingsError(f"{caster_end} plant instances in one scene: at most {MAX_CASTERS - 1}")
         lap("other")
 
+        self.relief = bool(st.relief)  # the shadow pass's casters and the geometry pass
+        self.relief_shadows = self.relief and bool(st.relief_shadows)
         shadow = ShadowMap(self._white_depth, np.eye(4))
         planes = camera.frustum_planes()
         if sun_on and st.shadows:
@@ -391,7 +399,6 @@ class Renderer:
 
         target = tg["ms"] if samples > 1 else tg["resolved"]
         frame_uniforms(self, camera, lighting, shadow, sun_mode)
-        self.relief = bool(st.relief)
         eye = np.asarray(camera.eye, float)
         stats["one_sample"] = 0
         draws = []  # (group, visible instances, own caster base)

@@ -83,6 +83,7 @@ def draw_level(r, g, lv, n: int, stats: dict, sun_mode: int = 1, caster_base: fl
                 back.use(1)
             r.set_uniform(prog, "u_has_back", back is not None)
             r.set_uniform(prog, "u_cutoff", ATLAS_MASK_CUT)  # level 0 uploaded as its cut mask
+            r.set_uniform(prog, "u_relief_shadow", bool(r.relief_shadows))
             if relief is not None:
                 relief.use(7)
                 r.set_uniform(prog, "u_relief_bound", float(p.relief_bound))

@@ -14,7 +14,7 @@ import moderngl
 import numpy as np
 
 from renderer.camera import look_at, orthographic
-from renderer.gpu import ATLAS_MASK_CUT
+from renderer.gpu import ATLAS_MASK_CUT, RELIEF_MAX_STEPS
 from renderer.packing import mat_bytes
 
 
@@ -115,12 +115,17 @@ def shadow_target(r, size: int):
 
 def draw_casters(r, batches, stats: dict) -> None:
     """Depth and caster id of every (ProtoGPU, level, instance count, caster-id base) batch
-    (instances already uploaded)."""
-    ps = r.p_shadow
+    (instances already uploaded). Relief billboards (when the frame draws the relief) march the
+    sun's ray through their heights (gpu.SHADOW_VARIANTS), as the main pass marches the view's."""
     for g, lv, n, base in batches:
-        r.set_uniform(ps, "u_caster_base", float(base))
         for p in lv.parts:
             p.textures["color"].use(0)
+            relief = p.textures.get("relief") if p.kind == "bb" and r.relief_shadows else None
+            ps = r.p_shadows["relief" if relief is not None else "flat"]
+            r.set_uniform(ps, "u_caster_base", float(base))
+            if relief is not None:
+                relief.use(7)
+                r.set_uniform(ps, "u_relief_bound", float(p.relief_bound))
             if p.kind == "bb":  # level 0 uploaded as its cut mask (gpu.coverage_alpha)
                 alpha_test, cutoff, scale, shift = True, ATLAS_MASK_CUT, 1.0, 1.0
             else:
@@ -129,7 +134,7 @@ def draw_casters(r, batches, stats: dict) -> None:
             r.set_uniform(ps, "u_cutoff", float(cutoff))
             r.set_uniform(ps, "u_alpha_scale", float(scale))
             r.set_uniform(ps, "u_lod_shift", shift)
-            kind = "bb_shadow" if p.kind == "bb" else "mesh_shadow"
+            kind = ("bb" if relief is not None else "bb_shadow") if p.kind == "bb" else "mesh_shadow"
             p.vao(r.ctx, kind, ps, lv.inst).render(moderngl.TRIANGLES, instances=n)
             stats["shadow_triangles"] += p.n_tri * n
 
@@ -143,8 +148,13 @@ def shadow_pass(r, scene, sun_direction, size: int, upload, stats: dict) -> Shad
     fbo.clear(*NO_CASTER, 0.0, 0.0, depth=1.0)
     r.ctx.enable(moderngl.DEPTH_TEST)
     r.ctx.disable(moderngl.CULL_FACE)
-    r.set_uniform(r.p_shadow, "u_lightvp", mat_bytes(lightvp))
-    r.set_uniform(r.p_shadow, "u_color", 0)
+    for ps in r.p_shadows.values():
+        r.set_uniform(ps, "u_lightvp", mat_bytes(lightvp))
+        r.set_uniform(ps, "u_color", 0)
+        r.set_uniform(ps, "u_relief", 7)
+        r.set_uniform(ps, "u_relief_steps", RELIEF_MAX_STEPS)
+        r.set_uniform(ps, "u_sun_dir", tuple(float(v) for v in np.asarray(sun_direction, float)
+                                             / np.linalg.norm(sun_direction)))
     draw_casters(r, upload(texel), stats)
     stats["shadow_pass"] = True
     return ShadowMap(tex, lightvp, texel, drange)

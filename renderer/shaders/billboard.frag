@@ -2,16 +2,7 @@
 #include "common.glsl"
 #include "lod.glsl"
 #include "alpha.glsl"
-struct Relief {
-    vec2 uv;      // where to read the textures
-    vec3 world;   // the surface point seen (world), v_world when flat
-    float hard;   // the level-0 cut there (cover_fraction's hard), -1 when not marched
-    bool far_layer;  // seen on the other side's surface (its colour; relief.glsl)
-    bool inside;     // met inside a texel's column, between its two surfaces (relief.glsl)
-};
-#ifdef RELIEF
 #include "relief.glsl"
-#endif
 flat in float v_fade;
 centroid in vec2 v_uv;
 in vec2 v_uv_plane;
@@ -38,6 +29,7 @@ uniform int u_vis_bins;           // pipeline/model.py SUN_GAIN_BINS
 uniform float u_vis_gain[16];     // Atlas.sun_gain (u_vis_bins values; ones: the table alone;
                                   // renderer/gpu.py SUN_GAIN_UNIFORM is this length)
 uniform vec3 u_eye;               // world camera position
+uniform bool u_relief_shadow;     // the shadow map holds relief billboards' surfaces (shadow.frag)
 uniform mat4 u_viewproj;          // (billboard.vert's): the relief's depth
 out vec4 frag;
 
@@ -99,7 +91,7 @@ void main() {
     Relief rl = use_back ? relief_lookup(v_uv, v_uv_plane, v_world, u_eye, n_side, back, v_hscale, u_color_back, u_cutoff, lod0)
                          : relief_lookup(v_uv, v_uv_plane, v_world, u_eye, n_side, back, v_hscale, u_color, u_cutoff, lod0);
 #else
-    Relief rl = Relief(v_uv, v_world, -1.0, false, false);
+    Relief rl = Relief(v_uv, v_world, -1.0, false, false, 0.0);
 #endif
     g_uv = rl.uv;
     g_dx = dFdx(v_uv);
@@ -129,14 +121,15 @@ void main() {
     for (int j = 0; j < u_nl; ++j)
         accumulate(base, tex_at(u_sh, float(side * u_nl + j)), j, sky, sun);
     vec3 n = back ? -v_nworld : v_nworld;
-    // the shadow map holds the billboards' planes: a surface point off its plane would fall in
-    // its own billboard's shadow (the aspen 8 % too dark), and the plane point under it would
-    // take its sun shadow from beside it (the generated broadleaf 3 % too bright: what shadows a
-    // leaf lies on its sun ray). So the plane point on the sun's ray through the surface point
-    // seen (relief.glsl; the same point when flat), on the plane where the sun grazes it.
-    vec3 sp = v_world;
+    // the shadow map holds the surfaces the relief draws (shadow.frag marches the sun's ray as
+    // relief.glsl the view's), so the surface point seen looks itself up, as a mesh leaf does.
+    // Where it holds the planes (RenderSettings.relief_shadows off) the surface point would fall
+    // in its own billboard's shadow (the aspen 8 % too dark), and the plane point under it would
+    // take its sun shadow from beside it (what shadows a leaf lies on its sun ray): the plane
+    // point on the sun's ray through the surface point, on the plane where the sun grazes it.
+    vec3 sp = rl.world;
     float sn = dot(u_sun_dir, n);
-    if (abs(sn) > 0.1) sp = rl.world + u_sun_dir * (dot(v_world - rl.world, n) / sn);
+    if (!u_relief_shadow) sp = abs(sn) > 0.1 ? rl.world + u_sun_dir * (dot(v_world - rl.world, n) / sn) : v_world;
     float vis = shadow_visibility(sp, n, v_inst);
     if (u_sun_mode == 3) {
         float l0 = float(side * 3), b0 = float(side * u_kb);

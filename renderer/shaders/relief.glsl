@@ -1,7 +1,9 @@
 // Relief billboards (pipeline/bake/relief.py): the view ray is intersected with the height field
 // of the surface above the billboard's plane, and every texture is read where it meets that
-// surface instead of where it crosses the plane. Compiled into billboard.frag's RELIEF variant
-// (renderer/gpu.py BILLBOARD_VARIANTS) only.
+// surface instead of where it crosses the plane. Marched in the RELIEF variants of billboard.frag
+// and shadow.frag only (renderer/gpu.py BILLBOARD_VARIANTS, SHADOW_VARIANTS); the flat ones use
+// the struct alone. In the shadow pass the ray is the sun's, so that a leaf casts its shadow
+// from where it is drawn.
 //
 // Where the pixel's footprint is under two level-0 texels (minor_lod < 1) the ray is marched
 // through the slab the heights span, a level-0 texel a step: the first step on a covered texel
@@ -21,7 +23,14 @@ uniform sampler2D u_relief;      // RGBA16F: r = front surface's height, g = bac
 uniform float u_relief_bound;    // largest |height| in the atlas (m, asset frame; gpu.py)
 uniform int u_relief_steps;      // most march steps (renderer/gpu.py RELIEF_MAX_STEPS)
 
-// (struct Relief: billboard.frag's)
+struct Relief {
+    vec2 uv;      // where to read the textures
+    vec3 world;   // the surface point seen (world), the plane point when flat
+    float hard;   // the level-0 cut there (cover_fraction's hard), -1 when not marched
+    bool far_layer;  // seen on the other side's surface (its colour)
+    bool inside;     // met inside a texel's column, between its two surfaces (relief_march)
+    float tol;       // world metres along the ray a hit may lie off the surface: one march step
+};
 
 // A surface's height (m, asset frame) along the normal facing the viewer: ``far_layer`` false
 // the viewer's side's surface (front: channel r), true the other side's (what a viewer on the
@@ -81,7 +90,7 @@ bool relief_march(vec2 uv0, vec2 s, float top, int n, float dh, bool back, bool 
 // cut mask), cutoff its cut; lod: minor_lod.
 Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, bool back, float hscale,
                      sampler2D mask, float cutoff, float lod) {
-    Relief r = Relief(uv_c, world, -1.0, false, false);
+    Relief r = Relief(uv_c, world, -1.0, false, false, 0.0);
     // derivatives first, in uniform control flow: the plane's world frame per uv (exact: uv is
     // affine on the quad)
     vec3 px = dFdx(world), py = dFdy(world);
@@ -115,7 +124,12 @@ Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, boo
     // magnified, a pixel a step: a step's tolerance widens a leaf by a step, which a texel-wide
     // rim makes visible there (the generated grass at 1536²: 1.171 of the path tracer's coverage
     // with texel steps; exact crossings only lost the conifer's hidden needles, 0.946)
+    // (the shadow pass, RELIEF_TEXEL_STEPS: a texel a step at any magnification, its cost)
+#ifdef RELIEF_TEXEL_STEPS
+    int n = clamp(int(ceil(length(span))), 1, u_relief_steps);
+#else
     int n = clamp(int(ceil(length(span) * exp2(-min(lod, 0.0)))), 1, u_relief_steps);
+#endif
     float dh = 2.0 * top / float(n);
     vec2 uv;
     // the viewer's side's surface first; where the ray passes it by, the other side's: the
@@ -137,5 +151,6 @@ Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, boo
     r.world = world + ray * (h * hscale / rn);
     r.hard = hit ? 1.0 : 0.0;
     r.inside = inside;
+    r.tol = dh * hscale / -rn;
     return r;
 }

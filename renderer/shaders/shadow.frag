@@ -3,9 +3,15 @@
 // covered fractions as the main pass (alpha.glsl; one sample per texel here: a hashed cut, no
 // gl_SampleMask). Stores the depth and the caster's id (u_caster_base + instance index), so that
 // a receiver can leave out its own plant, whose self-shadowing its transfer already holds
-// (common.glsl shadow_visibility).
+// (common.glsl shadow_visibility). The RELIEF variant (renderer/gpu.py SHADOW_VARIANTS) marches
+// the sun's ray through a relief billboard's height field, as billboard.frag marches the view
+// ray: its leaves cast from where they are drawn, not from the plane that flattens them.
 #include "lod.glsl"
 #include "alpha.glsl"
+// a level-0 texel a step at any magnification: pixel steps in a 2048² map cost the aspen's
+// frame 6.4 s on llvmpipe, texel steps 4.3 s (flat billboards 0.3 s)
+#define RELIEF_TEXEL_STEPS 1
+#include "relief.glsl"
 flat in float v_fade;
 in vec2 v_uv;
 flat in int v_inst;
@@ -13,16 +19,52 @@ uniform sampler2D u_color;
 uniform bool u_alpha_test;
 uniform float u_cutoff;
 uniform float u_alpha_scale;
-uniform float u_lod_shift;        // 1 for billboard atlases (level 0 a mask, billboard.frag), else 0
+uniform float u_lod_shift;        // 1 for billboard atlases (level 0 a mask read as squares, billboard.frag), else 0
 uniform float u_caster_base;
+#ifdef RELIEF
+in vec3 v_world;
+in vec3 v_nworld;
+flat in float v_hscale;
+uniform vec3 u_sun_dir;           // world, to the sun
+uniform mat4 u_lightvp;
+#endif
 out vec2 frag;
 void main() {
     if (lod_masked(v_fade)) discard;
+    vec2 uv = v_uv;
+    float depth = gl_FragCoord.z;
     if (u_alpha_test) {
         float lod0 = minor_lod(u_color, v_uv);
         float lod = lod0 + u_lod_shift;
-        float hard = level0_cut(u_color, v_uv, u_alpha_scale, u_cutoff, lod);
-        if (!cover_one(cover_fraction(hard, alpha_fraction(u_color, v_uv, lod0), lod), v_inst)) discard;
+        vec2 fw = (abs(dFdx(v_uv)) + abs(dFdy(v_uv))) * vec2(textureSize(u_color, 0));
+#ifdef RELIEF
+        // both sides' colour textures hold the same cut, so the front's is the mask either way
+        bool back = !gl_FrontFacing;
+        Relief rl = relief_lookup(v_uv, v_uv, v_world, v_world + u_sun_dir, normalize(back ? -v_nworld : v_nworld),
+                                  back, v_hscale, u_color, u_cutoff, lod0);
+        uv = rl.uv;
+        // magnified, the mask's texels as squares (billboard.frag); a ray met inside a covered
+        // column is covered there, one that met no covered texel keeps the far footprint's share
+        float hard = rl.inside ? 1.0 : level0_box(u_color, uv, fw, lod);
+        float frac = alpha_fraction(u_color, uv, lod0);
+        float p = rl.hard == 0.0 ? frac * clamp(lod0, 0.0, 1.0) : cover_fraction(hard, frac, lod);
+        if (!cover_one(p, v_inst)) discard;
+        // the surface's depth, which the receivers compare with, one march step (rl.tol) away
+        // from the sun: a hit lies up to a step off the surface, and the main pass's hits on the
+        // same leaves as far, so that without it the relief billboards shadowed themselves (the
+        // generated conifer 0.933 of the path tracer's luminance, with it 0.988)
+        vec4 clip = u_lightvp * vec4(rl.world - u_sun_dir * rl.tol, 1.0);
+        depth = 0.5 * clip.z / clip.w + 0.5;
+#else
+        // a billboard atlas's level-0 mask as texel squares, as the main pass reads it magnified
+        // (billboard.frag); the bilinear cut over-covered the dithered needle texels (1.06x)
+        float hard = u_lod_shift > 0.5 ? level0_box(u_color, uv, fw, lod)
+                                       : level0_cut(u_color, uv, u_alpha_scale, u_cutoff, lod);
+        if (!cover_one(cover_fraction(hard, alpha_fraction(u_color, uv, lod0), lod), v_inst)) discard;
+#endif
     }
-    frag = vec2(gl_FragCoord.z, u_caster_base + float(v_inst));
+#ifdef RELIEF
+    gl_FragDepth = depth;
+#endif
+    frag = vec2(depth, u_caster_base + float(v_inst));
 }

@@ -87,18 +87,59 @@ def test_thin_strands_keep_their_coverage_without_msaa(renderer):
     assert all(0.91 <= r <= 1.09 for r in rel.values()), (got, msaa)
 
 
+def _speckle_cards():
+    """(texture: a speckle of half its 256^2 texels, its cut fraction, 4 card centres 1.1 m apart)."""
+    rng = np.random.default_rng(7)
+    tex = np.zeros((256, 256, 4), np.uint8)
+    tex[..., :3] = (60, 140, 40)
+    tex[..., 3] = np.where(rng.random((256, 256)) < 0.5, 255, 0)
+    cs = [[(i - 0.5) * 1.1, (j - 0.5) * 1.1, 0.0] for i in range(2) for j in range(2)]
+    return tex, float((tex[..., 3] >= 128).mean()), cs
+
+
 def test_magnified_billboards_cover_what_their_dithered_texels_hold(renderer):
     # a speckle of half the texels: every atlas texel of the billboards holds ~0.5 coverage, so
     # their level-0 mask is a dither of passed and failed texels. Magnified, the bilinear cut of
     # that mask at gpu.ATLAS_MASK_CUT drew 1.25 of the oracle at each of these distances; its
     # texels as squares over the pixel (alpha.glsl level0_box) draw their own area (0.993)
-    rng = np.random.default_rng(7)
-    tex = np.zeros((256, 256, 4), np.uint8)
-    tex[..., :3] = (60, 140, 40)
-    tex[..., 3] = np.where(rng.random((256, 256)) < 0.5, 255, 0)
-    frac = float((tex[..., 3] >= 128).mean())
-    cs = [[(i - 0.5) * 1.1, (j - 0.5) * 1.1, 0.0] for i in range(2) for j in range(2)]
+    tex, frac, cs = _speckle_cards()
     got = _coverage_ratios(renderer, tex, frac, cs, 1024, (1.0, 2.0, 4.0))
+    assert all(0.97 <= r <= 1.03 for r in got.values()), got
+
+
+def test_billboards_cast_the_shadow_their_dithered_texels_hold(renderer, monkeypatch):
+    # the same speckle seen by the sun: a shadow-map texel is smaller than an atlas texel
+    # (magnified), and the shadow pass read the mask's bilinear cut at gpu.ATLAS_MASK_CUT there,
+    # 1.25-1.27 of the oracle at these map sizes; as squares (alpha.glsl level0_box) 0.990-0.994.
+    # Oracle: the cards' area x their cut fraction over a map texel's area (sun along their
+    # normal, no overlap in the light's view)
+    import renderer.render as render_module
+    from renderer.passes import shadow as shadow_module
+
+    tex, frac, cs = _speckle_cards()
+    plant = card_plant(cs, [[0, 0, 1]] * 4, [[0, 1, 0]] * 4, (1.0, 1.0), texture=tex)
+    tr = lobe_transfer(plant, 3)
+    cloud = card_cloud(plant)
+    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=40))
+    sc = single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
+    maps = []
+
+    def keep(*a, **k):
+        m = shadow_module.shadow_pass(*a, **k)
+        maps.append((np.frombuffer(m.texture.read(), np.float32).reshape(-1, 2), m.texel))
+        return m
+
+    monkeypatch.setattr(render_module, "shadow_pass", keep)
+    lt = constant_lighting(0.2)
+    lt.sun_direction = np.array([0.0, 0.0, 1.0])
+    lt.sun_irradiance = np.full(3, 10.0)
+    cam = orbit_camera(sc.bounds(), 0, 0, 3.0, 40, 1.0)
+    got = {}
+    for size in (256, 512, 1024):  # an atlas texel over 2.2, 4.4, 8.8 map texels
+        for lod in ("original", "billboards"):
+            renderer.render(sc, lt, cam, RenderSettings(64, 64, lod=lod, background=False, shadow_size=size))
+            depth_id, texel = maps.pop()
+            got[size, lod] = round(float((depth_id[:, 1] >= 0).sum()) * texel ** 2 / (4 * frac), 4)
     assert all(0.97 <= r <= 1.03 for r in got.values()), got
 
 

@@ -185,3 +185,57 @@ def test_a_leaf_off_its_plane_takes_the_sun_shadow_of_what_lies_on_its_sun_ray(r
                                 "relief": (shaded, "billboards")}.items()}
     assert lum["mesh"] < 0.3 * lum["lit"], lum  # the occluder shadows the leaf
     assert abs(lum["relief"] / lum["mesh"] - 1.0) < 0.25, lum
+
+
+@pytest.mark.parametrize("az, el", [(300.0, 20.0), (0.0, 30.0)])
+def test_a_leaf_off_its_plane_casts_its_shadow_from_where_it_is(renderer, az, el):
+    """The converse: a leaf 0.6 m above its billboard's plane shadows a receiver (a card on a
+    billboard of its own) on its sun ray. The shadow pass marches the sun's ray through the
+    relief as the main pass marches the view's (shaders/shadow.frag), so the leaf casts from
+    where it is: the receiver is as dark as the mesh's. Drawn flat, the leaf casts from the plane,
+    0.6 m along the sun's ray from the receiver's, and misses it (it comes out lit)."""
+    from renderer.synthetic import sun_lighting
+
+    sun = np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0)
+    leaf = np.array([0.0, 0.0, 0.6])
+    rec = leaf - 1.2 * sun
+    white = np.full((8, 8, 4), 255, np.uint8)
+
+    def scene(parts):
+        plant = card_plant(parts, [[0, 0, 1]] * len(parts), [[0, 1, 0]] * len(parts), (0.6, 0.6), texture=white)
+        bbs = []
+        for k, c in enumerate(parts):
+            faces = np.array([2 * k, 2 * k + 1], np.int32)
+            if c is leaf:
+                bbs.append(Billboard(np.array([0.0, 0.0, 1.0]), 0.0, np.array([-1.0, -1.0, 0.0]),
+                                     np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), np.array([2.0, 2.0]),
+                                     faces, 0.6, 0.2))
+            else:
+                bbs.append(Billboard(np.array([0.0, 0.0, 1.0]), float(c[2]), c + [-0.5, -0.5, 0.0],
+                                     np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), np.array([1.0, 1.0]),
+                                     faces, 0.0, 0.6))
+        cloud = BillboardCloud(bbs, np.zeros(0, np.int32), None, 0.6, {"billboards": len(bbs)})
+        tr = lobe_transfer(plant, 3)
+        baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=64, relief="always"))
+        return single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
+
+    alone, both, leaf_alone = scene([rec]), scene([leaf, rec]), scene([leaf])
+    cam = orbit_camera(both.bounds(), az, el, 1.2, 40, 1.0)
+    lt = sun_lighting(sun, sun=100.0, sky=0.5)
+
+    def render(sc, lod, relief=True, relief_shadows=True):
+        st = RenderSettings(SIZE, SIZE, lod=lod, background=False, relief=relief, relief_shadows=relief_shadows)
+        return renderer.render(sc, lt, cam, st).linear
+
+    # the receiver's pixels that the leaf does not hide from the camera
+    mask = (render(alone, "original")[..., 3] > 0.99) & (render(leaf_alone, "original")[..., 3] < 0.01)
+    assert mask.sum() > 400
+    lum = {k: float(render(sc, lod, *flags)[..., :3][mask].mean())
+           for k, (sc, lod, *flags) in {"lit": (alone, "original"), "mesh": (both, "original"),
+                                        "relief": (both, "billboards"),
+                                        "flat": (both, "billboards", False),
+                                        "flat_shadows": (both, "billboards", True, False)}.items()}
+    assert lum["mesh"] < 0.1 * lum["lit"], lum  # the leaf shadows the receiver
+    assert lum["flat"] > 0.9 * lum["lit"], lum  # cast from the plane, it misses
+    assert lum["flat_shadows"] > 0.9 * lum["lit"], lum  # --flat-shadows: the same
+    assert abs(lum["relief"] / lum["mesh"] - 1.0) < 0.1, lum
