@@ -166,7 +166,6 @@ class Renderer:
         self.p_mesh = prog("mesh.vert", "mesh.frag")
         # gpu.SHADOW_VARIANTS: flat, and relief billboards marching the sun's ray (passes/shadow.py)
         self.p_shadows = {k: prog("shadow.vert", "shadow.frag", d) for k, d in SHADOW_VARIANTS.items()}
-        self.p_shadow = self.p_shadows["flat"]
         self.p_sky = prog("fullscreen.vert", "sky.frag")
         self.p_tonemap = prog("fullscreen.vert", "tonemap.frag")
         self.vao_full = c.vertex_array(self.p_sky, [])

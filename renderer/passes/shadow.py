@@ -148,13 +148,14 @@ def shadow_pass(r, scene, sun_direction, size: int, upload, stats: dict) -> Shad
     fbo.clear(*NO_CASTER, 0.0, 0.0, depth=1.0)
     r.ctx.enable(moderngl.DEPTH_TEST)
     r.ctx.disable(moderngl.CULL_FACE)
+    sun = np.asarray(sun_direction, float)
+    sun = tuple(float(v) for v in sun / np.linalg.norm(sun))
     for ps in r.p_shadows.values():
         r.set_uniform(ps, "u_lightvp", mat_bytes(lightvp))
         r.set_uniform(ps, "u_color", 0)
         r.set_uniform(ps, "u_relief", 7)
         r.set_uniform(ps, "u_relief_steps", RELIEF_MAX_STEPS)
-        r.set_uniform(ps, "u_sun_dir", tuple(float(v) for v in np.asarray(sun_direction, float)
-                                             / np.linalg.norm(sun_direction)))
+        r.set_uniform(ps, "u_sun_dir", sun)
     draw_casters(r, upload(texel), stats)
     stats["shadow_pass"] = True
     return ShadowMap(tex, lightvp, texel, drange)

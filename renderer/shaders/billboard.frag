@@ -83,9 +83,8 @@ void main() {
     bool back = !gl_FrontFacing;
     bool use_back = u_has_back && back;
     // level 0 is the atlas's alpha-test mask (gpu.py coverage_alpha): its bilinear value is the
-    // covered fraction from 1:1 on (lod + 1 >= 1), magnified 2x and more it is cut hard
+    // covered fraction from 1:1 on, magnified 2x and more its texels are squares (relief_cover)
     float lod0 = minor_lod(u_color, v_uv);
-    float lod = lod0 + 1.0;
     vec3 n_side = normalize(back ? -v_nworld : v_nworld);
 #ifdef RELIEF
     Relief rl = use_back ? relief_lookup(v_uv, v_uv_plane, v_world, u_eye, n_side, back, v_hscale, u_color_back, u_cutoff, lod0)
@@ -100,14 +99,9 @@ void main() {
     // stays this side's), the alpha either texture's: both hold the same cut
     bool back_colour = u_has_back && (back != rl.far_layer);
     vec4 c = back_colour ? textureGrad(u_color_back, g_uv, g_dx, g_dy) : textureGrad(u_color, g_uv, g_dx, g_dy);
-    // magnified, the mask's texels as squares over the pixel (alpha.glsl level0_box); a ray met
-    // inside a covered column is covered there
+    // the covered fraction (relief.glsl relief_cover: the mask's texels as squares when magnified)
     vec2 fw = (abs(g_dx) + abs(g_dy)) * vec2(textureSize(u_color, 0));
-    float hard = rl.inside ? 1.0 : use_back ? level0_box(u_color_back, g_uv, fw, lod)
-                                            : level0_box(u_color, g_uv, fw, lod);
-    float frac = use_back ? alpha_fraction(u_color_back, g_uv, lod0) : alpha_fraction(u_color, g_uv, lod0);
-    // a marched ray that met no covered texel keeps only the far footprint's share (relief.glsl)
-    float p = rl.hard == 0.0 ? frac * clamp(lod0, 0.0, 1.0) : cover_fraction(hard, frac, lod);
+    float p = use_back ? relief_cover(rl, u_color_back, fw, lod0) : relief_cover(rl, u_color, fw, lod0);
     if (!cover_samples(p, v_inst)) discard;
 #ifdef RELIEF
     // the depth of the surface seen (the window's default depth range), so that billboards

@@ -154,3 +154,16 @@ Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, boo
     r.tol = dh * hscale / -rn;
     return r;
 }
+
+// The covered fraction of a billboard fragment at ``rl`` (relief_lookup's, or the flat Relief):
+// magnified, the mask's texels as squares over the footprint (alpha.glsl level0_box; ``fw`` the
+// footprint in level-0 texels per axis), a ray met inside a covered column covered there, a
+// marched ray that met no covered texel only the far footprint's share; cover_fraction blends
+// toward the coarse levels' fraction. ``mask``: the side's colour texture; lod0: minor_lod.
+// The main pass (billboard.frag) and the shadow pass (shadow.frag) both use it.
+float relief_cover(Relief rl, sampler2D mask, vec2 fw, float lod0) {
+    float lod = lod0 + 1.0;  // level 0 is the mask: its bilinear value is the fraction from 1:1 on
+    float hard = rl.inside ? 1.0 : level0_box(mask, rl.uv, fw, lod);
+    float frac = alpha_fraction(mask, rl.uv, lod0);
+    return rl.hard == 0.0 ? frac * clamp(lod0, 0.0, 1.0) : cover_fraction(hard, frac, lod);
+}

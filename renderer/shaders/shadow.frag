@@ -31,7 +31,6 @@ uniform mat4 u_lightvp;
 out vec2 frag;
 void main() {
     if (lod_masked(v_fade)) discard;
-    vec2 uv = v_uv;
     float depth = gl_FragCoord.z;
     if (u_alpha_test) {
         float lod0 = minor_lod(u_color, v_uv);
@@ -42,13 +41,8 @@ void main() {
         bool back = !gl_FrontFacing;
         Relief rl = relief_lookup(v_uv, v_uv, v_world, v_world + u_sun_dir, normalize(back ? -v_nworld : v_nworld),
                                   back, v_hscale, u_color, u_cutoff, lod0);
-        uv = rl.uv;
-        // magnified, the mask's texels as squares (billboard.frag); a ray met inside a covered
-        // column is covered there, one that met no covered texel keeps the far footprint's share
-        float hard = rl.inside ? 1.0 : level0_box(u_color, uv, fw, lod);
-        float frac = alpha_fraction(u_color, uv, lod0);
-        float p = rl.hard == 0.0 ? frac * clamp(lod0, 0.0, 1.0) : cover_fraction(hard, frac, lod);
-        if (!cover_one(p, v_inst)) discard;
+        // the covered fraction as the main pass takes it (relief.glsl relief_cover)
+        if (!cover_one(relief_cover(rl, u_color, fw, lod0), v_inst)) discard;
         // the surface's depth, which the receivers compare with, one march step (rl.tol) away
         // from the sun: a hit lies up to a step off the surface, and the main pass's hits on the
         // same leaves as far, so that without it the relief billboards shadowed themselves (the
@@ -58,9 +52,9 @@ void main() {
 #else
         // a billboard atlas's level-0 mask as texel squares, as the main pass reads it magnified
         // (billboard.frag); the bilinear cut over-covered the dithered needle texels (1.06x)
-        float hard = u_lod_shift > 0.5 ? level0_box(u_color, uv, fw, lod)
-                                       : level0_cut(u_color, uv, u_alpha_scale, u_cutoff, lod);
-        if (!cover_one(cover_fraction(hard, alpha_fraction(u_color, uv, lod0), lod), v_inst)) discard;
+        float hard = u_lod_shift > 0.5 ? level0_box(u_color, v_uv, fw, lod)
+                                       : level0_cut(u_color, v_uv, u_alpha_scale, u_cutoff, lod);
+        if (!cover_one(cover_fraction(hard, alpha_fraction(u_color, v_uv, lod0), lod), v_inst)) discard;
 #endif
     }
 #ifdef RELIEF
