@@ -21,6 +21,7 @@ BENCHMARKS: dict[str, str] = {
     "lod-density": "bench.lod_density:cmd",
     "sun-cost": "bench.sun_cost:cmd",
     "shadow-split": "bench.shadow_split:cmd",
+    "part-light": "bench.part_light:cmd",
     "sun-spread": "bench.sun_spread:cmd",
     "hot-spot": "bench.hot_spot:cmd",
 }

@@ -20,12 +20,12 @@ from pathlib import Path
 
 import click
 
+from bench.reference_grid import grid_lightings, grid_options, parse_elevations
 from pipeline.errors import SettingsError
 from pipeline.export.usd_read import read_asset
 from pipeline.limits import check_int
 from renderer.cli import _size
-from renderer.lights import LightingOptions, resolve_lighting
-from renderer.options import flat_shadows_option, relief_option, supersample_option
+from renderer.options import flat_shadows_option, relief_option, relief_shadow_steps_option, supersample_option
 from renderer.render import RenderSettings, Renderer
 from renderer.scene import load_scene
 
@@ -46,29 +46,25 @@ def spp_for_third(spp: int, floor: float, error: float) -> float | None:
 
 
 def run(assets, sky, time_, views, elevations, size, spp, cache_dir, relief: bool = True,
-        supersample: int = 1, relief_shadows: bool = True) -> dict:
+        supersample: int = 1, relief_shadows: bool = True, relief_shadow_steps: int = 1) -> dict:
     # the path tracer is a heavy optional extra: imported only when this benchmark runs
     from renderer.pathtrace.compare import compare_reference, orbit_views
 
     r = Renderer()
     out = {"settings": {"sky": sky, "time": time_, "views": views, "elevations": elevations,
                         "size": list(size), "spp": spp, "relief": relief, "supersample": supersample,
-                        "relief_shadows": relief_shadows},
+                        "relief_shadows": relief_shadows, "relief_shadow_steps": relief_shadow_steps},
            "assets": []}
     for asset in assets:
         sc = load_scene(asset)
         plant = read_asset(asset).plant
         cams = orbit_views(sc, views, elevations, aspect=size[0] / size[1])
-        lights = {}
-        if sky:
-            lights["hdr"] = resolve_lighting(sc.lights, LightingOptions(environment=sky))
-        if time_:
-            lights[f"daylight {time_}"] = resolve_lighting(sc.lights, LightingOptions(time=time_))
-        for label, lt in lights.items():
+        for label, lt in grid_lightings(sc.lights, sky, time_).items():
             load0, t0 = os.getloadavg()[0], time.perf_counter()
             res = compare_reference(sc, plant, {label: lt}, cams, size, spp, renderer=r,
                                     settings=RenderSettings(size[0], size[1], relief=relief, supersample=supersample,
-                                                            relief_shadows=relief_shadows),
+                                                            relief_shadows=relief_shadows,
+                                                            relief_shadow_steps=relief_shadow_steps).validate(),
                                     cache_dir=cache_dir,
                                     picture=False)
             secs = [v["reference_seconds"] for v in res["views"]]
@@ -108,22 +104,17 @@ def table(res: dict) -> str:
 
 @click.command("ground-truth")
 @click.argument("assets", nargs=-1, type=click.Path(dir_okay=False, exists=True))
-@click.option("--sky", type=click.Path(dir_okay=False, exists=True), default=None, help="HDR lat-long sky.")
-@click.option("--time", "time_", default="09:30", show_default=True, help="Analytic daylight time ('' for none).")
-@click.option("--views", type=int, default=4, show_default=True)
-@click.option("--elevations", default="10,30", show_default=True)
-@click.option("--size", default="256x256", show_default=True)
-@click.option("--spp", type=int, default=32, show_default=True, help="Per reference seed.")
-@click.option("--cache", "cache_dir", type=click.Path(file_okay=False), default="ground_truth_cache", show_default=True)
+@grid_options("256x256", 32)
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None)
 @click.option("--doc", type=click.Path(dir_okay=False), default=None, help="Write the Markdown table here.")
 @click.option("--from-json", "from_json", multiple=True, type=click.Path(dir_okay=False, exists=True),
               help="Tabulate earlier --json-out files (repeatable; merged) instead of rendering.")
 @relief_option
 @flat_shadows_option
+@relief_shadow_steps_option
 @supersample_option
 def cmd(assets, sky, time_, views, elevations, size, spp, cache_dir, json_out, doc, from_json, flat_billboards,
-        flat_shadows, supersample):
+        flat_shadows, relief_shadow_steps, supersample):
     """Both LoDs of baked ASSETS against the path-traced original, with noise floors."""
     if from_json:
         runs = [json.loads(Path(f).read_text()) for f in from_json]
@@ -133,12 +124,10 @@ def cmd(assets, sky, time_, views, elevations, size, spp, cache_dir, json_out, d
     if not assets:
         raise SettingsError("give ASSET files to measure, or --from-json")
     check_int("spp", spp, "--spp")
-    try:
-        els = [float(v) for v in elevations.split(",")]
-    except ValueError:
-        raise SettingsError(f"--elevations {elevations!r} is not a comma list of degrees") from None
+    els = parse_elevations(elevations)
     res = run([Path(a) for a in assets], sky, time_ or None, views, els, _size(size), spp, cache_dir,
-              relief=not flat_billboards, supersample=int(supersample), relief_shadows=not flat_shadows)
+              relief=not flat_billboards, supersample=int(supersample), relief_shadows=not flat_shadows,
+              relief_shadow_steps=relief_shadow_steps)
     _write(res, json_out, doc)
 
 

@@ -34,6 +34,9 @@ LIMITS: dict[str, Limit] = {
     # events per path (leaf albedo < 0.3: past a dozen nothing is left)
     "spp": Limit(1, 1 << 16, "path-traced samples per pixel"),
     "path_depth": Limit(1, 64, "scattering events per path-traced path"),
+    # the renderer's relief shadow march (RenderSettings.relief_shadow_steps): fine steps a
+    # level-0 atlas texel; a 2048² map over one plant magnifies its atlas ~5x, 16 covers 4096²
+    "relief_shadow_steps": Limit(1, 16, "shadow-pass march steps a relief texel"),
 }
 
 

@@ -16,6 +16,7 @@ from pipeline.export.usd_read import read_asset
 from renderer.camera import parse_orbit
 from renderer.lod_overlay import lod_overlay as lod_overlay_image
 from renderer.options import (flat_shadows_option, lighting_options, lighting_opts, msaa_option, parse_size,
+                              relief_shadow_steps_option,
                               relief_option, supersample_option,
                               render_settings, save_png)
 from renderer.pathtrace.sky import sky_with_sun
@@ -82,6 +83,7 @@ def _progress(msg: str, quiet: bool):
 @supersample_option
 @relief_option
 @flat_shadows_option
+@relief_shadow_steps_option
 @click.option("--linear", type=click.Path(dir_okay=False), default=None,
               help="Also write linear radiance as EXR (no tone mapping, alpha = coverage).")
 @click.option("--no-background", is_flag=True, help="Transparent background (PNG alpha = coverage).")
@@ -191,6 +193,7 @@ def _render_still(scene, lod, no_background, staged, materials, st, quiet, kw) -
 @supersample_option
 @relief_option
 @flat_shadows_option
+@relief_shadow_steps_option
 @material_option
 @click.option("-q", "--quiet", is_flag=True)
 def compare_cmd(asset, views, times, output, as_json, reference, spp, elevations, cache_dir,
@@ -285,6 +288,7 @@ def _compare_pathtraced(asset, sc, lights, views, elevations, spp, cache_dir, ou
 @msaa_option
 @relief_option
 @flat_shadows_option
+@relief_shadow_steps_option
 @click.option("--log", is_flag=True, help="Print each frame's status line (frame and pass times) on stdout.")
 def view_cmd(scene, log, **kw):
     """Interactive window (needs a display): arrows orbit, +/- zoom, [ ] time of day,

@@ -97,6 +97,13 @@ def flat_shadows_option(f):
                              "a CPU rasteriser, less exact (docs/renderer.md).")(f)
 
 
+def relief_shadow_steps_option(f):
+    """``--relief-shadow-steps N``: RenderSettings.relief_shadow_steps."""
+    return click.option("--relief-shadow-steps", "relief_shadow_steps", type=int, default=1, show_default=True,
+                        help="Shadow-pass march steps a relief texel where the map magnifies the atlas "
+                             "(1-16; finer casters, not closer to the path tracer: docs/renderer.md).")(f)
+
+
 def lighting_opts(kw, **over) -> LightingOptions:
     """LightingOptions from the lighting flags ``kw`` (``over``: replace e.g. time)."""
     return LightingOptions(date=kw["date"], time=over.get("time", kw["time_"]), latitude=kw["latitude"],
@@ -114,6 +121,7 @@ def render_settings(kw, lod="billboards", background=True, **extra) -> RenderSet
                           msaa=int(kw.get("msaa", 4)), msaa_pixels=float(kw.get("msaa_pixels", DEFAULT_MSAA_PIXELS)),
                           background=background, relief=not kw.get("flat_billboards", False),
                           relief_shadows=not kw.get("flat_shadows", False),
+                          relief_shadow_steps=int(kw.get("relief_shadow_steps", 1)),
                           supersample=int(kw.get("supersample", 1)),
                           **extra).validate()
 

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from pipeline.errors import SettingsError
+from pipeline.limits import check_int
 from renderer import lod as lodsel
 from renderer.camera import Camera
 from renderer.context import create_context
@@ -85,6 +86,12 @@ class RenderSettings:
     # relief billboards cast from their relief too (shaders/shadow.frag RELIEF); False casts from
     # their planes, cheaper on a CPU rasteriser (docs/renderer.md, "The billboards' relief")
     relief_shadows: bool = True
+    # the shadow pass's relief march: at most this many steps a level-0 texel where the map
+    # magnifies the atlas (a map texel a step at most, found coarse to fine: shaders/relief.glsl
+    # relief_refined). 1, a texel a step, is the default: finer casters are exact for the two
+    # surfaces the relief stores, and measured against the path tracer they lit the leaves
+    # between them (docs/accuracy/ground-truth.md, "The shadow pass's steps")
+    relief_shadow_steps: int = 1
     # render at this many times the width and height and box-filter down in linear light, then
     # tone-map (renderer/tonemap.py): f^2 x msaa samples a pixel for stills, at f^2 the fill cost.
     # The LoD and one-sample thresholds (lod_pixels, msaa_pixels) are scaled by f, so a plant
@@ -94,6 +101,7 @@ class RenderSettings:
     def validate(self) -> "RenderSettings":
         if not (8 <= self.width <= 16384 and 8 <= self.height <= 16384):
             raise SettingsError(f"image size {self.width}x{self.height} is outside 8..16384")
+        check_int("relief_shadow_steps", self.relief_shadow_steps)
         if self.supersample not in SUPERSAMPLES:
             raise SettingsError(f"supersample {self.supersample} must be one of {', '.join(map(str, SUPERSAMPLES))}")
         if max(self.width, self.height) * self.supersample > 16384:
@@ -180,6 +188,7 @@ class Renderer:
         self._white_depth = empty_shadow_texture(c)
         self.relief = True  # the frame's RenderSettings.relief (passes/geometry.py and shadow.py read it)
         self.relief_shadows = True  # and its relief_shadows
+        self.relief_shadow_steps = 1  # and its relief_shadow_steps
 
     # -- resources ------------------------------------------------------------------------
     def _proto(self, proto: Prototype) -> ProtoGPU:
@@ -373,6 +382,7 @@ class Renderer:
 
         self.relief = bool(st.relief)  # the shadow pass's casters and the geometry pass
         self.relief_shadows = self.relief and bool(st.relief_shadows)
+        self.relief_shadow_steps = int(st.relief_shadow_steps)
         shadow = ShadowMap(self._white_depth, np.eye(4))
         planes = camera.frustum_planes()
         if sun_on and st.shadows:

@@ -155,6 +155,7 @@ def shadow_pass(r, scene, sun_direction, size: int, upload, stats: dict) -> Shad
         r.set_uniform(ps, "u_color", 0)
         r.set_uniform(ps, "u_relief", 7)
         r.set_uniform(ps, "u_relief_steps", RELIEF_MAX_STEPS)
+        r.set_uniform(ps, "u_shadow_refine", int(r.relief_shadow_steps))
         r.set_uniform(ps, "u_sun_dir", sun)
     draw_casters(r, upload(texel), stats)
     stats["shadow_pass"] = True

@@ -22,6 +22,9 @@
 uniform sampler2D u_relief;      // RGBA16F: r = front surface's height, g = back's (m, asset frame)
 uniform float u_relief_bound;    // largest |height| in the atlas (m, asset frame; gpu.py)
 uniform int u_relief_steps;      // most march steps (renderer/gpu.py RELIEF_MAX_STEPS)
+#ifdef RELIEF_REFINE
+uniform int u_shadow_refine;     // the shadow pass's fine steps a level-0 texel at most (>= 1)
+#endif
 
 struct Relief {
     vec2 uv;      // where to read the textures
@@ -50,10 +53,11 @@ float relief_height(vec2 uv, bool back, bool far_layer) {
 // a needle plant's crossed cards. Without it the generated conifer's billboards drew 0.958 of the
 // mesh's coverage at 1536², with it 0.975; on plants whose texels hold one layer it changes
 // nothing (the aspen 1.009 either way; docs/accuracy/ground-truth.md, "Magnified billboards").
-bool relief_march(vec2 uv0, vec2 s, float top, int n, float dh, bool back, bool far_layer,
-                  sampler2D mask, float cutoff, out vec2 uv_hit, out float h_hit, out bool inside) {
+// Steps ``j0`` to ``j1`` of that march (relief_refined searches a window of it).
+bool relief_march_range(vec2 uv0, vec2 s, float top, int j0, int j1, float dh, bool back, bool far_layer,
+                        sampler2D mask, float cutoff, out vec2 uv_hit, out float h_hit, out bool inside) {
     inside = false;
-    for (int i = 0; i <= n; ++i) {
+    for (int i = j0; i <= j1; ++i) {
         float hi = top - dh * float(i);
         vec2 uv = uv0 + s * hi;
         if (textureLod(mask, uv, 0.0).a < cutoff) continue;
@@ -81,6 +85,44 @@ bool relief_march(vec2 uv0, vec2 s, float top, int n, float dh, bool back, bool 
     }
     uv_hit = uv0;
     h_hit = 0.0;
+    return false;
+}
+
+bool relief_march(vec2 uv0, vec2 s, float top, int n, float dh, bool back, bool far_layer,
+                  sampler2D mask, float cutoff, out vec2 uv_hit, out float h_hit, out bool inside) {
+    return relief_march_range(uv0, s, top, 0, n, dh, back, far_layer, mask, cutoff, uv_hit, h_hit, inside);
+}
+
+// The march of ``n`` fine steps found coarse to fine: ``nc`` steps (a level-0 texel each) find
+// where the ray comes within two coarse steps of a covered texel's surface (or inside its
+// column), and only there are the fine steps taken, in their own places (step j at
+// top - j dh). A fine hit lies within 1.4 coarse steps of a coarse step in its texel (the ray
+// crosses a texel in under 1.4 of them), so each is inside some window, except where the ray cuts
+// a texel's corner between two coarse steps, as the coarse march alone misses it. The fine
+// march's answer at the cost of the coarse one where the ray meets few surfaces
+// (docs/renderer.md, "The billboards' relief").
+bool relief_refined(vec2 uv0, vec2 s, float top, int nc, int n, bool back, bool far_layer,
+                    sampler2D mask, float cutoff, out vec2 uv_hit, out float h_hit, out bool inside) {
+    float dh = 2.0 * top / float(n);
+    if (n <= 2 * nc) return relief_march(uv0, s, top, n, dh, back, far_layer, mask, cutoff, uv_hit, h_hit, inside);
+    float dc = 2.0 * top / float(nc), w = 2.0 * dc;
+    int done = -1;  // the last fine step searched
+    for (int i = 0; i <= nc; ++i) {
+        float hi = top - dc * float(i);
+        vec2 uv = uv0 + s * hi;
+        if (textureLod(mask, uv, 0.0).a < cutoff) continue;
+        float d = relief_height(uv, back, far_layer);
+        if (hi > d + w) continue;
+        if (hi < d - w && (far_layer || hi < relief_height(uv, back, true) - w)) continue;
+        int j0 = max(done + 1, int(floor((top - hi - w) / dh)));
+        int j1 = min(n, int(ceil((top - hi + w) / dh)));
+        if (j1 >= j0 && relief_march_range(uv0, s, top, j0, j1, dh, back, far_layer, mask, cutoff,
+                                           uv_hit, h_hit, inside)) return true;
+        done = max(done, j1);
+    }
+    uv_hit = uv0;
+    h_hit = 0.0;
+    inside = false;
     return false;
 }
 
@@ -124,9 +166,13 @@ Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, boo
     // magnified, a pixel a step: a step's tolerance widens a leaf by a step, which a texel-wide
     // rim makes visible there (the generated grass at 1536²: 1.171 of the path tracer's coverage
     // with texel steps; exact crossings only lost the conifer's hidden needles, 0.946)
-    // (the shadow pass, RELIEF_TEXEL_STEPS: a texel a step at any magnification, its cost)
-#ifdef RELIEF_TEXEL_STEPS
-    int n = clamp(int(ceil(length(span))), 1, u_relief_steps);
+    int nc = clamp(int(ceil(length(span))), 1, u_relief_steps);
+#ifdef RELIEF_REFINE
+    // the shadow pass: up to u_shadow_refine steps a level-0 texel, a map texel each at most,
+    // found coarse to fine (relief_refined); 1 is a level-0 texel a step (RenderSettings.
+    // relief_shadow_steps, docs/renderer.md)
+    int n = clamp(int(ceil(length(span) * min(exp2(-min(lod, 0.0)), float(u_shadow_refine)))), 1,
+                  u_shadow_refine * u_relief_steps);
 #else
     int n = clamp(int(ceil(length(span) * exp2(-min(lod, 0.0)))), 1, u_relief_steps);
 #endif
@@ -136,11 +182,19 @@ Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, boo
     // bottom of the stack, which the top hides when drawn flat (a needle plant's crossed cards
     // kept 0.951 of the original's coverage with the top alone; docs/accuracy/ground-truth.md)
     bool inside;
+#ifdef RELIEF_REFINE
+    bool hit = relief_refined(uv0, s, top, nc, n, back, false, mask, cutoff, uv, h, inside);
+    if (!hit) {
+        hit = relief_refined(uv0, s, top, nc, n, back, true, mask, cutoff, uv, h, inside);
+        r.far_layer = hit;
+    }
+#else
     bool hit = relief_march(uv0, s, top, n, dh, back, false, mask, cutoff, uv, h, inside);
     if (!hit) {
         hit = relief_march(uv0, s, top, n, dh, back, true, mask, cutoff, uv, h, inside);
         r.far_layer = hit;
     }
+#endif
     if (!hit) {
         // no covered texel on the ray: a footprint wider than a texel keeps a share of its
         // covered fraction (billboard.frag), where the height under the plane point puts it

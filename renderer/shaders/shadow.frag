@@ -8,9 +8,10 @@
 // ray: its leaves cast from where they are drawn, not from the plane that flattens them.
 #include "lod.glsl"
 #include "alpha.glsl"
-// a level-0 texel a step at any magnification: pixel steps in a 2048² map cost the aspen's
-// frame 6.4 s on llvmpipe, texel steps 4.3 s (flat billboards 0.3 s)
-#define RELIEF_TEXEL_STEPS 1
+// a level-0 texel a step by default (u_shadow_refine 1): pixel steps in a 2048² map cost the
+// aspen's frame 6.4 s on llvmpipe, texel steps 4.3 s; finer steps are found coarse to fine
+// (relief.glsl relief_refined)
+#define RELIEF_REFINE 1
 #include "relief.glsl"
 flat in float v_fade;
 in vec2 v_uv;

@@ -239,3 +239,58 @@ def test_a_leaf_off_its_plane_casts_its_shadow_from_where_it_is(renderer, az, el
     assert lum["flat"] > 0.9 * lum["lit"], lum  # cast from the plane, it misses
     assert lum["flat_shadows"] > 0.9 * lum["lit"], lum  # --flat-shadows: the same
     assert abs(lum["relief"] / lum["mesh"] - 1.0) < 0.1, lum
+
+
+@pytest.mark.parametrize("sun_deg", [20.0, 45.0, 65.0])
+def test_an_oblique_sun_sees_each_leaf_as_wide_as_the_mesh_s(renderer, monkeypatch, sun_deg):
+    """Leaves at heights from -0.3 to 0.35 m over one relief billboard, the sun ``sun_deg`` off
+    its plane's normal, a shadow-map texel under a third of an atlas texel (magnified, as a
+    close-up's map is). The shadow pass counts a hit within one march step of a leaf's surface: a
+    level-0 texel a step widened every leaf by about a texel along the sun's ray (1.08-1.11 of the
+    mesh's casters here; on the shared pine the branches under its needles got 0.85 of the path
+    tracer's sun). Eight steps a texel (RenderSettings.relief_shadow_steps), found coarse to fine
+    (relief.glsl relief_refined), keep the cards' own casters. Oracle: the original LoD's
+    casters, the same cards as meshes."""
+    import renderer.render as render_module
+    from renderer.passes import shadow as shadow_module
+    from renderer.synthetic import sun_lighting
+
+    centres = [[-0.55, -0.5, 0.35], [0.05, -0.45, -0.3], [-0.5, 0.25, -0.1], [0.15, 0.3, 0.25]]
+    plant = card_plant(centres, [[0, 0, 1]] * 4, [[0, 1, 0]] * 4, (0.35, 0.35),
+                       texture=np.full((8, 8, 4), 255, np.uint8))
+    # a plane wide enough that the sun's ray through every card crosses it inside the quad
+    bb = Billboard(np.array([0.0, 0.0, 1.0]), 0.0, np.array([-2.0, -2.0, 0.0]), np.array([1.0, 0.0, 0.0]),
+                   np.array([0.0, 1.0, 0.0]), np.array([4.0, 4.0]), np.arange(8, dtype=np.int32), 0.4, 0.2)
+    cloud = BillboardCloud([bb], np.zeros(0, np.int32), None, 0.4, {"billboards": 1})
+    tr = lobe_transfer(plant, 3)
+    baked = bake_textures(plant, tr, cloud, BakeSettings(texels_per_meter=48, relief="always"))
+    sc = single_asset_scene(prototype_from_artifacts(plant, tr, cloud, baked))
+    maps = []
+
+    def keep(*a, **k):
+        m = shadow_module.shadow_pass(*a, **k)
+        maps.append(np.frombuffer(m.texture.read(), np.float32).reshape(-1, 2))
+        return m
+
+    monkeypatch.setattr(render_module, "shadow_pass", keep)
+    t = np.radians(sun_deg)
+    lt = sun_lighting(np.array([np.sin(t) * 0.8, np.sin(t) * 0.6, np.cos(t)]), sun=10.0, sky=0.2)
+    cam = orbit_camera(sc.bounds(), 0, 60, 1.5, 40, 1.0)
+    got = {}
+    for lod, steps in (("original", 1), ("billboards", 1), ("fine", 8)):
+        st = RenderSettings(64, 64, lod="original" if lod == "original" else "billboards", background=False,
+                            shadow_size=1024, relief_shadow_steps=steps)
+        renderer.render(sc, lt, cam, st)
+        got[lod] = int((maps.pop()[:, 1] >= 0).sum())
+    assert got["original"] > 5000, got
+    assert abs(got["fine"] / got["original"] - 1.0) < 0.04, got
+    # the default, a level-0 texel a step: the casters' rim, which stands in for the leaves the
+    # relief's two surfaces do not hold (docs/accuracy/ground-truth.md, "The shadow pass's steps")
+    assert got["billboards"] / got["original"] > 1.05, got
+
+
+def test_relief_shadow_steps_are_checked():
+    assert RenderSettings(relief_shadow_steps=8).validate().relief_shadow_steps == 8
+    for bad in (0, 17, 2.5):
+        with pytest.raises(SettingsError, match="relief_shadow_steps"):
+            RenderSettings(relief_shadow_steps=bad).validate()
