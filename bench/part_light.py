@@ -69,6 +69,7 @@ def split_lights(lt: Lighting) -> dict[str, Lighting]:
 def measure(asset, lt: Lighting, cams, size, spp: int, cache_dir, renderer: Renderer,
             relief_shadows: bool = True, relief_shadow_steps: int = 1) -> dict:
     """{lod: {light: {part: ratio}}, "pixels": {lod: {part: n}}} of one asset under ``lt``."""
+    # the path tracer is a heavy optional extra: imported only when this benchmark runs
     from renderer.pathtrace import cache
     from renderer.pathtrace.compare import reference_pair
     from renderer.pathtrace.metrics import FULL
@@ -116,7 +117,7 @@ def measure(asset, lt: Lighting, cams, size, spp: int, cache_dir, renderer: Rend
 @relief_shadow_steps_option
 def cmd(assets, sky, time_, views, elevations, size, spp, cache_dir, json_out, flat_shadows, relief_shadow_steps):
     """Luminance over the path tracer's, by part (bark, leaf) and light (sky, sun), per LoD."""
-    from renderer.pathtrace.compare import orbit_views
+    from renderer.pathtrace.compare import orbit_views  # the heavy optional extra, as above
 
     check_int("spp", spp, "--spp")
     els = parse_elevations(elevations)
