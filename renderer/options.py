@@ -101,7 +101,8 @@ def relief_shadow_steps_option(f):
     """``--relief-shadow-steps N``: RenderSettings.relief_shadow_steps."""
     return click.option("--relief-shadow-steps", "relief_shadow_steps", type=int, default=1, show_default=True,
                         help="Shadow-pass march steps a relief texel where the map magnifies the atlas "
-                             "(1-16; finer casters, not closer to the path tracer: docs/renderer.md).")(f)
+                             "(1-16; 8 casts the relief exactly, at up to 1.4x a close-up's frame on a "
+                             "CPU: docs/renderer.md).")(f)
 
 
 def lighting_opts(kw, **over) -> LightingOptions:

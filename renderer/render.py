@@ -88,9 +88,9 @@ class RenderSettings:
     relief_shadows: bool = True
     # the shadow pass's relief march: at most this many steps a level-0 texel where the map
     # magnifies the atlas (a map texel a step at most, found coarse to fine: shaders/relief.glsl
-    # relief_refined). 1, a texel a step, is the default: finer casters are exact for the two
-    # surfaces the relief stores, and measured against the path tracer they lit the leaves
-    # between them (docs/accuracy/ground-truth.md, "The shadow pass's steps")
+    # relief_refined). 1, a texel a step, is the default: its rim widens each caster by up to a
+    # texel; 8 casts the relief exactly, but against the path tracer the rim was offsetting a
+    # shading excess both LoDs share (docs/accuracy/ground-truth.md, "The shadow pass's steps")
     relief_shadow_steps: int = 1
     # render at this many times the width and height and box-filter down in linear light, then
     # tone-map (renderer/tonemap.py): f^2 x msaa samples a pixel for stills, at f^2 the fill cost.
