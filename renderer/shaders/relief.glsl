@@ -126,6 +126,17 @@ bool relief_refined(vec2 uv0, vec2 s, float top, int nc, int n, bool back, bool 
     return false;
 }
 
+// The march of ``n`` steps: coarse to fine in the shadow pass (RELIEF_REFINE), plain in the main
+// pass, whose frames stay those of the plain march.
+bool relief_find(vec2 uv0, vec2 s, float top, int nc, int n, bool back, bool far_layer,
+                 sampler2D mask, float cutoff, out vec2 uv_hit, out float h_hit, out bool inside) {
+#ifdef RELIEF_REFINE
+    return relief_refined(uv0, s, top, nc, n, back, far_layer, mask, cutoff, uv_hit, h_hit, inside);
+#else
+    return relief_march(uv0, s, top, n, 2.0 * top / float(n), back, far_layer, mask, cutoff, uv_hit, h_hit, inside);
+#endif
+}
+
 // uv_c: the fragment's (centroid) uv, returned when drawn flat; uv0: the plane's (non-centroid)
 // uv; world: the plane point; n_side: the unit world normal facing the viewer; hscale: world
 // metres per asset metre along the normal; mask: the side's colour texture (its level 0 is the
@@ -182,19 +193,11 @@ Relief relief_lookup(vec2 uv_c, vec2 uv0, vec3 world, vec3 eye, vec3 n_side, boo
     // bottom of the stack, which the top hides when drawn flat (a needle plant's crossed cards
     // kept 0.951 of the original's coverage with the top alone; docs/accuracy/ground-truth.md)
     bool inside;
-#ifdef RELIEF_REFINE
-    bool hit = relief_refined(uv0, s, top, nc, n, back, false, mask, cutoff, uv, h, inside);
+    bool hit = relief_find(uv0, s, top, nc, n, back, false, mask, cutoff, uv, h, inside);
     if (!hit) {
-        hit = relief_refined(uv0, s, top, nc, n, back, true, mask, cutoff, uv, h, inside);
+        hit = relief_find(uv0, s, top, nc, n, back, true, mask, cutoff, uv, h, inside);
         r.far_layer = hit;
     }
-#else
-    bool hit = relief_march(uv0, s, top, n, dh, back, false, mask, cutoff, uv, h, inside);
-    if (!hit) {
-        hit = relief_march(uv0, s, top, n, dh, back, true, mask, cutoff, uv, h, inside);
-        r.far_layer = hit;
-    }
-#endif
     if (!hit) {
         // no covered texel on the ray: a footprint wider than a texel keeps a share of its
         // covered fraction (billboard.frag), where the height under the plane point puts it
